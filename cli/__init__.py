@@ -1,0 +1,1 @@
+"""The command-line tools (installed as ``impep.cli``): ``impep-calibrate`` and ``impep-run``."""
