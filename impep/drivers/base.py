@@ -169,7 +169,12 @@ class Device(ABC):
         self.clock: Clock = clock if clock is not None else WallClock()
         self.timeout = float(timeout)
         self._closed = False
+        self._close_hooks: list[Callable[[], None]] = []
         self.log = logging.getLogger(f"impep.drivers.{self.kind}")
+
+    def add_close_hook(self, hook: Callable[[], None]) -> None:
+        """Run ``hook`` after this device closes (a fake stops its emulator this way)."""
+        self._close_hooks.append(hook)
 
     # -- errors that name this device
     def error(self, cls: type[DeviceError], message: str, hint: str | None = None,
@@ -198,6 +203,11 @@ class Device(ABC):
         try:
             self._close()
         finally:
+            for hook in self._close_hooks:
+                try:
+                    hook()
+                except Exception:  # a failing hook must not hide the others
+                    self.log.exception("close hook failed")
             self.log.debug("closed %s", self.port)
 
     def _close(self) -> None:  # pragma: no cover - trivial default
