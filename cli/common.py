@@ -63,6 +63,8 @@ def run_main(prog: str, body: Callable[[argparse.Namespace], int],
         return fail(EXIT_FAILURE, str(exc))
     except RunFailure as exc:
         return fail(EXIT_FAILURE, str(exc))
+    except BrokenPipeError:   # the reader went away (| head): nothing left to say
+        return EXIT_OK
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
