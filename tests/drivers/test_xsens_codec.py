@@ -230,7 +230,7 @@ def test_damaged_frames_do_not_take_intact_ones_down(frames, damage):
         f = bytearray(encoded[k])
         if kind == "cut":
             del f[len(f) // 2:]
-        else:
+        elif len(f) > 1:
             i = 1 + pos % (len(f) - 1)
             f[i] ^= 0x5A
         encoded[k] = bytes(f)
