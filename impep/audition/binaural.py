@@ -1,0 +1,324 @@
+"""The binaural unit: interaural time and level differences and coherence, per 50 ms buffer.
+
+Seed 000 ("Binaural Sensor Description") and seed 002 §3: the binaural unit compares the
+cochlear channels of the two ears (Faller & Merimaa 2004, "Source localization in complex
+listening situations: selection of binaural cues based on interaural coherence", JASA 116(5))
+and yields the measurement vector Z = [τ, ΔL(f_1) … ΔL(f_M)].
+
+Definitions (all per buffer):
+
+- ``tau`` τ (s) = t_left − t_right, the arrival time at the left microphone minus the arrival
+  time at the right one. τ > 0 when the sound reaches the left microphone *later*, i.e. for a
+  source on the right (θ < 0); τ < 0 for a source on the left. One value for all frequencies:
+  the peak of the generalised cross-correlation with phase transform (GCC-PHAT, Knapp & Carter
+  1976) searched only within ±``max_itd``, refined below one sample by Newton steps on the
+  continuous cross-correlation R(τ) = Σ_f W(f) cos(∠G(f) + 2π f τ).
+- ``ild`` ΔL(f_k) (dB) = 10 log10(E_left,k / E_right,k), the energy ratio of channel k over the
+  buffer: positive when the left ear is louder (source on the left).
+- ``coherence`` IC_k: the maximum over |lag| ≤ max_itd of the normalised cross-correlation of
+  channel k's left and right outputs (Faller & Merimaa 2004, eq. 3), in [0, 1].
+- ``reliable`` IC_k ≥ ``c0``: Faller & Merimaa's cue selection. Only reliable channels'
+  frequency bands enter τ (GCC-PHAT weight 0 elsewhere), so a diffuse or noisy band cannot
+  pull the time difference.
+- ``active``: the buffer's level is above the activity threshold *and* at least one channel
+  is reliable. Inactive buffers carry τ = NaN: silence yields no cues.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .cochlea import Cochlea, erb
+
+SPEED_OF_SOUND = 343.0  # m/s, dry air at 20 °C
+#: the default largest ITD searched (s): 1.5 × the IMPEP microphone spacing (0.15 m, see
+#: impep.geometry.HeadGeometry) over c; the sphere's creeping path adds ~30 % to the chord.
+DEFAULT_MAX_ITD = 1.5 * 0.15 / SPEED_OF_SOUND
+
+
+@dataclass(frozen=True)
+class BinauralCues:
+    """The cues of one buffer (see the module docstring for the exact definitions).
+
+    t : capture time of the buffer's first frame (s), 0 when not known.
+    tau : ITD (s), left minus right; NaN when not ``active``.
+    ild : (M,) dB per channel, left minus right.
+    centre_freqs : (M,) Hz.
+    coherence : (M,) interaural coherence per channel, [0, 1].
+    reliable : (M,) bool, coherence ≥ c0.
+    active : a source was heard (level and coherence).
+    level_db : buffer level (dB re full scale, mean of both ears' energies).
+    tau_peak : height of the GCC-PHAT peak at τ, in [0, 1] (1: a pure delay).
+    """
+
+    t: float
+    tau: float
+    ild: np.ndarray
+    centre_freqs: np.ndarray
+    coherence: np.ndarray
+    reliable: np.ndarray
+    active: bool
+    level_db: float
+    tau_peak: float = 0.0
+
+    @property
+    def z(self) -> np.ndarray:
+        """The measurement vector [τ, ΔL(f_1) … ΔL(f_M)], (M + 1,)."""
+        return np.concatenate([[self.tau], self.ild])
+
+
+@dataclass
+class CueSettings:
+    """Tunables of the binaural unit.
+
+    max_itd : largest |τ| searched (s).
+    c0 : coherence threshold of the cue selection (Faller & Merimaa 2004 use 0.9–0.99 on
+        running estimates; over 50 ms buffers independent noise in the 100 Hz channel reaches
+        ~0.75, about 1/√(ERB·T), so 0.85 rejects it while direct sound scores > 0.9).
+    threshold_db : activity threshold, buffer level in dB re full scale.
+    newton_steps : sub-sample refinement steps of τ.
+    """
+
+    max_itd: float = DEFAULT_MAX_ITD
+    c0: float = 0.85
+    threshold_db: float = -70.0
+    newton_steps: int = 3
+
+
+def _next_fast_len(n: int) -> int:
+    from scipy.fft import next_fast_len
+    return next_fast_len(n, real=True)
+
+
+class BinauralUnit:
+    """Cochlea + binaural cue extraction on consecutive buffers of one stream.
+
+    Parameters
+    ----------
+    samplerate : float
+        Hz.
+    n_channels, f_low, f_high :
+        The cochlea's channels (16, 100 Hz, 8 kHz by default).
+    settings : CueSettings, optional
+
+    The cochlea's filter state carries from one buffer to the next, so feeding a stream in
+    buffers gives each channel its steady-state response; :meth:`process` is one buffer,
+    :class:`CueStream` cuts a stream into buffers.
+    """
+
+    def __init__(self, samplerate: float, n_channels: int = 16, f_low: float = 100.0,
+                 f_high: float = 8000.0, settings: CueSettings | None = None) -> None:
+        self.cochlea = Cochlea(samplerate, n_channels, f_low, f_high, n_ears=2)
+        self.samplerate = self.cochlea.samplerate
+        self.settings = settings or CueSettings()
+        s = self.settings
+        if not (s.max_itd > 0 and math.isfinite(s.max_itd)):
+            raise ValueError(f"max_itd must be a positive number of seconds, got {s.max_itd!r}")
+        if not (0.0 <= s.c0 <= 1.0):
+            raise ValueError(f"coherence threshold c0 must be in [0, 1], got {s.c0!r}")
+        self.max_lag = int(math.ceil(s.max_itd * self.samplerate))
+        cf = self.cochlea.centre_freqs
+        bw = erb(cf)
+        self._band_lo = cf - bw
+        self._band_hi = cf + bw
+        self._plans: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+
+    @property
+    def centre_freqs(self) -> np.ndarray:
+        return self.cochlea.centre_freqs
+
+    def reset(self) -> None:
+        self.cochlea.reset()
+
+    # -- per buffer length: FFT size, bin frequencies, bin → channel
+    def _plan(self, n: int) -> tuple[int, np.ndarray, np.ndarray]:
+        plan = self._plans.get(n)
+        if plan is None:
+            nfft = _next_fast_len(n + self.max_lag + 1)
+            f = np.fft.rfftfreq(nfft, 1.0 / self.samplerate)
+            # each bin belongs to the channels whose band (cf ± ERB) holds it: (M, F) bool
+            member = (f[None, :] >= self._band_lo[:, None]) & (f[None, :] <= self._band_hi[:, None])
+            plan = (nfft, f, member)
+            self._plans[n] = plan
+        return plan
+
+    def process(self, block: np.ndarray, t: float = 0.0) -> BinauralCues:
+        """Cues of one buffer.
+
+        Parameters
+        ----------
+        block : (n, 2) float
+            Left then right, full scale ±1.
+        t : float
+            Capture time of the first frame (s), copied into the result.
+        """
+        x = np.asarray(block, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 2:
+            raise ValueError(f"block must be (n, 2), left then right; got shape {x.shape}")
+        n = x.shape[0]
+        if n < 2 * self.max_lag + 2:
+            raise ValueError(f"block of {n} frames is too short: need at least "
+                             f"{2 * self.max_lag + 2} for ITDs up to {self.settings.max_itd} s")
+        if not np.all(np.isfinite(x)):
+            raise ValueError("block holds NaN or inf")
+        s = self.settings
+        nfft, f, member = self._plan(n)
+        energy = np.einsum("ij,ij->j", x, x) / n
+        level_db = float(10.0 * np.log10(max(energy.mean(), 1e-30)))
+
+        # cochlea: (M, 2, n); per-channel energies and interaural coherence
+        y = self.cochlea.process(x)
+        e = np.einsum("kcn,kcn->kc", y, y)                      # (M, 2)
+        tiny = 1e-30
+        ild = 10.0 * np.log10((e[:, 0] + tiny) / (e[:, 1] + tiny))
+        Y = np.fft.rfft(y, nfft, axis=-1)                       # (M, 2, F)
+        cc = np.fft.irfft(Y[:, 0] * np.conj(Y[:, 1]), nfft, axis=-1)
+        L = self.max_lag
+        lags = np.concatenate([cc[:, :L + 1], cc[:, nfft - L:]], axis=1)
+        coherence = np.clip(np.max(lags, axis=1) / np.sqrt(e[:, 0] * e[:, 1] + tiny), 0.0, 1.0)
+        reliable = coherence >= s.c0
+        active = bool(level_db > s.threshold_db and reliable.any())
+
+        tau = math.nan
+        peak = 0.0
+        if active:
+            weight = member[reliable].any(axis=0).astype(np.float64)
+            tau, peak = self._gcc_phat(x, nfft, f, weight)
+            if not math.isfinite(tau):
+                active = False
+        return BinauralCues(t=float(t), tau=tau, ild=ild, centre_freqs=self.centre_freqs,
+                            coherence=coherence, reliable=reliable, active=active,
+                            level_db=level_db, tau_peak=peak)
+
+    def _gcc_phat(self, x: np.ndarray, nfft: int, f: np.ndarray,
+                  weight: np.ndarray) -> tuple[float, float]:
+        """τ (s, left minus right) and the normalised peak height of the band-limited,
+        coherence-gated GCC-PHAT."""
+        X = np.fft.rfft(x, nfft, axis=0)
+        G = X[:, 0] * np.conj(X[:, 1])
+        mag = np.abs(G)
+        w = weight * (mag > 1e-12 * (mag.max() + 1e-300))
+        wsum = w.sum()
+        if wsum <= 0:
+            return math.nan, 0.0
+        P = np.where(w > 0, G / np.maximum(mag, 1e-300), 0.0) * w
+        r = np.fft.irfft(P, nfft)
+        L = self.max_lag
+        window = np.concatenate([r[nfft - L:], r[:L + 1]])      # lags −L … L
+        i = int(np.argmax(window))
+        lag0 = float(i - L)
+        # parabolic start, then Newton on the continuous R(τ) = Σ w cos(φ + 2π f τ)
+        if 0 < i < 2 * L:
+            a, b, c = window[i - 1], window[i], window[i + 1]
+            den = a - 2 * b + c
+            if den < 0:
+                lag0 += 0.5 * (a - c) / den
+        phi = np.angle(P)
+        om = 2.0 * np.pi * f
+        sel = w > 0
+        phi, om, ws = phi[sel], om[sel], w[sel]
+        tau = lag0 / self.samplerate
+        for _ in range(self.settings.newton_steps):
+            arg = phi + om * tau
+            d1 = -np.sum(ws * om * np.sin(arg))
+            d2 = -np.sum(ws * om * om * np.cos(arg))
+            if d2 >= 0:
+                break
+            step = -d1 / d2
+            if abs(step) > 1.0 / self.samplerate:
+                break
+            tau += step
+        if abs(tau - lag0 / self.samplerate) > 1.5 / self.samplerate:
+            tau = lag0 / self.samplerate
+        peak = float(np.sum(ws * np.cos(phi + om * tau)) / wsum)
+        if abs(tau) > self.settings.max_itd + 1.0 / self.samplerate:
+            return math.nan, peak
+        return float(tau), peak
+
+
+class CueStream:
+    """Cuts a stream of frames into buffers (50 ms by default) and yields their cues.
+
+    Parameters
+    ----------
+    samplerate : float
+        Hz.
+    buffer_s : float
+        Buffer length (s); seed 002 §6 uses 50 ms.
+    **unit_opts :
+        Passed to :class:`BinauralUnit`.
+
+    :meth:`push` takes any number of frames with the capture time of the first and returns
+    the cues of every buffer completed; partial buffers wait for the next push. A gap in time
+    stamps larger than one frame (an overrun upstream) drops the partial buffer and resets the
+    cochlea, so no buffer straddles a gap.
+    """
+
+    def __init__(self, samplerate: float, buffer_s: float = 0.05, **unit_opts) -> None:
+        self.unit = BinauralUnit(samplerate, **unit_opts)
+        self.samplerate = self.unit.samplerate
+        self.buffer_frames = int(round(buffer_s * self.samplerate))
+        if self.buffer_frames < 2 * self.unit.max_lag + 2:
+            raise ValueError(f"buffer_s = {buffer_s} s is too short for the ITD range")
+        self._pending = np.zeros((0, 2))
+        self._t_pending: float | None = None
+        self.gaps = 0
+
+    def push(self, frames: np.ndarray, t: float) -> list[BinauralCues]:
+        frames = np.asarray(frames, dtype=np.float64)
+        if frames.ndim != 2 or frames.shape[1] != 2:
+            raise ValueError(f"frames must be (n, 2), got shape {frames.shape}")
+        if self._t_pending is not None:
+            expected = self._t_pending + len(self._pending) / self.samplerate
+            if abs(t - expected) > 1.5 / self.samplerate:
+                self.gaps += 1
+                self._pending = np.zeros((0, 2))
+                self._t_pending = None
+                self.unit.reset()
+        if self._t_pending is None:
+            self._t_pending = float(t)
+        self._pending = np.concatenate([self._pending, frames]) if len(self._pending) else frames
+        out = []
+        n = self.buffer_frames
+        while len(self._pending) >= n:
+            out.append(self.unit.process(self._pending[:n], self._t_pending))
+            self._pending = self._pending[n:]
+            self._t_pending += n / self.samplerate
+        return out
+
+
+def binaural_cues(block: np.ndarray, samplerate: float, **opts) -> BinauralCues:
+    """Binaural cues of one stereo buffer (public surface, DESIGN §8).
+
+    Parameters
+    ----------
+    block : (n, 2) float
+        Left then right, full scale ±1; n ≥ 2·max_itd·samplerate + 2 (50 ms is typical).
+    samplerate : float
+        Hz.
+    **opts :
+        ``n_channels``, ``f_low``, ``f_high`` for the cochlea; ``max_itd``, ``c0``,
+        ``threshold_db`` for the cue selection (see :class:`CueSettings`).
+
+    Returns
+    -------
+    BinauralCues
+        ``.tau`` s (left minus right: > 0 when the left microphone hears the sound later),
+        ``.ild`` (M,) dB (left minus right), ``.centre_freqs`` (M,) Hz, ``.coherence`` (M,),
+        ``.active``.
+
+    A fresh cochlea filters this block from silence; for a stream use :class:`CueStream`,
+    which carries the filter state between buffers.
+    """
+    unit_keys = {"n_channels", "f_low", "f_high"}
+    unit_opts = {k: opts.pop(k) for k in list(opts) if k in unit_keys}
+    known = {f.name for f in fields(CueSettings)}
+    unknown = sorted(set(opts) - known)
+    if unknown:
+        raise TypeError(f"binaural_cues got unknown option(s) {', '.join(unknown)}; "
+                        f"options: {', '.join(sorted(known | unit_keys))}")
+    settings = CueSettings(**opts)
+    return BinauralUnit(samplerate, settings=settings, **unit_opts).process(block)
