@@ -1,0 +1,553 @@
+"""The fake Guppy pair: left and right images of the simulated world, rendered by ray casting.
+
+Each camera is a pinhole with the rig's intrinsics (:class:`impep.config.CameraConfig`:
+width, height, focal_px) and a little radial lens distortion (OpenCV's model: a world point
+projects to ``K · distort(X/Z, Y/Z)``), placed where the head puts it
+(``world.head.pose("C1" | "C2", t)``, OpenCV camera axes, baseline from
+:class:`impep.geometry.HeadGeometry`). Every pixel centre casts one ray, undistorted once
+when the renderer is built, against the scene's objects (box, sphere, cylinder, plane; see
+:class:`fakes.world.SceneObject`) and the calibration target if one is placed. Surfaces carry
+a seeded procedural texture (3-D value noise, checker, stripes or plain) so that a stereo
+matcher has something to match; shading is Lambertian under a light at the camera; sensor
+noise is Gaussian (DN) from ``world.rng("cameras")``; images are mono8, like the Guppy's.
+
+The renderer also returns the truth of every pixel (the hit point in the camera frame, hence
+depth and range; NaN where the ray escapes), which the depth tests compare against.
+
+Timing (:class:`FakeStereo`): frame k is exposed at ``t_k = k / fps`` on ``world.clock``;
+both cameras expose together (the external trigger of the real rig). A grab returns the next
+frame not yet delivered that is due at or after the current time; frames whose time passed
+while nobody grabbed are counted in ``stats.dropped``. The camera is a follower of the
+clock: it waits with ``wait_until``. When the clock runs as fast as possible (rate = inf),
+a grab is a blocking request of the controller, so (as the PTU emulator does for its
+blocking moves, see :class:`fakes.world.SimClock`) it advances the clock to the frame's time
+itself; pass ``advance_clock=False`` to make it wait for another controller instead.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from impep.calibration.stereo import Chessboard
+from impep.config import CameraConfig
+from impep.drivers.base import DeviceTimeout, StereoCamera, StereoFrame
+from impep.geometry import Transform
+
+from .world import SceneObject, World
+
+TEXTURES = ("noise", "checker", "stripes", "plain")
+
+#: lens distortion of the fake (k1, k2, p1, p2, k3): a little barrel, as a 6 mm C-mount lens
+DEFAULT_DISTORTION = (-0.06, 0.02, 0.0, 0.0, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Camera model
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """Intrinsics of one fake camera: K (3, 3) in pixels, OpenCV distortion (5,)."""
+
+    width: int
+    height: int
+    K: np.ndarray
+    dist: np.ndarray
+
+    @property
+    def focal_px(self) -> float:
+        return float(self.K[0, 0])
+
+    def distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """OpenCV's Brown-Conrady model on normalised coordinates (any shape)."""
+        k1, k2, p1, p2, k3 = self.dist
+        r2 = x * x + y * y
+        radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        return xd, yd
+
+    def project(self, p_c: np.ndarray) -> np.ndarray:
+        """Pixels (..., 2) of points (..., 3) in the camera frame (z > 0)."""
+        p = np.asarray(p_c, float)
+        xd, yd = self.distort(p[..., 0] / p[..., 2], p[..., 1] / p[..., 2])
+        return np.stack([self.K[0, 0] * xd + self.K[0, 2], self.K[1, 1] * yd + self.K[1, 2]],
+                        axis=-1)
+
+    def pixel_rays(self, iterations: int = 30) -> np.ndarray:
+        """Unit rays (H, W, 3) in the camera frame through every pixel centre.
+
+        The distortion is inverted by fixed-point iteration (x ← (x_d − tangential) / radial);
+        for the fake's lens the residual is below 1e-9 px.
+        """
+        u, v = np.meshgrid(np.arange(self.width, dtype=float), np.arange(self.height,
+                                                                          dtype=float))
+        xd = (u - self.K[0, 2]) / self.K[0, 0]
+        yd = (v - self.K[1, 2]) / self.K[1, 1]
+        x, y = xd.copy(), yd.copy()
+        k1, k2, p1, p2, k3 = self.dist
+        for _ in range(iterations):
+            r2 = x * x + y * y
+            radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+            x = (xd - (2 * p1 * x * y + p2 * (r2 + 2 * x * x))) / radial
+            y = (yd - (p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)) / radial
+        d = np.stack([x, y, np.ones_like(x)], axis=-1)
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def rig_cameras(config: CameraConfig, distortion: Sequence[float] = DEFAULT_DISTORTION,
+                principal_offsets: Sequence[tuple[float, float]] = ((2.5, -1.5), (-2.0, 1.0)),
+                ) -> tuple[PinholeCamera, PinholeCamera]:
+    """The left and right fake cameras: the rig's focal length, principal points a couple of
+    pixels off the image centre (as assembled cameras are) and the given distortion."""
+    cams = []
+    for dx, dy in principal_offsets:
+        K = np.array([[config.focal_px, 0.0, (config.width - 1) / 2 + dx],
+                      [0.0, config.focal_px, (config.height - 1) / 2 + dy],
+                      [0.0, 0.0, 1.0]])
+        cams.append(PinholeCamera(config.width, config.height, K,
+                                  np.asarray(distortion, float)))
+    return cams[0], cams[1]
+
+
+# --------------------------------------------------------------------------------------------
+# Ray casting (vectorised over rays: o (3,), d (N, 3) unit)
+
+
+def _hit_plane(o, d, p0, n, axes, half) -> tuple[np.ndarray, np.ndarray]:
+    """Distance (N,) to a rectangle through p0 with normal n, in-plane axes (2, 3) and
+    half-extents (2,); inf where missed. Also the normal (3,)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = d @ n
+        s = ((p0 - o) @ n) / denom
+    q = o + s[:, None] * d - p0
+    a, b = q @ axes[0], q @ axes[1]
+    ok = (s > 1e-6) & (np.abs(a) <= half[0]) & (np.abs(b) <= half[1]) & np.isfinite(s)
+    return np.where(ok, s, np.inf), n
+
+
+def _plane_axes(n: np.ndarray) -> np.ndarray:
+    """In-plane axes (2, 3) of a wall with normal n: horizontal first, then up."""
+    up = np.array([0.0, 1.0, 0.0])
+    u = np.cross(up, n)
+    if np.linalg.norm(u) < 1e-9:            # a floor or a ceiling
+        u = np.array([1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    return np.stack([u, np.cross(n, u)])
+
+
+def intersect(obj: SceneObject, o: np.ndarray, d: np.ndarray, t: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Ray distances (N,) to ``obj`` at time t (inf where missed) and normals (N, 3).
+
+    Shapes (sizes in metres): box — axis-aligned, ``size`` its edges; sphere — diameter
+    ``size[0]``; cylinder — vertical axis, diameter ``size[0]``, height ``size[1]``; plane —
+    a rectangle through ``position`` with ``normal``, extent along its horizontal and its
+    in-plane up axis taken from ``size`` (|axis| · size, so a wall facing −Z of size
+    [8, 3, 0.01] is 8 m wide and 3 m high).
+    """
+    c = obj.position_at(t)
+    size = np.asarray(obj.size, float)
+    n_rays = len(d)
+    normals = np.zeros((n_rays, 3))
+    if obj.shape == "plane":
+        n = np.asarray(obj.normal, float)
+        n = n / np.linalg.norm(n)
+        axes = _plane_axes(n)
+        half = np.abs(axes) @ size / 2
+        s, nn = _hit_plane(o, d, c, n, axes, half)
+        normals[:] = nn
+        return s, normals
+    if obj.shape == "box":
+        lo, hi = c - size / 2, c + size / 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / d
+            t1, t2 = (lo - o) * inv, (hi - o) * inv
+        tn, tf = np.fmin(t1, t2), np.fmax(t1, t2)
+        tmin, tmax = tn.max(axis=1), tf.min(axis=1)
+        hit = (tmax >= np.maximum(tmin, 1e-6))
+        s = np.where(hit, np.where(tmin > 1e-6, tmin, tmax), np.inf)
+        axis = np.argmax(tn, axis=1)
+        normals[np.arange(n_rays), axis] = -np.sign(d[np.arange(n_rays), axis])
+        return s, normals
+    if obj.shape == "sphere":
+        r = size[0] / 2
+        oc = o - c
+        b = d @ oc
+        disc = b * b - (oc @ oc - r * r)
+        with np.errstate(invalid="ignore"):
+            root = np.sqrt(disc)
+        s1, s2 = -b - root, -b + root
+        s = np.where(disc >= 0, np.where(s1 > 1e-6, s1, np.where(s2 > 1e-6, s2, np.inf)),
+                     np.inf)
+        p = o + np.where(np.isfinite(s), s, 0.0)[:, None] * d
+        normals = (p - c) / r
+        return s, normals
+    if obj.shape == "cylinder":
+        r, h = size[0] / 2, size[1] / 2
+        oc = o - c
+        a = d[:, 0] ** 2 + d[:, 2] ** 2
+        b = d[:, 0] * oc[0] + d[:, 2] * oc[2]
+        cc = oc[0] ** 2 + oc[2] ** 2 - r * r
+        disc = b * b - a * cc
+        with np.errstate(invalid="ignore", divide="ignore"):
+            root = np.sqrt(disc)
+            s1, s2 = (-b - root) / a, (-b + root) / a
+        best = np.full(n_rays, np.inf)
+        for s_side in (s2, s1):             # s1 last so that it wins when both are valid
+            y = oc[1] + s_side * d[:, 1]
+            ok = (disc >= 0) & (s_side > 1e-6) & (np.abs(y) <= h)
+            best = np.where(ok & (s_side < best), s_side, best)
+        side = np.isfinite(best)
+        for yc in (h, -h):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s_cap = (yc - oc[1]) / d[:, 1]
+            px, pz = oc[0] + s_cap * d[:, 0], oc[2] + s_cap * d[:, 2]
+            ok = (s_cap > 1e-6) & (px * px + pz * pz <= r * r) & (s_cap < best)
+            best = np.where(ok, s_cap, best)
+            side &= ~ok
+            normals[ok] = (0.0, np.sign(yc), 0.0)
+        p = oc + np.where(np.isfinite(best), best, 0.0)[:, None] * d
+        rad = np.stack([p[:, 0], np.zeros(n_rays), p[:, 2]], axis=1) / r
+        normals[side] = rad[side]
+        return best, normals
+    raise ValueError(f"object {obj.name!r}: unknown shape {obj.shape!r}")
+
+
+# --------------------------------------------------------------------------------------------
+# Textures
+
+
+class Texture:
+    """A seeded procedural reflectance in [0, 1] over 3-D points (solid texture, m).
+
+    ``noise`` — two octaves of value noise (cells of ``scale`` and scale/2.7 m), the
+    workhorse that gives stereo matching something everywhere; ``checker`` — a 3-D checker of
+    ``scale`` m; ``stripes`` — vertical stripes (matchable along x only); ``plain`` — uniform,
+    textureless, where a matcher must say it does not know.
+    """
+
+    def __init__(self, kind: str, scale: float, seed: int) -> None:
+        if kind not in TEXTURES:
+            raise ValueError(f"unknown texture {kind!r}; textures are {', '.join(TEXTURES)}")
+        if not scale > 0:
+            raise ValueError(f"texture_scale must be > 0 m, got {scale}")
+        self.kind, self.scale = kind, float(scale)
+        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x7E47])
+        self._table = rng.random(4096)
+        self._offset = rng.integers(0, 1 << 20, size=3)
+
+    def _lattice(self, i: np.ndarray, j: np.ndarray, k: np.ndarray) -> np.ndarray:
+        h = (i * 73856093) ^ (j * 19349663) ^ (k * 83492791)
+        h ^= h >> 13
+        return self._table[h & 4095]
+
+    def _value_noise(self, p: np.ndarray) -> np.ndarray:
+        fl = np.floor(p)
+        f = p - fl
+        i = fl.astype(np.int64) + self._offset
+        w = f * f * (3 - 2 * f)
+        out = np.zeros(len(p))
+        for dx in (0, 1):
+            wx = w[:, 0] if dx else 1 - w[:, 0]
+            for dy in (0, 1):
+                wy = w[:, 1] if dy else 1 - w[:, 1]
+                for dz in (0, 1):
+                    wz = w[:, 2] if dz else 1 - w[:, 2]
+                    out += wx * wy * wz * self._lattice(i[:, 0] + dx, i[:, 1] + dy,
+                                                        i[:, 2] + dz)
+        return out
+
+    def __call__(self, p_local: np.ndarray) -> np.ndarray:
+        """Reflectance (N,) at points (N, 3) in the object's own frame (m)."""
+        p = np.asarray(p_local, float) / self.scale
+        if self.kind == "plain":
+            return np.full(len(p), 0.7)
+        if self.kind == "checker":
+            return np.where(np.floor(p).astype(np.int64).sum(axis=1) % 2 == 0, 0.85, 0.2)
+        if self.kind == "stripes":
+            return 0.5 + 0.35 * np.sign(np.sin(np.pi * p[:, 0]))
+        v = (self._value_noise(p) + 0.6 * self._value_noise(p * 2.7 + 17.0)) / 1.6
+        return np.clip(0.1 + 0.9 * v, 0.0, 1.0)
+
+
+# --------------------------------------------------------------------------------------------
+# The renderer
+
+
+@dataclass(frozen=True)
+class RenderedView:
+    """One camera's image and truth: image (H, W) uint8; points (H, W, 3) hit points in the
+    camera frame (m, OpenCV axes; NaN where the ray escapes); object (H, W) int16 index of
+    the object hit (−1 nothing, −2 the calibration target)."""
+
+    image: np.ndarray
+    points: np.ndarray
+    object: np.ndarray
+
+    @property
+    def depth(self) -> np.ndarray:
+        """z along the optical axis (H, W), m, NaN where nothing was hit."""
+        return self.points[..., 2]
+
+    @property
+    def range(self) -> np.ndarray:
+        """Distance from the camera centre (H, W), m."""
+        return np.linalg.norm(self.points, axis=-1)
+
+
+@dataclass(frozen=True)
+class RenderedPair:
+    """Left and right views exposed together at time t (s)."""
+
+    t: float
+    left: RenderedView
+    right: RenderedView
+    T_W_C1: Transform = field(repr=False)
+    T_W_C2: Transform = field(repr=False)
+
+
+class StereoRenderer:
+    """Renders the world through the rig's two cameras.
+
+    Parameters
+    ----------
+    world : World
+        Scene, head and clock (the head pose at the render time places the cameras).
+    config : CameraConfig
+        Image size and focal length (px) of both cameras.
+    distortion : (5,) OpenCV coefficients (k1, k2, p1, p2, k3) of both lenses.
+    noise_sigma : float
+        Sensor noise, DN (Gaussian, from ``world.rng("cameras")`` unless ``rng`` is given).
+    background : float
+        Reflectance of whatever no object covers (a distant, uniform grey).
+    """
+
+    def __init__(self, world: World, config: CameraConfig | None = None, *,
+                 distortion: Sequence[float] = DEFAULT_DISTORTION, noise_sigma: float = 1.5,
+                 background: float = 0.25, rng: np.random.Generator | None = None,
+                 cameras: tuple[PinholeCamera, PinholeCamera] | None = None) -> None:
+        self.world = world
+        self.config = config or CameraConfig()
+        if len(distortion) != 5:
+            raise ValueError(f"distortion must be 5 OpenCV coefficients (k1, k2, p1, p2, k3), "
+                             f"got {list(distortion)}")
+        if not noise_sigma >= 0:
+            raise ValueError(f"noise_sigma must be >= 0 DN, got {noise_sigma}")
+        self.cameras = cameras or rig_cameras(self.config, distortion)
+        self.noise_sigma = float(noise_sigma)
+        self.background = float(background)
+        self.rng = rng if rng is not None else world.rng("cameras")
+        self._rays = [cam.pixel_rays().reshape(-1, 3) for cam in self.cameras]
+        self._textures = [Texture(o.texture, o.texture_scale, o.seed)
+                          for o in world.scene.objects]
+        self.board: Chessboard | None = None
+        self.board_pose: Callable[[float], Transform | None] | None = None
+
+    @property
+    def baseline(self) -> float:
+        return float(self.world.head.geometry.baseline)
+
+    # -- the calibration target
+    def place_target(self, board: Chessboard,
+                     pose: Transform | Callable[[float], Transform | None] | None) -> None:
+        """Put ``board`` in the world: ``pose`` is {W} ← {B}, fixed or a function of t
+        (returning None when the board is away); None removes it."""
+        self.board = board
+        self.board_pose = pose if (pose is None or callable(pose)) else (lambda t, p=pose: p)
+
+    # -- rendering
+    def _view(self, cam_index: int, T_W_C: Transform, t: float, noise: bool) -> RenderedView:
+        cam = self.cameras[cam_index]
+        d_c = self._rays[cam_index]
+        d_w = T_W_C.rotate(d_c)
+        o = T_W_C.t
+        n = len(d_w)
+        best = np.full(n, np.inf)
+        which = np.full(n, -1, np.int16)
+        normal = np.zeros((n, 3))
+        for k, obj in enumerate(self.world.scene.objects):
+            s, nn = intersect(obj, o, d_w, t)
+            closer = s < best
+            best = np.where(closer, s, best)
+            which[closer] = k
+            normal[closer] = nn[closer]
+        T_W_B = self.board_pose(t) if self.board_pose is not None else None
+        board_xy = None
+        if T_W_B is not None and self.board is not None:
+            x0, x1, y0, y1 = self.board.extent
+            centre_b = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+            s, _ = _hit_plane(o, d_w, T_W_B.apply(centre_b), T_W_B.R[:, 2],
+                              np.stack([T_W_B.R[:, 0], T_W_B.R[:, 1]]),
+                              np.array([(x1 - x0) / 2, (y1 - y0) / 2]))
+            closer = s < best
+            best = np.where(closer, s, best)
+            which[closer] = -2
+            normal[closer] = T_W_B.R[:, 2]
+            board_xy = closer
+        hit = np.isfinite(best)
+        p_w = o + np.where(hit, best, np.nan)[:, None] * d_w
+        refl = np.full(n, self.background)
+        for k, obj in enumerate(self.world.scene.objects):
+            m = which == k
+            if m.any():
+                refl[m] = obj.albedo * self._textures[k](p_w[m] - obj.position_at(t))
+        cos_i = np.abs(np.einsum("ij,ij->i", normal, d_w))
+        if board_xy is not None and board_xy.any():
+            p_b = T_W_B.inverse().apply(p_w[board_xy])
+            # pixel footprint on the board: range / (f · cos incidence)
+            foot = best[board_xy] / (cam.focal_px * np.maximum(cos_i[board_xy], 0.2))
+            refl[board_xy] = self.board.reflectance(p_b[:, 0], p_b[:, 1], foot)
+        shade = np.where(hit, 0.35 + 0.65 * cos_i, 1.0)
+        dn = 255.0 * refl * shade
+        if noise and self.noise_sigma > 0:
+            dn = dn + self.rng.normal(0.0, self.noise_sigma, n)
+        img = np.clip(np.rint(dn), 0, 255).astype(np.uint8).reshape(cam.height, cam.width)
+        p_c = T_W_C.inverse().apply(p_w).reshape(cam.height, cam.width, 3)
+        return RenderedView(img, p_c, which.reshape(cam.height, cam.width))
+
+    def render(self, t: float | None = None, *, noise: bool = True) -> RenderedPair:
+        """Both views at time ``t`` (default: the clock's now), with their truth."""
+        t = self.world.clock.now() if t is None else float(t)
+        T1 = self.world.head.pose("C1", t)
+        T2 = self.world.head.pose("C2", t)
+        return RenderedPair(t, self._view(0, T1, t, noise), self._view(1, T2, t, noise), T1, T2)
+
+
+# --------------------------------------------------------------------------------------------
+# The device
+
+
+class FakeStereo(StereoCamera):
+    """The simulated Guppy pair behind :class:`StereoCamera` (see the module's timing notes).
+
+    ``last`` holds the :class:`RenderedPair` of the last frame grabbed (its truth).
+    """
+
+    def __init__(self, world: World, config: CameraConfig | None = None, *,
+                 fps: float | None = None, advance_clock: bool | None = None,
+                 port: str = "fake://", timeout: float = 2.0, **render_opts) -> None:
+        super().__init__(port=port, clock=world.clock, timeout=timeout)
+        self.world = world
+        self.config = config or CameraConfig()
+        self.fps = float(fps if fps is not None else self.config.fps)
+        if not (self.fps > 0 and math.isfinite(self.fps)):
+            raise ValueError(f"fps must be a finite rate > 0 frames/s, got {fps!r}")
+        fast = math.isinf(getattr(world.clock, "rate", 1.0))
+        self.advance_clock = fast if advance_clock is None else bool(advance_clock)
+        self.renderer = StereoRenderer(world, self.config, **render_opts)
+        self._next = 0               # index of the next frame not yet delivered
+        self.last: RenderedPair | None = None
+
+    def _grab(self, timeout: float) -> StereoFrame:
+        now = self.clock.now()
+        due = max(self._next, math.ceil(now * self.fps - 1e-9))
+        if due > self._next:
+            self.stats.dropped += due - self._next
+        t_k = due / self.fps
+        if self.advance_clock:
+            self.clock.advance_to(t_k)
+        elif not self.clock.wait_until(t_k, wall_timeout=timeout):
+            raise self.error(DeviceTimeout, f"no frame within {timeout:g} s (frame {due} due "
+                                            f"at t = {t_k:.3f} s, clock at "
+                                            f"{self.clock.now():.3f} s)",
+                             "the simulated clock is not advancing: drive it, or let the "
+                             "camera advance it (advance_clock=True)")
+        pair = self.renderer.render(t_k)
+        self.last = pair
+        self._next = due + 1
+        return StereoFrame(t_k, pair.left.image, pair.right.image, due)
+
+    def info(self) -> dict:
+        cam = self.renderer.cameras[0]
+        return {"port": self.port, "model": "simulated Guppy pair (ray-cast)",
+                "size": [cam.width, cam.height], "fps": self.fps,
+                "focal_px": cam.focal_px, "baseline_m": self.renderer.baseline,
+                "format": "mono8", "dropped": self.stats.dropped}
+
+
+def open_fake_stereo(url: str = "fake://", *, world: World | None = None,
+                     config: CameraConfig | None = None, **opts) -> FakeStereo:
+    """``open_stereo("fake://")``: the simulated pair looking at ``world`` (a fresh world
+    of the ``lab`` scenario when none is given)."""
+    if world is None:
+        world = World.from_scenario("lab")
+    return FakeStereo(world, config, port=url, **opts)
+
+
+# --------------------------------------------------------------------------------------------
+# The calibration target's script
+
+
+def board_visible(renderer: StereoRenderer, board: Chessboard, T_E_B: Transform,
+                  margin_px: float = 12.0) -> bool:
+    """True when the whole checker area of ``board`` at {E} ← {B} is inside both images
+    (``margin_px`` from the edges) and faces the cameras."""
+    s = board.square
+    quad = np.array([[-s, -s, 0.0], [board.cols * s, -s, 0.0], [board.cols * s,
+                     board.rows * s, 0.0], [-s, board.rows * s, 0.0]])
+    g = renderer.world.head.geometry
+    for cam, T_E_C in zip(renderer.cameras, (g.e_from_c1(), g.e_from_c2())):
+        T_C_B = T_E_C.inverse() @ T_E_B
+        p = T_C_B.apply(quad)
+        if np.any(p[:, 2] <= 0.1) or T_C_B.R[2, 2] <= 0.2:
+            return False
+        uv = cam.project(p)
+        if (np.any(uv < margin_px) or np.any(uv[:, 0] > cam.width - 1 - margin_px)
+                or np.any(uv[:, 1] > cam.height - 1 - margin_px)):
+            return False
+    return True
+
+
+def calibration_poses(renderer: StereoRenderer, board: Chessboard, n: int, *, seed: int = 0,
+                      distance: tuple[float, float] = (0.8, 1.6),
+                      max_tilt: float = math.radians(35.0)) -> list[Transform]:
+    """A scripted set of ``n`` board poses {E} ← {B}, each seen whole by both cameras:
+    distances in ``distance`` (m), tilts up to ``max_tilt`` (rad) about both board axes,
+    rolls of ±10°, the board's centre spread over the common field of view (seeded)."""
+    from impep.geometry import R_CAM_E, rot_x, rot_y, rot_z
+    if n < 1:
+        raise ValueError(f"need at least one calibration pose, got n = {n}")
+    rng = np.random.default_rng([seed, 0xCA1])
+    f = renderer.cameras[0].focal_px
+    w, h = renderer.config.width, renderer.config.height
+    poses: list[Transform] = []
+    for _ in range(200 * n):
+        if len(poses) == n:
+            break
+        z = rng.uniform(*distance)
+        x = rng.uniform(-1, 1) * (w / 2) / f * z
+        y = rng.uniform(-1, 1) * (h / 2) / f * z
+        R = (R_CAM_E.T @ rot_x(rng.uniform(-max_tilt, max_tilt))
+             @ rot_y(rng.uniform(-max_tilt, max_tilt)) @ rot_z(math.radians(rng.uniform(-10,
+                                                                                        10))))
+        T = Transform(R, np.array([x, y, z]) - R @ board.centre)
+        if board_visible(renderer, board, T):
+            poses.append(T)
+    if len(poses) < n:
+        raise ValueError(f"could place only {len(poses)} of {n} board poses in view of both "
+                         f"cameras; widen the distance range or use a smaller board")
+    return poses
+
+
+def render_calibration_views(renderer: StereoRenderer, board: Chessboard,
+                             poses_E: Sequence[Transform], *, t0: float | None = None,
+                             dt: float = 1.0):
+    """Render the board at each pose {E} ← {B} (one every ``dt`` s of the world's time from
+    ``t0``): yields (index, RenderedPair, T_C1_B), the last being the board's true pose in
+    the left camera, the "known geometry" of the σmin measurement. The target is removed
+    afterwards."""
+    t0 = renderer.world.clock.now() if t0 is None else t0
+    try:
+        for k, T_E_B in enumerate(poses_E):
+            t = t0 + k * dt
+            T_W_B = renderer.world.head.pose("E", t) @ T_E_B
+            renderer.place_target(board, T_W_B)
+            pair = renderer.render(t)
+            yield k, pair, pair.T_W_C1.inverse() @ T_W_B
+    finally:
+        renderer.place_target(board, None)

@@ -1,0 +1,429 @@
+"""Stereo depth on the cyclopean view: rectification, disparity, confidence, (θ, φ, ρ̂, σρ).
+
+The IMPEP stereovision unit (seed 000, "Egocentric Depth Mapping Using Stereovision"; seed
+001 §3; seed 002 §4.2) yields a disparity map with a confidence λ ∈ [0, 1] per pixel and
+refers it to the cyclopean view, the egocentric frame {E} midway between the cameras:
+
+    [1 0 0   0] [u_l − δ/2]   [WX]
+    [0 1 0   0] [v_l      ] = [WY]        (u, v relative to the principal point)
+    [0 0 0   f] [δ        ]   [WZ]
+    [0 0 1/b 0] [1        ]   [W ]
+
+so X = b (u_l − c_x − δ/2)/δ, Y = b (v_l − c_y)/δ, Z = f b/δ in the rectified camera's axes
+(x right, y down, z forward) with the origin at the cyclopean point. Seed 000 then writes
+θ = 2 arctan(X / 2f), φ = 2 arctan(Y / 2f) — a small-angle form; here the exact angles are
+used, in impep's {E} convention (:mod:`impep.geometry`: X left, Y up, Z forward), i.e.
+
+    X_E = −X, Y_E = −Y, Z_E = Z,   θ = atan2(X_E, Z_E) (positive left),
+    φ = atan2(Y_E, √(X_E² + Z_E²)) (positive up),   ρ̂ = √(X² + Y² + Z²),
+
+and σρ = σmin / λ (seed 000, eq. (2) of "Stereovision Calibration"). {E} is taken to be the
+rectified left camera's frame moved to the cyclopean point (the rectification rotation R1 of
+a well-built head is a fraction of a degree).
+
+Disparity: OpenCV's StereoSGBM (Hirschmüller 2008) on the left image and, through
+``cv2.ximgproc.createRightMatcher``, on the right one; the two maps are compared (left-right
+consistency, as the seed's GPU matcher did, 002 §4.2) and the residual, the local texture and
+the local disparity smoothness are turned into λ (see :func:`confidence`). By default the
+matcher runs on images halved by pixel averaging (4× fewer pixels, half the disparities) and
+its disparity is brought back to full resolution: ``StereoRig.scale = 1`` matches at full
+resolution instead.
+
+cv2 is imported inside the functions, so ``import impep.vision`` stays light.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: disparity error (px) assumed for a rig built with :meth:`StereoRig.from_rectified`, whose
+#: σmin was not measured: about what SGBM's sub-pixel fit achieves on a textured surface.
+ASSUMED_SIGMA_DISPARITY_PX = 0.25
+
+
+@dataclass(frozen=True, eq=False)
+class StereoRig:
+    """A calibrated, rectified stereo pair and the settings of its depth pipeline.
+
+    Geometry of the rectified pair: ``focal_px`` (px), ``baseline_m`` (m), principal point
+    (``cx``, ``cy``) of the rectified left image (px), ``doff`` = c_x(right) − c_x(left) (px,
+    0 with OpenCV's CALIB_ZERO_DISPARITY), image ``width`` × ``height`` (px).
+
+    Raw cameras (all None when the images come rectified): K1, D1, R1, P1 for the left and
+    K2, D2, R2, P2 for the right camera, as ``cv2.stereoRectify`` gives them.
+
+    Sensor model: ``sigma_min`` (m), the smallest depth error of the rig (seed 000), measured
+    by ``impep-calibrate stereo``. Pipeline: depths searched in [``min_depth``,
+    ``max_depth``] (m); ``scale`` the matcher's image scale (0.5 or 1); ``block_size`` the
+    SGBM window (odd px); ``min_confidence`` below which a pixel gets no depth.
+    """
+
+    focal_px: float
+    baseline_m: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    doff: float = 0.0
+    sigma_min: float = 0.0
+    min_depth: float = 0.9
+    max_depth: float = 5.0
+    scale: float = 0.5
+    block_size: int = 5
+    min_confidence: float = 0.05
+    K1: np.ndarray | None = field(default=None, repr=False)
+    D1: np.ndarray | None = field(default=None, repr=False)
+    R1: np.ndarray | None = field(default=None, repr=False)
+    P1: np.ndarray | None = field(default=None, repr=False)
+    K2: np.ndarray | None = field(default=None, repr=False)
+    D2: np.ndarray | None = field(default=None, repr=False)
+    R2: np.ndarray | None = field(default=None, repr=False)
+    P2: np.ndarray | None = field(default=None, repr=False)
+    source: str = ""
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        checks = [(self.focal_px > 0, f"focal_px must be > 0 px, got {self.focal_px}"),
+                  (self.baseline_m > 0, f"baseline_m must be > 0 m, got {self.baseline_m}"),
+                  (int(self.width) >= 16 and int(self.height) >= 16,
+                   f"image size must be >= 16 x 16 px, got {self.width} x {self.height}"),
+                  (0 < self.min_depth < self.max_depth,
+                   f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}"),
+                  (self.scale in (0.5, 1.0, 1), f"scale must be 0.5 or 1, got {self.scale}"),
+                  (self.block_size % 2 == 1 and self.block_size >= 3,
+                   f"block_size must be odd and >= 3, got {self.block_size}"),
+                  (self.sigma_min >= 0, f"sigma_min must be >= 0 m, got {self.sigma_min}"),
+                  (0 <= self.min_confidence < 1,
+                   f"min_confidence must be in [0, 1[, got {self.min_confidence}")]
+        for ok, msg in checks:
+            if not ok:
+                raise ValueError(msg)
+        if self.sigma_min == 0:
+            object.__setattr__(self, "sigma_min", self.min_depth ** 2
+                               * ASSUMED_SIGMA_DISPARITY_PX / (self.focal_px * self.baseline_m))
+
+    # -- construction
+    @classmethod
+    def from_rectified(cls, focal_px: float, baseline_m: float, cx: float, cy: float,
+                       width: int, height: int, **kw: Any) -> "StereoRig":
+        """A rig whose images are already rectified (no remapping). Keywords: any field."""
+        return cls(float(focal_px), float(baseline_m), float(cx), float(cy), int(width),
+                   int(height), **kw)
+
+    @classmethod
+    def load(cls, path: str | Path, **kw: Any) -> "StereoRig":
+        """Read the OpenCV FileStorage YAML that ``impep-calibrate stereo`` wrote (the file,
+        or the directory holding ``stereo.yaml``). Keywords override pipeline settings."""
+        import cv2
+        p = Path(path)
+        if p.is_dir():
+            p = p / "stereo.yaml"
+        if not p.is_file():
+            raise FileNotFoundError(f"{p}: no stereo calibration there (write one with "
+                                    f"impep-calibrate stereo --out DIR)")
+        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+        try:
+            def mat(name: str) -> np.ndarray:
+                m = fs.getNode(name).mat()
+                if m is None:
+                    raise ValueError(f"{p}: the calibration has no {name}; write it again "
+                                     f"with impep-calibrate stereo")
+                return np.asarray(m, float)
+
+            def num(name: str, default: float | None = None) -> float:
+                node = fs.getNode(name)
+                if node.empty():
+                    if default is None:
+                        raise ValueError(f"{p}: the calibration has no {name}")
+                    return default
+                return float(node.real())
+
+            P1, P2 = mat("P1"), mat("P2")
+            values = dict(focal_px=P1[0, 0], baseline_m=abs(P2[0, 3] / P2[0, 0]),
+                          cx=P1[0, 2], cy=P1[1, 2], width=int(num("image_width")),
+                          height=int(num("image_height")), doff=P2[0, 2] - P1[0, 2],
+                          sigma_min=num("sigma_min_m", 0.0), K1=mat("K1"), D1=mat("D1"),
+                          R1=mat("R1"), P1=P1, K2=mat("K2"), D2=mat("D2"), R2=mat("R2"),
+                          P2=P2, source=str(p))
+        finally:
+            fs.release()
+        values.update(kw)
+        return cls(**values)
+
+    def with_settings(self, **kw: Any) -> "StereoRig":
+        """A copy with other pipeline settings (``scale``, ``min_depth`` …)."""
+        return replace(self, _cache={}, **kw)
+
+    # -- geometry
+    @property
+    def rectified(self) -> bool:
+        """True when the input images need no remapping."""
+        return self.K1 is None
+
+    def disparity_of_depth(self, z: np.ndarray | float) -> np.ndarray | float:
+        """Full-resolution disparity (px) of a point at depth z (m): f b / z − doff."""
+        return self.focal_px * self.baseline_m / np.asarray(z, float) - self.doff
+
+    def disparity_search(self) -> tuple[int, int]:
+        """(minDisparity, numDisparities) at the matcher's scale covering [min_depth,
+        max_depth]; numDisparities a multiple of 16 as SGBM wants."""
+        d_lo = self.disparity_of_depth(self.max_depth) * self.scale
+        d_hi = self.disparity_of_depth(self.min_depth) * self.scale
+        lo = int(math.floor(d_lo)) - 1
+        num = int(math.ceil((d_hi - lo + 1) / 16.0)) * 16
+        return lo, max(num, 16)
+
+    def rectify(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Undistort and rectify a raw pair (mono8 or BGR, (H, W[, 3])) → rectified pair."""
+        _check_pair(left, right, self)
+        if self.rectified:
+            return left, right
+        import cv2
+        maps = self._cache.get("maps")
+        if maps is None:
+            size = (self.width, self.height)
+            maps = [cv2.initUndistortRectifyMap(K, D, R, P, size, cv2.CV_16SC2)
+                    for K, D, R, P in ((self.K1, self.D1, self.R1, self.P1),
+                                       (self.K2, self.D2, self.R2, self.P2))]
+            self._cache["maps"] = maps
+        return (cv2.remap(left, *maps[0], cv2.INTER_LINEAR),
+                cv2.remap(right, *maps[1], cv2.INTER_LINEAR))
+
+
+def _check_pair(left: np.ndarray, right: np.ndarray, rig: StereoRig) -> None:
+    for name, img in (("left", left), ("right", right)):
+        if not isinstance(img, np.ndarray) or img.ndim not in (2, 3):
+            raise ValueError(f"{name} image must be an (H, W) or (H, W, 3) array, got "
+                             f"{type(img).__name__} {getattr(img, 'shape', '')}")
+        if img.shape[:2] != (rig.height, rig.width):
+            raise ValueError(f"{name} image is {img.shape[1]} x {img.shape[0]} px but the rig "
+                             f"is calibrated for {rig.width} x {rig.height}")
+
+
+def _mono8(img: np.ndarray) -> np.ndarray:
+    import cv2
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.dtype != np.uint8:
+        raise ValueError(f"images must be uint8 (mono8 or BGR), got {img.dtype}")
+    return img
+
+
+# --------------------------------------------------------------------------------------------
+# Disparity and confidence
+
+
+@dataclass(frozen=True, eq=False)
+class Disparity:
+    """Disparity of the rectified left image, full resolution: disparity (H, W) float32 px,
+    NaN where none; confidence (H, W) float32 λ ∈ [0, 1] (0 where no disparity);
+    lr_error (H, W) float32 px, the left-right residual at the matcher's scale."""
+
+    disparity: np.ndarray
+    confidence: np.ndarray
+    lr_error: np.ndarray
+
+
+#: λ's scales: left-right residual (px at the matcher's scale), beyond which a match is
+#: refused; image texture (DN, the grey-level std of a 5×5 window) at which λ_tex = ½; local
+#: disparity spread (px) at which λ_smooth = ½.
+LR_SIGMA_PX = 0.5
+LR_REJECT_PX = 1.5
+TEXTURE_DN = 3.0
+SMOOTH_PX = 0.75
+
+
+def _matchers(rig: StereoRig):
+    import cv2
+    m = rig._cache.get("matchers")
+    if m is None:
+        lo, num = rig.disparity_search()
+        bs = rig.block_size
+        left = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=num, blockSize=bs,
+                                     P1=8 * bs * bs, P2=32 * bs * bs, disp12MaxDiff=-1,
+                                     uniquenessRatio=10, speckleWindowSize=0,
+                                     mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+        right = cv2.ximgproc.createRightMatcher(left)
+        m = (left, right, lo)
+        rig._cache["matchers"] = m
+    return m
+
+
+def confidence(lr_error: np.ndarray, image: np.ndarray, disparity: np.ndarray) -> np.ndarray:
+    """λ ∈ [0, 1] per pixel: the product of three factors, each in [0, 1].
+
+    * left-right consistency (seed 002 §4.2): exp(−e² / 2σ²), e the residual between the
+      left map and the right map read at the matched pixel (σ = ``LR_SIGMA_PX``);
+    * texture: s² / (s² + s0²), s the local grey-level std — a match on a blank surface is
+      a guess (s0 = ``TEXTURE_DN``);
+    * smoothness: 1 / (1 + (σ_d / d0)²), σ_d the local disparity std — matches straddling a
+      depth edge mix two surfaces (d0 = ``SMOOTH_PX``).
+
+    All arrays (H, W) at the matcher's scale; NaN disparities give λ = 0.
+    """
+    import cv2
+    img = image.astype(np.float32)
+    mean = cv2.blur(img, (5, 5))
+    var_i = np.maximum(cv2.blur(img * img, (5, 5)) - mean * mean, 0.0)
+    valid = np.isfinite(disparity)
+    d = np.where(valid, disparity, 0.0).astype(np.float32)
+    w = valid.astype(np.float32)
+    n = np.maximum(cv2.blur(w, (5, 5)), 1e-6)
+    md = cv2.blur(d, (5, 5)) / n
+    var_d = np.maximum(cv2.blur(d * d, (5, 5)) / n - md * md, 0.0)
+    e = np.where(valid, lr_error, np.inf)
+    lam = (np.exp(-0.5 * (e / LR_SIGMA_PX) ** 2) * (var_i / (var_i + TEXTURE_DN ** 2))
+           / (1.0 + var_d / SMOOTH_PX ** 2) * np.minimum(n * 1.25, 1.0))
+    return np.where(valid, lam, 0.0).astype(np.float32)
+
+
+def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
+                      timings: dict[str, float] | None = None) -> Disparity:
+    """SGBM disparity of a *rectified* pair, checked left-right, with its confidence λ.
+
+    Returns full-resolution arrays (H, W); disparities outside the searched range or failing
+    the left-right check (residual > ``LR_REJECT_PX``) are NaN.
+    """
+    import cv2
+    tick = time.perf_counter()
+    left_r, right_r = _mono8(left_r), _mono8(right_r)
+    if rig.scale != 1:
+        small = (int(round(rig.width * rig.scale)), int(round(rig.height * rig.scale)))
+        L = cv2.resize(left_r, small, interpolation=cv2.INTER_AREA)
+        R = cv2.resize(right_r, small, interpolation=cv2.INTER_AREA)
+    else:
+        L, R = left_r, right_r
+    m_left, m_right, lo = _matchers(rig)
+    # SGBM leaves the first minDisparity + numDisparities columns without a match (it wants
+    # the whole search range inside the other image); a wide baseline makes that a third of
+    # the image, so pad the images there and crop the maps back
+    pad = lo + m_left.getNumDisparities()
+    w_small = L.shape[1]
+    raw_l = m_left.compute(cv2.copyMakeBorder(L, 0, 0, pad, 0, cv2.BORDER_REPLICATE),
+                           cv2.copyMakeBorder(R, 0, 0, pad, 0, cv2.BORDER_REPLICATE))[:, pad:]
+    raw_r = m_right.compute(cv2.copyMakeBorder(R, 0, 0, 0, pad, cv2.BORDER_REPLICATE),
+                            cv2.copyMakeBorder(L, 0, 0, 0, pad, cv2.BORDER_REPLICATE)
+                            )[:, :w_small]
+    t_match = time.perf_counter()
+    # a best match on the edge of the searched range is a surface beyond it (too near or too
+    # far), where both maps agree on the edge: no disparity
+    hi = lo + m_left.getNumDisparities() - 1
+    dl = raw_l.astype(np.float32) / 16.0
+    dl[(dl < lo + 1) | (dl > hi - 1)] = np.nan
+    dr = -raw_r.astype(np.float32) / 16.0         # the right matcher's disparities are negative
+    dr[(dr < lo + 1) | (dr > hi - 1)] = np.nan
+    h, w = dl.shape
+    cols = np.arange(w, dtype=np.float32)[None, :]
+    ur = np.rint(cols - np.nan_to_num(dl, nan=-1e6)).astype(np.int64)
+    inside = (ur >= 0) & (ur < w) & np.isfinite(dl)
+    e = np.full((h, w), np.inf, np.float32)
+    rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
+    e[inside] = np.abs(dl[inside] - dr[rows[inside], ur[inside]])
+    e[~np.isfinite(e)] = np.inf
+    dl[e > LR_REJECT_PX] = np.nan
+    lam = confidence(e, L, dl)
+    if rig.scale != 1:
+        size = (rig.width, rig.height)
+        dl = cv2.resize(dl, size, interpolation=cv2.INTER_LINEAR) / rig.scale
+        lam = cv2.resize(lam, size, interpolation=cv2.INTER_LINEAR)
+        e = cv2.resize(np.minimum(e, 1e3), size, interpolation=cv2.INTER_NEAREST)
+    lam = np.where(np.isfinite(dl), np.clip(lam, 0.0, 1.0), 0.0).astype(np.float32)
+    if timings is not None:
+        timings["match_ms"] = (t_match - tick) * 1e3
+        timings["confidence_ms"] = (time.perf_counter() - t_match) * 1e3
+    return Disparity(dl, lam, e)
+
+
+# --------------------------------------------------------------------------------------------
+# The cyclopean depth map
+
+
+@dataclass(frozen=True, eq=False)
+class CyclopeanDepth:
+    """Per-pixel lines of sight and depths on the cyclopean view (DESIGN §8).
+
+    All arrays (H, W) on the rectified left image's pixel grid; NaN where there is no depth:
+    theta, phi (rad) the direction in {E} (θ positive left, φ positive up); rho (m) the
+    distance from the cyclopean point; sigma_rho (m) = σmin/λ; confidence λ ∈ [0, 1];
+    disparity (px). ``timings`` holds the time (ms) of each stage.
+    """
+
+    theta: np.ndarray
+    phi: np.ndarray
+    rho: np.ndarray
+    sigma_rho: np.ndarray
+    confidence: np.ndarray
+    disparity: np.ndarray
+    timings: dict[str, float] = field(default_factory=dict, compare=False)
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(H, W) bool: pixels with a depth."""
+        return np.isfinite(self.rho)
+
+    def points(self) -> np.ndarray:
+        """The points (H, W, 3) in {E} (m; X left, Y up, Z forward), NaN where no depth."""
+        from impep.geometry import spherical_to_cartesian
+        return spherical_to_cartesian(self.rho, self.theta, self.phi)
+
+
+def cyclopean_points(u: np.ndarray, v: np.ndarray, disparity: np.ndarray, rig: StereoRig
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The seed's reprojection: (X, Y, Z) in {E} (m) of rectified-left pixels (u, v) with
+    disparity δ (px, full resolution). Any broadcastable shapes."""
+    delta = np.asarray(disparity, np.float32) + np.float32(rig.doff)
+    b = np.float32(rig.baseline_m)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = b / delta
+        x_c = (u - np.float32(rig.cx) - 0.5 * delta) * k
+        y_c = (v - np.float32(rig.cy)) * k
+        z = np.float32(rig.focal_px) * k
+    return -x_c, -y_c, z
+
+
+def depth_from_disparity(disp: Disparity, rig: StereoRig,
+                         timings: dict[str, float] | None = None) -> CyclopeanDepth:
+    """Refer a disparity map to the cyclopean view: (θ, φ, ρ̂, σρ) per pixel."""
+    tick = time.perf_counter()
+    h, w = disp.disparity.shape
+    u = np.arange(w, dtype=np.float32)[None, :]
+    v = np.arange(h, dtype=np.float32)[:, None]
+    lam = disp.confidence
+    ok = np.isfinite(disp.disparity) & (lam >= max(rig.min_confidence, 1e-6))
+    d = np.where(ok, disp.disparity, np.nan).astype(np.float32)
+    X, Y, Z = cyclopean_points(u, v, d, rig)
+    ok &= (Z > 0)
+    rho = np.sqrt(X * X + Y * Y + Z * Z)
+    theta = np.arctan2(X, Z)
+    phi = np.arctan2(Y, np.sqrt(X * X + Z * Z))
+    nan = np.float32(np.nan)
+    with np.errstate(divide="ignore"):
+        sigma = np.float32(rig.sigma_min) / lam
+    out = CyclopeanDepth(theta=np.where(ok, theta, nan), phi=np.where(ok, phi, nan),
+                         rho=np.where(ok, rho, nan), sigma_rho=np.where(ok, sigma, nan),
+                         confidence=np.where(ok, lam, 0.0).astype(np.float32),
+                         disparity=d, timings=timings if timings is not None else {})
+    out.timings["reproject_ms"] = (time.perf_counter() - tick) * 1e3
+    return out
+
+
+def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig) -> CyclopeanDepth:
+    """A raw stereo pair → the cyclopean depth map (θ, φ, ρ̂, σρ, λ), arrays (H, W).
+
+    ``left``, ``right``: (H, W) uint8 mono or (H, W, 3) uint8 BGR, as the cameras give them
+    (rectified here unless the rig says they come rectified).
+    """
+    timings: dict[str, float] = {}
+    tick = time.perf_counter()
+    left_r, right_r = rig.rectify(left, right)
+    timings["rectify_ms"] = (time.perf_counter() - tick) * 1e3
+    disp = compute_disparity(left_r, right_r, rig, timings)
+    out = depth_from_disparity(disp, rig, timings)
+    timings["total_ms"] = (time.perf_counter() - tick) * 1e3
+    return out
