@@ -16,6 +16,7 @@ import errno
 import os
 import select
 import socket
+import termios
 import threading
 import time
 import tty
@@ -205,6 +206,23 @@ class PtyLink(Link):
     @property
     def url(self) -> str:
         return self.path
+
+    def line_settings(self) -> tuple[int | None, int] | None:
+        """(baud, stop bits) the driver set on the slave, read back with termios.
+
+        A pty moves bytes whatever the speed; an emulator that models a unit's baud rate and
+        stop bits compares its own with these (baud is None for a non-standard speed).
+        None when the pty is gone.
+        """
+        if self._slave is None:
+            return None
+        try:
+            attrs = termios.tcgetattr(self._slave)
+        except (termios.error, OSError):
+            return None
+        speeds = {getattr(termios, n): int(n[1:]) for n in dir(termios)
+                  if n.startswith("B") and n[1:].isdigit()}
+        return speeds.get(attrs[5]), 2 if attrs[2] & termios.CSTOPB else 1
 
 
 class TcpLink(Link):

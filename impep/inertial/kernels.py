@@ -1,0 +1,229 @@
+"""Numba kernels of the vestibular particle filter (imported lazily by :mod:`.particle`).
+
+One call advances the particle set over a chunk of samples; random numbers come in as arrays
+drawn by the filter's own ``numpy.random.Generator`` (so every run is seeded and owned by its
+filter object, as the seed's own RNG + Box-Muller was, 002 §4.1.2, Fig. 6).
+
+Layout: ``q`` (N, 4) particle attitudes Θ as unit quaternions w, x, y, z (sensor → world),
+``om`` (N, 3) particle angular velocities Ω (rad/s, sensor frame), ``logw`` (N,) log weights.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# parameter vector layout (see particle.FilterParams.vector)
+(P_SIGMA_OMEGA, P_GYRO_DENSITY, P_SIGMA_F2, P_DT_REF, P_G, P_RESAMPLE, P_GAP,
+ P_GAP_WALK) = range(8)
+
+
+@njit(cache=True)
+def _systematic(logw, u0, idx):
+    """Systematic resampling (Kitagawa 1996): one uniform, N evenly spaced pointers."""
+    n = logw.shape[0]
+    m = logw.max()
+    total = 0.0
+    for i in range(n):
+        total += math.exp(logw[i] - m)
+    step = total / n
+    pointer = u0 * step
+    acc = math.exp(logw[0] - m)
+    j = 0
+    for i in range(n):
+        while acc < pointer and j < n - 1:
+            j += 1
+            acc += math.exp(logw[j] - m)
+        idx[i] = j
+        pointer += step
+
+
+@njit(cache=True)
+def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
+              out_q, out_om, out_spread, out_ess, scratch_q, scratch_om, idx):
+    """Advance the particles over ``gyr``/``acc`` (m, 3) with time steps ``dts`` (m,) s.
+
+    normals (m, N, 3) standard normal draws, uniforms (m,) in [0, 1). Writes the weighted
+    mean attitude out_q (m, 4), mean angular velocity out_om (m, 3), the attitude spread
+    out_spread (m,) (rad, weighted RMS angle of the particles from the mean) and the
+    effective sample size fraction out_ess (m,). Returns the number of resamplings.
+
+    Per sample and particle (002 §4.1.2 after Laurens & Droulez 2007):
+    - Ω ~ P(Ω | Φ) ∝ N(Ω; 0, σΩ) N(Φ; Ω, σΦ): prior × gyro model, sampled exactly (both
+      Gaussian: the optimal proposal, so the gyro's marginal likelihood is the same for every
+      particle and cancels from the weights); σΦ = gyro_density / √dt.
+    - Θ ← Θ · R(Ω dt): R evaluated as the exponential of the rotation vector (δr, δp, δy),
+      which equals the seed's R(δy, δp, δr) to first order and is exact for a constant rate.
+    - weight × P(Υ | Θ) = N(Υ; Θ⁻¹G, σA² + σΥ²), the accelerometer model with the Gaussian
+      prior on A integrated out (F = Θ⁻¹(G − A) is Gaussian around Θ⁻¹G); tempered by
+      dt/dt_ref so the trust put in gravity per second does not depend on the sample rate.
+    """
+    n = q.shape[0]
+    m = gyr.shape[0]
+    so2 = par[P_SIGMA_OMEGA] ** 2
+    g = par[P_G]
+    n_resampled = 0
+    for j in range(m):
+        dt = dts[j]
+        if dt <= 0.0:
+            dt = 1e-6
+        sp2 = par[P_GYRO_DENSITY] ** 2 / dt
+        kgain = so2 / (so2 + sp2)
+        s = math.sqrt(so2 * sp2 / (so2 + sp2))
+        if dt > par[P_GAP]:
+            # a gap: the gyro sample covers its own period only, the rotation over the rest
+            # is unknown: the attitude random-walks by gap_walk (rad/√s) over the missing time
+            s = math.sqrt(s * s + par[P_GAP_WALK] ** 2 * (dt - par[P_GAP]) / (dt * dt))
+        temper = (dt / par[P_DT_REF]) / (2.0 * par[P_SIGMA_F2])
+        # measured gravito-inertial acceleration, seed sign: Υ = −(specific force)
+        ux = -acc[j, 0]
+        uy = -acc[j, 1]
+        uz = -acc[j, 2]
+        gx = gyr[j, 0] * kgain
+        gy = gyr[j, 1] * kgain
+        gz = gyr[j, 2] * kgain
+        lmax = -1e300
+        for i in range(n):
+            wx = gx + s * normals[j, i, 0]
+            wy = gy + s * normals[j, i, 1]
+            wz = gz + s * normals[j, i, 2]
+            om[i, 0] = wx
+            om[i, 1] = wy
+            om[i, 2] = wz
+            # dq = exp(ω dt / 2)
+            ax = wx * dt
+            ay = wy * dt
+            az = wz * dt
+            ang = math.sqrt(ax * ax + ay * ay + az * az)
+            if ang < 1e-9:
+                c = 1.0
+                sk = 0.5
+            else:
+                c = math.cos(0.5 * ang)
+                sk = math.sin(0.5 * ang) / ang
+            dw = c
+            dx = ax * sk
+            dy = ay * sk
+            dz = az * sk
+            qw = q[i, 0]
+            qx = q[i, 1]
+            qy = q[i, 2]
+            qz = q[i, 3]
+            nw = qw * dw - qx * dx - qy * dy - qz * dz
+            nx = qw * dx + qx * dw + qy * dz - qz * dy
+            ny = qw * dy - qx * dz + qy * dw + qz * dx
+            nz = qw * dz + qx * dy - qy * dx + qz * dw
+            inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+            nw *= inv
+            nx *= inv
+            ny *= inv
+            nz *= inv
+            q[i, 0] = nw
+            q[i, 1] = nx
+            q[i, 2] = ny
+            q[i, 3] = nz
+            # Θ⁻¹ G with G = (0, 0, −g): −g × (third row of Θ)
+            fx = -g * 2.0 * (nx * nz - nw * ny)
+            fy = -g * 2.0 * (ny * nz + nw * nx)
+            fz = -g * (1.0 - 2.0 * (nx * nx + ny * ny))
+            ex = ux - fx
+            ey = uy - fy
+            ez = uz - fz
+            lw = logw[i] - temper * (ex * ex + ey * ey + ez * ez)
+            logw[i] = lw
+            if lw > lmax:
+                lmax = lw
+        # normalise, effective sample size, weighted means
+        wsum = 0.0
+        w2 = 0.0
+        for i in range(n):
+            logw[i] -= lmax
+            w = math.exp(logw[i])
+            wsum += w
+            w2 += w * w
+        ess = wsum * wsum / (w2 * n)
+        out_ess[j] = ess
+        mw = 0.0
+        mx = 0.0
+        my = 0.0
+        mz = 0.0
+        ox = 0.0
+        oy = 0.0
+        oz = 0.0
+        rw = q[0, 0]
+        rx = q[0, 1]
+        ry = q[0, 2]
+        rz = q[0, 3]
+        for i in range(n):
+            w = math.exp(logw[i]) / wsum
+            sgn = 1.0
+            if q[i, 0] * rw + q[i, 1] * rx + q[i, 2] * ry + q[i, 3] * rz < 0.0:
+                sgn = -1.0
+            mw += sgn * w * q[i, 0]
+            mx += sgn * w * q[i, 1]
+            my += sgn * w * q[i, 2]
+            mz += sgn * w * q[i, 3]
+            ox += w * om[i, 0]
+            oy += w * om[i, 1]
+            oz += w * om[i, 2]
+        inv = 1.0 / math.sqrt(mw * mw + mx * mx + my * my + mz * mz)
+        mw *= inv
+        mx *= inv
+        my *= inv
+        mz *= inv
+        if mw < 0.0:
+            mw, mx, my, mz = -mw, -mx, -my, -mz
+        spread2 = 0.0
+        for i in range(n):
+            w = math.exp(logw[i]) / wsum
+            d = abs(q[i, 0] * mw + q[i, 1] * mx + q[i, 2] * my + q[i, 3] * mz)
+            if d > 1.0:
+                d = 1.0
+            a = 2.0 * math.acos(d)
+            spread2 += w * a * a
+        out_q[j, 0] = mw
+        out_q[j, 1] = mx
+        out_q[j, 2] = my
+        out_q[j, 3] = mz
+        out_om[j, 0] = ox
+        out_om[j, 1] = oy
+        out_om[j, 2] = oz
+        out_spread[j] = math.sqrt(spread2)
+        # resample: a new set drawn from the old with probability w (002 §4.1.2)
+        if ess < par[P_RESAMPLE]:
+            _systematic(logw, uniforms[j], idx)
+            for i in range(n):
+                k = idx[i]
+                scratch_q[i, 0] = q[k, 0]
+                scratch_q[i, 1] = q[k, 1]
+                scratch_q[i, 2] = q[k, 2]
+                scratch_q[i, 3] = q[k, 3]
+                scratch_om[i, 0] = om[k, 0]
+                scratch_om[i, 1] = om[k, 1]
+                scratch_om[i, 2] = om[k, 2]
+            for i in range(n):
+                q[i, 0] = scratch_q[i, 0]
+                q[i, 1] = scratch_q[i, 1]
+                q[i, 2] = scratch_q[i, 2]
+                q[i, 3] = scratch_q[i, 3]
+                om[i, 0] = scratch_om[i, 0]
+                om[i, 1] = scratch_om[i, 1]
+                om[i, 2] = scratch_om[i, 2]
+                logw[i] = 0.0
+            n_resampled += 1
+    return n_resampled
+
+
+def warm_up() -> None:
+    """Compile (or load from cache) with tiny arrays."""
+    n, m = 4, 2
+    q = np.zeros((n, 4))
+    q[:, 0] = 1.0
+    args = (q, np.zeros((n, 3)), np.zeros(n), np.zeros((m, 3)), np.tile([0, 0, 9.8], (m, 1)),
+            np.full(m, 0.01), np.zeros((m, n, 3), dtype=np.float32), np.full(m, 0.5),
+            np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1]), np.zeros((m, 4)),
+            np.zeros((m, 3)), np.zeros(m), np.zeros(m), np.zeros((n, 4)), np.zeros((n, 3)),
+            np.zeros(n, dtype=np.int64))
+    run_chunk(*args)

@@ -1,0 +1,311 @@
+"""The vestibular particle filter of seed 002 §4.1.2 (after Laurens & Droulez 2007).
+
+State per particle ξ = (Θ, Ω, A, F): attitude Θ (sensor → world, a rotation), angular
+velocity Ω (rad/s, sensor frame), geocentric linear acceleration A and the gravito-inertial
+acceleration F = Θ⁻¹(G − A) (m/s², 002 eq. 3). Priors Ω ~ N(0, σΩ), A ~ N(0, σA) (head motions
+with low rotation rates and short accelerations are the likely ones); sensor models
+Φ = Ω + η_Φ (gyro) and Υ = F + η_Υ (accelerometer); dynamics Θ ← Θ · R(δy, δp, δr) (002 eq. 2).
+
+Conventions. The world frame has z up; G = (0, 0, −g) as in the seed, so F points *down* at
+rest, while a MEMS accelerometer reports the specific force, which points *up* at rest: the
+filter feeds the model Υ = −acc. Yaw about the vertical is unobservable without a magnetometer:
+it starts at 0 and follows the gyro. Initial roll and pitch come from the first accelerometer
+sample, "with the sensor at rest using the gravity acceleration" (002 §4.2).
+
+Inference (002 §4.1.2, Fig. 6): N particles; per sample every particle draws Ω from the prior
+combined with the gyro model (both Gaussian, so this is exact and the gyro's marginal
+likelihood cancels from the weights), rotates, and is weighted by the accelerometer model with
+A integrated out; systematic resampling when the effective sample size falls below a fraction
+of N (the seed resampled at every step: ``resample_below=1.0`` does that).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from impep.geometry import matrix_from_quat, quat_from_matrix, rotation_ypr
+
+G_STD = 9.80665  # m/s²
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """Model parameters (SI units).
+
+    sigma_omega: prior std of each angular-velocity component Ω (rad/s).
+    gyro_density: gyro noise density (rad/s/√Hz); σΦ = gyro_density/√dt for a sample of
+        period dt. It also carries the unmodelled gyro bias drift, so it is larger than a
+        data sheet's figure.
+    sigma_a: prior std of the linear acceleration A per component (m/s²).
+    sigma_upsilon: accelerometer noise std σΥ (m/s²).
+    dt_ref: the period (s) at which sigma_a and sigma_upsilon hold; the accelerometer evidence
+        is tempered by dt/dt_ref so the filter trusts gravity as much per second at any rate.
+    resample_below: resample when ESS/N falls below this (1.0 = every step, as the seed).
+    max_dt: a step longer than this (s) is a gap; gap_walk (rad/√s) is the attitude random
+        walk over the missing time.
+    init_spread: std of the initial attitude cloud about the gravity-levelled start (rad).
+    g: gravity magnitude (m/s²).
+    """
+
+    sigma_omega: float = 10.0
+    gyro_density: float = 0.015
+    sigma_a: float = 1.5
+    sigma_upsilon: float = 0.1
+    dt_ref: float = 0.01
+    resample_below: float = 0.5
+    max_dt: float = 0.05
+    gap_walk: float = 0.3
+    init_spread: float = math.radians(3.0)
+    g: float = G_STD
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_omega", "gyro_density", "sigma_a", "sigma_upsilon", "dt_ref",
+                     "max_dt", "g"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"FilterParams.{name} must be a finite number > 0, got {v!r}")
+        for name in ("gap_walk", "init_spread"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"FilterParams.{name} must be a finite number >= 0, got {v!r}")
+        if not 0.0 <= self.resample_below <= 1.0:
+            raise ValueError(f"FilterParams.resample_below must be in [0, 1], got "
+                             f"{self.resample_below!r}")
+
+    def vector(self, n: int) -> np.ndarray:
+        """The kernel's parameter vector (see :mod:`.kernels`)."""
+        return np.array([self.sigma_omega, self.gyro_density,
+                         self.sigma_a ** 2 + self.sigma_upsilon ** 2, self.dt_ref, self.g,
+                         self.resample_below, self.max_dt, self.gap_walk], dtype=float)
+
+
+@dataclass(frozen=True)
+class InertialEstimate:
+    """What the filter believes after a sample.
+
+    quat (4,) w x y z sensor → world; matrix (3, 3) the same rotation Θ; omega (3,) rad/s in the
+    sensor frame; spread (rad): weighted RMS angle of the particles about ``quat`` (how sure);
+    linear_acc (3,) m/s² the posterior mean of A in the world frame; ess: effective sample
+    size as a fraction of N; t: the sample's time (s) if given.
+    """
+
+    quat: np.ndarray
+    matrix: np.ndarray
+    omega: np.ndarray
+    spread: float
+    linear_acc: np.ndarray
+    ess: float
+    t: float | None = None
+
+    @property
+    def inclination(self) -> float:
+        """Angle between the sensor's z axis and the vertical (rad)."""
+        return float(np.arccos(np.clip(self.matrix[2, 2], -1.0, 1.0)))
+
+
+def level_attitude(acc: np.ndarray) -> np.ndarray:
+    """Θ (3, 3) with yaw 0 whose roll and pitch make the accelerometer reading point up.
+
+    Uses the Z-Y-X convention of :func:`impep.geometry.rotation_ypr`.
+    """
+    a = np.asarray(acc, dtype=float)
+    norm = float(np.linalg.norm(a))
+    if not (np.all(np.isfinite(a)) and norm > 1e-6):
+        raise ValueError(f"cannot level from accelerometer reading {a.tolist()}: need a "
+                         f"finite non-zero vector (m/s²)")
+    roll = math.atan2(a[1], a[2])
+    pitch = math.atan2(-a[0], math.hypot(a[1], a[2]))
+    return rotation_ypr(0.0, pitch, roll)
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2],
+                    axis=-1)
+
+
+@dataclass
+class VestibularFilter:
+    """The particle filter over a stream: :meth:`update` per sample or :meth:`process` arrays.
+
+    Parameters
+    ----------
+    n_particles : int
+        Particles (3,072 as in the seed, 002 §6).
+    seed : int
+        Seed of the filter's own random generator: equal seeds give equal estimates.
+    params : FilterParams
+        Model parameters.
+    chunk : int
+        Samples per kernel call in :meth:`process` (random draws are made per chunk).
+    """
+
+    n_particles: int = 3072
+    seed: int = 0
+    params: FilterParams = field(default_factory=FilterParams)
+    chunk: int = 64
+
+    def __post_init__(self) -> None:
+        if int(self.n_particles) != self.n_particles or self.n_particles < 2:
+            raise ValueError(f"n_particles must be an integer >= 2, got {self.n_particles!r}")
+        from . import kernels   # numba: imported only when a filter is built
+
+        self._k = kernels
+        self.n_particles = int(self.n_particles)
+        self.rng = np.random.default_rng(self.seed)
+        n = self.n_particles
+        self.q = np.zeros((n, 4))
+        self.q[:, 0] = 1.0
+        self.om = np.zeros((n, 3))
+        self.logw = np.zeros(n)
+        self._sq = np.zeros((n, 4))
+        self._som = np.zeros((n, 3))
+        self._idx = np.zeros(n, dtype=np.int64)
+        self._par = self.params.vector(n)
+        self.initialised = False
+        self.last: InertialEstimate | None = None
+        self.gaps = 0
+        self.resamplings = 0
+        self.updates = 0
+        self._t_last: float | None = None
+        self._last_acc = np.array([0.0, 0.0, self.params.g])
+
+    # -- set-up
+    def initialise(self, acc: np.ndarray, attitude: np.ndarray | None = None) -> None:
+        """Start the cloud at ``attitude`` (3, 3), or levelled from the accelerometer ``acc``."""
+        R = level_attitude(acc) if attitude is None else np.asarray(attitude, dtype=float)
+        q0 = quat_from_matrix(R)
+        n = self.n_particles
+        v = self.rng.standard_normal((n, 3)) * (self.params.init_spread / 2.0)
+        dq = np.concatenate([np.ones((n, 1)), v], axis=1)
+        dq /= np.linalg.norm(dq, axis=1, keepdims=True)
+        self.q[:] = _quat_mul(np.broadcast_to(q0, (n, 4)), dq)
+        self.om[:] = 0.0
+        self.logw[:] = 0.0
+        self.initialised = True
+        self._last_acc = np.asarray(acc, dtype=float)
+        self.last = self._estimate(q0, np.zeros(3), self.params.init_spread, 1.0, None)
+
+    # -- stepping
+    def update(self, gyr: np.ndarray, acc: np.ndarray, dt: float | None = None, *,
+               t: float | None = None) -> InertialEstimate:
+        """One sample: gyro (3,) rad/s, accelerometer (3,) m/s², sensor frame.
+
+        Give the step ``dt`` (s) or the sample time ``t`` (s; the step is the difference to the
+        previous one, so irregular rates and gaps are handled). The first sample levels the
+        filter and is returned as the start.
+        """
+        gyr = np.asarray(gyr, dtype=float).reshape(1, 3)
+        acc = np.asarray(acc, dtype=float).reshape(1, 3)
+        if dt is None:
+            if t is None:
+                raise ValueError("update() needs the step dt (s) or the sample time t (s)")
+            dt = 0.0 if self._t_last is None else t - self._t_last
+        if t is not None:
+            self._t_last = t
+        if not self.initialised:
+            self.initialise(acc[0])
+            return self.last  # type: ignore[return-value]
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"time step must be > 0 s, got {dt!r} (repeated or reversed time "
+                             f"stamp?)")
+        q, om, spread, ess = self._run(gyr, acc, np.array([float(dt)]))
+        self.last = self._estimate(q[0], om[0], float(spread[0]), float(ess[0]), t, acc[0])
+        return self.last
+
+    def process(self, gyr: np.ndarray, acc: np.ndarray, dt: np.ndarray | float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Run over arrays gyr, acc (M, 3); dt a scalar (s) or (M,) steps before each sample.
+
+        Returns quat (M, 4), omega (M, 3) rad/s, spread (M,) rad. If the filter was not yet
+        initialised, the first sample levels it (its dt is ignored).
+        """
+        gyr = np.ascontiguousarray(gyr, dtype=float)
+        acc = np.ascontiguousarray(acc, dtype=float)
+        if gyr.ndim != 2 or gyr.shape[1] != 3 or acc.shape != gyr.shape:
+            raise ValueError(f"gyr and acc must both be (M, 3), got {gyr.shape} and {acc.shape}")
+        m = len(gyr)
+        dts = np.broadcast_to(np.asarray(dt, dtype=float), (m,)).copy()
+        if np.any(~np.isfinite(gyr)) or np.any(~np.isfinite(acc)):
+            raise ValueError("gyr/acc hold NaN or inf; drop or interpolate those samples first")
+        out_q = np.zeros((m, 4))
+        out_om = np.zeros((m, 3))
+        out_sp = np.zeros(m)
+        start = 0
+        if m and not self.initialised:
+            self.initialise(acc[0])
+            out_q[0] = self.last.quat  # type: ignore[union-attr]
+            out_sp[0] = self.params.init_spread
+            start = 1
+        if np.any(dts[start:] <= 0) or np.any(~np.isfinite(dts[start:])):
+            raise ValueError("time steps must be finite and > 0 s")
+        if start < m:
+            q, om, sp, ess = self._run(gyr[start:], acc[start:], dts[start:])
+            out_q[start:], out_om[start:], out_sp[start:] = q, om, sp
+            self.last = self._estimate(q[-1], om[-1], float(sp[-1]), float(ess[-1]), None,
+                                       acc[-1])
+        return out_q, out_om, out_sp
+
+    def _run(self, gyr, acc, dts):
+        m = len(gyr)
+        n = self.n_particles
+        out_q = np.empty((m, 4))
+        out_om = np.empty((m, 3))
+        out_sp = np.empty(m)
+        out_ess = np.empty(m)
+        self.gaps += int(np.count_nonzero(dts > self.params.max_dt))
+        for s in range(0, m, self.chunk):
+            e = min(m, s + self.chunk)
+            normals = self.rng.standard_normal((e - s, n, 3), dtype=np.float32)
+            uniforms = self.rng.random(e - s)
+            self.resamplings += self._k.run_chunk(
+                self.q, self.om, self.logw, gyr[s:e], acc[s:e], dts[s:e], normals, uniforms,
+                self._par, out_q[s:e], out_om[s:e], out_sp[s:e], out_ess[s:e], self._sq,
+                self._som, self._idx)
+        self.updates += m
+        return out_q, out_om, out_sp, out_ess
+
+    def _estimate(self, q, om, spread, ess, t, acc=None) -> InertialEstimate:
+        R = matrix_from_quat(q)
+        p = self.params
+        kappa = p.sigma_a ** 2 / (p.sigma_a ** 2 + p.sigma_upsilon ** 2)
+        a = self._last_acc if acc is None else np.asarray(acc, dtype=float)
+        self._last_acc = a
+        # posterior mean of A given Θ: κ (G − Θ Υ) with Υ = −acc (see module notes)
+        lin = kappa * (np.array([0.0, 0.0, -p.g]) + R @ a)
+        return InertialEstimate(np.asarray(q, float).copy(), R, np.asarray(om, float).copy(),
+                                float(spread), lin, float(ess), t)
+
+    # -- read-outs
+    @property
+    def attitude(self) -> np.ndarray:
+        """Mean attitude quaternion (4,) w x y z, sensor → world."""
+        if self.last is None:
+            raise RuntimeError("the filter has no estimate yet: feed it a sample first")
+        return self.last.quat
+
+    @property
+    def matrix(self) -> np.ndarray:
+        if self.last is None:
+            raise RuntimeError("the filter has no estimate yet: feed it a sample first")
+        return self.last.matrix
+
+
+def track(gyr: np.ndarray, acc: np.ndarray, rate_hz: float, n_particles: int = 3072,
+          seed: int = 0, params: FilterParams | None = None) -> np.ndarray:
+    """The filter over a recording: (N, 4) quaternions w, x, y, z, sensor → world (z up).
+
+    gyr (N, 3) rad/s, acc (N, 3) m/s² in the sensor frame, sampled at ``rate_hz``. The first
+    sample levels the filter (yaw 0); each later one is one filter step of 1/rate_hz s.
+    """
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"rate_hz must be a positive number of Hz, got {rate_hz!r}")
+    f = VestibularFilter(n_particles=n_particles, seed=seed,
+                         params=params if params is not None else FilterParams())
+    q, _, _ = f.process(gyr, acc, 1.0 / rate_hz)
+    return q
