@@ -534,13 +534,15 @@ class FakeXsens:
 
 def open_fake_imu(url: str = "fake://", *, world: World | None = None, mode: str = "legacy",
                   transport: str | None = None, emulator: dict[str, Any] | None = None,
-                  faults: XsensFaults | None = None, **driver_opts: Any):
+                  faults: XsensFaults | None = None, driver_mode: str = "auto",
+                  **driver_opts: Any):
     """Start the emulator and return the real :class:`~impep.drivers.xsens.XsensDriver` on it.
 
     ``fake://`` serves a legacy MTi on a pseudo-terminal; ``fake://?mode=mtdata2`` a newer
     unit; ``?transport=tcp`` a localhost socket. ``emulator`` passes options to
     :class:`XsensEmulator` (baudrate, stopbits, counter0, power_up_after …) and ``faults``
-    sets unit faults before the driver connects. The emulator stops when the driver closes;
+    sets unit faults before the driver connects. ``mode`` is the unit's model; the driver's
+    own ``mode`` option is ``driver_mode`` here (auto by default). The emulator stops when the driver closes;
     ``driver.fake`` gives tests the emulator for fault injection.
     """
     from urllib.parse import parse_qs, urlparse
@@ -553,7 +555,7 @@ def open_fake_imu(url: str = "fake://", *, world: World | None = None, mode: str
     fake = FakeXsens(world, mode, transport, faults, **(emulator or {}))
     driver_opts.setdefault("clock", fake.world.clock)
     try:
-        driver = XsensDriver(fake.url, **driver_opts)
+        driver = XsensDriver(fake.url, mode=driver_mode, **driver_opts)
     except BaseException:
         fake.close()
         raise

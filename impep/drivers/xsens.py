@@ -238,7 +238,7 @@ class XsensDriver(InertialSensor):
 
     def _go_to_config(self) -> bool:
         """GoToConfig until acked, resent every 0.1 s, reading past data (True on ack)."""
-        deadline = time.monotonic() + max(self.timeout, 1.0) * 1.5
+        deadline = time.monotonic() + self.timeout * 1.5
         while time.monotonic() < deadline:
             self._write(xc.go_to_config())
             resend = min(deadline, time.monotonic() + 0.1)
