@@ -206,7 +206,7 @@ def intersect(obj: SceneObject, o: np.ndarray, d: np.ndarray, t: float
         for yc in (h, -h):
             with np.errstate(divide="ignore", invalid="ignore"):
                 s_cap = (yc - oc[1]) / d[:, 1]
-            px, pz = oc[0] + s_cap * d[:, 0], oc[2] + s_cap * d[:, 2]
+                px, pz = oc[0] + s_cap * d[:, 0], oc[2] + s_cap * d[:, 2]
             ok = (s_cap > 1e-6) & (px * px + pz * pz <= r * r) & (s_cap < best)
             best = np.where(ok, s_cap, best)
             side &= ~ok
@@ -361,11 +361,21 @@ class StereoRenderer:
         self.board_pose = pose if (pose is None or callable(pose)) else (lambda t, p=pose: p)
 
     # -- rendering
-    def _view(self, cam_index: int, T_W_C: Transform, t: float, noise: bool) -> RenderedView:
-        cam = self.cameras[cam_index]
-        d_c = self._rays[cam_index]
-        d_w = T_W_C.rotate(d_c)
-        o = T_W_C.t
+    def trace(self, rays_c: np.ndarray, camera: str = "C1", t: float | None = None
+              ) -> np.ndarray:
+        """Hit points (N, 3) in the camera frame of arbitrary rays (N, 3) from ``camera``'s
+        centre (C1 or C2) at time t; NaN where a ray escapes. The truth of any pixel of any
+        derived image (rectified, cyclopean)."""
+        t = self.world.clock.now() if t is None else float(t)
+        T_W_C = self.world.head.pose(camera, t)
+        d = np.asarray(rays_c, float).reshape(-1, 3)
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        best, _, _, _ = self._cast(T_W_C.t, T_W_C.rotate(d), t)
+        return d * np.where(np.isfinite(best), best, np.nan)[:, None]
+
+    def _cast(self, o: np.ndarray, d_w: np.ndarray, t: float):
+        """Nearest hit of each ray: distance (N,), object index (N,) (−1 none, −2 the
+        target), normal (N, 3), and the target's pose {W} ← {B} (or None)."""
         n = len(d_w)
         best = np.full(n, np.inf)
         which = np.full(n, -1, np.int16)
@@ -377,7 +387,6 @@ class StereoRenderer:
             which[closer] = k
             normal[closer] = nn[closer]
         T_W_B = self.board_pose(t) if self.board_pose is not None else None
-        board_xy = None
         if T_W_B is not None and self.board is not None:
             x0, x1, y0, y1 = self.board.extent
             centre_b = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
@@ -388,7 +397,15 @@ class StereoRenderer:
             best = np.where(closer, s, best)
             which[closer] = -2
             normal[closer] = T_W_B.R[:, 2]
-            board_xy = closer
+        return best, which, normal, T_W_B
+
+    def _view(self, cam_index: int, T_W_C: Transform, t: float, noise: bool) -> RenderedView:
+        cam = self.cameras[cam_index]
+        d_w = T_W_C.rotate(self._rays[cam_index])
+        o = T_W_C.t
+        n = len(d_w)
+        best, which, normal, T_W_B = self._cast(o, d_w, t)
+        board_xy = (which == -2) if T_W_B is not None and self.board is not None else None
         hit = np.isfinite(best)
         p_w = o + np.where(hit, best, np.nan)[:, None] * d_w
         refl = np.full(n, self.background)

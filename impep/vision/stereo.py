@@ -61,7 +61,8 @@ class StereoRig:
     Sensor model: ``sigma_min`` (m), the smallest depth error of the rig (seed 000), measured
     by ``impep-calibrate stereo``. Pipeline: depths searched in [``min_depth``,
     ``max_depth``] (m); ``scale`` the matcher's image scale (0.5 or 1); ``block_size`` the
-    SGBM window (odd px); ``min_confidence`` below which a pixel gets no depth.
+    SGBM window (odd px); ``min_confidence`` below which a pixel gets no depth; ``refine`` the
+    sub-pixel refinement of SGBM's disparities (:func:`refine_subpixel`).
     """
 
     focal_px: float
@@ -77,6 +78,7 @@ class StereoRig:
     scale: float = 0.5
     block_size: int = 5
     min_confidence: float = 0.05
+    refine: bool = True
     K1: np.ndarray | None = field(default=None, repr=False)
     D1: np.ndarray | None = field(default=None, repr=False)
     R1: np.ndarray | None = field(default=None, repr=False)
@@ -283,6 +285,45 @@ def confidence(lr_error: np.ndarray, image: np.ndarray, disparity: np.ndarray) -
     return np.where(valid, lam, 0.0).astype(np.float32)
 
 
+def refine_subpixel(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
+                    iterations: int = 1, window: int = 9) -> np.ndarray:
+    """Sub-pixel refinement of a disparity map by Gauss-Newton steps (Lucas & Kanade 1981,
+    in 1-D along the epipolar line).
+
+    SGBM's sub-pixel estimate (a parabola through the aggregated costs) is pulled towards
+    whole disparities ("pixel locking", Shimizu & Okutomi 2005), a bias of up to ~0.3 px
+    that is the same over a whole fronto-parallel surface. Each step warps the right image
+    by the current disparity (bilinear), and solves the window's least squares
+    L(u) ≈ R(u − d) − Δ·∂R/∂x for the update Δ (clipped to ±0.5 px).
+    left, right (H, W) uint8 rectified; disparity (H, W) float32 px, NaN kept.
+    """
+    import cv2
+    valid = np.isfinite(disparity)
+    h, w = disparity.shape
+    # zero-mean images: the cameras see a surface with a slightly different brightness
+    # (shading, vignetting, gain), which biases the step unless the local mean is removed
+    Lf = left.astype(np.float32)
+    Rf = right.astype(np.float32)
+    Lf -= cv2.blur(Lf, (window + 2, window + 2))
+    Rf -= cv2.blur(Rf, (window + 2, window + 2))
+    gx = cv2.Sobel(Rf, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    cols = np.broadcast_to(np.arange(w, dtype=np.float32)[None, :], (h, w))
+    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
+    d = np.where(valid, disparity, 0.0).astype(np.float32)
+    m = valid.astype(np.float32)
+    k = (window, window)
+    for _ in range(iterations):
+        x = cols - d
+        rw = cv2.remap(Rf, x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        gw = cv2.remap(gx, x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) * m
+        r = (Lf - rw) * m
+        num = cv2.boxFilter(gw * r, -1, k, normalize=False)
+        den = cv2.boxFilter(gw * gw, -1, k, normalize=False)
+        step = np.where(den > 1e-3, -num / np.maximum(den, 1e-3), 0.0)
+        d = d + np.clip(step, -0.5, 0.5).astype(np.float32)
+    return np.where(valid, d, np.nan).astype(np.float32)
+
+
 def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
                       timings: dict[str, float] | None = None) -> Disparity:
     """SGBM disparity of a *rectified* pair, checked left-right, with its confidence λ.
@@ -327,6 +368,8 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
     e[inside] = np.abs(dl[inside] - dr[rows[inside], ur[inside]])
     e[~np.isfinite(e)] = np.inf
     dl[e > LR_REJECT_PX] = np.nan
+    if rig.refine:
+        dl = refine_subpixel(L, R, dl)
     lam = confidence(e, L, dl)
     if rig.scale != 1:
         size = (rig.width, rig.height)
@@ -397,17 +440,25 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
     lam = disp.confidence
     ok = np.isfinite(disp.disparity) & (lam >= max(rig.min_confidence, 1e-6))
     d = np.where(ok, disp.disparity, np.nan).astype(np.float32)
-    X, Y, Z = cyclopean_points(u, v, d, rig)
-    ok &= (Z > 0)
-    rho = np.sqrt(X * X + Y * Y + Z * Z)
-    theta = np.arctan2(X, Z)
-    phi = np.arctan2(Y, np.sqrt(X * X + Z * Z))
-    nan = np.float32(np.nan)
-    with np.errstate(divide="ignore"):
+    # the same geometry as cyclopean_points, in fewer passes: with x = u − cx − δ/2,
+    # y = v − cy (px), θ = atan2(−x, f), φ = atan2(−y, √(x² + f²)), ρ = (b/δ) √(x² + y² + f²)
+    delta = d + np.float32(rig.doff)
+    f = np.float32(rig.focal_px)
+    x = (u - np.float32(rig.cx)) - np.float32(0.5) * delta
+    y = np.broadcast_to(v - np.float32(rig.cy), x.shape)
+    hxz = np.sqrt(x * x + f * f)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = np.sqrt(hxz * hxz + y * y) * (np.float32(rig.baseline_m) / delta)
+        bad = ~(delta > 0)
+        rho[bad] = np.nan
+        theta = np.arctan2(-x, f)
+        theta[bad] = np.nan
+        phi = np.arctan2(-y, hxz)
+        phi[bad] = np.nan
         sigma = np.float32(rig.sigma_min) / lam
-    out = CyclopeanDepth(theta=np.where(ok, theta, nan), phi=np.where(ok, phi, nan),
-                         rho=np.where(ok, rho, nan), sigma_rho=np.where(ok, sigma, nan),
-                         confidence=np.where(ok, lam, 0.0).astype(np.float32),
+        sigma[bad] = np.nan
+    lam = np.where(bad, np.float32(0.0), lam)
+    out = CyclopeanDepth(theta=theta, phi=phi, rho=rho, sigma_rho=sigma, confidence=lam,
                          disparity=d, timings=timings if timings is not None else {})
     out.timings["reproject_ms"] = (time.perf_counter() - tick) * 1e3
     return out
