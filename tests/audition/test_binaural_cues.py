@@ -1,0 +1,146 @@
+"""Binaural cues on signals with known interaural time and level differences."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import signal as sps
+
+from impep.audition import DEFAULT_MAX_ITD, CueStream, binaural_cues
+
+FS = 44100.0
+N = 2205  # 50 ms
+
+
+def delay(x: np.ndarray, d: float) -> np.ndarray:
+    """``x`` delayed by ``d`` seconds (fractional, by the FFT's phase)."""
+    n = len(x)
+    X = np.fft.rfft(x, 2 * n)
+    f = np.fft.rfftfreq(2 * n, 1 / FS)
+    return np.fft.irfft(X * np.exp(-2j * np.pi * f * d), 2 * n)[:n]
+
+
+def pair(itd: float, gain_l: float = 1.0, gain_r: float = 1.0, snr_db: float | None = None,
+         seed: int = 0, n: int = N) -> np.ndarray:
+    """Broadband noise reaching the left ear ``itd`` s after the right one (itd < 0: before),
+    with independent noise at ``snr_db``."""
+    rng = np.random.default_rng(seed)
+    s = rng.standard_normal(n + 2000)
+    base = 1e-3
+    left = gain_l * delay(s, base + max(itd, 0.0))[1000:1000 + n]
+    right = gain_r * delay(s, base + max(-itd, 0.0))[1000:1000 + n]
+    x = 0.05 * np.stack([left, right], axis=1)
+    if snr_db is not None:
+        sig = np.sqrt(np.mean(x ** 2, axis=0))
+        x = x + rng.standard_normal(x.shape) * sig * 10 ** (-snr_db / 20)
+    return x
+
+
+@pytest.mark.parametrize("itd", [-5e-4, -2.3e-4, -3.1e-5, 0.0, 1.7e-5, 1.2e-4, 4.4e-4])
+def test_tau_is_left_minus_right_within_two_microseconds(itd):
+    c = binaural_cues(pair(itd), FS)
+    assert c.active
+    assert c.tau == pytest.approx(itd, abs=2e-6)
+    if itd > 0:            # the left ear hears it later: τ > 0
+        assert c.tau > 0
+
+
+def test_tau_within_20_us_at_20_db_snr():
+    errs = [binaural_cues(pair(itd, snr_db=20.0, seed=k), FS).tau - itd
+            for k, itd in enumerate(np.linspace(-5e-4, 5e-4, 15))]
+    assert np.max(np.abs(errs)) < 20e-6
+
+
+def test_ild_is_left_minus_right_in_db_per_channel():
+    c = binaural_cues(pair(0.0, gain_l=2.0, gain_r=1.0), FS)
+    assert c.ild.shape == c.centre_freqs.shape == (16,)
+    np.testing.assert_allclose(c.ild, 20 * math.log10(2.0), atol=1e-6)
+    # with a time difference the buffer edges hold a little different sound in each ear:
+    # 50 ms of the 100 Hz channel is only a few of its periods
+    c = binaural_cues(pair(2e-4, gain_l=1.0, gain_r=10 ** (9 / 20)), FS)
+    np.testing.assert_allclose(c.ild, -9.0, atol=0.6)
+    np.testing.assert_allclose(c.ild[c.centre_freqs > 500], -9.0, atol=0.25)
+
+
+def test_frequency_dependent_ild_follows_the_filter():
+    x = pair(0.0)
+    b, a = sps.butter(2, 2000.0 / (FS / 2), btype="low")
+    x[:, 1] = sps.lfilter(b, a, x[:, 1])         # the right ear loses the highs
+    c = binaural_cues(x, FS)
+    _, h = sps.freqz(b, a, worN=c.centre_freqs, fs=FS)
+    expected = -20 * np.log10(np.abs(h))
+    hi = c.centre_freqs > 3000
+    assert np.all(np.diff(c.ild[hi]) > 0)
+    np.testing.assert_allclose(c.ild[hi], expected[hi], atol=2.0)
+    assert np.all(np.abs(c.ild[c.centre_freqs < 700]) < 0.5)
+
+
+def test_silence_and_incoherent_noise_give_no_cues():
+    rng = np.random.default_rng(1)
+    quiet = binaural_cues(1e-5 * rng.standard_normal((N, 2)), FS)
+    assert not quiet.active and math.isnan(quiet.tau)
+    diffuse = binaural_cues(0.05 * rng.standard_normal((N, 2)), FS)
+    assert not diffuse.active and not diffuse.reliable.any()
+    assert np.all(diffuse.coherence < 0.85)
+    direct = binaural_cues(pair(2e-4), FS)
+    assert direct.active and np.all(direct.coherence > 0.9)
+
+
+def test_coherence_gating_keeps_tau_from_the_reliable_band():
+    # a coherent source above 1 kHz, independent noise (twice as strong) below 500 Hz
+    rng = np.random.default_rng(4)
+    x = pair(-3e-4, seed=4)
+    b, a = sps.butter(4, 1000.0 / (FS / 2), btype="high")
+    x = sps.lfilter(b, a, x, axis=0)
+    bl, al = sps.butter(4, 500.0 / (FS / 2), btype="low")
+    x = x + 2.0 * sps.lfilter(bl, al, 0.05 * rng.standard_normal(x.shape), axis=0)
+    c = binaural_cues(x, FS)
+    assert c.active
+    assert not c.reliable[c.centre_freqs < 300].any()
+    assert c.reliable[c.centre_freqs > 2000].all()
+    assert c.tau == pytest.approx(-3e-4, abs=5e-6)
+
+
+def test_search_stays_within_the_heads_largest_itd():
+    c = binaural_cues(pair(2e-3), FS)     # no head gives 2 ms
+    assert not c.active or abs(c.tau) <= DEFAULT_MAX_ITD + 1 / FS
+
+
+def test_stream_in_odd_pieces_equals_50_ms_buffers():
+    x = np.concatenate([pair(1e-4, seed=k) for k in range(4)])
+    ref = CueStream(FS)
+    want = ref.push(x, t=10.0)
+    assert len(want) == 4
+    s = CueStream(FS)
+    got, t, i = [], 10.0, 0
+    for n in (100, 3000, 1, 2999, 2720):
+        got += s.push(x[i:i + n], t + i / FS)
+        i += n
+    assert len(got) == 4
+    for g, w in zip(got, want):
+        assert g.t == pytest.approx(w.t)
+        assert g.tau == pytest.approx(w.tau, abs=1e-12)
+        np.testing.assert_allclose(g.ild, w.ild, atol=1e-9)
+    assert [round(c.t - 10.0, 6) for c in got] == [0.0, 0.05, 0.1, 0.15]
+
+
+def test_stream_drops_the_partial_buffer_at_a_time_gap():
+    s = CueStream(FS)
+    x = pair(0.0, n=3000)
+    assert len(s.push(x, 0.0)) == 1
+    out = s.push(x, 1.0)                   # 0.93 s of frames lost upstream
+    assert s.gaps == 1
+    assert len(out) == 1 and out[0].t == pytest.approx(1.0)
+
+
+def test_bad_input_says_what_to_fix():
+    with pytest.raises(ValueError, match=r"\(n, 2\)"):
+        binaural_cues(np.zeros((N, 1)), FS)
+    with pytest.raises(ValueError, match="too short"):
+        binaural_cues(np.zeros((20, 2)), FS)
+    with pytest.raises(ValueError, match="NaN"):
+        binaural_cues(np.full((N, 2), np.nan), FS)
+    with pytest.raises(TypeError, match="unknown option"):
+        binaural_cues(pair(0.0), FS, windw=3)
+    with pytest.raises(ValueError, match="c0"):
+        binaural_cues(pair(0.0), FS, c0=1.5)
