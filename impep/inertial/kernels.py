@@ -46,8 +46,9 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
     """Advance the particles over ``gyr``/``acc`` (m, 3) with time steps ``dts`` (m,) s.
 
     normals (m, N, 3) standard normal draws, uniforms (m,) in [0, 1). Writes the weighted
-    mean attitude out_q (m, 4), mean angular velocity out_om (m, 3), the attitude spread
-    out_spread (m,) (rad, weighted RMS angle of the particles from the mean) and the
+    mean attitude out_q (m, 4), mean angular velocity out_om (m, 3), the tilt spread
+    out_spread (m,) (rad, weighted RMS angle between the particles' vertical and the mean's)
+    and the
     effective sample size fraction out_ess (m,). Returns the number of resamplings.
 
     Per sample and particle (002 §4.1.2 after Laurens & Droulez 2007):
@@ -175,13 +176,23 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         mz *= inv
         if mw < 0.0:
             mw, mx, my, mz = -mw, -mx, -my, -mz
+        # tilt spread: angle between each particle's "up" (third row of Θ) and the mean's;
+        # the heading about the vertical is unobservable from gravity and left out
+        uz_x = 2.0 * (mx * mz - mw * my)
+        uz_y = 2.0 * (my * mz + mw * mx)
+        uz_z = 1.0 - 2.0 * (mx * mx + my * my)
         spread2 = 0.0
         for i in range(n):
             w = math.exp(logw[i]) / wsum
-            d = abs(q[i, 0] * mw + q[i, 1] * mx + q[i, 2] * my + q[i, 3] * mz)
+            qw = q[i, 0]
+            qx = q[i, 1]
+            qy = q[i, 2]
+            qz = q[i, 3]
+            d = (2.0 * (qx * qz - qw * qy) * uz_x + 2.0 * (qy * qz + qw * qx) * uz_y
+                 + (1.0 - 2.0 * (qx * qx + qy * qy)) * uz_z)
             if d > 1.0:
                 d = 1.0
-            a = 2.0 * math.acos(d)
+            a = math.acos(d)
             spread2 += w * a * a
         out_q[j, 0] = mw
         out_q[j, 1] = mx

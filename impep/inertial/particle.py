@@ -51,8 +51,8 @@ class FilterParams:
     """
 
     sigma_omega: float = 10.0
-    gyro_density: float = 0.015
-    sigma_a: float = 1.5
+    gyro_density: float = 0.01
+    sigma_a: float = 1.0
     sigma_upsilon: float = 0.1
     dt_ref: float = 0.01
     resample_below: float = 0.5
@@ -87,7 +87,9 @@ class InertialEstimate:
     """What the filter believes after a sample.
 
     quat (4,) w x y z sensor → world; matrix (3, 3) the same rotation Θ; omega (3,) rad/s in the
-    sensor frame; spread (rad): weighted RMS angle of the particles about ``quat`` (how sure);
+    sensor frame; spread (rad): weighted RMS of the particles' tilt about the mean's, i.e. how
+    sure the filter is of the vertical (the heading about it is unobservable from gravity and
+    random-walks; it is not in the spread);
     linear_acc (3,) m/s² the posterior mean of A in the world frame; ess: effective sample
     size as a fraction of N; t: the sample's time (s) if given.
     """
@@ -222,7 +224,7 @@ class VestibularFilter:
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Run over arrays gyr, acc (M, 3); dt a scalar (s) or (M,) steps before each sample.
 
-        Returns quat (M, 4), omega (M, 3) rad/s, spread (M,) rad. If the filter was not yet
+        Returns quat (M, 4), omega (M, 3) rad/s, tilt spread (M,) rad. If the filter was not yet
         initialised, the first sample levels it (its dt is ignored).
         """
         gyr = np.ascontiguousarray(gyr, dtype=float)

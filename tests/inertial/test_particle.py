@@ -1,0 +1,151 @@
+"""The vestibular particle filter (seed 002 §4.1.2) on synthetic motion with known truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from impep.geometry import axis_angle, matrix_from_quat, quat_from_matrix, rotation_ypr
+from impep.inertial import (FilterParams, VestibularFilter, inclination_error, level_attitude,
+                            track)
+
+G = 9.80665
+
+
+def simulate(omega, R0, n, rate, rng, gyro_noise=0.005, acc_noise=0.02, bias=None, dts=None):
+    """Truth quaternions (n, 4) and the readings of an IMU turning at constant body rate."""
+    omega = np.asarray(omega, float)
+    bias = np.zeros(3) if bias is None else np.asarray(bias, float)
+    dts = np.full(n, 1.0 / rate) if dts is None else np.asarray(dts, float)
+    R = np.array(R0, float)
+    qs, gyr, acc = [], [], []
+    for k in range(n):
+        if k:
+            R = R @ axis_angle(omega * dts[k])
+        qs.append(quat_from_matrix(R))
+        gyr.append(omega + bias + rng.normal(0, gyro_noise, 3))
+        acc.append(R.T @ np.array([0.0, 0.0, G]) + rng.normal(0, acc_noise, 3))
+    return np.array(qs), np.array(gyr), np.array(acc), dts
+
+
+def test_at_rest_settles_to_gravity_and_gets_sure():
+    rng = np.random.default_rng(1)
+    R0 = rotation_ypr(0.3, math.radians(-10), math.radians(20))
+    q_true, gyr, acc, _ = simulate([0, 0, 0], R0, 400, 100.0, rng, bias=[0.003, -0.003, 0.0])
+    f = VestibularFilter(n_particles=1024, seed=3)
+    q, om, spread = f.process(gyr, acc, 0.01)
+    err = np.degrees(inclination_error(q, q_true))
+    assert err[-100:].max() < 0.5
+    assert spread[-1] < spread[0] and spread[-1] < math.radians(1)
+    np.testing.assert_allclose(om[-100:].mean(0), [0.003, -0.003, 0.0], atol=0.003)
+    # the level start: the first estimate already has the tilt of the first reading
+    assert np.degrees(inclination_error(q[0], q_true[0])) < 1.0
+
+
+def test_constant_rotation_rate_is_tracked():
+    rng = np.random.default_rng(2)
+    w = np.array([0.4, -0.3, 1.2])                    # rad/s, about a skew axis
+    q_true, gyr, acc, _ = simulate(w, np.eye(3), 600, 100.0, rng)
+    f = VestibularFilter(n_particles=1024, seed=0)
+    q, om, spread = f.process(gyr, acc, 0.01)
+    np.testing.assert_allclose(om[100:].mean(0), w, atol=0.01)
+    err = np.degrees(inclination_error(q, q_true))
+    assert np.sqrt(np.mean(err ** 2)) < 1.0
+    assert f.last is not None and f.last.spread < math.radians(5)
+
+
+def test_same_seed_same_estimate_other_seed_close_but_different():
+    rng = np.random.default_rng(4)
+    _, gyr, acc, _ = simulate([0.0, 0.5, 0.2], np.eye(3), 200, 100.0, rng)
+    a = track(gyr, acc, 100.0, n_particles=256, seed=7)
+    b = track(gyr, acc, 100.0, n_particles=256, seed=7)
+    c = track(gyr, acc, 100.0, n_particles=256, seed=8)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    assert np.degrees(inclination_error(a, c)).max() < 2.0
+    assert a.shape == (200, 4) and np.allclose(np.linalg.norm(a, axis=1), 1.0)
+
+
+def test_update_per_sample_equals_process():
+    rng = np.random.default_rng(5)
+    _, gyr, acc, _ = simulate([0.2, 0.0, -0.4], np.eye(3), 50, 100.0, rng)
+    f1 = VestibularFilter(n_particles=128, seed=1, chunk=1)
+    f2 = VestibularFilter(n_particles=128, seed=1, chunk=1)
+    q1, _, _ = f1.process(gyr, acc, 0.01)
+    q2 = np.array([f2.update(g, a, t=0.01 * k).quat for k, (g, a) in enumerate(zip(gyr, acc))])
+    np.testing.assert_allclose(q1, q2, atol=1e-12)
+
+
+def test_step_follows_the_seeds_rotation_update_convention():
+    # noiseless gyro and no initial spread: Θ ← Θ · R(δy, δp, δr), R = rotation_ypr
+    p = FilterParams(gyro_density=1e-9, init_spread=0.0)
+    f = VestibularFilter(n_particles=4, seed=0, params=p)
+    f.initialise(np.array([0.0, 0.0, G]))
+    dr, dp, dy = 0.002, -0.003, 0.004
+    dt = 0.01
+    est = f.update(np.array([dr, dp, dy]) / dt, np.array([0.0, 0.0, G]), dt)
+    np.testing.assert_allclose(est.matrix, rotation_ypr(dy, dp, dr), atol=2e-5)
+    np.testing.assert_allclose(est.omega, np.array([dr, dp, dy]) / dt, rtol=1e-6)
+
+
+def test_irregular_steps_and_a_gap_are_survived():
+    rng = np.random.default_rng(6)
+    n = 800
+    dts = rng.uniform(0.005, 0.015, n)
+    dts[400] = 0.6                                    # 0.6 s without data mid-rotation
+    w = np.array([0.3, 0.2, 0.5])
+    q_true, gyr, acc, dts = simulate(w, rotation_ypr(0, 0.2, -0.1), n, 100.0, rng, dts=dts)
+    f = VestibularFilter(n_particles=1024, seed=2)
+    q, _, spread = f.process(gyr, acc, dts)
+    err = np.degrees(inclination_error(q, q_true))
+    assert f.gaps == 1
+    assert spread[400] > spread[399]                   # less sure across the gap …
+    assert err[-150:].max() < 1.5                      # … and back on track after it
+
+
+def test_wrong_start_recovers_from_gravity():
+    rng = np.random.default_rng(7)
+    q_true, gyr, acc, _ = simulate([0, 0, 0.3], np.eye(3), 1000, 100.0, rng)
+    f = VestibularFilter(n_particles=1024, seed=0)
+    f.initialise(acc[0], attitude=rotation_ypr(0.0, math.radians(12), 0.0))
+    q, _, _ = f.process(gyr, acc, 0.01)
+    err = np.degrees(inclination_error(q, q_true))
+    assert err[0] > 8 and err[-100:].max() < 1.0
+
+
+def test_linear_acceleration_is_attributed_to_A():
+    f = VestibularFilter(n_particles=512, seed=0)
+    acc_rest = np.array([0.0, 0.0, G])
+    for k in range(100):
+        f.update(np.zeros(3), acc_rest, 0.01)
+    est = f.update(np.zeros(3), acc_rest + np.array([1.0, 0.0, 0.0]), 0.01)
+    # a forward push: A points along world x, gravity stays vertical
+    assert est.linear_acc[0] > 0.5 and abs(est.linear_acc[2]) < 0.2
+    assert est.inclination < math.radians(1)
+
+
+def test_bad_input_is_refused_clearly():
+    f = VestibularFilter(n_particles=16)
+    with pytest.raises(ValueError, match="NaN"):
+        f.process(np.full((3, 3), np.nan), np.zeros((3, 3)), 0.01)
+    with pytest.raises(ValueError, match=r"\(M, 3\)"):
+        f.process(np.zeros((3, 2)), np.zeros((3, 2)), 0.01)
+    f.update(np.zeros(3), np.array([0, 0, G]), t=1.0)
+    with pytest.raises(ValueError, match="time step"):
+        f.update(np.zeros(3), np.array([0, 0, G]), t=1.0)
+    with pytest.raises(ValueError, match="level"):
+        level_attitude(np.zeros(3))
+    with pytest.raises(ValueError, match="n_particles"):
+        VestibularFilter(n_particles=1)
+    with pytest.raises(ValueError, match="gyro_density"):
+        FilterParams(gyro_density=-1.0)
+    with pytest.raises(ValueError, match="rate_hz"):
+        track(np.zeros((2, 3)), np.zeros((2, 3)), 0.0)
+
+
+def test_estimate_matrix_matches_quaternion():
+    f = VestibularFilter(n_particles=64)
+    est = f.update(np.zeros(3), np.array([1.0, 2.0, 9.0]), 0.01)
+    np.testing.assert_allclose(est.matrix, matrix_from_quat(est.quat), atol=1e-12)
