@@ -56,9 +56,10 @@ def test_ild_is_left_minus_right_in_db_per_channel():
     assert c.ild.shape == c.centre_freqs.shape == (16,)
     np.testing.assert_allclose(c.ild, 20 * math.log10(2.0), atol=1e-6)
     # with a time difference the buffer edges hold a little different sound in each ear:
-    # 50 ms of the 100 Hz channel is only a few of its periods
+    # and 50 ms of the 100 Hz channel (ERB 35 Hz) holds only ~2·ERB·T ≈ 3.5 degrees of
+    # freedom, so its energy ratio is the least certain
     c = binaural_cues(pair(2e-4, gain_l=1.0, gain_r=10 ** (9 / 20)), FS)
-    np.testing.assert_allclose(c.ild, -9.0, atol=0.6)
+    np.testing.assert_allclose(c.ild, -9.0, atol=1.5)
     np.testing.assert_allclose(c.ild[c.centre_freqs > 500], -9.0, atol=0.25)
 
 
