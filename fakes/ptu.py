@@ -83,6 +83,7 @@ class PtuEmulator(Emulator):
         self._connected_at = time.monotonic()
         self.commands_seen: list[str] = []
         self._backlog: list[str] = []
+        self._events: list[tuple[float, str]] = []    # (sim time, unsolicited line)
         self._power_up()
 
     # ------------------------------------------------------------------ state
@@ -158,17 +159,21 @@ class PtuEmulator(Emulator):
             p.limit_hit_after = None
             p.fired.append("limit hit !P")
             self._outq.append((now_wall, "!P" + self.model.line_end))
+        due = [e for e in self._events if e[0] <= self._now()]
+        if due:
+            self._events = [e for e in self._events if e[0] > self._now()]
+            for _, text in sorted(due):
+                self._outq.append((now_wall, text + self.model.line_end))
         if self._await_until is not None and self._now() >= self._await_until:
             self._await_until = None
             self._emit(self._await_echo)
             backlog, self._backlog = self._backlog, []
             for token in backlog:
                 self._handle(token)
-        ready = [item for item in self._outq if item[0] <= now_wall]
-        if ready:
-            self._outq = [item for item in self._outq if item[0] > now_wall]
-            for _, text in ready:
-                self.send(text.encode("ascii"))
+        # a serial unit answers in order: a late reply holds back everything behind it
+        while self._outq and self._outq[0][0] <= now_wall:
+            _, text = self._outq.pop(0)
+            self.send(text.encode("ascii"))
 
     # ------------------------------------------------------------------ replies
     def _reply_ok(self, echo: str, result: str | None = None, verbose: str | None = None) -> None:
@@ -217,11 +222,11 @@ class PtuEmulator(Emulator):
         lo, hi = self._limits(k)
         hard = min(max(target, lo - 50), hi + 50)   # the hard stops sit just past the limits
         ax = self._axis(k)
-        ax.move(self._now(), hard * self.res)
+        t_end = ax.move(self._now(), hard * self.res)
         if hard != target or (not self.limits_enabled and not lo <= target <= hi):
-            # an axis driven past its range stops at the hard stop and says so unprompted
-            self._outq.append((time.monotonic(), ("!P" if k == 0 else "!T") +
-                               self.model.line_end))
+            # an axis driven past its range stops at the hard stop and says so, unprompted,
+            # when it gets there
+            self._events.append((t_end, "!P" if k == 0 else "!T"))
 
     def _pos_cmd(self, echo: str, k: int, value: int | None, relative: bool) -> None:
         name = "Pan" if k == 0 else "Tilt"

@@ -136,11 +136,11 @@ def parse_line(line: str, sent: str | None = None) -> Reply | tuple[str, ...] | 
             return tuple(hits)
     if s[:1] not in ("*", "!"):
         # text before the mark: the echo of a command we did not name, or line noise
-        marks = [i for i in (s.find(" *"), s.find(" !")) if i >= 0]
+        marks = [i for i in (s.find("*"), s.find("!")) if i >= 0]
         if not marks:
             return None
         cut = min(marks)
-        s = s[cut + 1:]
+        s = s[cut:]
     if s.startswith("*"):
         return Reply(True, s[1:].strip(), tuple(hits), echo)
     return Reply(False, s[1:].strip(), tuple(hits), echo)
