@@ -310,8 +310,11 @@ def binaural_cues(block: np.ndarray, samplerate: float, **opts) -> BinauralCues:
         ``.ild`` (M,) dB (left minus right), ``.centre_freqs`` (M,) Hz, ``.coherence`` (M,),
         ``.active``.
 
-    A fresh cochlea filters this block from silence; for a stream use :class:`CueStream`,
-    which carries the filter state between buffers.
+    A fresh cochlea filters this block from silence, so each channel rings in over its first
+    few periods (≈ 10 ms at 500 Hz, ≈ 40 ms at 100 Hz); with an ITD that ring-in differs
+    between the ears and biases the low channels' ILDs by up to ~1 dB on a 50 ms block. On a
+    stream use :class:`CueStream`, which carries the filter state between buffers (ILDs then
+    within 0.25 dB, see tests/audition).
     """
     unit_keys = {"n_channels", "f_low", "f_high"}
     unit_opts = {k: opts.pop(k) for k in list(opts) if k in unit_keys}

@@ -55,12 +55,13 @@ def test_ild_is_left_minus_right_in_db_per_channel():
     c = binaural_cues(pair(0.0, gain_l=2.0, gain_r=1.0), FS)
     assert c.ild.shape == c.centre_freqs.shape == (16,)
     np.testing.assert_allclose(c.ild, 20 * math.log10(2.0), atol=1e-6)
-    # with a time difference the buffer edges hold a little different sound in each ear:
-    # and 50 ms of the 100 Hz channel (ERB 35 Hz) holds only ~2·ERB·T ≈ 3.5 degrees of
-    # freedom, so its energy ratio is the least certain
-    c = binaural_cues(pair(2e-4, gain_l=1.0, gain_r=10 ** (9 / 20)), FS)
-    np.testing.assert_allclose(c.ild, -9.0, atol=1.5)
-    np.testing.assert_allclose(c.ild[c.centre_freqs > 500], -9.0, atol=0.25)
+    # with a time difference, a cochlea started from silence rings in differently in the
+    # two ears for the first few ms of each channel; on a stream (state carried) it is gone
+    x = pair(2e-4, gain_l=1.0, gain_r=10 ** (9 / 20), n=8 * N)
+    cues = CueStream(FS).push(x, 0.0)[1:]
+    for c in cues:
+        np.testing.assert_allclose(c.ild, -9.0, atol=0.25)
+        assert c.tau == pytest.approx(2e-4, abs=2e-6)
 
 
 def test_frequency_dependent_ild_follows_the_filter():
