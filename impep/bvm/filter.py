@@ -1,0 +1,234 @@
+"""The Bayesian occupancy filter with local motion on the log-spherical grid.
+
+Tay, Mekhnacha, Chen, Yguel and Laugier, "An efficient formulation of the Bayesian
+occupation filter for target tracking in dynamic environments", IJAV 2008, as adapted to the
+BVM in seed 002 §4.1.1 (DESIGN §5). Per cell c the state is the joint P(O_c, V_c) over
+occupancy O ∈ {0, 1} and a finite set of local motions V (index displacements (dk, di, dj)
+per step along (ρ, θ, φ)). One step, with antecedent a = c − v:
+
+- prediction   α(o, v) = Σ_o' P(o | o') P(o', v | a),  P(o | o') = [[1 − ε, ε], [ε, 1 − ε]];
+  θ wraps around on a full turn, ρ and φ do not: outside the grid the antecedent is the prior
+  P(o') / |V|;
+- motion mixing (optional, m = ``motion_mix``) α(o, v) ← (1 − m) α(o, v) + m α(o) / |V|, so a
+  cell's motion can change;
+- estimation   β(o, v) ∝ α(o, v) P(Z | o, c), normalised over (o, v) per cell. Observations
+  enter as log-likelihoods, shifted by their per-cell maximum before exponentiation, so nothing
+  underflows; values are floored at 1e-30 (far above float32 denormals).
+
+Outputs: P(O_c = 1) = Σ_v β(1, v) and the motion distribution Σ_o β(o, v).
+
+Egomotion (rotation only, seed 002 §4.1.1) is an index shift of θ and φ with the sub-cell
+remainder kept for the next shift.
+
+Memory: two float32 state buffers (2 · 2|V| values per cell: 140 MB at 324,000 cells × 27
+motions) and no temporaries of the grid's size during a step.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+from impep.bvm.grid import Grid
+
+FLOOR = 1e-30
+
+
+def motion_set(spec: int | np.ndarray | list = 27) -> np.ndarray:
+    """The local motions as a (V, 3) int64 array of (dk, di, dj) cells per step.
+
+    ``27``: {−1, 0, 1}³ (the seed's); ``9``: dk = 0, (di, dj) ∈ {−1, 0, 1}² (angular motion at
+    constant distance); ``7``: rest and one cell along each axis; ``1``: rest only (a static
+    occupancy filter); or an explicit (V, 3) integer array (distinct rows).
+    """
+    if isinstance(spec, (int, np.integer)) and not isinstance(spec, bool):
+        r = (-1, 0, 1)
+        if spec == 27:
+            m = list(itertools.product(r, r, r))
+        elif spec == 9:
+            m = [(0, a, b) for a in r for b in r]
+        elif spec == 7:
+            m = [(0, 0, 0), (-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1)]
+        elif spec == 1:
+            m = [(0, 0, 0)]
+        else:
+            raise ValueError(f"motions = {spec} must be 1, 7, 9 or 27, or a (V, 3) integer array")
+        return np.array(m, dtype=np.int64)
+    a = np.asarray(spec)
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1 or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"motions must be 1, 7, 9, 27 or a (V, 3) integer array of cell "
+                         f"displacements (dk, di, dj); got shape {a.shape} dtype {a.dtype}")
+    if len(np.unique(a, axis=0)) != len(a):
+        raise ValueError("motions: the (dk, di, dj) rows must be distinct")
+    return a.astype(np.int64)
+
+
+def _kernels():
+    from impep.bvm import kernels          # numba: compiled (or loaded from cache) on first use
+    return kernels
+
+
+class OccupancyFilter:
+    """Bayesian occupancy filter with local motion on a :class:`Grid`.
+
+    Parameters
+    ----------
+    grid : Grid
+    motions : int or (V, 3) int array
+        See :func:`motion_set` (default 27, {−1, 0, 1}³).
+    epsilon : float
+        Occupancy transition P(o | o') off-diagonal, in ]0, 1[.
+    motion_mix : float
+        Fraction m of the uniform motion distribution mixed back in at each prediction, [0, 1[.
+    prior : float
+        Prior occupancy P(O = 1) of a cell with no history, in ]0, 1[.
+
+    Attributes
+    ----------
+    state : (n, n_theta, n_phi, 2, V) float32 view
+        The joint P(O, V) per cell (``state[k, i, j, o, v]``; o = 0 free, 1 occupied; v
+        indexes :attr:`motions`); it sums to 1 over the last two axes. A view of the
+        filter's buffer in its internal layout (see :mod:`impep.bvm.kernels`): read it, copy it
+        to keep it.
+    """
+
+    def __init__(self, grid: Grid, motions: int | np.ndarray = 27, epsilon: float = 0.01,
+                 motion_mix: float = 0.01, prior: float = 0.1) -> None:
+        if not isinstance(grid, Grid):
+            raise TypeError(f"OccupancyFilter: grid must be an impep.bvm.Grid, got "
+                            f"{type(grid).__name__}")
+        for name, v, lo_open in (("epsilon", epsilon, True), ("prior", prior, True),
+                                 ("motion_mix", motion_mix, False)):
+            ok = (0 < v < 1) if lo_open else (0 <= v < 1)
+            if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and ok):
+                rng = "]0, 1[" if lo_open else "[0, 1["
+                raise ValueError(f"OccupancyFilter: {name} = {v!r} must be in {rng}")
+        self.grid = grid
+        self.motions = motion_set(motions)
+        self.epsilon = float(epsilon)
+        self.motion_mix = float(motion_mix)
+        self.prior = float(prior)
+        n, nt, npf = grid.shape
+        shape = (nt, len(self.motions), 2, n, npf)
+        self._buf = np.empty(shape, np.float32)
+        self._spare = np.empty(shape, np.float32)
+        self._zeros: np.ndarray | None = None
+        self._remainder = [0.0, 0.0]
+        self.steps = 0
+        self.reset()
+
+    @classmethod
+    def from_config(cls, cfg, grid: Grid | None = None) -> "OccupancyFilter":
+        """The filter of an :class:`impep.config.BvmConfig` (the rig file's ``[bvm]``)."""
+        return cls(grid if grid is not None else Grid.from_config(cfg), motions=cfg.motions,
+                   epsilon=cfg.epsilon, motion_mix=cfg.motion_mix, prior=cfg.prior_occupancy)
+
+    # ---------------------------------------------------------------------------- state
+    @property
+    def n_motions(self) -> int:
+        return len(self.motions)
+
+    @property
+    def state(self) -> np.ndarray:
+        return self._buf.transpose(3, 0, 4, 2, 1)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the filter (both state buffers)."""
+        return self._buf.nbytes + self._spare.nbytes
+
+    def reset(self) -> None:
+        """Every cell back to the prior P(o) / |V|; the egomotion remainder cleared."""
+        _kernels().fill_prior(self._buf, self.prior)
+        self._remainder = [0.0, 0.0]
+        self.steps = 0
+
+    def _loglik(self, a, name: str) -> np.ndarray:
+        if a is None:
+            if self._zeros is None:
+                self._zeros = np.zeros(self.grid.shape, np.float32)
+            return self._zeros
+        a = np.asarray(a)
+        if a.shape != self.grid.shape:
+            raise ValueError(f"OccupancyFilter.step: {name} has shape {a.shape}; it must be the "
+                             f"grid's shape {self.grid.shape} (distance, azimuth, elevation)")
+        return np.ascontiguousarray(a, dtype=np.float32)
+
+    def step(self, loglik_occupied=None, loglik_free=None) -> None:
+        """One prediction + estimation step.
+
+        Parameters
+        ----------
+        loglik_occupied, loglik_free : (n, n_theta, n_phi) arrays or None
+            log P(Z | O_c = 1) and log P(Z | O_c = 0), summed over the sensors (0 where a sensor
+            saw nothing; only their difference per cell matters). None: no observation (a pure
+            prediction). Non-finite values are an error.
+        """
+        l1 = self._loglik(loglik_occupied, "loglik_occupied")
+        l0 = self._loglik(loglik_free, "loglik_free")
+        bad = _kernels().bof_step(self._buf, self._spare, l0, l1, self.motions, self.epsilon,
+                                  self.motion_mix, self.prior, self.grid.wraps_theta, FLOOR)
+        if bad:
+            raise ValueError(f"OccupancyFilter.step: {bad} cells have non-finite "
+                             f"log-likelihoods (NaN or inf); a sensor model must give finite "
+                             f"values (0 for no evidence). The map was not updated.")
+        self._buf, self._spare = self._spare, self._buf
+        self.steps += 1
+
+    # ---------------------------------------------------------------------------- outputs
+    def occupancy(self) -> np.ndarray:
+        """P(O_c = 1) per cell, float32 (n, n_theta, n_phi)."""
+        out = np.empty(self.grid.shape, np.float32)
+        _kernels().occupancy(self._buf, out)
+        return out
+
+    def motion_distribution(self, occupied: bool = False) -> np.ndarray:
+        """Per cell the motion distribution, float32 (n, n_theta, n_phi, V): Σ_o P(o, v), or
+        P(v | O = 1) with ``occupied=True``. Motion v is ``motions[v]`` (dk, di, dj)."""
+        out = np.empty(self.grid.shape + (self.n_motions,), np.float32)
+        _kernels().motion_marginal(self._buf, out, bool(occupied))
+        return out
+
+    # ---------------------------------------------------------------------------- egomotion
+    @property
+    def remainder(self) -> tuple[float, float]:
+        """(θ, φ) sub-cell rotation (rad) not yet applied, kept for the next shift."""
+        return (self._remainder[0], self._remainder[1])
+
+    def shift(self, dtheta: float, dphi: float = 0.0) -> tuple[int, int]:
+        """Move the map's content by (dtheta, dphi) rad: what was at (θ, φ) is now at
+        (θ + dtheta, φ + dphi). θ wraps around on a full turn; cells entering from beyond the
+        φ (or partial θ) range get the prior. Whole cells are moved now; the sub-cell remainder
+        is added to the next shift. Returns the whole cells moved (di, dj).
+
+        For a head rotation use :meth:`rotate_head` (a head turning left by α sees the world
+        move right: ``shift(-α)``). Rotation about the gaze axis (roll) is not an index shift
+        and is not modelled (seed 002 restricts egomotion to θ and φ shifts).
+        """
+        g = self.grid
+        for name, v in (("dtheta", dtheta), ("dphi", dphi)):
+            if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v)):
+                raise ValueError(f"OccupancyFilter.shift: {name} = {v!r} must be a finite angle "
+                                 f"in radians")
+        cells = []
+        for ax, (d, step) in enumerate(((dtheta, g.dtheta), (dphi, g.dphi))):
+            total = self._remainder[ax] + float(d)
+            c = math.floor(total / step + 0.5)
+            self._remainder[ax] = total - c * step
+            cells.append(int(c))
+        si, sj = cells
+        if si or sj:
+            _kernels().shift_state(self._buf, self._spare, si, sj, self.prior, g.wraps_theta)
+            self._buf, self._spare = self._spare, self._buf
+        return si, sj
+
+    def rotate_head(self, dpan: float, dtilt: float = 0.0) -> tuple[int, int]:
+        """Egomotion: the head turned by ``dpan`` (rad, positive left) and tilted by ``dtilt``
+        (rad, positive up) since the last call; the map moves the other way."""
+        return self.shift(-dpan, -dtilt)
+
+    def __repr__(self) -> str:
+        return (f"OccupancyFilter({self.grid!r}, motions={self.n_motions}, "
+                f"epsilon={self.epsilon:g}, motion_mix={self.motion_mix:g}, prior={self.prior:g})")

@@ -1,0 +1,371 @@
+"""Numba kernels of the BVM (imported lazily: ``import impep.bvm`` does not import numba).
+
+The filter's state buffer has the memory layout ``(n_theta, V, 2, n, n_phi)`` (float32,
+C order): for one azimuth row every motion, occupancy state and distance is a contiguous run
+over elevation, so the prediction through the antecedent cells c − v reads shifted contiguous
+runs (SIMD-friendly) and the three azimuth rows a row needs stay in cache: each state value
+crosses the memory bus once per step. The public view is :attr:`OccupancyFilter.state`.
+
+Every kernel is ``cache=True`` (compiled once per machine) and ``parallel=True`` over azimuth
+rows or pixel chunks. The equations are documented in :mod:`impep.bvm.filter`,
+:mod:`impep.bvm.vision_model` and :mod:`impep.bvm.auditory_model`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# fast-math without "no NaN / no inf" (the kernels test for non-finite inputs)
+_FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+
+# --------------------------------------------------------------------------------------------
+# Bayesian occupancy filter (Tay et al. 2008; seed 002 §4.1.1)
+
+@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragma: no cover
+    """One prediction + estimation step, ``src4`` → ``dst4`` (both ``(nT, V, 2, N, nP)``).
+
+    ``ll0``, ``ll1``: (N, nT, nP) log-likelihoods of the observations for O = 0 and O = 1;
+    ``mot``: (V, 3) int64 displacements (dk, di, dj) per step. Each (row, motion, o) block is
+    handled as one contiguous run of N·nP values (the ρ shift is a shift by nP, the φ shift by
+    1, the cells whose antecedent leaves the grid are then set to the prior), so the loops are
+    long enough to vectorise. Returns the number of non-finite log-likelihoods met (treated
+    as no evidence).
+    """
+    nT, V, _, N, nP = src4.shape
+    M = N * nP
+    src = src4.reshape(nT, V, 2, M)
+    dst = dst4.reshape(nT, V, 2, M)
+    p1v = prior1 / V; p0v = (1.0 - prior1) / V
+    e = np.float32(eps)
+    pa0 = np.float32(p0v + eps * (p1v - p0v)); pa1 = np.float32(p1v - eps * (p1v - p0v))
+    keep = np.float32(1.0 - mix); share = np.float32(mix / V); fl = np.float32(floor)
+    bad = np.zeros(nT, np.int64)
+    for i in prange(nT):
+        A0 = np.zeros(M, np.float32); A1 = np.zeros(M, np.float32)
+        S0 = np.empty(M, np.float32); S1 = np.empty(M, np.float32)
+        for v in range(V):
+            dk = mot[v, 0]; di = mot[v, 1]; dj = mot[v, 2]
+            ai = i - di
+            rowok = True
+            if ai < 0 or ai >= nT:
+                if wrap:
+                    ai = ai % nT
+                else:
+                    rowok = False
+            d0 = dst[i, v, 0]; d1 = dst[i, v, 1]
+            klo = max(0, dk); khi = min(N, N + dk)
+            if not rowok or khi <= klo:
+                for f in range(M):
+                    d0[f] = pa0
+                for f in range(M):
+                    d1[f] = pa1
+            else:
+                off = dk * nP + dj
+                lo = max(klo * nP, off); hi = min(khi * nP, M + off)
+                s0 = src[ai, v, 0, lo - off:hi - off]; s1 = src[ai, v, 1, lo - off:hi - off]
+                t0 = d0[lo:hi]; t1 = d1[lo:hi]
+                for f in range(hi - lo):
+                    t0[f] = s0[f] + e * (s1[f] - s0[f])
+                for f in range(hi - lo):
+                    t1[f] = s1[f] - e * (s1[f] - s0[f])
+                for f in range(0, klo * nP):
+                    d0[f] = pa0; d1[f] = pa1
+                for f in range(khi * nP, M):
+                    d0[f] = pa0; d1[f] = pa1
+                if dj != 0:
+                    j0 = max(0, dj); j1 = min(nP, nP + dj)
+                    for k in range(klo, khi):
+                        for j in range(0, j0):
+                            d0[k * nP + j] = pa0; d1[k * nP + j] = pa1
+                        for j in range(j1, nP):
+                            d0[k * nP + j] = pa0; d1[k * nP + j] = pa1
+            for f in range(M):
+                A0[f] += d0[f]
+            for f in range(M):
+                A1[f] += d1[f]
+        nbad = 0
+        for k in range(N):
+            for j in range(nP):
+                f = k * nP + j
+                a = ll0[k, i, j]; b = ll1[k, i, j]
+                if not (math.isfinite(a) and math.isfinite(b)):
+                    nbad += 1; a = np.float32(0.0); b = np.float32(0.0)
+                m = max(a, b)
+                l0 = math.exp(a - m); l1 = math.exp(b - m)
+                x0 = l0 * A0[f]; x1 = l1 * A1[f]
+                inv = np.float32(1.0) / (x0 + x1)
+                S0[f] = keep * l0 * inv; S1[f] = keep * l1 * inv
+                A0[f] = share * x0 * inv; A1[f] = share * x1 * inv
+        bad[i] = nbad
+        for v in range(V):
+            d0 = dst[i, v, 0]
+            for f in range(M):
+                d0[f] = max(d0[f] * S0[f] + A0[f], fl)
+            d1 = dst[i, v, 1]
+            for f in range(M):
+                d1[f] = max(d1[f] * S1[f] + A1[f], fl)
+    return bad.sum()
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def shift_state(src, dst, si, sj, prior1, wrap):  # pragma: no cover
+    """``dst`` = ``src`` moved by (si, sj) whole cells in (θ, φ); cells coming from outside
+    the grid get the prior P(o) / V."""
+    nT, V, _, N, nP = src.shape
+    p1v = np.float32(prior1 / V)
+    p0v = np.float32((1.0 - prior1) / V)
+    for i in prange(nT):
+        ai = i - si
+        ok = True
+        if wrap:
+            ai = ai % nT
+        elif ai < 0 or ai >= nT:
+            ok = False
+        for v in range(V):
+            for o in range(2):
+                pv = p1v if o == 1 else p0v
+                for k in range(N):
+                    d = dst[i, v, o, k]
+                    if ok:
+                        s = src[ai, v, o, k]
+                        for j in range(nP):
+                            aj = j - sj
+                            d[j] = s[aj] if (aj >= 0 and aj < nP) else pv
+                    else:
+                        for j in range(nP):
+                            d[j] = pv
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def fill_prior(dst, prior1):  # pragma: no cover
+    """Every cell to the prior joint P(o) / V."""
+    nT, V, _, N, nP = dst.shape
+    p1v = np.float32(prior1 / V)
+    p0v = np.float32((1.0 - prior1) / V)
+    for i in prange(nT):
+        for v in range(V):
+            for k in range(N):
+                for j in range(nP):
+                    dst[i, v, 0, k, j] = p0v
+                    dst[i, v, 1, k, j] = p1v
+
+
+@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+def occupancy(src, out):  # pragma: no cover
+    """``out`` (N, nT, nP) = Σ_v P(O = 1, v)."""
+    nT, V, _, N, nP = src.shape
+    for i in prange(nT):
+        for k in range(N):
+            for j in range(nP):
+                out[k, i, j] = 0.0
+            for v in range(V):
+                s = src[i, v, 1, k]
+                for j in range(nP):
+                    out[k, i, j] += s[j]
+
+
+@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+def motion_marginal(src, out, occupied_only):  # pragma: no cover
+    """``out`` (N, nT, nP, V) = Σ_o P(o, v), or P(v | O = 1) when ``occupied_only``."""
+    nT, V, _, N, nP = src.shape
+    for i in prange(nT):
+        for k in range(N):
+            for j in range(nP):
+                tot = 0.0
+                for v in range(V):
+                    x = src[i, v, 1, k, j]
+                    if not occupied_only:
+                        x += src[i, v, 0, k, j]
+                    out[k, i, j, v] = x
+                    tot += x
+                for v in range(V):
+                    out[k, i, j, v] /= tot
+
+
+# --------------------------------------------------------------------------------------------
+# Vision sensor model (seed 000 "Soft Evidence", seed 001 §3, after Yguel et al. 2007)
+
+@njit(inline="always", fastmath=_FAST)
+def _table(tab, lo, inv_h, x, below, slope_above):  # pragma: no cover
+    """Linear interpolation in a tabulated function on [lo, −lo]; constant ``below`` under
+    the table, and past it either 1 (Φ) or x itself (ψ) as ``slope_above`` says."""
+    t = (x - lo) * inv_h
+    if t <= 0.0:
+        return below
+    n = tab.size - 1
+    if t >= n:
+        return x if slope_above else 1.0
+    m = int(t)
+    f = t - m
+    return tab[m] + f * (tab[m + 1] - tab[m])
+
+
+@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+def vision_accumulate(theta, phi, rho, sigma, conf, acc, wsum, used,
+                      n, rho_min, log_b, theta_min, dtheta, n_theta, phi_min, dphi, n_phi,
+                      wrap, u, eta, far_free, max_range, sigma_min,
+                      phi_tab, psi_tab, tab_lo, tab_inv_h):  # pragma: no cover
+    """Per pixel: the ray likelihoods P(Z | O_c = 0/1) (c = 1..N), confidence-weighted,
+    summed into the pixel's (θ, φ) column of chunk ``acc[chunk, column, c, o]``.
+
+    theta, phi, rho, sigma, conf: flat (P,) arrays; acc: (chunks, nT·nP, N, 2) float32 and
+    wsum: (chunks, nT·nP) float32, zeroed by the caller; used: (chunks,) pixel counts.
+    """
+    P = theta.size
+    nch = acc.shape[0]
+    U = 1.0 / (n + 1)
+    two_pi = 2.0 * math.pi
+    reach = -tab_lo                                # |x| beyond which Φ is 0 or 1
+    log_rmin = math.log(rho_min)
+    inv_log_b = 1.0 / log_b
+    keep = 1.0 - eta
+    v1 = 1.0 - u
+    Q = np.empty(n + 1)                            # Q[c] = (1 - u)^(c - 1)
+    Q[0] = 1.0 / v1
+    for c in range(1, n + 1):
+        Q[c] = Q[c - 1] * v1
+    for ch in prange(nch):
+        start = ch * P // nch
+        stop = (ch + 1) * P // nch
+        F = np.empty(n + 2)
+        Pj = np.empty(n + 2)
+        Bc = np.empty(n + 1)
+        cnt = 0
+        for p in range(start, stop):
+            th = theta[p]
+            ph = phi[p]
+            r = rho[p]
+            s = sigma[p]
+            w = conf[p]
+            if not (math.isfinite(th) and math.isfinite(ph) and math.isfinite(r)
+                    and math.isfinite(s) and math.isfinite(w)):
+                continue
+            if w <= 0.0 or s <= 0.0 or r <= 0.0 or r > max_range:
+                continue
+            if w > 1.0:
+                w = 1.0
+            # column (far-corner indexing: cell i is ]θmin + iΔθ, θmin + (i+1)Δθ])
+            t = th - theta_min
+            if wrap:
+                if t <= 0.0:
+                    t += two_pi
+                elif t > two_pi:
+                    t -= two_pi
+            ci = int(math.ceil(t / dtheta)) - 1
+            cj = int(math.ceil((ph - phi_min) / dphi)) - 1
+            if ci < 0 or ci >= n_theta or cj < 0 or cj >= n_phi:
+                continue
+            z = (math.log(r) - log_rmin) * inv_log_b
+            if z <= 0.0:
+                continue                           # nearer than ρmin: occludes the whole ray
+            nd = z > n
+            if nd and not far_free:
+                continue
+            sz = s / (r * log_b)
+            if sz < sigma_min:
+                sz = sigma_min
+            isz = 1.0 / sz
+            # elementary model G_j (j = 1..N+1) of a surface uniform in log-cell j
+            if nd:
+                for j in range(1, n + 2):
+                    hi = _table(psi_tab, tab_lo, tab_inv_h, (j - n) * isz, 0.0, True)
+                    lo = _table(psi_tab, tab_lo, tab_inv_h, (j - 1 - n) * isz, 0.0, True)
+                    Pj[j] = (1.0 - eta) * sz * (hi - lo) + eta * U
+            else:
+                m_lo = min(max(int(math.floor(z - reach * sz)) + 1, 0), n + 2)
+                m_hi = min(max(int(math.ceil(z + reach * sz)), m_lo), n + 2)
+                for m in range(0, m_lo):
+                    F[m] = 0.0
+                for m in range(m_lo, m_hi):
+                    F[m] = _table(phi_tab, tab_lo, tab_inv_h, (m - z) * isz, 0.0, False)
+                for m in range(m_hi, n + 2):
+                    F[m] = 1.0
+                for j in range(1, n + 2):
+                    Pj[j] = keep * (F[j] - F[j - 1]) + eta * U
+            # occlusion: B_N = P_{N+1}, B_{c-1} = u P_c + (1 - u) B_c
+            Bc[n] = Pj[n + 1]
+            for c in range(n, 1, -1):
+                Bc[c - 1] = u * Pj[c] + v1 * Bc[c]
+            col = ci * n_phi + cj
+            a = acc[ch, col]
+            A = 0.0
+            for c in range(1, n + 1):
+                qc = Q[c]
+                a[c - 1, 0] += w * (A + qc * Bc[c])
+                a[c - 1, 1] += w * (A + qc * Pj[c])
+                A += u * qc * Pj[c]
+            wsum[ch, col] += w
+            cnt += 1
+        used[ch] = cnt
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def vision_finish(acc, wsum, out0, out1, pixels_per_reading, readings_per_frame):  # pragma: no cover
+    """Columns → log-likelihoods: ll_o = κ log(Σ w L_o / Σ w), κ = min(Σ w / m, r);
+    0 where no pixel fell. out0, out1: (N, nT, nP) float32."""
+    nch = acc.shape[0]
+    N, nT, nP = out0.shape
+    for i in prange(nT):
+        for j in range(nP):
+            col = i * nP + j
+            W = 0.0
+            for ch in range(nch):
+                W += wsum[ch, col]
+            if W <= 0.0:
+                for k in range(N):
+                    out0[k, i, j] = 0.0
+                    out1[k, i, j] = 0.0
+                continue
+            kappa = min(W / pixels_per_reading, readings_per_frame)
+            for k in range(N):
+                s0 = 0.0
+                s1 = 0.0
+                for ch in range(nch):
+                    s0 += acc[ch, col, k, 0]
+                    s1 += acc[ch, col, k, 1]
+                out0[k, i, j] = kappa * math.log(s0 / W)
+                out1[k, i, j] = kappa * math.log(s1 / W)
+
+
+# --------------------------------------------------------------------------------------------
+# Auditory sensor model (seed 000 DASM / IASM)
+
+@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+def auditory_loglik(x, mu, inv_sigma, lognorm, d0, d1, wd, log_ps, log_1ps, weight,
+                    out0, out1):  # pragma: no cover
+    """x: (Q,) cues [τ, ΔL_1..ΔL_M]; mu, inv_sigma: (D, 2, nT, nP, Q) normal parameters per
+    calibration distance d and S (0: source elsewhere, 1: source here), already interpolated
+    in angle onto the BVM columns; lognorm: (D, 2, nT, nP) = −Σ_q log(σ_q √(2π));
+    d0, d1, wd: (N,) the two calibration distances around each BVM distance and the weight
+    of d1 (linear in log-distance): log P(Z | O) per calibration distance is interpolated.
+    out0, out1: (N, nT, nP)."""
+    D, _, nT, nP, Q = mu.shape
+    N = d0.size
+    for i in prange(nT):
+        ll = np.empty((D, 2))
+        for j in range(nP):
+            for d in range(D):
+                for s in range(2):
+                    acc = 0.0
+                    m = mu[d, s, i, j]
+                    iv = inv_sigma[d, s, i, j]
+                    for q in range(Q):
+                        t = (x[q] - m[q]) * iv[q]
+                        acc += t * t
+                    ll[d, s] = lognorm[d, s, i, j] - 0.5 * acc
+                # O = 1: P(S=1|O=1) P(Z | S=1) + P(S=0|O=1) P(Z | S=0), in logs
+                p = log_ps + ll[d, 1]
+                q0 = log_1ps + ll[d, 0]
+                hi = max(p, q0)
+                ll[d, 1] = hi + math.log1p(math.exp(min(p, q0) - hi))
+            for k in range(N):
+                a = d0[k]
+                b = d1[k]
+                w = wd[k]
+                out0[k, i, j] = weight * ((1.0 - w) * ll[a, 0] + w * ll[b, 0])
+                out1[k, i, j] = weight * ((1.0 - w) * ll[a, 1] + w * ll[b, 1])
