@@ -79,7 +79,7 @@ def sphere_response(f: np.ndarray, r: float, theta: float, a: float,
     Parameters
     ----------
     f : (F,) float
-        Frequencies (Hz); f = 0 gives 1.
+        Frequencies (Hz); f = 0 gives the limit (its value at 0.5 Hz, real to 1e-4).
     r : float
         Source distance from the sphere's centre (m), > a.
     theta : float
@@ -96,12 +96,12 @@ def sphere_response(f: np.ndarray, r: float, theta: float, a: float,
         magnitude the shadowing (≈ +6 dB straight out at high frequency).
     """
     f = np.atleast_1d(np.asarray(f, dtype=float))
-    out = np.ones(f.shape, dtype=complex)
-    pos = f > 0
-    if not np.any(pos):
-        return out
     if r <= a:
         raise ValueError(f"source distance {r} m must exceed the sphere radius {a} m")
+    # f = 0: the limit, taken at 0.5 Hz (a near source's pressure ratio is not 1 at DC)
+    f = np.where(f > 0, f, 0.5)
+    out = np.ones(f.shape, dtype=complex)
+    pos = f > 0
     x = math.cos(theta)
     mu = 2.0 * np.pi * f[pos] * a / c
     rho = r / a
@@ -128,6 +128,7 @@ def sphere_response(f: np.ndarray, r: float, theta: float, a: float,
             break
     # D&M's sign convention is e^{+iωt}; conjugate to numpy's (delay ↔ e^{−iωt})
     out[pos] = np.conj(rho * np.exp(-1j * mu) * total / (1j * mu))
+    out[np.asarray(f) == 0.5] = np.abs(out[np.asarray(f) == 0.5])
     return out
 
 

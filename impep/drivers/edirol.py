@@ -385,7 +385,7 @@ class EdirolAudio(AudioDevice):
         n = int(probe_s * self._fs)
         probe = (0.25 * rng.standard_normal(n)).astype(np.float32)
         window = self.buffer_frames // 2 - 1
-        n_rec = min(window, n + int(self._fs))  # room for up to 1 s of unreported delay
+        n_rec = min(window, n + int(self._fs) // 2)  # room for 0.5 s of unreported delay
         saved = self.loop_latency_extra
         # record from the reported alignment minus a margin, so a negative extra is found too
         margin = min(int(self._fs * 0.25), window - n_rec) if window > n_rec else 0

@@ -1,0 +1,279 @@
+"""The fake binaural audio: the sphere model, the renderer against it, the device."""
+
+import logging
+import math
+
+import numpy as np
+import pytest
+from scipy import signal as sps
+
+from impep.audition import CueStream, binaural_cues
+from impep.drivers.base import DeviceTimeout, open_audio
+from impep.fakes.audio import (SPEED_OF_SOUND, BinauralRenderer, FakeAudio, SourceSignal,
+                               sphere_response, woodworth_delay)
+from impep.fakes.world import Scenario, SceneObject, SimClock, SoundSource, World
+from impep.geometry import spherical_to_cartesian
+
+FS = 44100
+
+
+def world_with(az=30.0, el=0.0, dist=2.0, signal="noise", level=80.0, active=(), pan=0.0,
+               objects=(), seed=3, clock=None):
+    """A world with one source at (az, el, dist) from the head's cyclopean point."""
+    probe = World(Scenario("probe", "", 10.0, 1, 0.0, 0.0, (), ()))
+    eye = probe.head.pose("E", 0.0).t
+    p = eye + spherical_to_cartesian(dist, math.radians(az), math.radians(el))
+    src = SoundSource("s", p, signal=signal, level_db=level, active=tuple(active), seed=seed)
+    sc = Scenario("t", "", 10.0, 1, math.radians(pan), 0.0, tuple(objects), (src,))
+    return World(sc, clock=clock)
+
+
+# --------------------------------------------------------------------------------------------
+# the rigid sphere (Duda & Martens 1998) against its known limits
+
+A = 0.0875
+
+
+def test_sphere_is_transparent_at_low_frequency_and_doubles_pressure_facing_the_source():
+    H = sphere_response(np.array([0.0, 20.0]), 50.0, 0.3, A)
+    np.testing.assert_allclose(np.abs(H), 1.0, atol=5e-3)     # 0.02 dB at 20 Hz
+    hf = sphere_response(np.array([20000.0]), 50.0, 0.0, A)
+    assert 20 * np.log10(abs(hf[0])) == pytest.approx(6.0, abs=0.1)
+    # the bright spot: right behind the sphere the level comes back up above the flanks
+    f = np.array([3000.0])
+    back, flank = (abs(sphere_response(f, 50.0, math.radians(d), A)[0]) for d in (180, 135))
+    assert back > flank
+
+
+@pytest.mark.parametrize("deg", [0, 45, 90, 135, 180])
+def test_sphere_low_frequency_delay_is_kuhns_three_halves(deg):
+    # Kuhn (1977): below ~500 Hz the arrival relative to the centre is −(3a/2c) cos θ
+    f = np.array([100.0])
+    ph = np.angle(sphere_response(f, 50.0, math.radians(deg), A))[0]
+    assert -ph / (2 * np.pi * f[0]) == pytest.approx(-1.5 * A * math.cos(math.radians(deg))
+                                                     / SPEED_OF_SOUND, abs=8e-6)
+
+
+@pytest.mark.parametrize("deg", [20, 60, 150])
+def test_sphere_high_frequency_group_delay_is_woodworths_path(deg):
+    f = np.linspace(12000.0, 20000.0, 400)
+    ph = np.unwrap(np.angle(sphere_response(f, 50.0, math.radians(deg), A)))
+    gd = -np.gradient(ph, 2 * np.pi * f).mean()
+    assert gd == pytest.approx(woodworth_delay(50.0, math.radians(deg), A), abs=12e-6)
+
+
+def test_ild_of_the_sphere_grows_as_the_source_comes_closer():
+    f = np.array([500.0, 3000.0])
+    ild = []
+    for r in (0.15, 0.25, 0.5, 1.0, 2.0):
+        near = np.abs(sphere_response(f, r, math.radians(20), A))
+        far = np.abs(sphere_response(f, r, math.radians(160), A))
+        ild.append(20 * np.log10(near / far))
+    ild = np.array(ild)
+    assert np.all(np.diff(ild, axis=0) < 0)         # closer → larger, at both frequencies
+    assert ild[0, 0] - ild[-1, 0] > 5.0              # even at 500 Hz (the proximity effect)
+
+
+# --------------------------------------------------------------------------------------------
+# the renderer against the sphere formulas
+
+
+def _transfer(world, n=2 * FS):
+    r = BinauralRenderer(world, FS, noise_spl=None)
+    em = r._scene_emitters[0]
+    n0 = FS
+    y = r.render(n0, n)
+    s = em.signal.segment(n0, n)
+    f, Pss = sps.welch(s, FS, nperseg=8192)
+    G = np.stack([sps.csd(s, y[:, e], FS, nperseg=8192)[1] / Pss for e in range(2)])
+    p_e = world.head.pose("E", 1.0).inverse().apply(em.position(1.0))
+    dist, theta = r.head.incidence(p_e)
+    return r, f, G, dist, theta
+
+
+@pytest.mark.parametrize("az,el,dist", [(30.0, 0.0, 2.0), (75.0, 20.0, 0.4),
+                                        (140.0, -10.0, 1.0)])
+def test_rendered_ears_follow_the_sphere_delay_and_distance(az, el, dist):
+    r, f, G, d, theta = _transfer(world_with(az, el, dist))
+    band = (f > 200) & (f < 8000)
+    for e in range(2):
+        model = sphere_response(f, d, theta[e], r.head.radius) / d * \
+            np.exp(-2j * np.pi * f * d / SPEED_OF_SOUND)
+        db = 20 * np.log10(np.abs(G[e, band]) / np.abs(model[band]))
+        assert np.max(np.abs(db)) < 0.5
+    # interaural phase → interaural delay, against the model's, per frequency
+    got = np.angle(G[0, band] / G[1, band])
+    want = np.angle(sphere_response(f[band], d, theta[0], r.head.radius) /
+                    sphere_response(f[band], d, theta[1], r.head.radius))
+    err_us = np.angle(np.exp(1j * (got - want))) / (2 * np.pi * f[band]) * 1e6
+    assert np.max(np.abs(err_us)) < 5.0
+
+
+def test_rendered_itd_has_the_sign_and_size_of_the_heads_geometry():
+    r = BinauralRenderer(world_with(60.0, 0.0, 3.0), FS, noise_spl=None)
+    c = binaural_cues(r.render(FS, 2205), FS)
+    # source on the left: the left microphone hears it first (τ = t_left − t_right < 0)
+    assert c.tau < 0 and np.all(c.ild[c.centre_freqs > 1000] > 0)
+    p_e = r.world.head.pose("E", 1.0).inverse().apply(r._scene_emitters[0].position(1.0))
+    d, th = r.head.incidence(p_e)
+    hf = woodworth_delay(d, th[0], r.head.radius) - woodworth_delay(d, th[1], r.head.radius)
+    lf = -1.5 * r.head.radius * (math.cos(th[0]) - math.cos(th[1])) / SPEED_OF_SOUND
+    # broadband τ lies between the high-frequency (path) and low-frequency (Kuhn) ITDs
+    assert min(hf, lf) - 10e-6 < c.tau < max(hf, lf) + 10e-6
+
+
+def test_microphones_not_opposite_so_front_back_and_elevation_change_tau():
+    tau = {}
+    for az, el in ((30, 0), (150, 0), (60, 0), (60, 25)):
+        r = BinauralRenderer(world_with(az, el, 2.0), FS, noise_spl=None)
+        tau[az, el] = binaural_cues(r.render(FS, 2205), FS).tau
+    assert abs(tau[30, 0] - tau[150, 0]) > 20e-6
+    assert abs(tau[60, 0] - tau[60, 25]) > 10e-6
+
+
+def test_level_falls_6_db_per_doubling_of_distance():
+    lv = [binaural_cues(BinauralRenderer(world_with(0.0, 0.0, d), FS, noise_spl=None)
+                        .render(FS, 4410), FS).level_db for d in (2.0, 4.0)]
+    assert lv[0] - lv[1] == pytest.approx(6.02, abs=0.3)
+
+
+def test_rendered_ild_grows_as_the_source_comes_closer():
+    ild = []
+    for d in (0.25, 0.5, 1.0, 2.0, 3.0):
+        r = BinauralRenderer(world_with(60.0, 0.0, d), FS, noise_spl=None)
+        cues = CueStream(FS).push(r.render(FS, 4 * 2205), 1.0)
+        ild.append(np.mean([c.ild for c in cues[1:]], axis=0))
+    ild = np.array(ild)
+    lo = ild[:, 1:4].mean(axis=1)            # 180–400 Hz: only the proximity effect
+    assert np.all(np.diff(lo) < 0)
+    assert lo[0] - lo[-1] > 3.0
+    assert np.mean(ild[0]) - np.mean(ild[-1]) > 3.0
+
+
+def test_turning_the_head_turns_the_cues():
+    ahead = world_with(0.0, 0.0, 2.0)
+    c0 = binaural_cues(BinauralRenderer(ahead, FS, noise_spl=None).render(FS, 2205), FS)
+    turned = world_with(0.0, 0.0, 2.0, pan=30.0)      # the head looks 30° left
+    c1 = binaural_cues(BinauralRenderer(turned, FS, noise_spl=None).render(FS, 2205), FS)
+    assert abs(c0.tau) < 3e-6
+    assert c1.tau > 100e-6                            # now on the right: left hears it later
+
+
+# --------------------------------------------------------------------------------------------
+# source signals
+
+
+def test_speech_is_seeded_has_pauses_and_lives_below_4_khz():
+    a = SourceSignal("speech", FS, 0.1, seed=5)
+    b = SourceSignal("speech", FS, 0.1, seed=5)
+    c = SourceSignal("speech", FS, 0.1, seed=6)
+    x = a.segment(1000, 3 * FS)
+    np.testing.assert_array_equal(x, b.segment(1000, 3 * FS))
+    assert not np.allclose(x, c.segment(1000, 3 * FS))
+    np.testing.assert_array_equal(a.segment(5000, 300), x[4000:4300])   # random access
+    frames = x[: len(x) // 2205 * 2205].reshape(-1, 2205)
+    rms = np.sqrt(np.mean(frames ** 2, axis=1))
+    assert np.mean(rms < 1e-3) > 0.15 and np.mean(rms > 0.03) > 0.3   # pauses and syllables
+    f, p = sps.welch(x, FS, nperseg=2048)
+    assert p[f < 4000].sum() > 0.8 * p.sum()
+
+
+def test_silent_and_inactive_sources_give_no_cues():
+    w = world_with(signal="silence")
+    r = BinauralRenderer(w, FS)
+    assert not binaural_cues(r.render(FS, 2205), FS).active
+    w = world_with(active=[(1.0, 1.2)])                  # a noise burst from 1.0 to 1.2 s
+    r = BinauralRenderer(w, FS)
+    cues = CueStream(FS).push(r.render(int(0.8 * FS), int(0.6 * FS)), 0.8)
+    on = [c.active for c in cues]
+    assert on[:3] == [False] * 3 and all(on[5:8]) and on[-2:] == [False] * 2
+
+
+# --------------------------------------------------------------------------------------------
+# the device
+
+
+def test_open_audio_fake_reads_the_stream_paced_by_the_clock():
+    w = world_with(clock=SimClock())
+    dev = open_audio("fake://", world=w)
+    assert isinstance(dev, FakeAudio) and dev.samplerate == FS
+    with pytest.raises(DeviceTimeout):
+        dev.read_block(2205, timeout=0.05)             # nobody advanced time
+    w.clock.advance_to(0.2)
+    a = dev.read_block(2205)
+    b = dev.read_block(2205)
+    assert a.t == 0.0 and b.t == pytest.approx(0.05)
+    # the stream is a function of time: reading it in other pieces gives the same samples
+    w2 = world_with(clock=SimClock())
+    dev2 = open_audio("fake://", world=w2, advance_clock=True)
+    whole = dev2.read(4410)
+    np.testing.assert_array_equal(whole, np.concatenate([a.data, b.data]))
+    assert w2.clock.now() == pytest.approx(0.1)
+    dev.close()
+    dev2.close()
+
+
+def test_fake_overrun_is_counted_and_logged(caplog):
+    w = world_with(clock=SimClock())
+    dev = FakeAudio(w, buffer_s=1.0)
+    w.clock.advance_to(3.0)
+    with caplog.at_level(logging.WARNING, logger="impep.fakes.audio"):
+        blk = dev.read_block(441)
+    assert dev.stats.overruns == 1 and dev.stats.dropped == pytest.approx(2 * FS, abs=2)
+    assert blk.t == pytest.approx(2.0, abs=1 / FS)
+    assert any("overrun" in r.getMessage() for r in caplog.records)
+
+
+def test_fake_refuses_rates_the_fa66_setup_does_not_use():
+    with pytest.raises(ValueError, match="44100 or 48000"):
+        FakeAudio(World(), samplerate=22050)
+    assert FakeAudio(World(), samplerate=48000).samplerate == 48000
+
+
+def test_playrec_hears_the_loudspeaker_after_the_acoustic_delay_and_advances_time():
+    w = world_with(signal="silence", clock=SimClock())
+    dev = FakeAudio(w, noise_spl=None, speaker_position=np.array([0.0, 0.0, 1.5]), buffer_s=5.0)
+    w.clock.advance_to(2.0)
+    n = FS // 2
+    stim = 0.1 * np.random.default_rng(0).standard_normal(n)
+    rec = dev.playrec(stim)
+    assert rec.shape == (n, 2) and w.clock.now() == pytest.approx(2.5)
+    mics = [w.head.pose(m, 2.0).t for m in ("M1", "M2")]
+    for e in range(2):
+        cc = sps.correlate(rec[:, e], stim, mode="full")
+        lag = int(np.argmax(cc)) - (n - 1)
+        expected = np.linalg.norm(mics[e] - dev.speaker_position) / SPEED_OF_SOUND * FS
+        assert abs(lag - expected) <= 3        # the sphere adds ≤ ~2 samples of its own
+    # straight ahead: both ears alike
+    c = binaural_cues(rec[4410:8820], FS)
+    assert abs(c.tau) < 5e-6
+    # the stimulus is on the stream too, at the same place
+    dev.read(2 * FS)                                   # the stream up to t = 2 s
+    np.testing.assert_allclose(dev.read(n), rec, atol=1e-7)
+
+
+def test_a_wall_returns_an_echo_at_the_image_sources_delay():
+    wall = SceneObject("wall", "plane", np.array([0.0, 0.0, 3.0]), np.array([6.0, 3.0, 0.01]),
+                       normal=np.array([0.0, 0.0, -1.0]))
+    w = world_with(signal="silence", clock=SimClock(), objects=(wall,))
+    dev = FakeAudio(w, noise_spl=None, reflections=True, reflection_gain=0.5,
+                    speaker_position=np.array([0.0, 0.0, 1.0]))
+    n = FS // 2
+    stim = 0.1 * np.random.default_rng(1).standard_normal(n)
+    rec = dev.playrec(stim)
+    cc = sps.correlate(rec[:, 0], stim, mode="full")[n - 1:]
+    mic = w.head.pose("M1", 0.0).t
+    image = np.array([0.0, 0.0, 5.0])                  # the speaker mirrored in the wall
+    d_direct = np.linalg.norm(mic - dev.speaker_position)
+    d_echo = np.linalg.norm(mic - image)
+    k_echo = int(round(d_echo / SPEED_OF_SOUND * FS))
+    k_direct = int(round(d_direct / SPEED_OF_SOUND * FS))
+    # the arrivals are spread over a few samples (fractional delay, the sphere): take the
+    # energy of the correlation around each
+    echo = np.sqrt(np.sum(cc[k_echo - 20:k_echo + 20] ** 2))
+    direct = np.sqrt(np.sum(cc[k_direct - 20:k_direct + 20] ** 2))
+    rest = cc.copy()
+    rest[:k_direct + 20] = 0.0
+    assert abs(int(np.argmax(rest)) - k_echo) <= 2         # the next arrival is the echo
+    # 1/r and the reflection coefficient set the echo's height
+    assert echo / direct == pytest.approx(0.5 * d_direct / d_echo, rel=0.15)
