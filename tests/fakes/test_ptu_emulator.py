@@ -63,7 +63,9 @@ def test_echo_off_terse(raw):
 
 
 def test_banner_arrives_on_connect():
-    fake = FakePtu(World())
+    # over TCP the banner is sent when the client connects (on a pty it may come before the
+    # driver opens the port, and pyserial flushes input on open, as with a real unit)
+    fake = FakePtu(World(), transport="tcp")
     port = serial.serial_for_url(fake.url, timeout=0.3)
     text = port.read(400).decode()
     assert text.rstrip().endswith("Initializing...")
