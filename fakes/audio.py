@@ -533,6 +533,8 @@ class FakeAudio(AudioDevice):
     advance_clock : bool
         On an as-fast-as-possible clock, a read advances time itself instead of waiting for
         a controller.
+    block, channels_in :
+        The real driver's options, accepted and checked so a rig file opens either.
     **render_opts :
         Passed to :class:`BinauralRenderer` (``noise_spl``, ``reflections`` …).
     """
@@ -540,8 +542,16 @@ class FakeAudio(AudioDevice):
     def __init__(self, world: World, *, samplerate: float = 44100.0,
                  speaker_position: np.ndarray | None = None, speaker_spl: float = 94.0,
                  buffer_s: float = 2.0, advance_clock: bool = False, port: str = "fake://",
-                 timeout: float = 2.0, **render_opts: Any) -> None:
+                 timeout: float = 2.0, block: int = 2048, channels_in: tuple = (0, 1),
+                 **render_opts: Any) -> None:
         super().__init__(port=port, clock=world.clock, timeout=timeout)
+        # the real driver's options, checked the same way (the fake has no callback blocks)
+        if int(block) <= 0:
+            raise ValueError(f"block must be a positive number of frames, got {block!r}")
+        if len(tuple(channels_in)) != 2:
+            raise ValueError(f"channels_in must be two device channels (left, right), "
+                             f"got {channels_in!r}")
+        self.block = int(block)
         samplerate = float(samplerate)
         if samplerate not in SUPPORTED_RATES:
             raise ValueError(f"sample rate {samplerate:g} Hz is not supported by the FA-66 "

@@ -277,3 +277,22 @@ def test_a_wall_returns_an_echo_at_the_image_sources_delay():
     assert abs(int(np.argmax(rest)) - k_echo) <= 2         # the next arrival is the echo
     # 1/r and the reflection coefficient set the echo's height
     assert echo / direct == pytest.approx(0.5 * d_direct / d_echo, rel=0.15)
+
+
+def test_a_turning_head_is_rendered_smoothly_and_the_same_however_it_is_read():
+    def turning():
+        w = world_with(0.0, 0.0, 2.0, clock=SimClock())
+        w.head.pan_axis.move(0.1, math.radians(40))      # pans 40° left from t = 0.1 s
+        return w
+    w = turning()
+    whole = BinauralRenderer(w, FS, noise_spl=None).render(0, FS)
+    r2 = BinauralRenderer(turning(), FS, noise_spl=None)
+    parts = np.concatenate([r2.render(i, min(1000, FS - i)) for i in range(0, FS, 1000)])
+    np.testing.assert_allclose(parts, whole, atol=1e-12)
+    cues = CueStream(FS).push(whole, 0.0)
+    taus = np.array([c.tau for c in cues])
+    assert np.all(np.diff(taus) >= -2e-6)                # the source drifts to the right
+    assert abs(taus[0]) < 3e-6 and taus[-1] > 250e-6
+    # cross-faded filter updates: no clicks (second difference stays at the signal's own)
+    d2 = np.abs(np.diff(whole[:, 0], 2))
+    assert d2.max() < 12 * np.median(d2)
