@@ -232,13 +232,14 @@ class Disparity:
     lr_error: np.ndarray
 
 
-#: λ's scales: left-right residual (px at the matcher's scale), beyond which a match is
-#: refused; image texture (DN, the grey-level std of a 5×5 window) at which λ_tex = ½; local
-#: disparity spread (px) at which λ_smooth = ½.
+#: λ's scales: left-right residual (px at the matcher's scale) and the residual beyond
+#: which a match is refused; image texture (DN, the grey-level std of a 5×5 window) at which
+#: λ_tex = ½; local disparity spread (px) at which λ_smooth = ½; matching residual r0.
 LR_SIGMA_PX = 0.5
 LR_REJECT_PX = 1.5
 TEXTURE_DN = 3.0
 SMOOTH_PX = 0.75
+RESIDUAL_SCALE = 0.1
 
 
 def _matchers(rig: StereoRig):
@@ -257,17 +258,48 @@ def _matchers(rig: StereoRig):
     return m
 
 
-def confidence(lr_error: np.ndarray, image: np.ndarray, disparity: np.ndarray) -> np.ndarray:
-    """λ ∈ [0, 1] per pixel: the product of three factors, each in [0, 1].
+def match_residual(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
+                   window: int = 5) -> np.ndarray:
+    """Normalised matching residual r ∈ [0, 2] per pixel (H, W) float32.
+
+    With L̃, R̃ the images minus their local mean and R̃_w the right one warped by the
+    disparity (bilinear), r = Σ(L̃ − R̃_w)² / (ΣL̃² + ΣR̃_w²) over a ``window``² box: 0 for a
+    perfect match, 1 for uncorrelated patches (a wrong match, an occlusion, or a blank
+    surface where only sensor noise is left), 2 for anti-correlated ones.
+    """
+    import cv2
+    h, w = disparity.shape
+    Lf = left.astype(np.float32)
+    Rf = right.astype(np.float32)
+    k = (2 * window + 1, 2 * window + 1)
+    Lf -= cv2.blur(Lf, k)
+    Rf -= cv2.blur(Rf, k)
+    cols = np.broadcast_to(np.arange(w, dtype=np.float32)[None, :], (h, w))
+    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
+    x = cols - np.nan_to_num(disparity, nan=0.0).astype(np.float32)
+    rw = cv2.remap(Rf, x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    box = (window, window)
+    num = cv2.blur((Lf - rw) ** 2, box)
+    den = cv2.blur(Lf * Lf, box) + cv2.blur(rw * rw, box) + 1e-3
+    return (num / den).astype(np.float32)
+
+
+def confidence(lr_error: np.ndarray, image: np.ndarray, disparity: np.ndarray,
+               residual: np.ndarray | None = None) -> np.ndarray:
+    """λ ∈ [0, 1] per pixel: the product of four factors, each in [0, 1].
 
     * left-right consistency (seed 002 §4.2): exp(−e² / 2σ²), e the residual between the
       left map and the right map read at the matched pixel (σ = ``LR_SIGMA_PX``);
+    * matching residual: exp(−r / r0), r from :func:`match_residual` (r0 =
+      ``RESIDUAL_SCALE``) — how well the two patches agree once matched;
     * texture: s² / (s² + s0²), s the local grey-level std — a match on a blank surface is
       a guess (s0 = ``TEXTURE_DN``);
     * smoothness: 1 / (1 + (σ_d / d0)²), σ_d the local disparity std — matches straddling a
       depth edge mix two surfaces (d0 = ``SMOOTH_PX``).
 
-    All arrays (H, W) at the matcher's scale; NaN disparities give λ = 0.
+    The product was chosen on the fake's scenes for ranking pixels by their depth error
+    (the curve is in the vision benchmark). All arrays (H, W) at the matcher's scale; NaN
+    disparities give λ = 0.
     """
     import cv2
     img = image.astype(np.float32)
@@ -282,6 +314,8 @@ def confidence(lr_error: np.ndarray, image: np.ndarray, disparity: np.ndarray) -
     e = np.where(valid, lr_error, np.inf)
     lam = (np.exp(-0.5 * (e / LR_SIGMA_PX) ** 2) * (var_i / (var_i + TEXTURE_DN ** 2))
            / (1.0 + var_d / SMOOTH_PX ** 2) * np.minimum(n * 1.25, 1.0))
+    if residual is not None:
+        lam = lam * np.exp(-residual / RESIDUAL_SCALE)
     return np.where(valid, lam, 0.0).astype(np.float32)
 
 
@@ -370,7 +404,7 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
     dl[e > LR_REJECT_PX] = np.nan
     if rig.refine:
         dl = refine_subpixel(L, R, dl)
-    lam = confidence(e, L, dl)
+    lam = confidence(e, L, dl, match_residual(L, R, dl))
     if rig.scale != 1:
         size = (rig.width, rig.height)
         dl = cv2.resize(dl, size, interpolation=cv2.INTER_LINEAR) / rig.scale
