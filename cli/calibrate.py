@@ -69,7 +69,15 @@ def _fake_views(rig, board, n_views: int, seed: int):
 def _live_views(rig, board, n_views: int, timeout: float):
     from impep.calibration.stereo import collect_live_views
     from impep.drivers import base
-    camera = base.open_stereo(rig.devices.stereo)
+    url = rig.devices.stereo
+    if base.scheme_of(url) == "fake":       # the simulated rig of the file's scenario
+        from impep.fakes.cameras import open_fake_stereo
+        from impep.fakes.world import World
+        world = World.from_scenario(rig.devices.scenario, geometry=rig.head_geometry())
+        camera = open_fake_stereo(url, world=world, config=rig.cameras)
+    else:
+        camera = base.open_stereo(url, pair_tolerance=rig.cameras.pair_tolerance,
+                                  fps=rig.cameras.fps)
     try:
         print(f"move the {board.cols}x{board.rows} board in front of both cameras; "
               f"{n_views} views to take", file=sys.stderr)
@@ -95,11 +103,11 @@ def run_stereo(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {out}: exists and is not a directory")
     board = Chessboard(sc.board_cols, sc.board_rows, sc.square)
     truth = None
-    if args.fake:
-        views, taken, truth_line, truth = _fake_views(rig, board, n_views, args.seed)
-    else:
-        views, taken = _live_views(rig, board, n_views, args.timeout)
     try:
+        if args.fake:
+            views, taken, truth_line, truth = _fake_views(rig, board, n_views, args.seed)
+        else:
+            views, taken = _live_views(rig, board, n_views, args.timeout)
         cal = calibrate(views, board, (rig.cameras.width, rig.cameras.height),
                         min_views=min(6, n_views), sigma_min_range_m=rig.bvm.rho_min,
                         views_taken=taken)
