@@ -147,7 +147,8 @@ class VisionModel:
             g = sigma * (_psi((j - n) / sigma) - _psi((j - 1 - n) / sigma))
         else:
             g = ndtr((j - z) / sigma) - ndtr((j - 1 - z) / sigma)
-        return (1 - eta) * g + eta / (n + 1)
+        inside = z is None or 0.0 <= z <= n          # the outliers' support: [0, N] ∪ {ND}
+        return (1 - eta) * g + (eta / (n + 1) if inside else 0.0)
 
     def ray_likelihoods(self, z: float | None, sigma: float) -> tuple[np.ndarray, np.ndarray]:
         """(P(Z | O_c = 1), P(Z | O_c = 0)) for c = 1..N of one reading, float64 (N,) each,
