@@ -1,0 +1,238 @@
+"""Audition: accuracy of the binaural cues on the fake head, and their speed.
+
+Accuracy (issue 4, item 4), on :mod:`impep.fakes.audio` (rigid sphere, Duda & Martens 1998,
+microphones where HeadGeometry puts them), broadband noise 2 m away, 50 ms buffers:
+
+1. τ against the head model's true ITD at 20 dB SNR (microphone noise over the whole band).
+   The true ITD of a diffracting head depends on frequency; the reference here is the delay
+   that maximises the model's own band-limited phase-transform correlation,
+   argmax_τ Σ_f cos(∠(H_L/H_R)(f) + 2π f τ) over the cochlea's band, computed from the sphere
+   formula alone (no rendering, no noise). Woodworth's path ITD (high frequency) and Kuhn's
+   3a/2c ITD (low frequency) are printed beside it. Peer: plain cross-correlation (no PHAT)
+   with parabolic interpolation, on the same buffers.
+2. Azimuth from τ over the frontal quadrant: τ(θ) of the model on a 0.5° grid (what the
+   binaural calibration measures on the real head), inverted by interpolation.
+3. ILD growth with proximity at 60° left: measured on the fake (CueStream, state carried) and
+   predicted from the sphere formula per gammatone channel.
+
+Speed (item 5): one 50 ms stereo buffer at 44.1 kHz through the cochlea and the cues, median
+of many runs on one core, against the seed's 40 Hz binaural rate (002 §6); the cochlea
+alone side by side with scipy's ``sosfilt`` per channel and with scipy's FIR gammatone
+(``scipy.signal.gammatone(ftype="fir")``, applied with ``oaconvolve``).
+
+Run: ``python benchmarks/bench_audition.py`` (``--quick`` for fewer buffers). Prints Markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+import numpy as np
+from scipy import signal as sps
+
+from impep.audition import BinauralUnit, Cochlea, CueStream, binaural_cues
+from impep.audition.cochlea import erb
+from impep.fakes.audio import SPEED_OF_SOUND, BinauralRenderer, sphere_response, woodworth_delay
+from impep.fakes.world import Scenario, SoundSource, World
+from impep.geometry import spherical_to_cartesian
+
+FS = 44100
+N = 2205
+
+
+def world_at(az_deg: float, dist: float, el_deg: float = 0.0, level: float = 80.0) -> World:
+    probe = World(Scenario("probe", "", 10.0, 1, 0.0, 0.0, (), ()))
+    eye = probe.head.pose("E", 0.0).t
+    p = eye + spherical_to_cartesian(dist, math.radians(az_deg), math.radians(el_deg))
+    src = SoundSource("noise", p, signal="noise", level_db=level, seed=11)
+    return World(Scenario("bench", "", 10.0, 2, 0.0, 0.0, (), (src,)))
+
+
+def geometry(r: BinauralRenderer) -> tuple[float, np.ndarray]:
+    em = r._scene_emitters[0]
+    p_e = r.world.head.pose("E", 0.0).inverse().apply(em.position(0.0))
+    return r.head.incidence(p_e)
+
+
+def model_itd(r: BinauralRenderer, unit: BinauralUnit) -> float:
+    """argmax of the model's band-limited PHAT correlation (s, left minus right)."""
+    d, th = geometry(r)
+    f = np.fft.rfftfreq(4096, 1 / FS)
+    band = (f >= unit._band_lo.min()) & (f <= unit._band_hi.max())
+    f = f[band]
+    phi = np.angle(sphere_response(f, d, th[0], r.head.radius) /
+                   sphere_response(f, d, th[1], r.head.radius))
+
+    def R(taus: np.ndarray) -> np.ndarray:   # the binaural unit's R(τ), unit weights
+        return np.cos(phi[None, :] + 2 * np.pi * f[None, :] * taus[:, None]).sum(axis=1)
+
+    taus = np.arange(-unit.settings.max_itd, unit.settings.max_itd, 1e-6)
+    t0 = taus[int(np.argmax(R(taus)))]
+    fine = np.linspace(t0 - 1e-6, t0 + 1e-6, 201)
+    return float(fine[int(np.argmax(R(fine)))])
+
+
+def plain_cc_tau(x: np.ndarray, max_lag: int) -> float:
+    """Peer: the peak of the plain cross-correlation, parabolic sub-sample refinement."""
+    cc = sps.correlate(x[:, 0], x[:, 1], mode="full", method="fft")
+    mid = len(x) - 1
+    w = cc[mid - max_lag: mid + max_lag + 1]
+    i = int(np.argmax(w))
+    lag = float(i - max_lag)
+    if 0 < i < len(w) - 1:
+        a, b, c = w[i - 1], w[i], w[i + 1]
+        lag += 0.5 * (a - c) / (a - 2 * b + c)
+    return lag / FS
+
+
+def noisy_buffers(az: float, dist: float, n_buf: int, snr_db: float = 20.0):
+    """Rendered buffers of a noise source with microphone noise at ``snr_db``."""
+    clean = BinauralRenderer(world_at(az, dist), FS, noise_spl=None)
+    x = clean.render(FS, n_buf * N)
+    sig_db = 10 * math.log10(np.mean(x ** 2)) + clean.full_scale_spl
+    noisy = BinauralRenderer(world_at(az, dist), FS, noise_spl=sig_db - snr_db)
+    return noisy, noisy.render(FS, n_buf * N)
+
+
+def table(headers, rows) -> str:
+    out = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    out += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(out)
+
+
+def accuracy(n_buf: int) -> None:
+    unit = BinauralUnit(FS)
+    azs = list(range(0, 91, 10))
+    rows, errs_all = [], []
+    itd_map_az = np.arange(0.0, 90.001, 0.5)
+    itd_map = np.array([model_itd(BinauralRenderer(world_at(a, 2.0), FS, noise_spl=None), unit)
+                        for a in itd_map_az])
+    for az in azs:
+        r, x = noisy_buffers(az, 2.0, n_buf)
+        true = model_itd(r, unit)
+        d, th = geometry(r)
+        hf = woodworth_delay(d, th[0], r.head.radius) - woodworth_delay(d, th[1], r.head.radius)
+        lf = -1.5 * r.head.radius * (math.cos(th[0]) - math.cos(th[1])) / SPEED_OF_SOUND
+        cues = [c for c in CueStream(FS).push(x, 1.0)[1:] if c.active]
+        tau = np.array([c.tau for c in cues])
+        cc = np.array([plain_cc_tau(x[i * N:(i + 1) * N], unit.max_lag)
+                       for i in range(1, n_buf)])
+        err = (tau - true) * 1e6
+        errs_all.append(err)
+        # azimuth from τ: the model's τ(θ) is decreasing (τ < 0 on the left)
+        az_hat = np.interp(-tau, -itd_map, itd_map_az)
+        rows.append((az, f"{true * 1e6:.1f}", f"{hf * 1e6:.1f}", f"{lf * 1e6:.1f}",
+                     f"{np.mean(tau) * 1e6:.1f}", f"{np.mean(err):+.2f}", f"{np.std(err):.2f}",
+                     f"{np.max(np.abs(err)):.2f}", f"{np.max(np.abs(cc - true)) * 1e6:.1f}",
+                     f"{np.mean(np.abs(az_hat - az)):.2f}", f"{np.max(np.abs(az_hat - az)):.2f}",
+                     f"{len(cues)}/{n_buf - 1}"))
+    print(f"### τ and azimuth from τ at 20 dB SNR, broadband noise at 2 m, "
+          f"{n_buf - 1} buffers of 50 ms each\n")
+    print(table(["az °", "true ITD µs", "Woodworth µs", "Kuhn µs", "mean τ̂ µs", "bias µs",
+                 "std µs", "max |err| µs", "peer: plain CC max |err| µs", "mean |Δaz| °",
+                 "max |Δaz| °", "active"], rows))
+    e = np.concatenate(errs_all)
+    print(f"\nall buffers: max |τ̂ − ITD| = {np.max(np.abs(e)):.2f} µs (target ≤ 20 µs); "
+          f"azimuth: see the last columns (target ≤ 3°)\n")
+
+    rows = []
+    for az in (5.0, 22.5, 37.3, 51.1, 68.8, 84.0):
+        r, x = noisy_buffers(az, 2.0, n_buf)
+        tau = np.array([c.tau for c in CueStream(FS).push(x, 1.0)[1:] if c.active])
+        az_hat = np.interp(-tau, -itd_map, itd_map_az)
+        rows.append((az, f"{np.mean(az_hat):.2f}", f"{np.max(np.abs(az_hat - az)):.2f}"))
+    print("### azimuth from τ, off the map's grid\n")
+    print(table(["az °", "mean θ̂ °", "max |Δaz| °"], rows))
+
+    print("\n### ILD against distance, source at 60° left (fake vs sphere formula)\n")
+    rows = []
+    cochlea = Cochlea(FS)
+    f = np.linspace(20, FS / 2 - 20, 4000)
+    gk = np.abs(cochlea.frequency_response(f)) ** 2
+    cf = cochlea.centre_freqs
+    bands = {"< 500 Hz": cf < 500, "0.5–2 kHz": (cf >= 500) & (cf < 2000), "≥ 2 kHz": cf >= 2000}
+    for dist in (0.25, 0.5, 1.0, 2.0, 3.0):
+        r = BinauralRenderer(world_at(60.0, dist), FS, noise_spl=None)
+        cues = CueStream(FS).push(r.render(FS, 6 * N), 1.0)[1:]
+        ild = np.mean([c.ild for c in cues], axis=0)
+        d, th = geometry(r)
+        HL = np.abs(sphere_response(f, d, th[0], r.head.radius)) ** 2
+        HR = np.abs(sphere_response(f, d, th[1], r.head.radius)) ** 2
+        model = 10 * np.log10((gk * HL).sum(axis=1) / (gk * HR).sum(axis=1))
+        row = [dist]
+        for m in bands.values():
+            row.append(f"{ild[m].mean():.2f} / {model[m].mean():.2f}")
+        row.append(f"{np.max(np.abs(ild - model)):.2f}")
+        rows.append(row)
+    print(table(["distance m", *(f"ILD {k} fake / model dB" for k in bands),
+                 "max |fake − model| dB"], rows))
+
+
+def best(fn, reps: int) -> tuple[float, float]:
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts), min(ts)
+
+
+def speed(reps: int) -> None:
+    rng = np.random.default_rng(0)
+    x = 0.1 * rng.standard_normal((N, 2))
+    unit = BinauralUnit(FS)
+    unit.process(x)
+    unit_s = BinauralUnit(FS)
+    unit_s.cochlea.backend = "scipy"
+    c_numba = Cochlea(FS)
+    c_numba.process(x)
+    c_scipy = Cochlea(FS, backend="scipy")
+    firs = [sps.gammatone(cf, "fir", fs=FS)[0] for cf in c_numba.centre_freqs]
+    firs_long = [sps.gammatone(cf, "fir", numtaps=int(0.05 * FS), fs=FS)[0]
+                 for cf in c_numba.centre_freqs]
+    xt = x.T
+
+    def fir(bank):
+        return [sps.oaconvolve(xt, b[None, :], mode="full", axes=1) for b in bank]
+
+    rows = []
+    for name, fn in (("cochlea: impep SOS cascade, numba across channels",
+                      lambda: c_numba.process(x)),
+                     ("cochlea: same cascade, scipy sosfilt per channel",
+                      lambda: c_scipy.process(x)),
+                     (f"cochlea: scipy FIR gammatone, {len(firs[0])} taps (15 ms), oaconvolve",
+                      lambda: fir(firs)),
+                     (f"cochlea: scipy FIR gammatone, {len(firs_long[0])} taps (50 ms, long "
+                      f"enough for 100 Hz), oaconvolve", lambda: fir(firs_long)),
+                     ("cochlea + cues (impep, numba)", lambda: unit.process(x)),
+                     ("cochlea + cues (impep, scipy sosfilt)", lambda: unit_s.process(x))):
+        med, mn = best(fn, reps)
+        rows.append((name, f"{med * 1e3:.3f}", f"{mn * 1e3:.3f}", f"{1 / med:.0f}",
+                     f"{1 / med / 40:.1f}×"))
+    print("\n### speed per 50 ms stereo buffer (44.1 kHz, 16 channels, one core)\n")
+    print(table(["stage", "median ms", "best ms", "buffers/s", "vs seed's 40 Hz"], rows))
+    med, _ = best(lambda: unit.process(x), reps)
+    print(f"\nlatency from capture to cues: the buffer's last frame → cues {med * 1e3:.2f} ms "
+          f"(processing); its first frame → cues {50 + med * 1e3:.1f} ms (seed 002 §6: 20–70 "
+          f"ms). Budget per issue 4: ≤ 2.5 ms per buffer.")
+    # the renderer, for the calibration sweep's budget
+    r = BinauralRenderer(world_at(30.0, 2.0), FS)
+    r.render(0, FS)
+    med, _ = best(lambda: r.render(FS, FS), max(3, reps // 50))
+    print(f"\nfake renderer: 1 s of binaural audio from one static source in {med * 1e3:.1f} ms "
+          f"({1 / med:.0f}× real time)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer buffers and repetitions")
+    args = ap.parse_args()
+    accuracy(n_buf=6 if args.quick else 21)
+    speed(reps=50 if args.quick else 300)
+
+
+if __name__ == "__main__":
+    main()
