@@ -1,0 +1,157 @@
+"""The fake stereo pair: geometry, truth, textures, noise, timing."""
+
+import math
+
+import numpy as np
+import pytest
+
+from impep.calibration.stereo import Chessboard
+from impep.config import CameraConfig
+from impep.drivers.base import DeviceClosed, DeviceTimeout, open_stereo
+from impep.fakes.cameras import FakeStereo, StereoRenderer, Texture, rig_cameras
+from impep.fakes.world import Scenario, SceneObject, SimClock, World
+
+SMALL = CameraConfig(width=160, height=120, focal_px=175.0)
+
+
+def _world(objects, pan=0.0, seed=2, clock=None):
+    return World(Scenario("t", "", 10.0, seed, pan, 0.0, tuple(objects), ()), clock=clock)
+
+
+def _wall(z=3.0, texture="noise", seed=1):
+    return SceneObject("wall", "plane", np.array([0.0, 0.0, z]), np.array([20.0, 20.0, 0.01]),
+                       texture=texture, texture_scale=0.05, seed=seed)
+
+
+def test_a_wall_facing_the_head_has_the_depth_of_its_plane():
+    w = _world([_wall(3.0)])
+    pair = StereoRenderer(w, SMALL).render(0.0)
+    eyes_z = w.head.geometry.tilt_axis_to_eyes[2]
+    np.testing.assert_allclose(pair.left.depth, 3.0 - eyes_z, atol=1e-9)
+    np.testing.assert_allclose(pair.right.depth, 3.0 - eyes_z, atol=1e-9)
+    assert (pair.left.object == 0).all()
+
+
+def test_right_camera_sees_the_left_cameras_points_where_the_rig_puts_them():
+    sphere = SceneObject("ball", "sphere", np.array([0.1, 0.1, 1.5]), np.array([0.6] * 3),
+                         seed=3)
+    w = _world([sphere, _wall(3.0)])
+    r = StereoRenderer(w, SMALL)
+    pair = r.render(0.0)
+    T_C2_C1 = pair.T_W_C2.inverse() @ pair.T_W_C1
+    p1 = pair.left.points.reshape(-1, 3)
+    p2 = T_C2_C1.apply(p1)
+    uv = r.cameras[1].project(p2)
+    u, v = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+    inside = (u >= 0) & (u < SMALL.width) & (v >= 0) & (v < SMALL.height)
+    seen = pair.right.points[v[inside], u[inside]]
+    close = np.linalg.norm(seen - p2[inside], axis=1) < 0.02     # not occluded from the right
+    assert close.mean() > 0.8
+    # the disparity of the wall is f b / z
+    b = w.head.geometry.baseline
+    wall = (pair.left.object.reshape(-1) == 1)[inside]
+    disparity = r.cameras[0].project(p1[inside][wall])[:, 0] - uv[inside][wall][:, 0]
+    np.testing.assert_allclose(disparity, SMALL.focal_px * b / p1[inside][wall][:, 2]
+                               + (r.cameras[0].K[0, 2] - r.cameras[1].K[0, 2]), atol=1e-6)
+
+
+def test_rays_and_projection_invert_each_other_through_the_distortion():
+    cam = rig_cameras(SMALL, (-0.08, 0.03, 0.001, -0.0005, 0.0))[0]
+    rays = cam.pixel_rays()
+    uv = cam.project(rays)
+    u, v = np.meshgrid(np.arange(SMALL.width), np.arange(SMALL.height))
+    np.testing.assert_allclose(uv[..., 0], u, atol=1e-6)
+    np.testing.assert_allclose(uv[..., 1], v, atol=1e-6)
+    # barrel distortion: a corner pixel looks further out than the pinhole says
+    x_pinhole = (0 - cam.K[0, 2]) / cam.K[0, 0]
+    assert rays[0, 0, 0] / rays[0, 0, 2] < x_pinhole
+
+
+def test_renders_are_seeded_and_noise_is_the_sensors():
+    a = StereoRenderer(_world([_wall()], seed=4), SMALL).render(0.0)
+    b = StereoRenderer(_world([_wall()], seed=4), SMALL).render(0.0)
+    c = StereoRenderer(_world([_wall()], seed=5), SMALL).render(0.0)
+    np.testing.assert_array_equal(a.left.image, b.left.image)
+    assert not np.array_equal(a.left.image, c.left.image)         # other sensor noise
+    clean = StereoRenderer(_world([_wall()], seed=5), SMALL).render(0.0, noise=False)
+    diff = c.left.image.astype(float) - clean.left.image
+    assert 1.0 < diff.std() < 2.2                                 # σ = 1.5 DN, quantised
+
+
+def test_textures_give_a_matcher_something_to_match_except_plain():
+    pts = np.random.default_rng(0).uniform(0, 1, (5000, 3))
+    noise = Texture("noise", 0.02, seed=1)(pts)
+    assert noise.std() > 0.08 and 0 <= noise.min() and noise.max() <= 1
+    np.testing.assert_array_equal(noise, Texture("noise", 0.02, seed=1)(pts))
+    assert not np.allclose(noise, Texture("noise", 0.02, seed=2)(pts))
+    assert Texture("plain", 0.02, seed=1)(pts).std() < 1e-12
+    with pytest.raises(ValueError, match="textures are noise, checker, stripes, plain"):
+        Texture("marble", 0.02, seed=1)
+
+
+def test_panning_the_head_turns_the_scene_in_the_images():
+    post = SceneObject("post", "cylinder", np.array([0.0, 0.0, 2.0]), np.array([0.2, 2.0, 0.2]),
+                       seed=1)
+    cols = []
+    for pan in (0.0, math.radians(5.0)):
+        pair = StereoRenderer(_world([post], pan=pan), SMALL).render(0.0)
+        cols.append(np.nonzero((pair.left.object == 0).any(axis=0))[0].mean())
+    # panning left (positive) moves what is ahead to the right of the image, by ≈ f tan(5°)
+    assert cols[1] - cols[0] == pytest.approx(SMALL.focal_px * math.tan(math.radians(5)),
+                                              rel=0.25)
+
+
+def test_chessboard_corners_and_reflectance():
+    board = Chessboard(9, 6, 0.04)
+    pts = board.object_points()
+    assert pts.shape == (54, 3) and pts[1, 0] == pytest.approx(0.04) and pts[9, 1] == \
+        pytest.approx(0.04)
+    r = board.reflectance(np.array([-0.02, 0.02, 0.06, -0.06]),
+                          np.array([-0.02, -0.02, 0.02, -0.02]), blur=1e-4)
+    # first-corner squares: upper left black, upper right white, the margin white
+    assert r[0] < 0.1 and r[1] > 0.8 and r[2] > 0.8 and r[3] > 0.8
+    with pytest.raises(ValueError, match="3 x 3 inner corners"):
+        Chessboard(2, 6)
+
+
+def test_fake_stereo_paces_frames_on_a_fast_clock():
+    w = _world([_wall()])
+    cam = FakeStereo(w, SMALL, fps=10.0)
+    ts = [cam.grab().t for _ in range(3)]
+    assert ts == pytest.approx([0.0, 0.1, 0.2]) and w.clock.now() == pytest.approx(0.2)
+    w.clock.advance_to(1.0)            # a controller moved time on: frames 3..9 were missed
+    f = cam.grab()
+    assert f.t == pytest.approx(1.0) and f.index == 10 and cam.stats.dropped == 7
+    assert f.left.shape == (120, 160) and f.left.dtype == np.uint8
+    assert cam.last is not None and cam.last.t == f.t
+    cam.close()
+    with pytest.raises(DeviceClosed):
+        cam.grab()
+
+
+def test_fake_stereo_as_a_follower_times_out_when_time_stands_still():
+    w = _world([_wall()])
+    cam = FakeStereo(w, SMALL, fps=10.0, advance_clock=False)
+    cam.grab()                          # frame 0 is due now
+    with pytest.raises(DeviceTimeout, match="not advancing"):
+        cam.grab(timeout=0.05)
+
+
+def test_fake_stereo_on_a_real_time_clock_waits_for_the_frame():
+    w = _world([_wall()], clock=SimClock(rate=1.0))
+    cam = FakeStereo(w, SMALL, fps=5.0)
+    a, b = cam.grab(), cam.grab()
+    assert b.index == a.index + 1 and b.t - a.t == pytest.approx(0.2)
+    assert w.clock.now() >= b.t
+
+
+def test_open_stereo_fake_url():
+    cam = open_stereo("fake://", config=SMALL)
+    try:
+        info = cam.info()
+        assert info["size"] == [160, 120] and info["baseline_m"] == pytest.approx(0.30)
+        assert cam.grab().left.shape == (120, 160)
+    finally:
+        cam.close()
+    with pytest.raises(ValueError, match="fps"):
+        FakeStereo(_world([]), SMALL, fps=0.0)
