@@ -47,12 +47,10 @@ def test_right_camera_sees_the_left_cameras_points_where_the_rig_puts_them():
     seen = pair.right.points[v[inside], u[inside]]
     close = np.linalg.norm(seen - p2[inside], axis=1) < 0.02     # not occluded from the right
     assert close.mean() > 0.8
-    # the disparity of the wall is f b / z
+    # the right camera sits b to the right of the left one, axes parallel
     b = w.head.geometry.baseline
-    wall = (pair.left.object.reshape(-1) == 1)[inside]
-    disparity = r.cameras[0].project(p1[inside][wall])[:, 0] - uv[inside][wall][:, 0]
-    np.testing.assert_allclose(disparity, SMALL.focal_px * b / p1[inside][wall][:, 2]
-                               + (r.cameras[0].K[0, 2] - r.cameras[1].K[0, 2]), atol=1e-6)
+    np.testing.assert_allclose(T_C2_C1.R, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(T_C2_C1.t, [-b, 0.0, 0.0], atol=1e-12)
 
 
 def test_rays_and_projection_invert_each_other_through_the_distortion():
