@@ -179,6 +179,7 @@ class XsensEmulator(Emulator):
         self._power_at = None if power_up_after is None else time.monotonic() + power_up_after
         self._wake_deadline: float | None = None
         self._t_next = 0.0
+        self._t_start = 0.0
         self._n_packet = 0
         self._ack_after_frames: int | None = None
         self._ignored = 0
@@ -233,8 +234,9 @@ class XsensEmulator(Emulator):
 
     def _go_measure(self) -> None:
         self.state = "measurement"
-        self._t_next = self.world.clock.now() + self._sample_period()
+        self._t_start = self.world.clock.now()
         self._n_packet = 0
+        self._t_next = self._t_start + self._sample_period()
 
     # -- configuration read-outs --------------------------------------------------------
     def _packet_rate(self) -> float:
@@ -326,8 +328,8 @@ class XsensEmulator(Emulator):
             if bits > self.baudrate:
                 self._reply(xc.error(0x29))
             else:
-                self._reply(xc.ack(mid))
                 self._go_measure()
+                self._reply(xc.ack(mid))
         elif mid == MID.REQ_DATA:
             self.send(self._frame(self.world.clock.now()))
         elif legacy and mid == MID.SET_PERIOD:
@@ -493,7 +495,8 @@ class XsensEmulator(Emulator):
             self.frames_sent += 1
         self.counter = (self.counter + 1) & 0xFFFF
         self._n_packet += 1
-        self._t_next = t + self._sample_period()
+        # stamps from the start, not accumulated, so they land on the clock's ticks
+        self._t_next = self._t_start + (self._n_packet + 1) * self._sample_period()
         if self._ack_after_frames is not None:
             self._ack_after_frames -= 1
             if self._ack_after_frames <= 0:

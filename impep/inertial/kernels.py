@@ -17,7 +17,7 @@ from numba import njit
 
 # parameter vector layout (see particle.FilterParams.vector)
 (P_SIGMA_OMEGA, P_GYRO_DENSITY, P_SIGMA_F2, P_DT_REF, P_G, P_RESAMPLE, P_GAP,
- P_GAP_WALK) = range(8)
+ P_GAP_WALK, P_BURST_P, P_SIGMA_F2_BURST) = range(10)
 
 
 @njit(cache=True)
@@ -58,8 +58,10 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
     - Θ ← Θ · R(Ω dt): R evaluated as the exponential of the rotation vector (δr, δp, δy),
       which equals the seed's R(δy, δp, δr) to first order and is exact for a constant rate.
     - weight × P(Υ | Θ) = N(Υ; Θ⁻¹G, σA² + σΥ²), the accelerometer model with the Gaussian
-      prior on A integrated out (F = Θ⁻¹(G − A) is Gaussian around Θ⁻¹G); tempered by
-      dt/dt_ref so the trust put in gravity per second does not depend on the sample rate.
+      prior on A integrated out (F = Θ⁻¹(G − A) is Gaussian around Θ⁻¹G); with burst_p > 0
+      the prior on A is a two-Gaussian mixture (still most of the time, σA; short bursts,
+      σA_burst), so the likelihood is the same mixture; tempered by dt/dt_ref so the trust
+      put in gravity per second does not depend on the sample rate.
     """
     n = q.shape[0]
     m = gyr.shape[0]
@@ -77,7 +79,12 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
             # a gap: the gyro sample covers its own period only, the rotation over the rest
             # is unknown: the attitude random-walks by gap_walk (rad/√s) over the missing time
             s = math.sqrt(s * s + par[P_GAP_WALK] ** 2 * (dt - par[P_GAP]) / (dt * dt))
-        temper = (dt / par[P_DT_REF]) / (2.0 * par[P_SIGMA_F2])
+        temper = dt / par[P_DT_REF]
+        v1 = par[P_SIGMA_F2]
+        v2 = par[P_SIGMA_F2_BURST]
+        pb = par[P_BURST_P]
+        c1 = math.log(1.0 - pb) - 1.5 * math.log(v1) if pb > 0.0 else 0.0
+        c2 = math.log(pb) - 1.5 * math.log(v2) if pb > 0.0 else 0.0
         # measured gravito-inertial acceleration, seed sign: Υ = −(specific force)
         ux = -acc[j, 0]
         uy = -acc[j, 1]
@@ -132,7 +139,18 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
             ex = ux - fx
             ey = uy - fy
             ez = uz - fz
-            lw = logw[i] - temper * (ex * ex + ey * ey + ez * ez)
+            e2 = ex * ex + ey * ey + ez * ez
+            if pb > 0.0:
+                # A from a two-part prior: mostly still, now and then a burst
+                l1 = c1 - e2 / (2.0 * v1)
+                l2 = c2 - e2 / (2.0 * v2)
+                if l1 > l2:
+                    ll = l1 + math.log1p(math.exp(l2 - l1))
+                else:
+                    ll = l2 + math.log1p(math.exp(l1 - l2))
+            else:
+                ll = -e2 / (2.0 * v1)
+            lw = logw[i] + temper * ll
             logw[i] = lw
             if lw > lmax:
                 lmax = lw
@@ -234,7 +252,7 @@ def warm_up() -> None:
     q[:, 0] = 1.0
     args = (q, np.zeros((n, 3)), np.zeros(n), np.zeros((m, 3)), np.tile([0, 0, 9.8], (m, 1)),
             np.full(m, 0.01), np.zeros((m, n, 3), dtype=np.float32), np.full(m, 0.5),
-            np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1]), np.zeros((m, 4)),
+            np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1, 0.1, 9.0]), np.zeros((m, 4)),
             np.zeros((m, 3)), np.zeros(m), np.zeros(m), np.zeros((n, 4)), np.zeros((n, 3)),
             np.zeros(n, dtype=np.int64))
     run_chunk(*args)

@@ -48,6 +48,13 @@ class FilterParams:
         walk over the missing time.
     init_spread: std of the initial attitude cloud about the gravity-levelled start (rad).
     g: gravity magnitude (m/s²).
+    bias_tau: time constant (s) of the gyro-bias integral feedback, 0 to switch it off (the
+        seed's model has no bias state; this extension takes a turn-on bias off the gyro).
+    bias_limit: largest bias magnitude per axis it may estimate (rad/s).
+    burst_p, sigma_a_burst: the prior on A as a mixture, N(0, σA) with probability
+        1 − burst_p and N(0, σA_burst) with burst_p — the seed's "limiting periods of
+        sustained acceleration" with short bursts allowed; burst_p = 0 is the seed's
+        single Gaussian.
     """
 
     sigma_omega: float = 10.0
@@ -60,6 +67,10 @@ class FilterParams:
     gap_walk: float = 0.3
     init_spread: float = math.radians(3.0)
     g: float = G_STD
+    bias_tau: float = 0.0
+    burst_p: float = 0.0
+    sigma_a_burst: float = 4.0
+    bias_limit: float = math.radians(5.0)
 
     def __post_init__(self) -> None:
         for name in ("sigma_omega", "gyro_density", "sigma_a", "sigma_upsilon", "dt_ref",
@@ -67,10 +78,12 @@ class FilterParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number > 0, got {v!r}")
-        for name in ("gap_walk", "init_spread"):
+        for name in ("gap_walk", "init_spread", "bias_tau", "bias_limit", "sigma_a_burst"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number >= 0, got {v!r}")
+        if not 0.0 <= self.burst_p < 1.0:
+            raise ValueError(f"FilterParams.burst_p must be in [0, 1), got {self.burst_p!r}")
         if not 0.0 <= self.resample_below <= 1.0:
             raise ValueError(f"FilterParams.resample_below must be in [0, 1], got "
                              f"{self.resample_below!r}")
@@ -79,7 +92,8 @@ class FilterParams:
         """The kernel's parameter vector (see :mod:`.kernels`)."""
         return np.array([self.sigma_omega, self.gyro_density,
                          self.sigma_a ** 2 + self.sigma_upsilon ** 2, self.dt_ref, self.g,
-                         self.resample_below, self.max_dt, self.gap_walk], dtype=float)
+                         self.resample_below, self.max_dt, self.gap_walk, self.burst_p,
+                         self.sigma_a_burst ** 2 + self.sigma_upsilon ** 2], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -176,6 +190,8 @@ class VestibularFilter:
         self.updates = 0
         self._t_last: float | None = None
         self._last_acc = np.array([0.0, 0.0, self.params.g])
+        #: gyro bias estimate (rad/s), see :meth:`_update_bias`
+        self.bias = np.zeros(3)
 
     # -- set-up
     def initialise(self, acc: np.ndarray, attitude: np.ndarray | None = None) -> None:
@@ -261,16 +277,42 @@ class VestibularFilter:
         out_sp = np.empty(m)
         out_ess = np.empty(m)
         self.gaps += int(np.count_nonzero(dts > self.params.max_dt))
+        tau = self.params.bias_tau
         for s in range(0, m, self.chunk):
             e = min(m, s + self.chunk)
             normals = self.rng.standard_normal((e - s, n, 3), dtype=np.float32)
             uniforms = self.rng.random(e - s)
+            g_in = gyr[s:e] - self.bias if tau > 0 else gyr[s:e]
             self.resamplings += self._k.run_chunk(
-                self.q, self.om, self.logw, gyr[s:e], acc[s:e], dts[s:e], normals, uniforms,
+                self.q, self.om, self.logw, g_in, acc[s:e], dts[s:e], normals, uniforms,
                 self._par, out_q[s:e], out_om[s:e], out_sp[s:e], out_ess[s:e], self._sq,
                 self._som, self._idx)
+            if tau > 0:
+                prev = self.last.quat if s == 0 and self.last is not None else out_q[s - 1]
+                self._update_bias(prev, out_q[s:e], g_in, dts[s:e])
         self.updates += m
         return out_q, out_om, out_sp, out_ess
+
+    def _update_bias(self, q_prev, qs, g_in, dts) -> None:
+        """Integral feedback on the gyro bias (an extension of the seed's model).
+
+        The cloud's mean turns by what the gyro says plus the correction gravity imposes; a
+        persistent correction is a gyro bias. It is integrated with time constant bias_tau
+        (like the integral term of Mahony et al. 2008) and taken off the gyro before the
+        particles see it. Only the horizontal components are observable; the vertical one
+        only sees the zero-mean jitter of the mean.
+        """
+        seq = np.vstack([q_prev[None, :], qs])
+        rel = _quat_mul(seq[:-1] * np.array([1.0, -1.0, -1.0, -1.0]), seq[1:])
+        rel *= np.where(rel[:, :1] < 0, -1.0, 1.0)
+        ok = dts <= self.params.max_dt
+        if not np.any(ok):
+            return
+        rate = 2.0 * rel[ok, 1:] / dts[ok, None]
+        corr = ((rate - g_in[ok]) * dts[ok, None]).sum(0)
+        self.bias = self.bias - corr / self.params.bias_tau
+        lim = self.params.bias_limit
+        self.bias = np.clip(self.bias, -lim, lim)
 
     def _estimate(self, q, om, spread, ess, t, acc=None) -> InertialEstimate:
         R = matrix_from_quat(q)

@@ -149,3 +149,33 @@ def test_estimate_matrix_matches_quaternion():
     f = VestibularFilter(n_particles=64)
     est = f.update(np.zeros(3), np.array([1.0, 2.0, 9.0]), 0.01)
     np.testing.assert_allclose(est.matrix, matrix_from_quat(est.quat), atol=1e-12)
+
+
+def test_bias_feedback_learns_a_horizontal_gyro_bias():
+    rng = np.random.default_rng(8)
+    bias = np.array([0.02, -0.015, 0.0])
+    q_true, gyr, acc, _ = simulate([0, 0, 0], rotation_ypr(0, 0.1, 0.2), 3000, 100.0, rng,
+                                   bias=bias)
+    plain = VestibularFilter(n_particles=512, seed=0)
+    fed = VestibularFilter(n_particles=512, seed=0, params=FilterParams(bias_tau=3.0))
+    e_plain = np.degrees(inclination_error(plain.process(gyr, acc, 0.01)[0], q_true))
+    e_fed = np.degrees(inclination_error(fed.process(gyr, acc, 0.01)[0], q_true))
+    # the sensor's x, y are horizontal here: both bias components are observable
+    np.testing.assert_allclose(fed.bias[:2], bias[:2], atol=0.004)
+    assert e_fed[-500:].mean() < 0.5 * e_plain[-500:].mean()
+
+
+def test_burst_prior_on_A_trusts_gravity_less_during_a_push():
+    n = 300
+    gyr = np.zeros((n, 3))
+    acc = np.tile([0.0, 0.0, G], (n, 1))
+    acc[150:180, 0] += 3.0                               # a 0.3 s forward push
+    q_true = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    errs = []
+    for p in (0.0, 0.2):
+        f = VestibularFilter(n_particles=512, seed=0,
+                             params=FilterParams(burst_p=p, sigma_a=0.5, sigma_a_burst=4.0))
+        errs.append(np.degrees(inclination_error(f.process(gyr, acc, 0.01)[0], q_true)).max())
+    assert errs[1] < 0.7 * errs[0]
+    with pytest.raises(ValueError, match="burst_p"):
+        FilterParams(burst_p=1.0)
