@@ -43,12 +43,13 @@ FS = 44100
 N = 2205
 
 
-def world_at(az_deg: float, dist: float, el_deg: float = 0.0, level: float = 80.0) -> World:
+def world_at(az_deg: float, dist: float, el_deg: float = 0.0, level: float = 80.0,
+             signal: str = "noise", objects: tuple = ()) -> World:
     probe = World(Scenario("probe", "", 10.0, 1, 0.0, 0.0, (), ()))
     eye = probe.head.pose("E", 0.0).t
     p = eye + spherical_to_cartesian(dist, math.radians(az_deg), math.radians(el_deg))
-    src = SoundSource("noise", p, signal="noise", level_db=level, seed=11)
-    return World(Scenario("bench", "", 10.0, 2, 0.0, 0.0, (), (src,)))
+    src = SoundSource("src", p, signal=signal, level_db=level, seed=11)
+    return World(Scenario("bench", "", 10.0, 2, 0.0, 0.0, tuple(objects), (src,)))
 
 
 def geometry(r: BinauralRenderer) -> tuple[float, np.ndarray]:
@@ -88,12 +89,16 @@ def plain_cc_tau(x: np.ndarray, max_lag: int) -> float:
     return lag / FS
 
 
-def noisy_buffers(az: float, dist: float, n_buf: int, snr_db: float = 20.0):
-    """Rendered buffers of a noise source with microphone noise at ``snr_db``."""
-    clean = BinauralRenderer(world_at(az, dist), FS, noise_spl=None)
+def noisy_buffers(az: float, dist: float, n_buf: int, snr_db: float = 20.0, **world_opts):
+    """Rendered buffers of a source with microphone noise at ``snr_db`` (over the whole band,
+    against the source's mean level)."""
+    render_opts = world_opts.pop("render", {})
+    clean = BinauralRenderer(world_at(az, dist, **world_opts), FS, noise_spl=None,
+                             **render_opts)
     x = clean.render(FS, n_buf * N)
     sig_db = 10 * math.log10(np.mean(x ** 2)) + clean.full_scale_spl
-    noisy = BinauralRenderer(world_at(az, dist), FS, noise_spl=sig_db - snr_db)
+    noisy = BinauralRenderer(world_at(az, dist, **world_opts), FS, noise_spl=sig_db - snr_db,
+                             **render_opts)
     return noisy, noisy.render(FS, n_buf * N)
 
 
@@ -146,6 +151,35 @@ def accuracy(n_buf: int) -> None:
         rows.append((az, f"{np.mean(az_hat):.2f}", f"{np.max(np.abs(az_hat - az)):.2f}"))
     print("### azimuth from τ, off the map's grid\n")
     print(table(["az °", "mean θ̂ °", "max |Δaz| °"], rows))
+
+    print("\n### τ under harder conditions, source at 30° left, 2 m\n")
+    from impep.fakes.world import SceneObject
+    wall = SceneObject("wall", "plane", np.array([0.0, 0.0, 3.0]), np.array([6.0, 3.0, 0.01]),
+                       normal=np.array([0.0, 0.0, -1.0]))
+    side = SceneObject("side", "plane", np.array([-1.5, 0.0, 0.0]), np.array([0.01, 3.0, 6.0]),
+                       normal=np.array([1.0, 0.0, 0.0]))
+    true = model_itd(BinauralRenderer(world_at(30.0, 2.0), FS, noise_spl=None), unit)
+    rows = []
+    for name, snr, opts in (
+            ("noise, 20 dB SNR", 20.0, {}),
+            ("noise, 10 dB SNR", 10.0, {}),
+            ("noise, 0 dB SNR", 0.0, {}),
+            ("speech-like, 20 dB SNR", 20.0, {"signal": "speech"}),
+            ("noise, 20 dB, back wall + right wall + floor (r = 0.5)", 20.0,
+             {"objects": (wall, side), "render": {"reflections": True, "floor_y": -1.2}})):
+        r, x = noisy_buffers(30.0, 2.0, 2 * n_buf, snr, **opts)
+        cues = [c for c in CueStream(FS).push(x, 1.0)[1:]]
+        tau = np.array([c.tau for c in cues if c.active])
+        if len(tau) == 0:
+            rows.append((name, f"0/{len(cues)}", "–", "–", "–", "–"))
+            continue
+        err = (tau - true) * 1e6
+        az_hat = np.interp(-tau, -itd_map, itd_map_az)
+        rows.append((name, f"{len(tau)}/{len(cues)}", f"{np.mean(err):+.2f}",
+                     f"{np.std(err):.2f}", f"{np.max(np.abs(err)):.2f}",
+                     f"{np.max(np.abs(az_hat - 30.0)):.2f}"))
+    print(table(["condition", "active buffers", "bias µs", "std µs", "max |err| µs",
+                 "max |Δaz| °"], rows))
 
     print("\n### ILD against distance, source at 60° left (fake vs sphere formula)\n")
     rows = []

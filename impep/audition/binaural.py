@@ -20,8 +20,9 @@ Definitions (all per buffer):
 - ``reliable`` IC_k ≥ ``c0``: Faller & Merimaa's cue selection. Only reliable channels'
   frequency bands enter τ (GCC-PHAT weight 0 elsewhere), so a diffuse or noisy band cannot
   pull the time difference.
-- ``active``: the buffer's level is above the activity threshold *and* at least one channel
-  is reliable. Inactive buffers carry τ = NaN: silence yields no cues.
+- ``active``: the buffer's level is above the activity threshold *and* at least
+  ``min_reliable`` channels (3) are reliable. Inactive buffers carry τ = NaN: silence, diffuse
+  noise and sounds too narrow-band to time yield no cues.
 """
 
 from __future__ import annotations
@@ -80,12 +81,16 @@ class CueSettings:
         ~0.75, about 1/√(ERB·T), so 0.85 rejects it while direct sound scores > 0.9).
     threshold_db : activity threshold, buffer level in dB re full scale.
     newton_steps : sub-sample refinement steps of τ.
+    min_reliable : channels that must pass c0 for the buffer to be active: one or two narrow
+        low channels pass c0 by chance on noise (few degrees of freedom in 50 ms) and give
+        the GCC-PHAT only a narrow band, whose correlation peak is broad and ambiguous.
     """
 
     max_itd: float = DEFAULT_MAX_ITD
     c0: float = 0.85
     threshold_db: float = -70.0
     newton_steps: int = 3
+    min_reliable: int = 3
 
 
 def _next_fast_len(n: int) -> int:
@@ -180,7 +185,8 @@ class BinauralUnit:
         lags = np.concatenate([cc[:, :L + 1], cc[:, nfft - L:]], axis=1)
         coherence = np.clip(np.max(lags, axis=1) / np.sqrt(e[:, 0] * e[:, 1] + tiny), 0.0, 1.0)
         reliable = coherence >= s.c0
-        active = bool(level_db > s.threshold_db and reliable.any())
+        active = bool(level_db > s.threshold_db and
+                      int(reliable.sum()) >= max(1, min(s.min_reliable, len(reliable))))
 
         tau = math.nan
         peak = 0.0
