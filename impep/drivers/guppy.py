@@ -208,7 +208,11 @@ class PairedStereo(StereoCamera):
     def _grab(self, timeout: float) -> StereoFrame:
         deadline = time.monotonic() + timeout
         fl = self._take(0, deadline)
-        fr = self._take(1, deadline)
+        try:
+            fr = self._take(1, deadline)
+        except DeviceError:
+            self._pending[0] = fl         # keep it: its partner may still come
+            raise
         while abs(fl.t - fr.t) > self.pair_tolerance:
             if fl.t < fr.t:
                 self.stats.extra["unpaired_left"] += 1
