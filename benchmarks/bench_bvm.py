@@ -1,0 +1,299 @@
+"""BVM speed: filter step, sensor models, memory-bandwidth floor, OctoMap, scale.
+
+Prints ONE Markdown table. Every time is the best of several runs in this process; beside
+each, the floor set by memory bandwidth (the bytes the operation must move ÷ the copy
+bandwidth measured in this same run) and the ratio to it. OctoMap (pyoctomap, if it imports)
+inserts the same depth frame as a point cloud with its origin, at 5 cm and 2 cm. The numpy
+rows are the straightforward vectorised implementation the numba kernels replaced ("before").
+
+    python benchmarks/bench_bvm.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import math
+import time
+import tracemalloc
+from types import SimpleNamespace
+
+import numpy as np
+
+from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
+from impep.calibration.binaural_table import BinauralTable
+
+DEG = math.pi / 180
+MB = 1e6
+
+
+def best_of(fn, reps: int) -> float:
+    fn()
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return min(ts)
+
+
+# ------------------------------------------------------------------------------------------
+# memory bandwidth
+
+def copy_bandwidth(nbytes: int, reps: int) -> tuple[float, str]:
+    """Best copy bandwidth (bytes read + written per second) of numpy's memcpy and a 2-thread
+    numba copy on arrays of ``nbytes``."""
+    from numba import njit, prange
+
+    @njit(parallel=True, cache=False)
+    def par_copy(src, dst):
+        n = src.size
+        for c in prange(8):
+            for i in range(c * n // 8, (c + 1) * n // 8):
+                dst[i] = src[i]
+
+    a = np.ones(nbytes // 4, np.float32)
+    b = np.empty_like(a)
+    t_np = best_of(lambda: np.copyto(b, a), reps)
+    t_nb = best_of(lambda: par_copy(a, b), reps)
+    bw = {"numpy memcpy (1 thread)": 2 * a.nbytes / t_np,
+          "numba copy (2 threads)": 2 * a.nbytes / t_nb}
+    name = max(bw, key=bw.get)
+    return bw[name], name, bw
+
+
+# ------------------------------------------------------------------------------------------
+# "before": numpy implementations
+
+def numpy_filter_step(src, ll0, ll1, mot, eps, mix, prior, wrap):
+    """The filter step vectorised with numpy on the same layout (nT, V, 2, N, nP)."""
+    nt, nv, _, n, npf = src.shape
+    pri = np.array([1 - prior, prior], np.float32) / nv
+    out = np.empty_like(src)
+    for v, (dk, di, dj) in enumerate(mot):
+        s = src[:, v]
+        if wrap:
+            s = np.roll(s, di, axis=0)
+        sh = np.empty_like(s)
+        sh[:] = pri[None, :, None, None]
+        ks = slice(max(0, dk), min(n, n + dk))
+        ka = slice(max(0, -dk), min(n, n - dk))
+        js = slice(max(0, dj), min(npf, npf + dj))
+        ja = slice(max(0, -dj), min(npf, npf - dj))
+        sh[:, :, ks, js] = s[:, :, ka, ja]
+        out[:, v, 0] = sh[:, 0] + eps * (sh[:, 1] - sh[:, 0])
+        out[:, v, 1] = sh[:, 1] - eps * (sh[:, 1] - sh[:, 0])
+    a = np.stack([ll0, ll1]).transpose(2, 0, 1, 3)               # (nT, 2, N, nP)
+    lik = np.exp(a - a.max(axis=1, keepdims=True))
+    tot = out.sum(axis=1)                                         # (nT, 2, N, nP)
+    x = tot * lik
+    z = x.sum(axis=1, keepdims=True)
+    out *= ((1 - mix) * lik / z)[:, None]
+    out += (mix / nv * x / z)[:, None]
+    return out
+
+
+def numpy_vision(model: VisionModel, depth) -> tuple[np.ndarray, np.ndarray]:
+    """The vision model vectorised over pixels with numpy/scipy (same equations)."""
+    from scipy.special import ndtr
+    g = model.grid
+    th, ph, rho, sg, lam = (np.asarray(getattr(depth, a), float).ravel()
+                            for a in ("theta", "phi", "rho", "sigma_rho", "confidence"))
+    i, j = g.theta_index(th), g.phi_index(ph)
+    z = g.log_index(rho)
+    ok = (i >= 0) & (j >= 0) & np.isfinite(z) & (z > 0) & (lam > 0) & (sg > 0)
+    i, j, z, rho, sg, lam = i[ok], j[ok], z[ok], rho[ok], sg[ok], np.minimum(lam[ok], 1)
+    s = np.maximum(sg / (rho * g.log_base), model.sigma_min)[:, None]
+    n, u, eta = g.n, model.prior, model.outlier
+    jj = np.arange(1, n + 2)[None, :]
+    nd = (z > n)[:, None]
+    from impep.bvm.vision_model import _psi
+    gnd = s * (_psi((jj - n) / s) - _psi((jj - 1 - n) / s))
+    gz = ndtr((jj - z[:, None]) / s) - ndtr((jj - 1 - z[:, None]) / s)
+    p = (1 - eta) * np.where(nd, gnd, gz) + eta / (n + 1)
+    q = (1 - u) ** np.arange(n)[None, :]
+    a = np.concatenate([np.zeros((len(z), 1)), np.cumsum(u * q * p[:, :n], axis=1)[:, :-1]], 1)
+    b = np.empty((len(z), n))
+    b[:, n - 1] = p[:, n]
+    for c in range(n - 1, 0, -1):
+        b[:, c - 1] = u * p[:, c] + (1 - u) * b[:, c]
+    l1 = a + q * p[:, :n]
+    l0 = a + q * b
+    col = i * g.n_phi + j
+    ncol = g.n_theta * g.n_phi
+    w = np.bincount(col, lam, ncol)
+    out = []
+    for lik in (l1, l0):
+        acc = np.stack([np.bincount(col, lam * lik[:, k], ncol) for k in range(n)])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            kappa = np.minimum(w / model.pixels_per_reading, model.readings_per_frame)
+            ll = np.where(w > 0, kappa * np.log(acc / np.where(w > 0, w, 1)), 0.0)
+        out.append(ll.reshape(g.shape).astype(np.float32))
+    return out[0], out[1]
+
+
+# ------------------------------------------------------------------------------------------
+# inputs
+
+def depth_frame(width=640, height=480, focal=700.0, seed=0):
+    """A cyclopean depth map: a wall at 2.2 m, a box at 1.4 m, 10 % holes."""
+    rng = np.random.default_rng(seed)
+    u, v = np.meshgrid(np.arange(width) - width / 2 + 0.5, np.arange(height) - height / 2 + 0.5)
+    x, y = u / focal, -v / focal
+    depth = np.where((np.abs(x) < 0.15) & (np.abs(y) < 0.1), 1.4, 2.2)
+    norm = np.sqrt(x * x + y * y + 1)
+    rho = depth * norm * (1 + rng.normal(0, 0.003, u.shape))
+    rho[rng.random(u.shape) < 0.1] = np.nan
+    lam = rng.uniform(0.5, 1.0, u.shape)
+    return SimpleNamespace(theta=np.arctan2(x, 1.0).astype(np.float32),
+                           phi=np.arctan2(y, np.hypot(x, 1.0)).astype(np.float32),
+                           rho=rho.astype(np.float32),
+                           sigma_rho=(0.002 * rho ** 2 / lam).astype(np.float32),
+                           confidence=lam.astype(np.float32))
+
+
+def cue_table(m=16):
+    rng = np.random.default_rng(1)
+    d, az, el = np.array([0.32, 3.2]), np.arange(0, 90, 2) * DEG, np.arange(-25, 26, 10) * DEG
+    cf = np.geomspace(100, 8000, m)
+    th, ph = np.meshgrid(az, el, indexing="ij")
+    tau = 0.3 / 343 * np.sin(th) * np.cos(ph)
+    tau = np.broadcast_to(tau[None, :, :, None], (2, len(az), len(el), 20)) + rng.normal(
+        0, 1e-5, (2, len(az), len(el), 20))
+    ild = (10 * np.sin(th) * np.cos(ph))[None, :, :, None, None] * np.sqrt(cf / 8000)
+    ild = ild + rng.normal(0, 0.5, (2, len(az), len(el), 20, m))
+    return BinauralTable.from_measurements(d, az, el, cf, tau, ild)
+
+
+def peak_memory(fn) -> int:
+    gc.collect()
+    tracemalloc.start()
+    tracemalloc.reset_peak()
+    fn()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak
+
+
+# ------------------------------------------------------------------------------------------
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions, no 0.5° N=40")
+    args = ap.parse_args()
+    reps = 3 if args.quick else 7
+    rows = []
+
+    def row(what, size, t, goal=None, nbytes=None, mem=None, note=""):
+        floor = nbytes / bw if nbytes else None
+        verdict = "" if goal is None else ("meets" if t <= goal else "misses")
+        rows.append((what, size, f"{t * 1e3:.2f}", "" if goal is None else f"≤ {goal * 1e3:g}",
+                     verdict, "" if nbytes is None else f"{nbytes / MB:.1f}",
+                     "" if floor is None else f"{floor * 1e3:.2f}",
+                     "" if floor is None else f"{t / floor:.2f}",
+                     "" if mem is None else mem, note))
+
+    seed_grid = Grid(10, 1.0, 2.5, 1 * DEG, 2 * DEG)
+    state_bytes = seed_grid.memory_bytes(27)["state"]
+    bw, bw_name, bws = copy_bandwidth(state_bytes, reps)
+    for name, b in bws.items():
+        rows.append((f"copy bandwidth: {name}", f"{state_bytes / MB:.0f} MB", "", "", "",
+                     f"{2 * state_bytes / MB:.0f}", "", "", "", f"{b / 1e9:.1f} GB/s"
+                     + (" (floor basis)" if name == bw_name else "")))
+
+    rng = np.random.default_rng(0)
+
+    def filter_case(g, motions, goal, label, numpy_too=False):
+        f = OccupancyFilter(g, motions=motions)
+        l1 = rng.normal(0, 1, g.shape).astype(np.float32)
+        l0 = np.zeros(g.shape, np.float32)
+        t = best_of(lambda: f.step(l1, l0), reps)
+        sb = g.memory_bytes(f.n_motions)["state"]
+        moved = 2 * sb + l1.nbytes + l0.nbytes
+        peak = peak_memory(lambda: (f.step(l1, l0), f.occupancy()))
+        mem = f"{(f.nbytes + peak) / MB:.0f} MB = {(f.nbytes + peak) / sb:.2f}× state"
+        row(label, f"{g.size:,} × {f.n_motions}", t, goal, moved, mem)
+        if numpy_too:
+            tn = best_of(lambda: numpy_filter_step(f._buf, l0, l1, f.motions, f.epsilon,
+                                                   f.motion_mix, f.prior, g.wraps_theta), 1)
+            row("  before: numpy filter step", f"{g.size:,} × {f.n_motions}", tn, None, moved,
+                note=f"numba is {tn / t:.0f}× faster")
+        del f
+        gc.collect()
+        return t
+
+    t_step = filter_case(seed_grid, 27, 0.012, "filter step N=10, Δθ=1°, Δφ=2°", numpy_too=True)
+    filter_case(Grid(20, 1.0, 2.5, 1 * DEG, 2 * DEG), 27, 0.025, "filter step N=20")
+    filter_case(seed_grid, 9, 0.005, "filter step N=10, 9 motions")
+
+    # vision
+    frame = depth_frame()
+    vm = VisionModel(seed_grid)
+    t_vis = best_of(lambda: vm(frame), reps)
+    in_bytes = 5 * frame.rho.size * 4
+    out_bytes = 2 * seed_grid.size * 4
+    acc_bytes = vm._acc.nbytes + vm._wsum.nbytes
+    row("vision model 640×480", f"{frame.rho.size:,} px", t_vis, 0.008,
+        in_bytes + out_bytes + 3 * acc_bytes, note=f"{vm.last_pixels_used:,} pixels used")
+    t_vnp = best_of(lambda: numpy_vision(vm, frame), 1)
+    row("  before: numpy vision model", f"{frame.rho.size:,} px", t_vnp,
+        note=f"numba is {t_vnp / t_vis:.0f}× faster")
+
+    # audition
+    am = AuditoryModel(seed_grid, cue_table())
+    th, ph = 36 * DEG, 20 * DEG
+    cues = SimpleNamespace(tau=0.3 / 343 * math.sin(th) * math.cos(ph),
+                           ild=10 * math.sin(th) * math.cos(ph) * np.sqrt(
+                               am.table.centre_freqs / 8000), active=True)
+    t_aud = best_of(lambda: am(cues), reps)
+    row("auditory model (16 ILD channels)", f"{seed_grid.size:,} cells", t_aud, 0.003,
+        am._mu.nbytes + am._inv.nbytes + out_bytes)
+
+    # OctoMap, same frame
+    try:
+        import pyoctomap
+    except ImportError:
+        rows.append(("OctoMap insertion", "", "", "", "", "", "", "", "",
+                     "pyoctomap not installed (pip install pyoctomap)"))
+    else:
+        ok = np.isfinite(frame.rho)
+        r, t_, p_ = (np.asarray(a, float)[ok] for a in (frame.rho, frame.theta, frame.phi))
+        pts = np.stack([r * np.cos(p_) * np.sin(t_), r * np.sin(p_),
+                        r * np.cos(p_) * np.cos(t_)], axis=1)
+        bvm_frame = t_vis + t_step
+        for res in (0.05, 0.02):
+            def insert(res=res):
+                tree = pyoctomap.OcTree(res)
+                tree.insertPointCloud(pts, np.zeros(3), max_range=-1.0)
+                return tree
+            t_oct = best_of(insert, 1 if args.quick else 2)
+            row(f"OctoMap insertPointCloud, {res * 100:g} cm", f"{len(pts):,} points", t_oct,
+                note=f"{t_oct / bvm_frame:.0f}× the BVM's vision model + filter step "
+                     f"({bvm_frame * 1e3:.1f} ms)")
+
+    # scale
+    for dth in (1.0, 0.5):
+        for n in (5, 10, 20, 40):
+            if args.quick and n == 40 and dth == 0.5:
+                continue
+            g = Grid(n, 1.0, 2.5, dth * DEG, 2 * DEG)
+            f = OccupancyFilter(g)
+            l1 = rng.normal(0, 1, g.shape).astype(np.float32)
+            l0 = np.zeros(g.shape, np.float32)
+            t = best_of(lambda: f.step(l1, l0), max(2, reps // 2))
+            sb = g.memory_bytes(27)["state"]
+            row(f"scale: N={n}, Δθ={dth:g}°", f"{g.size:,} × 27", t, None,
+                2 * sb + 2 * l1.nbytes, f"{f.nbytes / MB:.0f} MB")
+            del f, l1, l0
+            gc.collect()
+
+    head = ("what", "size", "time (ms)", "goal (ms)", "", "bytes moved (MB)",
+            "bandwidth floor (ms)", "× floor", "memory", "note")
+    print("| " + " | ".join(head) + " |")
+    print("|" + "|".join("---" for _ in head) + "|")
+    for r_ in rows:
+        print("| " + " | ".join(str(x) for x in r_) + " |")
+
+
+if __name__ == "__main__":
+    main()
