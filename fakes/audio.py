@@ -280,10 +280,11 @@ def _syllable(rng: np.random.Generator, n: int, fs: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class _Emitter:
-    """A point that sounds: where it is at time t ({W}), what it emits, how loud."""
+    """A point that sounds: where it is at time t ({W}), what it emits (anything with
+    ``segment(n0, n)``: a :class:`SourceSignal` or a played stimulus), how loud."""
 
     position: Callable[[float], np.ndarray]
-    signal: SourceSignal
+    signal: Any
     gain: float
     name: str
 
@@ -335,7 +336,6 @@ class BinauralRenderer:
         self.head = SphereHead.from_geometry(world.head.geometry, head_centre)
         self.hop = int(hop)
         self.n_fir = int(n_fir)
-        self.max_itd = 2.0 * self.head.radius * (1 + math.pi / 2) / SPEED_OF_SOUND
         self._freqs = np.fft.rfftfreq(self.n_fir, 1.0 / self.fs)
         self._taper = np.ones(self.n_fir)
         tail = self.n_fir // 4
@@ -375,7 +375,7 @@ class BinauralRenderer:
         n_start = int(n_start)
         sig = _BufferSignal(data, n_start, self.amplitude(spl_at_1m_rms1))
         pos = np.asarray(position, float).copy()
-        em = _Emitter(lambda t, pos=pos: pos, sig, 1.0, name)  # type: ignore[arg-type]
+        em = _Emitter(lambda t, pos=pos: pos, sig, 1.0, name)
         self._transient.append((n_start, n_start + len(data), em))
 
     def _images(self, em: _Emitter) -> list[_Emitter]:
@@ -449,10 +449,8 @@ class BinauralRenderer:
         H = self.hop
         h0 = (n0 // H) * H
         starts = list(range(h0, n0 + n, H))
-        prev = None
-        if h0 > -10**15:
-            tp = (h0 - H + H / 2) / self.fs
-            prev = self.ear_filters(em.position(tp), tp)
+        tp = (h0 - H + H / 2) / self.fs            # the hop before: where the fade starts
+        prev = self.ear_filters(em.position(tp), tp)
         filt = []
         for s in starts:
             tc = (s + H / 2) / self.fs
@@ -468,7 +466,7 @@ class BinauralRenderer:
             before = prev if i == 0 else filt[i - 1]
             for e in range(2):
                 y = self._convolve(em, filt[i][e], a, b - a)
-                if before is not filt[i] and starts[i] >= n0 - H:
+                if before is not filt[i]:
                     # cross-fade the first hop of the run from the previous filter
                     m = min(starts[i] + H, b) - a
                     ramp_pos = (np.arange(a, a + m) - starts[i] + 0.5) / H

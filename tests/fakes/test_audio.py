@@ -296,3 +296,14 @@ def test_a_turning_head_is_rendered_smoothly_and_the_same_however_it_is_read():
     # cross-faded filter updates: no clicks (second difference stays at the signal's own)
     d2 = np.abs(np.diff(whole[:, 0], 2))
     assert d2.max() < 12 * np.median(d2)
+
+
+def test_the_cue_search_range_covers_the_heads_largest_itd():
+    from impep.audition import DEFAULT_MAX_ITD
+    taus = []
+    for d, az in ((0.2, 100.0), (0.2, 115.0), (0.5, 110.0), (3.0, 100.0)):
+        r = BinauralRenderer(world_with(az, 0.0, d), FS, noise_spl=None)
+        c = binaural_cues(r.render(FS, 2205), FS)
+        assert c.active
+        taus.append(abs(c.tau))
+    assert 500e-6 < max(taus) < DEFAULT_MAX_ITD - 50e-6
