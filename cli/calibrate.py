@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
+from .calibrate_binaural import add_binaural
 from .common import Parser, RunFailure, UsageError, add_verbose, run_main
 
 Body = Callable[[argparse.Namespace], int]
@@ -129,6 +130,7 @@ def run_stereo(args: argparse.Namespace) -> int:
 #: subcommand name -> function adding its subparser and returning its body
 SUBCOMMANDS: dict[str, Callable[[argparse._SubParsersAction], Body]] = {
     "stereo": add_stereo,
+    "binaural": add_binaural,
 }
 
 

@@ -1,0 +1,119 @@
+"""``impep-calibrate binaural``: the 10,800-measurement sweep (seed 000), resumable.
+
+    impep-calibrate binaural --fake --out DIR [--report]
+    impep-calibrate binaural --config RIG.toml --out DIR [--session N] [--resume] [--keep-raw]
+
+Ctrl-C (or SIGTERM) finishes the measurement in flight, keeps everything measured and exits
+1 with the command that resumes; a second Ctrl-C abandons the measurement in flight.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Callable
+
+from .common import RunFailure, UsageError, add_verbose
+
+Body = Callable[[argparse.Namespace], int]
+
+
+def add_binaural(sub: argparse._SubParsersAction) -> Body:
+    p = sub.add_parser(
+        "binaural", help="run the binaural sweep and fit the cue table",
+        description="Turn the head through the plan (binaural_calibration of the rig file; "
+                    "default the seed's 2 x 45 x 6 x 20 = 10,800 measurements), play the 1 s "
+                    "noise stimulus and record both microphones at each position, journal "
+                    "every measurement, and fit DIR/binaural_table.npz (mean and deviation of "
+                    "ITD and ILDs for S=1 and S=0).")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--fake", action="store_true", help="the simulated rig")
+    src.add_argument("--config", metavar="RIG.toml", help="the rig file (devices.ptu, "
+                     "devices.audio, [binaural_calibration])")
+    p.add_argument("--out", required=True, metavar="DIR", help="directory for the journal, "
+                   "the table and the report")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the sweep journaled in DIR where it stopped")
+    p.add_argument("--session", type=int, action="append", metavar="N",
+                   help="run only session N (1 = the first distance); repeatable")
+    p.add_argument("--report", action="store_true", help="draw PNG plots into DIR/report")
+    p.add_argument("--keep-raw", action="store_true",
+                   help="journal the recordings too (about 150 kB per measurement)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the stimuli (and the fake)")
+    p.add_argument("--plan", choices=["seed", "quick"], default=None,
+                   help="with --fake: 'quick' is a 2 x 4 x 2 x 3 plan for a first try "
+                        "(default: the rig file's plan, the seed's)")
+    add_verbose(p)
+    return run
+
+
+def _quick(rig):
+    from dataclasses import replace
+    import math
+    b = replace(rig.binaural_calibration, azimuth_count=4, azimuth_step=math.radians(20),
+                elevation_count=2, repetitions=3)
+    return replace(rig, binaural_calibration=b)
+
+
+def run(args: argparse.Namespace) -> int:
+    from impep.calibration.binaural import CalibrationUsageError, run_binaural
+    from impep.calibration.journal import JournalError
+    from impep.config import RigConfig, load_rig
+
+    rig = RigConfig() if args.fake else load_rig(args.config)
+    if args.plan == "quick":
+        if not args.fake:
+            raise UsageError("--plan quick applies to --fake; set the plan in the rig file")
+        rig = _quick(rig)
+    sessions = None if not args.session else [s - 1 for s in args.session]
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
+    live_sessions = len(rig.binaural_calibration.distances) if sessions is None else len(sessions)
+    ask = None
+    if not args.fake and live_sessions > 1:
+        if not sys.stdin.isatty():
+            raise UsageError("the plan has several distances and the loudspeaker is moved by "
+                             "hand between them: run one session at a time with --session N")
+    if not args.fake:
+        def ask(prompt: str) -> None:
+            if sys.stdin.isatty():
+                input(prompt + " ")
+
+    stop = threading.Event()
+    presses = {"n": 0}
+
+    def on_signal(signum, frame):
+        presses["n"] += 1
+        if presses["n"] == 1:
+            print("\nstopping after the measurement in flight (Ctrl-C again to abandon it)",
+                  file=sys.stderr)
+            stop.set()
+        else:
+            raise KeyboardInterrupt
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        outcome = run_binaural(rig, fake=args.fake, out=out, resume=args.resume,
+                               sessions=sessions, keep_raw=args.keep_raw, report=args.report,
+                               seed=args.seed, stop=stop, ask=ask)
+    except JournalError as exc:
+        raise UsageError(str(exc)) from None
+    except CalibrationUsageError as exc:
+        raise UsageError(str(exc)) from None
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if outcome.table:
+        print(f"wrote {outcome.table}")
+        if outcome.localisation:
+            print("\nlocalisation check (fake sources off the plan):\n"
+                  + outcome.localisation["markdown"])
+        return 0
+    how = f"impep-calibrate binaural {'--fake' if args.fake else '--config ' + args.config} " \
+          f"--out {out} --resume"
+    raise RunFailure(f"{outcome.stopped or 'sweep incomplete'}; measured so far kept in "
+                     f"{out / 'journal.sqlite'}; continue with: {how}")

@@ -1,0 +1,237 @@
+"""``impep-calibrate binaural``: the whole binaural calibration, from the plan to the table.
+
+Files written into ``--out DIR``:
+
+================================  ==========================================================
+``journal.sqlite``                every measurement, committed as taken (:mod:`.journal`)
+``binaural_table.npz``            the cue table of the measured quadrant
+                                  (:mod:`.binaural_table`, what the BVM's auditory model
+                                  loads; it expands the quadrant by symmetry itself)
+``summary.json``                  plan, counts, timings, warnings, localisation figures
+``report/*.png``                  with ``--report``: τ, ILD and σ pictures
+================================  ==========================================================
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, TextIO
+
+import numpy as np
+
+from .binaural_plan import Measurement, SweepPlan, stimulus, stimulus_level
+from .binaural_sweep import BinauralSweep, Progress, SweepResult
+from .binaural_table import BinauralTable
+from .journal import Journal
+
+
+class CalibrationUsageError(ValueError):
+    """Bad usage for this rig (unreachable positions, a session that does not exist)."""
+
+
+@dataclass
+class BinauralOutcome:
+    complete: bool
+    measured: int
+    total: int
+    sessions: list[dict] = field(default_factory=list)
+    table: str | None = None
+    stopped: str | None = None
+    localisation: dict | None = None
+
+
+def _cue_function(samplerate: float) -> Callable:
+    from impep.audition import binaural_cues
+
+    def cues(rec: np.ndarray, fs: float):
+        return binaural_cues(rec, fs)
+    return cues
+
+
+def _rig_identity(rig, fake: bool) -> dict:
+    """What must not change between a sweep and its resumption."""
+    h = rig.head
+    return {"fake": fake, "ptu": rig.devices.ptu if not fake else "fake://",
+            "audio": rig.devices.audio if not fake else "fake://",
+            "samplerate": rig.audio.samplerate, "mic_left_m": list(h.mic_left),
+            "mic_right_m": list(h.mic_right), "tilt_axis_to_eyes_m": list(h.tilt_axis_to_eyes)}
+
+
+class FakeRig:
+    """The simulated head for the calibration: PTU and audio on one world, the loudspeaker
+    placed "by hand" at each session's distance."""
+
+    def __init__(self, rig, seed: int = 0) -> None:
+        from impep.drivers import open_pantilt
+        from impep.fakes.audio import open_fake_audio
+        from impep.fakes.world import World, load_scenario
+
+        self.world = World(load_scenario("empty"), geometry=rig.head_geometry(), seed=seed)
+        self.ptu = open_pantilt("fake://", world=self.world)
+        try:
+            self.audio = open_fake_audio(world=self.world, samplerate=rig.audio.samplerate)
+        except BaseException:
+            self.ptu.close()
+            raise
+
+    def place_source(self, distance: float) -> np.ndarray:
+        p = np.array([0.0, 0.0, float(distance)])
+        self.audio.speaker_position = p
+        return p
+
+    def close(self) -> None:
+        self.audio.close()
+        self.ptu.close()
+
+
+def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
+                 sessions: list[int] | None = None, keep_raw: bool = False,
+                 report: bool = False, seed: int = 0, stop: threading.Event | None = None,
+                 stream: TextIO | None = None, ask: Callable[[str], None] | None = None,
+                 localisation_sources: int = 40) -> BinauralOutcome:
+    """Run (or resume) the sweep; write the table when every measurement is in.
+
+    ``sessions``: distance indices to run (default all); ``ask(prompt)`` is called before a
+    live session so the operator can move the loudspeaker (not used on the fake).
+    """
+    stream = stream if stream is not None else sys.stderr
+    plan = SweepPlan.from_config(rig.binaural_calibration, rig.audio.samplerate)
+    sessions = list(range(len(plan.distances))) if sessions is None else sessions
+    for s in sessions:
+        if not 0 <= s < len(plan.distances):
+            raise CalibrationUsageError(f"session {s + 1} does not exist: the plan has "
+                                        f"{len(plan.distances)} distance(s)")
+    out.mkdir(parents=True, exist_ok=True)
+    journal = Journal(out / "journal.sqlite", plan, _rig_identity(rig, fake), create=not resume)
+    devices = None
+    outcome = BinauralOutcome(False, 0, plan.size)
+    try:
+        if fake:
+            devices = FakeRig(rig, seed)
+            ptu, audio = devices.ptu, devices.audio
+        else:
+            from impep.drivers import open_audio, open_pantilt
+            ptu = open_pantilt(rig.devices.ptu, baudrate=rig.ptu.baudrate,
+                               timeout=rig.ptu.timeout, pan_sign=rig.ptu.pan_sign,
+                               tilt_sign=rig.ptu.tilt_sign)
+            audio = open_audio(rig.devices.audio, samplerate=rig.audio.samplerate)
+        bad = plan.unreachable(ptu.limits)
+        if bad:
+            cells = "; ".join(f"az {math.degrees(plan.azimuths[m.azimuth_index]):g} el "
+                              f"{math.degrees(plan.elevations[m.elevation_index]):g} deg needs "
+                              f"pan {math.degrees(p):.1f} tilt {math.degrees(t):.1f}"
+                              for m, p, t in bad[:5])
+            raise CalibrationUsageError(
+                f"{len(bad)} plan position(s) lie outside the PTU's limits ({cells}"
+                f"{' ...' if len(bad) > 5 else ''}): narrow binaural_calibration's azimuths "
+                f"or elevations")
+        print(f"plan: {plan.describe()}; journal {journal.path} "
+              f"({journal.count()} already measured)", file=stream)
+        cues = _cue_function(audio.samplerate)
+        for s in sessions:
+            d = plan.distances[s]
+            session_todo = [m for m in plan.measurements(s) if m.index not in journal.done()]
+            if not session_todo:
+                outcome.sessions.append({"distance_m": d, "measured": 0, "complete": True})
+                continue
+            if fake:
+                source = devices.place_source(d)
+            else:
+                if ask is not None:
+                    ask(f"place the loudspeaker {d:g} m in front of the pan-tilt base, facing "
+                        f"it, then press Enter")
+                source = np.array([0.0, 0.0, d])
+            progress = Progress(plan, plan.session_size(), plan.session_size() -
+                                len(session_todo), stream, clock=ptu.clock)
+            sweep = BinauralSweep(plan, journal, ptu, audio, geometry=rig.head_geometry(),
+                                  source_position=source, cues=cues, seed=seed,
+                                  keep_raw=keep_raw, progress=progress, stop=stop)
+            res: SweepResult = sweep.run(s)
+            progress.close()
+            outcome.measured += res.measured
+            outcome.sessions.append({"distance_m": d, "measured": res.measured,
+                                     "complete": res.stopped is None, "wall_s": res.wall_s,
+                                     "clock_s": res.clock_s, "retries": res.retries,
+                                     "warnings": res.warnings,
+                                     "rate_per_s": res.measured / max(res.wall_s, 1e-9)})
+            print(f"session {s + 1} ({d:g} m): {res.measured} measured in {res.wall_s:.1f} s "
+                  f"wall ({res.measured / max(res.wall_s, 1e-9):.1f}/s), "
+                  f"{res.clock_s / 3600:.2f} h of {'simulated' if fake else 'real'} time, "
+                  f"{res.retries} retried, {len(res.warnings)} warning(s)", file=stream)
+            if res.stopped:
+                outcome.stopped = res.stopped
+                break
+        done = journal.count()
+        outcome.complete = done == plan.size
+        if outcome.complete:
+            table = build_table(journal, plan, audio.samplerate, rig)
+            outcome.table = str(table.save(out / "binaural_table.npz"))
+            if report:
+                from .binaural_report import write_report
+                write_report(table, out / "report")
+            if fake and localisation_sources > 0:
+                outcome.localisation = localisation_check(devices, plan, table, cues,
+                                                          localisation_sources, seed)
+        elif outcome.stopped is None and set(sessions) != set(range(len(plan.distances))):
+            outcome.stopped = (f"{done} of {plan.size} measured: run the other session(s) "
+                               f"with --resume --session N to complete the table")
+    finally:
+        if devices is not None:
+            devices.close()
+        elif "ptu" in locals():
+            for dev in (locals().get("audio"), ptu):
+                if dev is not None:
+                    dev.close()
+        journal.close()
+    (out / "summary.json").write_text(json.dumps(asdict(outcome), indent=2, default=float))
+    return outcome
+
+
+def build_table(journal: Journal, plan: SweepPlan, samplerate: float, rig) -> BinauralTable:
+    """The statistics of seed 000 from the journal (S = 1: the cell's measurements; S = 0:
+    every other cell's)."""
+    from impep.audition import binaural_cues
+
+    probe = binaural_cues(np.zeros((int(0.05 * samplerate), 2)), samplerate)
+    freqs = np.asarray(probe.centre_freqs, float)
+    tau, ild, src = journal.cue_arrays(len(freqs))
+    meta = {"plan": plan.as_dict(), "samplerate": samplerate,
+            "source_in_head_mean": np.nanmean(src, axis=3).tolist(),
+            "coordinates": "pan = -azimuth, tilt = -elevation (interaural-polar in {E})",
+            "journal": str(journal.path)}
+    return BinauralTable.from_measurements(plan.distances, plan.azimuths, plan.elevations,
+                                           freqs, tau, ild, quadrant=True, meta=meta)
+
+
+def localisation_check(devices: FakeRig, plan: SweepPlan, table: BinauralTable,
+                       cues: Callable, n: int, seed: int) -> dict:
+    """Fake sources at positions *not* in the plan (between its azimuths and elevations, off
+    its distances by up to ±15%), each localised with the table as the DASM."""
+    from .binaural_localise import localise, summarise
+
+    rng = np.random.default_rng([seed, 0x10CA1])
+    ptu = devices.ptu
+    az0, az1 = plan.azimuths[0], plan.azimuths[-1]
+    el0, el1 = plan.elevations[0], plan.elevations[-1]
+    truth, est, est_itd = [], [], []
+    for k in range(n):
+        d = plan.distances[k % len(plan.distances)] * rng.uniform(0.85, 1.15)
+        th = rng.uniform(az0, az1)
+        ph = rng.uniform(el0, el1)
+        devices.place_source(d)
+        ptu.move_to(-th, -ph, wait=True)
+        ptu.clock.sleep(plan.settle)
+        m = Measurement(-1, 0, 0, 0, k)
+        rec = devices.audio.playrec(stimulus(plan, m, seed + 7919, stimulus_level(d)))
+        c = cues(rec, devices.audio.samplerate)
+        truth.append((d, th, ph))
+        est.append(localise(table, float(c.tau), np.asarray(c.ild)))
+        est_itd.append(localise(table, float(c.tau), np.asarray(c.ild), use_ild=False))
+    rep = summarise(truth, est, est_itd, np.asarray(plan.distances))
+    return {**asdict(rep), "markdown": rep.markdown()}

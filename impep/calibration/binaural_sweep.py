@@ -1,0 +1,272 @@
+"""The binaural sweep: turn the head, play, record, extract cues, commit — 10,800 times.
+
+A sweep that long must survive anything (DESIGN §6):
+
+- every measurement is committed to the :class:`~impep.calibration.journal.Journal` before the
+  next one starts, so SIGKILL loses at most the one in flight and ``--resume`` continues at the
+  first measurement not in the journal;
+- a stop request (Ctrl-C, SIGTERM) finishes the measurement in flight and returns cleanly; a
+  second one abandons it (nothing half-written: the journal commit is one transaction);
+- an audio overrun, a stimulus nobody heard, or a PTU that stopped answering retries that
+  measurement (up to ``max_attempts``) and then stops the sweep, saying which; a full disk stops
+  it at once. Everything already committed stays.
+
+On a simulated clock running as fast as possible, each cell starts at a scheduled time and each
+repetition at a fixed offset in it, so a resumed fake sweep records exactly what an
+uninterrupted one would have (the fakes' noise is tied to the sample clock): the final table is
+identical. On a live rig the sweep simply runs at the devices' pace.
+"""
+
+from __future__ import annotations
+
+import math
+import sqlite3
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, TextIO
+
+import numpy as np
+
+from impep.clock import Clock
+from impep.drivers.base import AudioDevice, DeviceError, DeviceTimeout, PanTilt
+from impep.geometry import HeadGeometry
+
+from .binaural_plan import Measurement, SweepPlan, source_in_head, stimulus
+from .journal import Journal, Record, encode_raw
+
+#: seconds reserved in the schedule for the move to a new cell (the longest move of a PTU-46
+#: across the seed's plan from anywhere takes under 2.5 s at its default speed)
+MOVE_ALLOWANCE = 4.0
+
+
+class SweepStopped(Exception):
+    """The sweep stopped before the end; the message says why and what to do."""
+
+
+@dataclass
+class SweepResult:
+    measured: int = 0          # measurements committed in this run
+    total_done: int = 0        # in the journal now
+    total: int = 0             # in the plan (this session)
+    retries: int = 0
+    warnings: list[str] = field(default_factory=list)
+    stopped: str | None = None  # why it stopped early, or None when complete
+    wall_s: float = 0.0
+    clock_s: float = 0.0
+
+
+class Progress:
+    """What a person watching a 3-hour session needs: a bar, ETA, current cell, rate,
+    warnings as they happen, a summary. On a terminal the bar redraws in place; otherwise a
+    line is written every ``every_s`` seconds."""
+
+    def __init__(self, plan: SweepPlan, total: int, done: int, stream: TextIO | None = None,
+                 every_s: float = 10.0, clock: Clock | None = None) -> None:
+        self.plan = plan
+        self.total = total
+        self.done0 = done
+        self.done = done
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every_s = every_s
+        self.clock = clock
+        self.t0 = time.monotonic()
+        self._last = -math.inf
+        self._line = ""
+
+    def _eta(self) -> str:
+        rate = (self.done - self.done0) / max(time.monotonic() - self.t0, 1e-9)
+        left = self.total - self.done
+        wall = left / rate if rate > 0 else math.inf
+        unit = self.plan.estimated_seconds(left)
+        return f"{rate:6.1f} meas/s  ETA {_hms(wall)} (at the unit's pace {_hms(unit)})"
+
+    def update(self, m: Measurement, tau: float) -> None:
+        self.done += 1
+        now = time.monotonic()
+        if not self.tty and now - self._last < self.every_s and self.done < self.total:
+            return
+        self._last = now
+        frac = self.done / max(self.total, 1)
+        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
+        p = self.plan
+        cell = (f"d={p.distances[m.distance_index]:g}m "
+                f"az={math.degrees(p.azimuths[m.azimuth_index]):5.1f} "
+                f"el={math.degrees(p.elevations[m.elevation_index]):5.1f} "
+                f"rep {m.repetition + 1:2d}/{p.repetitions}")
+        self._line = (f"[{bar}] {100 * frac:5.1f}% {self.done}/{self.total}  {cell}  "
+                      f"itd {tau * 1e6:+7.1f} us  {self._eta()}")
+        if self.tty:
+            self.stream.write("\r" + self._line)
+        else:
+            self.stream.write(self._line + "\n")
+        self.stream.flush()
+
+    def warn(self, message: str) -> None:
+        self.stream.write(("\n" if self.tty and self._line else "") + f"warning: {message}\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty and self._line:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _hms(s: float) -> str:
+    if not math.isfinite(s):
+        return "--:--:--"
+    s = int(round(s))
+    return f"{s // 3600:d}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class BinauralSweep:
+    """Runs one session (one distance) of a plan into a journal.
+
+    Parameters
+    ----------
+    plan, journal : the plan and the journal it is recorded into.
+    ptu, audio : the devices (real or fake).
+    geometry : the head, for the source's true position in {E}.
+    source_position : (3,) m in {PT}: where the loudspeaker stands this session.
+    cues : ``f(recording (n, 2), samplerate) -> BinauralCues``.
+    seed : seeds the stimuli (with each measurement's cell and repetition).
+    keep_raw : journal the recordings too (zlib int16, about 150 kB each).
+    stop : an Event; set it to finish the measurement in flight and stop.
+    """
+
+    def __init__(self, plan: SweepPlan, journal: Journal, ptu: PanTilt, audio: AudioDevice, *,
+                 geometry: HeadGeometry, source_position: np.ndarray,
+                 cues: Callable, seed: int = 0, keep_raw: bool = False,
+                 progress: Progress | None = None, stop: threading.Event | None = None,
+                 max_attempts: int = 3, clock: Clock | None = None) -> None:
+        self.plan, self.journal, self.ptu, self.audio = plan, journal, ptu, audio
+        self.geometry = geometry
+        self.source = np.asarray(source_position, float)
+        self.cues = cues
+        self.seed = seed
+        self.keep_raw = keep_raw
+        self.progress = progress
+        self.stop = stop or threading.Event()
+        self.max_attempts = max_attempts
+        self.clock = clock or ptu.clock
+        self.scheduled = math.isinf(getattr(self.clock, "rate", 1.0))
+        self._clip_warned = False
+        self._cell_period = (plan.repetitions * plan.seconds_per_measurement() + plan.settle
+                             + MOVE_ALLOWANCE)
+
+    # ------------------------------------------------------------------ schedule (fakes)
+    def _at(self, t: float, what: str, result: SweepResult) -> None:
+        if not self.scheduled:
+            return
+        if self.clock.now() > t + 1e-9 and what == "cell":
+            result.warnings.append("a move overran its time slot: a resumed fake sweep may "
+                                   "not reproduce this one sample for sample")
+        self.clock.advance_to(t)
+
+    def _cell_start(self, m: Measurement) -> float:
+        cell_rank = m.index // self.plan.repetitions
+        return cell_rank * self._cell_period
+
+    # ------------------------------------------------------------------ one measurement
+    def _warn(self, result: SweepResult, message: str) -> None:
+        result.warnings.append(message)
+        self.journal.event("warning", message)
+        if self.progress:
+            self.progress.warn(message)
+
+    def _measure(self, m: Measurement, pan: float, tilt: float, result: SweepResult) -> Record:
+        fs = self.audio.samplerate
+        stim = stimulus(self.plan, m, self.seed)
+        for attempt in range(1, self.max_attempts + 1):
+            t_rep = (self._cell_start(m) + MOVE_ALLOWANCE + self.plan.settle
+                     + m.repetition * self.plan.seconds_per_measurement())
+            self._at(t_rep, "rep", result)
+            overruns0 = self.audio.stats.overruns
+            t_clock = self.clock.now()
+            rec = self.audio.playrec(stim)
+            overruns = self.audio.stats.overruns - overruns0
+            if overruns:
+                self._warn(result, f"audio overrun during measurement {m.index} (attempt "
+                                   f"{attempt}): measuring it again")
+                result.retries += 1
+                continue
+            if np.max(np.abs(rec)) >= 0.999 and not self._clip_warned:
+                self._clip_warned = True
+                self._warn(result, f"the recording clipped at measurement {m.index}: lower the "
+                                   f"output or input gain (ILDs of clipped cells are biased)")
+            c = self.cues(rec, fs)
+            if not c.active:
+                self._warn(result, f"the microphones did not hear the stimulus at measurement"
+                                   f" {m.index} (attempt {attempt}): measuring it again")
+                result.retries += 1
+                continue
+            return Record(m=m, t_wall=time.time(), t_clock=t_clock, pan=pan, tilt=tilt,
+                          source=source_in_head(self.geometry, pan, tilt, self.source),
+                          tau=float(c.tau), ild=np.asarray(c.ild, float),
+                          coherence=np.asarray(c.coherence, float), active=True,
+                          overruns=overruns, attempts=attempt,
+                          raw=encode_raw(rec) if self.keep_raw else None)
+        raise SweepStopped(f"measurement {m.index} failed {self.max_attempts} times (audio "
+                           f"overruns or no stimulus heard): check the loudspeaker, the "
+                           f"levels and the audio interface, then run again with --resume")
+
+    def _move(self, m: Measurement, result: SweepResult) -> tuple[float, float]:
+        pan, tilt = self.plan.head_angles(m)
+        for attempt in range(1, self.max_attempts + 1):
+            try:
+                self.ptu.move_to(pan, tilt, wait=True, clamp=False)
+                self.clock.sleep(self.plan.settle)
+                return self.ptu.position()
+            except DeviceTimeout as exc:
+                self._warn(result, f"PTU did not answer moving to cell {m.cell} (attempt "
+                                   f"{attempt}): {exc}")
+                result.retries += 1
+        raise SweepStopped(f"the PTU stopped answering (moving to cell {m.cell}): check its "
+                           f"power and cable, then run again with --resume")
+
+    # ------------------------------------------------------------------ the session
+    def run(self, distance_index: int) -> SweepResult:
+        todo_all = list(self.plan.measurements(distance_index))
+        done = self.journal.done()
+        todo = [m for m in todo_all if m.index not in done]
+        result = SweepResult(total=len(todo_all), total_done=len(todo_all) - len(todo))
+        t0_wall, t0_clock = time.monotonic(), self.clock.now()
+        cell = None
+        pan = tilt = 0.0
+        try:
+            for m in todo:
+                if self.stop.is_set():
+                    result.stopped = "stopped on request"
+                    break
+                if m.cell != cell:
+                    self._at(self._cell_start(m), "cell", result)
+                    pan, tilt = self._move(m, result)
+                    cell = m.cell
+                rec = self._measure(m, pan, tilt, result)
+                try:
+                    self.journal.commit(rec)
+                except sqlite3.OperationalError as exc:
+                    full = "full" in str(exc).lower()
+                    raise SweepStopped(
+                        ("the disk is full" if full else f"the journal cannot be written "
+                         f"({exc})") + f": {self.journal.count()} measurements are kept in "
+                        f"{self.journal.path}; free space and run again with --resume"
+                    ) from None
+                result.measured += 1
+                result.total_done += 1
+                if self.progress:
+                    self.progress.update(m, rec.tau)
+                self.clock.sleep(self.plan.pause)
+        except SweepStopped as exc:
+            result.stopped = str(exc)
+            self.journal.event("error", str(exc))
+        except DeviceError as exc:
+            result.stopped = (f"{exc}; {self.journal.count()} measurements are kept, run again "
+                              f"with --resume")
+            self.journal.event("error", result.stopped)
+        finally:
+            result.wall_s = time.monotonic() - t0_wall
+            result.clock_s = self.clock.now() - t0_clock
+        return result
