@@ -33,8 +33,7 @@ import time
 import numpy as np
 from scipy import signal as sps
 
-from impep.audition import BinauralUnit, Cochlea, CueStream, binaural_cues
-from impep.audition.cochlea import erb
+from impep.audition import BinauralUnit, Cochlea, CueStream
 from impep.fakes.audio import SPEED_OF_SOUND, BinauralRenderer, sphere_response, woodworth_delay
 from impep.fakes.world import Scenario, SoundSource, World
 from impep.geometry import spherical_to_cartesian
@@ -187,7 +186,8 @@ def accuracy(n_buf: int) -> None:
     f = np.linspace(20, FS / 2 - 20, 4000)
     gk = np.abs(cochlea.frequency_response(f)) ** 2
     cf = cochlea.centre_freqs
-    bands = {"< 500 Hz": cf < 500, "0.5–2 kHz": (cf >= 500) & (cf < 2000), "≥ 2 kHz": cf >= 2000}
+    bands = {"< 500 Hz": cf < 500, "0.5–2 kHz": (cf >= 500) & (cf < 2000),
+             "≥ 2 kHz": cf >= 2000}
     for dist in (0.25, 0.5, 1.0, 2.0, 3.0):
         r = BinauralRenderer(world_at(60.0, dist), FS, noise_spl=None)
         cues = CueStream(FS).push(r.render(FS, 6 * N), 1.0)[1:]

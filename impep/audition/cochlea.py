@@ -18,7 +18,6 @@ the 4th-order gammatone equal to ERB(f).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
