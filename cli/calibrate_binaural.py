@@ -72,13 +72,15 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a directory")
+    from impep.drivers.base import scheme_of
+    simulated = args.fake or scheme_of(rig.devices.ptu) == scheme_of(rig.devices.audio) == "fake"
     live_sessions = len(rig.binaural_calibration.distances) if sessions is None else len(sessions)
     ask = None
-    if not args.fake and live_sessions > 1:
+    if not simulated and live_sessions > 1:
         if not sys.stdin.isatty():
             raise UsageError("the plan has several distances and the loudspeaker is moved by "
                              "hand between them: run one session at a time with --session N")
-    if not args.fake:
+    if not simulated:
         def ask(prompt: str) -> None:
             if sys.stdin.isatty():
                 input(prompt + " ")

@@ -101,6 +101,14 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
     live session so the operator can move the loudspeaker (not used on the fake).
     """
     stream = stream if stream is not None else sys.stderr
+    from impep.drivers.base import scheme_of
+    fakes = [scheme_of(u) == "fake" for u in (rig.devices.ptu, rig.devices.audio)]
+    if not fake and any(fakes):
+        if not all(fakes):
+            raise CalibrationUsageError(
+                "devices.ptu and devices.audio must both be real or both be fake:// (the "
+                "simulated loudspeaker is heard only by the simulated head)")
+        fake = True     # a rig file describing the simulated rig
     plan = SweepPlan.from_config(rig.binaural_calibration, rig.audio.samplerate)
     sessions = list(range(len(plan.distances))) if sessions is None else sessions
     for s in sessions:
