@@ -62,7 +62,10 @@ class StereoRig:
     by ``impep-calibrate stereo``. Pipeline: depths searched in [``min_depth``,
     ``max_depth``] (m); ``scale`` the matcher's image scale (0.5 or 1); ``block_size`` the
     SGBM window (odd px); ``min_confidence`` below which a pixel gets no depth; ``refine`` the
-    sub-pixel refinement of SGBM's disparities (:func:`refine_subpixel`).
+    sub-pixel refinement of SGBM's disparities (:func:`refine_subpixel`); ``lr_check`` the
+    left-right consistency: ``"maps"`` matches the right image too and compares the two maps
+    (the seed's way, a residual in px for λ), ``"sgbm"`` uses SGBM's own check on its cost
+    volume (half the matching time; pass or fail only).
     """
 
     focal_px: float
@@ -79,6 +82,7 @@ class StereoRig:
     block_size: int = 5
     min_confidence: float = 0.05
     refine: bool = True
+    lr_check: str = "maps"
     K1: np.ndarray | None = field(default=None, repr=False)
     D1: np.ndarray | None = field(default=None, repr=False)
     R1: np.ndarray | None = field(default=None, repr=False)
@@ -102,7 +106,9 @@ class StereoRig:
                    f"block_size must be odd and >= 3, got {self.block_size}"),
                   (self.sigma_min >= 0, f"sigma_min must be >= 0 m, got {self.sigma_min}"),
                   (0 <= self.min_confidence < 1,
-                   f"min_confidence must be in [0, 1[, got {self.min_confidence}")]
+                   f"min_confidence must be in [0, 1[, got {self.min_confidence}"),
+                  (self.lr_check in ("maps", "sgbm"),
+                   f"lr_check must be 'maps' or 'sgbm', got {self.lr_check!r}")]
         for ok, msg in checks:
             if not ok:
                 raise ValueError(msg)
@@ -223,13 +229,16 @@ def _mono8(img: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Disparity:
-    """Disparity of the rectified left image, full resolution: disparity (H, W) float32 px,
-    NaN where none; confidence (H, W) float32 λ ∈ [0, 1] (0 where no disparity);
-    lr_error (H, W) float32 px, the left-right residual at the matcher's scale."""
+    """Disparity of the rectified left image: disparity (h, w) float32 px of the full image,
+    NaN where none; confidence (h, w) float32 λ ∈ [0, 1] (0 where no disparity);
+    lr_error (h, w) float32 px, the left-right residual at the matcher's scale. (h, w) is
+    the full image (H, W) unless ``scale`` < 1: then the matcher's grid, whose pixel i sits
+    at full-resolution coordinate (i + ½)/scale − ½."""
 
     disparity: np.ndarray
     confidence: np.ndarray
     lr_error: np.ndarray
+    scale: float = 1.0
 
 
 #: λ's scales: left-right residual (px at the matcher's scale) and the residual beyond
@@ -248,11 +257,13 @@ def _matchers(rig: StereoRig):
     if m is None:
         lo, num = rig.disparity_search()
         bs = rig.block_size
+        internal = rig.lr_check == "sgbm"
         left = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=num, blockSize=bs,
-                                     P1=8 * bs * bs, P2=32 * bs * bs, disp12MaxDiff=-1,
+                                     P1=8 * bs * bs, P2=32 * bs * bs,
+                                     disp12MaxDiff=1 if internal else -1,
                                      uniquenessRatio=10, speckleWindowSize=0,
                                      mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-        right = cv2.ximgproc.createRightMatcher(left)
+        right = None if internal else cv2.ximgproc.createRightMatcher(left)
         m = (left, right, lo)
         rig._cache["matchers"] = m
     return m
@@ -358,12 +369,30 @@ def refine_subpixel(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     return np.where(valid, d, np.nan).astype(np.float32)
 
 
+def lr_residual(dl: np.ndarray, dr: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """|d_L(u) − d_R(u − d_L(u))| (px) per left pixel (H, W) float32; inf where either map
+    has no disparity. dl, dr: the left and right maps (px, positive), range [lo, hi]."""
+    dr = dr.copy()
+    dr[(dr < lo + 1) | (dr > hi - 1)] = np.nan
+    h, w = dl.shape
+    cols = np.arange(w, dtype=np.float32)[None, :]
+    ur = np.rint(cols - np.nan_to_num(dl, nan=-1e6)).astype(np.int64)
+    inside = (ur >= 0) & (ur < w) & np.isfinite(dl)
+    e = np.full((h, w), np.inf, np.float32)
+    rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
+    e[inside] = np.abs(dl[inside] - dr[rows[inside], ur[inside]])
+    e[~np.isfinite(e)] = np.inf
+    return e
+
+
 def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
-                      timings: dict[str, float] | None = None) -> Disparity:
+                      timings: dict[str, float] | None = None, *,
+                      full_resolution: bool = True) -> Disparity:
     """SGBM disparity of a *rectified* pair, checked left-right, with its confidence λ.
 
-    Returns full-resolution arrays (H, W); disparities outside the searched range or failing
-    the left-right check (residual > ``LR_REJECT_PX``) are NaN.
+    Returns full-resolution arrays (H, W) (or the matcher's grid with
+    ``full_resolution=False``); disparities in full-resolution pixels; those outside the
+    searched range or failing the left-right check (residual > ``LR_REJECT_PX``) are NaN.
     """
     import cv2
     tick = time.perf_counter()
@@ -382,39 +411,39 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
     w_small = L.shape[1]
     raw_l = m_left.compute(cv2.copyMakeBorder(L, 0, 0, pad, 0, cv2.BORDER_REPLICATE),
                            cv2.copyMakeBorder(R, 0, 0, pad, 0, cv2.BORDER_REPLICATE))[:, pad:]
-    raw_r = m_right.compute(cv2.copyMakeBorder(R, 0, 0, 0, pad, cv2.BORDER_REPLICATE),
-                            cv2.copyMakeBorder(L, 0, 0, 0, pad, cv2.BORDER_REPLICATE)
-                            )[:, :w_small]
+    if m_right is not None:
+        raw_r = m_right.compute(cv2.copyMakeBorder(R, 0, 0, 0, pad, cv2.BORDER_REPLICATE),
+                                cv2.copyMakeBorder(L, 0, 0, 0, pad, cv2.BORDER_REPLICATE)
+                                )[:, :w_small]
     t_match = time.perf_counter()
     # a best match on the edge of the searched range is a surface beyond it (too near or too
     # far), where both maps agree on the edge: no disparity
     hi = lo + m_left.getNumDisparities() - 1
     dl = raw_l.astype(np.float32) / 16.0
     dl[(dl < lo + 1) | (dl > hi - 1)] = np.nan
-    dr = -raw_r.astype(np.float32) / 16.0         # the right matcher's disparities are negative
-    dr[(dr < lo + 1) | (dr > hi - 1)] = np.nan
-    h, w = dl.shape
-    cols = np.arange(w, dtype=np.float32)[None, :]
-    ur = np.rint(cols - np.nan_to_num(dl, nan=-1e6)).astype(np.int64)
-    inside = (ur >= 0) & (ur < w) & np.isfinite(dl)
-    e = np.full((h, w), np.inf, np.float32)
-    rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
-    e[inside] = np.abs(dl[inside] - dr[rows[inside], ur[inside]])
-    e[~np.isfinite(e)] = np.inf
-    dl[e > LR_REJECT_PX] = np.nan
+    if m_right is not None:
+        e = lr_residual(dl, -raw_r.astype(np.float32) / 16.0, lo, hi)
+        dl[e > LR_REJECT_PX] = np.nan
+    else:                 # SGBM's own check has already refused the inconsistent pixels
+        e = np.where(np.isfinite(dl), 0.0, np.inf).astype(np.float32)
     if rig.refine:
         dl = refine_subpixel(L, R, dl)
     lam = confidence(e, L, dl, match_residual(L, R, dl))
+    scale = 1.0
     if rig.scale != 1:
-        size = (rig.width, rig.height)
-        dl = cv2.resize(dl, size, interpolation=cv2.INTER_LINEAR) / rig.scale
-        lam = cv2.resize(lam, size, interpolation=cv2.INTER_LINEAR)
-        e = cv2.resize(np.minimum(e, 1e3), size, interpolation=cv2.INTER_NEAREST)
+        dl = dl / np.float32(rig.scale)
+        if full_resolution:
+            size = (rig.width, rig.height)
+            dl = cv2.resize(dl, size, interpolation=cv2.INTER_LINEAR)
+            lam = cv2.resize(lam, size, interpolation=cv2.INTER_LINEAR)
+            e = cv2.resize(np.minimum(e, 1e3), size, interpolation=cv2.INTER_NEAREST)
+        else:
+            scale = float(rig.scale)
     lam = np.where(np.isfinite(dl), np.clip(lam, 0.0, 1.0), 0.0).astype(np.float32)
     if timings is not None:
         timings["match_ms"] = (t_match - tick) * 1e3
         timings["confidence_ms"] = (time.perf_counter() - t_match) * 1e3
-    return Disparity(dl, lam, e)
+    return Disparity(dl, lam, e, scale)
 
 
 # --------------------------------------------------------------------------------------------
@@ -466,11 +495,18 @@ def cyclopean_points(u: np.ndarray, v: np.ndarray, disparity: np.ndarray, rig: S
 
 def depth_from_disparity(disp: Disparity, rig: StereoRig,
                          timings: dict[str, float] | None = None) -> CyclopeanDepth:
-    """Refer a disparity map to the cyclopean view: (θ, φ, ρ̂, σρ) per pixel."""
+    """Refer a disparity map to the cyclopean view: (θ, φ, ρ̂, σρ) per pixel.
+
+    A map on the matcher's coarser grid (``disp.scale`` < 1) is reprojected there, at the
+    full-resolution coordinates of its pixels, and the results are interpolated (bilinear)
+    to the full image: the same numbers as reprojecting the interpolated disparity, to
+    first order, for a quarter of the work.
+    """
     tick = time.perf_counter()
     h, w = disp.disparity.shape
-    u = np.arange(w, dtype=np.float32)[None, :]
-    v = np.arange(h, dtype=np.float32)[:, None]
+    k = np.float32(1.0 / disp.scale)
+    u = (np.arange(w, dtype=np.float32)[None, :] + np.float32(0.5)) * k - np.float32(0.5)
+    v = (np.arange(h, dtype=np.float32)[:, None] + np.float32(0.5)) * k - np.float32(0.5)
     lam = disp.confidence
     ok = np.isfinite(disp.disparity) & (lam >= max(rig.min_confidence, 1e-6))
     d = np.where(ok, disp.disparity, np.nan).astype(np.float32)
@@ -492,6 +528,21 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
         sigma = np.float32(rig.sigma_min) / lam
         sigma[bad] = np.nan
     lam = np.where(bad, np.float32(0.0), lam)
+    if disp.scale != 1:
+        # bilinear among the valid neighbours (normalised interpolation): a full-resolution
+        # pixel has a depth when most of its interpolation weight falls on pixels with one
+        import cv2
+        size = (rig.width, rig.height)
+        valid = ~bad
+        wgt = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_LINEAR)
+        keep = wgt >= 0.5
+        inv = np.where(keep, 1.0 / np.maximum(wgt, 0.5), np.nan).astype(np.float32)
+
+        def up(a: np.ndarray) -> np.ndarray:
+            a0 = np.where(valid, a, np.float32(0.0))
+            return cv2.resize(a0, size, interpolation=cv2.INTER_LINEAR) * inv
+        theta, phi, rho, sigma, d = (up(a) for a in (theta, phi, rho, sigma, d))
+        lam = np.where(keep, up(lam), np.float32(0.0))
     out = CyclopeanDepth(theta=theta, phi=phi, rho=rho, sigma_rho=sigma, confidence=lam,
                          disparity=d, timings=timings if timings is not None else {})
     out.timings["reproject_ms"] = (time.perf_counter() - tick) * 1e3
@@ -508,7 +559,7 @@ def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig) -> Cycl
     tick = time.perf_counter()
     left_r, right_r = rig.rectify(left, right)
     timings["rectify_ms"] = (time.perf_counter() - tick) * 1e3
-    disp = compute_disparity(left_r, right_r, rig, timings)
+    disp = compute_disparity(left_r, right_r, rig, timings, full_resolution=False)
     out = depth_from_disparity(disp, rig, timings)
     timings["total_ms"] = (time.perf_counter() - tick) * 1e3
     return out

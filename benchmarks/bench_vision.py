@@ -1,0 +1,210 @@
+"""Vision: accuracy of the cyclopean depth on the fake, its confidence curve, and its speed.
+
+Accuracy (issue 6, item 5), on :mod:`impep.fakes.cameras` (ray-cast, textured, noisy):
+median depth error between 1 and 2.5 m on textured surfaces against the renderer's truth,
+for (a) an ideal rectified pair and (b) the raw, distorted pair rectified with a calibration
+made by :mod:`impep.calibration.stereo` from scripted board views — the whole chain. Peer:
+OpenCV's StereoBM (block matching) in the same harness (same rectification, range, padding
+and edge rejection; no left-right check, λ = 1).
+
+Confidence: pixels ranked by λ, split in quartiles: mean and median relative error, and the
+fraction of gross errors (> 5 %) in each.
+
+Speed (item 6): one 640×480 pair → the cyclopean depth map, by stage, median of runs,
+against the seed's CPU stereo unit at 15 Hz (002 §6); the matcher at half (the default) and
+full resolution, side by side with StereoBM in the same harness.
+
+Run: ``python benchmarks/bench_vision.py`` (``--quick`` for fewer runs). Prints Markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+import numpy as np
+
+from impep.calibration.stereo import Chessboard, calibrate, detect_view
+from impep.fakes.cameras import (StereoRenderer, calibration_poses, render_calibration_views,
+                                 rig_cameras)
+from impep.fakes.world import Scenario, SceneObject, World, load_scenario
+from impep.config import CameraConfig
+from impep.geometry import spherical_to_cartesian
+from impep.vision import StereoRig, cyclopean_depth
+from impep.vision.stereo import Disparity, depth_from_disparity
+
+
+def _obj(name, shape, az, el, dist, size, texture="noise", scale=0.02, seed=1):
+    p = spherical_to_cartesian(dist, math.radians(az), math.radians(el))
+    return SceneObject(name, shape, p, np.array(size, float), texture=texture,
+                       texture_scale=scale, seed=seed)
+
+
+def depth_world() -> World:
+    objects = (_obj("wall", "plane", 0, 0, 2.4, [6, 3, 0.01], scale=0.03, seed=1),
+               _obj("box", "box", -12, -8, 1.3, [0.35, 0.35, 0.35], seed=2),
+               _obj("ball", "sphere", 12, 5, 1.7, [0.4, 0.4, 0.4], seed=3),
+               _obj("post", "cylinder", 3, 0, 1.9, [0.3, 1.5, 0.3], seed=4),
+               _obj("blank", "box", 18, -12, 1.5, [0.25, 0.25, 0.25], texture="plain",
+                    seed=5))
+    return World(Scenario("depth", "", 10.0, 3, 0.0, 0.0, objects, ()))
+
+
+def stereobm_depth(left, right, rig: StereoRig):
+    """The peer: StereoBM in the same harness (rectify, scale, pad, reject range edges)."""
+    import cv2
+    l, r = rig.rectify(left, right)
+    small = (int(rig.width * rig.scale), int(rig.height * rig.scale))
+    if rig.scale != 1:
+        l = cv2.resize(l, small, interpolation=cv2.INTER_AREA)
+        r = cv2.resize(r, small, interpolation=cv2.INTER_AREA)
+    lo, num = rig.disparity_search()
+    bm = rig._cache.get("bm")
+    if bm is None:
+        bm = cv2.StereoBM_create(numDisparities=num, blockSize=11)
+        bm.setMinDisparity(lo)
+        bm.setUniquenessRatio(10)
+        rig._cache["bm"] = bm
+    pad = lo + num
+    raw = bm.compute(cv2.copyMakeBorder(l, 0, 0, pad, 0, cv2.BORDER_REPLICATE),
+                     cv2.copyMakeBorder(r, 0, 0, pad, 0, cv2.BORDER_REPLICATE))[:, pad:]
+    d = raw.astype(np.float32) / 16.0
+    d[(d < lo + 1) | (d > lo + num - 2)] = np.nan
+    if rig.scale != 1:
+        d = cv2.resize(d, (rig.width, rig.height), interpolation=cv2.INTER_LINEAR) / rig.scale
+    lam = np.isfinite(d).astype(np.float32)
+    return depth_from_disparity(Disparity(d, lam, np.zeros_like(d)), rig)
+
+
+def truth_on_rectified_grid(renderer: StereoRenderer, rig: StereoRig, t: float = 0.0):
+    """(ρ from the cyclopean point, object index) for every rectified-left pixel."""
+    h, w = rig.height, rig.width
+    u, v = np.meshgrid(np.arange(float(w)), np.arange(float(h)))
+    if rig.rectified:
+        f, cx, cy, R1 = rig.focal_px, rig.cx, rig.cy, np.eye(3)
+    else:
+        f, cx, cy, R1 = rig.P1[0, 0], rig.P1[0, 2], rig.P1[1, 2], rig.R1
+    rays_rect = np.stack([(u - cx) / f, (v - cy) / f, np.ones_like(u)], -1).reshape(-1, 3)
+    rays_c1 = rays_rect @ R1
+    p = renderer.trace(rays_c1, "C1", t) @ R1.T
+    p[:, 0] -= rig.baseline_m / 2
+    T = renderer.world.head.pose("C1", t)
+    d = rays_c1 / np.linalg.norm(rays_c1, axis=1, keepdims=True)
+    _, which, _, _ = renderer._cast(T.t, T.rotate(d), t)
+    return np.linalg.norm(p, axis=1).reshape(h, w), which.reshape(h, w)
+
+
+def accuracy(depth, rho_true, which, plain: set[int]):
+    region = (np.isfinite(rho_true) & (rho_true >= 1.0) & (rho_true <= 2.5) & (which >= 0)
+              & ~np.isin(which, list(plain)))
+    ok = region & depth.valid
+    rel = np.abs(depth.rho[ok] - rho_true[ok]) / rho_true[ok]
+    return region, ok, rel
+
+
+def calibrated_rig(n_views: int = 10) -> tuple[StereoRig, object]:
+    board = Chessboard()
+    renderer = StereoRenderer(World(load_scenario("empty"), seed=0))
+    views = []
+    for k, pair, T in render_calibration_views(renderer, board,
+                                               calibration_poses(renderer, board, n_views)):
+        v = detect_view(pair.left.image, pair.right.image, board, k, T)
+        if v is not None:
+            views.append(v)
+    cal = calibrate(views, board, (640, 480))
+    return cal.rig(), cal
+
+
+def timed(fn, runs: int) -> tuple[float, dict]:
+    fn()
+    totals, stages = [], []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        out = fn()
+        totals.append((time.perf_counter() - t0) * 1e3)
+        stages.append(getattr(out, "timings", {}))
+    med = {k: statistics.median(s[k] for s in stages) for k in stages[0]} if stages[0] else {}
+    return statistics.median(totals), med
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer timing runs")
+    args = ap.parse_args()
+    runs = 5 if args.quick else 20
+
+    print("## Vision: cyclopean depth on the fake stereo pair\n")
+    ideal_cams = rig_cameras(CameraConfig(), (0, 0, 0, 0, 0), ((0, 0), (0, 0)))
+    rig_cal, cal = calibrated_rig()
+    print(f"calibration (10 scripted views): focal {cal.focal_px:.2f} px (renderer 700), "
+          f"baseline {cal.baseline_m * 1000:.2f} mm (renderer 300), RMS {cal.rms:.3f} px, "
+          f"sigma_min {cal.sigma_min_m * 1000:.3f} mm at 1 m\n")
+    cases = []
+    for scene_name, make_world, plain in (("test scene", depth_world, {4}),
+                                          ("lab", lambda: World.from_scenario("lab"), set())):
+        w = make_world()
+        r_ideal = StereoRenderer(w, cameras=ideal_cams)
+        rig_ideal = StereoRig.from_rectified(700, 0.3, ideal_cams[0].K[0, 2],
+                                             ideal_cams[0].K[1, 2], 640, 480)
+        r_raw = StereoRenderer(make_world())
+        cases.append((scene_name, "ideal rectified", r_ideal, rig_ideal, plain))
+        cases.append((scene_name, "raw + calibration", r_raw, rig_cal, plain))
+
+    print("### Accuracy: textured surfaces with true range in [1, 2.5] m\n")
+    print("| scene | cameras | matcher | coverage | median error | p90 error | > 5 % |")
+    print("|---|---|---|---:|---:|---:|---:|")
+    curves = []
+    for scene_name, cams, renderer, rig, plain in cases:
+        pair = renderer.render(0.0)
+        rho_true, which = truth_on_rectified_grid(renderer, rig)
+        for name, fn in (("SGBM + LR (impep)", cyclopean_depth), ("StereoBM (peer)",
+                                                                   stereobm_depth)):
+            d = fn(pair.left.image, pair.right.image, rig)
+            region, ok, rel = accuracy(d, rho_true, which, plain)
+            print(f"| {scene_name} | {cams} | {name} | {ok.sum() / region.sum():.1%} | "
+                  f"{100 * np.median(rel):.2f} % | {100 * np.percentile(rel, 90):.2f} % | "
+                  f"{(rel > 0.05).mean():.2%} |")
+            if name.startswith("SGBM"):
+                curves.append((scene_name, cams, d.confidence[ok], rel))
+
+    print("\n### Confidence λ ranks the errors (SGBM + LR, pixels in quartiles of λ)\n")
+    print("| scene | cameras | λ quartile | λ range | mean error | median error | > 5 % |")
+    print("|---|---|---|---|---:|---:|---:|")
+    for scene_name, cams, lam, rel in curves:
+        order = np.argsort(-lam)
+        n = len(order)
+        for q in range(4):
+            sel = order[q * n // 4:(q + 1) * n // 4]
+            print(f"| {scene_name} | {cams} | {q + 1} (top)"[:-6 if q else None] + " | "
+                  f"{lam[sel].min():.2f}–{lam[sel].max():.2f} | {100 * rel[sel].mean():.2f} % "
+                  f"| {100 * np.median(rel[sel]):.2f} % | {(rel[sel] > 0.05).mean():.2%} |")
+
+    print(f"\n### Speed: one 640×480 pair → cyclopean depth map (median of {runs}; seed: "
+          f"15 Hz = 66.7 ms)\n")
+    _, _, renderer, _, _ = cases[3]          # the lab, raw images, calibrated rig
+    pair = renderer.render(0.0)
+    rows = []
+    for label, rig in (("SGBM + LR, half-res matching (default)", rig_cal),
+                       ("SGBM + LR, full-res matching", rig_cal.with_settings(scale=1.0))):
+        total, st = timed(lambda r=rig: cyclopean_depth(pair.left.image, pair.right.image, r),
+                          runs)
+        rows.append((label, total, st))
+    for label, rig in (("StereoBM (peer), half-res", rig_cal.with_settings()),
+                       ("StereoBM (peer), full-res", rig_cal.with_settings(scale=1.0))):
+        total, _ = timed(lambda r=rig: stereobm_depth(pair.left.image, pair.right.image, r),
+                         runs)
+        rows.append((label, total, {}))
+    print("| pipeline | rectify (ms) | match (ms) | confidence (ms) | reproject (ms) | "
+          "total (ms) | rate (Hz) |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for label, total, st in rows:
+        def c(k):
+            return f"{st[k]:.1f}" if k in st else "–"
+        print(f"| {label} | {c('rectify_ms')} | {c('match_ms')} | {c('confidence_ms')} | "
+              f"{c('reproject_ms')} | {total:.1f} | {1000 / total:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
