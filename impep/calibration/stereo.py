@@ -9,21 +9,21 @@ from the target at known geometry (:func:`measure_sigma_min`). The result is wri
 OpenCV FileStorage YAML (``stereo.yaml``, read back by :meth:`impep.vision.StereoRig.load`)
 and one ROS ``camera_info`` YAML per camera (``left.yaml``, ``right.yaml``).
 
-The target. Board frame {B} follows OpenCV's calibration convention: origin at the first inner corner,
-x along the columns of inner corners, y along the rows, z into the board (so a board facing
-the camera has its z along the camera's optical axis). Corners are numbered row by row, x
-fastest, exactly as ``cv2.findChessboardCorners`` returns them for a (cols, rows) pattern.
+The target. Board frame {B} follows OpenCV's calibration convention: origin at the first
+inner corner, x along the columns of inner corners, y along the rows, z into the board (so a
+board facing the camera has its z along the camera's optical axis). Corners are numbered row
+by row, x fastest, exactly as ``cv2.findChessboardCorners`` returns them for a (cols, rows)
+pattern.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
