@@ -352,6 +352,24 @@ class StereoRenderer:
     def baseline(self) -> float:
         return float(self.world.head.geometry.baseline)
 
+    def true_rig(self, **kw):
+        """The :class:`impep.vision.StereoRig` of the renderer's own cameras (the truth a
+        perfect calibration would find), rectified by ``cv2.stereoRectify`` as
+        ``impep-calibrate stereo`` does. Keywords: pipeline settings."""
+        import cv2
+
+        from impep.vision import StereoRig
+        g = self.world.head.geometry
+        T_C2_C1 = g.e_from_c2().inverse() @ g.e_from_c1()
+        (c1, c2), size = self.cameras, (self.config.width, self.config.height)
+        R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(
+            c1.K, c1.dist, c2.K, c2.dist, size, T_C2_C1.R.copy(), T_C2_C1.t.reshape(3, 1),
+            flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+        return StereoRig(focal_px=float(P1[0, 0]), baseline_m=abs(float(P2[0, 3] / P2[0, 0])),
+                         cx=float(P1[0, 2]), cy=float(P1[1, 2]), width=size[0], height=size[1],
+                         doff=float(P2[0, 2] - P1[0, 2]), K1=c1.K, D1=c1.dist, R1=R1, P1=P1,
+                         K2=c2.K, D2=c2.dist, R2=R2, P2=P2, source="fake cameras", **kw)
+
     # -- the calibration target
     def place_target(self, board: Chessboard,
                      pose: Transform | Callable[[float], Transform | None] | None) -> None:
@@ -478,6 +496,10 @@ class FakeStereo(StereoCamera):
         self.last = pair
         self._next = due + 1
         return StereoFrame(t_k, pair.left.image, pair.right.image, due)
+
+    def true_rig(self, **kw):
+        """The rig of the simulated cameras (see :meth:`StereoRenderer.true_rig`)."""
+        return self.renderer.true_rig(**kw)
 
     def info(self) -> dict:
         cam = self.renderer.cameras[0]

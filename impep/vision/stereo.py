@@ -456,8 +456,9 @@ class CyclopeanDepth:
 
     All arrays (H, W) on the rectified left image's pixel grid; NaN where there is no depth:
     theta, phi (rad) the direction in {E} (θ positive left, φ positive up); rho (m) the
-    distance from the cyclopean point; sigma_rho (m) = σmin/λ; confidence λ ∈ [0, 1];
-    disparity (px). ``timings`` holds the time (ms) of each stage.
+    distance from the cyclopean point; sigma_rho (m) = σmin/λ; disparity (px); and
+    confidence λ ∈ [0, 1], 0 (not NaN) where there is no depth, so that it can weight
+    sums directly. ``timings`` holds the time (ms) of each stage.
     """
 
     theta: np.ndarray

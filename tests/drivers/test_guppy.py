@@ -268,3 +268,19 @@ def test_no_thread_left_behind():
     src = ThreadedSource("left", _nothing)
     src.close()
     assert {t.name for t in threading.enumerate()} <= before | set()
+
+
+@pytest.mark.hardware
+def test_a_real_pair_delivers_paired_frames():
+    """Opt-in: ``IMPEP_STEREO=dc1394:// pytest -m hardware tests/drivers/test_guppy.py``."""
+    import os
+    url = os.environ.get("IMPEP_STEREO")
+    if not url:
+        pytest.skip("set IMPEP_STEREO to a stereo URL (dc1394://, opencv://0,1) to run")
+    with open_stereo(url) as cam:
+        frames = [cam.grab(timeout=3.0) for _ in range(10)]
+        info = cam.info()
+    ts = [f.t for f in frames]
+    assert all(b > a for a, b in zip(ts, ts[1:]))
+    assert all(f.left.shape == f.right.shape == frames[0].left.shape for f in frames)
+    assert info["frames"] == 10 and "backend" in info

@@ -153,3 +153,17 @@ def test_open_stereo_fake_url():
         cam.close()
     with pytest.raises(ValueError, match="fps"):
         FakeStereo(_world([]), SMALL, fps=0.0)
+
+
+def test_true_rig_depth_of_the_raw_fake_images():
+    from impep.vision import cyclopean_depth
+    w = _world([_wall(2.0)])
+    cam = FakeStereo(w)                          # distorted lenses, off-centre principal points
+    rig = cam.true_rig()
+    assert not rig.rectified and rig.baseline_m == pytest.approx(0.30)
+    f = cam.grab()
+    d = cyclopean_depth(f.left, f.right, rig)
+    eyes_z = w.head.geometry.tilt_axis_to_eyes[2]
+    z = d.rho * np.cos(d.theta) * np.cos(d.phi)   # the wall is a plane of constant Z in {E}
+    assert d.valid.mean() > 0.6
+    assert np.nanmedian(np.abs(z - (2.0 - eyes_z))) < 0.01
