@@ -1,0 +1,156 @@
+"""Entropy-based active exploration (seed 002 §4.1.1, eq. 1; seed 000 "Entropy-Based Active
+Exploration").
+
+Per cell the joint entropy of occupancy and local motion,
+H(C) = −Σ_{o, v} P(o, v | z, c) log P(o, v | z, c). On each line of sight (θ, φ) the frontier
+cell is the one just before the first cell with P(O = 1) > 0.5 (so the cells before it are
+believed empty and it is not yet believed occupied); a line of sight with no such cell has its
+frontier at the farthest cell (the edge of what was explored), and one whose first cell is
+occupied has none. The exploration utility is
+
+    U_C = (1 − P(O_C = 1)) · ‖∇H(C)‖ / max_F ‖∇H‖   on the frontier F, 0 elsewhere,
+
+with ∇H from backward differences along ρ, θ, φ in index units, and the gaze goes to the
+argmax of U within the PTU's limits. :class:`GazeChooser` adds the damping a real head needs:
+a minimum fixation time (seed 002 cites fixations of a few hundred ms), hysteresis (a new
+site must beat the current one's utility by a margin), and a dead zone (a site already within
+a few degrees of the gaze is being looked at).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from impep.geometry import head_rotation
+
+from .filter import OccupancyFilter
+from .grid import Grid
+
+
+def _kernels():
+    from . import explore_kernels
+    return explore_kernels
+
+
+@dataclass
+class ExplorationMap:
+    """One evaluation. entropy, occupancy: (n, n_theta, n_phi) (nats, probability);
+    frontier: (n_theta, n_phi) distance index of the frontier cell (−1: none); utility:
+    (n_theta, n_phi) U of the frontier cell of each line of sight, in [0, 1]."""
+
+    entropy: np.ndarray
+    occupancy: np.ndarray
+    frontier: np.ndarray
+    utility: np.ndarray
+
+    def mean_entropy(self) -> float:
+        return float(self.entropy.mean())
+
+
+class Explorer:
+    """Evaluates the map's entropy, frontier and utility; buffers are reused between calls."""
+
+    def __init__(self, grid: Grid, threshold: float = 0.5) -> None:
+        if not 0 < threshold < 1:
+            raise ValueError(f"Explorer: threshold must be in ]0, 1[, got {threshold}")
+        self.grid = grid
+        self.threshold = float(threshold)
+        n, nt, npf = grid.shape
+        self._ent = np.empty((n, nt, npf), np.float32)
+        self._occ = np.empty((n, nt, npf), np.float32)
+        self._frontier = np.empty((nt, npf), np.int32)
+        self._grad = np.empty((nt, npf), np.float32)
+        self._free = np.empty((nt, npf), np.float32)
+
+    def evaluate(self, filt: OccupancyFilter) -> ExplorationMap:
+        if filt.grid.shape != self.grid.shape:
+            raise ValueError(f"Explorer: the filter's grid {filt.grid.shape} is not the "
+                             f"explorer's {self.grid.shape}")
+        k = _kernels()
+        # the filter's buffer in its internal layout (same package: see kernels.py)
+        k.entropy_and_occupancy(filt._buf, self._ent, self._occ)
+        k.frontier_utility(self._ent, self._occ, self.grid.wraps_theta, self.threshold,
+                           self._frontier, self._grad, self._free)
+        on = self._frontier >= 0
+        gmax = float(self._grad[on].max()) if on.any() else 0.0
+        util = np.zeros_like(self._grad)
+        if gmax > 0:
+            np.multiply(self._free, self._grad / gmax, out=util, where=on)
+        return ExplorationMap(self._ent, self._occ, self._frontier, util)
+
+
+class GazeChooser:
+    """Turns a utility map into a gaze target (pan, tilt), with damping.
+
+    Parameters
+    ----------
+    grid : the BVM grid (its lines of sight).
+    limits : ((pan_min, pan_max), (tilt_min, tilt_max)) rad, the PTU's.
+    dwell : s, the shortest fixation before a new gaze shift.
+    hysteresis : a new site must have U > (1 + hysteresis) · U(current site).
+    dead_zone : rad; a best site closer than this to the current gaze does not move the head.
+    min_utility : below this nothing is worth a saccade.
+    """
+
+    def __init__(self, grid: Grid, limits, dwell: float = 0.4, hysteresis: float = 0.2,
+                 dead_zone: float = math.radians(3.0), min_utility: float = 1e-3) -> None:
+        self.grid = grid
+        self.limits = limits
+        self.dwell = float(dwell)
+        self.hysteresis = float(hysteresis)
+        self.dead_zone = float(dead_zone)
+        self.min_utility = float(min_utility)
+        T, P = np.meshgrid(grid.theta_centres(), grid.phi_centres(), indexing="ij")
+        c = np.cos(P)
+        self._dirs = np.stack([c * np.sin(T), np.sin(P), c * np.cos(T)], axis=-1)  # {E}
+        self.target: tuple[float, float] | None = None
+        self.t_last = -math.inf
+        self.shifts = 0
+
+    def _targets(self, pan: float, tilt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Head angles that put each line of sight on the gaze axis: with pan-then-tilt the
+        gaze direction in {PT} is (sin p cos t, sin t, cos p cos t), so p = atan2(x, z),
+        t = asin(y) of the line of sight rotated into {PT}."""
+        d = self._dirs @ head_rotation(pan, tilt).T
+        return np.arctan2(d[..., 0], d[..., 2]), np.arcsin(np.clip(d[..., 1], -1, 1))
+
+    def reachable(self, pan: float, tilt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        tp, tt = self._targets(pan, tilt)
+        (p0, p1), (t0, t1) = self.limits
+        return (tp >= p0) & (tp <= p1) & (tt >= t0) & (tt <= t1), tp, tt
+
+    def choose(self, t: float, utility: np.ndarray, pan: float, tilt: float
+               ) -> tuple[float, float] | None:
+        """The next gaze (pan, tilt) in rad, or None to stay. ``pan, tilt``: where the head is
+        now (the map is egocentric: its lines of sight turn with the head)."""
+        if t - self.t_last < self.dwell:
+            return None
+        ok, tp, tt = self.reachable(pan, tilt)
+        u = np.where(ok, utility, 0.0)
+        flat = int(np.argmax(u))
+        i, j = np.unravel_index(flat, u.shape)
+        best = float(u[i, j])
+        if best < self.min_utility:
+            return None
+        cand = (float(tp[i, j]), float(tt[i, j]))
+        if math.hypot(cand[0] - pan, cand[1] - tilt) < self.dead_zone:
+            return None
+        if self.target is not None:
+            # the current site's utility now (its line of sight has turned with the head)
+            R = head_rotation(pan, tilt)
+            p, q = self.target
+            d_pt = np.array([math.sin(p) * math.cos(q), math.sin(q), math.cos(p) * math.cos(q)])
+            d_e = R.T @ d_pt
+            th = math.atan2(d_e[0], d_e[2])
+            ph = math.asin(max(-1.0, min(1.0, d_e[1])))
+            ci = int(np.clip(self.grid.theta_index(th), 0, u.shape[0] - 1))
+            cj = int(np.clip(self.grid.phi_index(ph), 0, u.shape[1] - 1))
+            if best <= (1.0 + self.hysteresis) * float(u[ci, cj]):
+                return None
+        self.target = cand
+        self.t_last = t
+        self.shifts += 1
+        return cand
