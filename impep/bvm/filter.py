@@ -20,8 +20,9 @@ Outputs: P(O_c = 1) = Σ_v β(1, v) and the motion distribution Σ_o β(o, v).
 Egomotion (rotation only, seed 002 §4.1.1) is an index shift of θ and φ with the sub-cell
 remainder kept for the next shift.
 
-Memory: two float32 state buffers (2 · 2|V| values per cell: 140 MB at 324,000 cells × 27
-motions) and no temporaries of the grid's size during a step.
+Memory: one float32 state buffer (2|V| values per cell: 70 MB at 324,000 cells × 27 motions),
+updated in place row by row (each thread keeps the two old rows it still needs); a second
+buffer appears for the egomotion shift and for motion sets with |di| > 1 (double-buffered).
 """
 
 from __future__ import annotations
@@ -63,6 +64,11 @@ def motion_set(spec: int | np.ndarray | list = 27) -> np.ndarray:
     if len(np.unique(a, axis=0)) != len(a):
         raise ValueError("motions: the (dk, di, dj) rows must be distinct")
     return a.astype(np.int64)
+
+
+def _count_non_finite(*arrays: np.ndarray) -> int:
+    """Non-finite values (checked before the in-place step, which must not half-run)."""
+    return int(sum(a.size - np.count_nonzero(np.isfinite(a)) for a in arrays))
 
 
 def _kernels():
@@ -113,7 +119,9 @@ class OccupancyFilter:
         n, nt, npf = grid.shape
         shape = (nt, len(self.motions), 2, n, npf)
         self._buf = np.empty(shape, np.float32)
-        self._spare = np.empty(shape, np.float32)
+        self._spare: np.ndarray | None = None        # second buffer: shifts, wide motions
+        self._inplace = bool(np.all(np.abs(self.motions[:, 1]) <= 1))
+        self._edge: np.ndarray | None = None
         self._zeros: np.ndarray | None = None
         self._remainder = [0.0, 0.0]
         self.steps = 0
@@ -136,8 +144,9 @@ class OccupancyFilter:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held by the filter (both state buffers)."""
-        return self._buf.nbytes + self._spare.nbytes
+        """Bytes held by the filter: the state, the second buffer once a shift (or a motion
+        set with |di| > 1) needed it, the per-thread edge rows."""
+        return sum(a.nbytes for a in (self._buf, self._spare, self._edge) if a is not None)
 
     def reset(self) -> None:
         """Every cell back to the prior P(o) / |V|; the egomotion remainder cleared."""
@@ -168,14 +177,30 @@ class OccupancyFilter:
         """
         l1 = self._loglik(loglik_occupied, "loglik_occupied")
         l0 = self._loglik(loglik_free, "loglik_free")
-        bad = _kernels().bof_step(self._buf, self._spare, l0, l1, self.motions, self.epsilon,
-                                  self.motion_mix, self.prior, self.grid.wraps_theta, FLOOR)
+        bad = _count_non_finite(l1, l0)
         if bad:
             raise ValueError(f"OccupancyFilter.step: {bad} cells have non-finite "
                              f"log-likelihoods (NaN or inf); a sensor model must give finite "
                              f"values (0 for no evidence). The map was not updated.")
-        self._buf, self._spare = self._spare, self._buf
+        k = _kernels()
+        args = (l0, l1, self.motions, self.epsilon, self.motion_mix, self.prior,
+                self.grid.wraps_theta, FLOOR)
+        if self._inplace:
+            import numba
+            chunks = max(1, min(numba.get_num_threads(), self.grid.n_theta))
+            if self._edge is None or self._edge.shape[0] != chunks:
+                self._edge = np.empty((chunks, 2) + self._buf.shape[1:], np.float32)
+            k.bof_step_inplace(self._buf, self._edge, *args)
+        else:
+            spare = self._spare_buffer()
+            k.bof_step(self._buf, spare, *args)
+            self._buf, self._spare = spare, self._buf
         self.steps += 1
+
+    def _spare_buffer(self) -> np.ndarray:
+        if self._spare is None:
+            self._spare = np.empty_like(self._buf)
+        return self._spare
 
     # ---------------------------------------------------------------------------- outputs
     def occupancy(self) -> np.ndarray:
@@ -220,8 +245,9 @@ class OccupancyFilter:
             cells.append(int(c))
         si, sj = cells
         if si or sj:
-            _kernels().shift_state(self._buf, self._spare, si, sj, self.prior, g.wraps_theta)
-            self._buf, self._spare = self._spare, self._buf
+            spare = self._spare_buffer()
+            _kernels().shift_state(self._buf, spare, si, sj, self.prior, g.wraps_theta)
+            self._buf, self._spare = spare, self._buf
         return si, sj
 
     def rotate_head(self, dpan: float, dtilt: float = 0.0) -> tuple[int, int]:

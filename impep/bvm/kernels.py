@@ -112,6 +112,152 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragm
     return bad.sum()
 
 
+@njit(fastmath=_FAST, inline="always", nogil=True)
+def _bof_row(i, prev, cur, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, mot, e, pa0, pa1,
+             keep, share, fl, N, nP):  # pragma: no cover
+    """Row i of the in-place step: antecedent rows i − 1, i, i + 1 are ``prev``, ``cur``,
+    ``nxt`` (each (V, 2, N·nP), old values); the new row is written to ``out``."""
+    V = out.shape[0]
+    M = N * nP
+    for f in range(M):
+        A0[f] = 0.0
+        A1[f] = 0.0
+    for v in range(V):
+        dk = mot[v, 0]
+        di = mot[v, 1]
+        dj = mot[v, 2]
+        if di == 1:
+            src = prev
+            rowok = okp
+        elif di == 0:
+            src = cur
+            rowok = True
+        else:
+            src = nxt
+            rowok = okn
+        d0 = out[v, 0]
+        d1 = out[v, 1]
+        klo = max(0, dk)
+        khi = min(N, N + dk)
+        if not rowok or khi <= klo:
+            for f in range(M):
+                d0[f] = pa0
+            for f in range(M):
+                d1[f] = pa1
+        else:
+            off = dk * nP + dj
+            lo = max(klo * nP, off)
+            hi = min(khi * nP, M + off)
+            s0 = src[v, 0, lo - off:hi - off]
+            s1 = src[v, 1, lo - off:hi - off]
+            t0 = d0[lo:hi]
+            t1 = d1[lo:hi]
+            for f in range(hi - lo):
+                t0[f] = s0[f] + e * (s1[f] - s0[f])
+            for f in range(hi - lo):
+                t1[f] = s1[f] - e * (s1[f] - s0[f])
+            for f in range(0, lo):
+                d0[f] = pa0
+                d1[f] = pa1
+            for f in range(hi, M):
+                d0[f] = pa0
+                d1[f] = pa1
+            if dj != 0:
+                j0 = max(0, dj)
+                j1 = min(nP, nP + dj)
+                for k in range(klo, khi):
+                    for j in range(0, j0):
+                        d0[k * nP + j] = pa0
+                        d1[k * nP + j] = pa1
+                    for j in range(j1, nP):
+                        d0[k * nP + j] = pa0
+                        d1[k * nP + j] = pa1
+        for f in range(M):
+            A0[f] += d0[f]
+        for f in range(M):
+            A1[f] += d1[f]
+    nbad = 0
+    for k in range(N):
+        for j in range(nP):
+            f = k * nP + j
+            a = ll0[k, i, j]
+            b = ll1[k, i, j]
+            if not (math.isfinite(a) and math.isfinite(b)):
+                nbad += 1
+                a = np.float32(0.0)
+                b = np.float32(0.0)
+            m = max(a, b)
+            l0 = math.exp(a - m)
+            l1 = math.exp(b - m)
+            x0 = l0 * A0[f]
+            x1 = l1 * A1[f]
+            inv = np.float32(1.0) / (x0 + x1)
+            S0[f] = keep * l0 * inv
+            S1[f] = keep * l1 * inv
+            A0[f] = share * x0 * inv
+            A1[f] = share * x1 * inv
+    for v in range(V):
+        d0 = out[v, 0]
+        for f in range(M):
+            d0[f] = max(d0[f] * S0[f] + A0[f], fl)
+        d1 = out[v, 1]
+        for f in range(M):
+            d1[f] = max(d1[f] * S1[f] + A1[f], fl)
+    return nbad
+
+
+@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragma: no cover
+    """The step of :func:`bof_step` done in place (motions with |di| <= 1 only).
+
+    The rows are split into ``edge6.shape[0]`` chunks, one per thread; each thread keeps the
+    old values of the row it is overwriting and of the row before in a two-row scratch (in
+    cache), and the old rows just outside its chunk (which the neighbouring thread overwrites)
+    are saved in ``edge6`` (chunks, 2, V, 2, N, nP) first. So the state crosses the memory bus
+    once in and once out, with no second state buffer to fill (no write-allocate traffic).
+    """
+    nT, V, _, N, nP = buf4.shape
+    M = N * nP
+    buf = buf4.reshape(nT, V, 2, M)
+    nch = edge6.shape[0]
+    edge = edge6.reshape(nch, 2, V, 2, M)
+    p1v = prior1 / V
+    p0v = (1.0 - prior1) / V
+    e = np.float32(eps)
+    pa0 = np.float32(p0v + eps * (p1v - p0v))
+    pa1 = np.float32(p1v - eps * (p1v - p0v))
+    keep = np.float32(1.0 - mix)
+    share = np.float32(mix / V)
+    fl = np.float32(floor)
+    for c in prange(nch):
+        a = c * nT // nch
+        b = (c + 1) * nT // nch
+        edge[c, 0] = buf[(a - 1) % nT]
+        edge[c, 1] = buf[b % nT]
+    bad = np.zeros(nch, np.int64)
+    for c in prange(nch):
+        a = c * nT // nch
+        b = (c + 1) * nT // nch
+        scratch = np.empty((2, V, 2, M), np.float32)
+        A0 = np.empty(M, np.float32)
+        A1 = np.empty(M, np.float32)
+        S0 = np.empty(M, np.float32)
+        S1 = np.empty(M, np.float32)
+        nbad = 0
+        for i in range(a, b):
+            slot = (i - a) % 2
+            cur = scratch[slot]
+            cur[:] = buf[i]
+            prev = edge[c, 0] if i == a else scratch[1 - slot]
+            nxt = edge[c, 1] if i == b - 1 else buf[i + 1]
+            okp = wrap or i > 0
+            okn = wrap or i < nT - 1
+            nbad += _bof_row(i, prev, cur, nxt, okp, okn, buf[i], A0, A1, S0, S1, ll0, ll1,
+                             mot, e, pa0, pa1, keep, share, fl, N, nP)
+        bad[c] = nbad
+    return bad.sum()
+
+
 @njit(parallel=True, cache=True, nogil=True)
 def shift_state(src, dst, si, sj, prior1, wrap):  # pragma: no cover
     """``dst`` = ``src`` moved by (si, sj) whole cells in (θ, φ); cells coming from outside
@@ -205,36 +351,56 @@ def _table(tab, lo, inv_h, x, below, slope_above):  # pragma: no cover
     return tab[m] + f * (tab[m + 1] - tab[m])
 
 
+@njit(inline="always", fastmath=_FAST)
+def _clamped(tab, lo, inv_h, x):  # pragma: no cover
+    """Branch-free linear interpolation in ``tab`` sampled on [lo, −lo], held at its ends."""
+    t = min(max((x - lo) * inv_h, 0.0), tab.size - 1.000001)
+    m = int(t)
+    f = t - m
+    return tab[m] + f * (tab[m + 1] - tab[m])
+
+
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def vision_accumulate(theta, phi, rho, sigma, conf, acc, wsum, used,
                       n, rho_min, log_b, theta_min, dtheta, n_theta, phi_min, dphi, n_phi,
                       wrap, u, eta, far_free, max_range, sigma_min,
                       phi_tab, psi_tab, tab_lo, tab_inv_h):  # pragma: no cover
     """Per pixel: the ray likelihoods P(Z | O_c = 0/1) (c = 1..N), confidence-weighted,
-    summed into the pixel's (θ, φ) column of chunk ``acc[chunk, column, c, o]``.
+    summed into the pixel's (θ, φ) column.
 
-    theta, phi, rho, sigma, conf: flat (P,) arrays; acc: (chunks, nT·nP, N, 2) float32 and
-    wsum: (chunks, nT·nP) float32, zeroed by the caller; used: (chunks,) pixel counts.
+    With P_j = e0 + δ_j (e0 = η/(N+1) the outlier floor, δ_j = (1 − η) G_j non-zero only in
+    the window of cells within 8.5 σ of the reading), the occlusion sums reduce to
+
+        L1_c − e0 = Σ_{j<c} u v^{j−1} δ_j + v^{c−1} δ_c
+        L0_c − e0 = Σ_{j<c} u v^{j−1} δ_j + Σ_{c<j≤N} u v^{j−2} δ_j + v^{N−1} δ_{N+1}
+
+    (v = 1 − u): constant before the window and constant after it. So each pixel adds w·(L − e0)
+    to a difference array over the column's cells in O(window) work; :func:`vision_finish`
+    integrates it and adds e0 Σw back.
+
+    theta, phi, rho, sigma, conf: flat (P,) arrays; acc: (chunks, nT·nP, 2, N + 1) float64 and
+    wsum: (chunks, nT·nP) float64, zeroed by the caller; used: (chunks,) pixel counts.
     """
     P = theta.size
     nch = acc.shape[0]
-    U = 1.0 / (n + 1)
     two_pi = 2.0 * math.pi
     reach = -tab_lo                                # |x| beyond which Φ is 0 or 1
     log_rmin = math.log(rho_min)
     inv_log_b = 1.0 / log_b
     keep = 1.0 - eta
     v1 = 1.0 - u
-    Q = np.empty(n + 1)                            # Q[c] = (1 - u)^(c - 1)
-    Q[0] = 1.0 / v1
-    for c in range(1, n + 1):
-        Q[c] = Q[c - 1] * v1
+    vp = np.empty(n + 2)                           # vp[c] = v^(c − 1), c = 0..N+1
+    vp[0] = 1.0 / v1
+    for c in range(1, n + 2):
+        vp[c] = vp[c - 1] * v1
+    stride = 2 * (n + 1)
+    af = acc.reshape(nch, acc.shape[1] * stride)
     for ch in prange(nch):
         start = ch * P // nch
         stop = (ch + 1) * P // nch
         F = np.empty(n + 2)
-        Pj = np.empty(n + 2)
-        Bc = np.empty(n + 1)
+        dl = np.zeros(n + 2)
+        fs = np.empty(n + 2)
         cnt = 0
         for p in range(start, stop):
             th = theta[p]
@@ -270,44 +436,80 @@ def vision_accumulate(theta, phi, rho, sigma, conf, acc, wsum, used,
             if sz < sigma_min:
                 sz = sigma_min
             isz = 1.0 / sz
-            # elementary model G_j (j = 1..N+1) of a surface uniform in log-cell j
+            # window [ja, jb] (1-based, within 1..N+1) where the Gaussian part δ_j is non-zero
             if nd:
-                for j in range(1, n + 2):
+                ja = max(1, int(math.floor(n - reach * sz)))
+                jb = n + 1
+                for j in range(ja, jb + 1):
                     hi = _table(psi_tab, tab_lo, tab_inv_h, (j - n) * isz, 0.0, True)
                     lo = _table(psi_tab, tab_lo, tab_inv_h, (j - 1 - n) * isz, 0.0, True)
-                    Pj[j] = (1.0 - eta) * sz * (hi - lo) + eta * U
+                    dl[j] = keep * sz * (hi - lo)
+            elif reach * sz < 1.0:
+                # common case, a sharp reading: only the two boundaries around z are inside
+                # the table's reach (F = 0 below them, 1 above)
+                m0 = int(z)                                    # z ∈ [m0, m0 + 1[
+                f0 = _clamped(phi_tab, tab_lo, tab_inv_h, (m0 - z) * isz)
+                f1 = _clamped(phi_tab, tab_lo, tab_inv_h, (m0 + 1 - z) * isz)
+                ja = max(1, m0)
+                jb = min(n + 1, m0 + 2)
+                if m0 >= 1:
+                    dl[m0] = keep * f0
+                dl[m0 + 1] = keep * (f1 - f0)
+                if m0 + 2 <= n + 1:
+                    dl[m0 + 2] = keep * (1.0 - f1)
             else:
-                m_lo = min(max(int(math.floor(z - reach * sz)) + 1, 0), n + 2)
-                m_hi = min(max(int(math.ceil(z + reach * sz)), m_lo), n + 2)
-                for m in range(0, m_lo):
-                    F[m] = 0.0
-                for m in range(m_lo, m_hi):
-                    F[m] = _table(phi_tab, tab_lo, tab_inv_h, (m - z) * isz, 0.0, False)
-                for m in range(m_hi, n + 2):
-                    F[m] = 1.0
-                for j in range(1, n + 2):
-                    Pj[j] = keep * (F[j] - F[j - 1]) + eta * U
-            # occlusion: B_N = P_{N+1}, B_{c-1} = u P_c + (1 - u) B_c
-            Bc[n] = Pj[n + 1]
-            for c in range(n, 1, -1):
-                Bc[c - 1] = u * Pj[c] + v1 * Bc[c]
+                m_lo = int(math.floor(z - reach * sz)) + 1     # F[m] = 0 below m_lo
+                m_hi = int(math.ceil(z + reach * sz))          # F[m] = 1 from m_hi on
+                ja = max(1, m_lo)
+                jb = min(n + 1, max(m_hi, ja))
+                for m in range(ja - 1, jb + 1):
+                    if m < m_lo:
+                        F[m] = 0.0
+                    elif m >= m_hi:
+                        F[m] = 1.0
+                    else:
+                        F[m] = _table(phi_tab, tab_lo, tab_inv_h, (m - z) * isz, 0.0, False)
+                for j in range(ja, jb + 1):
+                    dl[j] = keep * (F[j] - F[j - 1])
+            tail = vp[n] * dl[n + 1] if jb == n + 1 else 0.0     # v^(N−1) δ_{N+1}
+            top = min(jb, n)
+            run = tail
+            for c in range(top, ja - 1, -1):
+                fs[c] = run
+                run += u * vp[c - 1] * dl[c]
+            f_all = run
+            # difference array of the piecewise ray: constant, window, constant
             col = ci * n_phi + cj
-            a = acc[ch, col]
-            A = 0.0
-            for c in range(1, n + 1):
-                qc = Q[c]
-                a[c - 1, 0] += w * (A + qc * Bc[c])
-                a[c - 1, 1] += w * (A + qc * Pj[c])
-                A += u * qc * Pj[c]
+            b0 = col * stride
+            b1 = b0 + n + 1
+            if ja > 1:
+                p0 = w * f_all                     # L0 − e0 before the window (L1 − e0 = 0)
+                af[ch, b0] += p0
+            else:
+                p0 = 0.0
+            p1 = 0.0
+            E = 0.0
+            for c in range(ja, top + 1):
+                x1 = w * (E + vp[c] * dl[c])
+                x0 = w * (E + fs[c])
+                af[ch, b1 + c - 1] += x1 - p1
+                af[ch, b0 + c - 1] += x0 - p0
+                p1 = x1
+                p0 = x0
+                E += u * vp[c] * dl[c]
+            if top < n:                            # after the window
+                af[ch, b1 + top] += w * E - p1
+                af[ch, b0 + top] += w * (E + tail) - p0
             wsum[ch, col] += w
             cnt += 1
         used[ch] = cnt
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def vision_finish(acc, wsum, out0, out1, pixels_per_reading, readings_per_frame):  # pragma: no cover
+def vision_finish(acc, wsum, out0, out1, e0, pixels_per_reading, readings_per_frame):  # pragma: no cover
     """Columns → log-likelihoods: ll_o = κ log(Σ w L_o / Σ w), κ = min(Σ w / m, r);
-    0 where no pixel fell. out0, out1: (N, nT, nP) float32."""
+    0 where no pixel fell. acc holds difference arrays of w·(L − e0); out0, out1: (N, nT, nP)
+    float32."""
     nch = acc.shape[0]
     N, nT, nP = out0.shape
     for i in prange(nT):
@@ -322,14 +524,15 @@ def vision_finish(acc, wsum, out0, out1, pixels_per_reading, readings_per_frame)
                     out1[k, i, j] = 0.0
                 continue
             kappa = min(W / pixels_per_reading, readings_per_frame)
+            base = e0 * W
+            s0 = 0.0
+            s1 = 0.0
             for k in range(N):
-                s0 = 0.0
-                s1 = 0.0
                 for ch in range(nch):
-                    s0 += acc[ch, col, k, 0]
-                    s1 += acc[ch, col, k, 1]
-                out0[k, i, j] = kappa * math.log(s0 / W)
-                out1[k, i, j] = kappa * math.log(s1 / W)
+                    s0 += acc[ch, col, 0, k]
+                    s1 += acc[ch, col, 1, k]
+                out0[k, i, j] = kappa * math.log((base + s0) / W)
+                out1[k, i, j] = kappa * math.log((base + s1) / W)
 
 
 # --------------------------------------------------------------------------------------------

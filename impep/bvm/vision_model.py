@@ -58,8 +58,11 @@ and a column straddling a depth edge supports both surfaces instead of vetoing b
 (with the default True such a reading is the model's "no detection": the column is free).
 
 Speed: the Gaussian CDF Φ and ψ are tabulated (step 1/256, linear interpolation, absolute
-error < 1e-6, well under the outlier floor) and only evaluated within 8.5 σ of the reading;
-the pixels are split over the threads, each with its own column accumulators.
+error < 1e-6, well under the outlier floor) and only evaluated within 8.5 σ of the reading.
+Outside that window P_j is the outlier floor and the likelihoods are constant along the ray
+(before and after the window), so a pixel costs O(window), not O(N): it adds to a difference
+array over its column's cells (float64), integrated once per column at the end. The pixels are
+split over the threads, each with its own column accumulators.
 """
 
 from __future__ import annotations
@@ -99,7 +102,7 @@ class VisionModel:
     prior : float
         u, prior occupancy of the cells along a ray, in ]0, 1[.
     outlier : float
-        η, share of readings uniform over the ray, in [0, 1[.
+        η, share of readings uniform over the ray, in ]0, 1[.
     far_as_free : bool
         Readings beyond ρmax are "no detection" (True) or ignored (False).
     max_range : float
@@ -126,7 +129,8 @@ class VisionModel:
         if not isinstance(self.grid, Grid):
             raise TypeError("VisionModel: grid must be an impep.bvm.Grid")
         checks = (("prior", 0 < self.prior < 1, "in ]0, 1["),
-                  ("outlier", 0 <= self.outlier < 1, "in [0, 1["),
+                  ("outlier", 0 < self.outlier < 1, "in ]0, 1[ (a pure Gaussian has "
+                                                    "zero tails: one pixel could veto a cell)"),
                   ("max_range", self.max_range > 0, "> 0 m"),
                   ("pixels_per_reading", self.pixels_per_reading > 0, "> 0"),
                   ("readings_per_frame", self.readings_per_frame > 0, "> 0"),
@@ -198,8 +202,8 @@ class VisionModel:
         chunks = max(1, numba.get_num_threads())
         cols = g.n_theta * g.n_phi
         if self._acc is None or self._acc.shape[0] != chunks:
-            self._acc = np.zeros((chunks, cols, g.n, 2), np.float32)
-            self._wsum = np.zeros((chunks, cols), np.float32)
+            self._acc = np.zeros((chunks, cols, 2, g.n + 1), np.float64)
+            self._wsum = np.zeros((chunks, cols), np.float64)
             self._used = np.zeros(chunks, np.int64)
         else:
             self._acc.fill(0.0)
@@ -214,8 +218,8 @@ class VisionModel:
         self.last_pixels_used = int(self._used.sum())
         ll0 = np.empty(g.shape, np.float32)
         ll1 = np.empty(g.shape, np.float32)
-        kernels.vision_finish(self._acc, self._wsum, ll0, ll1, float(self.pixels_per_reading),
-                              float(self.readings_per_frame))
+        kernels.vision_finish(self._acc, self._wsum, ll0, ll1, self.outlier / (g.n + 1),
+                              float(self.pixels_per_reading), float(self.readings_per_frame))
         return ll1, ll0
 
 
