@@ -123,10 +123,10 @@ class XsensDriver(InertialSensor):
                              "is the unit still connected?") from exc
 
     def _pump(self, wait: float) -> None:
-        """Read what arrives within ``wait`` s into the message queue."""
+        """Read what arrives within about ``wait`` s (at most 20 ms) into the queue."""
         ser = self._ser
         try:
-            ser.timeout = max(0.0, min(wait, 0.05))
+            # the port's own timeout stays at 20 ms (changing it re-programs the port)
             n = ser.in_waiting
             data = ser.read(n if n > 0 else 1)
             if data and ser.in_waiting:

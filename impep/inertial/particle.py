@@ -29,6 +29,8 @@ import numpy as np
 from impep.geometry import matrix_from_quat, quat_from_matrix, rotation_ypr
 
 G_STD = 9.80665  # m/s²
+#: the gyro bias is learnt only once the tilt is known this well (rad)
+BIAS_SPREAD_GATE = math.radians(2.0)
 
 
 @dataclass(frozen=True)
@@ -50,7 +52,11 @@ class FilterParams:
     g: gravity magnitude (m/s²).
     bias_tau: time constant (s) of the gyro-bias integral feedback, 0 to switch it off (the
         seed's model has no bias state; this extension takes a turn-on bias off the gyro).
+
+    The defaults were chosen on the benchmark (benchmarks/bench_inertial.py): BROAD trials 02
+    and 07 and the emulated MTi on the fake head, one setting for all three.
     bias_limit: largest bias magnitude per axis it may estimate (rad/s).
+    bias_gate: the bias is learnt only while the gyro reads less than this (rad/s).
     burst_p, sigma_a_burst: the prior on A as a mixture, N(0, σA) with probability
         1 − burst_p and N(0, σA_burst) with burst_p — the seed's "limiting periods of
         sustained acceleration" with short bursts allowed; burst_p = 0 is the seed's
@@ -58,19 +64,20 @@ class FilterParams:
     """
 
     sigma_omega: float = 10.0
-    gyro_density: float = 0.01
+    gyro_density: float = 0.005
     sigma_a: float = 1.0
     sigma_upsilon: float = 0.1
     dt_ref: float = 0.01
     resample_below: float = 0.5
     max_dt: float = 0.05
     gap_walk: float = 0.3
-    init_spread: float = math.radians(3.0)
+    init_spread: float = math.radians(15.0)
     g: float = G_STD
-    bias_tau: float = 0.0
+    bias_tau: float = 15.0
     burst_p: float = 0.0
     sigma_a_burst: float = 4.0
     bias_limit: float = math.radians(5.0)
+    bias_gate: float = 0.3
 
     def __post_init__(self) -> None:
         for name in ("sigma_omega", "gyro_density", "sigma_a", "sigma_upsilon", "dt_ref",
@@ -78,7 +85,8 @@ class FilterParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number > 0, got {v!r}")
-        for name in ("gap_walk", "init_spread", "bias_tau", "bias_limit", "sigma_a_burst"):
+        for name in ("gap_walk", "init_spread", "bias_tau", "bias_limit", "sigma_a_burst",
+                     "bias_gate"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number >= 0, got {v!r}")
@@ -289,27 +297,39 @@ class VestibularFilter:
                 self._som, self._idx)
             if tau > 0:
                 prev = self.last.quat if s == 0 and self.last is not None else out_q[s - 1]
-                self._update_bias(prev, out_q[s:e], g_in, dts[s:e])
+                self._update_bias(prev, out_q[s:e], g_in, dts[s:e], out_sp[s:e])
         self.updates += m
         return out_q, out_om, out_sp, out_ess
 
-    def _update_bias(self, q_prev, qs, g_in, dts) -> None:
+    def _update_bias(self, q_prev, qs, g_in, dts, spread) -> None:
         """Integral feedback on the gyro bias (an extension of the seed's model).
 
         The cloud's mean turns by what the gyro says plus the correction gravity imposes; a
         persistent correction is a gyro bias. It is integrated with time constant bias_tau
         (like the integral term of Mahony et al. 2008) and taken off the gyro before the
         particles see it. Only the horizontal components are observable; the vertical one
-        only sees the zero-mean jitter of the mean.
+        only sees the jitter of the mean's heading, so the correction is projected on the
+        horizontal plane first; nothing is learnt until the tilt is known (spread < 2°).
         """
         seq = np.vstack([q_prev[None, :], qs])
         rel = _quat_mul(seq[:-1] * np.array([1.0, -1.0, -1.0, -1.0]), seq[1:])
         rel *= np.where(rel[:, :1] < 0, -1.0, 1.0)
-        ok = dts <= self.params.max_dt
+        # learn only from slow turns: at speed the cloud's lag and the discretisation
+        # dominate the correction, not the bias
+        ok = ((dts <= self.params.max_dt) & (spread < BIAS_SPREAD_GATE)
+              & (np.linalg.norm(g_in, axis=1) < self.params.bias_gate))
         if not np.any(ok):
             return
-        rate = 2.0 * rel[ok, 1:] / dts[ok, None]
-        corr = ((rate - g_in[ok]) * dts[ok, None]).sum(0)
+        v = rel[ok, 1:]
+        sin_half = np.linalg.norm(v, axis=1, keepdims=True)
+        angle = 2.0 * np.arctan2(sin_half, rel[ok, :1])
+        rate = v * np.where(sin_half > 1e-12, angle / np.maximum(sin_half, 1e-12), 2.0) \
+            / dts[ok, None]
+        c = (rate - g_in[ok]) * dts[ok, None]
+        qw, qx, qy, qz = seq[1:][ok].T
+        up = np.stack([2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx),
+                       1 - 2 * (qx * qx + qy * qy)], axis=1)      # world z in the sensor frame
+        corr = (c - np.sum(c * up, axis=1, keepdims=True) * up).sum(0)
         self.bias = self.bias - corr / self.params.bias_tau
         lim = self.params.bias_limit
         self.bias = np.clip(self.bias, -lim, lim)

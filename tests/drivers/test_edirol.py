@@ -96,6 +96,16 @@ def _lag(rec: np.ndarray, sig: np.ndarray) -> int:
     return int(np.argmax(cc)) - (len(sig) - 1)
 
 
+def _clean_playrec(dev, sig, attempts: int = 4):
+    """playrec, repeated if a JACK xrun (non-realtime jackd on a busy machine) hit it: the
+    driver reports those (``last_playrec_clean``), the test checks the clean case."""
+    for _ in range(attempts):
+        rec = dev.playrec(sig)
+        if dev.last_playrec_clean:
+            return rec
+    pytest.skip(f"{attempts} playrecs in a row hit JACK xruns: machine too busy")
+
+
 @needs_jack
 def test_capture_blocks_are_contiguous_and_time_stamped(loop):
     assert loop.samplerate == FS
@@ -129,7 +139,7 @@ def test_playrec_round_trip_is_measured_and_aligned(loop):
     sig = np.zeros((n, 2), np.float32)
     sig[:n - 200, 0] = s
     sig[7:n - 193, 1] = 0.5 * s                         # right: 7 frames later, −6 dB
-    rec = loop.playrec(sig)
+    rec = _clean_playrec(loop, sig)
     assert rec.shape == (n, 2)
     assert _lag(rec[:, 0], sig[:, 0]) == 0
     assert _lag(rec[:, 1], sig[:, 0]) == 7
@@ -144,7 +154,7 @@ def test_stimulus_is_heard_on_the_capture_stream_too(loop):
     while loop.read_block(PERIOD).t < loop.clock.now() - 0.1:
         pass
     tone = (0.2 * np.sin(2 * np.pi * 1000 * np.arange(FS // 4) / FS)).astype(np.float32)
-    loop.playrec(tone)
+    _clean_playrec(loop, tone)
     got = np.concatenate([loop.read_block(PERIOD).data for _ in range(40)])
     assert np.max(np.abs(got[:, 0])) == pytest.approx(0.2, rel=0.01)
 

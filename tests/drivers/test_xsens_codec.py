@@ -224,7 +224,6 @@ def test_damaged_frames_do_not_take_intact_ones_down(frames, damage):
     # frames must all still come out, unless the damage forged a valid frame (a checksum
     # collision, 1 in 256), which the assume() discards.
     encoded = [xc.encode(mid, p) for mid, p in frames]
-    damaged = set()
     for pos, kind in damage:
         k = pos % len(encoded)
         f = bytearray(encoded[k])
@@ -234,9 +233,10 @@ def test_damaged_frames_do_not_take_intact_ones_down(frames, damage):
             i = 1 + pos % (len(f) - 1)
             f[i] ^= 0x5A
         encoded[k] = bytes(f)
-        damaged.add(k)
+    damaged = {k for k, (mid, p) in enumerate(frames) if encoded[k] != xc.encode(mid, p)}
     out = xc.decode_all(b"".join(encoded))
     want = [(frames[k][0], bytes(frames[k][1])) for k in range(len(frames)) if k not in damaged]
     got = [(m.mid, m.data) for m in out]
-    assume(len(got) == len(want))
+    sent = {(mid, bytes(p)) for mid, p in frames}
+    assume(all(g in sent for g in got))      # no frame forged by a checksum collision
     assert got == want

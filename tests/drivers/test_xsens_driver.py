@@ -179,7 +179,8 @@ def test_gyro_feels_the_ptu_pan_on_a_simulated_clock():
         world.head.pan_axis.move(t0, math.radians(40))
         samples = []
         while len(samples) < 80:
-            clock.advance_to(clock.now() + 0.01)
+            # the unit measures every 10 ms from when it started (t0): run time to each tick
+            clock.advance_to(t0 + 0.01 * (len(samples) + 1) + 1e-6)
             samples.append(imu.read(timeout=2.0))
     gyr = np.array([s.gyr for s in samples])
     t = np.array([s.t for s in samples])

@@ -39,7 +39,8 @@ def test_at_rest_settles_to_gravity_and_gets_sure():
     err = np.degrees(inclination_error(q, q_true))
     assert err[-100:].max() < 0.5
     assert spread[-1] < spread[0] and spread[-1] < math.radians(1)
-    np.testing.assert_allclose(om[-100:].mean(0), [0.003, -0.003, 0.0], atol=0.003)
+    # Ω is the gyro with the learnt bias taken off: the head is still
+    np.testing.assert_allclose(om[-100:].mean(0), [0.0, 0.0, 0.0], atol=0.004)
     # the level start: the first estimate already has the tilt of the first reading
     assert np.degrees(inclination_error(q[0], q_true[0])) < 1.0
 
@@ -108,7 +109,9 @@ def test_irregular_steps_and_a_gap_are_survived():
 def test_wrong_start_recovers_from_gravity():
     rng = np.random.default_rng(7)
     q_true, gyr, acc, _ = simulate([0, 0, 0.3], np.eye(3), 1000, 100.0, rng)
-    f = VestibularFilter(n_particles=1024, seed=0)
+    # a confident (2°) but wrong (12°) start: gravity must drag the cloud over
+    f = VestibularFilter(n_particles=1024, seed=0,
+                         params=FilterParams(init_spread=math.radians(2.0)))
     f.initialise(acc[0], attitude=rotation_ypr(0.0, math.radians(12), 0.0))
     q, _, _ = f.process(gyr, acc, 0.01)
     err = np.degrees(inclination_error(q, q_true))
@@ -156,7 +159,7 @@ def test_bias_feedback_learns_a_horizontal_gyro_bias():
     bias = np.array([0.02, -0.015, 0.0])
     q_true, gyr, acc, _ = simulate([0, 0, 0], rotation_ypr(0, 0.1, 0.2), 3000, 100.0, rng,
                                    bias=bias)
-    plain = VestibularFilter(n_particles=512, seed=0)
+    plain = VestibularFilter(n_particles=512, seed=0, params=FilterParams(bias_tau=0.0))
     fed = VestibularFilter(n_particles=512, seed=0, params=FilterParams(bias_tau=3.0))
     e_plain = np.degrees(inclination_error(plain.process(gyr, acc, 0.01)[0], q_true))
     e_fed = np.degrees(inclination_error(fed.process(gyr, acc, 0.01)[0], q_true))
