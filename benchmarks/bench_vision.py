@@ -159,17 +159,20 @@ def main() -> None:
     for scene_name, cams, renderer, rig, plain in cases:
         pair = renderer.render(0.0)
         rho_true, which = truth_on_rectified_grid(renderer, rig)
-        for name, fn in (("SGBM + LR (impep)", cyclopean_depth), ("StereoBM (peer)",
-                                                                   stereobm_depth)):
+        internal = rig.with_settings(lr_check="sgbm")
+        for name, fn in (("SGBM + LR maps (impep)", cyclopean_depth),
+                         ("SGBM, internal LR check", lambda a, b, _r: cyclopean_depth(
+                             a, b, internal)),
+                         ("StereoBM (peer)", stereobm_depth)):
             d = fn(pair.left.image, pair.right.image, rig)
             region, ok, rel = accuracy(d, rho_true, which, plain)
             print(f"| {scene_name} | {cams} | {name} | {ok.sum() / region.sum():.1%} | "
                   f"{100 * np.median(rel):.2f} % | {100 * np.percentile(rel, 90):.2f} % | "
                   f"{(rel > 0.05).mean():.2%} |")
-            if name.startswith("SGBM"):
+            if name.startswith("SGBM + LR"):
                 curves.append((scene_name, cams, d.confidence[ok], rel))
 
-    print("\n### Confidence λ ranks the errors (SGBM + LR, pixels in quartiles of λ)\n")
+    print("\n### Confidence λ ranks the errors (SGBM + LR maps, pixels in quartiles of λ)\n")
     print("| scene | cameras | λ quartile | λ range | mean error | median error | > 5 % |")
     print("|---|---|---|---|---:|---:|---:|")
     for scene_name, cams, lam, rel in curves:
@@ -186,8 +189,10 @@ def main() -> None:
     _, _, renderer, _, _ = cases[3]          # the lab, raw images, calibrated rig
     pair = renderer.render(0.0)
     rows = []
-    for label, rig in (("SGBM + LR, half-res matching (default)", rig_cal),
-                       ("SGBM + LR, full-res matching", rig_cal.with_settings(scale=1.0))):
+    for label, rig in (("SGBM + LR maps, half-res matching (default)", rig_cal),
+                       ("SGBM internal LR check, half-res", rig_cal.with_settings(
+                           lr_check="sgbm")),
+                       ("SGBM + LR maps, full-res matching", rig_cal.with_settings(scale=1.0))):
         total, st = timed(lambda r=rig: cyclopean_depth(pair.left.image, pair.right.image, r),
                           runs)
         rows.append((label, total, st))

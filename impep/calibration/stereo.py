@@ -219,11 +219,14 @@ class Coverage:
 
 def collect_live_views(camera, board: Chessboard, n_views: int, *,
                        feedback: Callable[[str], None] = print, timeout: float = 300.0,
-                       grab_timeout: float = 2.0, min_change_px: float = 40.0) -> list[View]:
+                       grab_timeout: float = 2.0, min_change_px: float = 40.0,
+                       min_size: float = 0.2) -> list[View]:
     """Grab pairs from ``camera`` (a :class:`impep.drivers.base.StereoCamera`) while the
-    user moves the board; take a view when the board is seen in both images and differs
-    from the views already taken. Stops after ``n_views`` views or ``timeout`` seconds of
-    the camera's clock, and reports coverage through ``feedback`` after each view.
+    user moves the board; take a view when the board is seen well (whole in both images,
+    its corner grid at least ``min_size`` of the image width across) and differs from the
+    views already taken. Stops after ``n_views`` views or ``timeout`` seconds of the
+    camera's clock, and reports coverage through ``feedback`` after each view (and a hint
+    when the board is seen but too far).
     """
     clock = camera.clock
     t_end = clock.now() + timeout
@@ -241,6 +244,11 @@ def collect_live_views(camera, board: Chessboard, n_views: int, *,
         if view is None:
             continue
         seen += 1
+        span = float(np.ptp(view.left[:, 0]))
+        if span < min_size * cov.width:
+            if seen % 10 == 1:
+                feedback(f"board seen but small ({span:.0f} px across): bring it closer")
+            continue
         if not cov.is_new(view, board, min_change_px):
             continue
         cov.add(view, board)

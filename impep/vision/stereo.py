@@ -66,6 +66,9 @@ class StereoRig:
     left-right consistency: ``"maps"`` matches the right image too and compares the two maps
     (the seed's way, a residual in px for λ), ``"sgbm"`` uses SGBM's own check on its cost
     volume (half the matching time; pass or fail only).
+
+    A rig caches its rectification maps and matchers (built on first use): use one rig per
+    thread (``with_settings()`` makes a fresh copy).
     """
 
     focal_px: float
