@@ -20,6 +20,9 @@ of many runs on one core, against the seed's 40 Hz binaural rate (002 §6); the 
 alone side by side with scipy's ``sosfilt`` per channel and with scipy's FIR gammatone
 (``scipy.signal.gammatone(ftype="fir")``, applied with ``oaconvolve``).
 
+Latency: capture → cues through the real driver on a private JACK dummy server (if jackd is
+installed), for JACK periods of 1024 and 256 frames.
+
 Run: ``python benchmarks/bench_audition.py`` (``--quick`` for fewer buffers). Prints Markdown.
 """
 
@@ -260,12 +263,81 @@ def speed(reps: int) -> None:
           f"({1 / med:.0f}× real time)")
 
 
+def jack_latency(seconds: float, period: int) -> tuple | None:
+    """Capture → cues latency through the real driver on a private JACK dummy server: for each
+    50 ms buffer, the driver's clock when its cues are ready minus the capture time of its
+    last frame. None when jackd is not installed."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    import uuid
+
+    if shutil.which("jackd") is None:
+        return None
+    env = dict(os.environ, JACK_DEFAULT_SERVER=f"impep-bench-{uuid.uuid4().hex[:6]}",
+               JACK_NO_START_SERVER="1")
+    saved = {k: os.environ.get(k) for k in ("JACK_DEFAULT_SERVER", "JACK_NO_START_SERVER")}
+    os.environ.update({k: env[k] for k in saved})
+    proc = subprocess.Popen(["jackd", "--no-realtime", "-d", "dummy", "-r", str(FS), "-p",
+                             str(period)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 15
+        while b"system:capture_1" not in subprocess.run(["jack_lsp"], capture_output=True,
+                                                         env=env).stdout:
+            if time.monotonic() > deadline or proc.poll() is not None:
+                return None
+            time.sleep(0.1)
+        from impep.drivers.base import open_audio
+        lat = []
+        with open_audio("sounddevice://system", block=period, rescan=True) as dev:
+            stream = CueStream(dev.samplerate)
+            dev.read_block(period)
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                blk = dev.read_block(N)
+                stream.push(blk.data, blk.t)
+                lat.append(dev.clock.now() - (blk.t + N / FS))
+            overruns = dev.stats.overruns
+        lat = np.array(lat[5:]) * 1e3
+        return (period, len(lat), float(np.median(lat)), float(np.percentile(lat, 95)),
+                float(lat.max()), overruns)
+    finally:
+        sd = sys.modules.get("sounddevice")
+        if sd is not None:
+            sd._terminate()
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        if sd is not None:
+            sd._initialize()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer buffers and repetitions")
     args = ap.parse_args()
     accuracy(n_buf=6 if args.quick else 21)
     speed(reps=50 if args.quick else 300)
+    rows = [r for r in (jack_latency(2.0 if args.quick else 5.0, p) for p in (1024, 256)) if r]
+    if rows:
+        print("\n### capture → cues latency, real driver on a JACK dummy device (jackd "
+              "--no-realtime)\n")
+        print(table(["JACK period", "buffers", "median ms", "95th pct ms", "max ms",
+                     "overruns"], [(p, n, f"{a:.1f}", f"{b:.1f}", f"{c:.1f}", o)
+                                   for p, n, a, b, c, o in rows]))
+        print("\n(latency = cues ready − capture of the buffer's last frame: the driver's "
+              "period wait plus processing; add the 50 ms buffer for its first frame)")
+    else:
+        print("\n(jackd not installed: no driver latency measured)")
 
 
 if __name__ == "__main__":

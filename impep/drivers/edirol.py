@@ -146,8 +146,10 @@ class EdirolAudio(AudioDevice):
         Re-initialise PortAudio before looking the device up.
     """
 
-    #: a capture stamp later than the smoothed one by more than this (s) means lost frames
+    #: capture stamps later than the smoothed one by more than JUMP_S (s) in JUMP_BLOCKS
+    #: callbacks in a row mean frames were lost unflagged: the time base is re-anchored
     JUMP_S = 0.005
+    JUMP_BLOCKS = 4
 
     def __init__(self, url: str = DEFAULT_NAME, *, clock: Clock | None = None,
                  samplerate: float = 44100, block: int = 2048,
@@ -206,7 +208,10 @@ class EdirolAudio(AudioDevice):
         self._out_underflows = 0
         self.loop_latency_extra = int(loop_latency_extra)
         self._last_job: _Play | None = None
+        #: False when the last playrec saw an input overflow or output underflow
+        self.last_playrec_clean = True
         self._t0: float | None = None           # smoothed capture time of frame 0
+        self._late: list[float] = []            # consecutive late stamps (see JUMP_S)
 
         kw = dict(device=self.device_index, samplerate=samplerate, blocksize=self.block,
                   dtype="float32", callback=self._callback, latency="low")
@@ -260,10 +265,18 @@ class EdirolAudio(AudioDevice):
             # overflow or a jump beyond the jitter (frames lost: the frame count skipped time)
             t0 = t - first / self._fs
             off = self._t0
-            if (off is None or status.input_overflow or t0 - off > self.JUMP_S):
+            if off is None or status.input_overflow:
                 off = t0
+                self._late.clear()
+            elif t0 - off > self.JUMP_S:
+                # one late callback is scheduling; several in a row mean time jumped
+                self._late.append(t0)
+                if len(self._late) >= self.JUMP_BLOCKS:
+                    off = min(self._late)
+                    self._late.clear()
             else:
                 off = min(off + 1e-4 * frames / self._fs, t0)
+                self._late.clear()
             self._t0 = off
             t = off + first / self._fs
             i = first % self.buffer_frames
@@ -358,6 +371,7 @@ class EdirolAudio(AudioDevice):
         job = _Play(np.ascontiguousarray(signal, np.float32))
         self._last_job = job
         with self._cond:
+            xruns0 = self._xruns_seen + self._out_underflows
             self._play.append(job)
             wall_deadline = time.monotonic() + timeout + 1.0
             while job.start_frame is None:
@@ -367,6 +381,10 @@ class EdirolAudio(AudioDevice):
                 self._cond.wait(0.05)
             start = job.start_frame
             self._wait_frames(start + n, max(wall_deadline - time.monotonic(), 0.0))
+            self.last_playrec_clean = self._xruns_seen + self._out_underflows == xruns0
+            if not self.last_playrec_clean:
+                self.log.warning("%s: overflow or underflow during playrec: the recording may "
+                                 "be shifted by the frames lost", self.device_name)
             self._report_xruns()
             if start < self._written - self.buffer_frames:
                 raise self.error(DeviceError, "the recording was overwritten before it was "
@@ -374,13 +392,22 @@ class EdirolAudio(AudioDevice):
             return self._copy(start, n)
 
     def measure_latency(self, probe_s: float = 0.25, seed: int = 0,
-                        timeout: float | None = None) -> int:
+                        timeout: float | None = None, attempts: int = 3) -> int:
         """Measure the loop's round trip on a loopback (output wired to input 0).
 
-        Plays a seeded noise probe with ``loop_latency_extra = 0``, finds the lag of its copy
-        in the recording by cross-correlation, sets ``loop_latency_extra`` to it and returns
-        the total round trip in frames (PortAudio's reported part plus the extra).
+        Plays a seeded noise probe, finds the lag of its copy in the recording by
+        cross-correlation, sets ``loop_latency_extra`` to what PortAudio did not report and
+        returns the total round trip in frames. A probe that saw an overflow or underflow is
+        repeated, up to ``attempts`` times.
         """
+        for k in range(attempts):
+            rt = self._probe_latency(probe_s, seed + k, timeout)
+            if self.last_playrec_clean:
+                return rt
+        raise self.error(DeviceError, f"every one of {attempts} latency probes saw an "
+                         f"overflow or underflow", "reduce the load or use a larger block")
+
+    def _probe_latency(self, probe_s: float, seed: int, timeout: float | None) -> int:
         rng = np.random.default_rng(seed)
         n = int(probe_s * self._fs)
         probe = (0.25 * rng.standard_normal(n)).astype(np.float32)
@@ -404,6 +431,8 @@ class EdirolAudio(AudioDevice):
         if peak < 0.5:
             raise self.error(DeviceError, f"the probe did not come back (correlation "
                              f"{peak:.2f})", "wire output 1 to input 1 (loopback) first")
+        if not self.last_playrec_clean:
+            return 0
         self.loop_latency_extra = lag - margin
         self.log.info("%s: round trip %d frames (%d reported by PortAudio, %+d measured)",
                       self.device_name, self._last_job.reported_lag + self.loop_latency_extra,
@@ -417,7 +446,8 @@ class EdirolAudio(AudioDevice):
                 "channels_out": list(self._ch_out) if self._n_out else [],
                 "latency_s": list(lat) if isinstance(lat, tuple) else [lat, lat],
                 "loop_latency_extra": self.loop_latency_extra,
-                "overruns": self.stats.overruns, "dropped": self.stats.dropped}
+                "overruns": self.stats.overruns, "dropped": self.stats.dropped,
+                "output_underflows": self._out_underflows}
 
     def _close(self) -> None:
         stream = getattr(self, "_stream", None)

@@ -111,7 +111,7 @@ def test_capture_blocks_are_contiguous_and_time_stamped(loop):
     assert loop.samplerate == FS
     info = loop.info()
     assert info["hostapi"].startswith("JACK") and info["device"] == "system"
-    loop.read_block(PERIOD)
+    loop.read_block(FS // 2)                       # past the stream's start-up
     before = loop.stats.overruns
     a = loop.read_block(4410)
     b = loop.read_block(4410)

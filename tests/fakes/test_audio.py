@@ -307,3 +307,20 @@ def test_the_cue_search_range_covers_the_heads_largest_itd():
         assert c.active
         taus.append(abs(c.tau))
     assert 500e-6 < max(taus) < DEFAULT_MAX_ITD - 50e-6
+
+
+def test_the_lab_scenario_voice_is_heard_on_the_left_through_open_audio():
+    w = World.from_scenario("lab")          # a speaker 10° left, 1.8 m, speech-like
+    dev = open_audio("fake://", world=w, advance_clock=True)
+    stream = CueStream(dev.samplerate)
+    cues = []
+    for _ in range(40):                     # 2 s in 50 ms reads
+        blk = dev.read_block(2205)
+        cues += stream.push(blk.data, blk.t)
+    dev.close()
+    heard = [c for c in cues if c.active]
+    assert len(heard) >= 10
+    taus = np.array([c.tau for c in heard])
+    # 10° left: τ < 0 by about 75 µs (the model's ITD at 10° is −75 µs at 2 m)
+    assert np.median(taus) == pytest.approx(-75e-6, abs=25e-6)
+    assert w.clock.now() == pytest.approx(2.0)
