@@ -537,16 +537,16 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
         # pixel has a depth when most of its interpolation weight falls on pixels with one
         import cv2
         size = (rig.width, rig.height)
-        valid = ~bad
-        wgt = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_LINEAR)
-        keep = wgt >= 0.5
-        inv = np.where(keep, 1.0 / np.maximum(wgt, 0.5), np.nan).astype(np.float32)
+        wgt = cv2.resize((~bad).astype(np.float32), size, interpolation=cv2.INTER_LINEAR)
+        keep = (wgt >= 0.5).astype(np.float32)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            inv = keep / (wgt * keep)              # 1/weight where kept, NaN (0/0) elsewhere
 
         def up(a: np.ndarray) -> np.ndarray:
-            a0 = np.where(valid, a, np.float32(0.0))
-            return cv2.resize(a0, size, interpolation=cv2.INTER_LINEAR) * inv
+            cv2.patchNaNs(a, 0.0)                  # these half-resolution arrays are ours
+            return cv2.resize(a, size, interpolation=cv2.INTER_LINEAR) * inv
         theta, phi, rho, sigma, d = (up(a) for a in (theta, phi, rho, sigma, d))
-        lam = np.where(keep, up(lam), np.float32(0.0))
+        lam = np.fmax(up(lam), np.float32(0.0))    # NaN → 0 where there is no depth
     out = CyclopeanDepth(theta=theta, phi=phi, rho=rho, sigma_rho=sigma, confidence=lam,
                          disparity=d, timings=timings if timings is not None else {})
     out.timings["reproject_ms"] = (time.perf_counter() - tick) * 1e3
