@@ -223,6 +223,20 @@ def main() -> None:
         return t
 
     t_step = filter_case(seed_grid, 27, 0.012, "filter step N=10, Δθ=1°, Δφ=2°", numpy_too=True)
+    f = OccupancyFilter(seed_grid)
+    l1 = rng.normal(0, 1, seed_grid.shape).astype(np.float32)
+    l0 = np.zeros(seed_grid.shape, np.float32)
+
+    def pan_and_step():
+        f.rotate_head(1.3 * DEG)
+        f.step(l1, l0)
+    t_pan = best_of(pan_and_step, reps)
+    sb = seed_grid.memory_bytes(27)["state"]
+    row("  egomotion pan + filter step (shift fused)", f"{seed_grid.size:,} × 27", t_pan, None,
+        2 * sb + 2 * l1.nbytes, f"{f.nbytes / MB:.0f} MB = {f.nbytes / sb:.2f}× state",
+        note="double-buffered: the rows move")
+    del f
+    gc.collect()
     filter_case(Grid(20, 1.0, 2.5, 1 * DEG, 2 * DEG), 27, 0.025, "filter step N=20")
     filter_case(seed_grid, 9, 0.005, "filter step N=10, 9 motions")
 

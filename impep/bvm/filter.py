@@ -122,6 +122,7 @@ class OccupancyFilter:
         self._spare: np.ndarray | None = None        # second buffer: shifts, wide motions
         self._inplace = bool(np.all(np.abs(self.motions[:, 1]) <= 1))
         self._edge: np.ndarray | None = None
+        self._pending = 0                            # whole-cell θ shift not yet applied
         self._zeros: np.ndarray | None = None
         self._remainder = [0.0, 0.0]
         self.steps = 0
@@ -140,6 +141,7 @@ class OccupancyFilter:
 
     @property
     def state(self) -> np.ndarray:
+        self._apply_pending()
         return self._buf.transpose(3, 0, 4, 2, 1)
 
     @property
@@ -151,6 +153,7 @@ class OccupancyFilter:
     def reset(self) -> None:
         """Every cell back to the prior P(o) / |V|; the egomotion remainder cleared."""
         _kernels().fill_prior(self._buf, self.prior)
+        self._pending = 0
         self._remainder = [0.0, 0.0]
         self.steps = 0
 
@@ -185,7 +188,15 @@ class OccupancyFilter:
         k = _kernels()
         args = (l0, l1, self.motions, self.epsilon, self.motion_mix, self.prior,
                 self.grid.wraps_theta, FLOOR)
-        if self._inplace:
+        if self._pending:
+            # egomotion fused into the prediction: antecedent c − v − (0, si, 0) (θ wraps, so
+            # this equals shifting first); double-buffered since rows move
+            spare = self._spare_buffer()
+            mot = self.motions + np.array([0, self._pending, 0], np.int64)
+            k.bof_step(self._buf, spare, l0, l1, mot, *args[3:])
+            self._buf, self._spare = spare, self._buf
+            self._pending = 0
+        elif self._inplace:
             import numba
             chunks = max(1, min(numba.get_num_threads(), self.grid.n_theta))
             if self._edge is None or self._edge.shape[0] != chunks:
@@ -205,6 +216,7 @@ class OccupancyFilter:
     # ---------------------------------------------------------------------------- outputs
     def occupancy(self) -> np.ndarray:
         """P(O_c = 1) per cell, float32 (n, n_theta, n_phi)."""
+        self._apply_pending()
         out = np.empty(self.grid.shape, np.float32)
         _kernels().occupancy(self._buf, out)
         return out
@@ -212,6 +224,7 @@ class OccupancyFilter:
     def motion_distribution(self, occupied: bool = False) -> np.ndarray:
         """Per cell the motion distribution, float32 (n, n_theta, n_phi, V): Σ_o P(o, v), or
         P(v | O = 1) with ``occupied=True``. Motion v is ``motions[v]`` (dk, di, dj)."""
+        self._apply_pending()
         out = np.empty(self.grid.shape + (self.n_motions,), np.float32)
         _kernels().motion_marginal(self._buf, out, bool(occupied))
         return out
@@ -244,11 +257,23 @@ class OccupancyFilter:
             self._remainder[ax] = total - c * step
             cells.append(int(c))
         si, sj = cells
-        if si or sj:
+        if g.wraps_theta and not sj:
+            # a pan on a full turn: kept pending and fused into the next step's prediction
+            # (or applied when the state is read), so it costs no extra pass over the map
+            self._pending = (self._pending + si) % g.n_theta
+        elif si or sj:
+            self._apply_pending()
             spare = self._spare_buffer()
             _kernels().shift_state(self._buf, spare, si, sj, self.prior, g.wraps_theta)
             self._buf, self._spare = spare, self._buf
         return si, sj
+
+    def _apply_pending(self) -> None:
+        if self._pending:
+            spare = self._spare_buffer()
+            _kernels().shift_state(self._buf, spare, self._pending, 0, self.prior, True)
+            self._buf, self._spare = spare, self._buf
+            self._pending = 0
 
     def rotate_head(self, dpan: float, dtilt: float = 0.0) -> tuple[int, int]:
         """Egomotion: the head turned by ``dpan`` (rad, positive left) and tilted by ``dtilt``

@@ -217,8 +217,9 @@ class Grid:
         """Memory estimate (bytes) of a filter on this grid.
 
         ``state``: the joint P(O, V), 2 × motions values per cell; ``observations``: the two
-        log-likelihood arrays; ``filter``: what :class:`~impep.bvm.OccupancyFilter` holds (two
-        state buffers, double-buffered prediction, plus observations).
+        log-likelihood arrays; ``filter``: the most :class:`~impep.bvm.OccupancyFilter` holds
+        (the state updated in place, plus a second buffer once the map is shifted for
+        egomotion, plus the observations).
         """
         state = self.size * 2 * motions * dtype_bytes
         obs = 2 * self.size * dtype_bytes

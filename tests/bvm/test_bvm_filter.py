@@ -223,3 +223,20 @@ def test_bad_input_is_refused_and_leaves_the_map_alone():
         motion_set(np.array([[0, 0, 0], [0, 0, 0]]))
     with pytest.raises(ValueError, match="finite"):
         f.shift(float("nan"))
+
+
+def test_a_pan_is_fused_into_the_next_step_exactly():
+    g = small_grid()
+    rng = np.random.default_rng(5)
+    a, b = OccupancyFilter(g), OccupancyFilter(g)
+    for f in (a, b):
+        f.step(*evidence(g, [(2, 3, 1), (4, 9, 4)]))
+    l1, l0 = rng.normal(0, 2, g.shape), rng.normal(0, 2, g.shape)
+    a.shift(3 * g.dtheta)
+    a.step(l1, l0)                         # shift fused into the prediction
+    b.shift(3 * g.dtheta)
+    _ = b.state                            # shift applied on reading
+    b.step(l1, l0)
+    assert np.allclose(a.state, b.state, atol=1e-7)
+    assert a.shift(-g.dtheta) == (-1, 0)
+    assert np.array_equal(a.occupancy(), np.roll(b.occupancy(), -1, axis=1))

@@ -1,0 +1,450 @@
+"""The live loop (``impep-run``): devices → perception → BVM → exploration → gaze → PTU.
+
+One reader thread per streaming device keeps its newest output (the stereo frame, the binaural
+cues since the last step, the inertial estimate). The loop runs regular time steps (seed 002
+§6): step k is due at t0 + k·Δt; it waits for a stereo frame newer than the last one it used
+(so steps stay evenly spaced and never reuse a frame), then
+
+1. egomotion: the head's rotation since the last step, from the PTU's encoders (the index
+   shift of seed 002 §4.1.1); the inertial estimate is logged beside it;
+2. the vision sensor model on the cyclopean depth map of the frame;
+3. the auditory sensor model on each active cue vector since the last step;
+4. one filter step with the summed log-likelihoods;
+5. exploration: entropy, frontier, utility; the gaze chooser;
+6. a non-blocking gaze command to the PTU.
+
+On a simulated clock running as fast as possible the loop is the clock's controller: it
+advances time to each step and waits (in wall time) until every reader has caught up, so a
+fake run is reproducible and runs as fast as the machine allows.
+
+A stop request (Ctrl-C), the end of ``duration``, or a device failing ends the loop cleanly:
+the PTU halted, every device closed, the last map written, and the reason in the summary.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from impep.drivers.base import DeviceError, DeviceTimeout
+from impep.geometry import head_rotation
+
+log = logging.getLogger("impep.runtime")
+
+
+# --------------------------------------------------------------------------------------------
+# Readers
+
+
+class Reader(threading.Thread):
+    """Calls ``fetch()`` in a loop and hands each result to ``consume``; remembers the first
+    device error so the loop can stop with it. ``watermark`` is the device time up to which
+    data has been consumed."""
+
+    def __init__(self, name: str, fetch: Callable[[], Any], consume: Callable[[Any], float]):
+        super().__init__(name=f"reader-{name}", daemon=True)
+        self.device = name
+        self.fetch = fetch
+        self.consume = consume
+        self.error: Exception | None = None
+        self.watermark = -math.inf
+        self.count = 0
+        self._stop = threading.Event()
+        self._cond = threading.Condition()
+
+    def run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                item = self.fetch()
+            except DeviceTimeout:
+                continue            # nothing this time; the loop decides what is too late
+            except Exception as exc:  # a device that failed: report it, stop reading
+                if not self._stop.is_set():
+                    self.error = exc
+                with self._cond:
+                    self._cond.notify_all()
+                return
+            t = self.consume(item)
+            with self._cond:
+                self.watermark = max(self.watermark, t)
+                self.count += 1
+                self._cond.notify_all()
+
+    def wait_for(self, t: float, wall_timeout: float) -> bool:
+        """Block until data up to device time ``t`` is in (or an error, or the timeout)."""
+        end = time.monotonic() + wall_timeout
+        with self._cond:
+            while self.watermark < t and self.error is None and not self._stop.is_set():
+                left = end - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+        return self.watermark >= t
+
+    def stop(self) -> None:
+        self._stop.set()
+
+
+class LatestFrame:
+    """The newest stereo frame and its sequence number."""
+
+    def __init__(self) -> None:
+        self.frame = None
+        self.seq = 0
+        self._lock = threading.Lock()
+
+    def put(self, frame) -> float:
+        with self._lock:
+            self.frame = frame
+            self.seq += 1
+        return float(frame.t)
+
+    def get(self):
+        with self._lock:
+            return self.frame, self.seq
+
+
+class CueBuffer:
+    """Binaural cue vectors since the last step (each with its time)."""
+
+    def __init__(self, stream) -> None:
+        self.stream = stream
+        self.items: list = []
+        self._lock = threading.Lock()
+
+    def put(self, block) -> float:
+        cues = self.stream.push(block.data, block.t)
+        with self._lock:
+            self.items.extend(cues)
+        return float(block.t + len(block.data) / block.samplerate)
+
+    def take(self) -> list:
+        with self._lock:
+            out, self.items = self.items, []
+        return out
+
+
+class InertialState:
+    """The vestibular filter fed sample by sample; its latest estimate."""
+
+    def __init__(self, filt) -> None:
+        self.filt = filt
+        self.estimate = None
+        self._last_t: float | None = None
+        self._lock = threading.Lock()
+
+    def put(self, s) -> float:
+        dt = None if self._last_t is None else max(1e-4, s.t_device - self._last_t
+                                                   if s.t_device is not None else 0.01)
+        with self._lock:
+            if self._last_t is None:
+                self.filt.initialise(np.asarray(s.acc, float))
+            else:
+                self.estimate = self.filt.update(np.asarray(s.gyr, float),
+                                                 np.asarray(s.acc, float), dt)
+        self._last_t = s.t_device if s.t_device is not None else s.t
+        return float(s.t_device if s.t_device is not None else s.t)
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+
+
+@dataclass
+class FoundObject:
+    azimuth_deg: float          # in the neck frame {PT}, positive left
+    elevation_deg: float
+    distance_m: float
+    p_max: float
+    cells: int
+
+
+@dataclass
+class RunSummary:
+    steps: int = 0
+    rate_hz: float = 0.0
+    duration_s: float = 0.0
+    wall_s: float = 0.0
+    stage_ms: dict = field(default_factory=dict)
+    jitter_ms: float = 0.0
+    gaze: list = field(default_factory=list)        # [t, pan_deg, tilt_deg] per gaze shift
+    objects: list = field(default_factory=list)
+    mean_entropy: float = 0.0
+    stopped: str = "duration reached"
+    scenario: str | None = None
+    failed: bool = False
+
+
+def find_objects(occ: np.ndarray, grid, threshold: float, pan: float, tilt: float,
+                 min_cells: int = 3) -> list[FoundObject]:
+    """Clusters of cells with P(O=1) > threshold (26-connected, θ wrapping), reported in the
+    neck frame {PT} with the head at (pan, tilt)."""
+    from scipy import ndimage
+
+    mask = occ > threshold
+    if not mask.any():
+        return []
+    labels, n = ndimage.label(mask, structure=np.ones((3, 3, 3)))
+    if grid.wraps_theta and n > 1:   # merge clusters that meet across θ = ±π
+        a, b = labels[:, 0, :], labels[:, -1, :]
+        for la, lb in set(zip(a[(a > 0) & (b > 0)].tolist(), b[(a > 0) & (b > 0)].tolist())):
+            if la != lb:
+                labels[labels == lb] = la
+    rho, th, ph = grid.centres()
+    R = head_rotation(pan, tilt)
+    out = []
+    for lab in np.unique(labels[labels > 0]):
+        sel = labels == lab
+        if sel.sum() < min_cells:
+            continue
+        w = occ[sel].astype(float)
+        c = np.cos(ph[sel])
+        d = np.stack([c * np.sin(th[sel]), np.sin(ph[sel]), c * np.cos(th[sel])], -1)
+        mean_dir = (w[:, None] * d).sum(0)
+        mean_dir = R @ (mean_dir / np.linalg.norm(mean_dir))
+        out.append(FoundObject(
+            azimuth_deg=round(math.degrees(math.atan2(mean_dir[0], mean_dir[2])), 2),
+            elevation_deg=round(math.degrees(math.asin(np.clip(mean_dir[1], -1, 1))), 2),
+            distance_m=round(float(np.exp((w * np.log(rho[sel])).sum() / w.sum())), 3),
+            p_max=round(float(occ[sel].max()), 4), cells=int(sel.sum())))
+    out.sort(key=lambda o: -o.cells)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The loop
+
+
+class Runtime:
+    """The BVM live loop on a set of opened devices.
+
+    Parameters
+    ----------
+    rig : :class:`impep.config.RigConfig`.
+    ptu, stereo, audio, imu : opened devices (audio and imu may be None).
+    stereo_rig : :class:`impep.vision.StereoRig` of the cameras.
+    cue_table : :class:`impep.calibration.binaural_table.BinauralTable` or None (no audition).
+    out : directory for snapshots, pictures and the summary (None: nothing written).
+    status : called with a status line about once a second.
+    """
+
+    def __init__(self, rig, *, ptu, stereo, audio=None, imu=None, stereo_rig, cue_table=None,
+                 out: Path | None = None, status: Callable[[str], None] | None = None,
+                 snapshot_every: float = 5.0, record=None, scenario: str | None = None,
+                 rate_hz: float | None = None) -> None:
+        from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
+        from impep.bvm.exploration import Explorer, GazeChooser
+
+        self.rig = rig
+        self.ptu, self.stereo, self.audio, self.imu = ptu, stereo, audio, imu
+        self.stereo_rig = stereo_rig
+        self.clock = ptu.clock
+        self.fast = math.isinf(getattr(self.clock, "rate", 1.0))
+        self.rate_hz = float(rate_hz or rig.runtime.rate_hz)
+        self.dt = 1.0 / self.rate_hz
+        self.grid = Grid.from_config(rig.bvm)
+        self.filter = OccupancyFilter.from_config(rig.bvm, self.grid)
+        self.vision = VisionModel(self.grid, prior=rig.bvm.prior_occupancy)
+        self.audition = (AuditoryModel(self.grid, cue_table)
+                         if cue_table is not None and audio is not None else None)
+        self.explorer = Explorer(self.grid)
+        self.chooser = GazeChooser(self.grid, ptu.limits)
+        self.out = Path(out) if out is not None else None
+        self.status = status
+        self.snapshot_every = snapshot_every
+        self.record = record
+        self.scenario = scenario
+        self.stop_event = threading.Event()
+        self.readers: list[Reader] = []
+        self.frames = LatestFrame()
+        self.cues = None
+        self.inertial = None
+        self.summary = RunSummary(scenario=scenario)
+        self._stage: dict[str, list[float]] = defaultdict(list)
+
+    # ------------------------------------------------------------------ readers
+    def _start_readers(self) -> None:
+        timeout = max(0.5, 3 * self.dt)
+        self.readers.append(Reader("stereo", lambda: self.stereo.grab(timeout),
+                                   self.frames.put))
+        if self.audio is not None:
+            from impep.audition import CueStream
+            self.cues = CueBuffer(CueStream(self.audio.samplerate))
+            block = int(self.rig.audio.block)
+            self.readers.append(Reader("audio", lambda: self.audio.read_block(block, timeout),
+                                       self.cues.put))
+        if self.imu is not None:
+            from impep.inertial import VestibularFilter
+            self.inertial = InertialState(VestibularFilter(
+                n_particles=self.rig.inertial.n_particles, seed=self.rig.inertial.seed))
+            self.readers.append(Reader("imu", lambda: self.imu.read(timeout), self.inertial.put))
+        for r in self.readers:
+            r.start()
+
+    def _failed_reader(self) -> Reader | None:
+        return next((r for r in self.readers if r.error is not None), None)
+
+    # ------------------------------------------------------------------ one step
+    def _timed(self, name: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        self._stage[name].append((t1 - t0) * 1e3)
+        return t1
+
+    def step(self, t: float, frame, pan: float, tilt: float) -> None:
+        from impep.vision import cyclopean_depth
+
+        t0 = time.perf_counter()
+        dpan, dtilt = pan - self._pan, tilt - self._tilt
+        self.filter.rotate_head(dpan, dtilt)
+        self._pan, self._tilt = pan, tilt
+        t0 = self._timed("egomotion", t0)
+        depth = cyclopean_depth(frame.left, frame.right, self.stereo_rig)
+        t0 = self._timed("stereo", t0)
+        l1, l0 = self.vision.loglik(depth)
+        l1 = np.array(l1, np.float32)
+        l0 = np.array(l0, np.float32)
+        t0 = self._timed("vision_model", t0)
+        if self.audition is not None and self.cues is not None:
+            for c in self.cues.take():
+                if getattr(c, "active", False):
+                    a1, a0 = self.audition.loglik(c)
+                    l1 += a1
+                    l0 += a0
+                    self._heard += 1
+        t0 = self._timed("auditory_model", t0)
+        self.filter.step(l1, l0)
+        t0 = self._timed("filter", t0)
+        emap = self.explorer.evaluate(self.filter)
+        self._entropy = emap.mean_entropy()
+        target = self.chooser.choose(t, emap.utility, pan, tilt)
+        t0 = self._timed("exploration", t0)
+        if target is not None:
+            self.ptu.move_to(target[0], target[1], wait=False)
+            self.summary.gaze.append([round(t, 3), round(math.degrees(target[0]), 2),
+                                      round(math.degrees(target[1]), 2)])
+        self._timed("gaze", t0)
+        if self.record is not None:
+            self.record.log_step(t, frame, self.filter, target, pan, tilt)
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, duration: float | None = None) -> RunSummary:
+        s = self.summary
+        self._pan, self._tilt = self.ptu.position()
+        self._entropy = float("nan")
+        self._heard = 0
+        self._start_readers()
+        t_start = self.clock.now()
+        wall0 = time.monotonic()
+        last_seq = 0
+        last_status = -math.inf
+        last_snapshot = t_start
+        step_times: list[float] = []
+        k = 0
+        try:
+            while not self.stop_event.is_set():
+                t_due = t_start + (k + 1) * self.dt
+                if duration is not None and t_due - t_start > duration + 1e-9:
+                    break
+                self.clock.advance_to(t_due)
+                if self.fast:   # every reader must have caught up with the clock
+                    for r in self.readers:
+                        r.wait_for(t_due - (2.0 / self.stereo_fps() if r.device == "stereo"
+                                            else 0.05), wall_timeout=10.0)
+                # the step waits for a frame it has not used yet (seed 002 §6)
+                deadline = time.monotonic() + max(2.0, 5 * self.dt)
+                while True:
+                    frame, seq = self.frames.get()
+                    bad = self._failed_reader()
+                    if bad is not None:
+                        raise bad.error
+                    if seq > last_seq or self.stop_event.is_set():
+                        break
+                    if time.monotonic() > deadline:
+                        raise DeviceTimeout(f"no stereo frame for {max(2.0, 5 * self.dt):g} s",
+                                            device="stereo", port=self.stereo.port,
+                                            hint="check the cameras' cable and trigger")
+                    time.sleep(0.001)
+                if self.stop_event.is_set():
+                    break
+                last_seq = seq
+                pan, tilt = self.ptu.position()
+                now = self.clock.now()
+                step_times.append(now)
+                self.step(now, frame, pan, tilt)
+                k += 1
+                s.steps = k
+                if self.out is not None and now - last_snapshot >= self.snapshot_every:
+                    self.write_snapshot(now)
+                    last_snapshot = now
+                if self.status and time.monotonic() - last_status >= 1.0:
+                    last_status = time.monotonic()
+                    self.status(self.status_line(now - t_start, k, step_times))
+        except DeviceError as exc:
+            s.stopped = f"device failed: {exc}"
+            s.failed = True
+        except KeyboardInterrupt:
+            s.stopped = "interrupted"
+        finally:
+            if self.stop_event.is_set() and s.stopped == "duration reached":
+                s.stopped = "stopped on request"
+            self._finish(t_start, wall0, step_times)
+        return s
+
+    def stereo_fps(self) -> float:
+        return float(getattr(self.stereo, "fps", self.rig.cameras.fps))
+
+    def status_line(self, elapsed: float, k: int, step_times: list[float]) -> str:
+        rate = (len(step_times) - 1) / (step_times[-1] - step_times[0]) if len(step_times) > 1 \
+            else 0.0
+        stages = " ".join(f"{n} {np.mean(v[-10:]):.0f}" for n, v in self._stage.items()
+                          if n in ("stereo", "vision_model", "auditory_model", "filter",
+                                   "exploration"))
+        return (f"t {elapsed:6.1f} s  step {k:5d}  {rate:5.1f} Hz  ms: {stages}  gaze pan "
+                f"{math.degrees(self._pan):6.1f} tilt {math.degrees(self._tilt):5.1f}  "
+                f"H {self._entropy:.3f}  heard {self._heard}")
+
+    # ------------------------------------------------------------------ ending
+    def _finish(self, t_start: float, wall0: float, step_times: list[float]) -> None:
+        s = self.summary
+        for r in self.readers:
+            r.stop()
+        try:
+            self.ptu.halt()
+        except DeviceError as exc:
+            log.warning("could not halt the PTU: %s", exc)
+        s.duration_s = round(self.clock.now() - t_start, 3)
+        s.wall_s = round(time.monotonic() - wall0, 3)
+        if len(step_times) > 1:
+            d = np.diff(step_times)
+            s.rate_hz = round(float(len(d) / (step_times[-1] - step_times[0])), 3)
+            s.jitter_ms = round(float(np.std(d) * 1e3), 3)
+        s.stage_ms = {n: {"mean": round(float(np.mean(v)), 3),
+                          "p95": round(float(np.percentile(v, 95)), 3)}
+                      for n, v in self._stage.items() if v}
+        s.mean_entropy = round(float(self._entropy), 5) if math.isfinite(self._entropy) else 0.0
+        s.objects = [o.__dict__ for o in find_objects(
+            self.filter.occupancy(), self.grid, self.rig.bvm.threshold, self._pan, self._tilt)]
+        for r in self.readers:
+            r.join(timeout=2.0)
+        if self.out is not None:
+            self.write_snapshot(self.clock.now(), final=True)
+            (self.out / "summary.json").write_text(json.dumps(s.__dict__, indent=2))
+
+    def write_snapshot(self, t: float, final: bool = False) -> None:
+        from .snapshot import save_picture, save_snapshot
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        name = "map_final" if final else f"map_{t:08.2f}s"
+        occ = self.filter.occupancy()
+        save_snapshot(self.out / f"{name}.npz", occ, self.grid, t, self._pan, self._tilt)
+        save_picture(self.out / f"{name}.png", occ, self.grid, self.rig.bvm.threshold,
+                     self._pan, self._tilt, title=f"t = {t:.1f} s")

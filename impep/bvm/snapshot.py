@@ -1,0 +1,90 @@
+"""Map snapshots (``--out DIR``) and pictures like seed 002's Fig. 16.
+
+Snapshot format (``map_*.npz``, ``numpy.savez``, no pickles; version 1):
+
+===============  ==================  ==========================================================
+name             shape / type        meaning
+===============  ==================  ==========================================================
+header           0-d unicode         JSON: {"format": "impep-bvm-snapshot", "version": 1,
+                                     "t": s, "pan": rad, "tilt": rad, "grid": {n, rho_min,
+                                     rho_max, dtheta, dphi, theta_min, theta_max, phi_min,
+                                     phi_max} (m, rad)}
+occupancy        (n, nθ, nφ) float16  P(O = 1) per cell, egocentric ({E} at time t)
+===============  ==================  ==========================================================
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from impep.geometry import head_rotation
+
+FORMAT = "impep-bvm-snapshot"
+VERSION = 1
+
+
+def save_snapshot(path: Path, occ: np.ndarray, grid, t: float, pan: float, tilt: float) -> Path:
+    g = {k: float(getattr(grid, k)) for k in ("rho_min", "rho_max", "dtheta", "dphi",
+                                                "theta_min", "theta_max", "phi_min", "phi_max")}
+    g["n"] = int(grid.n)
+    head = {"format": FORMAT, "version": VERSION, "t": float(t), "pan": float(pan),
+            "tilt": float(tilt), "grid": g}
+    tmp = Path(str(path) + ".part")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, header=np.array(json.dumps(head)),
+                            occupancy=occ.astype(np.float16))
+    tmp.replace(path)
+    return path
+
+
+def load_snapshot(path: Path) -> tuple[dict, np.ndarray]:
+    with np.load(path, allow_pickle=False) as z:
+        head = json.loads(str(z["header"]))
+        if head.get("format") != FORMAT:
+            raise ValueError(f"{path}: not an impep BVM snapshot")
+        return head, z["occupancy"].astype(np.float32)
+
+
+def save_picture(path: Path, occ: np.ndarray, grid, threshold: float, pan: float,
+                 tilt: float, title: str = "") -> Path:
+    """Cells above ``threshold`` projected to a frontal view (X–Y, seen from behind the head,
+    so the head's left is on the left) and a top view (X–Z), in the neck frame {PT}, opacity
+    growing with P(O = 1); the gaze drawn as an arrow."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mask = occ > threshold
+    pts_e = grid.to_cartesian()[mask]
+    R = head_rotation(pan, tilt)
+    pts = pts_e @ R.T
+    p = occ[mask]
+    gaze = R @ np.array([0.0, 0.0, 1.0]) * grid.rho_max
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
+    lim = grid.rho_max * 1.05
+    alpha = np.clip((p - threshold) / max(1 - threshold, 1e-6), 0.15, 1.0) if len(p) else p
+    for ax, (a, b, la, lb, name) in zip(axes, ((0, 1, "X (left)", "Y (up)", "frontal view"),
+                                               (0, 2, "X (left)", "Z (forward)", "top view"))):
+        if len(p):
+            ax.scatter(-pts[:, a], pts[:, b], s=4, c=p, cmap="viridis", vmin=threshold,
+                       vmax=1.0, alpha=alpha, linewidths=0)
+        ax.annotate("", xy=(-gaze[a], gaze[b]), xytext=(0, 0),
+                    arrowprops=dict(arrowstyle="->", color="tab:blue", lw=2))
+        ax.plot([0], [0], "k^", ms=8)
+        ax.set_xlim(-lim, lim)
+        ax.set_ylim(-lim if b == 1 else -0.2, lim)
+        ax.set_aspect("equal")
+        ax.set_xlabel(f"{la} (m, drawn mirrored: the head's left on the left)")
+        ax.set_ylabel(f"{lb} (m)")
+        ax.set_title(name)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"BVM cells with P(O=1) > {threshold:g}  {title}  gaze pan "
+                 f"{math.degrees(pan):.1f}°, tilt {math.degrees(tilt):.1f}°")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
