@@ -171,6 +171,8 @@ class EdirolAudio(AudioDevice):
                              f"{channels_out!r}")
         if int(block) <= 0:
             raise ValueError(f"block must be a positive number of frames, got {block!r}")
+        if not buffer_s > 0:
+            raise ValueError(f"buffer_s must be a positive number of seconds, got {buffer_s!r}")
         self._sd = sd = load_sounddevice()
         n_in = max(ch_in) + 1
         self.device_index, dev = find_device(sd, name, n_in, rescan=rescan)
@@ -238,7 +240,7 @@ class EdirolAudio(AudioDevice):
         outdata.fill(0.0)
         if status.output_underflow:
             self._out_underflows += 1
-        while self._play:
+        if self._play:                          # one stimulus at a time, in order
             job = self._play[0]
             if job.start_frame is None:
                 lag = (time_info.outputBufferDacTime - time_info.inputBufferAdcTime) * self._fs
@@ -251,7 +253,6 @@ class EdirolAudio(AudioDevice):
             if job.pos >= len(job.signal):
                 job.done = True
                 self._play.popleft()
-            break
 
     def _capture(self, indata, frames, time_info, status) -> int:
         now = self.clock.now()
