@@ -80,7 +80,7 @@ class StereoRig:
     doff: float = 0.0
     sigma_min: float = 0.0
     min_depth: float = 0.9
-    max_depth: float = 5.0
+    max_depth: float = 4.5
     scale: float = 0.5
     block_size: int = 5
     min_confidence: float = 0.05
@@ -409,8 +409,9 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
     m_left, m_right, lo = _matchers(rig)
     # SGBM leaves the first minDisparity + numDisparities columns without a match (it wants
     # the whole search range inside the other image); a wide baseline makes that a third of
-    # the image, so pad the images there and crop the maps back
-    pad = lo + m_left.getNumDisparities()
+    # the image, so pad the images there and crop the maps back. numDisparities columns are
+    # enough: the first minDisparity columns see nothing of the other image anyway.
+    pad = m_left.getNumDisparities()
     w_small = L.shape[1]
     raw_l = m_left.compute(cv2.copyMakeBorder(L, 0, 0, pad, 0, cv2.BORDER_REPLICATE),
                            cv2.copyMakeBorder(R, 0, 0, pad, 0, cv2.BORDER_REPLICATE))[:, pad:]
