@@ -21,21 +21,18 @@ from numba import njit
 
 
 @njit(cache=True)
-def _systematic(logw, u0, idx):
-    """Systematic resampling (Kitagawa 1996): one uniform, N evenly spaced pointers."""
-    n = logw.shape[0]
-    m = logw.max()
-    total = 0.0
-    for i in range(n):
-        total += math.exp(logw[i] - m)
+def _systematic(w, total, u0, idx):
+    """Systematic resampling (Kitagawa 1996): one uniform, N evenly spaced pointers over the
+    cumulative weights ``w`` (unnormalised, summing to ``total``)."""
+    n = w.shape[0]
     step = total / n
     pointer = u0 * step
-    acc = math.exp(logw[0] - m)
+    acc = w[0]
     j = 0
     for i in range(n):
         while acc < pointer and j < n - 1:
             j += 1
-            acc += math.exp(logw[j] - m)
+            acc += w[j]
         idx[i] = j
         pointer += step
 
@@ -65,6 +62,7 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
     """
     n = q.shape[0]
     m = gyr.shape[0]
+    wbuf = np.empty(n)
     so2 = par[P_SIGMA_OMEGA] ** 2
     g = par[P_G]
     n_resampled = 0
@@ -160,8 +158,10 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         for i in range(n):
             logw[i] -= lmax
             w = math.exp(logw[i])
+            wbuf[i] = w
             wsum += w
             w2 += w * w
+        inv_wsum = 1.0 / wsum
         ess = wsum * wsum / (w2 * n)
         out_ess[j] = ess
         mw = 0.0
@@ -176,7 +176,7 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         ry = q[0, 2]
         rz = q[0, 3]
         for i in range(n):
-            w = math.exp(logw[i]) / wsum
+            w = wbuf[i] * inv_wsum
             sgn = 1.0
             if q[i, 0] * rw + q[i, 1] * rx + q[i, 2] * ry + q[i, 3] * rz < 0.0:
                 sgn = -1.0
@@ -201,17 +201,23 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         uz_z = 1.0 - 2.0 * (mx * mx + my * my)
         spread2 = 0.0
         for i in range(n):
-            w = math.exp(logw[i]) / wsum
+            w = wbuf[i] * inv_wsum
             qw = q[i, 0]
             qx = q[i, 1]
             qy = q[i, 2]
             qz = q[i, 3]
             d = (2.0 * (qx * qz - qw * qy) * uz_x + 2.0 * (qy * qz + qw * qx) * uz_y
                  + (1.0 - 2.0 * (qx * qx + qy * qy)) * uz_z)
-            if d > 1.0:
-                d = 1.0
-            a = math.acos(d)
-            spread2 += w * a * a
+            x = 1.0 - d
+            if x < 0.02:
+                # acos(1 − x)² by its series (exact to ~1e-7 below 11°), cheaper than acos
+                a2 = x * (2.0 + x * (1.0 / 3.0 + x * (8.0 / 45.0)))
+                if a2 < 0.0:
+                    a2 = 0.0
+            else:
+                a = math.acos(max(-1.0, d))
+                a2 = a * a
+            spread2 += w * a2
         out_q[j, 0] = mw
         out_q[j, 1] = mx
         out_q[j, 2] = my
@@ -222,7 +228,7 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         out_spread[j] = math.sqrt(spread2)
         # resample: a new set drawn from the old with probability w (002 §4.1.2)
         if ess < par[P_RESAMPLE]:
-            _systematic(logw, uniforms[j], idx)
+            _systematic(wbuf, wsum, uniforms[j], idx)
             for i in range(n):
                 k = idx[i]
                 scratch_q[i, 0] = q[k, 0]
