@@ -3,7 +3,7 @@ Description").
 
 ``binaural_cues(block, samplerate)`` is the one-call entry; :class:`CueStream` cuts a live
 stream into 50 ms buffers with the cochlea's state kept between them. Light to import: numpy
-and scipy only.
+(scipy.signal and numba load on first use).
 """
 
 from .binaural import (DEFAULT_MAX_ITD, SPEED_OF_SOUND, BinauralCues, BinauralUnit, CueSettings,

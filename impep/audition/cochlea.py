@@ -21,7 +21,6 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from scipy import signal as sps
 
 # Glasberg & Moore (1990), "Derivation of auditory filter shapes from notched-noise data",
 # Hearing Research 47: ERB = 24.7 (4.37 F + 1), F in kHz; the ERB-number scale below is its
@@ -70,10 +69,18 @@ def gammatone_sos(cf: float, samplerate: float) -> np.ndarray:
     r_minus = np.sqrt(3.0 - 2.0 ** 1.5)
     zeros_a1 = [-(c + r_plus * s), -(c - r_plus * s), -(c + r_minus * s), -(c - r_minus * s)]
     sos = np.array([[T, a1, 0.0, 1.0, b1, b2] for a1 in zeros_a1])
-    _, h = sps.sosfreqz(sos, worN=[cf], fs=samplerate)
-    g = abs(h[0]) ** 0.25
+    g = abs(sos_response(sos, np.array([cf]), samplerate)[0]) ** 0.25
     sos[:, :3] /= g
     return sos
+
+
+def sos_response(sos: np.ndarray, freqs: np.ndarray, samplerate: float) -> np.ndarray:
+    """Complex response (F,) of a cascade of second-order sections (S, 6) at ``freqs`` Hz."""
+    zi = np.exp(-2j * np.pi * np.asarray(freqs, float) / samplerate)   # z^-1
+    h = np.ones(zi.shape, dtype=complex)
+    for b0, b1, b2, a0, a1, a2 in sos:
+        h *= (b0 + b1 * zi + b2 * zi * zi) / (a0 + a1 * zi + a2 * zi * zi)
+    return h
 
 
 @lru_cache(maxsize=1)
@@ -179,6 +186,8 @@ class Cochlea:
             flat = np.empty((x.shape[0], self.n_channels * self.n_ears))
             _cascade_kernel()(self._coef, self._z, np.ascontiguousarray(x), self._ear, flat)
             return flat.T.reshape(self.n_channels, self.n_ears, x.shape[0])
+        from scipy import signal as sps
+
         xt = np.ascontiguousarray(x.T)
         out = np.empty((self.n_channels, self.n_ears, x.shape[0]))
         for k in range(self.n_channels):
@@ -187,5 +196,4 @@ class Cochlea:
 
     def frequency_response(self, freqs: np.ndarray) -> np.ndarray:
         """Complex responses (M, F) of the channels at ``freqs`` (F,) Hz."""
-        return np.stack([sps.sosfreqz(s, worN=np.asarray(freqs, float), fs=self.samplerate)[1]
-                         for s in self.sos])
+        return np.stack([sos_response(s, freqs, self.samplerate) for s in self.sos])
