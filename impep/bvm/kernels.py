@@ -40,16 +40,24 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragm
     M = N * nP
     src = src4.reshape(nT, V, 2, M)
     dst = dst4.reshape(nT, V, 2, M)
-    p1v = prior1 / V; p0v = (1.0 - prior1) / V
+    p1v = prior1 / V
+    p0v = (1.0 - prior1) / V
     e = np.float32(eps)
-    pa0 = np.float32(p0v + eps * (p1v - p0v)); pa1 = np.float32(p1v - eps * (p1v - p0v))
-    keep = np.float32(1.0 - mix); share = np.float32(mix / V); fl = np.float32(floor)
+    pa0 = np.float32(p0v + eps * (p1v - p0v))
+    pa1 = np.float32(p1v - eps * (p1v - p0v))
+    keep = np.float32(1.0 - mix)
+    share = np.float32(mix / V)
+    fl = np.float32(floor)
     bad = np.zeros(nT, np.int64)
     for i in prange(nT):
-        A0 = np.zeros(M, np.float32); A1 = np.zeros(M, np.float32)
-        S0 = np.empty(M, np.float32); S1 = np.empty(M, np.float32)
+        A0 = np.zeros(M, np.float32)
+        A1 = np.zeros(M, np.float32)
+        S0 = np.empty(M, np.float32)
+        S1 = np.empty(M, np.float32)
         for v in range(V):
-            dk = mot[v, 0]; di = mot[v, 1]; dj = mot[v, 2]
+            dk = mot[v, 0]
+            di = mot[v, 1]
+            dj = mot[v, 2]
             ai = i - di
             rowok = True
             if ai < 0 or ai >= nT:
@@ -57,8 +65,10 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragm
                     ai = ai % nT
                 else:
                     rowok = False
-            d0 = dst[i, v, 0]; d1 = dst[i, v, 1]
-            klo = max(0, dk); khi = min(N, N + dk)
+            d0 = dst[i, v, 0]
+            d1 = dst[i, v, 1]
+            klo = max(0, dk)
+            khi = min(N, N + dk)
             if not rowok or khi <= klo:
                 for f in range(M):
                     d0[f] = pa0
@@ -66,24 +76,32 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragm
                     d1[f] = pa1
             else:
                 off = dk * nP + dj
-                lo = max(klo * nP, off); hi = min(khi * nP, M + off)
-                s0 = src[ai, v, 0, lo - off:hi - off]; s1 = src[ai, v, 1, lo - off:hi - off]
-                t0 = d0[lo:hi]; t1 = d1[lo:hi]
+                lo = max(klo * nP, off)
+                hi = min(khi * nP, M + off)
+                s0 = src[ai, v, 0, lo - off:hi - off]
+                s1 = src[ai, v, 1, lo - off:hi - off]
+                t0 = d0[lo:hi]
+                t1 = d1[lo:hi]
                 for f in range(hi - lo):
                     t0[f] = s0[f] + e * (s1[f] - s0[f])
                 for f in range(hi - lo):
                     t1[f] = s1[f] - e * (s1[f] - s0[f])
                 for f in range(0, klo * nP):
-                    d0[f] = pa0; d1[f] = pa1
+                    d0[f] = pa0
+                    d1[f] = pa1
                 for f in range(khi * nP, M):
-                    d0[f] = pa0; d1[f] = pa1
+                    d0[f] = pa0
+                    d1[f] = pa1
                 if dj != 0:
-                    j0 = max(0, dj); j1 = min(nP, nP + dj)
+                    j0 = max(0, dj)
+                    j1 = min(nP, nP + dj)
                     for k in range(klo, khi):
                         for j in range(0, j0):
-                            d0[k * nP + j] = pa0; d1[k * nP + j] = pa1
+                            d0[k * nP + j] = pa0
+                            d1[k * nP + j] = pa1
                         for j in range(j1, nP):
-                            d0[k * nP + j] = pa0; d1[k * nP + j] = pa1
+                            d0[k * nP + j] = pa0
+                            d1[k * nP + j] = pa1
             for f in range(M):
                 A0[f] += d0[f]
             for f in range(M):
@@ -92,15 +110,22 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragm
         for k in range(N):
             for j in range(nP):
                 f = k * nP + j
-                a = ll0[k, i, j]; b = ll1[k, i, j]
+                a = ll0[k, i, j]
+                b = ll1[k, i, j]
                 if not (math.isfinite(a) and math.isfinite(b)):
-                    nbad += 1; a = np.float32(0.0); b = np.float32(0.0)
+                    nbad += 1
+                    a = np.float32(0.0)
+                    b = np.float32(0.0)
                 m = max(a, b)
-                l0 = math.exp(a - m); l1 = math.exp(b - m)
-                x0 = l0 * A0[f]; x1 = l1 * A1[f]
+                l0 = math.exp(a - m)
+                l1 = math.exp(b - m)
+                x0 = l0 * A0[f]
+                x1 = l1 * A1[f]
                 inv = np.float32(1.0) / (x0 + x1)
-                S0[f] = keep * l0 * inv; S1[f] = keep * l1 * inv
-                A0[f] = share * x0 * inv; A1[f] = share * x1 * inv
+                S0[f] = keep * l0 * inv
+                S1[f] = keep * l1 * inv
+                A0[f] = share * x0 * inv
+                A1[f] = share * x1 * inv
         bad[i] = nbad
         for v in range(V):
             d0 = dst[i, v, 0]
