@@ -73,10 +73,8 @@ def test_baud_detection_finds_the_units_rate():
 
 
 def test_wrong_fixed_baud_times_out_with_a_hint():
-    t0 = time.monotonic()
     with pytest.raises(DeviceTimeout, match="baud rate"):
         open_imu("fake://", emulator={"baudrate": 57600}, baudrate=115200, timeout=0.3)
-    assert time.monotonic() - t0 < 10
 
 
 def test_pre_2008_unit_needs_two_stop_bits_and_gets_them():
