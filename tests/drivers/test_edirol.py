@@ -198,3 +198,23 @@ def test_bad_arguments_are_refused_before_touching_portaudio():
         open_audio("FA-66", samplerate=-1)
     with pytest.raises(ValueError, match="channels_in"):
         open_audio("FA-66", channels_in=(0,))
+
+
+def test_device_names_match_case_insensitively_preferring_full_duplex():
+    from impep.drivers.edirol import _match, device_name_of
+
+    devices = [{"name": "HDA Intel: ALC (hw:0,0)", "max_input_channels": 2,
+                "max_output_channels": 2},
+               {"name": "EDIROL FA-66 (capture only)", "max_input_channels": 2,
+                "max_output_channels": 0},
+               {"name": "Edirol FA-66 Firewire", "max_input_channels": 6,
+                "max_output_channels": 6},
+               {"name": "FA-66 mono", "max_input_channels": 1, "max_output_channels": 2}]
+    assert _match(devices, "fa-66", 2) == [2, 1]        # duplex first, 1-input one excluded
+    assert _match(devices, "3", 2) == []                 # index 3 has one input only
+    assert _match(devices, "0", 2) == [0]
+    assert device_name_of("sounddevice://") == "FA-66"
+    assert device_name_of("FA-66") == "FA-66"
+    assert device_name_of("sounddevice://Edirol FA-66") == "Edirol FA-66"
+    with pytest.raises(ValueError, match="sounddevice://NAME"):
+        device_name_of("http://FA-66")
