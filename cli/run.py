@@ -1,8 +1,9 @@
 """``impep-run``: the rig's live tool.
 
-    impep-run --check --fake                 open every simulated device, say what it is
-    impep-run --check --config RIG.toml      the same on the devices the rig file names
-    impep-run --example-config > rig.toml    the documented rig file to start from
+    impep-run --fake [--scenario NAME] [--duration S] [--out DIR]   the live loop, simulated
+    impep-run --config RIG.toml [--duration S] [--out DIR]          the live loop on a head
+    impep-run --check --fake | --config RIG.toml                    say what each device is
+    impep-run --example-config > rig.toml                           the documented rig file
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ DEVICES = (("ptu", "ptu", "open_pantilt", "pan-tilt"),
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = Parser(prog=PROG, description="Run the IMPEP head: check the devices of a rig.")
+    p = Parser(prog=PROG, description="Run the IMPEP head: the BVM live loop with "
+                                      "entropy-based active exploration, or a device check.")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--fake", action="store_true", help="use the simulated rig")
     src.add_argument("--config", metavar="RIG.toml", help="rig file naming the devices")
@@ -34,6 +36,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="open each configured device, print what it is, close it")
     p.add_argument("--example-config", action="store_true",
                    help="print the documented example rig file and exit")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="stop after S seconds (of simulated time with --fake); default: the "
+                        "scenario's duration with --fake, until Ctrl-C otherwise")
+    p.add_argument("--out", metavar="DIR", help="write map snapshots, pictures and "
+                   "summary.json here")
+    p.add_argument("--speed", default="1", metavar="X",
+                   help="with --fake: simulated seconds per wall second, or 'max' to run as "
+                        "fast as the machine allows (default 1: real time)")
+    p.add_argument("--rate", type=float, metavar="HZ",
+                   help="loop rate (default runtime.rate_hz of the rig, 10 Hz)")
+    p.add_argument("--snapshot-every", type=float, default=5.0, metavar="S",
+                   help="seconds between map snapshots in --out (default 5)")
+    p.add_argument("--record", metavar="RUN.rrd",
+                   help="write a Rerun recording (needs the rerun-sdk extra: pip install "
+                        "'impep[viz]')")
     add_verbose(p)
     return p
 
@@ -116,7 +133,85 @@ def body(args: argparse.Namespace) -> int:
         raise UsageError("--scenario applies to the simulated rig: add --fake")
     if args.check:
         return check(rig, args.fake, args.scenario, print)
-    raise UsageError("nothing to do: give --check (the live loop is not part of this version)")
+    if not args.fake and not args.config:
+        raise UsageError("give --fake (the simulated rig) or --config RIG.toml")
+    return live(rig, args)
+
+
+def _speed(text: str) -> float:
+    import math
+    if text == "max":
+        return math.inf
+    try:
+        v = float(text)
+    except ValueError:
+        v = -1.0
+    if not v > 0:
+        raise UsageError(f"--speed {text!r}: give a number > 0 or 'max'")
+    return v
+
+
+def live(rig, args: argparse.Namespace) -> int:
+    import signal
+    from pathlib import Path
+
+    from impep.bvm.runtime import Runtime
+    from impep.bvm.session import RigError, open_rig
+
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError(f"--duration {args.duration}: give a number of seconds > 0")
+    if args.rate is not None and not 0 < args.rate <= 100:
+        raise UsageError(f"--rate {args.rate}: give a rate in ]0, 100] Hz")
+    speed = _speed(args.speed) if args.fake else 1.0
+    record = None
+    if args.record:
+        from impep.bvm.recording import RecordingUnavailable, RerunRecording
+        try:
+            record = RerunRecording(args.record)
+        except RecordingUnavailable as exc:
+            raise UsageError(str(exc)) from None
+    try:
+        opened = open_rig(rig, fake=args.fake, scenario=args.scenario, rate=speed)
+    except RigError as exc:
+        raise UsageError(str(exc)) from None
+    for note in opened.notes:
+        print(f"{PROG}: {note}", file=sys.stderr)
+    duration = args.duration
+    scenario = None
+    if args.fake:
+        scenario = opened.world.scenario.name
+        if duration is None:
+            duration = opened.world.scenario.duration
+    out = Path(args.out) if args.out else None
+    runtime = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
+                      imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
+                      out=out, status=lambda line: print(line, file=sys.stderr, flush=True),
+                      snapshot_every=args.snapshot_every, record=record, scenario=scenario,
+                      rate_hz=args.rate)
+
+    def on_signal(signum, frame):
+        runtime.stop_event.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        summary = runtime.run(duration)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        opened.close()
+        if record is not None:
+            record.close()
+    objs = "; ".join(f"az {o['azimuth_deg']:+.1f} el {o['elevation_deg']:+.1f} deg "
+                     f"{o['distance_m']:.2f} m p {o['p_max']:.2f} ({o['cells']} cells)"
+                     for o in summary.objects) or "none"
+    print(f"{summary.steps} steps in {summary.duration_s:.1f} s ({summary.rate_hz:.1f} Hz, "
+          f"jitter {summary.jitter_ms:.1f} ms, {summary.wall_s:.1f} s wall), "
+          f"{len(summary.gaze)} gaze shifts; objects: {objs}; {summary.stopped}"
+          + (f"; wrote {out}/summary.json" if out else ""))
+    if summary.failed:
+        print(f"{PROG}: {summary.stopped}", file=sys.stderr)
+        return EXIT_FAILURE
+    return EXIT_OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -58,17 +58,17 @@ class Reader(threading.Thread):
         self.error: Exception | None = None
         self.watermark = -math.inf
         self.count = 0
-        self._stop = threading.Event()
+        self._halted = threading.Event()
         self._cond = threading.Condition()
 
     def run(self) -> None:
-        while not self._stop.is_set():
+        while not self._halted.is_set():
             try:
                 item = self.fetch()
             except DeviceTimeout:
                 continue            # nothing this time; the loop decides what is too late
             except Exception as exc:  # a device that failed: report it, stop reading
-                if not self._stop.is_set():
+                if not self._halted.is_set():
                     self.error = exc
                 with self._cond:
                     self._cond.notify_all()
@@ -83,7 +83,7 @@ class Reader(threading.Thread):
         """Block until data up to device time ``t`` is in (or an error, or the timeout)."""
         end = time.monotonic() + wall_timeout
         with self._cond:
-            while self.watermark < t and self.error is None and not self._stop.is_set():
+            while self.watermark < t and self.error is None and not self._halted.is_set():
                 left = end - time.monotonic()
                 if left <= 0:
                     return False
@@ -91,7 +91,7 @@ class Reader(threading.Thread):
         return self.watermark >= t
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halted.set()
 
 
 class LatestFrame:

@@ -11,7 +11,6 @@ cue table from ``audio.calibration`` or, on the fake, the table shipped in
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -101,6 +100,3 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
         opened.close()
         raise
 
-
-def default_rate(fake: bool) -> float:
-    return 1.0 if fake else math.nan
