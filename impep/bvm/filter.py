@@ -18,7 +18,10 @@ per step along (ρ, θ, φ)). One step, with antecedent a = c − v:
 Outputs: P(O_c = 1) = Σ_v β(1, v) and the motion distribution Σ_o β(o, v).
 
 Egomotion (rotation only, seed 002 §4.1.1) is an index shift of θ and φ with the sub-cell
-remainder kept for the next shift.
+remainder kept for the next shift. On a full turn of azimuth a pan is kept pending and fused
+into the next prediction (antecedent c − v − (0, Δi, 0); θ wraps, so this is exactly the shift
+followed by the step) and costs no extra pass over the map; reading the state first applies
+it. Tilts (φ shifts, which fill with the prior) are applied at once.
 
 Memory: one float32 state buffer (2|V| values per cell: 70 MB at 324,000 cells × 27 motions),
 updated in place row by row (each thread keeps the two old rows it still needs); a second
