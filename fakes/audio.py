@@ -577,6 +577,13 @@ class FakeAudio(AudioDevice):
                 "sources": [s.name for s in self.world.scene.sources],
                 "overruns": self.stats.overruns}
 
+    def available(self) -> int:
+        """Frames captured and not yet read (what a read can return without waiting), capped
+        by the capture ring."""
+        self._check_open()
+        n = int(math.floor(self.clock.now() * self._fs + 1e-9)) - self._next
+        return max(0, min(n, self.buffer_frames))
+
     def _finish(self, data: np.ndarray) -> np.ndarray:
         clipped = int(np.count_nonzero(np.abs(data) > 1.0))
         if clipped:

@@ -329,6 +329,13 @@ class EdirolAudio(AudioDevice):
                                  "is the device (or jackd) running?")
             self._cond.wait(min(remaining, 0.1))
 
+    def available(self) -> int:
+        """Frames captured and not yet read (what a read can return without waiting), capped
+        by the capture ring."""
+        self._check_open()
+        with self._cond:
+            return max(0, min(self._written - self._read_pos, self.buffer_frames))
+
     def _read_block(self, n_frames: int, timeout: float) -> AudioBlock:
         if n_frames > self.buffer_frames:
             raise ValueError(f"n_frames = {n_frames} exceeds the capture ring of "

@@ -116,6 +116,8 @@ def test_capture_blocks_are_contiguous_and_time_stamped(loop):
     a = loop.read_block(4410)
     b = loop.read_block(4410)
     loop.read_block(1)                             # reports any overflow in between
+    time.sleep(0.1)
+    assert loop.available() >= PERIOD              # frames keep arriving without a read
     assert a.data.shape == (4410, 2) and a.data.dtype == np.float32
     if loop.stats.overruns == before:
         # consecutive reads: the second starts where the first ended, on the driver's clock

@@ -200,6 +200,7 @@ def test_open_audio_fake_reads_the_stream_paced_by_the_clock():
     with pytest.raises(DeviceTimeout):
         dev.read_block(2205, timeout=0.05)             # nobody advanced time
     w.clock.advance_to(0.2)
+    assert dev.available() == int(0.2 * FS)
     a = dev.read_block(2205)
     b = dev.read_block(2205)
     assert a.t == 0.0 and b.t == pytest.approx(0.05)
