@@ -73,7 +73,7 @@ class DevicesConfig:
     audio: str = _f("fake://", check=_url(), doc="Edirol FA-66 (PortAudio name) or fake://")
     stereo: str = _f("fake://", check=_url(),
                      doc="dc1394://GUID, opencv://INDEX, replay://DIR or fake://")
-    scenario: str = _f("lab", doc="scenario of the simulated rig")
+    scenario: str = _f("two_speakers", doc="scenario of the simulated rig")
 
 
 @dataclass(frozen=True)

@@ -153,6 +153,7 @@ class BinauralSweep:
         self.clock = clock or ptu.clock
         self.scheduled = math.isinf(getattr(self.clock, "rate", 1.0))
         self._clip_warned = False
+        self._overrun_warned = False
         self._cell_period = (plan.repetitions * plan.seconds_per_measurement() + plan.settle
                              + MOVE_ALLOWANCE)
 
@@ -160,9 +161,11 @@ class BinauralSweep:
     def _at(self, t: float, what: str, result: SweepResult) -> None:
         if not self.scheduled:
             return
-        if self.clock.now() > t + 1e-9 and what == "cell":
-            result.warnings.append("a move overran its time slot: a resumed fake sweep may "
-                                   "not reproduce this one sample for sample")
+        # (playback ends on a whole sample, so the clock may run a few µs past a slot)
+        if what == "cell" and self.clock.now() > t + 1e-3 and not self._overrun_warned:
+            self._overrun_warned = True
+            self._warn(result, "a move overran its time slot: a resumed fake sweep may not "
+                               "reproduce this one sample for sample")
         self.clock.advance_to(t)
 
     def _cell_start(self, m: Measurement) -> float:

@@ -1,0 +1,113 @@
+"""Entropy-based exploration: entropy, frontier, utility and the gaze choice (seed 002 eq. 1)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from impep.bvm import Grid, OccupancyFilter
+from impep.bvm.exploration import Explorer, GazeChooser
+
+DEG = math.pi / 180
+LIMITS = ((-159 * DEG, 159 * DEG), (-46 * DEG, 31 * DEG))
+
+
+@pytest.fixture(scope="module")
+def grid():
+    return Grid(10, 1.0, 2.5, 2 * DEG, 4 * DEG)     # 10 x 180 x 45: quick, same code
+
+
+def evidence(grid, k, theta, phi, strength=4.0, half=(3, 2)):
+    l1 = np.zeros(grid.shape, np.float32)
+    i, j = int(grid.theta_index(theta)), int(grid.phi_index(phi))
+    l1[k, i - half[0]:i + half[0] + 1, j - half[1]:j + half[1] + 1] = strength
+    return l1, np.zeros_like(l1), (i, j)
+
+
+def test_entropy_matches_the_exact_sum(grid):
+    f = OccupancyFilter(grid, motions=27)
+    l1, l0, _ = evidence(grid, 5, 20 * DEG, 0.0)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        f.step(l1 + rng.normal(0, 0.5, grid.shape).astype(np.float32), l0)
+    m = Explorer(grid).evaluate(f)
+    p = f.state.astype(np.float64)
+    exact = -(p * np.log(np.where(p > 0, p, 1.0))).sum(axis=(3, 4))
+    # the vectorised log is accurate to 1.9e-5 in log2: 1.3e-5 nats per unit of probability
+    assert np.abs(m.entropy - exact).max() < 5e-5
+    assert np.allclose(m.occupancy, f.occupancy(), atol=1e-6)
+
+
+def test_frontier_is_the_cell_before_the_first_occupied(grid):
+    f = OccupancyFilter(grid)
+    l1, l0, (i, j) = evidence(grid, 5, 20 * DEG, 0.0)
+    near, _, (i2, j2) = evidence(grid, 0, -60 * DEG, 0.0, half=(0, 0))
+    for _ in range(3):
+        f.step(l1 + near, l0)
+    m = Explorer(grid).evaluate(f)
+    assert m.occupancy[5, i, j] > 0.5
+    assert m.frontier[i, j] == 4
+    assert m.frontier[i2, j2] == -1                    # first cell occupied: no frontier
+    assert m.frontier[0, 0] == grid.n - 1              # nothing seen: the edge of the map
+    assert np.all(m.utility[m.frontier < 0] == 0)
+    assert 0 <= m.utility.min() and 0 < m.utility.max() <= 1.0
+
+
+def test_gaze_goes_to_the_evidence_within_the_limits(grid):
+    f = OccupancyFilter(grid)
+    l1, l0, _ = evidence(grid, 5, 40 * DEG, 5 * DEG)
+    for _ in range(2):
+        f.step(l1, l0)
+    m = Explorer(grid).evaluate(f)
+    g = GazeChooser(grid, LIMITS)
+    pan, tilt = g.choose(1.0, m.utility, 0.0, 0.0)
+    assert abs(pan - 40 * DEG) < 10 * DEG and abs(tilt - 5 * DEG) < 10 * DEG
+    # the map is egocentric: the same map seen from a head already panned by 20° points
+    # 20° further
+    g2 = GazeChooser(grid, LIMITS)
+    pan2, _ = g2.choose(1.0, m.utility, 20 * DEG, 0.0)
+    assert pan2 - pan == pytest.approx(20 * DEG, abs=2 * DEG)
+
+
+def test_targets_beyond_the_limits_are_never_chosen(grid):
+    f = OccupancyFilter(grid)
+    l1, l0, _ = evidence(grid, 5, 0.0, -80 * DEG, half=(3, 1))   # far below the tilt range
+    f.step(l1, l0)
+    m = Explorer(grid).evaluate(f)
+    g = GazeChooser(grid, LIMITS)
+    ok, tp, tt = g.reachable(0.0, 0.0)
+    best = np.unravel_index(np.argmax(m.utility), m.utility.shape)
+    assert not ok[best]                                  # the unconstrained argmax is out
+    target = g.choose(1.0, m.utility, 0.0, 0.0)
+    if target is not None:
+        assert LIMITS[1][0] <= target[1] <= LIMITS[1][1]
+
+
+def test_damping_dwell_hysteresis_and_dead_zone(grid):
+    u = np.zeros((grid.n_theta, grid.n_phi), np.float32)
+    i1, j = int(grid.theta_index(30 * DEG)), int(grid.phi_index(0.0))
+    i2 = int(grid.theta_index(-30 * DEG))
+    u[i1, j] = 1.0
+    u[i2, j] = 0.9
+    g = GazeChooser(grid, LIMITS, dwell=0.5, hysteresis=0.2)
+    first = g.choose(0.0, u, 0.0, 0.0)
+    assert first[0] == pytest.approx(grid.theta_centres()[i1], abs=1e-9)
+    u2 = u.copy()
+    u2[i2, j] = 1.1
+    assert g.choose(0.2, u2, 0.0, 0.0) is None            # inside the fixation time
+    assert g.choose(1.0, u2, 0.0, 0.0) is None            # 1.1 < 1.2 x 1.0: not worth it
+    u2[i2, j] = 1.5
+    second = g.choose(1.0, u2, 0.0, 0.0)
+    assert second[0] == pytest.approx(grid.theta_centres()[i2], abs=1e-9)
+    # a best site already on the gaze axis does not move the head
+    g3 = GazeChooser(grid, LIMITS, dwell=0.0)
+    u3 = np.zeros_like(u)
+    u3[int(grid.theta_index(1 * DEG)), int(grid.phi_index(0.5 * DEG))] = 1.0
+    assert g3.choose(0.0, u3, 0.0, 0.0) is None
+
+
+def test_nothing_worth_looking_at_keeps_the_head_still(grid):
+    f = OccupancyFilter(grid)
+    m = Explorer(grid).evaluate(f)           # uniform prior: no gradient anywhere
+    assert m.utility.max() == 0.0
+    assert GazeChooser(grid, LIMITS).choose(0.0, m.utility, 0.0, 0.0) is None
