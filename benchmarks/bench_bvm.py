@@ -27,13 +27,21 @@ DEG = math.pi / 180
 MB = 1e6
 
 
+CPU: dict = {}
+
+
 def best_of(fn, reps: int) -> float:
+    """Best wall time of ``reps`` calls (after a warm-up); the best CPU time of the process
+    over the same calls (all threads) is kept in ``CPU[fn]``."""
     fn()
-    ts = []
+    ts, cs = [], []
     for _ in range(reps):
+        c = time.process_time()
         t = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t)
+        cs.append(time.process_time() - c)
+    CPU["last"] = min(cs)
     return min(ts)
 
 
@@ -187,17 +195,27 @@ def main() -> None:
     def row(what, size, t, goal=None, nbytes=None, mem=None, note=""):
         floor = nbytes / bw if nbytes else None
         verdict = "" if goal is None else ("meets" if t <= goal else "misses")
-        rows.append((what, size, f"{t * 1e3:.2f}", "" if goal is None else f"≤ {goal * 1e3:g}",
+        cpu = CPU.pop("last", None)
+        rows.append((what, size, f"{t * 1e3:.2f}", "" if cpu is None else f"{cpu * 1e3:.1f}",
+                     "" if goal is None else f"≤ {goal * 1e3:g}",
                      verdict, "" if nbytes is None else f"{nbytes / MB:.1f}",
                      "" if floor is None else f"{floor * 1e3:.2f}",
                      "" if floor is None else f"{t / floor:.2f}",
                      "" if mem is None else mem, note))
 
+    import os
+
+    import numba
+    load = os.getloadavg()[0]
+    rows.append(("machine", f"{os.cpu_count()} cores, {numba.get_num_threads()} numba threads",
+                 "", "", "", "", "", "", "", "", f"load average {load:.2f} at start (others' "
+                 f"work on the cores slows every 2-thread row)"))
     seed_grid = Grid(10, 1.0, 2.5, 1 * DEG, 2 * DEG)
     state_bytes = seed_grid.memory_bytes(27)["state"]
     bw, bw_name, bws = copy_bandwidth(state_bytes, reps)
+    CPU.clear()
     for name, b in bws.items():
-        rows.append((f"copy bandwidth: {name}", f"{state_bytes / MB:.0f} MB", "", "", "",
+        rows.append((f"copy bandwidth: {name}", f"{state_bytes / MB:.0f} MB", "", "", "", "",
                      f"{2 * state_bytes / MB:.0f}", "", "", "", f"{b / 1e9:.1f} GB/s"
                      + (" (floor basis)" if name == bw_name else "")))
 
@@ -223,6 +241,10 @@ def main() -> None:
         return t
 
     t_step = filter_case(seed_grid, 27, 0.012, "filter step N=10, Δθ=1°, Δφ=2°", numpy_too=True)
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    filter_case(seed_grid, 27, None, "  same on 1 thread")
+    numba.set_num_threads(threads)
     f = OccupancyFilter(seed_grid)
     l1 = rng.normal(0, 1, seed_grid.shape).astype(np.float32)
     l0 = np.zeros(seed_grid.shape, np.float32)
@@ -249,6 +271,11 @@ def main() -> None:
     acc_bytes = vm._acc.nbytes + vm._wsum.nbytes
     row("vision model 640×480", f"{frame.rho.size:,} px", t_vis, 0.008,
         in_bytes + out_bytes + 3 * acc_bytes, note=f"{vm.last_pixels_used:,} pixels used")
+    numba.set_num_threads(1)
+    vm1 = VisionModel(seed_grid)
+    row("  same on 1 thread", f"{frame.rho.size:,} px", best_of(lambda: vm1(frame), reps), None,
+        in_bytes + out_bytes + 3 * acc_bytes // 2)
+    numba.set_num_threads(threads)
     t_vnp = best_of(lambda: numpy_vision(vm, frame), 1)
     row("  before: numpy vision model", f"{frame.rho.size:,} px", t_vnp,
         note=f"numba is {t_vnp / t_vis:.0f}× faster")
@@ -267,7 +294,7 @@ def main() -> None:
     try:
         import pyoctomap
     except ImportError:
-        rows.append(("OctoMap insertion", "", "", "", "", "", "", "", "",
+        rows.append(("OctoMap insertion", "", "", "", "", "", "", "", "", "",
                      "pyoctomap not installed (pip install pyoctomap)"))
     else:
         ok = np.isfinite(frame.rho)
@@ -301,7 +328,8 @@ def main() -> None:
             del f, l1, l0
             gc.collect()
 
-    head = ("what", "size", "time (ms)", "goal (ms)", "", "bytes moved (MB)",
+    head = ("what", "size", "time (ms)", "CPU, all threads (ms)", "goal (ms)", "",
+            "bytes moved (MB)",
             "bandwidth floor (ms)", "× floor", "memory", "note")
     print("| " + " | ".join(head) + " |")
     print("|" + "|".join("---" for _ in head) + "|")
