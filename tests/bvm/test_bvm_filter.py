@@ -240,3 +240,18 @@ def test_a_pan_is_fused_into_the_next_step_exactly():
     assert np.allclose(a.state, b.state, atol=1e-7)
     assert a.shift(-g.dtheta) == (-1, 0)
     assert np.array_equal(a.occupancy(), np.roll(b.occupancy(), -1, axis=1))
+
+
+@pytest.mark.parametrize("n_theta, wrap", [(1, True), (3, True), (1, False)])
+def test_tiny_azimuth_ranges_follow_the_equations(n_theta, wrap):
+    span = 2 * math.pi if wrap else math.pi / 6
+    g = Grid(3, 1.0, 2.0, span / n_theta, math.pi / 3, theta_min=-math.pi if wrap else 0.0,
+             theta_max=-math.pi + span if wrap else span)
+    f = OccupancyFilter(g, epsilon=0.05, motion_mix=0.1, prior=0.2)
+    rng = np.random.default_rng(4)
+    ref = f.state.astype(float)
+    for _ in range(3):
+        ll1, ll0 = rng.normal(0, 2, g.shape), rng.normal(0, 2, g.shape)
+        ref = reference_step(ref, ll1, ll0, f.motions, 0.05, 0.1, 0.2, g.wraps_theta)
+        f.step(ll1, ll0)
+    assert np.allclose(f.state, ref, atol=2e-6)
