@@ -111,6 +111,9 @@ class VisionModel:
         m and r of the column weight κ = min(Σλ / m, r).
     sigma_min : float
         Floor of σ in log-index cells (keeps a perfect pixel finite).
+
+    The model keeps its column accumulators between calls (no allocation per frame): use one
+    model per thread.
     """
 
     grid: Grid
