@@ -5,24 +5,31 @@ cochlear channels of the two ears (Faller & Merimaa 2004, "Source localization i
 listening situations: selection of binaural cues based on interaural coherence", JASA 116(5))
 and yields the measurement vector Z = [τ, ΔL(f_1) … ΔL(f_M)].
 
-Definitions (all per buffer):
+Definitions (per buffer; the buffer is cut into J = 5 *cue instants* of 10 ms):
 
 - ``tau`` τ (s) = t_left − t_right, the arrival time at the left microphone minus the arrival
   time at the right one. τ > 0 when the sound reaches the left microphone *later*, i.e. for a
   source on the right (θ < 0); τ < 0 for a source on the left. One value for all frequencies:
   the peak of the generalised cross-correlation with phase transform (GCC-PHAT, Knapp & Carter
-  1976) searched only within ±``max_itd``, refined below one sample by Newton steps on the
-  continuous cross-correlation R(τ) = Σ_f W(f) cos(∠G(f) + 2π f τ).
-- ``ild`` ΔL(f_k) (dB) = 10 log10(E_left,k / E_right,k), the energy ratio of channel k over the
-  buffer: positive when the left ear is louder (source on the left).
+  1976), its phase-normalised cross-spectra summed over the instants, each instant's bins kept
+  only where a channel covering them is coherent at that instant; searched only within
+  ±``max_itd``, refined below one sample by Newton steps on the continuous cross-correlation
+  R(τ) = Σ_f |P(f)| cos(∠P(f) + 2π f τ).
+- ``ild`` ΔL(f_k) (dB) = 10 log10(E_left,k / E_right,k), the energy ratio of channel k over
+  its selected instants (over the whole buffer where none is selected): positive when the
+  left ear is louder (source on the left).
 - ``coherence`` IC_k: the maximum over |lag| ≤ max_itd of the normalised cross-correlation of
-  channel k's left and right outputs (Faller & Merimaa 2004, eq. 3), in [0, 1].
-- ``reliable`` IC_k ≥ ``c0``: Faller & Merimaa's cue selection. Only reliable channels'
-  frequency bands enter τ (GCC-PHAT weight 0 elsewhere), so a diffuse or noisy band cannot
-  pull the time difference.
+  channel k's left and right outputs over the buffer (Faller & Merimaa 2004, eq. 3), in
+  [0, 1]: the instants' cross-correlations summed, each corrected for the overlap it loses
+  at that lag.
+- ``selected`` (M, J): IC of channel k at instant j ≥ ``c0``: Faller & Merimaa's cue
+  selection (the instants where one source dominates). ``reliable`` (M,): IC_k ≥ c0 over the
+  buffer.
 - ``active``: the buffer's level is above the activity threshold *and* at least
-  ``min_reliable`` channels (3) are reliable. Inactive buffers carry τ = NaN: silence, diffuse
-  noise and sounds too narrow-band to time yield no cues.
+  ``min_reliable`` channels (3) are reliable over the buffer (a 10 ms instant of a 35 Hz wide
+  channel holds too few degrees of freedom to tell a source from noise, the buffer does).
+  Inactive buffers carry τ = NaN: silence, diffuse noise and sounds too narrow-band to time
+  yield no cues.
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
+from scipy import fft as _fft   # pocketfft with batched real transforms; light to import
 
 from .cochlea import Cochlea, erb
 
@@ -53,6 +61,7 @@ class BinauralCues:
     active : a source was heard (level and coherence).
     level_db : buffer level (dB re full scale, mean of both ears' energies).
     tau_peak : height of the GCC-PHAT peak at τ, in [0, 1] (1: a pure delay).
+    selected : (M, J) bool, the cue instants kept per channel (coherence ≥ c0).
     """
 
     t: float
@@ -64,6 +73,7 @@ class BinauralCues:
     active: bool
     level_db: float
     tau_peak: float = 0.0
+    selected: np.ndarray | None = None
 
     @property
     def z(self) -> np.ndarray:
@@ -81,6 +91,8 @@ class CueSettings:
         ~0.75, about 1/√(ERB·T), so 0.85 rejects it while direct sound scores > 0.9).
     threshold_db : activity threshold, buffer level in dB re full scale.
     newton_steps : sub-sample refinement steps of τ.
+    instants : cue instants per buffer (10 ms each in a 50 ms buffer; fewer when the buffer
+        is short), where coherence is tested per channel and instant.
     min_reliable : channels that must pass c0 for the buffer to be active: one or two narrow
         low channels pass c0 by chance on noise (few degrees of freedom in 50 ms) and give
         the GCC-PHAT only a narrow band, whose correlation peak is broad and ambiguous.
@@ -91,11 +103,11 @@ class CueSettings:
     threshold_db: float = -70.0
     newton_steps: int = 3
     min_reliable: int = 3
+    instants: int = 5
 
 
 def _next_fast_len(n: int) -> int:
-    from scipy.fft import next_fast_len
-    return next_fast_len(n, real=True)
+    return _fft.next_fast_len(n, real=True)
 
 
 class BinauralUnit:
@@ -138,15 +150,19 @@ class BinauralUnit:
     def reset(self) -> None:
         self.cochlea.reset()
 
-    # -- per buffer length: FFT size, bin frequencies, bin → channel
-    def _plan(self, n: int) -> tuple[int, np.ndarray, np.ndarray]:
+    # -- per buffer length: FFT sizes, bin frequencies, bin → channel
+    def _plan(self, n: int) -> "_Plan":
         plan = self._plans.get(n)
         if plan is None:
-            nfft = _next_fast_len(n + self.max_lag + 1)
-            f = np.fft.rfftfreq(nfft, 1.0 / self.samplerate)
+            L = self.max_lag
+            J = max(1, min(int(self.settings.instants), n // (4 * L + 4)))
+            sub = -(-n // J)                                   # frames per instant
+            nsub = _next_fast_len(sub + L + 1)
+            f = np.fft.rfftfreq(nsub, 1.0 / self.samplerate)
             # each bin belongs to the channels whose band (cf ± ERB) holds it: (M, F) bool
             member = (f[None, :] >= self._band_lo[:, None]) & (f[None, :] <= self._band_hi[:, None])
-            plan = (nfft, f, member)
+            lags = np.concatenate([np.arange(L + 1), np.arange(-L, 0)])
+            plan = _Plan(J, sub, nsub, f, member, sub / np.maximum(sub - np.abs(lags), 1))
             self._plans[n] = plan
         return plan
 
@@ -170,62 +186,85 @@ class BinauralUnit:
         if not np.all(np.isfinite(x)):
             raise ValueError("block holds NaN or inf")
         s = self.settings
-        nfft, f, member = self._plan(n)
+        plan = self._plan(n)
+        L = self.max_lag
+        tiny = 1e-30
         energy = np.einsum("ij,ij->j", x, x) / n
         level_db = float(10.0 * np.log10(max(energy.mean(), 1e-30)))
 
-        # cochlea: (M, 2, n); per-channel energies and interaural coherence
+        # cochlea (M, 2, n), cut into the J cue instants: energies and cross-correlations
         y = self.cochlea.process(x)
-        e = np.einsum("kcn,kcn->kc", y, y)                      # (M, 2)
-        tiny = 1e-30
-        ild = 10.0 * np.log10((e[:, 0] + tiny) / (e[:, 1] + tiny))
-        Y = np.fft.rfft(y, nfft, axis=-1)                       # (M, 2, F)
-        cc = np.fft.irfft(Y[:, 0] * np.conj(Y[:, 1]), nfft, axis=-1)
-        L = self.max_lag
-        lags = np.concatenate([cc[:, :L + 1], cc[:, nfft - L:]], axis=1)
-        coherence = np.clip(np.max(lags, axis=1) / np.sqrt(e[:, 0] * e[:, 1] + tiny), 0.0, 1.0)
+        M = y.shape[0]
+        J, sub = plan.instants, plan.sub
+        pad = J * sub - n
+        if pad:
+            y = np.concatenate([y, np.zeros((M, 2, pad))], axis=-1)
+        ys = y.reshape(M, 2, J, sub)
+        es = np.einsum("kcjn,kcjn->kcj", ys, ys)               # (M, 2, J)
+        Ys = _fft.rfft(ys, plan.nsub, axis=-1)
+        ccs = _fft.irfft(Ys[:, 0] * np.conj(Ys[:, 1]), plan.nsub, axis=-1)
+        # lags −L … L, scaled by sub / (sub − |lag|) for the overlap an instant loses at a lag
+        ccs = np.concatenate([ccs[..., :L + 1], ccs[..., plan.nsub - L:]], axis=-1) * plan.unbias_sub
+        ic = np.max(ccs, axis=-1) / np.sqrt(es[:, 0] * es[:, 1] + tiny)   # (M, J)
+        selected = ic >= s.c0
+        # over the buffer: the instants' correlations summed, for the reliability test
+        e = es.sum(axis=2)                                      # (M, 2)
+        coherence = np.clip(np.max(ccs.sum(axis=1), axis=1) / np.sqrt(e[:, 0] * e[:, 1] + tiny),
+                            0.0, 1.0)
         reliable = coherence >= s.c0
         active = bool(level_db > s.threshold_db and
                       int(reliable.sum()) >= max(1, min(s.min_reliable, len(reliable))))
 
+        # ILD per channel over its selected instants (all of them where none is selected)
+        use = np.where(selected.any(axis=1, keepdims=True), selected, True)
+        eL = np.sum(es[:, 0] * use, axis=1)
+        eR = np.sum(es[:, 1] * use, axis=1)
+        ild = 10.0 * np.log10((eL + tiny) / (eR + tiny))
+
         tau = math.nan
         peak = 0.0
         if active:
-            weight = member[reliable].any(axis=0).astype(np.float64)
-            tau, peak = self._gcc_phat(x, nfft, f, weight)
+            xp = np.concatenate([x, np.zeros((pad, 2))]) if pad else x
+            xs = np.ascontiguousarray(xp.T).reshape(2, J, sub)
+            # bins of instant j that a selected channel covers: (J, F)
+            weight = (selected[:, :, None] & plan.member[:, None, :]).any(axis=0)
+            tau, peak = self._gcc_phat(xs, plan, weight.astype(np.float64))
             if not math.isfinite(tau):
                 active = False
         return BinauralCues(t=float(t), tau=tau, ild=ild, centre_freqs=self.centre_freqs,
                             coherence=coherence, reliable=reliable, active=active,
-                            level_db=level_db, tau_peak=peak)
+                            level_db=level_db, tau_peak=peak, selected=selected)
 
-    def _gcc_phat(self, x: np.ndarray, nfft: int, f: np.ndarray,
+    def _gcc_phat(self, xs: np.ndarray, plan: "_Plan",
                   weight: np.ndarray) -> tuple[float, float]:
-        """τ (s, left minus right) and the normalised peak height of the band-limited,
-        coherence-gated GCC-PHAT."""
-        X = np.fft.rfft(x, nfft, axis=0)
-        G = X[:, 0] * np.conj(X[:, 1])
+        """τ (s, left minus right) and the normalised peak height of the GCC-PHAT summed over
+        the cue instants, each instant's bins weighted by its selected channels.
+
+        xs : (2, J, sub) the instants' samples; weight : (J, F).
+        """
+        X = _fft.rfft(xs, plan.nsub, axis=-1)                  # (2, J, F)
+        G = X[0] * np.conj(X[1])
         mag = np.abs(G)
         w = weight * (mag > 1e-12 * (mag.max() + 1e-300))
         wsum = w.sum()
         if wsum <= 0:
             return math.nan, 0.0
-        P = np.where(w > 0, G / np.maximum(mag, 1e-300), 0.0) * w
-        r = np.fft.irfft(P, nfft)
+        P = np.sum(np.where(w > 0, G / np.maximum(mag, 1e-300), 0.0) * w, axis=0)   # (F,)
+        nsub = plan.nsub
+        r = _fft.irfft(P, nsub)
         L = self.max_lag
-        window = np.concatenate([r[nfft - L:], r[:L + 1]])      # lags −L … L
+        window = np.concatenate([r[nsub - L:], r[:L + 1]])      # lags −L … L
         i = int(np.argmax(window))
         lag0 = float(i - L)
-        # parabolic start, then Newton on the continuous R(τ) = Σ w cos(φ + 2π f τ)
+        # parabolic start, then Newton on the continuous R(τ) = Σ |P| cos(∠P + 2π f τ)
         if 0 < i < 2 * L:
             a, b, c = window[i - 1], window[i], window[i + 1]
             den = a - 2 * b + c
             if den < 0:
                 lag0 += 0.5 * (a - c) / den
-        phi = np.angle(P)
-        om = 2.0 * np.pi * f
-        sel = w > 0
-        phi, om, ws = phi[sel], om[sel], w[sel]
+        amp = np.abs(P)
+        sel = amp > 0
+        phi, om, ws = np.angle(P[sel]), 2.0 * np.pi * plan.f[sel], amp[sel]
         tau = lag0 / self.samplerate
         for _ in range(self.settings.newton_steps):
             arg = phi + om * tau
@@ -243,6 +282,18 @@ class BinauralUnit:
         if abs(tau) > self.settings.max_itd + 1.0 / self.samplerate:
             return math.nan, peak
         return float(tau), peak
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """FFT sizes and tables for one buffer length."""
+
+    instants: int              # J cue instants per buffer
+    sub: int                   # frames per instant
+    nsub: int                  # FFT size of an instant
+    f: np.ndarray              # (F,) bin frequencies of an instant's FFT, Hz
+    member: np.ndarray         # (M, F) bins inside each channel's band
+    unbias_sub: np.ndarray     # (2L+1,) sub / (sub − |lag|): the overlap lost at each lag
 
 
 class CueStream:
