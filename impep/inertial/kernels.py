@@ -17,7 +17,8 @@ from numba import njit
 
 # parameter vector layout (see particle.FilterParams.vector)
 (P_SIGMA_OMEGA, P_GYRO_DENSITY, P_SIGMA_F2, P_DT_REF, P_G, P_RESAMPLE, P_GAP,
- P_GAP_WALK, P_BURST_P, P_SIGMA_F2_BURST) = range(10)
+ P_GAP_WALK, P_BURST_P, P_SIGMA_F2_BURST, P_BIAS_TAU, P_BIAS_GATE, P_BIAS_LIMIT,
+ P_BIAS_SPREAD) = range(14)
 
 
 @njit(cache=True)
@@ -39,7 +40,7 @@ def _systematic(w, total, u0, idx):
 
 @njit(cache=True)
 def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
-              out_q, out_om, out_spread, out_ess, scratch_q, scratch_om, idx):
+              out_q, out_om, out_spread, out_ess, scratch_q, scratch_om, idx, bias, qprev):
     """Advance the particles over ``gyr``/``acc`` (m, 3) with time steps ``dts`` (m,) s.
 
     normals (m, N, 3) standard normal draws, uniforms (m,) in [0, 1). Writes the weighted
@@ -87,9 +88,13 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         ux = -acc[j, 0]
         uy = -acc[j, 1]
         uz = -acc[j, 2]
-        gx = gyr[j, 0] * kgain
-        gy = gyr[j, 1] * kgain
-        gz = gyr[j, 2] * kgain
+        # the gyro with the learnt bias taken off
+        bx = gyr[j, 0] - bias[0]
+        by = gyr[j, 1] - bias[1]
+        bz = gyr[j, 2] - bias[2]
+        gx = bx * kgain
+        gy = by * kgain
+        gz = bz * kgain
         lmax = -1e300
         for i in range(n):
             wx = gx + s * normals[j, i, 0]
@@ -226,6 +231,41 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         out_om[j, 1] = oy
         out_om[j, 2] = oz
         out_spread[j] = math.sqrt(spread2)
+        # gyro-bias integral feedback (an extension of the seed's model, like the integral
+        # term of Mahony et al. 2008): the mean turns by what the (corrected) gyro says plus
+        # the correction gravity imposes; a lasting correction is a bias. Learnt only on slow
+        # turns (at speed the cloud's lag dominates), once the tilt is known, and only its
+        # horizontal part (the heading's is unobservable: just the jitter of the mean).
+        tau = par[P_BIAS_TAU]
+        if (tau > 0.0 and dts[j] <= par[P_GAP] and out_spread[j] < par[P_BIAS_SPREAD]
+                and math.sqrt(bx * bx + by * by + bz * bz) < par[P_BIAS_GATE]):
+            pw = qprev[0]
+            px = -qprev[1]
+            py = -qprev[2]
+            pz = -qprev[3]
+            rw = pw * mw - px * mx - py * my - pz * mz
+            rx = pw * mx + px * mw + py * mz - pz * my
+            ry = pw * my - px * mz + py * mw + pz * mx
+            rz = pw * mz + px * my - py * mx + pz * mw
+            if rw < 0.0:
+                rw, rx, ry, rz = -rw, -rx, -ry, -rz
+            sh = math.sqrt(rx * rx + ry * ry + rz * rz)
+            f = 2.0 if sh < 1e-12 else 2.0 * math.atan2(sh, rw) / sh
+            cx = f * rx - bx * dt
+            cy = f * ry - by * dt
+            cz = f * rz - bz * dt
+            d = cx * uz_x + cy * uz_y + cz * uz_z
+            cx -= d * uz_x
+            cy -= d * uz_y
+            cz -= d * uz_z
+            lim = par[P_BIAS_LIMIT]
+            bias[0] = min(lim, max(-lim, bias[0] - cx / tau))
+            bias[1] = min(lim, max(-lim, bias[1] - cy / tau))
+            bias[2] = min(lim, max(-lim, bias[2] - cz / tau))
+        qprev[0] = mw
+        qprev[1] = mx
+        qprev[2] = my
+        qprev[3] = mz
         # resample: a new set drawn from the old with probability w (002 §4.1.2)
         if ess < par[P_RESAMPLE]:
             _systematic(wbuf, wsum, uniforms[j], idx)
@@ -258,7 +298,8 @@ def warm_up() -> None:
     q[:, 0] = 1.0
     args = (q, np.zeros((n, 3)), np.zeros(n), np.zeros((m, 3)), np.tile([0, 0, 9.8], (m, 1)),
             np.full(m, 0.01), np.zeros((m, n, 3), dtype=np.float32), np.full(m, 0.5),
-            np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1, 0.1, 9.0]), np.zeros((m, 4)),
+            np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1, 0.1, 9.0, 10.0, 0.3, 0.1,
+                      0.03]), np.zeros((m, 4)),
             np.zeros((m, 3)), np.zeros(m), np.zeros(m), np.zeros((n, 4)), np.zeros((n, 3)),
-            np.zeros(n, dtype=np.int64))
+            np.zeros(n, dtype=np.int64), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
     run_chunk(*args)

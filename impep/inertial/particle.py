@@ -101,7 +101,8 @@ class FilterParams:
         return np.array([self.sigma_omega, self.gyro_density,
                          self.sigma_a ** 2 + self.sigma_upsilon ** 2, self.dt_ref, self.g,
                          self.resample_below, self.max_dt, self.gap_walk, self.burst_p,
-                         self.sigma_a_burst ** 2 + self.sigma_upsilon ** 2], dtype=float)
+                         self.sigma_a_burst ** 2 + self.sigma_upsilon ** 2, self.bias_tau,
+                         self.bias_gate, self.bias_limit, BIAS_SPREAD_GATE], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -198,8 +199,9 @@ class VestibularFilter:
         self.updates = 0
         self._t_last: float | None = None
         self._last_acc = np.array([0.0, 0.0, self.params.g])
-        #: gyro bias estimate (rad/s), see :meth:`_update_bias`
+        #: gyro bias estimate (rad/s), learnt by the kernel (see FilterParams.bias_tau)
         self.bias = np.zeros(3)
+        self._qprev = np.array([1.0, 0.0, 0.0, 0.0])
 
     # -- set-up
     def initialise(self, acc: np.ndarray, attitude: np.ndarray | None = None) -> None:
@@ -285,54 +287,18 @@ class VestibularFilter:
         out_sp = np.empty(m)
         out_ess = np.empty(m)
         self.gaps += int(np.count_nonzero(dts > self.params.max_dt))
-        tau = self.params.bias_tau
+        if self.last is not None:
+            self._qprev[:] = self.last.quat
         for s in range(0, m, self.chunk):
             e = min(m, s + self.chunk)
             normals = self.rng.standard_normal((e - s, n, 3), dtype=np.float32)
             uniforms = self.rng.random(e - s)
-            g_in = gyr[s:e] - self.bias if tau > 0 else gyr[s:e]
             self.resamplings += self._k.run_chunk(
-                self.q, self.om, self.logw, g_in, acc[s:e], dts[s:e], normals, uniforms,
+                self.q, self.om, self.logw, gyr[s:e], acc[s:e], dts[s:e], normals, uniforms,
                 self._par, out_q[s:e], out_om[s:e], out_sp[s:e], out_ess[s:e], self._sq,
-                self._som, self._idx)
-            if tau > 0:
-                prev = self.last.quat if s == 0 and self.last is not None else out_q[s - 1]
-                self._update_bias(prev, out_q[s:e], g_in, dts[s:e], out_sp[s:e])
+                self._som, self._idx, self.bias, self._qprev)
         self.updates += m
         return out_q, out_om, out_sp, out_ess
-
-    def _update_bias(self, q_prev, qs, g_in, dts, spread) -> None:
-        """Integral feedback on the gyro bias (an extension of the seed's model).
-
-        The cloud's mean turns by what the gyro says plus the correction gravity imposes; a
-        persistent correction is a gyro bias. It is integrated with time constant bias_tau
-        (like the integral term of Mahony et al. 2008) and taken off the gyro before the
-        particles see it. Only the horizontal components are observable; the vertical one
-        only sees the jitter of the mean's heading, so the correction is projected on the
-        horizontal plane first; nothing is learnt until the tilt is known (spread < 2°).
-        """
-        seq = np.vstack([q_prev[None, :], qs])
-        rel = _quat_mul(seq[:-1] * np.array([1.0, -1.0, -1.0, -1.0]), seq[1:])
-        rel *= np.where(rel[:, :1] < 0, -1.0, 1.0)
-        # learn only from slow turns: at speed the cloud's lag and the discretisation
-        # dominate the correction, not the bias
-        ok = ((dts <= self.params.max_dt) & (spread < BIAS_SPREAD_GATE)
-              & (np.linalg.norm(g_in, axis=1) < self.params.bias_gate))
-        if not np.any(ok):
-            return
-        v = rel[ok, 1:]
-        sin_half = np.linalg.norm(v, axis=1, keepdims=True)
-        angle = 2.0 * np.arctan2(sin_half, rel[ok, :1])
-        rate = v * np.where(sin_half > 1e-12, angle / np.maximum(sin_half, 1e-12), 2.0) \
-            / dts[ok, None]
-        c = (rate - g_in[ok]) * dts[ok, None]
-        qw, qx, qy, qz = seq[1:][ok].T
-        up = np.stack([2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx),
-                       1 - 2 * (qx * qx + qy * qy)], axis=1)      # world z in the sensor frame
-        corr = (c - np.sum(c * up, axis=1, keepdims=True) * up).sum(0)
-        self.bias = self.bias - corr / self.params.bias_tau
-        lim = self.params.bias_limit
-        self.bias = np.clip(self.bias, -lim, lim)
 
     def _estimate(self, q, om, spread, ess, t, acc=None) -> InertialEstimate:
         R = matrix_from_quat(q)
