@@ -148,7 +148,7 @@ def speed_online(n_particles: int, n: int = 2000) -> float:
     rng = np.random.default_rng(0)
     gyr = rng.normal(0, 0.1, (n, 3))
     acc = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.05, (n, 3))
-    f = VestibularFilter(n_particles=n_particles, seed=0, chunk=1)
+    f = VestibularFilter(n_particles=n_particles, seed=0)
     f.update(gyr[0], acc[0], 0.01)
     t = time.perf_counter()
     for k in range(1, n):

@@ -167,7 +167,8 @@ class VestibularFilter:
     params : FilterParams
         Model parameters.
     chunk : int
-        Samples per kernel call in :meth:`process` (random draws are made per chunk).
+        Steps of random draws made at a time (and the longest kernel call); the estimates
+        do not depend on it being split into calls of :meth:`update` or :meth:`process`.
     """
 
     n_particles: int = 3072
@@ -176,6 +177,8 @@ class VestibularFilter:
     chunk: int = 64
 
     def __post_init__(self) -> None:
+        if int(self.chunk) != self.chunk or self.chunk < 1:
+            raise ValueError(f"chunk must be an integer >= 1, got {self.chunk!r}")
         if int(self.n_particles) != self.n_particles or self.n_particles < 2:
             raise ValueError(f"n_particles must be an integer >= 2, got {self.n_particles!r}")
         from . import kernels   # numba: imported only when a filter is built
@@ -202,6 +205,9 @@ class VestibularFilter:
         #: gyro bias estimate (rad/s), learnt by the kernel (see FilterParams.bias_tau)
         self.bias = np.zeros(3)
         self._qprev = np.array([1.0, 0.0, 0.0, 0.0])
+        self._pool = np.zeros((0, n, 3), dtype=np.float32)
+        self._pool_u = np.zeros(0)
+        self._pool_pos = self.chunk
 
     # -- set-up
     def initialise(self, acc: np.ndarray, attitude: np.ndarray | None = None) -> None:
@@ -289,14 +295,23 @@ class VestibularFilter:
         self.gaps += int(np.count_nonzero(dts > self.params.max_dt))
         if self.last is not None:
             self._qprev[:] = self.last.quat
-        for s in range(0, m, self.chunk):
-            e = min(m, s + self.chunk)
-            normals = self.rng.standard_normal((e - s, n, 3), dtype=np.float32)
-            uniforms = self.rng.random(e - s)
+        s = 0
+        while s < m:
+            if self._pool_pos >= self.chunk:
+                # random draws come in blocks of `chunk` steps, consumed in order, so the
+                # estimates depend on the seed and the data only, not on how calls split them
+                self._pool = self.rng.standard_normal((self.chunk, n, 3), dtype=np.float32)
+                self._pool_u = self.rng.random(self.chunk)
+                self._pool_pos = 0
+            k = min(m - s, self.chunk - self._pool_pos)
+            a, b = self._pool_pos, self._pool_pos + k
+            e = s + k
             self.resamplings += self._k.run_chunk(
-                self.q, self.om, self.logw, gyr[s:e], acc[s:e], dts[s:e], normals, uniforms,
-                self._par, out_q[s:e], out_om[s:e], out_sp[s:e], out_ess[s:e], self._sq,
-                self._som, self._idx, self.bias, self._qprev)
+                self.q, self.om, self.logw, gyr[s:e], acc[s:e], dts[s:e], self._pool[a:b],
+                self._pool_u[a:b], self._par, out_q[s:e], out_om[s:e], out_sp[s:e],
+                out_ess[s:e], self._sq, self._som, self._idx, self.bias, self._qprev)
+            self._pool_pos = b
+            s = e
         self.updates += m
         return out_q, out_om, out_sp, out_ess
 

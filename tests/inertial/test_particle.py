@@ -72,8 +72,8 @@ def test_same_seed_same_estimate_other_seed_close_but_different():
 def test_update_per_sample_equals_process():
     rng = np.random.default_rng(5)
     _, gyr, acc, _ = simulate([0.2, 0.0, -0.4], np.eye(3), 50, 100.0, rng)
-    f1 = VestibularFilter(n_particles=128, seed=1, chunk=1)
-    f2 = VestibularFilter(n_particles=128, seed=1, chunk=1)
+    f1 = VestibularFilter(n_particles=128, seed=1, chunk=16)
+    f2 = VestibularFilter(n_particles=128, seed=1, chunk=16)
     q1, _, _ = f1.process(gyr, acc, 0.01)
     q2 = np.array([f2.update(g, a, t=0.01 * k).quat for k, (g, a) in enumerate(zip(gyr, acc))])
     np.testing.assert_allclose(q1, q2, atol=1e-12)
