@@ -22,14 +22,13 @@ Definitions (per buffer; the buffer is cut into J = 5 *cue instants* of 10 ms):
   channel k's left and right outputs over the buffer (Faller & Merimaa 2004, eq. 3), in
   [0, 1]: the instants' cross-correlations summed, each corrected for the overlap it loses
   at that lag.
-- ``selected`` (M, J): IC of channel k at instant j ≥ ``c0``: Faller & Merimaa's cue
-  selection (the instants where one source dominates). ``reliable`` (M,): IC_k ≥ c0 over the
+- ``selected`` (M, J): IC of channel k around instant j ≥ ``c0``: Faller & Merimaa's cue
+  selection (the instants where one source dominates), over a window that grows for the
+  narrow low channels so that ERB·T ≥ ``dof``. ``reliable`` (M,): IC_k ≥ c0 over the
   buffer.
 - ``active``: the buffer's level is above the activity threshold *and* at least
-  ``min_reliable`` channels (3) are reliable over the buffer (a 10 ms instant of a 35 Hz wide
-  channel holds too few degrees of freedom to tell a source from noise, the buffer does).
-  Inactive buffers carry τ = NaN: silence, diffuse noise and sounds too narrow-band to time
-  yield no cues.
+  ``min_reliable`` channels (3) have a selected instant. Inactive buffers carry τ = NaN:
+  silence, diffuse noise and sounds too narrow-band to time yield no cues.
 """
 
 from __future__ import annotations
@@ -93,9 +92,12 @@ class CueSettings:
     newton_steps : sub-sample refinement steps of τ.
     instants : cue instants per buffer (10 ms each in a 50 ms buffer; fewer when the buffer
         is short), where coherence is tested per channel and instant.
-    min_reliable : channels that must pass c0 for the buffer to be active: one or two narrow
-        low channels pass c0 by chance on noise (few degrees of freedom in 50 ms) and give
-        the GCC-PHAT only a narrow band, whose correlation peak is broad and ambiguous.
+    dof : bandwidth × time (ERB·T) a channel's coherence window must hold: channel k's
+        coherence at an instant is measured over the ⌈dof / (ERB_k·T_instant)⌉ instants
+        around it (1 above ~2.5 kHz, the whole buffer at 100 Hz).
+    min_reliable : channels that must have a selected instant for the buffer to be active:
+        one or two narrow low channels pass c0 by chance on noise (few degrees of freedom in
+        50 ms) and give the GCC-PHAT only a narrow band, whose peak is broad and ambiguous.
     """
 
     max_itd: float = DEFAULT_MAX_ITD
@@ -104,6 +106,7 @@ class CueSettings:
     newton_steps: int = 3
     min_reliable: int = 3
     instants: int = 5
+    dof: float = 3.0
 
 
 def _next_fast_len(n: int) -> int:
@@ -162,7 +165,13 @@ class BinauralUnit:
             # each bin belongs to the channels whose band (cf ± ERB) holds it: (M, F) bool
             member = (f[None, :] >= self._band_lo[:, None]) & (f[None, :] <= self._band_hi[:, None])
             lags = np.concatenate([np.arange(L + 1), np.arange(-L, 0)])
-            plan = _Plan(J, sub, nsub, f, member, sub / np.maximum(sub - np.abs(lags), 1))
+            # instants per coherence window: ERB·T ≥ dof, at most the whole buffer
+            t_inst = sub / self.samplerate
+            w = np.clip(np.ceil(self.settings.dof / (erb(self.centre_freqs) * t_inst)), 1, J)
+            w = w.astype(np.int64)[:, None]
+            lo = np.clip(np.arange(J)[None, :] - (w - 1) // 2, 0, J - w)
+            plan = _Plan(J, sub, nsub, f, member, sub / np.maximum(sub - np.abs(lags), 1),
+                         lo, lo + w)
             self._plans[n] = plan
         return plan
 
@@ -205,15 +214,25 @@ class BinauralUnit:
         ccs = _fft.irfft(Ys[:, 0] * np.conj(Ys[:, 1]), plan.nsub, axis=-1)
         # lags −L … L, scaled by sub / (sub − |lag|) for the overlap an instant loses at a lag
         ccs = np.concatenate([ccs[..., :L + 1], ccs[..., plan.nsub - L:]], axis=-1) * plan.unbias_sub
-        ic = np.max(ccs, axis=-1) / np.sqrt(es[:, 0] * es[:, 1] + tiny)   # (M, J)
+        # coherence of channel k at instant j over plan.win[k] instants around j: a narrow
+        # channel needs a longer window for its coherence to mean anything (its noise floor
+        # is ≈ 1/√(ERB·T), Faller & Merimaa's time constant grows likewise at low frequency)
+        c_cc = np.concatenate([np.zeros((M, 1, ccs.shape[-1])), np.cumsum(ccs, axis=1)], axis=1)
+        c_e = np.concatenate([np.zeros((M, 2, 1)), np.cumsum(es, axis=2)], axis=2)
+        a, b = plan.win_lo, plan.win_hi                           # (M, J) instant ranges
+        cc_w = (np.take_along_axis(c_cc, b[:, :, None], axis=1) -
+                np.take_along_axis(c_cc, a[:, :, None], axis=1))
+        e_w = (np.take_along_axis(c_e, np.repeat(b[:, None], 2, axis=1), axis=2) -
+               np.take_along_axis(c_e, np.repeat(a[:, None], 2, axis=1), axis=2))
+        ic = np.max(cc_w, axis=-1) / np.sqrt(e_w[:, 0] * e_w[:, 1] + tiny)   # (M, J)
         selected = ic >= s.c0
+        heard = int(selected.any(axis=1).sum())
+        active = bool(level_db > s.threshold_db and heard >= max(1, min(s.min_reliable, M)))
         # over the buffer: the instants' correlations summed, for the reliability test
         e = es.sum(axis=2)                                      # (M, 2)
         coherence = np.clip(np.max(ccs.sum(axis=1), axis=1) / np.sqrt(e[:, 0] * e[:, 1] + tiny),
                             0.0, 1.0)
         reliable = coherence >= s.c0
-        active = bool(level_db > s.threshold_db and
-                      int(reliable.sum()) >= max(1, min(s.min_reliable, len(reliable))))
 
         # ILD per channel over its selected instants (all of them where none is selected)
         use = np.where(selected.any(axis=1, keepdims=True), selected, True)
@@ -294,6 +313,8 @@ class _Plan:
     f: np.ndarray              # (F,) bin frequencies of an instant's FFT, Hz
     member: np.ndarray         # (M, F) bins inside each channel's band
     unbias_sub: np.ndarray     # (2L+1,) sub / (sub − |lag|): the overlap lost at each lag
+    win_lo: np.ndarray         # (M, J) first instant of channel k's window around instant j
+    win_hi: np.ndarray         # (M, J) one past its last
 
 
 class CueStream:

@@ -146,3 +146,30 @@ def test_bad_input_says_what_to_fix():
         binaural_cues(pair(0.0), FS, windw=3)
     with pytest.raises(ValueError, match="c0"):
         binaural_cues(pair(0.0), FS, c0=1.5)
+
+
+def test_cue_instants_keep_the_coherent_part_of_a_buffer():
+    # first 20 ms: independent noise in each ear (+10 dB left); last 30 ms: a source with a
+    # known ITD and −6 dB ILD. Only the source's instants are selected and give the cues.
+    rng = np.random.default_rng(8)
+    x = pair(-2.5e-4, gain_l=0.5, gain_r=1.0, seed=8)
+    k = 882
+    x[:k] = 0.05 * rng.standard_normal((k, 2)) * np.array([10 ** 0.5, 1.0])
+    c = binaural_cues(x, FS)
+    assert c.selected.shape == (16, 5)
+    hi = c.centre_freqs > 2500                 # channels timed per 10 ms instant
+    assert not c.selected[hi, :2].any() and c.selected[hi, 3:].all()
+    assert c.tau == pytest.approx(-2.5e-4, abs=3e-6)
+    np.testing.assert_allclose(c.ild[hi], -6.02, atol=0.5)
+
+
+def test_an_echo_from_elsewhere_does_not_pull_tau_far():
+    # the direct sound at −300 µs, an echo 15 ms later from the other side, −6 dB
+    rng = np.random.default_rng(9)
+    s = rng.standard_normal(N + 4000)
+    left = delay(s, 1e-3 + 3e-4) + 0.5 * delay(s, 1e-3 + 15e-3)
+    right = delay(s, 1e-3) + 0.5 * delay(s, 1e-3 + 15e-3 + 2e-4)
+    x = 0.05 * np.stack([left, right], axis=1)[2000:2000 + N]
+    c = binaural_cues(x, FS)
+    assert c.active
+    assert c.tau == pytest.approx(3e-4, abs=10e-6)
