@@ -465,13 +465,20 @@ class FakeStereo(StereoCamera):
 
     def __init__(self, world: World, config: CameraConfig | None = None, *,
                  fps: float | None = None, advance_clock: bool | None = None,
-                 port: str = "fake://", timeout: float = 2.0, **render_opts) -> None:
+                 drop_rate: float = 0.0, port: str = "fake://", timeout: float = 2.0,
+                 **render_opts) -> None:
         super().__init__(port=port, clock=world.clock, timeout=timeout)
         self.world = world
         self.config = config or CameraConfig()
         self.fps = float(fps if fps is not None else self.config.fps)
         if not (self.fps > 0 and math.isfinite(self.fps)):
             raise ValueError(f"fps must be a finite rate > 0 frames/s, got {fps!r}")
+        if not 0 <= drop_rate < 1:
+            raise ValueError(f"drop_rate must be a probability in [0, 1[, got {drop_rate!r}")
+        #: the bus loses a frame now and then (an isochronous packet dropped on IEEE 1394):
+        #: each frame is lost with this probability, counted in stats.dropped
+        self.drop_rate = float(drop_rate)
+        self._drops = world.rng("camera-drops")
         fast = math.isinf(getattr(world.clock, "rate", 1.0))
         self.advance_clock = fast if advance_clock is None else bool(advance_clock)
         self.renderer = StereoRenderer(world, self.config, **render_opts)
@@ -483,6 +490,9 @@ class FakeStereo(StereoCamera):
         due = max(self._next, math.ceil(now * self.fps - 1e-9))
         if due > self._next:
             self.stats.dropped += due - self._next
+        while self.drop_rate and self._drops.random() < self.drop_rate:
+            self.stats.dropped += 1                       # lost on the bus: wait for the next
+            due += 1
         t_k = due / self.fps
         if self.advance_clock:
             self.clock.advance_to(t_k)

@@ -167,3 +167,15 @@ def test_true_rig_depth_of_the_raw_fake_images():
     z = d.rho * np.cos(d.theta) * np.cos(d.phi)   # the wall is a plane of constant Z in {E}
     assert d.valid.mean() > 0.6
     assert np.nanmedian(np.abs(z - (2.0 - eyes_z))) < 0.01
+
+
+def test_fake_stereo_loses_frames_at_its_drop_rate():
+    w = _world([_wall()])
+    cam = FakeStereo(w, CameraConfig(width=32, height=24, focal_px=35.0), fps=10.0,
+                     drop_rate=0.3)
+    idx = [cam.grab().index for _ in range(40)]
+    lost = idx[-1] + 1 - len(idx)
+    assert cam.stats.dropped == lost and 5 <= lost <= 35
+    assert all(b > a for a, b in zip(idx, idx[1:]))
+    with pytest.raises(ValueError, match="drop_rate"):
+        FakeStereo(w, SMALL, drop_rate=1.0)
