@@ -13,8 +13,13 @@ occupied has none. The exploration utility is
 with ∇H from backward differences along ρ, θ, φ in index units, and the gaze goes to the
 argmax of U within the PTU's limits. :class:`GazeChooser` adds the damping a real head needs:
 a minimum fixation time (seed 002 cites fixations of a few hundred ms), hysteresis (a new
-site must beat the current one's utility by a margin), and a dead zone (a site already within
-a few degrees of the gaze is being looked at).
+site must beat the current one's utility by a margin), a dead zone (a site already within
+a few degrees of the gaze is being looked at), and inhibition of return: directions fixated
+in the last seconds have their utility lowered (a Gaussian of ``ior_width`` around each past
+fixation, fading with ``ior_time``), so that the silhouette edges of the object in view, which
+vision keeps uncertain, do not hold the gaze forever while another site (a voice heard off to
+the side) waits. The seed does not describe this term; it is our addition, and
+``ior_strength=0`` turns it off.
 """
 
 from __future__ import annotations
@@ -96,8 +101,14 @@ class GazeChooser:
     """
 
     def __init__(self, grid: Grid, limits, dwell: float = 0.4, hysteresis: float = 0.2,
-                 dead_zone: float = math.radians(3.0), min_utility: float = 1e-3) -> None:
+                 dead_zone: float = math.radians(3.0), min_utility: float = 1e-3,
+                 ior_strength: float = 0.8, ior_width: float = math.radians(12.0),
+                 ior_time: float = 4.0) -> None:
         self.grid = grid
+        self.ior_strength = float(ior_strength)
+        self.ior_width = float(ior_width)
+        self.ior_time = float(ior_time)
+        self.fixations: list[tuple[float, np.ndarray]] = []   # (t, gaze direction in {PT})
         self.limits = limits
         self.dwell = float(dwell)
         self.hysteresis = float(hysteresis)
@@ -122,6 +133,19 @@ class GazeChooser:
         (p0, p1), (t0, t1) = self.limits
         return (tp >= p0) & (tp <= p1) & (tt >= t0) & (tt <= t1), tp, tt
 
+    def inhibition(self, t: float, pan: float, tilt: float) -> np.ndarray:
+        """(n_theta, n_phi) factor in [1 − strength, 1] on each line of sight."""
+        self.fixations = [(tf, d) for tf, d in self.fixations if t - tf < 3 * self.ior_time]
+        if not self.fixations or self.ior_strength <= 0:
+            return np.ones(self._dirs.shape[:2])
+        d_pt = self._dirs @ head_rotation(pan, tilt).T
+        keep = np.ones(self._dirs.shape[:2])
+        for tf, g in self.fixations:
+            ang2 = 2.0 * (1.0 - np.clip(d_pt @ g, -1.0, 1.0))     # ≈ angle² for small angles
+            keep *= 1.0 - self.ior_strength * math.exp(-(t - tf) / self.ior_time) * np.exp(
+                -0.5 * ang2 / self.ior_width ** 2)
+        return keep
+
     def choose(self, t: float, utility: np.ndarray, pan: float, tilt: float
                ) -> tuple[float, float] | None:
         """The next gaze (pan, tilt) in rad, or None to stay. ``pan, tilt``: where the head is
@@ -129,7 +153,7 @@ class GazeChooser:
         if t - self.t_last < self.dwell:
             return None
         ok, tp, tt = self.reachable(pan, tilt)
-        u = np.where(ok, utility, 0.0)
+        u = np.where(ok, utility * self.inhibition(t, pan, tilt), 0.0)
         flat = int(np.argmax(u))
         i, j = np.unravel_index(flat, u.shape)
         best = float(u[i, j])
@@ -150,6 +174,10 @@ class GazeChooser:
             cj = int(np.clip(self.grid.phi_index(ph), 0, u.shape[1] - 1))
             if best <= (1.0 + self.hysteresis) * float(u[ci, cj]):
                 return None
+        if self.target is not None:
+            p, q = self.target
+            self.fixations.append((t, np.array([math.sin(p) * math.cos(q), math.sin(q),
+                                                math.cos(p) * math.cos(q)])))
         self.target = cand
         self.t_last = t
         self.shifts += 1

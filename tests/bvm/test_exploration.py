@@ -111,3 +111,27 @@ def test_nothing_worth_looking_at_keeps_the_head_still(grid):
     m = Explorer(grid).evaluate(f)           # uniform prior: no gradient anywhere
     assert m.utility.max() == 0.0
     assert GazeChooser(grid, LIMITS).choose(0.0, m.utility, 0.0, 0.0) is None
+
+
+def test_inhibition_of_return_moves_the_gaze_on(grid):
+    u = np.zeros((grid.n_theta, grid.n_phi), np.float32)
+    j = int(grid.phi_index(0.0))
+    ia, ib, ic = (int(grid.theta_index(a * DEG)) for a in (30, 60, -40))
+    u[ia, j], u[ib, j], u[ic, j] = 1.0, 0.2, 0.7
+    g = GazeChooser(grid, LIMITS, dwell=0.0, hysteresis=0.0)
+    a = g.choose(0.0, u, 0.0, 0.0)                  # A, the best
+    u2 = u.copy()
+    u2[ib, j] = 1.5                                 # something better appears at B
+    # (the head is still at rest: the utility maps are egocentric, so keep pan = tilt = 0)
+    b = g.choose(0.5, u2, 0.0, 0.0)
+    assert b[0] == pytest.approx(grid.theta_centres()[ib], abs=1e-9)
+    # back at B, A is the best again by its own numbers, but it was just fixated: C next
+    u3 = u.copy()
+    c = g.choose(1.0, u3, 0.0, 0.0)
+    assert c[0] == pytest.approx(grid.theta_centres()[ic], abs=1e-9)
+    # without inhibition of return the head would have gone back to A
+    g0 = GazeChooser(grid, LIMITS, dwell=0.0, hysteresis=0.0, ior_strength=0.0)
+    g0.choose(0.0, u, 0.0, 0.0)
+    g0.choose(0.5, u2, 0.0, 0.0)
+    back = g0.choose(1.0, u3, 0.0, 0.0)
+    assert back[0] == pytest.approx(grid.theta_centres()[ia], abs=1e-9)
