@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 
@@ -36,14 +37,15 @@ def jack():
     saved = {k: os.environ.get(k) for k in ("JACK_DEFAULT_SERVER", "JACK_NO_START_SERVER")}
     os.environ["JACK_DEFAULT_SERVER"] = name
     os.environ["JACK_NO_START_SERVER"] = "1"
+    log = tempfile.TemporaryFile()      # a file, not a pipe: jackd's xrun chatter never blocks
     proc = subprocess.Popen(["jackd", "--no-realtime", "-d", "dummy", "-r", str(FS),
-                             "-p", str(PERIOD)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+                             "-p", str(PERIOD)], stdout=log, stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + 15
         while "system:capture_1" not in _lsp():
             if proc.poll() is not None:
-                pytest.fail(f"jackd exited: {proc.stderr.read().decode(errors='replace')}")
+                log.seek(0)
+                pytest.fail(f"jackd exited: {log.read().decode(errors='replace')}")
             if time.monotonic() > deadline:
                 pytest.fail("jackd did not come up within 15 s")
             time.sleep(0.1)
@@ -58,7 +60,7 @@ def jack():
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
-        proc.stderr.close()
+        log.close()
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
