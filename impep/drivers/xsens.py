@@ -11,7 +11,7 @@ Start-up, after the MTi/MTx user manual (MT0100P) and the MT low-level protocol 
    bits: retry with ``stopbits=2``;
 3. identify it: device id, product code, firmware revision;
 4. configure the output — ``mode="mtdata2"``: SetOutputConfiguration, then check the
-  configuration the unit says it applied; ``mode="legacy"``: SetPeriod, SetOutputSkipFactor,
+   configuration the unit says it applied; ``mode="legacy"``: SetPeriod, SetOutputSkipFactor,
    SetOutputMode (calibrated + orientation), SetOutputSettings (sample counter, quaternion,
    float32), the period read back; ``mode="auto"``: MTData2 first, legacy when the unit
    answers Error 0x04 (an old MTi does not know SetOutputConfiguration);
