@@ -567,6 +567,20 @@ class FakeAudio(AudioDevice):
         self._next = int(math.ceil(self.clock.now() * samplerate - 1e-9))
         self.stats.extra["clipped"] = 0
 
+    @property
+    def speaker_position(self) -> np.ndarray:
+        """Where the calibration loudspeaker stands: (3,) m in {W} (the PTU base frame)."""
+        return self._speaker
+
+    @speaker_position.setter
+    def speaker_position(self, p: np.ndarray) -> None:
+        p = np.asarray(p, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"speaker_position must be 3 finite numbers (m, {{W}}), got {p!r}")
+        if np.linalg.norm(p - self.world.head.pose("E").t) < 1.05 * self.renderer.head.radius:
+            raise ValueError(f"speaker_position {p.tolist()} is inside the head")
+        self._speaker = p.copy()
+
     def _samplerate(self) -> float:
         return self._fs
 

@@ -225,10 +225,17 @@ def test_fake_overrun_is_counted_and_logged(caplog):
     assert any("overrun" in r.getMessage() for r in caplog.records)
 
 
-def test_fake_refuses_rates_the_fa66_setup_does_not_use():
+def test_fake_refuses_rates_the_fa66_setup_does_not_use_and_bad_speakers():
     with pytest.raises(ValueError, match="44100 or 48000"):
         FakeAudio(World(), samplerate=22050)
-    assert FakeAudio(World(), samplerate=48000).samplerate == 48000
+    dev = FakeAudio(World(), samplerate=48000)
+    assert dev.samplerate == 48000
+    with pytest.raises(ValueError, match="3 finite numbers"):
+        dev.speaker_position = [0.0, 1.0]
+    with pytest.raises(ValueError, match="inside the head"):
+        dev.speaker_position = dev.world.head.pose("E").t
+    dev.speaker_position = [0.0, 0.0, 0.32]        # the seed's near calibration distance
+    np.testing.assert_array_equal(dev.speaker_position, [0.0, 0.0, 0.32])
 
 
 def test_playrec_hears_the_loudspeaker_after_the_acoustic_delay_and_advances_time():
