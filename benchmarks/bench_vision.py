@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 import time
 
@@ -117,7 +118,9 @@ def calibrated_rig(n_views: int = 10) -> tuple[StereoRig, object]:
     return cal.rig(), cal
 
 
-def timed(fn, runs: int) -> tuple[float, dict]:
+def timed(fn, runs: int) -> tuple[float, float, dict]:
+    """(median, minimum) wall time (ms) of ``fn`` over ``runs`` and its median stage times.
+    On a shared machine the minimum is the uncontended cost, the median what a run saw."""
     fn()
     totals, stages = [], []
     for _ in range(runs):
@@ -126,14 +129,20 @@ def timed(fn, runs: int) -> tuple[float, dict]:
         totals.append((time.perf_counter() - t0) * 1e3)
         stages.append(getattr(out, "timings", {}))
     med = {k: statistics.median(s[k] for s in stages) for k in stages[0]} if stages[0] else {}
-    return statistics.median(totals), med
+    return statistics.median(totals), min(totals), med
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer timing runs")
+    ap.add_argument("--speed-only", action="store_true",
+                    help="only the speed table (the simulated cameras' true rig)")
     args = ap.parse_args()
     runs = 5 if args.quick else 20
+    if args.speed_only:
+        renderer = StereoRenderer(World.from_scenario("lab"))
+        speed(renderer, renderer.true_rig(), runs)
+        return
 
     print("## Vision: cyclopean depth on the fake stereo pair\n")
     ideal_cams = rig_cameras(CameraConfig(), (0, 0, 0, 0, 0), ((0, 0), (0, 0)))
@@ -184,31 +193,36 @@ def main() -> None:
                   f"{lam[sel].min():.2f}–{lam[sel].max():.2f} | {100 * rel[sel].mean():.2f} % "
                   f"| {100 * np.median(rel[sel]):.2f} % | {(rel[sel] > 0.05).mean():.2%} |")
 
-    print(f"\n### Speed: one 640×480 pair → cyclopean depth map (median of {runs}; seed: "
-          f"15 Hz = 66.7 ms)\n")
     _, _, renderer, _, _ = cases[3]          # the lab, raw images, calibrated rig
+    speed(renderer, rig_cal, runs)
+
+
+def speed(renderer: StereoRenderer, rig_cal: StereoRig, runs: int) -> None:
+    print(f"\n### Speed: one 640×480 pair → cyclopean depth map ({runs} runs; stages: "
+          f"medians; seed: 15 Hz = 66.7 ms; target 25 ms)\n")
     pair = renderer.render(0.0)
     rows = []
     for label, rig in (("SGBM + LR maps, half-res matching (default)", rig_cal),
                        ("SGBM internal LR check, half-res", rig_cal.with_settings(
                            lr_check="sgbm")),
                        ("SGBM + LR maps, full-res matching", rig_cal.with_settings(scale=1.0))):
-        total, st = timed(lambda r=rig: cyclopean_depth(pair.left.image, pair.right.image, r),
-                          runs)
-        rows.append((label, total, st))
+        total, best, st = timed(
+            lambda r=rig: cyclopean_depth(pair.left.image, pair.right.image, r), runs)
+        rows.append((label, total, best, st))
     for label, rig in (("StereoBM (peer), half-res", rig_cal.with_settings()),
                        ("StereoBM (peer), full-res", rig_cal.with_settings(scale=1.0))):
-        total, _ = timed(lambda r=rig: stereobm_depth(pair.left.image, pair.right.image, r),
-                         runs)
-        rows.append((label, total, {}))
+        total, best, _ = timed(
+            lambda r=rig: stereobm_depth(pair.left.image, pair.right.image, r), runs)
+        rows.append((label, total, best, {}))
+    print(f"load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores\n")
     print("| pipeline | rectify (ms) | match (ms) | confidence (ms) | reproject (ms) | "
-          "total (ms) | rate (Hz) |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
-    for label, total, st in rows:
+          "total, median (ms) | total, min (ms) | rate at min (Hz) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for label, total, best, st in rows:
         def c(k):
             return f"{st[k]:.1f}" if k in st else "–"
         print(f"| {label} | {c('rectify_ms')} | {c('match_ms')} | {c('confidence_ms')} | "
-              f"{c('reproject_ms')} | {total:.1f} | {1000 / total:.0f} |")
+              f"{c('reproject_ms')} | {total:.1f} | {best:.1f} | {1000 / best:.0f} |")
 
 
 if __name__ == "__main__":
