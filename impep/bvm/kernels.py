@@ -116,9 +116,11 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragm
                     nbad += 1
                     a = np.float32(0.0)
                     b = np.float32(0.0)
-                m = max(a, b)
-                l0 = math.exp(a - m)
-                l1 = math.exp(b - m)
+                # the larger likelihood is 1, the other exp(−|a − b|): one exp per cell
+                d = b - a
+                x = math.exp(-abs(d))
+                l0 = x if d > 0 else np.float32(1.0)
+                l1 = np.float32(1.0) if d > 0 else x
                 x0 = l0 * A0[f]
                 x1 = l1 * A1[f]
                 inv = np.float32(1.0) / (x0 + x1)
@@ -211,9 +213,10 @@ def _bof_row(i, prev, cur, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, mot, e,
                 nbad += 1
                 a = np.float32(0.0)
                 b = np.float32(0.0)
-            m = max(a, b)
-            l0 = math.exp(a - m)
-            l1 = math.exp(b - m)
+            d = b - a
+            x = math.exp(-abs(d))
+            l0 = x if d > 0 else np.float32(1.0)
+            l1 = np.float32(1.0) if d > 0 else x
             x0 = l0 * A0[f]
             x1 = l1 * A1[f]
             inv = np.float32(1.0) / (x0 + x1)
