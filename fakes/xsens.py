@@ -229,6 +229,7 @@ class XsensEmulator(Emulator):
 
     def _power_on(self) -> None:
         self.state = "waking"
+        self.counter = 0                     # the sample counter restarts with the unit
         self._wake_deadline = time.monotonic() + 0.5   # MT0100P: WakeUpAck within 500 ms
         self.send(xc.wake_up())
 

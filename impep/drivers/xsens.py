@@ -333,8 +333,10 @@ class XsensDriver(InertialSensor):
             elif msg.mid == MID.ERROR:
                 raise self._refused(msg, "while streaming")
             elif msg.mid == MID.WAKE_UP:
-                # the unit restarted; without an ack it resumes measuring by itself
+                # the unit restarted; without an ack it resumes measuring by itself, its
+                # sample counter from 0 (not a gap)
                 self.wakeups += 1
+                self._last_counter = None
                 self.stats.extra["wakeups"] = self.wakeups
             # late acks and other replies are read past
 

@@ -201,3 +201,16 @@ def test_bad_arguments_are_refused_before_opening():
         XsensDriver("/dev/null", stopbits=3)
     with pytest.raises(ValueError, match="baudrate"):
         XsensDriver("/dev/null", baudrate=1234)
+
+
+def test_unit_restart_while_streaming_resumes_without_a_false_gap():
+    with open_imu("fake://", emulator={"counter0": 500}) as imu:
+        before = [imu.read() for _ in range(5)]
+        imu.fake.emulator.power_cycle(0.05)   # brown-out: WakeUp, 500 ms, then measuring
+        for _ in range(100):                   # frames already on the wire come first
+            if imu.wakeups:
+                break
+            imu.read(timeout=2.0)
+        after = [imu.read(timeout=2.0) for _ in range(5)]
+    assert before[0].counter == 500 and after[0].counter < 5
+    assert imu.stats.extra["wakeups"] == 1 and imu.stats.gaps == 0
