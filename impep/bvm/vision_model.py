@@ -30,9 +30,10 @@ would otherwise free a cell forever from one mismatched pixel).
     P(Z | O_c = 0) = Σ_{j<c} u(1−u)^{j−1} P_j
                      + (1−u)^{c−1} [Σ_{j>c} u(1−u)^{j−c−1} P_j + (1−u)^{N−c} P_{N+1}]
 
-computed in O(N) per pixel by a forward sum and a backward recursion
-B_N = P_{N+1}, B_{c−1} = u P_c + (1 − u) B_c. Cells behind the surface get a ratio near 1
-(occluded: no information), cells in front of it a ratio < 1, the cell of the reading > 1.
+(:meth:`VisionModel.ray_likelihoods` evaluates them term by term; the kernel uses the
+equivalent window form of :func:`impep.bvm.kernels.vision_accumulate`, tested equal). Cells
+behind the surface get a ratio near 1 (occluded: no information), cells in front of it a
+ratio < 1, the cell of the reading > 1.
 
 **Many pixels in one column.** At 640 × 480 with f ≈ 700 px one 1° × 2° column holds about
 300 pixels whose errors are strongly correlated (same surface, overlapping matching windows);
