@@ -189,7 +189,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions, no 0.5° N=40")
     args = ap.parse_args()
-    reps = 3 if args.quick else 7
+    reps = 4 if args.quick else 15
     rows = []
 
     def row(what, size, t, goal=None, nbytes=None, mem=None, note=""):
