@@ -329,6 +329,12 @@ class EdirolAudio(AudioDevice):
                                  "is the device (or jackd) running?")
             self._cond.wait(min(remaining, 0.1))
 
+    @property
+    def input_overflows(self) -> int:
+        """Input overflows PortAudio has flagged since open (live; ``stats.overruns`` counts
+        them, and ring overruns, as reads report them)."""
+        return self._xruns_seen
+
     def available(self) -> int:
         """Frames captured and not yet read (what a read can return without waiting), capped
         by the capture ring."""

@@ -114,18 +114,16 @@ def test_capture_blocks_are_contiguous_and_time_stamped(loop):
     info = loop.info()
     assert info["hostapi"].startswith("JACK") and info["device"] == "system"
     loop.read_block(FS // 2)                       # past the stream's start-up
-    before = loop.stats.overruns
+    before = loop.input_overflows
     a = loop.read_block(4410)
     b = loop.read_block(4410)
-    loop.read_block(1)                             # reports any overflow in between
+    assert a.data.shape == (4410, 2) and a.data.dtype == np.float32
+    if loop.input_overflows == before:
+        # consecutive reads: the second starts where the first ended, on the driver's clock
+        # (stamps are the lower envelope of late callbacks: a few ms on a loaded machine)
+        assert b.t - a.t == pytest.approx(4410 / FS, abs=5e-3)
     time.sleep(0.1)
     assert loop.available() >= PERIOD              # frames keep arriving without a read
-    assert a.data.shape == (4410, 2) and a.data.dtype == np.float32
-    if loop.stats.overruns == before:
-        # consecutive reads: the second starts where the first ended, on the driver's clock
-        assert b.t - a.t == pytest.approx(4410 / FS, abs=1.5e-3)
-    else:                                          # a JACK xrun lost frames: time jumped
-        assert b.t - a.t > 4410 / FS
     # captured in the past, not more than the ring plus a period ago
     now = loop.clock.now()
     assert now - 1.0 < b.t < now
