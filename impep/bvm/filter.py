@@ -121,7 +121,7 @@ class OccupancyFilter:
         self.prior = float(prior)
         n, nt, npf = grid.shape
         shape = (nt, len(self.motions), 2, n, npf)
-        self._buf = np.empty(shape, np.float32)
+        self._data = np.empty(shape, np.float32)
         self._spare: np.ndarray | None = None        # second buffer: shifts, wide motions
         self._inplace = bool(np.all(np.abs(self.motions[:, 1]) <= 1))
         self._edge: np.ndarray | None = None
@@ -143,19 +143,29 @@ class OccupancyFilter:
         return len(self.motions)
 
     @property
+    def buffer(self) -> np.ndarray:
+        """The state in its internal layout ``(n_theta, V, 2, n, n_phi)`` (float32, C order;
+        see :mod:`impep.bvm.kernels`), any pending egomotion applied: for other kernels (the
+        exploration's entropy) to read without a copy."""
+        self._apply_pending()
+        return self._data
+
+    _buf = buffer
+
+    @property
     def state(self) -> np.ndarray:
         self._apply_pending()
-        return self._buf.transpose(3, 0, 4, 2, 1)
+        return self._data.transpose(3, 0, 4, 2, 1)
 
     @property
     def nbytes(self) -> int:
         """Bytes held by the filter: the state, the second buffer once a shift (or a motion
         set with |di| > 1) needed it, the per-thread edge rows."""
-        return sum(a.nbytes for a in (self._buf, self._spare, self._edge) if a is not None)
+        return sum(a.nbytes for a in (self._data, self._spare, self._edge) if a is not None)
 
     def reset(self) -> None:
         """Every cell back to the prior P(o) / |V|; the egomotion remainder cleared."""
-        _kernels().fill_prior(self._buf, self.prior)
+        _kernels().fill_prior(self._data, self.prior)
         self._pending = 0
         self._remainder = [0.0, 0.0]
         self.steps = 0
@@ -196,24 +206,24 @@ class OccupancyFilter:
             # this equals shifting first); double-buffered since rows move
             spare = self._spare_buffer()
             mot = self.motions + np.array([0, self._pending, 0], np.int64)
-            k.bof_step(self._buf, spare, l0, l1, mot, *args[3:])
-            self._buf, self._spare = spare, self._buf
+            k.bof_step(self._data, spare, l0, l1, mot, *args[3:])
+            self._data, self._spare = spare, self._data
             self._pending = 0
         elif self._inplace:
             import numba
             chunks = max(1, min(numba.get_num_threads(), self.grid.n_theta))
             if self._edge is None or self._edge.shape[0] != chunks:
-                self._edge = np.empty((chunks, 2) + self._buf.shape[1:], np.float32)
-            k.bof_step_inplace(self._buf, self._edge, *args)
+                self._edge = np.empty((chunks, 2) + self._data.shape[1:], np.float32)
+            k.bof_step_inplace(self._data, self._edge, *args)
         else:
             spare = self._spare_buffer()
-            k.bof_step(self._buf, spare, *args)
-            self._buf, self._spare = spare, self._buf
+            k.bof_step(self._data, spare, *args)
+            self._data, self._spare = spare, self._data
         self.steps += 1
 
     def _spare_buffer(self) -> np.ndarray:
         if self._spare is None:
-            self._spare = np.empty_like(self._buf)
+            self._spare = np.empty_like(self._data)
         return self._spare
 
     # ---------------------------------------------------------------------------- outputs
@@ -221,7 +231,7 @@ class OccupancyFilter:
         """P(O_c = 1) per cell, float32 (n, n_theta, n_phi)."""
         self._apply_pending()
         out = np.empty(self.grid.shape, np.float32)
-        _kernels().occupancy(self._buf, out)
+        _kernels().occupancy(self._data, out)
         return out
 
     def motion_distribution(self, occupied: bool = False) -> np.ndarray:
@@ -229,7 +239,7 @@ class OccupancyFilter:
         P(v | O = 1) with ``occupied=True``. Motion v is ``motions[v]`` (dk, di, dj)."""
         self._apply_pending()
         out = np.empty(self.grid.shape + (self.n_motions,), np.float32)
-        _kernels().motion_marginal(self._buf, out, bool(occupied))
+        _kernels().motion_marginal(self._data, out, bool(occupied))
         return out
 
     # ---------------------------------------------------------------------------- egomotion
@@ -267,15 +277,15 @@ class OccupancyFilter:
         elif si or sj:
             self._apply_pending()
             spare = self._spare_buffer()
-            _kernels().shift_state(self._buf, spare, si, sj, self.prior, g.wraps_theta)
-            self._buf, self._spare = spare, self._buf
+            _kernels().shift_state(self._data, spare, si, sj, self.prior, g.wraps_theta)
+            self._data, self._spare = spare, self._data
         return si, sj
 
     def _apply_pending(self) -> None:
         if self._pending:
             spare = self._spare_buffer()
-            _kernels().shift_state(self._buf, spare, self._pending, 0, self.prior, True)
-            self._buf, self._spare = spare, self._buf
+            _kernels().shift_state(self._data, spare, self._pending, 0, self.prior, True)
+            self._data, self._spare = spare, self._data
             self._pending = 0
 
     def rotate_head(self, dpan: float, dtilt: float = 0.0) -> tuple[int, int]:

@@ -239,6 +239,8 @@ def test_a_pan_is_fused_into_the_next_step_exactly():
     b.step(l1, l0)
     assert np.allclose(a.state, b.state, atol=1e-7)
     assert a.shift(-g.dtheta) == (-1, 0)
+    raw = a.buffer                         # internal layout, the pending pan applied
+    assert np.array_equal(raw.transpose(3, 0, 4, 2, 1), np.roll(b.state, -1, axis=1))
     assert np.array_equal(a.occupancy(), np.roll(b.occupancy(), -1, axis=1))
 
 
