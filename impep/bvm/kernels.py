@@ -140,10 +140,15 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragm
 
 
 @njit(fastmath=_FAST, inline="always", nogil=True)
-def _bof_row(i, prev, cur, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, mot, e, pa0, pa1,
+def _bof_row(i, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, mot, e, pa0, pa1,
              keep, share, fl, N, nP):  # pragma: no cover
-    """Row i of the in-place step: antecedent rows i − 1, i, i + 1 are ``prev``, ``cur``,
-    ``nxt`` (each (V, 2, N·nP), old values); the new row is written to ``out``."""
+    """Row i of the in-place step, written over ``out`` (= row i, (V, 2, N·nP)).
+
+    Motion slice v of the new row only depends on slice v of the old rows i − di: for
+    di = −1 it reads ``nxt`` (old row i + 1, not yet overwritten); for di = 0 its own old
+    slice, copied to ``tmp`` (2, N·nP) first; for di = +1 the old row i − 1 kept in ``prev``,
+    and it saves its own old slice into ``save`` for row i + 1. So only 2/3 of a row is copied,
+    in cache."""
     V = out.shape[0]
     M = N * nP
     for f in range(M):
@@ -154,13 +159,15 @@ def _bof_row(i, prev, cur, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, mot, e,
         di = mot[v, 1]
         dj = mot[v, 2]
         if di == 1:
-            src = prev
+            save[v] = out[v]            # old row i, slice v: the antecedent of row i + 1
+            src = prev[v]
             rowok = okp
         elif di == 0:
-            src = cur
+            tmp[:] = out[v]
+            src = tmp
             rowok = True
         else:
-            src = nxt
+            src = nxt[v]
             rowok = okn
         d0 = out[v, 0]
         d1 = out[v, 1]
@@ -175,8 +182,8 @@ def _bof_row(i, prev, cur, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, mot, e,
             off = dk * nP + dj
             lo = max(klo * nP, off)
             hi = min(khi * nP, M + off)
-            s0 = src[v, 0, lo - off:hi - off]
-            s1 = src[v, 1, lo - off:hi - off]
+            s0 = src[0, lo - off:hi - off]
+            s1 = src[1, lo - off:hi - off]
             t0 = d0[lo:hi]
             t1 = d1[lo:hi]
             for f in range(hi - lo):
@@ -239,10 +246,10 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
     """The step of :func:`bof_step` done in place (motions with |di| <= 1 only).
 
     The rows are split into ``edge6.shape[0]`` chunks, one per thread; each thread keeps the
-    old values of the row it is overwriting and of the row before in a two-row scratch (in
-    cache), and the old rows just outside its chunk (which the neighbouring thread overwrites)
-    are saved in ``edge6`` (chunks, 2, V, 2, N, nP) first. So the state crosses the memory bus
-    once in and once out, with no second state buffer to fill (no write-allocate traffic).
+    old slices it still needs in a small scratch (in cache, see :func:`_bof_row`), and the old
+    rows just outside its chunk (which the neighbouring thread overwrites) are saved in
+    ``edge6`` (chunks, 2, V, 2, N, nP) first. So the state crosses the memory bus once in and
+    once out, with no second state buffer to fill (no write-allocate traffic).
     """
     nT, V, _, N, nP = buf4.shape
     M = N * nP
@@ -267,6 +274,7 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
         a = c * nT // nch
         b = (c + 1) * nT // nch
         scratch = np.empty((2, V, 2, M), np.float32)
+        tmp = np.empty((2, M), np.float32)
         A0 = np.empty(M, np.float32)
         A1 = np.empty(M, np.float32)
         S0 = np.empty(M, np.float32)
@@ -274,13 +282,12 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
         nbad = 0
         for i in range(a, b):
             slot = (i - a) % 2
-            cur = scratch[slot]
-            cur[:] = buf[i]
+            save = scratch[slot]
             prev = edge[c, 0] if i == a else scratch[1 - slot]
             nxt = edge[c, 1] if i == b - 1 else buf[i + 1]
             okp = wrap or i > 0
             okn = wrap or i < nT - 1
-            nbad += _bof_row(i, prev, cur, nxt, okp, okn, buf[i], A0, A1, S0, S1, ll0, ll1,
+            nbad += _bof_row(i, prev, save, tmp, nxt, okp, okn, buf[i], A0, A1, S0, S1, ll0, ll1,
                              mot, e, pa0, pa1, keep, share, fl, N, nP)
         bad[c] = nbad
     return bad.sum()
