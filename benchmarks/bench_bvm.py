@@ -5,6 +5,9 @@ each, the floor set by memory bandwidth (the bytes the operation must move ÷ th
 bandwidth measured in this same run) and the ratio to it. OctoMap (pyoctomap, if it imports)
 inserts the same depth frame as a point cloud with its origin, at 5 cm and 2 cm. The numpy
 rows are the straightforward vectorised implementation the numba kernels replaced ("before").
+The floor counts the bytes an operation must move at the copy bandwidth of a state-sized
+array; the in-place filter step touches one state-sized buffer only (the copy touches two), so
+on a machine whose last-level cache holds much of it the step can come in under the floor.
 
     python benchmarks/bench_bvm.py [--quick]
 """
@@ -207,9 +210,15 @@ def main() -> None:
 
     import numba
     load = os.getloadavg()[0]
-    rows.append(("machine", f"{os.cpu_count()} cores, {numba.get_num_threads()} numba threads",
-                 "", "", "", "", "", "", "", "", f"load average {load:.2f} at start (others' "
-                 f"work on the cores slows every 2-thread row)"))
+    try:
+        with open("/sys/devices/system/cpu/cpu0/cache/index3/size") as fh:
+            l3 = fh.read().strip()
+    except OSError:
+        l3 = "?"
+    rows.append(("machine", f"{os.cpu_count()} cores, {numba.get_num_threads()} numba threads, "
+                 f"L3 {l3}", "", "", "", "", "", "", "", "",
+                 f"load average {load:.2f} at start (others' work on the cores slows every "
+                 f"2-thread row); a state that fits the L3 can beat the copy floor"))
     seed_grid = Grid(10, 1.0, 2.5, 1 * DEG, 2 * DEG)
     state_bytes = seed_grid.memory_bytes(27)["state"]
     bw, bw_name, bws = copy_bandwidth(state_bytes, reps)
