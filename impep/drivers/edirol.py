@@ -11,11 +11,12 @@ Over ``sounddevice`` (PortAudio), imported here only. One full-duplex stream run
   because the reader fell more than ``buffer_s`` behind both count in ``stats.overruns``
   (lost frames in ``stats.dropped``) and are logged as warnings on the next read.
 - **playrec**: the stimulus is queued for the output and starts at the next callback; the
-  recording returned starts at the input frame captured when the stimulus' first frame left
-  the converter: the callback's first input frame + (outputBufferDacTime −
-  inputBufferAdcTime)·fs + ``loop_latency_extra`` frames. The extra term is what PortAudio
-  does not report (converter delay, a JACK graph's feedback period); :meth:`measure_latency`
-  measures it on a loopback (output wired to input) and keeps it.
+  recording returned starts ``loop_latency`` frames after that callback's first input frame,
+  where the stimulus' first frame comes back. Until it is measured, the loop latency is what
+  PortAudio reports, (outputBufferDacTime − inputBufferAdcTime)·fs, which leaves out the
+  converters' delay and a JACK graph's feedback periods (and changes when the graph does);
+  :meth:`measure_latency` measures the whole round trip on a loopback (output wired to input)
+  and keeps it, in frames, independent of what PortAudio reports later.
 
 URL: a fragment of the PortAudio device name (``FA-66``, case-insensitive), optionally as
 ``sounddevice://FA-66``, or a device index (``sounddevice://3``).
@@ -116,6 +117,8 @@ class _Play:
     pos: int = 0
     start_frame: int | None = None   # input frame index where its first frame comes back
     reported_lag: int = 0            # PortAudio's (dac − adc) in frames at its start
+    loop: int | None = None          # the round trip to use (None: PortAudio's)
+    shift: int = 0                   # frames to start the recording later (< 0: earlier)
     done: bool = False
 
 
@@ -140,8 +143,8 @@ class EdirolAudio(AudioDevice):
         Capture ring length (s).
     timeout : float
         Default read timeout (s).
-    loop_latency_extra : int
-        Round-trip frames not reported by PortAudio (see :meth:`measure_latency`).
+    loop_latency : int, optional
+        The round trip in frames, if known from an earlier :meth:`measure_latency`.
     rescan : bool
         Re-initialise PortAudio before looking the device up.
     """
@@ -154,7 +157,7 @@ class EdirolAudio(AudioDevice):
     def __init__(self, url: str = DEFAULT_NAME, *, clock: Clock | None = None,
                  samplerate: float = 44100, block: int = 2048,
                  channels_in: Sequence[int] = (0, 1), channels_out: Sequence[int] = (0,),
-                 buffer_s: float = 10.0, timeout: float = 2.0, loop_latency_extra: int = 0,
+                 buffer_s: float = 10.0, timeout: float = 2.0, loop_latency: int | None = None,
                  rescan: bool = False) -> None:
         name = device_name_of(url)
         super().__init__(port=name, clock=clock, timeout=timeout)
@@ -208,8 +211,10 @@ class EdirolAudio(AudioDevice):
         self._xruns_seen = 0                    # input overflows reported by the callback
         self._xruns_logged = 0
         self._out_underflows = 0
-        self.loop_latency_extra = int(loop_latency_extra)
+        #: measured round trip (frames), or None to use PortAudio's reported latency
+        self.loop_latency = None if loop_latency is None else int(loop_latency)
         self._last_job: _Play | None = None
+        self._probe_shift = 0                   # set only while a latency probe plays
         #: False when the last playrec saw an input overflow or output underflow
         self.last_playrec_clean = True
         self._t0: float | None = None           # smoothed capture time of frame 0
@@ -245,7 +250,8 @@ class EdirolAudio(AudioDevice):
             if job.start_frame is None:
                 lag = (time_info.outputBufferDacTime - time_info.inputBufferAdcTime) * self._fs
                 job.reported_lag = int(round(lag))
-                job.start_frame = first + job.reported_lag + self.loop_latency_extra
+                loop = job.reported_lag if job.loop is None else job.loop
+                job.start_frame = first + loop + job.shift
             chunk = job.signal[job.pos:job.pos + frames]
             for j, ch in enumerate(self._ch_out):
                 outdata[:len(chunk), ch] = chunk[:, min(j, chunk.shape[1] - 1)]
@@ -382,7 +388,8 @@ class EdirolAudio(AudioDevice):
         if n > self.buffer_frames // 2:
             raise ValueError(f"stimulus of {n} frames is longer than half the capture ring "
                              f"({self.buffer_frames} frames); open with a larger buffer_s")
-        job = _Play(np.ascontiguousarray(signal, np.float32))
+        job = _Play(np.ascontiguousarray(signal, np.float32), loop=self.loop_latency,
+                    shift=self._probe_shift)
         self._last_job = job
         with self._cond:
             xruns0 = self._xruns_seen + self._out_underflows
@@ -409,49 +416,48 @@ class EdirolAudio(AudioDevice):
                         timeout: float | None = None, attempts: int = 3) -> int:
         """Measure the loop's round trip on a loopback (output wired to input 0).
 
-        Plays a seeded noise probe, finds the lag of its copy in the recording by
-        cross-correlation, sets ``loop_latency_extra`` to what PortAudio did not report and
-        returns the total round trip in frames. A probe that saw an overflow or underflow is
-        repeated, up to ``attempts`` times.
+        Plays a seeded noise probe, finds its copy in the recording by cross-correlation,
+        keeps the round trip in :attr:`loop_latency` and returns it (frames). A probe that saw
+        an overflow or underflow is repeated, up to ``attempts`` times.
         """
         for k in range(attempts):
             rt = self._probe_latency(probe_s, seed + k, timeout)
-            if self.last_playrec_clean:
+            if rt is not None:
+                self.loop_latency = rt
+                self.log.info("%s: round trip %d frames (PortAudio reports %d)",
+                              self.device_name, rt, self._last_job.reported_lag)
                 return rt
         raise self.error(DeviceError, f"every one of {attempts} latency probes saw an "
                          f"overflow or underflow", "reduce the load or use a larger block")
 
-    def _probe_latency(self, probe_s: float, seed: int, timeout: float | None) -> int:
+    def _probe_latency(self, probe_s: float, seed: int, timeout: float | None) -> int | None:
+        """One probe: the round trip in frames, None if an xrun spoiled it."""
+        from scipy.signal import correlate
+
         rng = np.random.default_rng(seed)
         n = int(probe_s * self._fs)
-        probe = (0.25 * rng.standard_normal(n)).astype(np.float32)
+        probe = (0.25 * rng.standard_normal(n)).astype(np.float64)
         window = self.buffer_frames // 2 - 1
-        n_rec = min(window, n + int(self._fs) // 2)  # room for 0.5 s of unreported delay
-        saved = self.loop_latency_extra
-        # record from the reported alignment minus a margin, so a negative extra is found too
+        n_rec = min(window, n + int(self._fs) // 2)  # room for 0.5 s more than expected
+        # record from the expected return minus a margin: the loop may be shorter than said
         margin = min(int(self._fs * 0.25), window - n_rec) if window > n_rec else 0
-        self.loop_latency_extra = -margin
+        saved = self.loop_latency
+        self.loop_latency, self._probe_shift = None, -margin
         try:
             sig = np.zeros(n_rec, np.float32)
             sig[:n] = probe
             rec = self.playrec(sig, timeout=timeout)[:, 0].astype(np.float64)
         finally:
-            self.loop_latency_extra = saved
-        from scipy.signal import correlate
-        cc = correlate(rec, probe.astype(np.float64), mode="valid", method="fft")
+            self.loop_latency, self._probe_shift = saved, 0
+        if not self.last_playrec_clean:
+            return None
+        cc = correlate(rec, probe, mode="valid", method="fft")
         lag = int(np.argmax(cc))
-        peak = cc[lag] / (np.sqrt(np.sum(probe.astype(np.float64) ** 2) *
-                                  np.sum(rec[lag:lag + n] ** 2)) + 1e-30)
+        peak = cc[lag] / (np.sqrt(np.sum(probe ** 2) * np.sum(rec[lag:lag + n] ** 2)) + 1e-30)
         if peak < 0.5:
             raise self.error(DeviceError, f"the probe did not come back (correlation "
                              f"{peak:.2f})", "wire output 1 to input 1 (loopback) first")
-        if not self.last_playrec_clean:
-            return 0
-        self.loop_latency_extra = lag - margin
-        self.log.info("%s: round trip %d frames (%d reported by PortAudio, %+d measured)",
-                      self.device_name, self._last_job.reported_lag + self.loop_latency_extra,
-                      self._last_job.reported_lag, self.loop_latency_extra)
-        return self._last_job.reported_lag + self.loop_latency_extra
+        return self._last_job.reported_lag - margin + lag
 
     def info(self) -> dict[str, Any]:
         lat = getattr(self._stream, "latency", (0.0, 0.0))
@@ -459,7 +465,7 @@ class EdirolAudio(AudioDevice):
                 "samplerate": self._fs, "block": self.block, "channels_in": list(self._ch_in),
                 "channels_out": list(self._ch_out) if self._n_out else [],
                 "latency_s": list(lat) if isinstance(lat, tuple) else [lat, lat],
-                "loop_latency_extra": self.loop_latency_extra,
+                "loop_latency_frames": self.loop_latency,
                 "overruns": self.stats.overruns, "dropped": self.stats.dropped,
                 "output_underflows": self._out_underflows}
 
