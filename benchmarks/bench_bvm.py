@@ -245,7 +245,7 @@ def main() -> None:
                                                    f.motion_mix, f.prior, g.wraps_theta), 1)
             row("  before: numpy filter step", f"{g.size:,} × {f.n_motions}", tn, None, moved,
                 note=f"numba is {tn / t:.0f}× faster")
-        del f
+        f = None
         gc.collect()
         return t
 
@@ -266,7 +266,7 @@ def main() -> None:
     row("  egomotion pan + filter step (shift fused)", f"{seed_grid.size:,} × 27", t_pan, None,
         2 * sb + 2 * l1.nbytes, f"{f.nbytes / MB:.0f} MB = {f.nbytes / sb:.2f}× state",
         note="double-buffered: the rows move")
-    del f
+    f = None
     gc.collect()
     filter_case(Grid(20, 1.0, 2.5, 1 * DEG, 2 * DEG), 27, 0.025, "filter step N=20")
     filter_case(seed_grid, 9, 0.005, "filter step N=10, 9 motions")
@@ -334,7 +334,7 @@ def main() -> None:
             sb = g.memory_bytes(27)["state"]
             row(f"scale: N={n}, Δθ={dth:g}°", f"{g.size:,} × 27", t, None,
                 2 * sb + 2 * l1.nbytes, f"{f.nbytes / MB:.0f} MB")
-            del f, l1, l0
+            f = l1 = l0 = None
             gc.collect()
 
     head = ("what", "size", "time (ms)", "CPU, all threads (ms)", "goal (ms)", "",

@@ -26,7 +26,7 @@ _FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 # Bayesian occupancy filter (Tay et al. 2008; seed 002 §4.1.1)
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
-def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragma: no cover
+def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
     """One prediction + estimation step, ``src4`` → ``dst4`` (both ``(nT, V, 2, N, nP)``).
 
     ``ll0``, ``ll1``: (N, nT, nP) log-likelihoods of the observations for O = 0 and O = 1;
@@ -141,7 +141,7 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragm
 
 @njit(fastmath=_FAST, inline="always", nogil=True)
 def _bof_row(i, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, mot, e, pa0, pa1,
-             keep, share, fl, N, nP):  # pragma: no cover
+             keep, share, fl, N, nP):
     """Row i of the in-place step, written over ``out`` (= row i, (V, 2, N·nP)).
 
     Motion slice v of the new row only depends on slice v of the old rows i − di: for
@@ -242,7 +242,7 @@ def _bof_row(i, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, m
 
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
-def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor):  # pragma: no cover
+def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
     """The step of :func:`bof_step` done in place (motions with |di| <= 1 only).
 
     The rows are split into ``edge6.shape[0]`` chunks, one per thread; each thread keeps the
@@ -294,7 +294,7 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def shift_state(src, dst, si, sj, prior1, wrap):  # pragma: no cover
+def shift_state(src, dst, si, sj, prior1, wrap):
     """``dst`` = ``src`` moved by (si, sj) whole cells in (θ, φ); cells coming from outside
     the grid get the prior P(o) / V."""
     nT, V, _, N, nP = src.shape
@@ -323,7 +323,7 @@ def shift_state(src, dst, si, sj, prior1, wrap):  # pragma: no cover
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def fill_prior(dst, prior1):  # pragma: no cover
+def fill_prior(dst, prior1):
     """Every cell to the prior joint P(o) / V."""
     nT, V, _, N, nP = dst.shape
     p1v = np.float32(prior1 / V)
@@ -337,7 +337,7 @@ def fill_prior(dst, prior1):  # pragma: no cover
 
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
-def occupancy(src, out):  # pragma: no cover
+def occupancy(src, out):
     """``out`` (N, nT, nP) = Σ_v P(O = 1, v)."""
     nT, V, _, N, nP = src.shape
     for i in prange(nT):
@@ -351,7 +351,7 @@ def occupancy(src, out):  # pragma: no cover
 
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
-def motion_marginal(src, out, occupied_only):  # pragma: no cover
+def motion_marginal(src, out, occupied_only):
     """``out`` (N, nT, nP, V) = Σ_o P(o, v), or P(v | O = 1) when ``occupied_only``."""
     nT, V, _, N, nP = src.shape
     for i in prange(nT):
@@ -372,7 +372,7 @@ def motion_marginal(src, out, occupied_only):  # pragma: no cover
 # Vision sensor model (seed 000 "Soft Evidence", seed 001 §3, after Yguel et al. 2007)
 
 @njit(inline="always", fastmath=_FAST)
-def _table(tab, lo, inv_h, x, below, slope_above):  # pragma: no cover
+def _table(tab, lo, inv_h, x, below, slope_above):
     """Linear interpolation in a tabulated function on [lo, −lo]; constant ``below`` under
     the table, and past it either 1 (Φ) or x itself (ψ) as ``slope_above`` says."""
     t = (x - lo) * inv_h
@@ -387,7 +387,7 @@ def _table(tab, lo, inv_h, x, below, slope_above):  # pragma: no cover
 
 
 @njit(inline="always", fastmath=_FAST)
-def _clamped(tab, lo, inv_h, x):  # pragma: no cover
+def _clamped(tab, lo, inv_h, x):
     """Branch-free linear interpolation in ``tab`` sampled on [lo, −lo], held at its ends."""
     t = min(max((x - lo) * inv_h, 0.0), tab.size - 1.000001)
     m = int(t)
@@ -399,7 +399,7 @@ def _clamped(tab, lo, inv_h, x):  # pragma: no cover
 def vision_accumulate(theta, phi, rho, sigma, conf, acc, wsum, used,
                       n, rho_min, log_b, theta_min, dtheta, n_theta, phi_min, dphi, n_phi,
                       wrap, u, eta, far_free, max_range, sigma_min,
-                      phi_tab, psi_tab, tab_lo, tab_inv_h):  # pragma: no cover
+                      phi_tab, psi_tab, tab_lo, tab_inv_h):
     """Per pixel: the ray likelihoods P(Z | O_c = 0/1) (c = 1..N), confidence-weighted,
     summed into the pixel's (θ, φ) column.
 
@@ -541,7 +541,7 @@ def vision_accumulate(theta, phi, rho, sigma, conf, acc, wsum, used,
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def vision_finish(acc, wsum, out0, out1, e0, pixels_per_reading, readings_per_frame):  # pragma: no cover
+def vision_finish(acc, wsum, out0, out1, e0, pixels_per_reading, readings_per_frame):
     """Columns → log-likelihoods: ll_o = κ log(Σ w L_o / Σ w), κ = min(Σ w / m, r);
     0 where no pixel fell. acc holds difference arrays of w·(L − e0); out0, out1: (N, nT, nP)
     float32."""
@@ -575,7 +575,7 @@ def vision_finish(acc, wsum, out0, out1, e0, pixels_per_reading, readings_per_fr
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def auditory_loglik(x, mu, inv_sigma, lognorm, d0, d1, wd, log_ps, log_1ps, weight,
-                    out0, out1):  # pragma: no cover
+                    out0, out1):
     """x: (Q,) cues [τ, ΔL_1..ΔL_M]; mu, inv_sigma: (D, 2, nT, nP, Q) normal parameters per
     calibration distance d and S (0: source elsewhere, 1: source here), already interpolated
     in angle onto the BVM columns; lognorm: (D, 2, nT, nP) = −Σ_q log(σ_q √(2π));
