@@ -133,7 +133,9 @@ class OccupancyFilter:
 
     @classmethod
     def from_config(cls, cfg, grid: Grid | None = None) -> "OccupancyFilter":
-        """The filter of an :class:`impep.config.BvmConfig` (the rig file's ``[bvm]``)."""
+        """The filter of an :class:`impep.config.BvmConfig` (the rig file's ``[bvm]``) or of a
+        whole :class:`impep.config.RigConfig`."""
+        cfg = getattr(cfg, "bvm", cfg)
         return cls(grid if grid is not None else Grid.from_config(cfg), motions=cfg.motions,
                    epsilon=cfg.epsilon, motion_mix=cfg.motion_mix, prior=cfg.prior_occupancy)
 

@@ -85,7 +85,9 @@ class Grid:
     # ----------------------------------------------------------------------------------------
     @classmethod
     def from_config(cls, cfg) -> "Grid":
-        """The grid of an :class:`impep.config.BvmConfig` (the rig file's ``[bvm]``)."""
+        """The grid of an :class:`impep.config.BvmConfig` (the rig file's ``[bvm]``), or of a
+        whole :class:`impep.config.RigConfig` (``Grid.from_config(load_rig("rig.toml"))``)."""
+        cfg = getattr(cfg, "bvm", cfg)
         return cls(cfg.n, cfg.rho_min, cfg.rho_max, cfg.dtheta, cfg.dphi,
                    cfg.theta_min, cfg.theta_max, cfg.phi_min, cfg.phi_max)
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from impep.bvm import Grid
-from impep.config import BvmConfig
+from impep.config import BvmConfig, parse_rig
 
 DEG = math.pi / 180
 
@@ -20,6 +20,13 @@ def test_seed_configuration_from_config():
     r, t, p = g.centres()
     assert r.shape == t.shape == p.shape == g.shape
     assert g.memory_bytes(27)["state"] == 324_000 * 2 * 27 * 4
+
+
+def test_from_a_rig_file():
+    rig = parse_rig("[bvm]\nn = 20\ndtheta_deg = 0.5\nrho_max_m = 4.0\n")
+    g = Grid.from_config(rig)
+    assert g.shape == (20, 720, 90) and g.rho_max == 4.0
+    assert Grid.from_config(rig.bvm) == g
 
 
 def test_edges_and_far_corner_indexing():
