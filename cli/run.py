@@ -120,6 +120,17 @@ def _device_options(rig, kind: str, fake: bool) -> dict[str, Any]:
     if kind == "ptu":
         return {"baudrate": rig.ptu.baudrate, "timeout": rig.ptu.timeout,
                 "pan_sign": rig.ptu.pan_sign, "tilt_sign": rig.ptu.tilt_sign}
+    if kind == "imu":
+        opts = {"rate_hz": rig.imu.rate_hz, "timeout": rig.imu.timeout}
+        if not fake:
+            opts.update(baudrate=rig.imu.baudrate, stopbits=rig.imu.stopbits)
+        return opts
+    if kind == "audio":
+        return {"samplerate": rig.audio.samplerate, "block": rig.audio.block,
+                "channels_in": tuple(rig.audio.channels_in)}
+    if kind == "stereo":
+        return {"config": rig.cameras} if fake else {"fps": rig.cameras.fps,
+                                                      "pair_tolerance": rig.cameras.pair_tolerance}
     return {}
 
 

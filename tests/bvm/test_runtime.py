@@ -1,0 +1,90 @@
+"""The live loop on the simulated rig: outputs, clean stops, device failures, and the
+acceptance runs of issue 8 (seeded, simulated time as fast as the machine allows)."""
+
+import json
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from impep.bvm.runtime import Runtime
+from impep.bvm.session import open_rig
+from impep.config import parse_rig
+from impep.drivers.base import DeviceNotFound
+
+# small images keep the renderer cheap; the loop and the models are the same code
+SMALL = """
+[cameras]
+width = 320
+height = 240
+focal_px = 350.0
+"""
+
+
+def rig(extra: str = ""):
+    return parse_rig(SMALL + extra, "test-rig.toml")
+
+
+def run(scenario, duration, out=None, stop_after=None, **kw):
+    r = rig()
+    opened = open_rig(r, fake=True, scenario=scenario, rate=math.inf)
+    rt = Runtime(r, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio, imu=opened.imu,
+                 stereo_rig=opened.stereo_rig, cue_table=opened.cue_table, out=out,
+                 scenario=scenario, **kw)
+    timer = None
+    if stop_after is not None:
+        timer = threading.Timer(stop_after, rt.stop_event.set)
+        timer.start()
+    try:
+        summary = rt.run(duration)
+    finally:
+        if timer:
+            timer.cancel()
+        opened.close()
+    return rt, opened, summary
+
+
+def test_outputs_and_summary(tmp_path):
+    rt, opened, s = run("lab", 1.5, out=tmp_path, snapshot_every=1.0)
+    assert s.steps == 15 and s.rate_hz == pytest.approx(10.0, rel=1e-6)
+    assert s.jitter_ms < 1.0                      # simulated time: the steps are exact
+    d = json.loads((tmp_path / "summary.json").read_text())
+    for key in ("steps", "rate_hz", "stage_ms", "gaze", "objects", "stopped"):
+        assert key in d
+    assert set(d["stage_ms"]) >= {"stereo", "vision_model", "filter", "exploration"}
+    assert (tmp_path / "map_final.npz").exists() and (tmp_path / "map_final.png").exists()
+    assert any(p.name.startswith("map_0") for p in tmp_path.glob("*.png"))
+    from impep.bvm.snapshot import load_snapshot
+    head, occ = load_snapshot(tmp_path / "map_final.npz")
+    assert occ.shape == rt.grid.shape and head["grid"]["n"] == rt.grid.n
+    # the PTU was halted at the end, every device closed
+    assert opened.ptu.closed and opened.stereo.closed and opened.audio.closed
+    assert "H" in opened.ptu.fake.emulator.commands_seen
+
+
+def test_stop_request_ends_cleanly(tmp_path):
+    rt, opened, s = run("lab", 60.0, out=tmp_path, stop_after=3.0)
+    assert s.stopped == "stopped on request" and not s.failed
+    assert 0 < s.steps < 600
+    assert (tmp_path / "summary.json").exists()
+
+
+def test_a_failing_device_stops_the_loop_with_its_name(tmp_path, monkeypatch):
+    from impep.fakes import cameras
+
+    orig = cameras.FakeStereo._grab
+    calls = {"n": 0}
+
+    def grab(self, timeout):
+        calls["n"] += 1
+        if calls["n"] > 8:
+            raise DeviceNotFound("the bus went away", device="stereo", port="fake://",
+                                 hint="check the FireWire cable")
+        return orig(self, timeout)
+
+    monkeypatch.setattr(cameras.FakeStereo, "_grab", grab)
+    rt, opened, s = run("lab", 30.0, out=tmp_path)
+    assert s.failed and "stereo" in s.stopped and "FireWire" in s.stopped
+    assert 3 <= s.steps <= 9
+    assert json.loads((tmp_path / "summary.json").read_text())["failed"] is True
