@@ -20,6 +20,15 @@ fixation, fading with ``ior_time``), so that the silhouette edges of the object 
 vision keeps uncertain, do not hold the gaze forever while another site (a voice heard off to
 the side) waits. The seed does not describe this term; it is our addition, and
 ``ior_strength=0`` turns it off.
+
+Sound captures the gaze (seed 002, Fig. 16: "sound coming from the speaker on the right
+triggers an estimate for occupancy from the binaural sensor model, and a consecutive
+exploratory gaze shift"). In the map alone the auditory evidence is a soft blob whose entropy
+gradient is far weaker than the silhouette edges stereo carves, so the entropy term by itself
+rarely turns the head to a voice. :meth:`GazeChooser.choose` therefore takes an optional
+``salience`` map in [0, 1] per line of sight — the runtime passes the support of the latest
+binaural cues, normalised — added to U with the weight ``salience_weight`` (our addition, named
+as such; 0 turns it off).
 """
 
 from __future__ import annotations
@@ -103,8 +112,9 @@ class GazeChooser:
     def __init__(self, grid: Grid, limits, dwell: float = 0.4, hysteresis: float = 0.2,
                  dead_zone: float = math.radians(3.0), min_utility: float = 1e-3,
                  ior_strength: float = 0.8, ior_width: float = math.radians(12.0),
-                 ior_time: float = 4.0) -> None:
+                 ior_time: float = 4.0, salience_weight: float = 1.0) -> None:
         self.grid = grid
+        self.salience_weight = float(salience_weight)
         self.ior_strength = float(ior_strength)
         self.ior_width = float(ior_width)
         self.ior_time = float(ior_time)
@@ -146,14 +156,16 @@ class GazeChooser:
                 -0.5 * ang2 / self.ior_width ** 2)
         return keep
 
-    def choose(self, t: float, utility: np.ndarray, pan: float, tilt: float
-               ) -> tuple[float, float] | None:
+    def choose(self, t: float, utility: np.ndarray, pan: float, tilt: float,
+               salience: np.ndarray | None = None) -> tuple[float, float] | None:
         """The next gaze (pan, tilt) in rad, or None to stay. ``pan, tilt``: where the head is
-        now (the map is egocentric: its lines of sight turn with the head)."""
+        now (the map is egocentric: its lines of sight turn with the head). ``salience``:
+        optional (n_theta, n_phi) map in [0, 1] added with ``salience_weight``."""
         if t - self.t_last < self.dwell:
             return None
         ok, tp, tt = self.reachable(pan, tilt)
-        u = np.where(ok, utility * self.inhibition(t, pan, tilt), 0.0)
+        score = utility if salience is None else utility + self.salience_weight * salience
+        u = np.where(ok, score * self.inhibition(t, pan, tilt), 0.0)
         flat = int(np.argmax(u))
         i, j = np.unravel_index(flat, u.shape)
         best = float(u[i, j])

@@ -184,6 +184,17 @@ class RunSummary:
     failed: bool = False
 
 
+def auditory_salience(log_odds: np.ndarray) -> np.ndarray | None:
+    """Per line of sight, how strongly the cues just heard point there: the best log-odds
+    along the ray, above its median over the map, scaled to [0, 1]; None when flat."""
+    best = log_odds.max(axis=0)
+    best = best - np.median(best)
+    top = float(best.max())
+    if not top > 1.0:        # less than e:1 over the typical direction: nothing stands out
+        return None
+    return np.clip(best / top, 0.0, 1.0)
+
+
 def find_objects(occ: np.ndarray, grid, threshold: float, pan: float, tilt: float,
                  min_cells: int = 3) -> list[FoundObject]:
     """Clusters of cells with P(O=1) > threshold (26-connected, θ wrapping), reported in the
@@ -313,19 +324,24 @@ class Runtime:
         l1 = np.array(l1, np.float32)
         l0 = np.array(l0, np.float32)
         t0 = self._timed("vision_model", t0)
+        salience = None
         if self.audition is not None and self.cues is not None:
+            heard = None
             for c in self.cues.take():
                 if getattr(c, "active", False):
                     a1, a0 = self.audition.loglik(c)
                     l1 += a1
                     l0 += a0
+                    heard = a1 - a0 if heard is None else heard + (a1 - a0)
                     self._heard += 1
+            if heard is not None:
+                salience = auditory_salience(heard)
         t0 = self._timed("auditory_model", t0)
         self.filter.step(l1, l0)
         t0 = self._timed("filter", t0)
         emap = self.explorer.evaluate(self.filter)
         self._entropy = emap.mean_entropy()
-        target = self.chooser.choose(t, emap.utility, pan, tilt)
+        target = self.chooser.choose(t, emap.utility, pan, tilt, salience)
         t0 = self._timed("exploration", t0)
         if target is not None:
             self.ptu.move_to(target[0], target[1], wait=False)

@@ -1,0 +1,159 @@
+"""The live loop's speed: the perception pipeline alone, and the whole loop on the fake rig.
+
+    python benchmarks/bench_runtime.py [--steps 60] [--live 15] [--scenario two_speakers]
+
+1. Pipeline alone (devices excluded): frames and cue vectors are rendered first; then each step
+   runs egomotion, cyclopean depth, the vision and auditory sensor models, the filter step and
+   the exploration, at the seed's map size (10 × 360 × 90 cells × 27 motions), side by side in
+   the same run with 640×480 (the Guppy's) and 320×240 images, and with 9 motions. The seed's
+   GPU ran the whole loop at 6–10 Hz (seed 002 §6); the goal here is ≥ 30 Hz for the pipeline.
+2. The live loop on the simulated rig in real time (``--speed 1``) at 10 Hz, fakes included:
+   the achieved rate, the step jitter and the per-stage times.
+Prints Markdown tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _stats(v):
+    v = np.asarray(v)
+    return f"{v.mean():.1f}", f"{np.percentile(v, 95):.1f}"
+
+
+def pipeline(scenario: str, steps: int, rig) -> dict:
+    from impep.audition import CueStream
+    from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
+    from impep.bvm.exploration import Explorer, GazeChooser
+    from impep.bvm.session import open_rig
+    from impep.vision import cyclopean_depth
+
+    opened = open_rig(rig, fake=True, scenario=scenario, rate=math.inf)
+    try:
+        clock = opened.world.clock
+        # a single controller here: let the fakes drive the simulated clock themselves
+        opened.stereo.advance_clock = True
+        opened.audio.advance_clock = True
+        frames, cue_sets = [], []
+        stream = CueStream(opened.audio.samplerate)
+        pan, tilt = opened.ptu.position()
+        opened.ptu.move_to(0.3, 0.0, wait=False)
+        for k in range(steps):
+            frames.append((opened.stereo.grab(5.0), opened.ptu.position()))
+            block = opened.audio.read_block(4410, 5.0)
+            cue_sets.append([c for c in stream.push(block.data, block.t) if c.active])
+        grid = Grid.from_config(rig.bvm)
+        filt = OccupancyFilter.from_config(rig.bvm, grid)
+        vision = VisionModel(grid, prior=rig.bvm.prior_occupancy)
+        audition = AuditoryModel(grid, opened.cue_table)
+        explorer = Explorer(grid)
+        chooser = GazeChooser(grid, opened.ptu.limits)
+        srig = opened.stereo_rig
+        times = {k: [] for k in ("egomotion", "stereo", "vision_model", "auditory_model",
+                                 "filter", "exploration", "total")}
+        last = (pan, tilt)
+        # one warm-up step compiles the kernels
+        for k, ((frame, (p, t)), cues) in enumerate([(frames[0], cue_sets[0])] +
+                                                   list(zip(frames, cue_sets))):
+            t0 = time.perf_counter()
+            filt.rotate_head(p - last[0], t - last[1])
+            last = (p, t)
+            t1 = time.perf_counter()
+            depth = cyclopean_depth(frame.left, frame.right, srig)
+            t2 = time.perf_counter()
+            l1, l0 = vision.loglik(depth)
+            l1 = np.array(l1, np.float32)
+            l0 = np.array(l0, np.float32)
+            t3 = time.perf_counter()
+            for c in cues:
+                a1, a0 = audition.loglik(c)
+                l1 += a1
+                l0 += a0
+            t4 = time.perf_counter()
+            filt.step(l1, l0)
+            t5 = time.perf_counter()
+            m = explorer.evaluate(filt)
+            chooser.choose(k * 0.1, m.utility, p, t)
+            t6 = time.perf_counter()
+            if k == 0:
+                continue
+            for name, a, b in (("egomotion", t0, t1), ("stereo", t1, t2),
+                               ("vision_model", t2, t3), ("auditory_model", t3, t4),
+                               ("filter", t4, t5), ("exploration", t5, t6), ("total", t0, t6)):
+                times[name].append((b - a) * 1e3)
+        return times
+    finally:
+        opened.close()
+
+
+def live(scenario: str, seconds: float) -> dict:
+    from impep.bvm.runtime import Runtime
+    from impep.bvm.session import open_rig
+    from impep.config import RigConfig
+
+    rig = RigConfig()
+    opened = open_rig(rig, fake=True, scenario=scenario, rate=1.0)
+    try:
+        rt = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
+                     imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
+                     out=None, scenario=scenario)
+        s = rt.run(seconds)
+        return {"steps": s.steps, "rate_hz": s.rate_hz, "jitter_ms": s.jitter_ms,
+                "wall_s": s.wall_s, "duration_s": s.duration_s, "stage_ms": s.stage_ms}
+    finally:
+        opened.close()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--live", type=float, default=15.0, metavar="S")
+    ap.add_argument("--scenario", default="two_speakers")
+    args = ap.parse_args(argv)
+    print(f"# live loop benchmark (load average {os.getloadavg()[0]:.2f}, "
+          f"{os.cpu_count()} cores)\n")
+    from dataclasses import replace
+
+    from impep.config import RigConfig
+    base = RigConfig()
+    variants = {
+        "640x480, 27 motions": base,
+        "320x240, 27 motions": replace(base, cameras=replace(base.cameras, width=320,
+                                                              height=240, focal_px=350.0)),
+        "640x480, 9 motions": replace(base, bvm=replace(base.bvm, motions=9)),
+    }
+    rows = {name: pipeline(args.scenario, args.steps, rig) for name, rig in variants.items()}
+    print("## Perception pipeline alone, seed's map size (324,000 cells × 27 motions)\n")
+    print("| stage | " + " | ".join(f"{m}: mean ms | p95 ms" for m in rows) + " |")
+    print("|---|" + "---|---|" * len(rows))
+    for stage in ("egomotion", "stereo", "vision_model", "auditory_model", "filter",
+                  "exploration", "total"):
+        cells = []
+        for m in rows:
+            cells += list(_stats(rows[m][stage]))
+        print(f"| {stage} | " + " | ".join(cells) + " |")
+    print("| rate (1 / mean total) | " + " | ".join(
+        f"{1e3 / np.mean(t['total']):.1f} Hz | " for t in rows.values()) + "")
+    print("\nGoal ≥ 30 Hz at the seed's map size; the seed's GPU loop ran at 6–10 Hz.")
+    if args.live > 0:
+        r = live(args.scenario, args.live)
+        print(f"\n## Live loop on the simulated rig, real time, 10 Hz, {args.live:g} s\n")
+        print("| steps | rate Hz | jitter ms | wall s |\n|---|---|---|---|")
+        print(f"| {r['steps']} | {r['rate_hz']:.2f} | {r['jitter_ms']:.1f} | {r['wall_s']:.1f} |")
+        print("\n| stage | mean ms | p95 ms |\n|---|---|---|")
+        for name, v in r["stage_ms"].items():
+            print(f"| {name} | {v['mean']:.1f} | {v['p95']:.1f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
