@@ -46,10 +46,11 @@ from __future__ import annotations
 import logging
 import math
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
+from scipy import fft as sfft
 from scipy import signal as sps
 
 from impep.drivers.base import AudioBlock, AudioDevice, DeviceTimeout
@@ -287,12 +288,22 @@ class _Emitter:
     signal: Any
     gain: float
     name: str
+    static: bool = False  # the position does not depend on t
 
 
 @dataclass(frozen=True)
 class _EarFilter:
     delay: int            # bulk integer delay (samples)
     fir: np.ndarray       # (n_fir,)
+    # the FIR's real FFTs by transform size, filled on first use (see _convolve_pair)
+    spectra: dict = field(default_factory=dict, compare=False, repr=False)
+
+
+def _axis_static(axis: Any, t0: float, t1: float) -> bool:
+    """True when the :class:`~fakes.motor.Axis` has no motion segment touching [t0, t1]: its
+    position is then one value over the whole interval."""
+    segments = axis.segments          # a snapshot: a move replaces the list, never edits it
+    return all(s.t1 < t0 or s.t0 > t1 for s in segments)
 
 
 class BinauralRenderer:
@@ -315,6 +326,14 @@ class BinauralRenderer:
         Centre of the spherical head (default: see :meth:`SphereHead.from_geometry`).
     hop, n_fir : int
         Geometry update interval and FIR length (samples).
+
+    Attributes
+    ----------
+    static_spans : bool
+        Render a span over which the head and a source do not move with one filter pair and
+        one FFT convolution of the whole span (default True); False renders every span hop by
+        hop (the general path, kept for the benchmark's comparison). Either way the output is
+        a pure function of the call (span, poses, sources): a repeated call is bit-identical.
     """
 
     PRE = 48  # samples of the FIR before the (fractional) direct arrival at the head centre
@@ -341,6 +360,11 @@ class BinauralRenderer:
         tail = self.n_fir // 4
         self._taper[-tail:] = 0.5 * (1 + np.cos(np.linspace(0, np.pi, tail)))
         self._filters: OrderedDict[tuple, tuple[_EarFilter, _EarFilter]] = OrderedDict()
+        self.static_spans = True
+        # the head centre's distance from the pan-tilt origin, the same in every pose
+        # ({PT} <- {E} is R (p + tilt_axis_to_eyes)): bounds any source's distance
+        self._centre_radius = float(np.linalg.norm(
+            self.head.centre + np.asarray(world.head.geometry.tilt_axis_to_eyes, float)))
         self._noise_seed = int(world.rng("audio.mic").integers(2 ** 62))
         self._emitters: list[_Emitter] = []
         self._scene_emitters = [self._emitter_of(s) for s in world.scene.sources]
@@ -364,7 +388,10 @@ class BinauralRenderer:
 
         sig = SourceSignal(src.signal, self.fs, self.amplitude(src.level_db), src.seed,
                            src.frequency, active if src.active else None)
-        return _Emitter(lambda t, src=src: scene.source_position(src, t), sig, 1.0, src.name)
+        static = (not src.attached_to or
+                  not np.any(scene._by_name[src.attached_to].velocity))
+        return _Emitter(lambda t, src=src: scene.source_position(src, t), sig, 1.0, src.name,
+                        static)
 
     def add_transient(self, n_start: int, samples: np.ndarray, position: np.ndarray,
                       spl_at_1m_rms1: float, name: str = "speaker") -> None:
@@ -375,7 +402,7 @@ class BinauralRenderer:
         n_start = int(n_start)
         sig = _BufferSignal(data, n_start, self.amplitude(spl_at_1m_rms1))
         pos = np.asarray(position, float).copy()
-        em = _Emitter(lambda t, pos=pos: pos, sig, 1.0, name)
+        em = _Emitter(lambda t, pos=pos: pos, sig, 1.0, name, static=True)
         self._transient.append((n_start, n_start + len(data), em))
 
     def _images(self, em: _Emitter) -> list[_Emitter]:
@@ -391,14 +418,16 @@ class BinauralRenderer:
             def pos(t: float, em=em, p0=p0, nrm=nrm) -> np.ndarray:
                 p = em.position(t)
                 return p - 2.0 * float((p - p0) @ nrm) * nrm
+            # (the planes stand still: an image of a static source is static)
             out.append(_Emitter(pos, em.signal, em.gain * self.reflection_gain,
-                                f"{em.name}~{k}"))
+                                f"{em.name}~{k}", em.static))
         return out
 
     # -- filters
     def ear_filters(self, p_w: np.ndarray, t: float) -> tuple[_EarFilter, _EarFilter]:
         """The two microphones' filters for a source at ``p_w`` ({W}) at time ``t``."""
-        pose = self.world.head.pose("E", t)
+        head = self.world.head
+        pose = head.geometry.pt_from_e(*head.joint_angles(t))     # {W} <- {E} at t
         p_e = pose.inverse().apply(p_w)
         r, theta = self.head.incidence(p_e)
         r = max(r, 1.05 * self.head.radius)
@@ -440,16 +469,47 @@ class BinauralRenderer:
         for em in emitters:
             if isinstance(em.signal, SourceSignal) and em.signal.kind == "silence":
                 continue
+            if not self._may_reach(em, n0, n):
+                continue
             self._render_one(em, n0, n, out)
         if noise and self.noise_spl is not None:
             out += self._mic_noise(n0, n)
         return out
 
+    def _may_reach(self, em: _Emitter, n0: int, n: int) -> bool:
+        """False when ``em`` is a static one-off emission that cannot be heard in samples
+        n0 … n0 + n − 1 whatever the head's pose (it ended before, or starts after): its
+        contribution would be exactly zero."""
+        if not (em.static and isinstance(em.signal, _BufferSignal)):
+            return True
+        d = float(np.linalg.norm(em.position(n0 / self.fs)))
+        r_min = max(d - self._centre_radius, 1.05 * self.head.radius)
+        r_max = max(d + self._centre_radius, 1.05 * self.head.radius)
+        k_min = int(math.floor(r_min / SPEED_OF_SOUND * self.fs)) - self.PRE - 2
+        k_max = int(math.ceil(r_max / SPEED_OF_SOUND * self.fs)) - self.PRE + 2
+        first = n0 - k_max - self.n_fir + 1          # the signal samples the span reads
+        last = n0 + n - k_min
+        sig = em.signal
+        return first < sig.n_start + len(sig.data) and last > sig.n_start
+
+    def _head_static(self, t0: float, t1: float) -> bool:
+        head = self.world.head
+        return _axis_static(head.pan_axis, t0, t1) and _axis_static(head.tilt_axis, t0, t1)
+
     def _render_one(self, em: _Emitter, n0: int, n: int, out: np.ndarray) -> None:
+        if n <= 0:
+            return
         H = self.hop
         h0 = (n0 // H) * H
-        starts = list(range(h0, n0 + n, H))
+        starts = range(h0, n0 + n, H)
         tp = (h0 - H + H / 2) / self.fs            # the hop before: where the fade starts
+        t_last = (starts[-1] + H / 2) / self.fs
+        if self.static_spans and em.static and self._head_static(tp, t_last):
+            # one geometry over the span (and the hop before it): every hop would get the
+            # same cached filter pair, so no cross-fade; one convolution of the whole span
+            pair = self.ear_filters(em.position(tp), tp)
+            out += em.gain * self._convolve_pair(em, pair, n0, n)
+            return
         prev = self.ear_filters(em.position(tp), tp)
         filt = []
         for s in starts:
@@ -482,6 +542,28 @@ class BinauralRenderer:
         if m + L > 4096:
             return sps.oaconvolve(s, f.fir, mode="valid")
         return np.convolve(s, f.fir, mode="valid")
+
+    def _convolve_pair(self, em: _Emitter, pair: tuple[_EarFilter, _EarFilter], a: int,
+                       m: int) -> np.ndarray:
+        """Output samples a … a + m − 1 of signal ∗ each ear's filter, (m, 2): both ears
+        share the bulk delay (it depends on the distance only), so one segment of the
+        signal, one real FFT of it and one inverse FFT of both products."""
+        L = self.n_fir
+        if pair[0].delay != pair[1].delay or m + L <= 4096:
+            return np.stack([self._convolve(em, f, a, m) for f in pair], axis=1)
+        s = em.signal.segment(a - pair[0].delay - L + 1, m + L - 1)
+        N = sfft.next_fast_len(m + L - 1, real=True)   # ≥ m + L − 1: no wrap in the valid part
+        spectra = []
+        for f in pair:
+            F = f.spectra.get(N)
+            if F is None:
+                F = f.spectra[N] = sfft.rfft(f.fir, N)
+                if len(f.spectra) > 8:
+                    f.spectra.pop(next(iter(f.spectra)))
+            spectra.append(F)
+        S = sfft.rfft(s, N)
+        y = sfft.irfft(np.stack(spectra) * S, N, axis=-1)
+        return y[:, L - 1:L - 1 + m].T
 
     def _mic_noise(self, n0: int, n: int) -> np.ndarray:
         P = SourceSignal.PAGE

@@ -1,0 +1,188 @@
+"""Binaural calibration: the seed's 10,800-measurement sweep on the simulated head, timed.
+
+Issue 5, item 6: ``impep-calibrate binaural --fake`` must run the seed's plan (2 distances ×
+45 azimuths × 6 elevations × 20 repetitions, seed 000 "Binaural System Calibration") in at
+most 3 minutes of wall time on two cores: ≥ 60 measurements/s, ≤ ~16 ms per measurement.
+
+This runs :func:`impep.calibration.binaural.run_binaural` exactly as the CLI does (``RigConfig()``
+defaults, ``fake=True``, no localisation check, a temporary output directory) and times the
+calls around each stage by wrapping the objects' methods:
+
+- **playrec**: ``FakeAudio.playrec`` (render 1 s of the loudspeaker through the spherical
+  head, Duda & Martens 1998, plus microphone noise);
+- **cues**: the sweep's cue function (``impep.audition`` on the 1 s recording);
+- **commit**: ``Journal.commit`` (one SQLite transaction, WAL, synchronous=FULL);
+- **PTU**: ``move_to`` and ``position`` of the PTU driver (over its pty to the emulator),
+  once per cell;
+- **other**: the rest of the wall time (stimulus generation, scheduling, progress).
+
+Peers, side by side in the same run, on one 1 s calibration recording: the fake's rendering
+with its static-span path against its general per-hop path (the head forced to count as
+moving), and the cue extraction through a reused :class:`~impep.audition.BinauralUnit`
+against a fresh ``binaural_cues`` call.
+
+Run: ``python benchmarks/bench_calibration.py`` (the whole seed plan, ~3 min when fast) or
+``--quick`` (a 1/10 plan: 2 repetitions per cell instead of 20, every cell and move kept).
+Prints Markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import statistics
+import tempfile
+import time
+from collections import defaultdict
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+import impep.calibration.binaural as binaural
+from impep.calibration.journal import Journal
+from impep.config import RigConfig
+
+
+class Timers:
+    """Accumulated wall time and call counts per stage."""
+
+    def __init__(self) -> None:
+        self.s: dict[str, float] = defaultdict(float)
+        self.n: dict[str, int] = defaultdict(int)
+
+    def wrap(self, stage: str, fn: Callable) -> Callable:
+        def timed(*a: Any, **k: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.s[stage] += time.perf_counter() - t0
+                self.n[stage] += 1
+        return timed
+
+
+def run_sweep(rig: RigConfig, out: Path) -> tuple[Any, Timers, float]:
+    """One instrumented sweep; returns (outcome, timers, wall s)."""
+    timers = Timers()
+    real_rig, real_cues, real_commit = binaural.FakeRig, binaural._cue_function, Journal.commit
+
+    class TimedRig(real_rig):
+        def __init__(self, *a: Any, **k: Any) -> None:
+            super().__init__(*a, **k)
+            self.audio.playrec = timers.wrap("playrec", self.audio.playrec)
+            self.ptu.move_to = timers.wrap("ptu", self.ptu.move_to)
+            self.ptu.position = timers.wrap("ptu", self.ptu.position)
+
+    def cue_function(samplerate: float) -> Callable:
+        return timers.wrap("cues", real_cues(samplerate))
+
+    def commit(self: Journal, record: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return real_commit(self, record)
+        finally:
+            timers.s["commit"] += time.perf_counter() - t0
+            timers.n["commit"] += 1
+
+    binaural.FakeRig, binaural._cue_function, Journal.commit = TimedRig, cue_function, commit
+    try:
+        t0 = time.perf_counter()
+        outcome = binaural.run_binaural(rig, fake=True, out=out, localisation_sources=0,
+                                        stream=io.StringIO())
+        wall = time.perf_counter() - t0
+    finally:
+        binaural.FakeRig, binaural._cue_function, Journal.commit = real_rig, real_cues, real_commit
+    return outcome, timers, wall
+
+
+def sweep_table(outcome: Any, timers: Timers, wall: float) -> str:
+    n = outcome.measured
+    sim_h = sum(s.get("clock_s", 0.0) for s in outcome.sessions) / 3600.0
+    staged = sum(timers.s[k] for k in ("playrec", "cues", "commit", "ptu"))
+    ms = {k: 1e3 * timers.s[k] / max(n, 1) for k in ("playrec", "cues", "commit", "ptu")}
+    other = 1e3 * (wall - staged) / max(n, 1)
+    rows = ["| measurements | wall s | meas/s | ms/meas | playrec | cues | commit | PTU | other "
+            "| simulated h | complete |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:---:|",
+            f"| {n} | {wall:.1f} | {n / wall:.1f} | {1e3 * wall / max(n, 1):.2f} | "
+            f"{ms['playrec']:.2f} | {ms['cues']:.2f} | {ms['commit']:.2f} | {ms['ptu']:.2f} | "
+            f"{other:.2f} | {sim_h:.2f} | {'yes' if outcome.complete else 'NO'} |"]
+    return "\n".join(rows)
+
+
+def _median_ms(fn: Callable[[], Any], runs: int) -> float:
+    fn()                                   # warm: numba, caches, FFT plans
+    ts = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(ts)
+
+
+def peers_table(runs: int) -> str:
+    """One measurement's stages, this implementation beside its general paths."""
+    from impep.audition import BinauralUnit, binaural_cues
+    from impep.calibration.binaural_plan import Measurement, SweepPlan, stimulus
+    from impep.fakes.audio import open_fake_audio
+    from impep.fakes.world import World, load_scenario
+
+    rig = RigConfig()
+    plan = SweepPlan.from_config(rig.binaural_calibration, rig.audio.samplerate)
+    world = World(load_scenario("empty"), geometry=rig.head_geometry(), seed=0)
+    audio = open_fake_audio(world=world, samplerate=rig.audio.samplerate)
+    audio.speaker_position = np.array([0.0, 0.0, plan.distances[0]])
+    stim = stimulus(plan, Measurement(0, 0, 3, 2, 0), 0)
+    fs = audio.samplerate
+    r = audio.renderer
+    try:
+        static_ms = _median_ms(lambda: audio.playrec(stim), runs)
+        r.static_spans = False
+        hop_ms = _median_ms(lambda: audio.playrec(stim), runs)
+        r.static_spans = True
+        rec = audio.playrec(stim)
+    finally:
+        audio.close()
+    unit = BinauralUnit(fs)
+
+    def reused() -> None:
+        unit.reset()
+        unit.process(rec)
+    unit_ms = _median_ms(reused, runs)
+    fresh_ms = _median_ms(lambda: binaural_cues(rec, fs), runs)
+    return "\n".join([
+        "| stage (1 s at 44.1 kHz) | this (ms) | peer | peer (ms) |",
+        "|---|---:|---|---:|",
+        f"| playrec | {static_ms:.2f} | per-hop rendering (head taken as moving) | "
+        f"{hop_ms:.2f} |",
+        f"| cues | {unit_ms:.2f} | `binaural_cues` (fresh unit per call) | {fresh_ms:.2f} |"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true",
+                    help="a 1/10 plan: 2 repetitions per cell instead of 20")
+    ap.add_argument("--peers-only", action="store_true", help="skip the sweep")
+    args = ap.parse_args()
+    rig = RigConfig()
+    if args.quick:
+        rig = replace(rig, binaural_calibration=replace(rig.binaural_calibration,
+                                                        repetitions=2))
+    load = os.getloadavg()[0]
+    print(f"# Binaural calibration sweep ({'1/10 plan' if args.quick else 'seed plan'}, "
+          f"load average {load:.2f} on {os.cpu_count()} cores)\n")
+    if not args.peers_only:
+        with tempfile.TemporaryDirectory(prefix="bench_calibration_") as tmp:
+            outcome, timers, wall = run_sweep(rig, Path(tmp))
+        print(sweep_table(outcome, timers, wall))
+        if outcome.stopped:
+            print(f"\nstopped: {outcome.stopped}")
+        print()
+    print(peers_table(5 if args.quick else 15))
+
+
+if __name__ == "__main__":
+    main()
