@@ -135,10 +135,11 @@ def timed(fn, runs: int) -> tuple[float, float, dict]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer timing runs")
+    ap.add_argument("--runs", type=int, default=None, help="timing runs (default 20)")
     ap.add_argument("--speed-only", action="store_true",
                     help="only the speed table (the simulated cameras' true rig)")
     args = ap.parse_args()
-    runs = 5 if args.quick else 20
+    runs = args.runs or (5 if args.quick else 20)
     if args.speed_only:
         renderer = StereoRenderer(World.from_scenario("lab"))
         speed(renderer, renderer.true_rig(), runs)
