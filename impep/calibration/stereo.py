@@ -122,13 +122,14 @@ class View:
 
     left, right: (n_corners, 2) float32 sub-pixel corners (px, raw images); index: the
     frame's number; T_C1_B: the board's true pose in the left camera when it is known (the
-    fake's script), else None.
+    fake's script), else None; size: (width, height) of the images (px), if known.
     """
 
     left: np.ndarray
     right: np.ndarray
     index: int = 0
     T_C1_B: Any = None
+    size: tuple[int, int] | None = None
 
 
 def detect_corners(image: np.ndarray, board: Chessboard) -> np.ndarray | None:
@@ -156,7 +157,7 @@ def detect_view(left: np.ndarray, right: np.ndarray, board: Chessboard, index: i
     cr = detect_corners(right, board)
     if cr is None:
         return None
-    return View(cl, cr, index, T_C1_B)
+    return View(cl, cr, index, T_C1_B, (int(left.shape[1]), int(left.shape[0])))
 
 
 class Coverage:
@@ -420,6 +421,13 @@ def calibrate(views: Sequence[View], board: Chessboard, image_size: tuple[int, i
             f"only {len(views)} usable views of the {taken} taken (the board seen whole in "
             f"both cameras); need at least {min_views}: take more views, moving and tilting "
             f"the board")
+    sizes = {v.size for v in views if v.size is not None}
+    if sizes - {tuple(image_size)}:
+        w, h = sorted(sizes - {tuple(image_size)})[0]
+        raise CalibrationError(
+            f"the cameras deliver {w}x{h} images but the calibration is for "
+            f"{image_size[0]}x{image_size[1]}: set cameras.width/height in the rig file to "
+            f"the cameras' mode")
     obj = [board.object_points() for _ in views]
     pl = [v.left.reshape(-1, 1, 2) for v in views]
     pr = [v.right.reshape(-1, 1, 2) for v in views]

@@ -161,3 +161,10 @@ def test_live_collection_takes_distinct_views_of_a_moving_board():
     assert [v.index for v in views] == [0, 2, 4]      # the repeated pose is not taken twice
     assert "coverage" in lines[-1]
     cam.close()
+
+
+def test_images_of_another_size_than_the_rig_says_are_refused(fake_calibration):
+    _, views, _ = fake_calibration
+    with pytest.raises(CalibrationError, match="deliver 640x480 images but the calibration is "
+                                               "for 800x600"):
+        calibrate(views, BOARD, (800, 600))

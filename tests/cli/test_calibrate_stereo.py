@@ -45,3 +45,10 @@ def test_a_target_never_seen_exits_1_and_writes_nothing(tmp_path, capsys):
     assert code == 1
     assert "never seen" in err and "no file written" in err
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_out_must_be_a_directory(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("")
+    assert main(["stereo", "--fake", "--out", str(f)]) == 2
+    assert "is not a directory" in capsys.readouterr().err
