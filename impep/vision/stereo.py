@@ -11,8 +11,10 @@ refers it to the cyclopean view, the egocentric frame {E} midway between the cam
 
 so X = b (u_l − c_x − δ/2)/δ, Y = b (v_l − c_y)/δ, Z = f b/δ in the rectified camera's axes
 (x right, y down, z forward) with the origin at the cyclopean point. Seed 000 then writes
-θ = 2 arctan(X / 2f), φ = 2 arctan(Y / 2f) — a small-angle form; here the exact angles are
-used, in impep's {E} convention (:mod:`impep.geometry`: X left, Y up, Z forward), i.e.
+θ = 2 arctan(X / 2f), φ = 2 arctan(Y / 2f) with X, Y the cyclopean image coordinates (px),
+which agrees with the pinhole's arctan(X / f) to first order; here the exact angles of the
+reprojected point are used, in impep's {E} convention (:mod:`impep.geometry`: X left, Y up,
+Z forward), i.e.
 
     X_E = −X, Y_E = −Y, Z_E = Z,   θ = atan2(X_E, Z_E) (positive left),
     φ = atan2(Y_E, √(X_E² + Z_E²)) (positive up),   ρ̂ = √(X² + Y² + Z²),
@@ -23,11 +25,14 @@ a well-built head is a fraction of a degree).
 
 Disparity: OpenCV's StereoSGBM (Hirschmüller 2008) on the left image and, through
 ``cv2.ximgproc.createRightMatcher``, on the right one; the two maps are compared (left-right
-consistency, as the seed's GPU matcher did, 002 §4.2) and the residual, the local texture and
-the local disparity smoothness are turned into λ (see :func:`confidence`). By default the
-matcher runs on images halved by pixel averaging (4× fewer pixels, half the disparities) and
-its disparity is brought back to full resolution: ``StereoRig.scale = 1`` matches at full
-resolution instead.
+consistency, as the seed's GPU matcher did, 002 §4.2); the disparities are refined against
+SGBM's pixel locking (:func:`refine_subpixel`); the left-right residual, the matching
+residual, the local texture and the local disparity smoothness are turned into λ (see
+:func:`confidence`). By default the matcher runs on images halved by pixel averaging (4×
+fewer pixels, half the disparities), the reprojection on its grid, and the map is
+interpolated back to full resolution: ``StereoRig.scale = 1`` matches at full resolution.
+The output arrays are on the rectified left image's pixel grid: each pixel holds the line
+of sight (θ, φ) from the cyclopean point to the surface it sees, and its distance.
 
 cv2 is imported inside the functions, so ``import impep.vision`` stays light.
 """
