@@ -13,6 +13,7 @@ URL                backend
 ``fake://``        the simulated device of :mod:`impep.fakes` (a digital twin)
 ``/dev/ttyUSB0``   the real driver on that serial port
 ``socket://h:p``   the real driver over any pyserial URL (``rfc2217://``, ``loop://`` …)
+``zenoh://h/ptu``  a device served by another machine (:mod:`impep.drivers.zenoh_remote`)
 =================  ==============================================================
 
 Units inside: seconds, metres, radians, m/s², rad/s. Degrees only at the user's edge.
@@ -465,6 +466,11 @@ _BACKENDS: dict[str, dict[str, str]] = {
                "opencv": "impep.drivers.guppy:open_opencv",
                "replay": "impep.drivers.guppy:open_replay"},
 }
+# served by another machine (impep-run --serve): zenoh://HOST[:PORT]/KIND
+_BACKENDS["ptu"]["zenoh"] = "impep.drivers.zenoh_remote:open_remote_pantilt"
+_BACKENDS["imu"]["zenoh"] = "impep.drivers.zenoh_remote:open_remote_imu"
+_BACKENDS["audio"]["zenoh"] = "impep.drivers.zenoh_remote:open_remote_audio"
+_BACKENDS["stereo"]["zenoh"] = "impep.drivers.zenoh_remote:open_remote_stereo"
 
 # schemes that are pyserial URLs, passed through to serial.serial_for_url unchanged
 SERIAL_SCHEMES = {"socket", "rfc2217", "loop", "spy", "alt", "hwgrep", "cp2110"}
