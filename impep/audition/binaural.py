@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from functools import lru_cache
 
 import numpy as np
 from scipy import fft as _fft   # pocketfft with batched real transforms; light to import
@@ -123,6 +124,10 @@ class BinauralUnit:
     n_channels, f_low, f_high :
         The cochlea's channels (16, 100 Hz, 8 kHz by default).
     settings : CueSettings, optional
+    workers : int
+        Threads of the batched FFTs (``scipy.fft``'s ``workers``; 1 by default: the cues of
+        a 50 ms buffer are too small to share, and a sweep's other stages use the other
+        core).
 
     The cochlea's filter state carries from one buffer to the next, so feeding a stream in
     buffers gives each channel its steady-state response; :meth:`process` is one buffer,
@@ -130,7 +135,11 @@ class BinauralUnit:
     """
 
     def __init__(self, samplerate: float, n_channels: int = 16, f_low: float = 100.0,
-                 f_high: float = 8000.0, settings: CueSettings | None = None) -> None:
+                 f_high: float = 8000.0, settings: CueSettings | None = None,
+                 workers: int = 1) -> None:
+        if not (isinstance(workers, int) and workers >= 1):
+            raise ValueError(f"workers must be a positive number of threads, got {workers!r}")
+        self.workers = workers
         self.cochlea = Cochlea(samplerate, n_channels, f_low, f_high, n_ears=2)
         self.samplerate = self.cochlea.samplerate
         self.settings = settings or CueSettings()
@@ -157,21 +166,9 @@ class BinauralUnit:
     def _plan(self, n: int) -> "_Plan":
         plan = self._plans.get(n)
         if plan is None:
-            L = self.max_lag
-            J = max(1, min(int(self.settings.instants), n // (4 * L + 4)))
-            sub = -(-n // J)                                   # frames per instant
-            nsub = _next_fast_len(sub + L + 1)
-            f = np.fft.rfftfreq(nsub, 1.0 / self.samplerate)
-            # each bin belongs to the channels whose band (cf ± ERB) holds it: (M, F) bool
-            member = (f[None, :] >= self._band_lo[:, None]) & (f[None, :] <= self._band_hi[:, None])
-            lags = np.concatenate([np.arange(L + 1), np.arange(-L, 0)])
-            # instants per coherence window: ERB·T ≥ dof, at most the whole buffer
-            t_inst = sub / self.samplerate
-            w = np.clip(np.ceil(self.settings.dof / (erb(self.centre_freqs) * t_inst)), 1, J)
-            w = w.astype(np.int64)[:, None]
-            lo = np.clip(np.arange(J)[None, :] - (w - 1) // 2, 0, J - w)
-            plan = _Plan(J, sub, nsub, f, member, sub / np.maximum(sub - np.abs(lags), 1),
-                         lo, lo + w)
+            plan = _make_plan(self.samplerate, tuple(self.centre_freqs.tolist()),
+                              self.max_lag, int(self.settings.instants),
+                              float(self.settings.dof), n)
             self._plans[n] = plan
         return plan
 
@@ -201,17 +198,16 @@ class BinauralUnit:
         energy = np.einsum("ij,ij->j", x, x) / n
         level_db = float(10.0 * np.log10(max(energy.mean(), 1e-30)))
 
-        # cochlea (M, 2, n), cut into the J cue instants: energies and cross-correlations
-        y = self.cochlea.process(x)
-        M = y.shape[0]
+        # cochlea (M, 2, J, nsub): the J cue instants, each zero-padded to its FFT size by
+        # the filterbank itself; energies and cross-correlations
         J, sub = plan.instants, plan.sub
         pad = J * sub - n
-        if pad:
-            y = np.concatenate([y, np.zeros((M, 2, pad))], axis=-1)
-        ys = y.reshape(M, 2, J, sub)
-        es = np.einsum("kcjn,kcjn->kcj", ys, ys)               # (M, 2, J)
-        Ys = _fft.rfft(ys, plan.nsub, axis=-1)
-        ccs = _fft.irfft(Ys[:, 0] * np.conj(Ys[:, 1]), plan.nsub, axis=-1)
+        ys = self.cochlea.process_instants(x, J, sub, plan.nsub)
+        M = ys.shape[0]
+        es = np.einsum("kcjn,kcjn->kcj", ys, ys)               # (M, 2, J) (padding is 0)
+        Ys = _fft.rfft(ys, axis=-1, workers=self.workers)
+        ccs = _fft.irfft(Ys[:, 0] * np.conj(Ys[:, 1]), plan.nsub, axis=-1,
+                         workers=self.workers)
         # lags −L … L, scaled by sub / (sub − |lag|) for the overlap an instant loses at a lag
         ccs = np.concatenate([ccs[..., :L + 1], ccs[..., plan.nsub - L:]], axis=-1) * plan.unbias_sub
         # coherence of channel k at instant j over plan.win[k] instants around j: a narrow
@@ -261,7 +257,7 @@ class BinauralUnit:
 
         xs : (2, J, sub) the instants' samples; weight : (J, F).
         """
-        X = _fft.rfft(xs, plan.nsub, axis=-1)                  # (2, J, F)
+        X = _fft.rfft(xs, plan.nsub, axis=-1, workers=self.workers)   # (2, J, F)
         G = X[0] * np.conj(X[1])
         mag = np.abs(G)
         w = weight * (mag > 1e-12 * (mag.max() + 1e-300))
@@ -301,6 +297,32 @@ class BinauralUnit:
         if abs(tau) > self.settings.max_itd + 1.0 / self.samplerate:
             return math.nan, peak
         return float(tau), peak
+
+
+@lru_cache(maxsize=64)
+def _make_plan(samplerate: float, centre_freqs: tuple[float, ...], L: int, instants: int,
+               dof: float, n: int) -> "_Plan":
+    """The tables of one buffer length (a pure function of its arguments, memoised and
+    read-only, so that ``binaural_cues``' fresh unit per call does not rebuild them)."""
+    cf = np.asarray(centre_freqs)
+    bw = erb(cf)
+    J = max(1, min(instants, n // (4 * L + 4)))
+    sub = -(-n // J)                                   # frames per instant
+    nsub = _next_fast_len(sub + L + 1)
+    f = np.fft.rfftfreq(nsub, 1.0 / samplerate)
+    # each bin belongs to the channels whose band (cf ± ERB) holds it: (M, F) bool
+    member = (f[None, :] >= (cf - bw)[:, None]) & (f[None, :] <= (cf + bw)[:, None])
+    lags = np.concatenate([np.arange(L + 1), np.arange(-L, 0)])
+    # instants per coherence window: ERB·T ≥ dof, at most the whole buffer
+    t_inst = sub / samplerate
+    w = np.clip(np.ceil(dof / (bw * t_inst)), 1, J)
+    w = w.astype(np.int64)[:, None]
+    lo = np.clip(np.arange(J)[None, :] - (w - 1) // 2, 0, J - w)
+    plan = _Plan(J, sub, nsub, f, member, sub / np.maximum(sub - np.abs(lags), 1),
+                 lo, lo + w)
+    for a in (plan.f, plan.member, plan.unbias_sub, plan.win_lo, plan.win_hi):
+        a.flags.writeable = False
+    return plan
 
 
 @dataclass(frozen=True)

@@ -83,6 +83,15 @@ def sos_response(sos: np.ndarray, freqs: np.ndarray, samplerate: float) -> np.nd
     return h
 
 
+@lru_cache(maxsize=32)
+def _bank_sos(samplerate: float, centre_freqs: tuple[float, ...]) -> np.ndarray:
+    """The sections (M, 4, 6) of a bank, read-only: a pure function of its arguments,
+    memoised so that a fresh :class:`Cochlea` per buffer (``binaural_cues``) costs nothing."""
+    sos = np.stack([gammatone_sos(cf, samplerate) for cf in centre_freqs])
+    sos.flags.writeable = False
+    return sos
+
+
 @lru_cache(maxsize=1)
 def _cascade_kernel():
     """The numba-compiled filterbank kernel, compiled (or loaded from cache) on first use so
@@ -90,26 +99,60 @@ def _cascade_kernel():
     import numba
 
     @numba.njit(cache=True, fastmath=False, nogil=True)
-    def cascade(coef, z, x, ear, out):  # pragma: no cover - compiled
+    def cascade(coef, z, x, ear, out, sub):  # pragma: no cover - compiled
         # coef (S, 5, K): b0 b1 b2 a1 a2 of section s of filter k; z (S, 2, K) state;
-        # x (n, E) input; ear (K,) which input column filter k reads; out (n, K).
+        # x (n, E) input; ear (K,) which input column filter k reads; out (K, J, W): sample
+        # i goes to out[k, i // sub, i % sub] (J = 1, sub = W = n: plain (K, n) rows; else
+        # cut into J instants of ``sub`` frames, each row padded to W by the caller).
         # Transposed direct form II. The inner loop runs across the K independent filters,
-        # so the recursion of each one does not stall the pipeline (SIMD across channels).
+        # so the recursion of each one does not stall the pipeline; coefficients and state
+        # are copied into small local (S, K) arrays first, which LLVM can prove do not alias
+        # the output, so that loop is vectorised (SIMD across channels, ~2.5x the strided
+        # version). No fastmath: the same IEEE operations in the same order per filter.
         S, K = coef.shape[0], coef.shape[2]
         n = x.shape[0]
-        v = np.empty(K)
-        for i in range(n):
+        b0 = np.empty((S, K))
+        b1 = np.empty((S, K))
+        b2 = np.empty((S, K))
+        a1 = np.empty((S, K))
+        a2 = np.empty((S, K))
+        z0 = np.empty((S, K))
+        z1 = np.empty((S, K))
+        for s in range(S):
             for k in range(K):
-                v[k] = x[i, ear[k]]
+                b0[s, k] = coef[s, 0, k]
+                b1[s, k] = coef[s, 1, k]
+                b2[s, k] = coef[s, 2, k]
+                a1[s, k] = coef[s, 3, k]
+                a2[s, k] = coef[s, 4, k]
+                z0[s, k] = z[s, 0, k]
+                z1[s, k] = z[s, 1, k]
+        e = np.empty(K, dtype=np.int64)
+        for k in range(K):
+            e[k] = ear[k]
+        v = np.empty(K)
+        j = 0
+        o = 0
+        for i in range(n):
+            if o == sub:
+                j += 1
+                o = 0
+            for k in range(K):
+                v[k] = x[i, e[k]]
             for s in range(S):
                 for k in range(K):
                     vk = v[k]
-                    y = coef[s, 0, k] * vk + z[s, 0, k]
-                    z[s, 0, k] = coef[s, 1, k] * vk - coef[s, 3, k] * y + z[s, 1, k]
-                    z[s, 1, k] = coef[s, 2, k] * vk - coef[s, 4, k] * y
+                    y = b0[s, k] * vk + z0[s, k]
+                    z0[s, k] = b1[s, k] * vk - a1[s, k] * y + z1[s, k]
+                    z1[s, k] = b2[s, k] * vk - a2[s, k] * y
                     v[k] = y
             for k in range(K):
-                out[i, k] = v[k]
+                out[k, j, o] = v[k]
+            o += 1
+        for s in range(S):
+            for k in range(K):
+                z[s, 0, k] = z0[s, k]
+                z[s, 1, k] = z1[s, k]
 
     return cascade
 
@@ -148,7 +191,7 @@ class Cochlea:
         if backend not in ("numba", "scipy"):
             raise ValueError(f"backend must be 'numba' or 'scipy', got {backend!r}")
         self.backend = backend
-        self.sos = np.stack([gammatone_sos(cf, samplerate) for cf in self.centre_freqs])
+        self.sos = _bank_sos(samplerate, tuple(self.centre_freqs.tolist())).copy()
         self._zi = np.zeros((len(self.centre_freqs), 4, self.n_ears, 2))
         # the numba kernel's layout: filter k = channel * n_ears + ear
         M, E = len(self.centre_freqs), self.n_ears
@@ -177,15 +220,18 @@ class Cochlea:
         Returns
         -------
         (M, n_ears, n) float64
-            Channel outputs, channel-major, ascending centre frequency.
+            Channel outputs, channel-major, ascending centre frequency (C-contiguous with
+            the numba backend).
         """
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.n_ears:
             raise ValueError(f"expected a (n, {self.n_ears}) block, got shape {x.shape}")
         if self.backend == "numba":
-            flat = np.empty((x.shape[0], self.n_channels * self.n_ears))
-            _cascade_kernel()(self._coef, self._z, np.ascontiguousarray(x), self._ear, flat)
-            return flat.T.reshape(self.n_channels, self.n_ears, x.shape[0])
+            n = x.shape[0]
+            flat = np.empty((self.n_channels * self.n_ears, 1, n))
+            _cascade_kernel()(self._coef, self._z, np.ascontiguousarray(x), self._ear, flat,
+                              max(n, 1))
+            return flat.reshape(self.n_channels, self.n_ears, n)
         from scipy import signal as sps
 
         xt = np.ascontiguousarray(x.T)
@@ -193,6 +239,48 @@ class Cochlea:
         for k in range(self.n_channels):
             out[k], self._zi[k] = sps.sosfilt(self.sos[k], xt, axis=-1, zi=self._zi[k])
         return out
+
+    def process_instants(self, x: np.ndarray, instants: int, sub: int,
+                         width: int) -> np.ndarray:
+        """Filter a buffer and cut the outputs into consecutive instants, zero-padded: what
+        an FFT of each instant wants, written in place (no copy of the outputs).
+
+        Parameters
+        ----------
+        x : (n, n_ears) float
+            Samples, n ≤ instants · sub.
+        instants, sub : int
+            J instants of ``sub`` frames (the last one may be short: zeros after the data).
+        width : int
+            Row length ≥ sub: each instant's frames, then zeros.
+
+        Returns
+        -------
+        (M, n_ears, J, width) float64
+            ``out[k, e, j, :sub]`` is :meth:`process`'s ``[k, e, j*sub:(j+1)*sub]``.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != self.n_ears:
+            raise ValueError(f"expected a (n, {self.n_ears}) block, got shape {x.shape}")
+        n = x.shape[0]
+        if not (sub >= 1 and width >= sub and instants * sub >= n):
+            raise ValueError(f"{instants} instants of {sub} frames in rows of {width} cannot "
+                             f"hold {n} frames")
+        M, E = self.n_channels, self.n_ears
+        out = np.empty((M * E, instants, width))
+        out[:, :, sub:] = 0.0
+        tail = instants * sub - n
+        if tail:
+            out[:, -1, sub - tail:sub] = 0.0
+        if self.backend == "numba":
+            _cascade_kernel()(self._coef, self._z, np.ascontiguousarray(x), self._ear, out,
+                              sub)
+        else:
+            y = self.process(x).reshape(M * E, n)
+            if tail:
+                y = np.concatenate([y, np.zeros((M * E, tail))], axis=1)
+            out[:, :, :sub] = y.reshape(M * E, instants, sub)
+        return out.reshape(M, E, instants, width)
 
     def frequency_response(self, freqs: np.ndarray) -> np.ndarray:
         """Complex responses (M, F) of the channels at ``freqs`` (F,) Hz."""
