@@ -589,16 +589,22 @@ def open_dc1394(url: str, *, mode: str = "640x480_MONO8", fps: float = 15.0,
 
 
 def _dc1394_capture(cam, clock: Clock) -> Callable[[threading.Event], RawFrame | None]:
-    """Poll the camera's DMA ring; stamp frames on ``clock`` from libdc1394's unix time."""
+    """Poll the camera's DMA ring; stamp frames on ``clock`` from libdc1394's unix time.
+
+    The ring buffer's stamp (unix time, µs) is moved to ``clock`` by the offset between the
+    two clocks, the median of the last 31 readings, so that a thread preempted between
+    reading one clock and the other does not shift a frame's time.
+    """
+    offsets: deque[float] = deque(maxlen=31)
+
     def capture(stop: threading.Event) -> RawFrame | None:
         got = cam.poll()
         if got is None:
             stop.wait(0.002)
             return None
         img, unix_t, ring_id = got
-        # the ring buffer's own stamp, moved to our clock by the current offset
-        t = clock.now() - max(time.time() - unix_t, 0.0)
-        return RawFrame(t, img, ring_id)
+        offsets.append(clock.now() - time.time())
+        return RawFrame(unix_t + float(np.median(offsets)), img, ring_id)
     return capture
 
 
