@@ -137,9 +137,9 @@ def test_fake_stereo_as_a_follower_times_out_when_time_stands_still():
 
 def test_fake_stereo_on_a_real_time_clock_waits_for_the_frame():
     w = _world([_wall()], clock=SimClock(rate=1.0))
-    cam = FakeStereo(w, SMALL, fps=5.0)
+    cam = FakeStereo(w, SMALL, fps=4.0)
     a, b = cam.grab(), cam.grab()
-    assert b.index == a.index + 1 and b.t - a.t == pytest.approx(0.2)
+    assert b.index == a.index + 1 and b.t - a.t == pytest.approx(0.25)
     assert w.clock.now() >= b.t
 
 
