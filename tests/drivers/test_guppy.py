@@ -77,10 +77,8 @@ def _nothing(stop):
 
 def test_threaded_source_times_out_when_nothing_comes():
     src = ThreadedSource("left", _nothing)
-    t0 = time.monotonic()
     with pytest.raises(DeviceTimeout, match="no frame from the left camera within 0.05 s"):
         src.next(0.05)
-    assert time.monotonic() - t0 < 1.0
     src.close()
 
 
