@@ -13,7 +13,7 @@ Query parameters: ``prefix`` (key prefix the host serves under, default ``impep`
 ``cert``, ``key`` (PEM files: TLS with mutual authentication, the endpoint becomes
 ``tls/HOST:PORT``), ``config`` (a Zenoh JSON5 configuration file, applied first; see
 ``docs/network.md``), ``host_timeout`` (seconds without the host's heartbeat before the
-device is declared gone, default 2).
+device is declared gone, default 1; the host beats at 4 Hz).
 
 Each device opens its own Zenoh session in peer mode with an explicit endpoint and no
 multicast scouting. Streams arrive on a subscriber and wait in a bounded queue (the oldest
@@ -128,7 +128,7 @@ class RemoteAddress:
     prefix: str = DEFAULT_PREFIX
     config_file: str | None = None
     tls: dict[str, Any] = field(default_factory=dict)
-    host_timeout: float = 2.0
+    host_timeout: float = 1.0
 
     @property
     def endpoint(self) -> str:
@@ -171,7 +171,7 @@ def parse_url(url: str, kind: str) -> RemoteAddress:
         if k in tls and not os.path.isfile(tls[k]):
             raise ValueError(f"{url!r}: {tls[k]} does not exist")
     try:
-        host_timeout = float(q.get("host_timeout", 2.0))
+        host_timeout = float(q.get("host_timeout", 1.0))
     except ValueError:
         host_timeout = -1.0
     if not (host_timeout > 0 and math.isfinite(host_timeout)):

@@ -1,0 +1,185 @@
+"""Host and client as two processes on loopback: every device served, the motor side's
+limits and watchdog, the live loop on served fakes, and a host that dies mid-run."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from impep.drivers import open_audio, open_imu, open_pantilt, open_stereo
+from impep.drivers.base import DeviceNotFound, LimitError
+from impep.drivers import wire
+
+from .conftest import SMALL, child, free_port, wait_text
+
+
+def url(port: int, kind: str) -> str:
+    return f"zenoh://127.0.0.1:{port}/{kind}"
+
+
+def test_every_device_served_behind_its_interface(start_host):
+    _host, port = start_host()
+    ptu = open_pantilt(url(port, "ptu"), timeout=3.0)
+    imu = open_imu(url(port, "imu"), timeout=3.0, rate_hz=100.0, baudrate=0)
+    audio = open_audio(url(port, "audio"), timeout=3.0, samplerate=44100, block=2048)
+    cam = open_stereo(url(port, "stereo"), timeout=3.0, fps=15.0, pair_tolerance=0.005)
+    try:
+        (p0, p1), (t0, t1) = ptu.limits
+        assert p0 < 0 < p1 and t0 < 0 < t1
+        sent = ptu.move_to(math.radians(10), math.radians(-5), wait=True, timeout=10)
+        pan, tilt = ptu.position()
+        assert pan == pytest.approx(sent[0], abs=math.radians(0.2))
+        assert tilt == pytest.approx(sent[1], abs=math.radians(0.2))
+        assert not ptu.is_moving()
+        # clamped by the interface as a local driver would
+        assert ptu.move_to(10.0, 0.0, wait=False)[0] == pytest.approx(p1)
+        ptu.halt()
+
+        frames = [cam.grab() for _ in range(3)]
+        assert all(f.left.shape == (240, 320) and f.left.dtype == np.uint8 for f in frames)
+        assert frames[0].index < frames[1].index < frames[2].index
+        # the capture times are the host's (the simulated rig's clock, frame k at k / fps)
+        assert all(f.t == pytest.approx(f.index / cam.fps) for f in frames)
+        rig = cam.true_rig()
+        assert (rig.width, rig.height) == (320, 240) and rig.focal_px == pytest.approx(350, rel=0.05)
+
+        samples = [imu.read() for _ in range(20)]
+        counters = [s.counter for s in samples]
+        assert counters == sorted(counters) and len(set(counters)) == 20
+        assert np.linalg.norm(samples[-1].acc) == pytest.approx(9.81, rel=0.1)
+        assert imu.rate_hz == 100.0
+
+        a = audio.read_block(1000)
+        b = audio.read_block(3000)
+        assert a.data.shape == (1000, 2) and b.data.shape == (3000, 2)
+        assert b.t == pytest.approx(a.t + 1000 / 44100, abs=1e-9)  # contiguous, host times
+        assert "served" in ptu.info() and "host firmware" in ptu.info()
+    finally:
+        for d in (ptu, imu, audio, cam):
+            d.close()
+
+
+def test_host_refuses_beyond_limits_whatever_the_client_sends(start_host):
+    _host, port = start_host(kinds="ptu")
+    ptu = open_pantilt(url(port, "ptu"), timeout=3.0)
+    try:
+        before = ptu.position()
+        (p0, p1), _ = ptu.limits
+        # bypass the interface's clamp: a raw command straight onto the wire
+        with pytest.raises(LimitError, match="refused by the device host.*outside"):
+            ptu._call("move_to", pan=p1 + 0.3, tilt=0.0)
+        with pytest.raises(LimitError, match="refused by the device host.*speed"):
+            ptu._call("set_speed", pan_speed=100.0, tilt_speed=0.5)
+        with pytest.raises(ValueError, match="does not know the command 'selfdestruct'"):
+            ptu._call("selfdestruct")
+        time.sleep(0.3)
+        assert ptu.position() == pytest.approx(before, abs=1e-6)   # nothing moved
+        assert not ptu.is_moving()
+    finally:
+        ptu.close()
+
+
+def test_no_host_is_a_clear_device_not_found():
+    port = free_port()
+    with pytest.raises(DeviceNotFound, match="no device host serving ptu.*--serve ptu"):
+        open_pantilt(url(port, "ptu"), timeout=0.5)
+    with pytest.raises(ValueError, match="names device 'imu'; a ptu URL"):
+        open_pantilt(f"zenoh://127.0.0.1:{port}/imu")
+    with pytest.raises(ValueError, match="unknown parameter"):
+        open_imu(f"zenoh://127.0.0.1:{port}/imu?colour=red")
+
+
+def test_client_killed_mid_move_host_halts_the_ptu(start_host, tmp_path):
+    host, port = start_host("--heartbeat-timeout", "0.5", kinds="ptu")
+    code = f"""
+import math, time
+from impep.drivers import open_pantilt
+p = open_pantilt({url(port, 'ptu')!r}, timeout=3.0)
+p.set_speed(math.radians(10), math.radians(10))
+p.move_to(p.limits[0][0], 0.0, wait=False)       # a long, slow move to the far limit
+print('moving', flush=True)
+time.sleep(60)
+"""
+    proc, log = child(code, tmp_path, "client")
+    try:
+        wait_text(log, "moving", 30, proc)
+        # watch the published PTU state, as any observer would (no commands: no heartbeat)
+        from impep.drivers.zenoh_remote import keys, open_session, zenoh_config
+        states = []
+        session = open_session(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]), "observer")
+        sub = session.declare_subscriber(keys("impep", "ptu")["stream"], lambda s: states.append(
+            (time.monotonic(), wire.decode(s.payload.to_bytes()).fields)))
+        try:
+            end = time.monotonic() + 10
+            while not (states and states[-1][1]["moving"]) and time.monotonic() < end:
+                time.sleep(0.05)
+            assert states and states[-1][1]["moving"], "the PTU never started moving"
+            proc.kill()
+            proc.wait(timeout=5)
+            t_kill = time.monotonic()
+            end = t_kill + 5
+            while not (states and not states[-1][1]["moving"]) and time.monotonic() < end:
+                time.sleep(0.02)
+            last = states[-1][1]
+            assert not last["moving"] and last["watchdog_halts"] == 1
+            stopped_at = next(t for t, f in states if t > t_kill and not f["moving"])
+            # halted within the timeout (0.5 s) plus the watchdog's tick and the unit's reply
+            assert stopped_at - t_kill < 0.5 + 1.0
+            pan_then = last["pan"]
+            time.sleep(0.4)
+            assert states[-1][1]["pan"] == pytest.approx(pan_then, abs=1e-4)   # stays put
+            assert states[-1][1]["pan"] > math.radians(-150)   # far from the far limit
+        finally:
+            sub.undeclare()
+            session.close()
+        assert "PTU halted" in host.text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
+
+
+def _runtime(port: int):
+    from impep.bvm.runtime import Runtime
+    from impep.bvm.session import fake_cue_table_path
+    from impep.calibration.binaural_table import BinauralTable
+    from impep.config import parse_rig
+
+    rig = parse_rig(SMALL, "client-rig.toml")
+    devs = dict(ptu=open_pantilt(url(port, "ptu"), timeout=3.0),
+                stereo=open_stereo(url(port, "stereo"), timeout=3.0),
+                audio=open_audio(url(port, "audio"), timeout=3.0),
+                imu=open_imu(url(port, "imu"), timeout=3.0))
+    rt = Runtime(rig, **devs, stereo_rig=devs["stereo"].true_rig(),
+                 cue_table=BinauralTable.load(fake_cue_table_path()))
+    return rt, devs
+
+
+def test_live_loop_on_served_devices_then_host_dies(start_host):
+    host, port = start_host()
+    rt, devs = _runtime(port)
+    try:
+        s = rt.run(2.5)
+        assert not s.failed and s.stopped == "duration reached", s.stopped
+        assert s.steps >= 5
+        assert len(rt.readers) == 3 and all(r.count > 0 for r in rt.readers)
+        assert rt.inertial.estimate is not None
+        # second run: the host dies under it
+        rt2, devs2 = _runtime(port)
+        timer = threading.Timer(1.5, host.kill)
+        timer.start()
+        t0 = time.monotonic()
+        s2 = rt2.run(30.0)
+        timer.join()
+        assert s2.failed
+        assert "device host" in s2.stopped and ("fell silent" in s2.stopped
+                                                or "did not answer" in s2.stopped), s2.stopped
+        assert time.monotonic() - t0 < 15       # stopped, not hung on a read
+        assert all(not r.is_alive() for r in rt2.readers)
+    finally:
+        for d in list(devs.values()) + list(locals().get("devs2", {}).values()):
+            d.close()
