@@ -99,12 +99,12 @@ def broad(dir_: Path, quick: bool):
                float(d["sampling_rate"][0, 0]))
 
 
-def fake_head_sweeps(duration: float):
+def fake_head_sweeps(duration: float, seed: int = 11):
     """Read the emulated MTi through the real driver while the fake PTU sweeps the head."""
     from impep.fakes.world import SimClock, World
     from impep.fakes.xsens import open_fake_imu
 
-    world = World(clock=SimClock(), seed=11)          # as fast as possible, driven from here
+    world = World(clock=SimClock(), seed=seed)          # as fast as possible, driven from here
     clock = world.clock
     head = world.head
     # sweeps: pan ±70°, tilt ±30°, at the axis speed/acceleration of the head model

@@ -18,10 +18,72 @@ from numba import njit
 # parameter vector layout (see particle.FilterParams.vector)
 (P_SIGMA_OMEGA, P_GYRO_DENSITY, P_SIGMA_F2, P_DT_REF, P_G, P_RESAMPLE, P_GAP,
  P_GAP_WALK, P_BURST_P, P_SIGMA_F2_BURST, P_BIAS_TAU, P_BIAS_GATE, P_BIAS_LIMIT,
- P_BIAS_SPREAD) = range(14)
+ P_BIAS_SPREAD, P_REST_GYR, P_REST_ACC, P_REST_MIN, P_REST_TAU, P_REST_WINDOW) = range(19)
+
+# rest-detector state layout (see particle.VestibularFilter._rest)
+(R_LPG, R_LPA, R_T, R_CAND_T, R_CAND, R_INIT, R_SEEN) = (0, 3, 6, 7, 8, 11, 12)
+REST_STATE_SIZE = 13
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
+def _rest_step(gx, gy, gz, ax, ay, az, dt, par, rest, bias):
+    """Rest detection and the gyro bias it gives (after VQF, Laidig & Seel, Information
+    Fusion 90:187-204, 2023, §3.4): gyro and accelerometer are low-passed (time constant
+    rest_tau); the sensor is at rest once, for rest_min seconds, every reading stayed within
+    rest_gyr (rad/s) and rest_acc (m/s²) of its low-pass and the low-passed gyro within
+    bias_limit per axis. At rest the true rate is zero, so the gyro reads its bias on all three
+    axes (also the vertical one, which gravity cannot reveal): the bias is set to the gyro's
+    mean over the rest so far (exponential forgetting beyond rest_window seconds).
+    Returns True while at rest."""
+    if par[P_REST_WINDOW] <= 0.0:
+        return False
+    if rest[R_INIT] == 0.0 or dt > par[P_GAP]:
+        # first sample, or after a gap: start the low-passes afresh
+        rest[R_LPG] = gx
+        rest[R_LPG + 1] = gy
+        rest[R_LPG + 2] = gz
+        rest[R_LPA] = ax
+        rest[R_LPA + 1] = ay
+        rest[R_LPA + 2] = az
+        rest[R_T] = 0.0
+        rest[R_CAND_T] = 0.0
+        rest[R_INIT] = 1.0
+        return False
+    k = 1.0 - math.exp(-dt / par[P_REST_TAU])
+    rest[R_LPG] += (gx - rest[R_LPG]) * k
+    rest[R_LPG + 1] += (gy - rest[R_LPG + 1]) * k
+    rest[R_LPG + 2] += (gz - rest[R_LPG + 2]) * k
+    rest[R_LPA] += (ax - rest[R_LPA]) * k
+    rest[R_LPA + 1] += (ay - rest[R_LPA + 1]) * k
+    rest[R_LPA + 2] += (az - rest[R_LPA + 2]) * k
+    dg = ((gx - rest[R_LPG]) ** 2 + (gy - rest[R_LPG + 1]) ** 2
+          + (gz - rest[R_LPG + 2]) ** 2)
+    da = ((ax - rest[R_LPA]) ** 2 + (ay - rest[R_LPA + 1]) ** 2
+          + (az - rest[R_LPA + 2]) ** 2)
+    lim = par[P_BIAS_LIMIT]
+    if (dg >= par[P_REST_GYR] ** 2 or da >= par[P_REST_ACC] ** 2
+            or abs(rest[R_LPG]) > lim or abs(rest[R_LPG + 1]) > lim
+            or abs(rest[R_LPG + 2]) > lim):
+        rest[R_T] = 0.0
+        rest[R_CAND_T] = 0.0
+        return False
+    rest[R_T] += dt
+    t = min(rest[R_CAND_T] + dt, par[P_REST_WINDOW])
+    rest[R_CAND_T] = t
+    f = dt / t
+    rest[R_CAND] += (gx - rest[R_CAND]) * f
+    rest[R_CAND + 1] += (gy - rest[R_CAND + 1]) * f
+    rest[R_CAND + 2] += (gz - rest[R_CAND + 2]) * f
+    if rest[R_T] < par[P_REST_MIN]:
+        return False
+    bias[0] = min(lim, max(-lim, rest[R_CAND]))
+    bias[1] = min(lim, max(-lim, rest[R_CAND + 1]))
+    bias[2] = min(lim, max(-lim, rest[R_CAND + 2]))
+    rest[R_SEEN] = 1.0
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _systematic(w, total, u0, idx):
     """Systematic resampling (Kitagawa 1996): one uniform, N evenly spaced pointers over the
     cumulative weights ``w`` (unnormalised, summing to ``total``)."""
@@ -38,9 +100,10 @@ def _systematic(w, total, u0, idx):
         pointer += step
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
-              out_q, out_om, out_spread, out_ess, scratch_q, scratch_om, idx, bias, qprev):
+              out_q, out_om, out_spread, out_ess, scratch_q, scratch_om, idx, bias, qprev,
+              rest):
     """Advance the particles over ``gyr``/``acc`` (m, 3) with time steps ``dts`` (m,) s.
 
     normals (m, N, 3) standard normal draws, uniforms (m,) in [0, 1). Writes the weighted
@@ -88,6 +151,9 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         ux = -acc[j, 0]
         uy = -acc[j, 1]
         uz = -acc[j, 2]
+        # rest detection: at rest the gyro reads its bias (sets ``bias``)
+        at_rest = _rest_step(gyr[j, 0], gyr[j, 1], gyr[j, 2], acc[j, 0], acc[j, 1], acc[j, 2],
+                             dts[j], par, rest, bias)
         # the gyro with the learnt bias taken off
         bx = gyr[j, 0] - bias[0]
         by = gyr[j, 1] - bias[1]
@@ -237,7 +303,8 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         # turns (at speed the cloud's lag dominates), once the tilt is known, and only its
         # horizontal part (the heading's is unobservable: just the jitter of the mean).
         tau = par[P_BIAS_TAU]
-        if (tau > 0.0 and dts[j] <= par[P_GAP] and out_spread[j] < par[P_BIAS_SPREAD]
+        if (tau > 0.0 and not at_rest and dts[j] <= par[P_GAP]
+                and out_spread[j] < par[P_BIAS_SPREAD]
                 and math.sqrt(bx * bx + by * by + bz * bz) < par[P_BIAS_GATE]):
             pw = qprev[0]
             px = -qprev[1]
@@ -299,7 +366,8 @@ def warm_up() -> None:
     args = (q, np.zeros((n, 3)), np.zeros(n), np.zeros((m, 3)), np.tile([0, 0, 9.8], (m, 1)),
             np.full(m, 0.01), np.zeros((m, n, 3), dtype=np.float32), np.full(m, 0.5),
             np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1, 0.1, 9.0, 10.0, 0.3, 0.1,
-                      0.03]), np.zeros((m, 4)),
+                      0.03, 0.03, 0.5, 1.5, 0.5, 10.0]), np.zeros((m, 4)),
             np.zeros((m, 3)), np.zeros(m), np.zeros(m), np.zeros((n, 4)), np.zeros((n, 3)),
-            np.zeros(n, dtype=np.int64), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+            np.zeros(n, dtype=np.int64), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),
+            np.zeros(REST_STATE_SIZE))
     run_chunk(*args)

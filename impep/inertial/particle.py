@@ -78,6 +78,11 @@ class FilterParams:
     sigma_a_burst: float = 4.0
     bias_limit: float = math.radians(5.0)
     bias_gate: float = 0.3
+    rest_gyr: float = math.radians(2.0)
+    rest_acc: float = 0.5
+    rest_min: float = 1.5
+    rest_tau: float = 0.5
+    rest_window: float = 10.0
 
     def __post_init__(self) -> None:
         for name in ("sigma_omega", "gyro_density", "sigma_a", "sigma_upsilon", "dt_ref",
@@ -90,6 +95,13 @@ class FilterParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number >= 0, got {v!r}")
+        for name in ("rest_gyr", "rest_acc", "rest_min", "rest_tau"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"FilterParams.{name} must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(self.rest_window) and self.rest_window >= 0):
+            raise ValueError(f"FilterParams.rest_window must be a finite number >= 0, got "
+                             f"{self.rest_window!r}")
         if not 0.0 <= self.burst_p < 1.0:
             raise ValueError(f"FilterParams.burst_p must be in [0, 1), got {self.burst_p!r}")
         if not 0.0 <= self.resample_below <= 1.0:
@@ -102,7 +114,9 @@ class FilterParams:
                          self.sigma_a ** 2 + self.sigma_upsilon ** 2, self.dt_ref, self.g,
                          self.resample_below, self.max_dt, self.gap_walk, self.burst_p,
                          self.sigma_a_burst ** 2 + self.sigma_upsilon ** 2, self.bias_tau,
-                         self.bias_gate, self.bias_limit, BIAS_SPREAD_GATE], dtype=float)
+                         self.bias_gate, self.bias_limit, BIAS_SPREAD_GATE, self.rest_gyr,
+                         self.rest_acc, self.rest_min, self.rest_tau, self.rest_window],
+                        dtype=float)
 
 
 @dataclass(frozen=True)
@@ -205,6 +219,8 @@ class VestibularFilter:
         #: gyro bias estimate (rad/s), learnt by the kernel (see FilterParams.bias_tau)
         self.bias = np.zeros(3)
         self._qprev = np.array([1.0, 0.0, 0.0, 0.0])
+        #: rest detector state (see kernels._rest_step)
+        self._rest = np.zeros(kernels.REST_STATE_SIZE)
         self._pool = np.zeros((0, n, 3), dtype=np.float32)
         self._pool_u = np.zeros(0)
         self._pool_pos = self.chunk
@@ -221,6 +237,7 @@ class VestibularFilter:
         self.q[:] = _quat_mul(np.broadcast_to(q0, (n, 4)), dq)
         self.om[:] = 0.0
         self.logw[:] = 0.0
+        self._rest[:] = 0.0
         self.initialised = True
         self._last_acc = np.asarray(acc, dtype=float)
         self.last = self._estimate(q0, np.zeros(3), self.params.init_spread, 1.0, None)
@@ -309,7 +326,8 @@ class VestibularFilter:
             self.resamplings += self._k.run_chunk(
                 self.q, self.om, self.logw, gyr[s:e], acc[s:e], dts[s:e], self._pool[a:b],
                 self._pool_u[a:b], self._par, out_q[s:e], out_om[s:e], out_sp[s:e],
-                out_ess[s:e], self._sq, self._som, self._idx, self.bias, self._qprev)
+                out_ess[s:e], self._sq, self._som, self._idx, self.bias, self._qprev,
+                self._rest)
             self._pool_pos = b
             s = e
         self.updates += m
@@ -327,6 +345,12 @@ class VestibularFilter:
                                 float(spread), lin, float(ess), t)
 
     # -- read-outs
+    @property
+    def at_rest(self) -> bool:
+        """True while the rest detector holds the unit still (the gyro bias is then learnt
+        from the gyro itself, see FilterParams.rest_min)."""
+        return bool(self.params.rest_window > 0 and self._rest[self._k.R_T] >= self.params.rest_min)
+
     @property
     def attitude(self) -> np.ndarray:
         """Mean attitude quaternion (4,) w x y z, sensor → world."""

@@ -159,13 +159,43 @@ def test_bias_feedback_learns_a_horizontal_gyro_bias():
     bias = np.array([0.02, -0.015, 0.0])
     q_true, gyr, acc, _ = simulate([0, 0, 0], rotation_ypr(0, 0.1, 0.2), 3000, 100.0, rng,
                                    bias=bias)
-    plain = VestibularFilter(n_particles=512, seed=0, params=FilterParams(bias_tau=0.0))
-    fed = VestibularFilter(n_particles=512, seed=0, params=FilterParams(bias_tau=3.0))
+    # the feedback alone (the rest detector, which would also find it here, switched off)
+    plain = VestibularFilter(n_particles=512, seed=0,
+                             params=FilterParams(bias_tau=0.0, rest_window=0.0))
+    fed = VestibularFilter(n_particles=512, seed=0,
+                           params=FilterParams(bias_tau=3.0, rest_window=0.0))
     e_plain = np.degrees(inclination_error(plain.process(gyr, acc, 0.01)[0], q_true))
     e_fed = np.degrees(inclination_error(fed.process(gyr, acc, 0.01)[0], q_true))
     # the sensor's x, y are horizontal here: both bias components are observable
     np.testing.assert_allclose(fed.bias[:2], bias[:2], atol=0.004)
     assert e_fed[-500:].mean() < 0.5 * e_plain[-500:].mean()
+
+
+def test_rest_detection_learns_the_whole_gyro_bias_and_not_while_turning():
+    rng = np.random.default_rng(9)
+    bias = np.array([0.01, -0.008, 0.012])               # z is vertical: gravity cannot see it
+    R0 = rotation_ypr(0, 0.1, 0.2)
+    _, gyr, acc, _ = simulate([0, 0, 0], R0, 400, 100.0, rng, gyro_noise=0.006, bias=bias)
+    f = VestibularFilter(n_particles=256, seed=0, params=FilterParams(bias_tau=0.0))
+    f.process(gyr[:100], acc[:100], 0.01)
+    assert not f.at_rest and np.all(f.bias == 0.0)         # 1 s still: not yet (rest_min 1.5 s)
+    f.process(gyr[100:], acc[100:], 0.01)
+    assert f.at_rest
+    np.testing.assert_allclose(f.bias, bias, atol=0.0015)  # 2.5 s of averaging, noise 0.006
+    # the same bias while turning at 0.5 rad/s: never taken for rest
+    _, gyr, acc, _ = simulate([0.0, 0.5, 0.0], R0, 400, 100.0, rng, gyro_noise=0.006, bias=bias)
+    g = VestibularFilter(n_particles=256, seed=0, params=FilterParams(bias_tau=0.0))
+    g.process(gyr, acc, 0.01)
+    assert not g.at_rest and np.all(g.bias == 0.0)
+    # a still unit that is pushed: the push ends the rest, the bias learnt stays
+    acc2 = np.tile(R0.T @ [0.0, 0.0, G], (300, 1))
+    acc2[200:230, 0] += 2.0
+    h = VestibularFilter(n_particles=256, seed=0, params=FilterParams(bias_tau=0.0))
+    h.process(np.tile(bias, (300, 1)), acc2, 0.01)
+    assert not h.at_rest
+    np.testing.assert_allclose(h.bias, bias, atol=1e-9)
+    with pytest.raises(ValueError, match="rest_window"):
+        FilterParams(rest_window=-1.0)
 
 
 def test_burst_prior_on_A_trusts_gravity_less_during_a_push():
