@@ -169,6 +169,35 @@ class FoundObject:
 
 
 @dataclass
+class ObjectTrack:
+    """An object found during the run, merged over the looks at it (neck frame {PT})."""
+
+    azimuth_deg: float
+    elevation_deg: float
+    distance_m: float
+    p_max: float
+    cells: int
+    first_seen_s: float
+    last_seen_s: float
+    looks: int = 1
+
+    def matches(self, o: FoundObject, max_angle_deg: float = 8.0) -> bool:
+        d_az = abs((o.azimuth_deg - self.azimuth_deg + 180.0) % 360.0 - 180.0)
+        return (math.hypot(d_az, o.elevation_deg - self.elevation_deg) < max_angle_deg
+                and abs(math.log(o.distance_m / self.distance_m)) < 0.3)
+
+    def update(self, o: FoundObject, t: float) -> None:
+        w = self.looks
+        self.azimuth_deg = round((w * self.azimuth_deg + o.azimuth_deg) / (w + 1), 2)
+        self.elevation_deg = round((w * self.elevation_deg + o.elevation_deg) / (w + 1), 2)
+        self.distance_m = round((w * self.distance_m + o.distance_m) / (w + 1), 3)
+        self.p_max = max(self.p_max, o.p_max)
+        self.cells = max(self.cells, o.cells)
+        self.last_seen_s = round(t, 3)
+        self.looks += 1
+
+
+@dataclass
 class RunSummary:
     steps: int = 0
     rate_hz: float = 0.0
@@ -177,22 +206,45 @@ class RunSummary:
     stage_ms: dict = field(default_factory=dict)
     jitter_ms: float = 0.0
     gaze: list = field(default_factory=list)        # [t, pan_deg, tilt_deg] per gaze shift
-    objects: list = field(default_factory=list)
+    objects: list = field(default_factory=list)     # every object found during the run
+    objects_now: list = field(default_factory=list)  # those in the final map
     mean_entropy: float = 0.0
     stopped: str = "duration reached"
     scenario: str | None = None
     failed: bool = False
 
 
-def auditory_salience(log_odds: np.ndarray) -> np.ndarray | None:
+def auditory_salience(log_odds: np.ndarray, grid, phi_range: tuple[float, float] | None = None,
+                      horizon_sigma: float = math.radians(20.0)) -> np.ndarray | None:
     """Per line of sight, how strongly the cues just heard point there: the best log-odds
-    along the ray, above its median over the map, scaled to [0, 1]; None when flat."""
+    along the ray, above its median over the map, scaled to [0, 1]; None when flat.
+
+    Binaural cues cannot tell front from back (the table is built symmetric, seed 000): the
+    map keeps both images, but for the gaze the back image is folded onto the front one
+    (θ ↔ π − θ), which the cameras can then check. Beyond a metre binaural cues fix the
+    azimuth well and the elevation poorly (seed 000: cones of confusion), so the salience of an
+    azimuth is its best support over the calibrated elevations, spread over elevation with a
+    horizon prior (Gaussian, σ = ``horizon_sigma``): the gaze takes the voice's azimuth and
+    lets vision find its height.
+    """
     best = log_odds.max(axis=0)
     best = best - np.median(best)
-    top = float(best.max())
+    th = grid.theta_centres()
+    back = np.abs(th) > np.pi / 2
+    if back.any() and grid.wraps_theta:
+        mirror = grid.theta_index(np.where(th >= 0, np.pi - th, -np.pi - th))
+        front = ~back & (mirror >= 0)
+        best[front] = np.maximum(best[front], best[mirror[front]])
+        best[back] = 0.0
+    ph = grid.phi_centres()
+    if phi_range is not None:
+        best[:, (ph < phi_range[0]) | (ph > phi_range[1])] = -np.inf
+    per_azimuth = best.max(axis=1)
+    top = float(per_azimuth.max())
     if not top > 1.0:        # less than e:1 over the typical direction: nothing stands out
         return None
-    return np.clip(best / top, 0.0, 1.0)
+    s = np.clip(per_azimuth / top, 0.0, 1.0)
+    return s[:, None] * np.exp(-0.5 * (ph[None, :] / horizon_sigma) ** 2)
 
 
 def find_objects(occ: np.ndarray, grid, threshold: float, pan: float, tilt: float,
@@ -268,6 +320,12 @@ class Runtime:
         self.audition = (AuditoryModel(self.grid, cue_table)
                          if cue_table is not None and audio is not None else None)
         self.explorer = Explorer(self.grid)
+        self._table_phi = None
+        if cue_table is not None:
+            half = 0.5 * (float(np.max(np.diff(cue_table.elevations))) if
+                          len(cue_table.elevations) > 1 else 0.0)
+            self._table_phi = (float(cue_table.elevations[0]) - half,
+                               float(cue_table.elevations[-1]) + half)
         self.chooser = GazeChooser(self.grid, ptu.limits)
         self.out = Path(out) if out is not None else None
         self.status = status
@@ -281,6 +339,8 @@ class Runtime:
         self.inertial = None
         self.summary = RunSummary(scenario=scenario)
         self._stage: dict[str, list[float]] = defaultdict(list)
+        self.tracks: list[ObjectTrack] = []
+        self.objects_every = 1.0        # s of clock time between object searches
 
     # ------------------------------------------------------------------ readers
     def _start_readers(self) -> None:
@@ -326,16 +386,22 @@ class Runtime:
         t0 = self._timed("vision_model", t0)
         salience = None
         if self.audition is not None and self.cues is not None:
-            heard = None
-            for c in self.cues.take():
-                if getattr(c, "active", False):
+            # the cue vectors of one step (about ten 10 ms instants) are far from independent:
+            # their evidence is averaged, one observation per step
+            active = [c for c in self.cues.take() if getattr(c, "active", False)]
+            if active:
+                s1 = np.zeros(self.grid.shape, np.float32)
+                s0 = np.zeros(self.grid.shape, np.float32)
+                for c in active:
                     a1, a0 = self.audition.loglik(c)
-                    l1 += a1
-                    l0 += a0
-                    heard = a1 - a0 if heard is None else heard + (a1 - a0)
-                    self._heard += 1
-            if heard is not None:
-                salience = auditory_salience(heard)
+                    s1 += a1
+                    s0 += a0
+                s1 /= len(active)
+                s0 /= len(active)
+                l1 += s1
+                l0 += s0
+                self._heard += len(active)
+                salience = auditory_salience(s1 - s0, self.grid, self._table_phi)
         t0 = self._timed("auditory_model", t0)
         self.filter.step(l1, l0)
         t0 = self._timed("filter", t0)
@@ -363,6 +429,7 @@ class Runtime:
         last_seq = 0
         last_status = -math.inf
         last_snapshot = t_start
+        last_objects = t_start
         step_times: list[float] = []
         k = 0
         try:
@@ -398,6 +465,9 @@ class Runtime:
                 self.step(now, frame, pan, tilt)
                 k += 1
                 s.steps = k
+                if now - last_objects >= self.objects_every:
+                    self.track_objects(now - t_start)
+                    last_objects = now
                 if self.out is not None and now - last_snapshot >= self.snapshot_every:
                     self.write_snapshot(now)
                     last_snapshot = now
@@ -414,6 +484,20 @@ class Runtime:
                 s.stopped = "stopped on request"
             self._finish(t_start, wall0, step_times)
         return s
+
+    def track_objects(self, t: float) -> list[FoundObject]:
+        """Find the objects in the map now and merge them into the run's tracks."""
+        found = find_objects(self.filter.occupancy(), self.grid, self.rig.bvm.threshold,
+                             self._pan, self._tilt)
+        for o in found:
+            for tr in self.tracks:
+                if tr.matches(o):
+                    tr.update(o, t)
+                    break
+            else:
+                self.tracks.append(ObjectTrack(o.azimuth_deg, o.elevation_deg, o.distance_m,
+                                               o.p_max, o.cells, round(t, 3), round(t, 3)))
+        return found
 
     def stereo_fps(self) -> float:
         return float(getattr(self.stereo, "fps", self.rig.cameras.fps))
@@ -447,8 +531,9 @@ class Runtime:
                           "p95": round(float(np.percentile(v, 95)), 3)}
                       for n, v in self._stage.items() if v}
         s.mean_entropy = round(float(self._entropy), 5) if math.isfinite(self._entropy) else 0.0
-        s.objects = [o.__dict__ for o in find_objects(
-            self.filter.occupancy(), self.grid, self.rig.bvm.threshold, self._pan, self._tilt)]
+        now = self.track_objects(self.clock.now() - t_start)
+        s.objects_now = [o.__dict__ for o in now]
+        s.objects = [tr.__dict__ for tr in sorted(self.tracks, key=lambda tr: tr.first_seen_s)]
         for r in self.readers:
             r.join(timeout=2.0)
         if self.out is not None:

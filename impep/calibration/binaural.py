@@ -201,20 +201,30 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
     return outcome
 
 
-def build_table(journal: Journal, plan: SweepPlan, samplerate: float, rig) -> BinauralTable:
+#: floors of the fitted deviations (s, dB): what the cue extraction can promise across stimuli.
+#: A quiet rig's 20 repetitions of the same noise give τ within a microsecond, but a voice's
+#: ITD differs from broadband noise's by tens of µs (a diffracting head's ITD depends on
+#: frequency; impep.audition's benchmark measures up to 57 µs on speech-like sound), and its
+#: ILDs by about a dB; a σ below that would make the sensor model veto the true direction.
+MIN_STD = (25e-6, 1.0)
+
+
+def build_table(journal: Journal, plan: SweepPlan, samplerate: float, rig,
+                min_std: tuple[float, float] = MIN_STD) -> BinauralTable:
     """The statistics of seed 000 from the journal (S = 1: the cell's measurements; S = 0:
-    every other cell's)."""
+    every other cell's), deviations floored at ``min_std``."""
     from impep.audition import binaural_cues
 
     probe = binaural_cues(np.zeros((int(0.05 * samplerate), 2)), samplerate)
     freqs = np.asarray(probe.centre_freqs, float)
     tau, ild, src = journal.cue_arrays(len(freqs))
-    meta = {"plan": plan.as_dict(), "samplerate": samplerate,
+    meta = {"plan": plan.as_dict(), "samplerate": samplerate, "min_std": list(min_std),
             "source_in_head_mean": np.nanmean(src, axis=3).tolist(),
             "coordinates": "pan = -azimuth, tilt = -elevation (interaural-polar in {E})",
             "journal": str(journal.path)}
     return BinauralTable.from_measurements(plan.distances, plan.azimuths, plan.elevations,
-                                           freqs, tau, ild, quadrant=True, meta=meta)
+                                           freqs, tau, ild, quadrant=True, meta=meta,
+                                           min_std=min_std)
 
 
 def localisation_check(devices: FakeRig, plan: SweepPlan, table: BinauralTable,
