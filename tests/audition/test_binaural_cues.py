@@ -173,3 +173,25 @@ def test_an_echo_from_elsewhere_does_not_pull_tau_far():
     c = binaural_cues(x, FS)
     assert c.active
     assert c.tau == pytest.approx(3e-4, abs=10e-6)
+
+
+def test_a_one_second_calibration_recording_gives_its_cues_the_same_every_call():
+    """The binaural sweep's case (issue 5): a 1 s block in one call, five 200 ms instants,
+    through the in-place instant layout; a reused unit after reset gives the same bits."""
+    from impep.audition import BinauralUnit
+
+    x = pair(-2.7e-4, gain_l=10 ** (4 / 20), gain_r=1.0, snr_db=30.0, n=int(FS))
+    c = binaural_cues(x, FS)
+    assert c.active and c.selected.shape == (16, 5)
+    assert c.tau == pytest.approx(-2.7e-4, abs=3e-6)
+    np.testing.assert_allclose(c.ild[c.centre_freqs > 300], 4.0, atol=0.3)
+    assert np.all(c.coherence > 0.95)
+    again = binaural_cues(x, FS)
+    unit = BinauralUnit(FS)
+    unit.process(pair(1e-4, n=int(FS), seed=9))          # some other history first
+    unit.reset()
+    reused = unit.process(x)
+    for other in (again, reused):
+        assert other.tau == c.tau
+        for name in ("ild", "coherence", "selected"):
+            np.testing.assert_array_equal(getattr(other, name), getattr(c, name))

@@ -89,3 +89,32 @@ def test_bad_settings_say_what_to_fix():
         Cochlea(FS).process(np.zeros((100, 3)))
     with pytest.raises(ValueError, match="backend"):
         Cochlea(FS, backend="cuda")
+
+
+@pytest.mark.parametrize("backend", ["numba", "scipy"])
+@pytest.mark.parametrize("n,instants,sub", [(44100, 5, 8820), (2205, 5, 441), (1000, 3, 334)])
+def test_instants_are_the_buffer_cut_and_zero_padded_with_the_state_carried(backend, n,
+                                                                           instants, sub):
+    x = np.random.default_rng(2).standard_normal((2 * n, 2))
+    whole = Cochlea(FS, backend=backend).process(x)
+    c = Cochlea(FS, backend=backend)
+    width = sub + 40
+    for part in range(2):                         # two buffers: the state carries across
+        got = c.process_instants(x[part * n:(part + 1) * n], instants, sub, width)
+        assert got.shape == (16, 2, instants, width)
+        want = np.zeros((16, 2, instants * sub))
+        want[..., :n] = whole[..., part * n:(part + 1) * n]
+        np.testing.assert_array_equal(got[..., :sub], want.reshape(16, 2, instants, sub))
+        assert not np.any(got[..., sub:])
+    with pytest.raises(ValueError, match="cannot hold"):
+        c.process_instants(x[:n], instants, sub - 10, width)
+
+
+def test_a_fresh_bank_reuses_the_memoised_sections_without_sharing_state():
+    a, b = Cochlea(FS), Cochlea(FS)
+    np.testing.assert_array_equal(a.sos, b.sos)
+    a.sos[0, 0, 0] += 1.0                          # each bank owns its copy
+    assert a.sos[0, 0, 0] != b.sos[0, 0, 0]
+    x = np.random.default_rng(3).standard_normal((500, 2))
+    a.process(x)
+    np.testing.assert_array_equal(b.process(x), Cochlea(FS).process(x))

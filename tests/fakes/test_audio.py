@@ -332,3 +332,86 @@ def test_the_lab_scenario_voice_is_heard_on_the_left_through_open_audio():
     # 10° left: τ < 0 by about 75 µs (the model's ITD at 10° is −75 µs at 2 m)
     assert np.median(taus) == pytest.approx(-75e-6, abs=25e-6)
     assert w.clock.now() == pytest.approx(2.0)
+
+
+# --------------------------------------------------------------------------------------------
+# static spans: one filter pair and one FFT convolution, the same sound as hop by hop
+
+
+def _speaker_world(clock=None):
+    return world_with(signal="silence", clock=clock or SimClock())
+
+
+def test_a_static_span_sounds_as_the_hop_by_hop_path_and_repeats_bit_for_bit():
+    stim = 0.1 * np.random.default_rng(4).standard_normal(FS)
+    outs = {}
+    for static in (True, False):
+        w = world_with(70.0, 10.0, 1.5, clock=SimClock())       # a noise source too
+        w.head.pan_axis.set_position(0.0, math.radians(-20))
+        r = BinauralRenderer(w, FS)
+        r.static_spans = static
+        r.add_transient(1000, stim, np.array([0.3, 0.1, 0.5]), 94.0)
+        outs[static] = r.render(500, FS + 2000)
+        again = r.render(500, FS + 2000)
+        np.testing.assert_array_equal(again, outs[static])      # the same call, the same bits
+    assert np.max(np.abs(outs[True])) > 0.01
+    np.testing.assert_allclose(outs[True], outs[False], rtol=0, atol=1e-12)
+
+
+def test_static_spans_are_the_same_in_a_fresh_renderer_whatever_came_before():
+    """What a resumed calibration sweep relies on: a playback at the same sample index and
+    pose records the same bits in a new process, with no history of earlier playbacks."""
+    def record(history: bool) -> np.ndarray:
+        w = _speaker_world()
+        dev = FakeAudio(w, speaker_position=np.array([0.0, 0.0, 0.32]), buffer_s=5.0)
+        rng = np.random.default_rng(8)
+        if history:
+            for k in range(3):                         # earlier measurements, 2 s apart
+                w.clock.advance_to(2.0 * k)
+                dev.playrec(0.1 * rng.standard_normal(FS))
+        w.clock.advance_to(6.0)
+        return dev.playrec(0.1 * np.random.default_rng(9).standard_normal(FS))
+    np.testing.assert_array_equal(record(True), record(False))
+
+
+def test_a_head_moving_during_the_span_is_rendered_hop_by_hop():
+    stim = 0.1 * np.random.default_rng(5).standard_normal(FS // 2)
+    outs = []
+    for static in (True, False):
+        w = _speaker_world()
+        w.head.pan_axis.move(0.2, math.radians(30))       # turns while the speaker plays
+        r = BinauralRenderer(w, FS, noise_spl=None)
+        r.static_spans = static
+        r.add_transient(0, stim, np.array([0.0, 0.0, 1.0]), 94.0)
+        outs.append(r.render(0, FS // 2))
+    np.testing.assert_array_equal(outs[0], outs[1])     # motion seen: the general path
+    # and the turn is heard: the interaural level moves while the head turns
+    lv = [10 * np.log10(np.mean(outs[0][a:a + 2205] ** 2, axis=0)) for a in (0, FS // 2 - 2205)]
+    assert abs((lv[1][0] - lv[1][1]) - (lv[0][0] - lv[0][1])) > 1.0
+
+
+@pytest.mark.parametrize("dist", [0.32, 3.2, 60.0])
+def test_an_emission_is_heard_exactly_as_long_as_it_can_reach_the_microphones(dist):
+    """Finished emissions are skipped, never one that is still in flight (a far speaker's
+    sound arrives long after it stopped)."""
+    n = FS // 4
+    stim = 0.1 * np.random.default_rng(6).standard_normal(n)
+    w = _speaker_world()
+    r = BinauralRenderer(w, FS, noise_spl=None)
+    r.add_transient(0, stim, np.array([0.0, 0.0, dist]), 94.0)
+    em = r._transient[0][2]
+    delay = int(dist / SPEED_OF_SOUND * FS)
+    whole = r.render(0, n + delay + 2000)
+    heard = np.flatnonzero(np.abs(whole).max(axis=1) > 1e-6 * np.abs(whole).max())
+    assert abs(heard[0] - delay) < 80 and abs(heard[-1] - (n + delay)) < 300
+    # chunk by chunk: a chunk the sound cannot reach is skipped, the rest sounds the same
+    chunks, skipped = [], 0
+    for a in range(0, len(whole), 3000):
+        m = min(3000, len(whole) - a)
+        skipped += not r._may_reach(em, a, m)
+        chunks.append(r.render(a, m))
+    np.testing.assert_allclose(np.concatenate(chunks), whole, rtol=0, atol=1e-12)
+    late = r.render(n + delay + 2000, 3000)
+    assert not r._may_reach(em, n + delay + 2000, 3000) and not np.any(late)
+    if delay > 3500:                       # the first chunk ends before the sound arrives
+        assert skipped >= 1 and not r._may_reach(em, 0, 3000)
