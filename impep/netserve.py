@@ -249,6 +249,7 @@ class _Served:
                     self.failed = str(exc)
                     self.host.say(f"{self.kind} failed: {exc}")
                 return
+            msg.fields["t_pub"] = time.monotonic()   # the host's wall clock at publication
             try:
                 self.publisher.put(wire.encode(msg))
             except Exception as exc:

@@ -35,7 +35,9 @@ type             fields                                     arrays
 ``reply``        ok, result | error, message                data (playrec only)
 ===============  =========================================  ==============================
 
-A receiver refuses any other version with a message naming both, so a host and a client of
+Stream messages (``stereo``, ``imu``, ``audio``) also carry ``t_pub``: the host's
+``time.monotonic()`` when it published them (diagnostics; comparable only on one machine).
+A receiver ignores fields it does not know, and refuses any other version with a message naming both, so a host and a client of
 different impep versions fail loudly instead of misreading each other.
 """
 
