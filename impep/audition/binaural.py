@@ -124,10 +124,11 @@ class BinauralUnit:
     n_channels, f_low, f_high :
         The cochlea's channels (16, 100 Hz, 8 kHz by default).
     settings : CueSettings, optional
-    workers : int
-        Threads of the batched FFTs (``scipy.fft``'s ``workers``; 1 by default: the cues of
-        a 50 ms buffer are too small to share, and a sweep's other stages use the other
-        core).
+    threads : int
+        1 (default): everything in the calling thread. 2: on a long buffer (≥ 2 instants of
+        ≥ 0.1 s, e.g. a 1 s calibration recording) the cochlea filters instant j + 1 in a
+        second thread (its numba kernel releases the GIL) while this one transforms instant
+        j, so the two cores share the work. The cues are the same either way.
 
     The cochlea's filter state carries from one buffer to the next, so feeding a stream in
     buffers gives each channel its steady-state response; :meth:`process` is one buffer,
@@ -136,10 +137,10 @@ class BinauralUnit:
 
     def __init__(self, samplerate: float, n_channels: int = 16, f_low: float = 100.0,
                  f_high: float = 8000.0, settings: CueSettings | None = None,
-                 workers: int = 1) -> None:
-        if not (isinstance(workers, int) and workers >= 1):
-            raise ValueError(f"workers must be a positive number of threads, got {workers!r}")
-        self.workers = workers
+                 threads: int = 1) -> None:
+        if threads not in (1, 2):
+            raise ValueError(f"threads must be 1 or 2, got {threads!r}")
+        self.threads = threads
         self.cochlea = Cochlea(samplerate, n_channels, f_low, f_high, n_ears=2)
         self.samplerate = self.cochlea.samplerate
         self.settings = settings or CueSettings()
@@ -202,12 +203,14 @@ class BinauralUnit:
         # the filterbank itself; energies and cross-correlations
         J, sub = plan.instants, plan.sub
         pad = J * sub - n
-        ys = self.cochlea.process_instants(x, J, sub, plan.nsub)
+        if self.threads > 1 and J > 1 and sub >= self.samplerate / 10:
+            ys, ccs = self._instants_overlapped(x, plan)
+        else:
+            ys = self.cochlea.process_instants(x, J, sub, plan.nsub)
+            Ys = _fft.rfft(ys, axis=-1)
+            ccs = _fft.irfft(Ys[:, 0] * np.conj(Ys[:, 1]), plan.nsub, axis=-1)
         M = ys.shape[0]
         es = np.einsum("kcjn,kcjn->kcj", ys, ys)               # (M, 2, J) (padding is 0)
-        Ys = _fft.rfft(ys, axis=-1, workers=self.workers)
-        ccs = _fft.irfft(Ys[:, 0] * np.conj(Ys[:, 1]), plan.nsub, axis=-1,
-                         workers=self.workers)
         # lags −L … L, scaled by sub / (sub − |lag|) for the overlap an instant loses at a lag
         ccs = np.concatenate([ccs[..., :L + 1], ccs[..., plan.nsub - L:]], axis=-1) * plan.unbias_sub
         # coherence of channel k at instant j over plan.win[k] instants around j: a narrow
@@ -250,6 +253,44 @@ class BinauralUnit:
                             coherence=coherence, reliable=reliable, active=active,
                             level_db=level_db, tau_peak=peak, selected=selected)
 
+    def _instants_overlapped(self, x: np.ndarray, plan: "_Plan"
+                             ) -> tuple[np.ndarray, np.ndarray]:
+        """The cochlea's instants (M, 2, J, nsub) and their cross-correlations
+        (M, J, nsub): the filters run instant by instant in a helper thread while this one
+        transforms each finished instant (the same transforms as the batched path)."""
+        import threading
+
+        J = plan.instants
+        M = self.cochlea.n_channels
+        ys = np.empty((M, 2, J, plan.nsub))
+        ready = [threading.Event() for _ in range(J)]
+        failed: list[BaseException] = []
+
+        def fill() -> None:
+            try:
+                self.cochlea.process_instants(x, J, plan.sub, plan.nsub, out=ys,
+                                              done=lambda j: ready[j].set())
+            except BaseException as exc:   # handed to the caller below
+                failed.append(exc)
+                for ev in ready:
+                    ev.set()
+
+        worker = threading.Thread(target=fill, name="impep-cochlea", daemon=True)
+        worker.start()
+        ccs = np.empty((M, J, plan.nsub))
+        try:
+            for j in range(J):
+                # the filters take ~1 ms per 0.2 s instant; a minute means a dead thread
+                if not ready[j].wait(timeout=60.0):
+                    raise RuntimeError("the cochlea thread stopped answering")
+                if failed:
+                    raise failed[0]
+                Y = _fft.rfft(ys[:, :, j], axis=-1)                  # (M, 2, F)
+                ccs[:, j] = _fft.irfft(Y[:, 0] * np.conj(Y[:, 1]), plan.nsub, axis=-1)
+        finally:
+            worker.join(timeout=60.0)
+        return ys, ccs
+
     def _gcc_phat(self, xs: np.ndarray, plan: "_Plan",
                   weight: np.ndarray) -> tuple[float, float]:
         """τ (s, left minus right) and the normalised peak height of the GCC-PHAT summed over
@@ -257,7 +298,7 @@ class BinauralUnit:
 
         xs : (2, J, sub) the instants' samples; weight : (J, F).
         """
-        X = _fft.rfft(xs, plan.nsub, axis=-1, workers=self.workers)   # (2, J, F)
+        X = _fft.rfft(xs, plan.nsub, axis=-1)                  # (2, J, F)
         G = X[0] * np.conj(X[1])
         mag = np.abs(G)
         w = weight * (mag > 1e-12 * (mag.max() + 1e-300))
@@ -400,7 +441,8 @@ def binaural_cues(block: np.ndarray, samplerate: float, **opts) -> BinauralCues:
     samplerate : float
         Hz.
     **opts :
-        ``n_channels``, ``f_low``, ``f_high`` for the cochlea; ``max_itd``, ``c0``,
+        ``n_channels``, ``f_low``, ``f_high``, ``threads`` (see :class:`BinauralUnit`)
+        for the cochlea; ``max_itd``, ``c0``,
         ``threshold_db`` for the cue selection (see :class:`CueSettings`).
 
     Returns
@@ -416,7 +458,7 @@ def binaural_cues(block: np.ndarray, samplerate: float, **opts) -> BinauralCues:
     stream use :class:`CueStream`, which carries the filter state between buffers (ILDs then
     within 0.25 dB, see tests/audition).
     """
-    unit_keys = {"n_channels", "f_low", "f_high"}
+    unit_keys = {"n_channels", "f_low", "f_high", "threads"}
     unit_opts = {k: opts.pop(k) for k in list(opts) if k in unit_keys}
     known = {f.name for f in fields(CueSettings)}
     unknown = sorted(set(opts) - known)

@@ -19,6 +19,7 @@ the 4th-order gammatone equal to ERB(f).
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Callable
 
 import numpy as np
 
@@ -99,11 +100,11 @@ def _cascade_kernel():
     import numba
 
     @numba.njit(cache=True, fastmath=False, nogil=True)
-    def cascade(coef, z, x, ear, out, sub):  # pragma: no cover - compiled
+    def cascade(coef, z, x, ear, out, sub, j0):  # pragma: no cover - compiled
         # coef (S, 5, K): b0 b1 b2 a1 a2 of section s of filter k; z (S, 2, K) state;
         # x (n, E) input; ear (K,) which input column filter k reads; out (K, J, W): sample
-        # i goes to out[k, i // sub, i % sub] (J = 1, sub = W = n: plain (K, n) rows; else
-        # cut into J instants of ``sub`` frames, each row padded to W by the caller).
+        # i goes to out[k, j0 + i // sub, i % sub] (J = 1, sub = W = n: plain (K, n) rows;
+        # else cut into instants of ``sub`` frames, each row padded to W by the caller).
         # Transposed direct form II. The inner loop runs across the K independent filters,
         # so the recursion of each one does not stall the pipeline; coefficients and state
         # are copied into small local (S, K) arrays first, which LLVM can prove do not alias
@@ -131,7 +132,7 @@ def _cascade_kernel():
         for k in range(K):
             e[k] = ear[k]
         v = np.empty(K)
-        j = 0
+        j = j0
         o = 0
         for i in range(n):
             if o == sub:
@@ -230,7 +231,7 @@ class Cochlea:
             n = x.shape[0]
             flat = np.empty((self.n_channels * self.n_ears, 1, n))
             _cascade_kernel()(self._coef, self._z, np.ascontiguousarray(x), self._ear, flat,
-                              max(n, 1))
+                              max(n, 1), 0)
             return flat.reshape(self.n_channels, self.n_ears, n)
         from scipy import signal as sps
 
@@ -240,8 +241,9 @@ class Cochlea:
             out[k], self._zi[k] = sps.sosfilt(self.sos[k], xt, axis=-1, zi=self._zi[k])
         return out
 
-    def process_instants(self, x: np.ndarray, instants: int, sub: int,
-                         width: int) -> np.ndarray:
+    def process_instants(self, x: np.ndarray, instants: int, sub: int, width: int, *,
+                         out: np.ndarray | None = None,
+                         done: Callable[[int], None] | None = None) -> np.ndarray:
         """Filter a buffer and cut the outputs into consecutive instants, zero-padded: what
         an FFT of each instant wants, written in place (no copy of the outputs).
 
@@ -253,6 +255,12 @@ class Cochlea:
             J instants of ``sub`` frames (the last one may be short: zeros after the data).
         width : int
             Row length ≥ sub: each instant's frames, then zeros.
+        out : (M, n_ears, J, width) float64, C-contiguous, optional
+            Where to write (a fresh array by default).
+        done : callable, optional
+            Called with j as soon as instant j is written (the filters then run instant by
+            instant, state carried: the same output), so that another thread can start on
+            it while the next one is filtered (the numba kernel releases the GIL).
 
         Returns
         -------
@@ -267,20 +275,35 @@ class Cochlea:
             raise ValueError(f"{instants} instants of {sub} frames in rows of {width} cannot "
                              f"hold {n} frames")
         M, E = self.n_channels, self.n_ears
-        out = np.empty((M * E, instants, width))
-        out[:, :, sub:] = 0.0
+        shape = (M, E, instants, width)
+        if out is None:
+            out = np.empty(shape)
+        elif out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+            raise ValueError(f"out must be a C-contiguous float64 array of shape {shape}")
+        flat = out.reshape(M * E, instants, width)
+        flat[:, :, sub:] = 0.0
         tail = instants * sub - n
         if tail:
-            out[:, -1, sub - tail:sub] = 0.0
+            flat[:, -1, sub - tail:sub] = 0.0
+        x = np.ascontiguousarray(x)
         if self.backend == "numba":
-            _cascade_kernel()(self._coef, self._z, np.ascontiguousarray(x), self._ear, out,
-                              sub)
+            kernel = _cascade_kernel()
+            if done is None:
+                kernel(self._coef, self._z, x, self._ear, flat, sub, 0)
+            else:
+                for j in range(instants):
+                    kernel(self._coef, self._z, x[j * sub:(j + 1) * sub], self._ear, flat,
+                           sub, j)
+                    done(j)
         else:
             y = self.process(x).reshape(M * E, n)
             if tail:
                 y = np.concatenate([y, np.zeros((M * E, tail))], axis=1)
-            out[:, :, :sub] = y.reshape(M * E, instants, sub)
-        return out.reshape(M, E, instants, width)
+            flat[:, :, :sub] = y.reshape(M * E, instants, sub)
+            if done is not None:
+                for j in range(instants):
+                    done(j)
+        return out
 
     def frequency_response(self, freqs: np.ndarray) -> np.ndarray:
         """Complex responses (M, F) of the channels at ``freqs`` (F,) Hz."""

@@ -195,3 +195,15 @@ def test_a_one_second_calibration_recording_gives_its_cues_the_same_every_call()
         assert other.tau == c.tau
         for name in ("ild", "coherence", "selected"):
             np.testing.assert_array_equal(getattr(other, name), getattr(c, name))
+
+
+def test_two_threads_give_the_same_cues_and_a_bad_count_is_refused():
+    from impep.audition import BinauralUnit
+
+    x = pair(1.3e-4, gain_l=1.0, gain_r=2.0, snr_db=20.0, n=int(FS), seed=4)
+    one, two = binaural_cues(x, FS), binaural_cues(x, FS, threads=2)
+    assert two.active and two.tau == one.tau
+    for name in ("ild", "coherence", "selected"):
+        np.testing.assert_array_equal(getattr(two, name), getattr(one, name))
+    with pytest.raises(ValueError, match="threads must be 1 or 2"):
+        BinauralUnit(FS, threads=0)
