@@ -18,8 +18,11 @@ calls around each stage by wrapping the objects' methods:
 
 Peers, side by side in the same run, on one 1 s calibration recording: the fake's rendering
 with its static-span path against its general per-hop path (the head forced to count as
-moving), and the cue extraction through a reused :class:`~impep.audition.BinauralUnit`
-against a fresh ``binaural_cues`` call.
+moving), and ``binaural_cues`` against a reused :class:`~impep.audition.BinauralUnit` and
+against ``threads=2`` (the cochlea's next instant filtered while this one is transformed).
+
+``--cue-threads 2`` runs the sweep with ``binaural_cues(rec, fs, threads=2)`` in place of the
+sweep's own cue function: the change proposed for ``impep.calibration.binaural``.
 
 Run: ``python benchmarks/bench_calibration.py`` (the whole seed plan, ~3 min when fast) or
 ``--quick`` (a 1/10 plan: 2 repetitions per cell instead of 20, every cell and move kept).
@@ -64,8 +67,11 @@ class Timers:
         return timed
 
 
-def run_sweep(rig: RigConfig, out: Path) -> tuple[Any, Timers, float]:
-    """One instrumented sweep; returns (outcome, timers, wall s)."""
+def run_sweep(rig: RigConfig, out: Path, cue_threads: int | None = None
+              ) -> tuple[Any, Timers, float]:
+    """One instrumented sweep; returns (outcome, timers, wall s). ``cue_threads``: replace
+    the sweep's cue function by ``binaural_cues(rec, fs, threads=N)`` (the change proposed
+    for the sweep; None: the sweep's own)."""
     timers = Timers()
     real_rig, real_cues, real_commit = binaural.FakeRig, binaural._cue_function, Journal.commit
 
@@ -77,7 +83,11 @@ def run_sweep(rig: RigConfig, out: Path) -> tuple[Any, Timers, float]:
             self.ptu.position = timers.wrap("ptu", self.ptu.position)
 
     def cue_function(samplerate: float) -> Callable:
-        return timers.wrap("cues", real_cues(samplerate))
+        if cue_threads is None:
+            return timers.wrap("cues", real_cues(samplerate))
+        from impep.audition import binaural_cues
+
+        return timers.wrap("cues", lambda rec, fs: binaural_cues(rec, fs, threads=cue_threads))
 
     def commit(self: Journal, record: Any) -> Any:
         t0 = time.perf_counter()
@@ -153,12 +163,17 @@ def peers_table(runs: int) -> str:
         unit.process(rec)
     unit_ms = _median_ms(reused, runs)
     fresh_ms = _median_ms(lambda: binaural_cues(rec, fs), runs)
+    two_ms = _median_ms(lambda: binaural_cues(rec, fs, threads=2), runs)
     return "\n".join([
-        "| stage (1 s at 44.1 kHz) | this (ms) | peer | peer (ms) |",
+        f"Median of {runs} runs, wall ms.\n",
+        "| stage (1 s at 44.1 kHz) | this | peer | peer ms |",
         "|---|---:|---|---:|",
-        f"| playrec | {static_ms:.2f} | per-hop rendering (head taken as moving) | "
-        f"{hop_ms:.2f} |",
-        f"| cues | {unit_ms:.2f} | `binaural_cues` (fresh unit per call) | {fresh_ms:.2f} |"])
+        f"| playrec, static head | {static_ms:.2f} | per-hop rendering (head taken as moving)"
+        f" | {hop_ms:.2f} |",
+        f"| cues, `binaural_cues` | {fresh_ms:.2f} | one `BinauralUnit` reset per call | "
+        f"{unit_ms:.2f} |",
+        f"| cues, `binaural_cues` | {fresh_ms:.2f} | `binaural_cues(..., threads=2)` | "
+        f"{two_ms:.2f} |"])
 
 
 def main() -> None:
@@ -166,6 +181,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true",
                     help="a 1/10 plan: 2 repetitions per cell instead of 20")
     ap.add_argument("--peers-only", action="store_true", help="skip the sweep")
+    ap.add_argument("--cue-threads", type=int, default=None,
+                    help="run the sweep's cues as binaural_cues(..., threads=N) (the "
+                         "proposed sweep change) instead of the sweep's own cue function")
     args = ap.parse_args()
     rig = RigConfig()
     if args.quick:
@@ -176,7 +194,10 @@ def main() -> None:
           f"load average {load:.2f} on {os.cpu_count()} cores)\n")
     if not args.peers_only:
         with tempfile.TemporaryDirectory(prefix="bench_calibration_") as tmp:
-            outcome, timers, wall = run_sweep(rig, Path(tmp))
+            outcome, timers, wall = run_sweep(rig, Path(tmp), args.cue_threads)
+        how = ("the sweep's cue function" if args.cue_threads is None else
+               f"cues by binaural_cues(threads={args.cue_threads})")
+        print(f"{how}; load average {os.getloadavg()[0]:.2f} at the end\n")
         print(sweep_table(outcome, timers, wall))
         if outcome.stopped:
             print(f"\nstopped: {outcome.stopped}")
