@@ -11,8 +11,12 @@ Peers (ahrs 0.4): Madgwick at its default gain and at the best gain of a small s
 peer is not handicapped by a default), and the quaternion EKF with its default NED
 reference (the ENU reference of ahrs 0.4 flips the accelerometer model on this data).
 
-Run: ``python benchmarks/bench_inertial.py`` (``--particles N``, ``--broad DIR``, ``--quick``).
-Prints Markdown tables.
+The fake head is run several times (world seeds 11, 12, … with their own IMU biases and
+noise; filter seed 0, 1, …) and every filter's RMSE is given as mean ± sd over the runs, so no
+single lucky seed decides it.
+
+Run: ``python benchmarks/bench_inertial.py`` (``--particles N``, ``--broad DIR``,
+``--head-runs K``, ``--quick``). Prints one Markdown table.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import math
 import os
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -36,10 +41,13 @@ REST_S = 2.0
 MADGWICK_GAINS = (0.005, 0.01, 0.02, 0.033, 0.05, 0.1)
 
 
-def run_pf(gyr, acc, rate, n_particles, seed=0):
-    f = VestibularFilter(n_particles=n_particles, seed=seed, params=FilterParams())
-    f.process(gyr[:2], acc[:2], 1.0 / rate)          # compile / load the kernel first
-    f = VestibularFilter(n_particles=n_particles, seed=seed, params=FilterParams())
+#: the defaults before the rest detector (for --ablation)
+PREVIOUS_PARAMS = FilterParams(rest_window=0.0, bias_tau=15.0)
+
+
+def run_pf(gyr, acc, rate, n_particles, seed=0, params=None):
+    f = VestibularFilter(n_particles=n_particles, seed=seed,
+                         params=params if params is not None else FilterParams())
     t = time.perf_counter()
     q, _, _ = f.process(gyr, acc, 1.0 / rate)
     return q, time.perf_counter() - t
@@ -62,26 +70,64 @@ def run_ekf(gyr, acc, rate):
     return q, time.perf_counter() - t
 
 
-def evaluate(name, gyr, acc, q_ref, mask, rate, n_particles):
-    """Rows (filter, RMSE °, updates/s, ms/update) for one data set."""
-    rows = []
-    n = len(gyr)
-    q, el = run_pf(gyr, acc, rate, n_particles)
-    rows.append((f"particle filter ({n_particles} particles, impep)",
-                 rms_deg(inclination_error(q, q_ref), mask), n / el))
-    q, el = run_madgwick(gyr, acc, rate)
-    rows.append(("Madgwick, default gain (ahrs)", rms_deg(inclination_error(q, q_ref), mask),
-                 n / el))
-    best = None
-    for g in MADGWICK_GAINS:
-        q, el = run_madgwick(gyr, acc, rate, g)
-        e = rms_deg(inclination_error(q, q_ref), mask)
-        if best is None or e < best[1]:
-            best = (g, e, n / el)
-    rows.append((f"Madgwick, best gain {best[0]} (ahrs)", best[1], best[2]))
-    q, el = run_ekf(gyr, acc, rate)
-    rows.append(("EKF (ahrs)", rms_deg(inclination_error(q, q_ref), mask), n / el))
-    return rows
+@dataclass
+class Scores:
+    """Per filter: RMSE (°) of each run of a data set; batch samples and seconds (speed)."""
+
+    err: dict = field(default_factory=dict)
+    samples: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
+
+    def add(self, name, e, n, el):
+        self.err.setdefault(name, []).append(e)
+        self.samples[name] = self.samples.get(name, 0) + n
+        self.seconds[name] = self.seconds.get(name, 0.0) + el
+
+
+def initial_rest_bias(gyr, mask):
+    """Mean gyro (3,) rad/s over the samples before the first scored one (the protocol's
+    initial rest), zero if there are none: what the peers are given in the debiased columns."""
+    first = int(np.argmax(mask)) if np.any(mask) else 0
+    return gyr[:first].mean(axis=0) if first > 0 else np.zeros(3)
+
+
+def evaluate(runs, n_particles, scores: Scores, speed: Scores, ablation: bool = False):
+    """Score every filter on the runs [(gyr, acc, q_ref, mask, rate, pf_seed)] of one data set.
+
+    Madgwick is swept over MADGWICK_GAINS and its best gain is the one with the lowest mean
+    RMSE over the runs (one setting per data set, as the particle filter has one for all).
+    The particle filter learns its gyro bias at rest; the peers (ahrs has no bias state) are
+    also run on the gyro less its initial-rest mean, to show what that part is worth."""
+    sweep = {g: [] for g in MADGWICK_GAINS}
+    debiased = []
+    for gyr, acc, q_ref, mask, rate, pf_seed in runs:
+        n = len(gyr)
+
+        def err(q):
+            return rms_deg(inclination_error(q, q_ref), mask)
+
+        q, el = run_pf(gyr, acc, rate, n_particles, pf_seed)
+        scores.add("pf", err(q), n, el)
+        speed.add("pf", 0.0, n, el)
+        if ablation:
+            scores.add("pf_before", err(run_pf(gyr, acc, rate, n_particles, pf_seed,
+                                               PREVIOUS_PARAMS)[0]), n, 0.0)
+        q, el = run_madgwick(gyr, acc, rate)
+        scores.add("madgwick", err(q), n, el)
+        speed.add("madgwick", 0.0, n, el)
+        for g in MADGWICK_GAINS:
+            sweep[g].append(err(run_madgwick(gyr, acc, rate, g)[0]))
+        q, el = run_ekf(gyr, acc, rate)
+        scores.add("ekf", err(q), n, el)
+        speed.add("ekf", 0.0, n, el)
+        g0 = gyr - initial_rest_bias(gyr, mask)
+        scores.add("ekf_debiased", err(run_ekf(g0, acc, rate)[0]), n, 0.0)
+        debiased.append((g0, acc, rate, err))
+    best = min(sweep, key=lambda g: float(np.mean(sweep[g])))
+    scores.err["madgwick_best"] = sweep[best]
+    scores.err["madgwick_debiased"] = [e(run_madgwick(g0, a, r, best)[0])
+                                       for g0, a, r, e in debiased]
+    return best
 
 
 def broad(dir_: Path, quick: bool):
@@ -143,24 +189,51 @@ def fake_head_sweeps(duration: float, seed: int = 11):
             np.array(t_dev) >= t_move, rate)
 
 
-def speed_online(n_particles: int, n: int = 2000) -> float:
-    """updates/s of per-sample update() calls (the online use, one kernel call each)."""
+def speed_online(n_particles: int, n: int = 2000) -> dict:
+    """updates/s of one call per sample (the online use): the particle filter's update()
+    (one kernel call each), ahrs Madgwick.updateIMU and EKF.update, on the same samples."""
+    from ahrs.filters import EKF, Madgwick
+
     rng = np.random.default_rng(0)
     gyr = rng.normal(0, 0.1, (n, 3))
     acc = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.05, (n, 3))
+    out = {}
     f = VestibularFilter(n_particles=n_particles, seed=0)
     f.update(gyr[0], acc[0], 0.01)
     t = time.perf_counter()
     for k in range(1, n):
         f.update(gyr[k], acc[k], 0.01)
-    return (n - 1) / (time.perf_counter() - t)
+    out["pf"] = (n - 1) / (time.perf_counter() - t)
+    for name, filt, step in (("madgwick", Madgwick(frequency=100.0), "updateIMU"),
+                             ("ekf", EKF(frequency=100.0), "update")):
+        q = np.array([1.0, 0.0, 0.0, 0.0])
+        fn = getattr(filt, step)
+        t = time.perf_counter()
+        for k in range(1, n):
+            q = fn(q, gyr[k], acc[k], dt=0.01)
+        out[name] = (n - 1) / (time.perf_counter() - t)
+    return out
+
+
+def _cell(errs) -> str:
+    e = np.asarray(errs, dtype=float)
+    if not np.all(np.isfinite(e)):
+        return "– (no scored samples)"
+    if len(e) == 1:
+        return f"{e[0]:.3f}"
+    return f"{e.mean():.3f} ± {e.std(ddof=1):.3f}"
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--particles", type=int, default=3072)
     ap.add_argument("--broad", type=Path, default=BROAD_DIR)
+    ap.add_argument("--head-runs", type=int, default=5,
+                    help="fake-head runs (world seed 11+k, filter seed k), default 5")
     ap.add_argument("--quick", action="store_true", help="first 8000 BROAD samples, 20 s head")
+    ap.add_argument("--ablation", action="store_true",
+                    help="add a column: the particle filter with the previous defaults (no rest "
+                         "detector, bias feedback 15 s), same runs and seeds")
     args = ap.parse_args(argv)
     try:
         import ahrs  # noqa: F401
@@ -168,16 +241,65 @@ def main(argv=None) -> int:
         print("bench_inertial: the peers need the 'ahrs' package (pip install ahrs)",
               file=sys.stderr)
         return 2
-    sets = list(broad(args.broad, args.quick)) + [fake_head_sweeps(20.0 if args.quick else 60.0)]
-    print("## Inertial attitude: inclination RMSE (gyro + accelerometer only)\n")
-    print("| data | samples | filter | inclination RMSE (°) | updates/s | ms/update |")
-    print("|---|---:|---|---:|---:|---:|")
-    for name, gyr, acc, q_ref, mask, rate in sets:
-        for filt, err, ups in evaluate(name, gyr, acc, q_ref, mask, rate, args.particles):
-            print(f"| {name} | {len(gyr)} | {filt} | {err:.3f} | {ups:,.0f} | {1e3 / ups:.4f} |")
-    on = speed_online(args.particles)
-    print(f"\nOnline use, one `update()` per sample, {args.particles} particles: "
-          f"{on:,.0f} updates/s ({1e3 / on:.3f} ms/update); goal ≥ 2,000 updates/s.")
+    if args.head_runs < 1:
+        ap.error("--head-runs must be >= 1")
+    t0 = time.perf_counter()
+    # compile / load the kernel before anything is timed
+    VestibularFilter(n_particles=8, seed=0).process(np.zeros((3, 3)),
+                                                    np.tile([0.0, 0.0, 9.8], (3, 1)), 0.01)
+    speed = Scores()
+    rows = []
+    for name, gyr, acc, q_ref, mask, rate in broad(args.broad, args.quick):
+        sc = Scores()
+        best = evaluate([(gyr, acc, q_ref, mask, rate, 0)], args.particles, sc, speed,
+                        args.ablation)
+        rows.append((f"{name} ({len(gyr):,} samples at {rate:.0f} Hz)", sc, best))
+    runs = []
+    for k in range(args.head_runs):
+        _, gyr, acc, q_ref, mask, rate = fake_head_sweeps(20.0 if args.quick else 60.0, 11 + k)
+        runs.append((gyr, acc, q_ref, mask, rate, k))
+    sc = Scores()
+    best = evaluate(runs, args.particles, sc, speed, args.ablation)
+    n_head = len(runs[0][0])
+    rows.append((f"fake head, PTU sweeps, emulated MTi via the driver ({args.head_runs} runs "
+                 f"× {n_head:,} samples at {runs[0][4]:.0f} Hz; mean ± sd)", sc, best))
+    online = speed_online(args.particles)
+
+    print("## Inertial attitude: inclination RMSE (°, gyro + accelerometer only) and speed\n")
+    cols = [("pf", f"particle filter ({args.particles:,} particles, impep)")]
+    if args.ablation:
+        cols.append(("pf_before", "particle filter, previous defaults (no rest detector)"))
+    cols += [("madgwick", "Madgwick, default gain (ahrs)"),
+             ("madgwick_best", "Madgwick, best gain (ahrs)"), ("ekf", "EKF (ahrs)"),
+             ("madgwick_debiased", "Madgwick, best gain, gyro less initial-rest mean"),
+             ("ekf_debiased", "EKF, gyro less initial-rest mean")]
+    print("| data set | " + " | ".join(c for _, c in cols) + " |")
+    print("|---|" + "---:|" * len(cols))
+    for label, sc, best in rows:
+        cells = [_cell(sc.err[k]) + (f" (gain {best})" if k.startswith("madgwick_") else "")
+                 for k, _ in cols]
+        print(f"| {label} | " + " | ".join(cells) + " |")
+    ups = {k: speed.samples[k] / speed.seconds[k] for k in ("pf", "madgwick", "ekf")}
+    n_all = speed.samples["pf"]
+    pad = " | –" * 2              # the debiased columns: the same filters
+
+    def sp(d, k):
+        return f"{d[k]:,.0f} ({1e3 / d[k]:.4f})"
+
+    abl = " | –" if args.ablation else ""
+    print(f"| speed, batch over the {n_all:,} samples above: updates/s (ms/update) | "
+          f"{sp(ups, 'pf')}{abl} | {sp(ups, 'madgwick')} | – | {sp(ups, 'ekf')}{pad} |")
+    print(f"| speed, online (one call per sample): updates/s (ms/update) | "
+          f"{sp(online, 'pf')}{abl} | {sp(online, 'madgwick')} | – | {sp(online, 'ekf')}{pad} |")
+    pf_head, best_head = rows[-1][1].err["pf"], rows[-1][1].err
+    peer_best = np.minimum.reduce([np.asarray(best_head[k]) for k in
+                                   ("madgwick", "madgwick_best", "ekf", "madgwick_debiased",
+                                    "ekf_debiased")])
+    print(f"\nFake-head runs, particle filter: {', '.join(f'{e:.3f}' for e in pf_head)}; best "
+          f"peer per run: {', '.join(f'{e:.3f}' for e in peer_best)} (particle filter at or "
+          f"below it in {int(np.sum(np.asarray(pf_head) <= peer_best))}/{len(pf_head)}). "
+          f"Speed goal ≥ 2,000 updates/s online. Load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; {time.perf_counter() - t0:.0f} s.")
     return 0
 
 

@@ -50,17 +50,29 @@ class FilterParams:
         walk over the missing time.
     init_spread: std of the initial attitude cloud about the gravity-levelled start (rad).
     g: gravity magnitude (m/s²).
-    bias_tau: time constant (s) of the gyro-bias integral feedback, 0 to switch it off (the
-        seed's model has no bias state; this extension takes a turn-on bias off the gyro).
-
-    The defaults were chosen on the benchmark (benchmarks/bench_inertial.py): BROAD trials 02
-    and 07 and the emulated MTi on the fake head, one setting for all three.
+    bias_tau: time constant (s) of the gyro-bias integral feedback while moving, 0 to switch
+        it off (the seed's model has no bias state; this extension takes a turn-on bias off
+        the gyro during slow turns). Off by default: with the rest detector below it made no
+        difference on the BROAD trials (within the filter-seed spread) and was harmful on the
+        fake head, where its slow-turn gate picks the ends of each sweep, when the angular
+        acceleration times the IMU's lever arm about the neck is largest and the accelerometer
+        is furthest from gravity. Use it for sessions that never rest.
     bias_limit: largest bias magnitude per axis it may estimate (rad/s).
-    bias_gate: the bias is learnt only while the gyro reads less than this (rad/s).
+    bias_gate: the feedback learns only while the gyro reads less than this (rad/s).
+    rest_gyr, rest_acc, rest_min, rest_tau: rest detection (VQF, Laidig & Seel, Information
+        Fusion 90:187-204, 2023: thresholds 2°/s and 0.5 m/s² on the deviation of gyro and
+        accelerometer from their low-pass of time constant rest_tau s, held for rest_min s).
+        At rest the gyro reads its bias on all three axes, so the bias is set to its mean
+        over the rest (the seed initialises "with the sensor at rest", 002 §4.2).
+    rest_window: the rest mean forgets beyond this many seconds; 0 switches it off.
     burst_p, sigma_a_burst: the prior on A as a mixture, N(0, σA) with probability
         1 − burst_p and N(0, σA_burst) with burst_p — the seed's "limiting periods of
         sustained acceleration" with short bursts allowed; burst_p = 0 is the seed's
         single Gaussian.
+
+    The defaults were chosen on the benchmark (benchmarks/bench_inertial.py): BROAD trials 02
+    and 07 and the emulated MTi on the fake head (several world and filter seeds), one setting
+    for all three.
     """
 
     sigma_omega: float = 10.0
@@ -73,7 +85,7 @@ class FilterParams:
     gap_walk: float = 0.3
     init_spread: float = math.radians(15.0)
     g: float = G_STD
-    bias_tau: float = 15.0
+    bias_tau: float = 0.0
     burst_p: float = 0.0
     sigma_a_burst: float = 4.0
     bias_limit: float = math.radians(5.0)
