@@ -232,12 +232,27 @@ class Link:
         age, fields = self.host_state()
         if math.isinf(age):
             return   # not heard yet (just connected)
-        if age > self.addr.host_timeout:
+        if age > self.addr.host_timeout and not self._ping():
             raise RemoteError(f"the device host at {self.addr.endpoint} fell silent (no "
                               f"heartbeat for {age:.1f} s): it stopped, or the network is down")
         failed = (fields.get("failed") or {}).get(self.addr.kind)
         if failed:
             raise RemoteError(f"failed on the device host: {failed}")
+
+    def _ping(self, timeout: float = 0.3) -> bool:
+        """Ask the host directly before declaring it gone: a heartbeat may be late only
+        because this process was busy (its callbacks wait for the interpreter)."""
+        payload = wire.encode(wire.Message("cmd", {"op": "info", "client": self.client}))
+        try:
+            replies = list(self.session.get(self.keys["cmd"], payload=payload,
+                                            timeout=timeout))
+        except Exception:
+            return False
+        if any(r.ok is not None for r in replies):
+            with self._lock:
+                self._alive_t = time.monotonic()
+            return True
+        return False
 
     def request(self, op: str, timeout: float, arrays: dict[str, np.ndarray] | None = None,
                 **args: Any) -> wire.Message:
