@@ -146,7 +146,10 @@ def serve(rig, args: argparse.Namespace) -> int:
     def on_signal(signum, frame):
         stop.set()
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # Ctrl-C and SIGTERM stop serving (signals reach only the main thread: elsewhere the
+    # caller stops it with --duration)
+    old = ({s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+           if threading.current_thread() is threading.main_thread() else {})
     host = DeviceHost(devices, cfg, audio_block=rig.audio.block)
     try:
         host.start()

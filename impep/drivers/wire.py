@@ -22,23 +22,24 @@ Layout (version 1, every integer little-endian)::
 ``dtype`` is one of :data:`DTYPES` (numpy's ``dtype.str``, little-endian). Message types and
 their fields (times in seconds on the **capturing machine's clock**, angles in radians):
 
-===============  =========================================  ==============================
-type             fields                                     arrays
-===============  =========================================  ==============================
-``stereo``       t, index                                   left, right (H, W[, 3]) uint8
-``imu``          t, counter, t_device                       acc, gyr (3,); mag, quat opt.
-``audio``        t, samplerate                              data (n, 2) float32
-``ptu_state``    t, pan, tilt, moving, watchdog_halts       –
-``alive``        t, seq, devices, failed, heartbeat_timeout –
-``heartbeat``    client, t                                  –
-``cmd``          op, client, and the op's arguments         signal (playrec only)
-``reply``        ok, result | error, message                data (playrec only)
-===============  =========================================  ==============================
+===============  ===========================================  ==============================
+type             fields                                       arrays
+===============  ===========================================  ==============================
+``stereo``       t, index                                     left, right (H, W[, 3]) uint8
+``imu``          t, counter, t_device                         acc, gyr (3,); mag, quat opt.
+``audio``        t, samplerate                                data (n, 2) float32
+``ptu_state``    t, pan, tilt, moving, watchdog_halts         –
+``alive``        t, seq, devices, failed, heartbeat_timeout   –
+``heartbeat``    client, t                                    –
+``cmd``          op, client, and the op's arguments           signal (playrec only)
+``reply``        ok, result | error, message                  data (playrec only)
+===============  ===========================================  ==============================
 
 Stream messages (``stereo``, ``imu``, ``audio``) also carry ``t_pub``: the host's
 ``time.monotonic()`` when it published them (diagnostics; comparable only on one machine).
-A receiver ignores fields it does not know, and refuses any other version with a message naming both, so a host and a client of
-different impep versions fail loudly instead of misreading each other.
+A receiver ignores fields it does not know, and refuses any other version with a message
+naming both, so a host and a client of different impep versions fail loudly instead of
+misreading each other.
 """
 
 from __future__ import annotations

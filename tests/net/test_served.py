@@ -45,7 +45,8 @@ def test_every_device_served_behind_its_interface(start_host):
         # the capture times are the host's (the simulated rig's clock, frame k at k / fps)
         assert all(f.t == pytest.approx(f.index / cam.fps) for f in frames)
         rig = cam.true_rig()
-        assert (rig.width, rig.height) == (320, 240) and rig.focal_px == pytest.approx(350, rel=0.05)
+        assert (rig.width, rig.height) == (320, 240)
+        assert rig.focal_px == pytest.approx(350, rel=0.05)
 
         samples = [imu.read() for _ in range(20)]
         counters = [s.counter for s in samples]
@@ -57,6 +58,11 @@ def test_every_device_served_behind_its_interface(start_host):
         b = audio.read_block(3000)
         assert a.data.shape == (1000, 2) and b.data.shape == (3000, 2)
         assert b.t == pytest.approx(a.t + 1000 / 44100, abs=1e-9)  # contiguous, host times
+        # playrec runs on the host (the binaural calibration's sweep uses it)
+        tone = 0.3 * np.sin(2 * np.pi * 1000 * np.arange(4410) / 44100)
+        rec = audio.playrec(tone, timeout=3.0)
+        assert rec.shape == (4410, 2) and rec.dtype == np.float32
+        assert np.sqrt(np.mean(rec[:, 0] ** 2)) > 1e-3     # the loudspeaker was heard
         assert "served" in ptu.info() and "host firmware" in ptu.info()
     finally:
         for d in (ptu, imu, audio, cam):
