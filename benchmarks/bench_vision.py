@@ -118,18 +118,20 @@ def calibrated_rig(n_views: int = 10) -> tuple[StereoRig, object]:
     return cal.rig(), cal
 
 
-def timed(fn, runs: int) -> tuple[float, float, dict]:
-    """(median, minimum) wall time (ms) of ``fn`` over ``runs`` and its median stage times.
-    On a shared machine the minimum is the uncontended cost, the median what a run saw."""
+def timed(fn, runs: int) -> tuple[float, float, float, dict]:
+    """(median, minimum) wall time (ms) of ``fn`` over ``runs``, its median CPU time (ms,
+    all threads of the process) and its median stage times. On a shared machine the minimum
+    is the least contended run and the CPU time what the work costs whatever the load."""
     fn()
-    totals, stages = [], []
+    totals, cpus, stages = [], [], []
     for _ in range(runs):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = fn()
         totals.append((time.perf_counter() - t0) * 1e3)
+        cpus.append((time.process_time() - c0) * 1e3)
         stages.append(getattr(out, "timings", {}))
     med = {k: statistics.median(s[k] for s in stages) for k in stages[0]} if stages[0] else {}
-    return statistics.median(totals), min(totals), med
+    return statistics.median(totals), min(totals), statistics.median(cpus), med
 
 
 def main() -> None:
@@ -207,23 +209,24 @@ def speed(renderer: StereoRenderer, rig_cal: StereoRig, runs: int) -> None:
                        ("SGBM internal LR check, half-res", rig_cal.with_settings(
                            lr_check="sgbm")),
                        ("SGBM + LR maps, full-res matching", rig_cal.with_settings(scale=1.0))):
-        total, best, st = timed(
+        total, best, cpu, st = timed(
             lambda r=rig: cyclopean_depth(pair.left.image, pair.right.image, r), runs)
-        rows.append((label, total, best, st))
+        rows.append((label, total, best, cpu, st))
     for label, rig in (("StereoBM (peer), half-res", rig_cal.with_settings()),
                        ("StereoBM (peer), full-res", rig_cal.with_settings(scale=1.0))):
-        total, best, _ = timed(
+        total, best, cpu, _ = timed(
             lambda r=rig: stereobm_depth(pair.left.image, pair.right.image, r), runs)
-        rows.append((label, total, best, {}))
+        rows.append((label, total, best, cpu, {}))
     print(f"load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores\n")
     print("| pipeline | rectify (ms) | match (ms) | confidence (ms) | reproject (ms) | "
-          "total, median (ms) | total, min (ms) | rate at min (Hz) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
-    for label, total, best, st in rows:
+          "total, median (ms) | total, min (ms) | rate at min (Hz) | CPU, median (ms) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for label, total, best, cpu, st in rows:
         def c(k):
             return f"{st[k]:.1f}" if k in st else "–"
         print(f"| {label} | {c('rectify_ms')} | {c('match_ms')} | {c('confidence_ms')} | "
-              f"{c('reproject_ms')} | {total:.1f} | {best:.1f} | {1000 / best:.0f} |")
+              f"{c('reproject_ms')} | {total:.1f} | {best:.1f} | {1000 / best:.0f} | "
+              f"{cpu:.1f} |")
 
 
 if __name__ == "__main__":
