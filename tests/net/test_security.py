@@ -64,10 +64,10 @@ def test_tls_refuses_a_client_without_the_lab_certificate(start_host, tmp_path):
     for why, query in refused.items():
         for kind, opener in (("ptu", open_pantilt), ("stereo", open_stereo)):
             with pytest.raises(DeviceNotFound, match="no device host"):
-                opener(f"{base}/{kind}{query}", timeout=1.0)
+                opener(f"{base}/{kind}{query}", timeout=0.5)
     # and plain TCP to the TLS port gets nothing either
     with pytest.raises(DeviceNotFound, match="no device host"):
-        open_pantilt(f"zenoh://127.0.0.1:{port}/ptu", timeout=1.0)
+        open_pantilt(f"zenoh://127.0.0.1:{port}/ptu", timeout=0.5)
 
 
 def test_off_loopback_without_tls_is_refused(tmp_path, rig_file, capsys):

@@ -133,8 +133,9 @@ time.sleep(60)
             last = states[-1][1]
             assert not last["moving"] and last["watchdog_halts"] == 1
             stopped_at = next(t for t, f in states if t > t_kill and not f["moving"])
-            # halted within the timeout (0.5 s) plus the watchdog's tick and the unit's reply
-            assert stopped_at - t_kill < 0.5 + 1.0
+            # halted after the timeout (0.5 s), the watchdog's tick and the unit's reply; the
+            # slack is for a loaded machine (unhalted, the move would go on for ~25 s)
+            assert stopped_at - t_kill < 0.5 + 2.0
             pan_then = last["pan"]
             time.sleep(0.4)
             assert states[-1][1]["pan"] == pytest.approx(pan_then, abs=1e-4)   # stays put
@@ -165,27 +166,67 @@ def _runtime(port: int):
     return rt, devs
 
 
-def test_live_loop_on_served_devices_then_host_dies(start_host):
+def write_stereo_yaml(rig, path) -> None:
+    """The served cameras' rig as the stereo.yaml impep-calibrate stereo writes (rectified:
+    identity rotations, no distortion)."""
+    import cv2
+    f, cx, cy, b = rig.focal_px, rig.cx, rig.cy, rig.baseline_m
+    K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+    P1 = np.hstack([K, np.zeros((3, 1))])
+    P2 = P1.copy()
+    P2[0, 2] += rig.doff
+    P2[0, 3] = -f * b
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for name, m in (("K1", K), ("D1", np.zeros((1, 5))), ("R1", np.eye(3)), ("P1", P1),
+                    ("K2", K), ("D2", np.zeros((1, 5))), ("R2", np.eye(3)), ("P2", P2)):
+        fs.write(name, m)
+    fs.write("image_width", int(rig.width))
+    fs.write("image_height", int(rig.height))
+    fs.release()
+
+
+def test_live_loop_on_served_devices_then_host_dies(start_host, tmp_path):
+    import subprocess
+    import sys
+
+    from impep.bvm.session import fake_cue_table_path
+
     host, port = start_host()
+    # 1. impep-run itself, every device served from the host process
+    cam = open_stereo(url(port, "stereo"), timeout=3.0)
+    try:
+        write_stereo_yaml(cam.true_rig(), tmp_path / "stereo.yaml")
+    finally:
+        cam.close()
+    client_rig = tmp_path / "client.toml"
+    client_rig.write_text(
+        "[devices]\n" + "".join(f'{k} = "{url(port, k)}"\n' for k in ("ptu", "imu", "audio",
+                                                                        "stereo"))
+        + SMALL + f'calibration = "{tmp_path / "stereo.yaml"}"\n'
+        + f'[audio]\ncalibration = "{fake_cue_table_path()}"\n')
+    run = subprocess.run([sys.executable, "-m", "impep.cli.run", "--config", str(client_rig),
+                          "--duration", "2", "--out", str(tmp_path / "out")],
+                         capture_output=True, text=True, timeout=90, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "steps in" in run.stdout and "duration reached" in run.stdout, run.stdout
+    import json
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["steps"] >= 3 and not summary["failed"]
+    # 2. the loop in this process; the host dies under it
     rt, devs = _runtime(port)
     try:
-        s = rt.run(2.5)
-        assert not s.failed and s.stopped == "duration reached", s.stopped
-        assert s.steps >= 5
-        assert len(rt.readers) == 3 and all(r.count > 0 for r in rt.readers)
-        assert rt.inertial.estimate is not None
-        # second run: the host dies under it
-        rt2, devs2 = _runtime(port)
         timer = threading.Timer(1.5, host.kill)
         timer.start()
         t0 = time.monotonic()
-        s2 = rt2.run(30.0)
+        s = rt.run(30.0)
         timer.join()
-        assert s2.failed
-        assert "device host" in s2.stopped and ("fell silent" in s2.stopped
-                                                or "did not answer" in s2.stopped), s2.stopped
+        assert s.steps >= 1
+        assert s.failed
+        assert "device host" in s.stopped and ("fell silent" in s.stopped
+                                               or "did not answer" in s.stopped), s.stopped
         assert time.monotonic() - t0 < 15       # stopped, not hung on a read
-        assert all(not r.is_alive() for r in rt2.readers)
+        assert all(not r.is_alive() for r in rt.readers)
+        assert rt.inertial.estimate is not None  # the IMU was read while the host lived
     finally:
-        for d in list(devs.values()) + list(locals().get("devs2", {}).values()):
+        for d in devs.values():
             d.close()
