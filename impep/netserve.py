@@ -19,9 +19,10 @@ key                        Zenoh        what
 
 Safety (the host's own, whatever a client sends):
 
-* **watchdog**: once a client has commanded the PTU or sent a heartbeat, silence longer than
-  ``heartbeat_timeout`` halts both axes (counted in ``watchdog_halts`` of the PTU state);
-  a client that closes cleanly says ``release`` and the watchdog stands down.
+* **watchdog**: once a client has moved the PTU or set its speed, its silence (no heartbeat,
+  no command) for longer than ``heartbeat_timeout`` halts both axes (counted in
+  ``watchdog_halts`` of the PTU state); each such client is watched on its own, another
+  one still beating does not cover for it; a client that closes cleanly says ``release``.
 * **limits**: moves are passed to the driver with ``clamp=False`` and speeds through
   :meth:`PanTilt.set_speed`, so a target or speed outside the unit's limits is refused with
   :class:`LimitError` and never sent to the unit.
@@ -286,45 +287,53 @@ def _rig_fields(rig) -> dict[str, Any]:
 
 class Watchdog:
     """The PTU's commands and the motor-side safety: limits refused, a silent controller
-    halts the head."""
+    halts the head.
+
+    A client becomes a *controller* when it moves the head or sets its speed; each
+    controller is watched on its own (its heartbeats and commands carry its id), so one
+    client still beating does not cover for another that died mid-move. A clean
+    ``release`` (the client's close) takes it off the list.
+    """
 
     def __init__(self, host: "DeviceHost", timeout: float) -> None:
         self.host = host
         self.timeout = float(timeout)
-        self.armed = False
-        self.last_contact = -math.inf
+        self.controllers: dict[str, float] = {}   # client id -> host time of last contact
         self.halts = 0
         self._lock = threading.Lock()
 
-    def contact(self) -> None:
+    def contact(self, client: Any, command: bool) -> None:
+        """A heartbeat (``command=False``) or a motion command from ``client``."""
+        key = str(client)
         with self._lock:
-            self.armed = True
-            self.last_contact = time.monotonic()
+            if command or key in self.controllers:
+                self.controllers[key] = time.monotonic()
 
-    def release(self) -> None:
+    def release(self, client: Any) -> None:
         with self._lock:
-            self.armed = False
+            self.controllers.pop(str(client), None)
 
     def on_heartbeat(self, sample) -> None:
         try:
-            wire.expect(wire.decode(sample.payload.to_bytes()), "heartbeat")
+            m = wire.expect(wire.decode(sample.payload.to_bytes()), "heartbeat")
         except wire.WireError as exc:
             log.warning("bad PTU heartbeat: %s", exc)
             return
-        self.contact()
+        self.contact(m.get("client"), command=False)
 
     def handle(self, served: _Served, msg: wire.Message) -> bytes:
         ptu: PanTilt = served.device
         op = msg.get("op")
         with served.lock:
+            client = msg.get("client")
             if op == "move_to":
-                self.contact()
+                self.contact(client, command=True)
                 # clamp=False: beyond the limits is refused here, whatever the client checked
                 sent = ptu.move_to(float(msg.get("pan")), float(msg.get("tilt")), wait=False,
                                    clamp=False)
                 return _reply_ok(list(sent))
             if op == "set_speed":
-                self.contact()
+                self.contact(client, command=True)
                 ptu.set_speed(float(msg.get("pan_speed")), float(msg.get("tilt_speed")))
                 return _reply_ok()
             if op == "halt":
@@ -335,18 +344,19 @@ class Watchdog:
             if op == "is_moving":
                 return _reply_ok(bool(ptu.is_moving()))
             if op == "release":
-                self.release()
+                self.release(client)
                 return _reply_ok()
         raise ValueError(f"the PTU host does not know the command {op!r}")
 
     def tick(self, served: _Served) -> None:
         """Publish the PTU's state and halt it if the controller fell silent."""
         ptu: PanTilt = served.device
+        now = time.monotonic()
         with self._lock:
-            silent = self.armed and time.monotonic() - self.last_contact > self.timeout
-            if silent:
-                self.armed = False
-                age = time.monotonic() - self.last_contact
+            silent = {c: now - t for c, t in self.controllers.items() if now - t > self.timeout}
+            for c in silent:
+                del self.controllers[c]
+        age = max(silent.values(), default=0.0)
         with served.lock:
             if silent:
                 try:

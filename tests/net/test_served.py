@@ -124,6 +124,8 @@ time.sleep(60)
             while not (states and states[-1][1]["moving"]) and time.monotonic() < end:
                 time.sleep(0.05)
             assert states and states[-1][1]["moving"], "the PTU never started moving"
+            # another client, alive and beating but never commanding, must not cover for it
+            bystander = open_pantilt(url(port, "ptu"), timeout=3.0)
             proc.kill()
             proc.wait(timeout=5)
             t_kill = time.monotonic()
@@ -140,6 +142,7 @@ time.sleep(60)
             time.sleep(0.4)
             assert states[-1][1]["pan"] == pytest.approx(pan_then, abs=1e-4)   # stays put
             assert states[-1][1]["pan"] > math.radians(-150)   # far from the far limit
+            bystander.close()
         finally:
             sub.undeclare()
             session.close()
