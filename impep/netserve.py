@@ -46,8 +46,8 @@ from typing import Any, Callable
 import numpy as np
 
 from impep.drivers import wire
-from impep.drivers.base import (AudioDevice, DeviceError, InertialSensor, LimitError, PanTilt,
-                                StereoCamera)
+from impep.drivers.base import (AudioDevice, DeviceError, DeviceTimeout, InertialSensor,
+                                LimitError, PanTilt, StereoCamera)
 from impep.drivers.zenoh_remote import (DEFAULT_PORT, DEFAULT_PREFIX, alive_key, keys,
                                         open_session, zenoh_config)
 
@@ -242,12 +242,12 @@ class _Served:
                         msg = wire.from_imu(dev.read(0.5))
                     else:
                         msg = wire.from_audio(dev.read_block(block, 0.5))
-            except DeviceError as exc:
-                from impep.drivers.base import DeviceTimeout
-                if isinstance(exc, DeviceTimeout):
-                    continue
+            except DeviceTimeout:
+                continue
+            except Exception as exc:   # the device failed (or its driver broke): say so
                 if not self.host.stopping.is_set():
-                    self.failed = str(exc)
+                    self.failed = (str(exc) if isinstance(exc, DeviceError) else
+                                   f"{self.kind} driver broke: {type(exc).__name__}: {exc}")
                     self.host.say(f"{self.kind} failed: {exc}")
                 return
             msg.fields["t_pub"] = time.monotonic()   # the host's wall clock at publication

@@ -95,7 +95,8 @@ def encode(msg: Message) -> bytes:
         a = np.asarray(arr)
         if a.dtype.byteorder == ">":
             a = a.astype(a.dtype.newbyteorder("<"))
-        a = np.ascontiguousarray(a)
+        if not a.flags.c_contiguous:
+            a = a.copy(order="C")   # (np.ascontiguousarray would make a 0-d array 1-d)
         if a.dtype.str not in DTYPES:
             raise WireError(f"array {name!r} has dtype {a.dtype} ({a.dtype.str}); the wire "
                             f"carries only {sorted(DTYPES)}")

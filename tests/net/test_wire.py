@@ -56,3 +56,38 @@ def test_refusals():
         wire.decode(evil)
     with pytest.raises(wire.WireError, match="too short"):
         wire.decode(b"IMP")
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.extra import numpy as hnp  # noqa: E402
+
+_dtypes = st.sampled_from([np.uint8, np.int16, np.uint32, np.int64, np.float32, np.float64,
+                           np.bool_])
+
+
+@settings(max_examples=60, deadline=None)
+@given(arrays=st.lists(_dtypes.flatmap(lambda dt: hnp.arrays(
+    dt, hnp.array_shapes(min_dims=0, max_dims=4, max_side=5))), max_size=4),
+       t=st.floats(allow_nan=False, allow_infinity=False))
+def test_any_arrays_round_trip_bit_exact(arrays, t):
+    m = wire.Message("x", {"t": t, "n": None, "s": "é"},
+                     {f"a{i}": a for i, a in enumerate(arrays)})
+    back = wire.decode(wire.encode(m))
+    assert back.type == "x" and back.fields == {"t": t, "n": None, "s": "é"}
+    for i, a in enumerate(arrays):
+        b = back.arrays[f"a{i}"]
+        assert b.shape == a.shape and b.dtype == a.dtype
+        assert a.tobytes() == b.tobytes()
+
+
+@settings(max_examples=100, deadline=None)
+@given(junk=st.binary(max_size=64), cut=st.integers(0, 200))
+def test_garbage_is_a_wire_error_never_something_else(junk, cut):
+    good = wire.encode(wire.from_ptu_state(__import__("impep.drivers.base", fromlist=["x"])
+                                           .PanTiltState(1.0, 0.1, 0.2, False)))
+    for data in (junk, good[:cut], good[:12] + junk):
+        try:
+            wire.decode(data)
+        except wire.WireError:
+            pass

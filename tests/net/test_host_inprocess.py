@@ -1,0 +1,46 @@
+"""The device host as a library (DeviceHost) with its client in the same process: a device
+failing on the host reaches the client as the host's own words."""
+
+import pytest
+
+from impep.drivers import open_imu
+from impep.drivers.base import DeviceNotFound
+from impep.fakes.world import World
+from impep.netserve import DeviceHost, HostConfig, ServeError
+
+from .conftest import free_port
+
+
+def test_a_device_failing_on_the_host_is_reported_to_the_client():
+    world = World.from_scenario("lab", rate=1.0)
+    imu = open_imu("fake://", world=world, rate_hz=100.0)
+    port = free_port()
+    host = DeviceHost({"imu": imu}, HostConfig(listen=[f"tcp/127.0.0.1:{port}"]),
+                      say=lambda line: None).start()
+    remote = open_imu(f"zenoh://127.0.0.1:{port}/imu", timeout=2.0)
+    try:
+        assert remote.read().counter is not None
+        imu.close()                 # the unit gone under the host
+        with pytest.raises(DeviceNotFound, match="failed on the device host"):
+            for _ in range(1000):
+                remote.read(timeout=2.0)
+        assert "imu" in host.failed()
+    finally:
+        remote.close()
+        host.close()
+        imu.close()
+
+
+def test_bad_host_configurations_say_what_to_fix():
+    with pytest.raises(ServeError, match="heartbeat timeout"):
+        HostConfig(heartbeat_timeout=0).validate()
+    with pytest.raises(ServeError, match="PROTO/ADDRESS:PORT"):
+        HostConfig(listen=["127.0.0.1:7447"]).validate()
+    with pytest.raises(ServeError, match="TLS: give the host's certificate"):
+        HostConfig(listen=["tls/127.0.0.1:7447"]).validate()
+    with pytest.raises(ServeError, match="off loopback without TLS"):
+        HostConfig(listen=["tcp/192.0.2.1:7447"]).validate()
+    HostConfig(listen=["tcp/192.0.2.1:7447"], insecure=True).validate()
+    HostConfig(listen=["tcp/[::1]:7447"]).validate()
+    with pytest.raises(ServeError, match="cannot serve"):
+        DeviceHost({"lamp": object()})
