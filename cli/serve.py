@@ -37,7 +37,7 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--heartbeat-timeout", type=float, default=1.0, metavar="S",
                    help="halt the PTU after S seconds without the controller's heartbeat "
                         "(default 1)")
-    g.add_argument("--tls-ca", metavar="PEM", help="CA certificate the clients' must chain to")
+    g.add_argument("--tls-ca", metavar="PEM", help="the lab's CA certificate (the clients' certificates must chain to it)")
     g.add_argument("--tls-cert", metavar="PEM", help="this host's certificate")
     g.add_argument("--tls-key", metavar="PEM", help="this host's private key")
     g.add_argument("--zenoh-config", metavar="JSON5",
@@ -76,6 +76,8 @@ def host_config(args: argparse.Namespace):
                 "listen_private_key" not in tls:
             raise UsageError("TLS needs all three of --tls-ca, --tls-cert and --tls-key")
         tls["enable_mtls"] = True    # a client without the lab's certificate is refused
+    if args.zenoh_config and not os.path.isfile(args.zenoh_config):
+        raise UsageError(f"--zenoh-config {args.zenoh_config}: no such file")
     listen = args.listen or (["tls/127.0.0.1:7447"] if tls else None)
     cfg = HostConfig(prefix=args.prefix, heartbeat_timeout=args.heartbeat_timeout, tls=tls,
                      config_file=args.zenoh_config, insecure=args.insecure)
