@@ -214,6 +214,11 @@ class RunSummary:
     failed: bool = False
 
 
+#: the most one step of audition may raise a cell's log-odds (nats): 0.5 takes a cell from the
+#: ceiling 0.6 to at most 0.71, below the 0.75 report threshold
+AUDIO_STEP_LOGODDS = 0.5
+
+
 def auditory_salience(log_odds: np.ndarray, grid, phi_range: tuple[float, float] | None = None,
                       horizon_sigma: float = math.radians(20.0)) -> np.ndarray | None:
     """Per line of sight, how strongly the cues just heard point there: the best log-odds
@@ -398,14 +403,24 @@ class Runtime:
                     s0 += a0
                 s1 /= len(active)
                 s0 /= len(active)
+                salience = auditory_salience(s1 - s0, self.grid, self._table_phi)
+                if self._occupancy is not None:
+                    # a voice alone never confirms a cell (bvm.audio_ceiling): audition adds
+                    # nothing where the map already believes it beyond the ceiling
+                    over = self._occupancy > self.rig.bvm.audio_ceiling
+                    s1[over] = 0.0
+                    s0[over] = 0.0
+                # and never more than AUDIO_STEP_LOGODDS nats in one step, so a cell just
+                # under the ceiling cannot jump past the report threshold
+                np.minimum(s1, s0 + AUDIO_STEP_LOGODDS, out=s1)
                 l1 += s1
                 l0 += s0
                 self._heard += len(active)
-                salience = auditory_salience(s1 - s0, self.grid, self._table_phi)
         t0 = self._timed("auditory_model", t0)
         self.filter.step(l1, l0)
         t0 = self._timed("filter", t0)
         emap = self.explorer.evaluate(self.filter)
+        self._occupancy = emap.occupancy          # after this step: the next step's ceiling
         self._entropy = emap.mean_entropy()
         target = self.chooser.choose(t, emap.utility, pan, tilt, salience)
         t0 = self._timed("exploration", t0)
@@ -422,6 +437,7 @@ class Runtime:
         s = self.summary
         self._pan, self._tilt = self.ptu.position()
         self._entropy = float("nan")
+        self._occupancy = None
         self._heard = 0
         self._start_readers()
         t_start = self.clock.now()
