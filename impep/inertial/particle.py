@@ -17,6 +17,15 @@ combined with the gyro model (both Gaussian, so this is exact and the gyro's mar
 likelihood cancels from the weights), rotates, and is weighted by the accelerometer model with
 A integrated out; systematic resampling when the effective sample size falls below a fraction
 of N (the seed resampled at every step: ``resample_below=1.0`` does that).
+
+Gyro bias (an extension: the seed's state has none). The gyro is used less a bias estimate,
+learnt while the unit is at rest (rest detection after VQF, Laidig & Seel 2023): at rest the
+true rate is zero, so the gyro's mean over the rest is its bias on all three axes, including
+the one about the vertical that gravity cannot reveal. An integral feedback from the
+gravity corrections during slow turns (``FilterParams.bias_tau``) is there for sessions that
+never rest, off by default. Both run inside the kernel, per step; :attr:`VestibularFilter.bias`
+holds the estimate and :attr:`VestibularFilter.at_rest` says whether the unit is held still.
+The kernel releases the GIL (numba ``nogil``), so reader threads can filter beside the main loop.
 """
 
 from __future__ import annotations
@@ -228,7 +237,7 @@ class VestibularFilter:
         self.updates = 0
         self._t_last: float | None = None
         self._last_acc = np.array([0.0, 0.0, self.params.g])
-        #: gyro bias estimate (rad/s), learnt by the kernel (see FilterParams.bias_tau)
+        #: gyro bias estimate (rad/s), learnt by the kernel at rest (and by FilterParams.bias_tau)
         self.bias = np.zeros(3)
         self._qprev = np.array([1.0, 0.0, 0.0, 0.0])
         #: rest detector state (see kernels._rest_step)
