@@ -212,3 +212,25 @@ def test_burst_prior_on_A_trusts_gravity_less_during_a_push():
     assert errs[1] < 0.7 * errs[0]
     with pytest.raises(ValueError, match="burst_p"):
         FilterParams(burst_p=1.0)
+
+
+def test_filters_in_threads_give_what_they_give_alone():
+    # the kernel runs without the GIL (numba nogil): filters in reader threads must not share
+    # any state, so each gives exactly its single-threaded estimate
+    import threading
+
+    rng = np.random.default_rng(10)
+    _, gyr, acc, _ = simulate([0.1, -0.2, 0.3], np.eye(3), 300, 100.0, rng)
+    alone = [track(gyr, acc, 100.0, n_particles=256, seed=s) for s in (0, 1)]
+    out: dict[int, np.ndarray] = {}
+
+    def run(s: int) -> None:
+        out[s] = track(gyr, acc, 100.0, n_particles=256, seed=s)
+
+    threads = [threading.Thread(target=run, args=(s,), daemon=True) for s in (0, 1)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(timeout=30)
+    for s in (0, 1):
+        np.testing.assert_array_equal(out[s], alone[s])
