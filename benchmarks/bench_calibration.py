@@ -156,6 +156,37 @@ def peers_table(runs: int) -> str:
         rec = audio.playrec(stim)
     finally:
         audio.close()
+    # the proposed pipelining: cues of measurement k in a worker thread while k + 1 plays
+    # (the numba cochlea and pocketfft release the GIL); per-measurement wall ms
+    from concurrent.futures import ThreadPoolExecutor
+
+    audio = open_fake_audio(world=world, samplerate=rig.audio.samplerate)
+    audio.speaker_position = np.array([0.0, 0.0, plan.distances[0]])
+    n_pipe = 4 * runs
+
+    def measure() -> np.ndarray:
+        out = audio.playrec(stim)
+        world.clock.advance_to(world.clock.now() + plan.pause)
+        return out
+    try:
+        measure()
+        binaural_cues(rec, fs)
+        t0 = time.perf_counter()
+        for _ in range(n_pipe):
+            binaural_cues(measure(), fs)
+        in_turn_ms = 1e3 * (time.perf_counter() - t0) / n_pipe
+        with ThreadPoolExecutor(1, thread_name_prefix="bench-cues") as pool:
+            t0 = time.perf_counter()
+            pending = None
+            for _ in range(n_pipe):
+                r = measure()
+                if pending is not None:
+                    pending.result(timeout=60)
+                pending = pool.submit(binaural_cues, r, fs)
+            pending.result(timeout=60)
+            piped_ms = 1e3 * (time.perf_counter() - t0) / n_pipe
+    finally:
+        audio.close()
     unit = BinauralUnit(fs)
 
     def reused() -> None:
@@ -173,7 +204,9 @@ def peers_table(runs: int) -> str:
         f"| cues, `binaural_cues` | {fresh_ms:.2f} | one `BinauralUnit` reset per call | "
         f"{unit_ms:.2f} |",
         f"| cues, `binaural_cues` | {fresh_ms:.2f} | `binaural_cues(..., threads=2)` | "
-        f"{two_ms:.2f} |"])
+        f"{two_ms:.2f} |",
+        f"| playrec then cues, in turn (mean of {n_pipe}) | {in_turn_ms:.2f} | cues of k in a "
+        f"worker thread while k + 1 plays | {piped_ms:.2f} |"])
 
 
 def main() -> None:
