@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="RUN.rrd",
                    help="write a Rerun recording (needs the rerun-sdk extra: pip install "
                         "'impep[viz]')")
+    from .serve import add_serve_arguments
+    add_serve_arguments(p)
     add_verbose(p)
     return p
 
@@ -140,6 +142,9 @@ def body(args: argparse.Namespace) -> int:
         sys.stdout.write(example_rig_text())
         return EXIT_OK
     rig = _load(args)
+    if args.serve:
+        from .serve import serve
+        return serve(rig, args)
     if args.scenario and not args.fake:
         raise UsageError("--scenario applies to the simulated rig: add --fake")
     if args.check:

@@ -252,10 +252,15 @@ def auditory_salience(log_odds: np.ndarray, grid, phi_range: tuple[float, float]
     return s[:, None] * np.exp(-0.5 * (ph[None, :] / horizon_sigma) ** 2)
 
 
+#: clusters smaller than this are speckle, not objects (20 cells of 1° × 2° at one distance
+#: cell: a patch of about 4 × 7 cm at 1 m)
+MIN_OBJECT_CELLS = 20
+
+
 def find_objects(occ: np.ndarray, grid, threshold: float, pan: float, tilt: float,
-                 min_cells: int = 3) -> list[FoundObject]:
-    """Clusters of cells with P(O=1) > threshold (26-connected, θ wrapping), reported in the
-    neck frame {PT} with the head at (pan, tilt)."""
+                 min_cells: int = MIN_OBJECT_CELLS) -> list[FoundObject]:
+    """Clusters of at least ``min_cells`` cells with P(O=1) > threshold (26-connected, θ
+    wrapping), reported in the neck frame {PT} with the head at (pan, tilt)."""
     from scipy import ndimage
 
     mask = occ > threshold

@@ -26,12 +26,12 @@ focal_px = 350.0
 pytestmark = pytest.mark.slow
 
 
-def run(scenario, duration):
+def run(scenario, duration, record=None):
     rig = parse_rig(SMALL, "acceptance.toml")
     opened = open_rig(rig, fake=True, scenario=scenario, rate=math.inf)
     rt = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio, imu=opened.imu,
                  stereo_rig=opened.stereo_rig, cue_table=opened.cue_table, out=None,
-                 scenario=scenario)
+                 scenario=scenario, record=record)
     try:
         summary = rt.run(duration)
     finally:
@@ -78,15 +78,31 @@ def test_each_speaker_is_found_and_nothing_else(two_speakers):
         assert objs, f"{n} at {speakers[n]} not among the objects found: {s.objects}"
 
 
+class MotionProbe:
+    """Hooked where a recording would be: after every step, the occupancy-weighted motion
+    distribution of the cells believed occupied (the map forgets an object about a second
+    after it leaves the view, so the motion is read while the box is seen)."""
+
+    def __init__(self):
+        self.left = self.right = 0.0
+        self.cells = 0
+
+    def log_step(self, t, frame, filt, target, pan, tilt):
+        occ = filt.occupancy()
+        sel = occ > 0.75
+        if not sel.any():
+            return
+        motion = filt.motion_distribution(occupied=True)[sel]      # (cells, V)
+        di = filt.motions[:, 1]
+        w = occ[sel][:, None] * motion
+        self.left += float(w[:, di > 0].sum())
+        self.right += float(w[:, di < 0].sum())
+        self.cells += int(sel.sum())
+
+
 def test_crossing_object_motion_points_the_way_it_moves():
-    rt, world, s = run("crossing", 6.0)
-    occ = rt.filter.occupancy()
-    motion = rt.filter.motion_distribution(occupied=True)      # (n, nθ, nφ, V)
-    sel = occ > 0.75
-    assert sel.sum() > 20, "the crossing box was not mapped"
-    di = rt.filter.motions[:, 1]
-    w = occ[sel][:, None] * motion[sel]
-    p_left = w[:, di > 0].sum()
-    p_right = w[:, di < 0].sum()
+    probe = MotionProbe()
+    run("crossing", 6.0, record=probe)
+    assert probe.cells > 200, "the crossing box was not mapped"
     # the box moves to the left (θ grows): +θ motions must dominate over −θ ones
-    assert p_left > 1.5 * p_right, (p_left, p_right)
+    assert probe.left > 1.5 * probe.right, (probe.left, probe.right)

@@ -1,9 +1,9 @@
-"""``--serve`` wired into impep-run's own parser, as the lead wires it (two lines)."""
+"""``--serve`` is part of impep-run's own parser."""
 
 import threading
 
 from impep.cli.run import build_parser
-from impep.cli.serve import add_serve_arguments, serve
+from impep.cli.serve import serve
 from impep.config import load_rig
 from impep.drivers import open_pantilt
 
@@ -12,7 +12,6 @@ from .conftest import free_port
 
 def test_serve_from_impep_run_parser(rig_file, capsys):
     p = build_parser()
-    add_serve_arguments(p)
     port = free_port()
     args = p.parse_args(["--serve", "ptu", "--config", str(rig_file), "--duration", "4",
                          "--listen", f"tcp/127.0.0.1:{port}", "--heartbeat-timeout", "0.3"])
