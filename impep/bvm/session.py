@@ -82,11 +82,17 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
                                       block=rig.audio.block)
             opened.imu = open_imu(rig.devices.imu, baudrate=rig.imu.baudrate,
                                   rate_hz=rig.imu.rate_hz)
-            if not rig.cameras.calibration:
+            if rig.cameras.calibration:
+                from impep.vision import StereoRig
+                opened.stereo_rig = StereoRig.load(rig.cameras.calibration)
+            elif callable(getattr(opened.stereo, "true_rig", None)):
+                # a served simulated pair knows its own rig
+                opened.stereo_rig = opened.stereo.true_rig()
+                opened.notes.append("cameras.calibration is empty: using the simulated "
+                                    "cameras' own rig")
+            else:
                 raise RigError(f"{rig.source}: cameras.calibration is empty: run "
                                f"impep-calibrate stereo and give the stereo.yaml it wrote")
-            from impep.vision import StereoRig
-            opened.stereo_rig = StereoRig.load(rig.cameras.calibration)
             table_path = Path(rig.audio.calibration) if rig.audio.calibration else None
             if table_path is None:
                 opened.notes.append("no binaural table (audio.calibration): audition off")
