@@ -85,14 +85,16 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
             if rig.cameras.calibration:
                 from impep.vision import StereoRig
                 opened.stereo_rig = StereoRig.load(rig.cameras.calibration)
-            elif callable(getattr(opened.stereo, "true_rig", None)):
-                # a served simulated pair knows its own rig
-                opened.stereo_rig = opened.stereo.true_rig()
+            else:
+                from impep.drivers.base import DeviceError
+                try:   # a served simulated pair knows its own rig; real cameras do not
+                    opened.stereo_rig = opened.stereo.true_rig()
+                except (AttributeError, DeviceError):
+                    raise RigError(f"{rig.source}: cameras.calibration is empty: run "
+                                   f"impep-calibrate stereo and give the stereo.yaml it "
+                                   f"wrote") from None
                 opened.notes.append("cameras.calibration is empty: using the simulated "
                                     "cameras' own rig")
-            else:
-                raise RigError(f"{rig.source}: cameras.calibration is empty: run "
-                               f"impep-calibrate stereo and give the stereo.yaml it wrote")
             table_path = Path(rig.audio.calibration) if rig.audio.calibration else None
             if table_path is None:
                 opened.notes.append("no binaural table (audio.calibration): audition off")
