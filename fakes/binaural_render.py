@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -49,8 +49,7 @@ class _Emitter:
 class _EarFilter:
     delay: int            # bulk integer delay (samples)
     fir: np.ndarray       # (n_fir,)
-    # the FIR's real FFTs by transform size, filled on first use (see _convolve_pair)
-    spectra: dict = field(default_factory=dict, compare=False, repr=False)
+    key: tuple = ()       # the geometry it was made for (the renderer's cache key)
 
 
 def _axis_static(axis: Any, t0: float, t1: float) -> bool:
@@ -91,6 +90,7 @@ class BinauralRenderer:
     """
 
     PRE = 48  # samples of the FIR before the (fractional) direct arrival at the head centre
+    SPECTRA_KEPT = 8
 
     def __init__(self, world: World, samplerate: float = 44100.0, *,
                  full_scale_spl: float = 110.0, noise_spl: float | None = 25.0,
@@ -115,6 +115,9 @@ class BinauralRenderer:
         self._taper[-tail:] = 0.5 * (1 + np.cos(np.linspace(0, np.pi, tail)))
         self._filters: OrderedDict[tuple, tuple[_EarFilter, _EarFilter]] = OrderedDict()
         self.static_spans = True
+        # the filter pairs' FFTs at a span's transform size (2, N/2 + 1), by (pair, N): a few
+        # (a 1 s span's pair is 0.7 MB; one geometry is used for a whole static stretch)
+        self._spectra: OrderedDict[tuple, np.ndarray] = OrderedDict()
         # the head centre's distance from the pan-tilt origin, the same in every pose
         # ({PT} <- {E} is R (p + tilt_axis_to_eyes)): bounds any source's distance
         self._centre_radius = float(np.linalg.norm(
@@ -202,7 +205,7 @@ class BinauralRenderer:
             G = H * shift
             G[-1] = G[-1].real
             fir = np.fft.irfft(G, self.n_fir) * self._taper
-            pair.append(_EarFilter(bulk, fir))
+            pair.append(_EarFilter(bulk, fir, key + (e,)))
         result = (pair[0], pair[1])
         self._filters[key] = result
         if len(self._filters) > 512:
@@ -307,16 +310,17 @@ class BinauralRenderer:
             return np.stack([self._convolve(em, f, a, m) for f in pair], axis=1)
         s = em.signal.segment(a - pair[0].delay - L + 1, m + L - 1)
         N = sfft.next_fast_len(m + L - 1, real=True)   # ≥ m + L − 1: no wrap in the valid part
-        spectra = []
-        for f in pair:
-            F = f.spectra.get(N)
-            if F is None:
-                F = f.spectra[N] = sfft.rfft(f.fir, N)
-                if len(f.spectra) > 8:
-                    f.spectra.pop(next(iter(f.spectra)))
-            spectra.append(F)
+        ckey = (pair[0].key, pair[1].key, N)
+        spectra = self._spectra.get(ckey)
+        if spectra is None:
+            spectra = sfft.rfft(np.stack([pair[0].fir, pair[1].fir]), N, axis=-1)
+            self._spectra[ckey] = spectra
+            if len(self._spectra) > self.SPECTRA_KEPT:
+                self._spectra.popitem(last=False)
+        else:
+            self._spectra.move_to_end(ckey)
         S = sfft.rfft(s, N)
-        y = sfft.irfft(np.stack(spectra) * S, N, axis=-1)
+        y = sfft.irfft(spectra * S, N, axis=-1)
         return y[:, L - 1:L - 1 + m].T
 
     def _mic_noise(self, n0: int, n: int) -> np.ndarray:
