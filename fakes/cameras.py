@@ -40,6 +40,8 @@ from impep.geometry import Transform
 from .world import SceneObject, World
 
 TEXTURES = ("noise", "checker", "stripes", "plain")
+SHAPES = ("plane", "box", "sphere", "cylinder")
+BACKENDS = ("numba", "numpy")
 
 #: lens distortion of the fake (k1, k2, p1, p2, k3): a little barrel, as a 6 mm C-mount lens
 DEFAULT_DISTORTION = (-0.06, 0.02, 0.0, 0.0, 0.0)
@@ -275,6 +277,48 @@ class Texture:
         return np.clip(0.1 + 0.9 * v, 0.0, 1.0)
 
 
+class _ObjectTable:
+    """The scene's objects as the flat arrays :func:`fakes.raycast_kernels.cast_view` reads
+    (K objects): static geometry and textures once, the centres per frame (:meth:`centres`)."""
+
+    def __init__(self, objects: Sequence[SceneObject], textures: Sequence[Texture]) -> None:
+        k = len(objects)
+        self.objects = list(objects)
+        self.shape = np.empty(k, np.int64)
+        self.size = np.zeros((k, 3))
+        self.normal = np.zeros((k, 3))
+        self.axes = np.zeros((k, 2, 3))
+        self.half = np.zeros((k, 2))
+        self.tex_kind = np.empty(k, np.int64)
+        self.tex_scale = np.empty(k)
+        self.albedo = np.empty(k)
+        self.tables = np.zeros((k, 4096))
+        self.offsets = np.zeros((k, 3), np.int64)
+        for i, (obj, tex) in enumerate(zip(objects, textures)):
+            if obj.shape not in SHAPES:
+                raise ValueError(f"object {obj.name!r}: unknown shape {obj.shape!r}; shapes "
+                                 f"are {', '.join(SHAPES)}")
+            self.shape[i] = SHAPES.index(obj.shape)
+            self.size[i] = np.asarray(obj.size, float)
+            if obj.shape == "plane":
+                n = np.asarray(obj.normal, float)
+                n = n / np.linalg.norm(n)
+                self.normal[i], self.axes[i] = n, _plane_axes(n)
+                self.half[i] = np.abs(self.axes[i]) @ self.size[i] / 2
+            self.tex_kind[i] = TEXTURES.index(tex.kind)
+            self.tex_scale[i] = tex.scale
+            self.albedo[i] = obj.albedo
+            self.tables[i] = tex._table
+            self.offsets[i] = tex._offset
+
+    def centres(self, t: float) -> np.ndarray:
+        """(K, 3) object positions in {W} at time t (m)."""
+        out = np.zeros((len(self.objects), 3))
+        for i, obj in enumerate(self.objects):
+            out[i] = obj.position_at(t)
+        return out
+
+
 # --------------------------------------------------------------------------------------------
 # The renderer
 
@@ -325,12 +369,21 @@ class StereoRenderer:
         Sensor noise, DN (Gaussian, from ``world.rng("cameras")`` unless ``rng`` is given).
     background : float
         Reflectance of whatever no object covers (a distant, uniform grey).
+    backend : "numba" (default) or "numpy"
+        ``numba``: one compiled, parallel, GIL-free pass per view
+        (:mod:`fakes.raycast_kernels`), ~30× faster; ``numpy``: the vectorised reference
+        (:func:`intersect`, :class:`Texture`). Both give the same images (up to a rounding
+        flip of one DN in rare pixels) with the same noise draws, and the same truth.
     """
 
     def __init__(self, world: World, config: CameraConfig | None = None, *,
                  distortion: Sequence[float] = DEFAULT_DISTORTION, noise_sigma: float = 1.5,
                  background: float = 0.25, rng: np.random.Generator | None = None,
-                 cameras: tuple[PinholeCamera, PinholeCamera] | None = None) -> None:
+                 cameras: tuple[PinholeCamera, PinholeCamera] | None = None,
+                 backend: str = "numba") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        self.backend = backend
         self.world = world
         self.config = config or CameraConfig()
         if len(distortion) != 5:
@@ -342,11 +395,19 @@ class StereoRenderer:
         self.noise_sigma = float(noise_sigma)
         self.background = float(background)
         self.rng = rng if rng is not None else world.rng("cameras")
-        self._rays = [cam.pixel_rays().reshape(-1, 3) for cam in self.cameras]
+        #: per-pixel unit rays (H·W, 3) in each camera's frame: they depend only on the
+        #: intrinsics and the distortion, so they are undistorted once, here
+        self._rays = [np.ascontiguousarray(cam.pixel_rays().reshape(-1, 3))
+                      for cam in self.cameras]
         self._textures = [Texture(o.texture, o.texture_scale, o.seed)
                           for o in world.scene.objects]
         self.board: Chessboard | None = None
         self.board_pose: Callable[[float], Transform | None] | None = None
+        self._kernels = None
+        if backend == "numba":
+            from . import raycast_kernels
+            self._kernels = raycast_kernels
+            self._table = _ObjectTable(world.scene.objects, self._textures)
 
     @property
     def baseline(self) -> float:
@@ -388,8 +449,36 @@ class StereoRenderer:
         T_W_C = self.world.head.pose(camera, t)
         d = np.asarray(rays_c, float).reshape(-1, 3)
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        if self._kernels is not None:
+            return self._cast_kernel(d, T_W_C, t)[0]
         best, _, _, _ = self._cast(T_W_C.t, T_W_C.rotate(d), t)
         return d * np.where(np.isfinite(best), best, np.nan)[:, None]
+
+    def _cast_kernel(self, rays_c: np.ndarray, T_W_C: Transform, t: float):
+        """The compiled pass over unit rays (N, 3) in the camera frame: hit points (N, 3) in
+        the camera frame, object index (N,), noiseless DN (N,) (|cos i| on the target) and
+        the target's pose {W} ← {B} (or None)."""
+        tb = self._table
+        T_W_B = self.board_pose(t) if self.board_pose is not None else None
+        board_on = T_W_B is not None and self.board is not None
+        if board_on:
+            x0, x1, y0, y1 = self.board.extent
+            bc = T_W_B.apply(np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0]))
+            bn = np.ascontiguousarray(T_W_B.R[:, 2])
+            bax = np.ascontiguousarray(np.stack([T_W_B.R[:, 0], T_W_B.R[:, 1]]))
+            bhalf = np.array([(x1 - x0) / 2, (y1 - y0) / 2])
+        else:
+            bc, bn, bax, bhalf = np.zeros(3), np.zeros(3), np.zeros((2, 3)), np.zeros(2)
+        n = len(rays_c)
+        points = np.empty((n, 3))
+        which = np.empty(n, np.int16)
+        dn = np.empty(n)
+        self._kernels.cast_view(
+            np.ascontiguousarray(rays_c, dtype=float), np.ascontiguousarray(T_W_C.R, float),
+            np.ascontiguousarray(T_W_C.t, float), tb.shape, tb.centres(t), tb.size, tb.normal,
+            tb.axes, tb.half, tb.tex_kind, tb.tex_scale, tb.albedo, tb.tables, tb.offsets,
+            board_on, bc, bn, bax, bhalf, self.background, points, which, dn)
+        return points, which, dn, (T_W_B if board_on else None)
 
     def _cast(self, o: np.ndarray, d_w: np.ndarray, t: float):
         """Nearest hit of each ray: distance (N,), object index (N,) (−1 none, −2 the
@@ -418,6 +507,36 @@ class StereoRenderer:
         return best, which, normal, T_W_B
 
     def _view(self, cam_index: int, T_W_C: Transform, t: float, noise: bool) -> RenderedView:
+        if self._kernels is not None:
+            return self._view_kernel(cam_index, T_W_C, t, noise)
+        return self._view_numpy(cam_index, T_W_C, t, noise)
+
+    def _view_kernel(self, cam_index: int, T_W_C: Transform, t: float, noise: bool
+                     ) -> RenderedView:
+        cam = self.cameras[cam_index]
+        rays = self._rays[cam_index]
+        points, which, dn, T_W_B = self._cast_kernel(rays, T_W_C, t)
+        if T_W_B is not None:
+            on = np.flatnonzero(which == -2)
+            if len(on):
+                # the sheet's own reflectance, as in the reference (cos i came in dn)
+                cos_i = dn[on]
+                p_c = points[on]
+                p_b = (T_W_B.inverse() @ T_W_C).apply(p_c)
+                foot = np.linalg.norm(p_c, axis=1) / (cam.focal_px * np.maximum(cos_i, 0.2))
+                refl = self.board.reflectance(p_b[:, 0], p_b[:, 1], foot)
+                dn[on] = 255.0 * refl * (0.35 + 0.65 * cos_i)
+        n = len(dn)
+        draws = (self.rng.normal(0.0, self.noise_sigma, n) if noise and self.noise_sigma > 0
+                 else np.empty(0))
+        img = np.empty(n, np.uint8)
+        self._kernels.to_mono8(dn, draws, img)
+        return RenderedView(img.reshape(cam.height, cam.width),
+                            points.reshape(cam.height, cam.width, 3),
+                            which.reshape(cam.height, cam.width))
+
+    def _view_numpy(self, cam_index: int, T_W_C: Transform, t: float, noise: bool
+                    ) -> RenderedView:
         cam = self.cameras[cam_index]
         d_w = T_W_C.rotate(self._rays[cam_index])
         o = T_W_C.t

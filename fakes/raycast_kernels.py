@@ -1,0 +1,264 @@
+"""Numba kernels of the fake cameras' ray caster (imported lazily by :mod:`fakes.cameras`).
+
+One compiled pass per view: every ray (in the camera frame, unit) is turned into {W} by the
+camera's pose, intersected with every scene object (box, sphere, cylinder, plane) and the
+calibration target's sheet, the nearest hit kept; the object's solid texture is evaluated
+there and the pixel shaded, all in the same loop. The formulas are those of the numpy
+reference in :mod:`fakes.cameras` (:func:`~fakes.cameras.intersect`,
+:class:`~fakes.cameras.Texture`, ``StereoRenderer._view``), term for term and in the same
+order, so the two backends agree to rounding (value noise bit for bit at the same point).
+
+Kernels are ``parallel=True`` over rays, ``cache=True`` (compiled once per machine),
+``nogil=True`` (the renderer runs in the camera's reader thread beside the live loop), and
+use numpy's error model (a ray parallel to a face divides by zero into ±inf or NaN, as the
+reference does) without fast-math (NaN and inf are meaningful here).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+#: shape codes of the kernel's object table
+PLANE, BOX, SPHERE, CYLINDER = 0, 1, 2, 3
+#: texture codes (order of :data:`fakes.cameras.TEXTURES`)
+NOISE, CHECKER, STRIPES, PLAIN = 0, 1, 2, 3
+#: object index of the calibration target and of nothing
+TARGET, NOTHING = -2, -1
+
+_EPS = 1e-6
+_OPTS = dict(cache=True, nogil=True, error_model="numpy")
+
+
+@njit(inline="always", **_OPTS)
+def _hit_rect(ox, oy, oz, dx, dy, dz, p0, n, ax, half):
+    """Distance to a rectangle (p0 (3,), normal n (3,), axes ax (2, 3), half (2,)); inf
+    where missed."""
+    denom = dx * n[0] + dy * n[1] + dz * n[2]
+    s = ((p0[0] - ox) * n[0] + (p0[1] - oy) * n[1] + (p0[2] - oz) * n[2]) / denom
+    qx, qy, qz = ox + s * dx - p0[0], oy + s * dy - p0[1], oz + s * dz - p0[2]
+    a = qx * ax[0, 0] + qy * ax[0, 1] + qz * ax[0, 2]
+    b = qx * ax[1, 0] + qy * ax[1, 1] + qz * ax[1, 2]
+    if s > _EPS and abs(a) <= half[0] and abs(b) <= half[1] and math.isfinite(s):
+        return s
+    return math.inf
+
+
+@njit(inline="always", **_OPTS)
+def _fmin(a, b):
+    """np.fmin: the number when the other is NaN."""
+    if a != a:
+        return b
+    if b != b:
+        return a
+    return a if a <= b else b
+
+
+@njit(inline="always", **_OPTS)
+def _fmax(a, b):
+    if a != a:
+        return b
+    if b != b:
+        return a
+    return a if a >= b else b
+
+
+@njit(inline="always", **_OPTS)
+def _sign(x):
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+@njit(inline="always", **_OPTS)
+def _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size, pn, pax, phalf):
+    """(distance, normal x, y, z) of object k; distance inf where missed."""
+    c = centre[k]
+    sh = shape[k]
+    if sh == PLANE:
+        s = _hit_rect(ox, oy, oz, dx, dy, dz, c, pn[k], pax[k], phalf[k])
+        return s, pn[k, 0], pn[k, 1], pn[k, 2]
+    if sh == BOX:
+        o3 = (ox, oy, oz)
+        d3 = (dx, dy, dz)
+        tmin = -math.inf
+        tmax = math.inf
+        axis = 0
+        best_tn = -math.inf
+        for j in range(3):
+            lo = c[j] - size[k, j] / 2
+            hi = c[j] + size[k, j] / 2
+            inv = 1.0 / d3[j]
+            t1 = (lo - o3[j]) * inv
+            t2 = (hi - o3[j]) * inv
+            tn = _fmin(t1, t2)
+            tf = _fmax(t1, t2)
+            if j == 0 or tn > best_tn:        # np.argmax: the first maximum
+                best_tn = tn
+                axis = j
+            tmin = tn if j == 0 else max(tmin, tn)
+            tmax = tf if j == 0 else min(tmax, tf)
+        if tmax >= max(tmin, _EPS):
+            s = tmin if tmin > _EPS else tmax
+        else:
+            s = math.inf
+        nrm = -_sign(d3[axis])
+        return (s, nrm if axis == 0 else 0.0, nrm if axis == 1 else 0.0,
+                nrm if axis == 2 else 0.0)
+    if sh == SPHERE:
+        r = size[k, 0] / 2
+        ocx, ocy, ocz = ox - c[0], oy - c[1], oz - c[2]
+        b = dx * ocx + dy * ocy + dz * ocz
+        disc = b * b - ((ocx * ocx + ocy * ocy + ocz * ocz) - r * r)
+        s = math.inf
+        if disc >= 0:
+            root = math.sqrt(disc)
+            s1, s2 = -b - root, -b + root
+            if s1 > _EPS:
+                s = s1
+            elif s2 > _EPS:
+                s = s2
+        sp = s if math.isfinite(s) else 0.0
+        return (s, (ox + sp * dx - c[0]) / r, (oy + sp * dy - c[1]) / r,
+                (oz + sp * dz - c[2]) / r)
+    # cylinder: vertical axis, diameter size[0], height size[1]
+    r, h = size[k, 0] / 2, size[k, 1] / 2
+    ocx, ocy, ocz = ox - c[0], oy - c[1], oz - c[2]
+    a = dx * dx + dz * dz
+    b = dx * ocx + dz * ocz
+    cc = ocx * ocx + ocz * ocz - r * r
+    disc = b * b - a * cc
+    best = math.inf
+    if disc >= 0:
+        root = math.sqrt(disc)
+        s1, s2 = (-b - root) / a, (-b + root) / a
+        for s_side in (s2, s1):               # s1 last so that it wins when both are valid
+            y = ocy + s_side * dy
+            if s_side > _EPS and abs(y) <= h and s_side < best:
+                best = s_side
+    side = math.isfinite(best)
+    ny = 0.0
+    for yc in (h, -h):
+        s_cap = (yc - ocy) / dy
+        px, pz = ocx + s_cap * dx, ocz + s_cap * dz
+        if s_cap > _EPS and px * px + pz * pz <= r * r and s_cap < best:
+            best = s_cap
+            side = False
+            ny = _sign(yc)
+    if side:
+        return best, (ocx + best * dx) / r, 0.0, (ocz + best * dz) / r
+    return best, 0.0, ny, 0.0
+
+
+@njit(inline="always", **_OPTS)
+def _lattice(table, i, j, k):
+    h = (i * 73856093) ^ (j * 19349663) ^ (k * 83492791)
+    h ^= h >> 13
+    return table[h & 4095]
+
+
+@njit(inline="always", **_OPTS)
+def _value_noise(table, off, px, py, pz):
+    flx, fly, flz = math.floor(px), math.floor(py), math.floor(pz)
+    fx, fy, fz = px - flx, py - fly, pz - flz
+    ix, iy, iz = np.int64(flx) + off[0], np.int64(fly) + off[1], np.int64(flz) + off[2]
+    w0, w1, w2 = fx * fx * (3 - 2 * fx), fy * fy * (3 - 2 * fy), fz * fz * (3 - 2 * fz)
+    out = 0.0
+    for ddx in range(2):
+        wx = w0 if ddx else 1 - w0
+        for ddy in range(2):
+            wy = w1 if ddy else 1 - w1
+            for ddz in range(2):
+                wz = w2 if ddz else 1 - w2
+                out += wx * wy * wz * _lattice(table, ix + ddx, iy + ddy, iz + ddz)
+    return out
+
+
+@njit(inline="always", **_OPTS)
+def _texture(kind, scale, table, off, lx, ly, lz):
+    """Reflectance in [0, 1] at a point in the object's frame (m); see Texture."""
+    if kind == PLAIN:
+        return 0.7
+    px, py, pz = lx / scale, ly / scale, lz / scale
+    if kind == CHECKER:
+        s = np.int64(math.floor(px)) + np.int64(math.floor(py)) + np.int64(math.floor(pz))
+        return 0.85 if s % 2 == 0 else 0.2
+    if kind == STRIPES:
+        return 0.5 + 0.35 * _sign(math.sin(math.pi * px))
+    v = (_value_noise(table, off, px, py, pz)
+         + 0.6 * _value_noise(table, off, px * 2.7 + 17.0, py * 2.7 + 17.0,
+                              pz * 2.7 + 17.0)) / 1.6
+    return min(max(0.1 + 0.9 * v, 0.0), 1.0)
+
+
+@njit(parallel=True, **_OPTS)
+def cast_view(rays_c, R, o, shape, centre, size, pn, pax, phalf, tex_kind, tex_scale, albedo,
+              tables, offsets, board_on, bc, bn, bax, bhalf, background, points, which, dn):
+    """Ray-cast one view.
+
+    Parameters
+    ----------
+    rays_c : (N, 3) unit rays in the camera frame.
+    R, o : (3, 3), (3,) the camera's pose {W} ← {C} (rotation, centre in m).
+    shape : (K,) int64 shape codes; centre (K, 3) m at the render time; size (K, 3) m;
+        pn (K, 3), pax (K, 2, 3), phalf (K, 2) the planes' normal, in-plane axes and
+        half-extents (m; unused for other shapes).
+    tex_kind, tex_scale, albedo : (K,) texture code, cell size (m), albedo.
+    tables, offsets : (K, 4096) float64 value-noise lattices, (K, 3) int64 lattice offsets.
+    board_on : bool, the calibration target's sheet (centre bc (3,), normal bn (3,), axes
+        bax (2, 3), half-extents bhalf (2,), in {W}) is placed.
+    background : reflectance where nothing is hit.
+
+    Outputs (written)
+    -----------------
+    points : (N, 3) hit points in the camera frame (m), NaN where the ray escapes.
+    which : (N,) int16 object index, −1 nothing, −2 the target.
+    dn : (N,) noiseless grey level 255 · reflectance · (0.35 + 0.65 |cos i|) (DN), the
+        background 255 · background; the target's pixels get |cos i| only (the caller
+        shades them with the board's own reflectance).
+    """
+    n = rays_c.shape[0]
+    nk = shape.shape[0]
+    ox, oy, oz = o[0], o[1], o[2]
+    for p in prange(n):
+        cx, cy, cz = rays_c[p, 0], rays_c[p, 1], rays_c[p, 2]
+        dx = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz
+        dy = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz
+        dz = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz
+        best = math.inf
+        hit_k = NOTHING
+        nx = ny = nz = 0.0
+        for k in range(nk):
+            s, ax_, ay_, az_ = _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size,
+                                           pn, pax, phalf)
+            if s < best:
+                best, hit_k, nx, ny, nz = s, k, ax_, ay_, az_
+        if board_on:
+            s = _hit_rect(ox, oy, oz, dx, dy, dz, bc, bn, bax, bhalf)
+            if s < best:
+                best, hit_k, nx, ny, nz = s, TARGET, bn[0], bn[1], bn[2]
+        which[p] = hit_k
+        if hit_k == NOTHING:
+            points[p, 0] = points[p, 1] = points[p, 2] = math.nan
+            dn[p] = 255.0 * background * 1.0
+            continue
+        points[p, 0], points[p, 1], points[p, 2] = best * cx, best * cy, best * cz
+        cos_i = abs(nx * dx + ny * dy + nz * dz)
+        if hit_k == TARGET:
+            dn[p] = cos_i
+            continue
+        c = centre[hit_k]
+        refl = albedo[hit_k] * _texture(tex_kind[hit_k], tex_scale[hit_k], tables[hit_k],
+                                        offsets[hit_k], ox + best * dx - c[0],
+                                        oy + best * dy - c[1], oz + best * dz - c[2])
+        dn[p] = 255.0 * refl * (0.35 + 0.65 * cos_i)
+
+
+@njit(parallel=True, **_OPTS)
+def to_mono8(dn, noise, out):
+    """out (N,) uint8 = clip(rint(dn + noise), 0, 255) (noise (N,) DN, or (0,) for none)."""
+    add = noise.shape[0] == dn.shape[0]
+    for p in prange(dn.shape[0]):
+        v = dn[p] + noise[p] if add else dn[p]
+        v = np.rint(v)
+        out[p] = np.uint8(min(max(v, 0.0), 255.0))
