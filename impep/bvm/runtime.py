@@ -214,6 +214,25 @@ class RunSummary:
     failed: bool = False
 
 
+def shift_like_map(a: np.ndarray, si: int, sj: int, wrap_theta: bool) -> np.ndarray:
+    """``a`` (n, nθ, nφ) moved by (si, sj) whole cells as the filter's egomotion shift moves
+    the map; what enters from outside is 0."""
+    if si:
+        a = np.roll(a, si, axis=1)
+        if not wrap_theta:
+            if si > 0:
+                a[:, :si] = 0.0
+            else:
+                a[:, si:] = 0.0
+    if sj:
+        a = np.roll(a, sj, axis=2)
+        if sj > 0:
+            a[:, :, :sj] = 0.0
+        else:
+            a[:, :, sj:] = 0.0
+    return a
+
+
 #: the most one step of audition may raise a cell's log-odds (nats): 0.5 takes a cell from the
 #: ceiling 0.6 to at most 0.71, below the 0.75 report threshold
 AUDIO_STEP_LOGODDS = 0.5
@@ -385,8 +404,10 @@ class Runtime:
 
         t0 = time.perf_counter()
         dpan, dtilt = pan - self._pan, tilt - self._tilt
-        self.filter.rotate_head(dpan, dtilt)
+        si, sj = self.filter.rotate_head(dpan, dtilt)
         self._pan, self._tilt = pan, tilt
+        if self._occupancy is not None and (si or sj):
+            self._occupancy = shift_like_map(self._occupancy, si, sj, self.grid.wraps_theta)
         t0 = self._timed("egomotion", t0)
         depth = cyclopean_depth(frame.left, frame.right, self.stereo_rig)
         t0 = self._timed("stereo", t0)

@@ -88,3 +88,19 @@ def test_a_failing_device_stops_the_loop_with_its_name(tmp_path, monkeypatch):
     assert s.failed and "stereo" in s.stopped and "FireWire" in s.stopped
     assert 3 <= s.steps <= 9
     assert json.loads((tmp_path / "summary.json").read_text())["failed"] is True
+
+
+def test_the_audio_ceiling_mask_moves_with_the_map():
+    from impep.bvm import Grid, OccupancyFilter
+    from impep.bvm.runtime import shift_like_map
+
+    g = Grid(10, 1.0, 2.5, math.radians(1), math.radians(2))
+    f = OccupancyFilter(g)
+    l1 = np.zeros(g.shape, np.float32)
+    l1[3, 100:110, 40:45] = 3.0
+    f.step(l1, None)
+    before = f.occupancy()
+    si, sj = f.rotate_head(math.radians(5.2), math.radians(-4.1))
+    assert (si, sj) == (-5, 2)
+    moved = shift_like_map(before.copy(), si, sj, g.wraps_theta)
+    assert np.array_equal(moved > 0.5, f.occupancy() > 0.5)
