@@ -30,7 +30,7 @@ from urllib.parse import parse_qs, urlparse
 
 from impep.drivers.ptu import ARCSEC, PtuDriver
 
-from .serial_link import Emulator, PtyLink, TcpLink
+from .serial_link import Emulator, start_link
 from .world import World
 
 _CMD = re.compile(r"^([A-Za-z]{1,2}?)([-+]?\d+)?$")
@@ -463,13 +463,7 @@ class FakePtu:
                  model: PtuModel | None = None, seed: int = 0) -> None:
         self.world = world if world is not None else World()
         self.emulator = PtuEmulator(self.world, model, seed=seed)
-        if transport == "pty":
-            self.link = PtyLink(self.emulator)
-        elif transport == "tcp":
-            self.link = TcpLink(self.emulator)
-        else:
-            raise ValueError(f"fake PTU transport must be 'pty' or 'tcp', got {transport!r}")
-        self.link.start()
+        self.link = start_link(self.emulator, transport, "PTU")
 
     @property
     def url(self) -> str:

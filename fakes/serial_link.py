@@ -263,3 +263,16 @@ class TcpLink(Link):
             self._conn.close()
             self._conn = None
         self._server.close()
+
+
+def start_link(emulator: Emulator, transport: str, device: str) -> PtyLink | TcpLink:
+    """Serve ``emulator`` on a pseudo-terminal (``"pty"``) or a localhost TCP port
+    (``"tcp"``) and start it; ``device`` names the fake in the error for anything else."""
+    if transport == "pty":
+        link: PtyLink | TcpLink = PtyLink(emulator)
+    elif transport == "tcp":
+        link = TcpLink(emulator)
+    else:
+        raise ValueError(f"fake {device} transport must be 'pty' or 'tcp', got {transport!r}")
+    link.start()
+    return link

@@ -48,7 +48,7 @@ from impep.drivers import xsens_codec as xc
 from impep.drivers.xsens_codec import MID, DataId, MTData, OutputMode, OutputSettings
 from impep.geometry import R_IMU_E, quat_from_matrix
 
-from .serial_link import Emulator, PtyLink, TcpLink
+from .serial_link import Emulator, start_link
 from .world import SimClock, World
 
 # the unit's global frames from {W} (X left, Y up, Z forward = north)
@@ -520,13 +520,7 @@ class FakeXsens:
         self.emulator = XsensEmulator(self.world, mode, **emulator_opts)
         if faults is not None:
             self.emulator.unit_faults = faults
-        if transport == "pty":
-            self.link: PtyLink | TcpLink = PtyLink(self.emulator)
-        elif transport == "tcp":
-            self.link = TcpLink(self.emulator)
-        else:
-            raise ValueError(f"fake IMU transport must be 'pty' or 'tcp', got {transport!r}")
-        self.link.start()
+        self.link = start_link(self.emulator, transport, "IMU")
 
     @property
     def url(self) -> str:
