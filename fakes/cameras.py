@@ -289,6 +289,8 @@ class _ObjectTable:
         self.normal = np.zeros((k, 3))
         self.axes = np.zeros((k, 2, 3))
         self.half = np.zeros((k, 2))
+        #: bounding-sphere radius about the centre (m, a hair wider than the shape), 0: none
+        self.bound = np.zeros(k)
         self.tex_kind = np.empty(k, np.int64)
         self.tex_scale = np.empty(k)
         self.albedo = np.empty(k)
@@ -305,6 +307,12 @@ class _ObjectTable:
                 n = n / np.linalg.norm(n)
                 self.normal[i], self.axes[i] = n, _plane_axes(n)
                 self.half[i] = np.abs(self.axes[i]) @ self.size[i] / 2
+            elif obj.shape == "box":
+                self.bound[i] = np.linalg.norm(self.size[i]) / 2
+            elif obj.shape == "cylinder":
+                self.bound[i] = math.hypot(self.size[i, 0], self.size[i, 1]) / 2
+            if self.bound[i]:
+                self.bound[i] = self.bound[i] * (1 + 1e-6) + 1e-9
             self.tex_kind[i] = TEXTURES.index(tex.kind)
             self.tex_scale[i] = tex.scale
             self.albedo[i] = obj.albedo
@@ -399,6 +407,9 @@ class StereoRenderer:
         #: intrinsics and the distortion, so they are undistorted once, here
         self._rays = [np.ascontiguousarray(cam.pixel_rays().reshape(-1, 3))
                       for cam in self.cameras]
+        #: both cameras' rays (2, H·W, 3) for the one-pass render (None: sizes differ)
+        self._rays_both = (np.stack(self._rays) if self._rays[0].shape == self._rays[1].shape
+                           else None)
         self._textures = [Texture(o.texture, o.texture_scale, o.seed)
                           for o in world.scene.objects]
         self.board: Chessboard | None = None
@@ -450,14 +461,15 @@ class StereoRenderer:
         d = np.asarray(rays_c, float).reshape(-1, 3)
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
         if self._kernels is not None:
-            return self._cast_kernel(d, T_W_C, t)[0]
+            return self._cast_kernel(d[None], [T_W_C], t)[0][0]
         best, _, _, _ = self._cast(T_W_C.t, T_W_C.rotate(d), t)
         return d * np.where(np.isfinite(best), best, np.nan)[:, None]
 
-    def _cast_kernel(self, rays_c: np.ndarray, T_W_C: Transform, t: float):
-        """The compiled pass over unit rays (N, 3) in the camera frame: hit points (N, 3) in
-        the camera frame, object index (N,), noiseless DN (N,) (|cos i| on the target) and
-        the target's pose {W} ← {B} (or None)."""
+    def _cast_kernel(self, rays_c: np.ndarray, poses: Sequence[Transform], t: float):
+        """The compiled pass over unit rays (V, N, 3) in the frames of V cameras at ``poses``
+        ({W} ← {C}): hit points (V, N, 3) in each camera's frame, object index (V, N),
+        noiseless DN (V, N) (|cos i| on the target) and the target's pose {W} ← {B} (or
+        None)."""
         tb = self._table
         T_W_B = self.board_pose(t) if self.board_pose is not None else None
         board_on = T_W_B is not None and self.board is not None
@@ -469,15 +481,17 @@ class StereoRenderer:
             bhalf = np.array([(x1 - x0) / 2, (y1 - y0) / 2])
         else:
             bc, bn, bax, bhalf = np.zeros(3), np.zeros(3), np.zeros((2, 3)), np.zeros(2)
-        n = len(rays_c)
-        points = np.empty((n, 3))
-        which = np.empty(n, np.int16)
-        dn = np.empty(n)
-        self._kernels.cast_view(
-            np.ascontiguousarray(rays_c, dtype=float), np.ascontiguousarray(T_W_C.R, float),
-            np.ascontiguousarray(T_W_C.t, float), tb.shape, tb.centres(t), tb.size, tb.normal,
-            tb.axes, tb.half, tb.tex_kind, tb.tex_scale, tb.albedo, tb.tables, tb.offsets,
-            board_on, bc, bn, bax, bhalf, self.background, points, which, dn)
+        nv, n = rays_c.shape[:2]
+        points = np.empty((nv, n, 3))
+        which = np.empty((nv, n), np.int16)
+        dn = np.empty((nv, n))
+        R = np.stack([np.asarray(T.R, float) for T in poses])
+        o = np.stack([np.asarray(T.t, float) for T in poses])
+        self._kernels.cast_views(
+            np.ascontiguousarray(rays_c, dtype=float), R, o, tb.shape, tb.centres(t), tb.size,
+            tb.bound, tb.normal, tb.axes, tb.half, tb.tex_kind, tb.tex_scale, tb.albedo,
+            tb.tables, tb.offsets, board_on, bc, bn, bax, bhalf, self.background, points,
+            which, dn)
         return points, which, dn, (T_W_B if board_on else None)
 
     def _cast(self, o: np.ndarray, d_w: np.ndarray, t: float):
@@ -508,32 +522,40 @@ class StereoRenderer:
 
     def _view(self, cam_index: int, T_W_C: Transform, t: float, noise: bool) -> RenderedView:
         if self._kernels is not None:
-            return self._view_kernel(cam_index, T_W_C, t, noise)
+            return self._views_kernel((cam_index,), (T_W_C,), t, noise)[0]
         return self._view_numpy(cam_index, T_W_C, t, noise)
 
-    def _view_kernel(self, cam_index: int, T_W_C: Transform, t: float, noise: bool
-                     ) -> RenderedView:
-        cam = self.cameras[cam_index]
-        rays = self._rays[cam_index]
-        points, which, dn, T_W_B = self._cast_kernel(rays, T_W_C, t)
-        if T_W_B is not None:
-            on = np.flatnonzero(which == -2)
-            if len(on):
-                # the sheet's own reflectance, as in the reference (cos i came in dn)
-                cos_i = dn[on]
-                p_c = points[on]
-                p_b = (T_W_B.inverse() @ T_W_C).apply(p_c)
-                foot = np.linalg.norm(p_c, axis=1) / (cam.focal_px * np.maximum(cos_i, 0.2))
-                refl = self.board.reflectance(p_b[:, 0], p_b[:, 1], foot)
-                dn[on] = 255.0 * refl * (0.35 + 0.65 * cos_i)
-        n = len(dn)
-        draws = (self.rng.normal(0.0, self.noise_sigma, n) if noise and self.noise_sigma > 0
-                 else np.empty(0))
-        img = np.empty(n, np.uint8)
-        self._kernels.to_mono8(dn, draws, img)
-        return RenderedView(img.reshape(cam.height, cam.width),
-                            points.reshape(cam.height, cam.width, 3),
-                            which.reshape(cam.height, cam.width))
+    def _views_kernel(self, cams: Sequence[int], poses: Sequence[Transform], t: float,
+                      noise: bool) -> list[RenderedView]:
+        """The views of cameras ``cams`` (same image size) at ``poses``, in one compiled
+        pass; the noise drawn camera after camera, as the reference does."""
+        rays = (self._rays_both if tuple(cams) == (0, 1) and self._rays_both is not None
+                else np.stack([self._rays[i] for i in cams]))
+        points, which, dn, T_W_B = self._cast_kernel(rays, poses, t)
+        views = []
+        for v, (i, T_W_C) in enumerate(zip(cams, poses)):
+            cam = self.cameras[i]
+            d = dn[v]
+            if T_W_B is not None:
+                on = np.flatnonzero(which[v] == -2)
+                if len(on):
+                    # the sheet's own reflectance, as in the reference (cos i came in dn)
+                    cos_i = d[on]
+                    p_c = points[v, on]
+                    p_b = (T_W_B.inverse() @ T_W_C).apply(p_c)
+                    foot = np.linalg.norm(p_c, axis=1) / (cam.focal_px
+                                                          * np.maximum(cos_i, 0.2))
+                    refl = self.board.reflectance(p_b[:, 0], p_b[:, 1], foot)
+                    d[on] = 255.0 * refl * (0.35 + 0.65 * cos_i)
+            n = len(d)
+            draws = (self.rng.normal(0.0, self.noise_sigma, n)
+                     if noise and self.noise_sigma > 0 else np.empty(0))
+            img = np.empty(n, np.uint8)
+            self._kernels.to_mono8(d, draws, img)
+            views.append(RenderedView(img.reshape(cam.height, cam.width),
+                                      points[v].reshape(cam.height, cam.width, 3),
+                                      which[v].reshape(cam.height, cam.width)))
+        return views
 
     def _view_numpy(self, cam_index: int, T_W_C: Transform, t: float, noise: bool
                     ) -> RenderedView:
@@ -569,7 +591,11 @@ class StereoRenderer:
         t = self.world.clock.now() if t is None else float(t)
         T1 = self.world.head.pose("C1", t)
         T2 = self.world.head.pose("C2", t)
-        return RenderedPair(t, self._view(0, T1, t, noise), self._view(1, T2, t, noise), T1, T2)
+        if self._kernels is not None and self._rays_both is not None:
+            left, right = self._views_kernel((0, 1), (T1, T2), t, noise)
+        else:
+            left, right = self._view(0, T1, t, noise), self._view(1, T2, t, noise)
+        return RenderedPair(t, left, right, T1, T2)
 
 
 # --------------------------------------------------------------------------------------------

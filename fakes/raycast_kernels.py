@@ -71,8 +71,10 @@ def _sign(x):
 
 
 @njit(inline="always", **_OPTS)
-def _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size, pn, pax, phalf):
-    """(distance, normal x, y, z) of object k; distance inf where missed."""
+def _hit_object(k, ox, oy, oz, dx, dy, dz, idx, idy, idz, shape, centre, size, pn, pax,
+                phalf):
+    """(distance, normal x, y, z) of object k; distance inf where missed. (idx, idy, idz):
+    1 / d, once per ray."""
     c = centre[k]
     sh = shape[k]
     if sh == PLANE:
@@ -81,6 +83,7 @@ def _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size, pn, pax, phalf):
     if sh == BOX:
         o3 = (ox, oy, oz)
         d3 = (dx, dy, dz)
+        i3 = (idx, idy, idz)
         tmin = -math.inf
         tmax = math.inf
         axis = 0
@@ -88,7 +91,7 @@ def _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size, pn, pax, phalf):
         for j in range(3):
             lo = c[j] - size[k, j] / 2
             hi = c[j] + size[k, j] / 2
-            inv = 1.0 / d3[j]
+            inv = i3[j]
             t1 = (lo - o3[j]) * inv
             t2 = (hi - o3[j]) * inv
             tn = _fmin(t1, t2)
@@ -128,18 +131,20 @@ def _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size, pn, pax, phalf):
     b = dx * ocx + dz * ocz
     cc = ocx * ocx + ocz * ocz - r * r
     disc = b * b - a * cc
+    if not disc >= 0:
+        # misses the infinite cylinder, hence its caps too (a cap point is inside it)
+        return math.inf, 0.0, 0.0, 0.0
     best = math.inf
-    if disc >= 0:
-        root = math.sqrt(disc)
-        s1, s2 = (-b - root) / a, (-b + root) / a
-        for s_side in (s2, s1):               # s1 last so that it wins when both are valid
-            y = ocy + s_side * dy
-            if s_side > _EPS and abs(y) <= h and s_side < best:
-                best = s_side
+    root = math.sqrt(disc)
+    s1, s2 = (-b - root) / a, (-b + root) / a
+    for s_side in (s2, s1):                   # s1 last so that it wins when both are valid
+        y = ocy + s_side * dy
+        if s_side > _EPS and abs(y) <= h and s_side < best:
+            best = s_side
     side = math.isfinite(best)
     ny = 0.0
     for yc in (h, -h):
-        s_cap = (yc - ocy) / dy
+        s_cap = (yc - ocy) * idy
         px, pz = ocx + s_cap * dx, ocz + s_cap * dz
         if s_cap > _EPS and px * px + pz * pz <= r * r and s_cap < best:
             best = s_cap
@@ -192,17 +197,19 @@ def _texture(kind, scale, table, off, lx, ly, lz):
 
 
 @njit(parallel=True, **_OPTS)
-def cast_view(rays_c, R, o, shape, centre, size, pn, pax, phalf, tex_kind, tex_scale, albedo,
-              tables, offsets, board_on, bc, bn, bax, bhalf, background, points, which, dn):
-    """Ray-cast one view.
+def cast_views(rays_c, R, o, shape, centre, size, bound, pn, pax, phalf, tex_kind, tex_scale,
+               albedo, tables, offsets, board_on, bc, bn, bax, bhalf, background, points,
+               which, dn):
+    """Ray-cast V views at once (one parallel loop over all V·N rays).
 
     Parameters
     ----------
-    rays_c : (N, 3) unit rays in the camera frame.
-    R, o : (3, 3), (3,) the camera's pose {W} ← {C} (rotation, centre in m).
+    rays_c : (V, N, 3) unit rays in each camera's frame.
+    R, o : (V, 3, 3), (V, 3) the cameras' poses {W} ← {C} (rotation, centre in m).
     shape : (K,) int64 shape codes; centre (K, 3) m at the render time; size (K, 3) m;
-        pn (K, 3), pax (K, 2, 3), phalf (K, 2) the planes' normal, in-plane axes and
-        half-extents (m; unused for other shapes).
+        bound (K,) radius of a sphere about the centre that holds the object (m; 0 for
+        planes: not culled); pn (K, 3), pax (K, 2, 3), phalf (K, 2) the planes' normal,
+        in-plane axes and half-extents (m; unused for other shapes).
     tex_kind, tex_scale, albedo : (K,) texture code, cell size (m), albedo.
     tables, offsets : (K, 4096) float64 value-noise lattices, (K, 3) int64 lattice offsets.
     board_on : bool, the calibration target's sheet (centre bc (3,), normal bn (3,), axes
@@ -211,54 +218,69 @@ def cast_view(rays_c, R, o, shape, centre, size, pn, pax, phalf, tex_kind, tex_s
 
     Outputs (written)
     -----------------
-    points : (N, 3) hit points in the camera frame (m), NaN where the ray escapes.
-    which : (N,) int16 object index, −1 nothing, −2 the target.
-    dn : (N,) noiseless grey level 255 · reflectance · (0.35 + 0.65 |cos i|) (DN), the
+    points : (V, N, 3) hit points in the camera frame (m), NaN where the ray escapes.
+    which : (V, N) int16 object index, −1 nothing, −2 the target.
+    dn : (V, N) noiseless grey level 255 · reflectance · (0.35 + 0.65 |cos i|) (DN), the
         background 255 · background; the target's pixels get |cos i| only (the caller
         shades them with the board's own reflectance).
     """
-    n = rays_c.shape[0]
+    nv, n = rays_c.shape[0], rays_c.shape[1]
     nk = shape.shape[0]
-    ox, oy, oz = o[0], o[1], o[2]
-    for p in prange(n):
-        cx, cy, cz = rays_c[p, 0], rays_c[p, 1], rays_c[p, 2]
-        dx = R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz
-        dy = R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz
-        dz = R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz
+    for q in prange(nv * n):
+        v = q // n
+        p = q - v * n
+        ox, oy, oz = o[v, 0], o[v, 1], o[v, 2]
+        cx, cy, cz = rays_c[v, p, 0], rays_c[v, p, 1], rays_c[v, p, 2]
+        dx = R[v, 0, 0] * cx + R[v, 0, 1] * cy + R[v, 0, 2] * cz
+        dy = R[v, 1, 0] * cx + R[v, 1, 1] * cy + R[v, 1, 2] * cz
+        dz = R[v, 2, 0] * cx + R[v, 2, 1] * cy + R[v, 2, 2] * cz
+        idx, idy, idz = 1.0 / dx, 1.0 / dy, 1.0 / dz
         best = math.inf
         hit_k = NOTHING
         nx = ny = nz = 0.0
         for k in range(nk):
-            s, ax_, ay_, az_ = _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size,
-                                           pn, pax, phalf)
+            rb = bound[k]
+            if rb > 0:
+                # bounding sphere: skip the object when the ray misses it, or enters it
+                # beyond the nearest hit so far (no division, no root on most rays)
+                bx, by, bz = centre[k, 0] - ox, centre[k, 1] - oy, centre[k, 2] - oz
+                bb = dx * bx + dy * by + dz * bz
+                disc = bb * bb - (bx * bx + by * by + bz * bz - rb * rb)
+                if disc < 0 or bb - math.sqrt(disc) >= best:
+                    continue
+            s, ax_, ay_, az_ = _hit_object(k, ox, oy, oz, dx, dy, dz, idx, idy, idz, shape,
+                                           centre, size, pn, pax, phalf)
             if s < best:
                 best, hit_k, nx, ny, nz = s, k, ax_, ay_, az_
         if board_on:
             s = _hit_rect(ox, oy, oz, dx, dy, dz, bc, bn, bax, bhalf)
             if s < best:
                 best, hit_k, nx, ny, nz = s, TARGET, bn[0], bn[1], bn[2]
-        which[p] = hit_k
+        which[v, p] = hit_k
         if hit_k == NOTHING:
-            points[p, 0] = points[p, 1] = points[p, 2] = math.nan
-            dn[p] = 255.0 * background * 1.0
+            points[v, p, 0] = points[v, p, 1] = points[v, p, 2] = math.nan
+            dn[v, p] = 255.0 * background * 1.0
             continue
-        points[p, 0], points[p, 1], points[p, 2] = best * cx, best * cy, best * cz
+        points[v, p, 0], points[v, p, 1], points[v, p, 2] = best * cx, best * cy, best * cz
         cos_i = abs(nx * dx + ny * dy + nz * dz)
         if hit_k == TARGET:
-            dn[p] = cos_i
+            dn[v, p] = cos_i
             continue
         c = centre[hit_k]
         refl = albedo[hit_k] * _texture(tex_kind[hit_k], tex_scale[hit_k], tables[hit_k],
                                         offsets[hit_k], ox + best * dx - c[0],
                                         oy + best * dy - c[1], oz + best * dz - c[2])
-        dn[p] = 255.0 * refl * (0.35 + 0.65 * cos_i)
+        dn[v, p] = 255.0 * refl * (0.35 + 0.65 * cos_i)
 
 
-@njit(parallel=True, **_OPTS)
+@njit(**_OPTS)
 def to_mono8(dn, noise, out):
-    """out (N,) uint8 = clip(rint(dn + noise), 0, 255) (noise (N,) DN, or (0,) for none)."""
+    """out (N,) uint8 = clip(rint(dn + noise), 0, 255) (noise (N,) DN, or (0,) for none).
+
+    Serial: it is memory-bound and short, and a parallel launch on a loaded machine waits
+    for a descheduled worker longer than the loop takes."""
     add = noise.shape[0] == dn.shape[0]
-    for p in prange(dn.shape[0]):
+    for p in range(dn.shape[0]):
         v = dn[p] + noise[p] if add else dn[p]
         v = np.rint(v)
         out[p] = np.uint8(min(max(v, 0.0), 255.0))

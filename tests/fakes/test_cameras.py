@@ -179,3 +179,82 @@ def test_fake_stereo_loses_frames_at_its_drop_rate():
     assert all(b > a for a, b in zip(idx, idx[1:]))
     with pytest.raises(ValueError, match="drop_rate"):
         FakeStereo(w, SMALL, drop_rate=1.0)
+
+
+def _all_shapes_world(seed=3):
+    objects = (
+        SceneObject("wall", "plane", np.array([0.3, 0.0, 4.0]), np.array([3.0, 1.2, 0.01]),
+                    texture="noise", texture_scale=0.05, seed=1),
+        SceneObject("side", "plane", np.array([-0.9, 0.0, 3.0]), np.array([4.0, 1.0, 0.01]),
+                    normal=np.array([1.0, 0.0, 0.2]), texture="stripes", texture_scale=0.1,
+                    seed=2),
+        SceneObject("box", "box", np.array([-0.4, -0.2, 1.6]), np.array([0.4, 0.3, 0.5]),
+                    texture="checker", texture_scale=0.05, seed=3),
+        SceneObject("ball", "sphere", np.array([0.35, 0.15, 1.8]), np.array([0.5] * 3),
+                    velocity=np.array([0.2, 0.0, 0.0]), texture="noise", seed=4),
+        SceneObject("post", "cylinder", np.array([0.05, -0.3, 2.4]),
+                    np.array([0.3, 0.8, 0.3]), texture="plain", albedo=0.4, seed=5),
+    )
+    return _world(objects, seed=seed)
+
+
+@pytest.mark.parametrize("t", [0.0, 0.7])
+def test_numba_renders_the_numpy_reference_images_and_truth(t):
+    fast = StereoRenderer(_all_shapes_world(), SMALL)
+    ref = StereoRenderer(_all_shapes_world(), SMALL, backend="numpy")
+    assert fast.backend == "numba" and ref.backend == "numpy"
+    a, b = fast.render(t), ref.render(t)
+    for va, vb in ((a.left, b.left), (a.right, b.right)):
+        assert set(np.unique(vb.object)) >= {-1, 0, 1, 2, 3, 4}    # every shape in view
+        np.testing.assert_array_equal(va.object, vb.object)
+        np.testing.assert_array_equal(np.isnan(va.depth), np.isnan(vb.depth))
+        np.testing.assert_allclose(va.points, vb.points, atol=1e-9, rtol=0)
+        # the same noise draws: only a rounding flip of one DN may differ
+        diff = va.image.astype(int) - vb.image
+        assert np.abs(diff).max() <= 1 and (diff != 0).mean() < 1e-3
+    # the generators were consumed alike: the next frames agree too
+    np.testing.assert_array_equal(fast.render(t + 0.1).right.image,
+                                  ref.render(t + 0.1).right.image)
+
+
+def test_numba_renders_the_calibration_target_like_the_reference():
+    from impep.fakes.cameras import board_visible, calibration_poses
+    board = Chessboard(9, 6, 0.04)
+    imgs = []
+    for backend in ("numba", "numpy"):
+        r = StereoRenderer(_world([_wall(4.0)]), backend=backend)
+        T_E_B = calibration_poses(r, board, 1, seed=3)[0]
+        assert board_visible(r, board, T_E_B)
+        r.place_target(board, r.world.head.pose("E", 0.0) @ T_E_B)
+        pair = r.render(0.0, noise=False)
+        assert (pair.left.object == -2).mean() > 0.05
+        imgs.append(pair)
+    a, b = imgs
+    np.testing.assert_array_equal(a.left.object, b.left.object)
+    np.testing.assert_allclose(a.left.depth, b.left.depth, atol=1e-9)
+    assert np.abs(a.left.image.astype(int) - b.left.image).max() <= 1
+
+
+def test_trace_agrees_between_backends():
+    rays = np.random.default_rng(1).normal([0, 0, 1], 0.3, (500, 3))
+    p = StereoRenderer(_all_shapes_world(), SMALL).trace(rays, "C2", 0.3)
+    q = StereoRenderer(_all_shapes_world(), SMALL, backend="numpy").trace(rays, "C2", 0.3)
+    np.testing.assert_array_equal(np.isnan(p), np.isnan(q))
+    np.testing.assert_allclose(p, q, atol=1e-9)
+    assert 0.2 < np.isfinite(p).all(axis=1).mean() < 0.9       # hits and escapes
+
+
+def test_renders_in_threads_give_the_serial_images():
+    from concurrent.futures import ThreadPoolExecutor
+    serial = [StereoRenderer(_all_shapes_world(seed=s), SMALL).render(0.2).left.image
+              for s in (1, 2, 3, 4)]
+    with ThreadPoolExecutor(4) as ex:
+        threaded = list(ex.map(lambda s: StereoRenderer(_all_shapes_world(seed=s), SMALL)
+                               .render(0.2).left.image, (1, 2, 3, 4)))
+    for a, b in zip(serial, threaded):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match="backend must be one of numba, numpy"):
+        StereoRenderer(_world([_wall()]), SMALL, backend="cuda")
