@@ -256,8 +256,9 @@ class BinauralUnit:
     def _instants_overlapped(self, x: np.ndarray, plan: "_Plan"
                              ) -> tuple[np.ndarray, np.ndarray]:
         """The cochlea's instants (M, 2, J, nsub) and their cross-correlations
-        (M, J, nsub): the filters run instant by instant in a helper thread while this one
-        transforms each finished instant (the same transforms as the batched path)."""
+        (M, J, nsub): the filters run instant by instant in a helper thread, which also
+        transforms each finished instant's left ears, while this one transforms the right
+        ears and correlates (the same transforms as the batched path)."""
         import threading
 
         J = plan.instants
@@ -265,11 +266,17 @@ class BinauralUnit:
         ys = np.empty((M, 2, J, plan.nsub))
         ready = [threading.Event() for _ in range(J)]
         failed: list[BaseException] = []
+        left: list[np.ndarray] = [np.empty(0)] * J     # the left ears' spectra, per instant
+
+        def instant_done(j: int) -> None:
+            # the helper transforms the left ears too, so the two threads share the FFTs
+            left[j] = _fft.rfft(ys[:, 0, j], axis=-1)           # (M, F)
+            ready[j].set()
 
         def fill() -> None:
             try:
                 self.cochlea.process_instants(x, J, plan.sub, plan.nsub, out=ys,
-                                              done=lambda j: ready[j].set())
+                                              done=instant_done)
             except BaseException as exc:   # handed to the caller below
                 failed.append(exc)
                 for ev in ready:
@@ -285,8 +292,8 @@ class BinauralUnit:
                     raise RuntimeError("the cochlea thread stopped answering")
                 if failed:
                     raise failed[0]
-                Y = _fft.rfft(ys[:, :, j], axis=-1)                  # (M, 2, F)
-                ccs[:, j] = _fft.irfft(Y[:, 0] * np.conj(Y[:, 1]), plan.nsub, axis=-1)
+                right = _fft.rfft(ys[:, 1, j], axis=-1)               # (M, F)
+                ccs[:, j] = _fft.irfft(left[j] * np.conj(right), plan.nsub, axis=-1)
         finally:
             worker.join(timeout=60.0)
         return ys, ccs
