@@ -14,7 +14,12 @@ Speed (item 6): one 640×480 pair → the cyclopean depth map, by stage, median 
 against the seed's CPU stereo unit at 15 Hz (002 §6); the matcher at half (the default) and
 full resolution, side by side with StereoBM in the same harness.
 
-Run: ``python benchmarks/bench_vision.py`` (``--quick`` for fewer runs). Prints Markdown.
+Renderer (issue 8, item 6: the fakes must keep real time too): one pair of the simulated
+cameras (:class:`impep.fakes.cameras.StereoRenderer.render`, the default ``impep-run --fake``
+scene) at 640×480 and 320×240, the numpy reference against the numba backend, same run.
+
+Run: ``python benchmarks/bench_vision.py`` (``--quick`` for fewer runs; ``--renderer-only``
+for the renderer table alone). Prints Markdown.
 """
 
 from __future__ import annotations
@@ -140,11 +145,17 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=None, help="timing runs (default 20)")
     ap.add_argument("--speed-only", action="store_true",
                     help="only the speed table (the simulated cameras' true rig)")
+    ap.add_argument("--renderer-only", action="store_true",
+                    help="only the simulated cameras' render time, numpy against numba")
     args = ap.parse_args()
     runs = args.runs or (5 if args.quick else 20)
+    if args.renderer_only:
+        renderer_speed(runs)
+        return
     if args.speed_only:
         renderer = StereoRenderer(World.from_scenario("lab"))
         speed(renderer, renderer.true_rig(), runs)
+        renderer_speed(runs)
         return
 
     print("## Vision: cyclopean depth on the fake stereo pair\n")
@@ -198,6 +209,31 @@ def main() -> None:
 
     _, _, renderer, _, _ = cases[3]          # the lab, raw images, calibrated rig
     speed(renderer, rig_cal, runs)
+    renderer_speed(runs)
+
+
+def renderer_speed(runs: int, scenario: str = "two_speakers") -> None:
+    """The fake pair's render time: numpy reference against numba, both sizes, one run."""
+    print(f"\n### Speed: the simulated cameras, one pair of the {scenario!r} scene "
+          f"(numba: {runs} runs, numpy: {max(2, runs // 5)}; target 40 ms at 640×480)\n")
+    import numba
+    rows = []
+    for w, h, f in ((640, 480, 700.0), (320, 240, 350.0)):
+        cfg = CameraConfig(width=w, height=h, focal_px=f)
+        ref = None
+        for backend, n in (("numpy", max(2, runs // 5)), ("numba", runs)):
+            r = StereoRenderer(World.from_scenario(scenario), cfg, backend=backend)
+            k = iter(range(10 ** 6))
+            med, best, cpu, _ = timed(lambda: r.render(0.1 * next(k)), n)  # head turning
+            ref = ref or med
+            rows.append((f"{w}×{h}", backend, med, best, cpu, ref / med))
+    print(f"load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores; "
+          f"numba threads: {numba.get_num_threads()} ({numba.threading_layer()})\n")
+    print("| size | backend | pair, median (ms) | pair, min (ms) | CPU, median (ms) | "
+          "speed-up (median) |")
+    print("|---|---|---:|---:|---:|---:|")
+    for size, backend, med, best, cpu, up in rows:
+        print(f"| {size} | {backend} | {med:.1f} | {best:.1f} | {cpu:.1f} | {up:.0f}× |")
 
 
 def speed(renderer: StereoRenderer, rig_cal: StereoRig, runs: int) -> None:
