@@ -277,6 +277,26 @@ class Texture:
         return np.clip(0.1 + 0.9 * v, 0.0, 1.0)
 
 
+#: tile of the compiled renderer's culling (px)
+TILE = 16
+
+
+def tile_cones(rays: np.ndarray, tile_h: int = TILE, tile_w: int = TILE
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cones holding each tile's rays: rays (H, W, 3) unit → axis (T, 3) unit, cos and sin
+    (T,) of the half-angle (a hair wide), T = ⌈H/tile_h⌉·⌈W/tile_w⌉ tiles, row-major."""
+    h, w, _ = rays.shape
+    nty, ntx = -(-h // tile_h), -(-w // tile_w)
+    pad = np.pad(rays, ((0, nty * tile_h - h), (0, ntx * tile_w - w), (0, 0)), mode="edge")
+    blocks = pad.reshape(nty, tile_h, ntx, tile_w, 3).transpose(0, 2, 1, 3, 4).reshape(
+        nty * ntx, tile_h * tile_w, 3)
+    axis = blocks.sum(axis=1)
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    cos_min = np.clip(np.einsum("tij,tj->ti", blocks, axis).min(axis=1), -1.0, 1.0)
+    half = np.minimum(np.arccos(cos_min) + 1e-6, np.pi)
+    return axis, np.cos(half), np.sin(half)
+
+
 class _ObjectTable:
     """The scene's objects as the flat arrays :func:`fakes.raycast_kernels.cast_view` reads
     (K objects): static geometry and textures once, the centres per frame (:meth:`centres`)."""
@@ -289,7 +309,7 @@ class _ObjectTable:
         self.normal = np.zeros((k, 3))
         self.axes = np.zeros((k, 2, 3))
         self.half = np.zeros((k, 2))
-        #: bounding-sphere radius about the centre (m, a hair wider than the shape), 0: none
+        #: bounding-sphere radius about the centre (m, a hair wider than the shape)
         self.bound = np.zeros(k)
         self.tex_kind = np.empty(k, np.int64)
         self.tex_scale = np.empty(k)
@@ -307,12 +327,14 @@ class _ObjectTable:
                 n = n / np.linalg.norm(n)
                 self.normal[i], self.axes[i] = n, _plane_axes(n)
                 self.half[i] = np.abs(self.axes[i]) @ self.size[i] / 2
+                self.bound[i] = math.hypot(*self.half[i])
             elif obj.shape == "box":
                 self.bound[i] = np.linalg.norm(self.size[i]) / 2
             elif obj.shape == "cylinder":
                 self.bound[i] = math.hypot(self.size[i, 0], self.size[i, 1]) / 2
-            if self.bound[i]:
-                self.bound[i] = self.bound[i] * (1 + 1e-6) + 1e-9
+            else:                           # a sphere
+                self.bound[i] = self.size[i, 0] / 2
+            self.bound[i] = self.bound[i] * (1 + 1e-6) + 1e-9
             self.tex_kind[i] = TEXTURES.index(tex.kind)
             self.tex_scale[i] = tex.scale
             self.albedo[i] = obj.albedo
@@ -419,6 +441,10 @@ class StereoRenderer:
             from . import raycast_kernels
             self._kernels = raycast_kernels
             self._table = _ObjectTable(world.scene.objects, self._textures)
+            self._cones = [tile_cones(r.reshape(c.height, c.width, 3))
+                           for r, c in zip(self._rays, self.cameras)]
+            self._cones_both = (tuple(np.stack([c[j] for c in self._cones]) for j in range(3))
+                                if self._rays_both is not None else None)
 
     @property
     def baseline(self) -> float:
@@ -465,12 +491,23 @@ class StereoRenderer:
         best, _, _, _ = self._cast(T_W_C.t, T_W_C.rotate(d), t)
         return d * np.where(np.isfinite(best), best, np.nan)[:, None]
 
-    def _cast_kernel(self, rays_c: np.ndarray, poses: Sequence[Transform], t: float):
+    def _cast_kernel(self, rays_c: np.ndarray, poses: Sequence[Transform], t: float,
+                     width: int | None = None, cones=None):
         """The compiled pass over unit rays (V, N, 3) in the frames of V cameras at ``poses``
-        ({W} ← {C}): hit points (V, N, 3) in each camera's frame, object index (V, N),
-        noiseless DN (V, N) (|cos i| on the target) and the target's pose {W} ← {B} (or
-        None)."""
+        ({W} ← {C}), rows of ``width`` (default: one row) cut in tiles whose ``cones``
+        ((V, T, 3), (V, T), (V, T), from :func:`tile_cones`) are computed here if not
+        given: hit points (V, N, 3) in each camera's frame, object index (V, N), noiseless
+        DN (V, N) (|cos i| on the target) and the target's pose {W} ← {B} (or None)."""
         tb = self._table
+        nv, n = rays_c.shape[:2]
+        if width is None:
+            width = n
+        if cones is None:
+            cs = [tile_cones(r.reshape(n // width, width, 3),
+                             *((TILE, TILE) if width < n else (1, 256))) for r in rays_c]
+            cones = tuple(np.ascontiguousarray(np.stack([c[i] for c in cs]))
+                          for i in range(3))
+        tile_h, tile_w = (TILE, TILE) if width < n else (1, 256)
         T_W_B = self.board_pose(t) if self.board_pose is not None else None
         board_on = T_W_B is not None and self.board is not None
         if board_on:
@@ -481,16 +518,17 @@ class StereoRenderer:
             bhalf = np.array([(x1 - x0) / 2, (y1 - y0) / 2])
         else:
             bc, bn, bax, bhalf = np.zeros(3), np.zeros(3), np.zeros((2, 3)), np.zeros(2)
-        nv, n = rays_c.shape[:2]
         points = np.empty((nv, n, 3))
         which = np.empty((nv, n), np.int16)
         dn = np.empty((nv, n))
+        active = np.empty((nv * cones[1].shape[1], max(1, len(tb.shape))), np.int64)
         R = np.stack([np.asarray(T.R, float) for T in poses])
         o = np.stack([np.asarray(T.t, float) for T in poses])
         self._kernels.cast_views(
-            np.ascontiguousarray(rays_c, dtype=float), R, o, tb.shape, tb.centres(t), tb.size,
-            tb.bound, tb.normal, tb.axes, tb.half, tb.tex_kind, tb.tex_scale, tb.albedo,
-            tb.tables, tb.offsets, board_on, bc, bn, bax, bhalf, self.background, points,
+            np.ascontiguousarray(rays_c, dtype=float), width, tile_h, tile_w, *cones, R, o,
+            tb.shape, tb.centres(t), tb.size, tb.bound, tb.normal, tb.axes, tb.half,
+            tb.tex_kind, tb.tex_scale, tb.albedo, tb.tables, tb.offsets, board_on, bc, bn, bax,
+            bhalf, math.hypot(*bhalf) * (1 + 1e-6) + 1e-9, self.background, active, points,
             which, dn)
         return points, which, dn, (T_W_B if board_on else None)
 
@@ -529,9 +567,12 @@ class StereoRenderer:
                       noise: bool) -> list[RenderedView]:
         """The views of cameras ``cams`` (same image size) at ``poses``, in one compiled
         pass; the noise drawn camera after camera, as the reference does."""
-        rays = (self._rays_both if tuple(cams) == (0, 1) and self._rays_both is not None
-                else np.stack([self._rays[i] for i in cams]))
-        points, which, dn, T_W_B = self._cast_kernel(rays, poses, t)
+        both = tuple(cams) == (0, 1) and self._rays_both is not None
+        rays = self._rays_both if both else np.stack([self._rays[i] for i in cams])
+        cones = (self._cones_both if both else
+                 tuple(np.stack([self._cones[i][j] for i in cams]) for j in range(3)))
+        points, which, dn, T_W_B = self._cast_kernel(rays, poses, t,
+                                                     self.cameras[cams[0]].width, cones)
         views = []
         for v, (i, T_W_C) in enumerate(zip(cams, poses)):
             cam = self.cameras[i]

@@ -1,9 +1,12 @@
 """Numba kernels of the fake cameras' ray caster (imported lazily by :mod:`fakes.cameras`).
 
-One compiled pass per view: every ray (in the camera frame, unit) is turned into {W} by the
+One compiled pass for both views: every ray (in the camera frame, unit) is turned into {W} by the
 camera's pose, intersected with every scene object (box, sphere, cylinder, plane) and the
 calibration target's sheet, the nearest hit kept; the object's solid texture is evaluated
-there and the pixel shaded, all in the same loop. The formulas are those of the numpy
+there and the pixel shaded, all in the same loop. The image is cut into tiles; each
+tile's rays lie in a cone (fixed in the camera frame, computed once), and an object whose
+bounding sphere that cone misses is not tested on the tile (a conservative cull: it changes
+no pixel). The formulas are those of the numpy
 reference in :mod:`fakes.cameras` (:func:`~fakes.cameras.intersect`,
 :class:`~fakes.cameras.Texture`, ``StereoRenderer._view``), term for term and in the same
 order, so the two backends agree to rounding (value noise bit for bit at the same point).
@@ -37,7 +40,10 @@ def _hit_rect(ox, oy, oz, dx, dy, dz, p0, n, ax, half):
     """Distance to a rectangle (p0 (3,), normal n (3,), axes ax (2, 3), half (2,)); inf
     where missed."""
     denom = dx * n[0] + dy * n[1] + dz * n[2]
-    s = ((p0[0] - ox) * n[0] + (p0[1] - oy) * n[1] + (p0[2] - oz) * n[2]) / denom
+    num = (p0[0] - ox) * n[0] + (p0[1] - oy) * n[1] + (p0[2] - oz) * n[2]
+    if not num * denom > 0:                   # s = num / denom ≤ 0 or NaN: behind, missed
+        return math.inf
+    s = num / denom
     qx, qy, qz = ox + s * dx - p0[0], oy + s * dy - p0[1], oz + s * dz - p0[2]
     a = qx * ax[0, 0] + qy * ax[0, 1] + qz * ax[0, 2]
     b = qx * ax[1, 0] + qy * ax[1, 1] + qz * ax[1, 2]
@@ -71,10 +77,8 @@ def _sign(x):
 
 
 @njit(inline="always", **_OPTS)
-def _hit_object(k, ox, oy, oz, dx, dy, dz, idx, idy, idz, shape, centre, size, pn, pax,
-                phalf):
-    """(distance, normal x, y, z) of object k; distance inf where missed. (idx, idy, idz):
-    1 / d, once per ray."""
+def _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size, pn, pax, phalf):
+    """(distance, normal x, y, z) of object k; distance inf where missed."""
     c = centre[k]
     sh = shape[k]
     if sh == PLANE:
@@ -83,7 +87,6 @@ def _hit_object(k, ox, oy, oz, dx, dy, dz, idx, idy, idz, shape, centre, size, p
     if sh == BOX:
         o3 = (ox, oy, oz)
         d3 = (dx, dy, dz)
-        i3 = (idx, idy, idz)
         tmin = -math.inf
         tmax = math.inf
         axis = 0
@@ -91,7 +94,7 @@ def _hit_object(k, ox, oy, oz, dx, dy, dz, idx, idy, idz, shape, centre, size, p
         for j in range(3):
             lo = c[j] - size[k, j] / 2
             hi = c[j] + size[k, j] / 2
-            inv = i3[j]
+            inv = 1.0 / d3[j]
             t1 = (lo - o3[j]) * inv
             t2 = (hi - o3[j]) * inv
             tn = _fmin(t1, t2)
@@ -144,7 +147,7 @@ def _hit_object(k, ox, oy, oz, dx, dy, dz, idx, idy, idz, shape, centre, size, p
     side = math.isfinite(best)
     ny = 0.0
     for yc in (h, -h):
-        s_cap = (yc - ocy) * idy
+        s_cap = (yc - ocy) / dy
         px, pz = ocx + s_cap * dx, ocz + s_cap * dz
         if s_cap > _EPS and px * px + pz * pz <= r * r and s_cap < best:
             best = s_cap
@@ -196,25 +199,62 @@ def _texture(kind, scale, table, off, lx, ly, lz):
     return min(max(0.1 + 0.9 * v, 0.0), 1.0)
 
 
+@njit(inline="always", **_OPTS)
+def _cone_meets_sphere(ax, ay, az, cos_half, sin_half, ox, oy, oz, cx, cy, cz, r):
+    """Can a ray from o within the cone (unit axis a, half-angle given by its cos and sin)
+    meet the sphere (centre c, radius r)? Conservative (a hair wide)."""
+    vx, vy, vz = cx - ox, cy - oy, cz - oz
+    dist = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if dist <= r * 1.000001 + 1e-9:
+        return True
+    sin_b = r / dist
+    cos_b = math.sqrt(max(0.0, 1.0 - sin_b * sin_b))
+    # angle to the centre ≤ half-angle + angular radius ⟺ cos γ ≥ cos(α + β)
+    cos_sum = cos_half * cos_b - sin_half * sin_b
+    if sin_half * cos_b + cos_half * sin_b < 0:       # α + β > π: every direction
+        return True
+    cos_g = (ax * vx + ay * vy + az * vz) / dist
+    return cos_g >= cos_sum - 1e-9
+
+
+@njit(inline="always", **_OPTS)
+def _cone_meets_plane(ax, ay, az, sin_half, ox, oy, oz, p0, n):
+    """Does any ray from o within the cone (unit axis a, half-angle α) point towards the
+    plane through p0 with normal n? Not when the angle γ between a and the direction m
+    towards the plane exceeds π/2 + α, i.e. a · m ≤ −sin α (a hair wide)."""
+    h = (ox - p0[0]) * n[0] + (oy - p0[1]) * n[1] + (oz - p0[2]) * n[2]
+    if h == 0:
+        return True
+    sgn = -1.0 if h > 0 else 1.0
+    return sgn * (ax * n[0] + ay * n[1] + az * n[2]) > -sin_half - 1e-9
+
+
 @njit(parallel=True, **_OPTS)
-def cast_views(rays_c, R, o, shape, centre, size, bound, pn, pax, phalf, tex_kind, tex_scale,
-               albedo, tables, offsets, board_on, bc, bn, bax, bhalf, background, points,
-               which, dn):
-    """Ray-cast V views at once (one parallel loop over all V·N rays).
+def cast_views(rays_c, width, tile_h, tile_w, cone_axis, cone_cos, cone_sin, R, o, shape,
+               centre, size, bound, pn, pax, phalf, tex_kind, tex_scale, albedo, tables,
+               offsets, board_on, bc, bn, bax, bhalf, board_bound, background, active,
+               points, which, dn):
+    """Ray-cast V views at once, tile by tile (one parallel loop over the V·T tiles).
 
     Parameters
     ----------
-    rays_c : (V, N, 3) unit rays in each camera's frame.
+    rays_c : (V, N, 3) unit rays in each camera's frame, N = height · width, row-major.
+    width : pixels per row; tile_h, tile_w : tile size (px); the tiles are the
+        (⌈height / tile_h⌉, ⌈width / tile_w⌉) blocks, row-major, T of them.
+    cone_axis : (V, T, 3) unit axis in the camera frame of a cone holding each tile's rays,
+        cone_cos, cone_sin : (V, T) cos and sin of its half-angle. An object whose bounding
+        sphere the cone misses is not tested on the tile's pixels.
     R, o : (V, 3, 3), (V, 3) the cameras' poses {W} ← {C} (rotation, centre in m).
     shape : (K,) int64 shape codes; centre (K, 3) m at the render time; size (K, 3) m;
-        bound (K,) radius of a sphere about the centre that holds the object (m; 0 for
-        planes: not culled); pn (K, 3), pax (K, 2, 3), phalf (K, 2) the planes' normal,
-        in-plane axes and half-extents (m; unused for other shapes).
+        bound (K,) radius of a sphere about the centre that holds the object (m); pn (K, 3),
+        pax (K, 2, 3), phalf (K, 2) the planes' normal, in-plane axes and half-extents (m;
+        unused for other shapes).
     tex_kind, tex_scale, albedo : (K,) texture code, cell size (m), albedo.
     tables, offsets : (K, 4096) float64 value-noise lattices, (K, 3) int64 lattice offsets.
     board_on : bool, the calibration target's sheet (centre bc (3,), normal bn (3,), axes
-        bax (2, 3), half-extents bhalf (2,), in {W}) is placed.
+        bax (2, 3), half-extents bhalf (2,), in {W}; bounding radius board_bound) is placed.
     background : reflectance where nothing is hit.
+    active : (V · T, K) int64 scratch (each tile's list of objects to test).
 
     Outputs (written)
     -----------------
@@ -225,52 +265,79 @@ def cast_views(rays_c, R, o, shape, centre, size, bound, pn, pax, phalf, tex_kin
         shades them with the board's own reflectance).
     """
     nv, n = rays_c.shape[0], rays_c.shape[1]
+    height = n // width
+    ntx = (width + tile_w - 1) // tile_w
+    nty = (height + tile_h - 1) // tile_h
+    nt = ntx * nty
     nk = shape.shape[0]
-    for q in prange(nv * n):
-        v = q // n
-        p = q - v * n
+    for q in prange(nv * nt):
+        v = q // nt
+        tt = q - v * nt
+        ty = tt // ntx
+        tx = tt - ty * ntx
         ox, oy, oz = o[v, 0], o[v, 1], o[v, 2]
-        cx, cy, cz = rays_c[v, p, 0], rays_c[v, p, 1], rays_c[v, p, 2]
-        dx = R[v, 0, 0] * cx + R[v, 0, 1] * cy + R[v, 0, 2] * cz
-        dy = R[v, 1, 0] * cx + R[v, 1, 1] * cy + R[v, 1, 2] * cz
-        dz = R[v, 2, 0] * cx + R[v, 2, 1] * cy + R[v, 2, 2] * cz
-        idx, idy, idz = 1.0 / dx, 1.0 / dy, 1.0 / dz
-        best = math.inf
-        hit_k = NOTHING
-        nx = ny = nz = 0.0
+        ca0, ca1, ca2 = cone_axis[v, tt, 0], cone_axis[v, tt, 1], cone_axis[v, tt, 2]
+        ax = R[v, 0, 0] * ca0 + R[v, 0, 1] * ca1 + R[v, 0, 2] * ca2
+        ay = R[v, 1, 0] * ca0 + R[v, 1, 1] * ca1 + R[v, 1, 2] * ca2
+        az = R[v, 2, 0] * ca0 + R[v, 2, 1] * ca1 + R[v, 2, 2] * ca2
+        chc, chs = cone_cos[v, tt], cone_sin[v, tt]
+        na = 0
         for k in range(nk):
-            rb = bound[k]
-            if rb > 0:
-                # bounding sphere: skip the object when the ray misses it, or enters it
-                # beyond the nearest hit so far (no division, no root on most rays)
-                bx, by, bz = centre[k, 0] - ox, centre[k, 1] - oy, centre[k, 2] - oz
-                bb = dx * bx + dy * by + dz * bz
-                disc = bb * bb - (bx * bx + by * by + bz * bz - rb * rb)
-                if disc < 0 or bb - math.sqrt(disc) >= best:
+            if (_cone_meets_sphere(ax, ay, az, chc, chs, ox, oy, oz, centre[k, 0],
+                                   centre[k, 1], centre[k, 2], bound[k])
+                    and (shape[k] != PLANE
+                         or _cone_meets_plane(ax, ay, az, chs, ox, oy, oz, centre[k], pn[k]))):
+                active[q, na] = k
+                na += 1
+        board_here = board_on and _cone_meets_sphere(ax, ay, az, chc, chs, ox, oy, oz,
+                                                     bc[0], bc[1], bc[2], board_bound)
+        for row in range(ty * tile_h, min(height, (ty + 1) * tile_h)):
+            for col in range(tx * tile_w, min(width, (tx + 1) * tile_w)):
+                p = row * width + col
+                cx, cy, cz = rays_c[v, p, 0], rays_c[v, p, 1], rays_c[v, p, 2]
+                dx = R[v, 0, 0] * cx + R[v, 0, 1] * cy + R[v, 0, 2] * cz
+                dy = R[v, 1, 0] * cx + R[v, 1, 1] * cy + R[v, 1, 2] * cz
+                dz = R[v, 2, 0] * cx + R[v, 2, 1] * cy + R[v, 2, 2] * cz
+                best = math.inf
+                hit_k = NOTHING
+                nx = ny = nz = 0.0
+                for j in range(na):
+                    k = active[q, j]
+                    if shape[k] != PLANE:
+                        # bounding sphere: skip the object when the ray misses it, or
+                        # enters it beyond the nearest hit so far (no division, no root)
+                        rb = bound[k]
+                        bx, by, bz = centre[k, 0] - ox, centre[k, 1] - oy, centre[k, 2] - oz
+                        bb = dx * bx + dy * by + dz * bz
+                        disc = bb * bb - (bx * bx + by * by + bz * bz - rb * rb)
+                        if disc < 0 or bb - math.sqrt(disc) >= best:
+                            continue
+                    s, hx, hy, hz = _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre,
+                                                size, pn, pax, phalf)
+                    if s < best:
+                        best, hit_k, nx, ny, nz = s, k, hx, hy, hz
+                if board_here:
+                    s = _hit_rect(ox, oy, oz, dx, dy, dz, bc, bn, bax, bhalf)
+                    if s < best:
+                        best, hit_k, nx, ny, nz = s, TARGET, bn[0], bn[1], bn[2]
+                which[v, p] = hit_k
+                if hit_k == NOTHING:
+                    points[v, p, 0] = points[v, p, 1] = points[v, p, 2] = math.nan
+                    dn[v, p] = 255.0 * background * 1.0
                     continue
-            s, ax_, ay_, az_ = _hit_object(k, ox, oy, oz, dx, dy, dz, idx, idy, idz, shape,
-                                           centre, size, pn, pax, phalf)
-            if s < best:
-                best, hit_k, nx, ny, nz = s, k, ax_, ay_, az_
-        if board_on:
-            s = _hit_rect(ox, oy, oz, dx, dy, dz, bc, bn, bax, bhalf)
-            if s < best:
-                best, hit_k, nx, ny, nz = s, TARGET, bn[0], bn[1], bn[2]
-        which[v, p] = hit_k
-        if hit_k == NOTHING:
-            points[v, p, 0] = points[v, p, 1] = points[v, p, 2] = math.nan
-            dn[v, p] = 255.0 * background * 1.0
-            continue
-        points[v, p, 0], points[v, p, 1], points[v, p, 2] = best * cx, best * cy, best * cz
-        cos_i = abs(nx * dx + ny * dy + nz * dz)
-        if hit_k == TARGET:
-            dn[v, p] = cos_i
-            continue
-        c = centre[hit_k]
-        refl = albedo[hit_k] * _texture(tex_kind[hit_k], tex_scale[hit_k], tables[hit_k],
-                                        offsets[hit_k], ox + best * dx - c[0],
-                                        oy + best * dy - c[1], oz + best * dz - c[2])
-        dn[v, p] = 255.0 * refl * (0.35 + 0.65 * cos_i)
+                points[v, p, 0] = best * cx
+                points[v, p, 1] = best * cy
+                points[v, p, 2] = best * cz
+                cos_i = abs(nx * dx + ny * dy + nz * dz)
+                if hit_k == TARGET:
+                    dn[v, p] = cos_i
+                    continue
+                c = centre[hit_k]
+                refl = albedo[hit_k] * _texture(tex_kind[hit_k], tex_scale[hit_k],
+                                                tables[hit_k], offsets[hit_k],
+                                                ox + best * dx - c[0], oy + best * dy - c[1],
+                                                oz + best * dz - c[2])
+                dn[v, p] = 255.0 * refl * (0.35 + 0.65 * cos_i)
 
 
 @njit(**_OPTS)
