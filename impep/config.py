@@ -143,7 +143,7 @@ class BvmConfig:
     motion_mix: float = _f(0.01, check=(lambda v: 0 <= v < 1, "in [0, 1["))
     prior_occupancy: float = _f(0.1, check=_prob())
     threshold: float = _f(0.75, check=_prob(), doc="P(O=1) above which a cell is reported")
-    audio_ceiling: float = _f(0.6, check=_prob(),
+    audio_ceiling: float = _f(0.45, check=_prob(),
                               doc="audition adds evidence only to cells below this P(O=1): "
                                   "a voice alone never confirms a cell, vision must")
 

@@ -157,10 +157,14 @@ class GazeChooser:
         return keep
 
     def choose(self, t: float, utility: np.ndarray, pan: float, tilt: float,
-               salience: np.ndarray | None = None) -> tuple[float, float] | None:
-        """The next gaze (pan, tilt) in rad, or None to stay. ``pan, tilt``: where the head is
-        now (the map is egocentric: its lines of sight turn with the head). ``salience``:
-        optional (n_theta, n_phi) map in [0, 1] added with ``salience_weight``."""
+               salience: np.ndarray | None = None,
+               gaze: tuple[float, float] | None = None) -> tuple[float, float] | None:
+        """The next gaze (pan, tilt) in rad, or None to stay. ``pan, tilt``: the orientation
+        of the map's frame in {PT} (the map is egocentric: its lines of sight turn with the
+        head; a map stabilised in tilt passes tilt = 0); ``gaze``: where the head looks now,
+        if not that. ``salience``: optional (n_theta, n_phi) map in [0, 1] added with
+        ``salience_weight``."""
+        gaze = (pan, tilt) if gaze is None else gaze
         if t - self.t_last < self.dwell:
             return None
         ok, tp, tt = self.reachable(pan, tilt)
@@ -172,7 +176,7 @@ class GazeChooser:
         if best < self.min_utility:
             return None
         cand = (float(tp[i, j]), float(tt[i, j]))
-        if math.hypot(cand[0] - pan, cand[1] - tilt) < self.dead_zone:
+        if math.hypot(cand[0] - gaze[0], cand[1] - gaze[1]) < self.dead_zone:
             return None
         if self.target is not None:
             # the current site's utility now (its line of sight has turned with the head)

@@ -214,6 +214,31 @@ class RunSummary:
     failed: bool = False
 
 
+class _Depth:
+    """A cyclopean depth map with its lines of sight in another frame (duck-types
+    :class:`impep.vision.CyclopeanDepth` for the vision model)."""
+
+    def __init__(self, depth, theta, phi):
+        self.theta, self.phi = theta, phi
+        self.rho, self.sigma_rho, self.confidence = depth.rho, depth.sigma_rho, depth.confidence
+
+
+def untilt(depth, tilt: float):
+    """The depth map's lines of sight (θ, φ in the tilted head frame {E}) in the map's frame,
+    which turns with the pan only: rotation by R_x(−tilt) (see geometry.head_rotation)."""
+    if tilt == 0.0:
+        return depth
+    th = np.asarray(depth.theta, np.float32)
+    ph = np.asarray(depth.phi, np.float32)
+    c = np.cos(ph)
+    x, y, z = c * np.sin(th), np.sin(ph), c * np.cos(th)
+    ct, st = np.float32(math.cos(tilt)), np.float32(math.sin(tilt))
+    # R_x(−t) = [[1, 0, 0], [0, cos t, sin t], [0, −sin t, cos t]]
+    y2 = ct * y + st * z
+    z2 = -st * y + ct * z
+    return _Depth(depth, np.arctan2(x, z2), np.arcsin(np.clip(y2, -1.0, 1.0)))
+
+
 def shift_like_map(a: np.ndarray, si: int, sj: int, wrap_theta: bool) -> np.ndarray:
     """``a`` (n, nθ, nφ) moved by (si, sj) whole cells as the filter's egomotion shift moves
     the map; what enters from outside is 0."""
@@ -233,9 +258,12 @@ def shift_like_map(a: np.ndarray, si: int, sj: int, wrap_theta: bool) -> np.ndar
     return a
 
 
-#: the most one step of audition may raise a cell's log-odds (nats): 0.5 takes a cell from the
-#: ceiling 0.6 to at most 0.71, below the 0.75 report threshold
-AUDIO_STEP_LOGODDS = 0.5
+#: the most one step of audition may raise a cell's log-odds (nats). With the default ceiling
+#: (0.45) a cell's own odds would stop at 0.5, but the prediction mixes in its neighbours
+#: (local motion), which lifts a voiced region further: measured on the single_speaker scene,
+#: audio-only cells peaked at 0.674 with (0.45, 0.2) and at 0.744 with (0.5, 0.3), both
+#: below the 0.75 report threshold; (0.6, 0.5) reached 0.76
+AUDIO_STEP_LOGODDS = 0.2
 
 
 def auditory_salience(log_odds: np.ndarray, grid, phi_range: tuple[float, float] | None = None,
@@ -403,13 +431,16 @@ class Runtime:
         from impep.vision import cyclopean_depth
 
         t0 = time.perf_counter()
-        dpan, dtilt = pan - self._pan, tilt - self._tilt
-        si, sj = self.filter.rotate_head(dpan, dtilt)
+        dpan = pan - self._pan
+        # the map turns with the pan (an exact index shift in θ) and is stabilised in tilt:
+        # a tilt is not an index shift except on the gaze meridian, so it enters through the
+        # sensor models instead (the depth map's lines of sight rotated into the map's frame)
+        si, sj = self.filter.rotate_head(dpan, 0.0)
         self._pan, self._tilt = pan, tilt
         if self._occupancy is not None and (si or sj):
             self._occupancy = shift_like_map(self._occupancy, si, sj, self.grid.wraps_theta)
         t0 = self._timed("egomotion", t0)
-        depth = cyclopean_depth(frame.left, frame.right, self.stereo_rig)
+        depth = untilt(cyclopean_depth(frame.left, frame.right, self.stereo_rig), tilt)
         t0 = self._timed("stereo", t0)
         l1, l0 = self.vision.loglik(depth)
         l1 = np.array(l1, np.float32)
@@ -448,15 +479,15 @@ class Runtime:
         emap = self.explorer.evaluate(self.filter)
         self._occupancy = emap.occupancy          # after this step: the next step's ceiling
         self._entropy = emap.mean_entropy()
-        target = self.chooser.choose(t, emap.utility, pan, tilt, salience)
+        target = self.chooser.choose(t, emap.utility, pan, 0.0, salience, gaze=(pan, tilt))
         t0 = self._timed("exploration", t0)
         if target is not None:
             self.ptu.move_to(target[0], target[1], wait=False)
             self.summary.gaze.append([round(t, 3), round(math.degrees(target[0]), 2),
                                       round(math.degrees(target[1]), 2)])
         self._timed("gaze", t0)
-        if self.record is not None:
-            self.record.log_step(t, frame, self.filter, target, pan, tilt)
+        if self.record is not None:   # the map's frame: panned, not tilted
+            self.record.log_step(t, frame, self.filter, target, pan, 0.0)
 
     # ------------------------------------------------------------------ the loop
     def run(self, duration: float | None = None) -> RunSummary:
@@ -530,7 +561,7 @@ class Runtime:
     def track_objects(self, t: float) -> list[FoundObject]:
         """Find the objects in the map now and merge them into the run's tracks."""
         found = find_objects(self.filter.occupancy(), self.grid, self.rig.bvm.threshold,
-                             self._pan, self._tilt)
+                             self._pan, 0.0)
         for o in found:
             for tr in self.tracks:
                 if tr.matches(o):
@@ -588,6 +619,7 @@ class Runtime:
         self.out.mkdir(parents=True, exist_ok=True)
         name = "map_final" if final else f"map_{t:08.2f}s"
         occ = self.filter.occupancy()
-        save_snapshot(self.out / f"{name}.npz", occ, self.grid, t, self._pan, self._tilt)
+        save_snapshot(self.out / f"{name}.npz", occ, self.grid, t, self._pan, 0.0,
+                      gaze_tilt=self._tilt)
         save_picture(self.out / f"{name}.png", occ, self.grid, self.rig.bvm.threshold,
-                     self._pan, self._tilt, title=f"t = {t:.1f} s")
+                     self._pan, 0.0, title=f"t = {t:.1f} s", gaze_tilt=self._tilt)

@@ -6,7 +6,10 @@ Snapshot format (``map_*.npz``, ``numpy.savez``, no pickles; version 1):
 name             shape / type        meaning
 ===============  ==================  ==========================================================
 header           0-d unicode         JSON: {"format": "impep-bvm-snapshot", "version": 1,
-                                     "t": s, "pan": rad, "tilt": rad, "grid": {n, rho_min,
+                                     "t": s, "pan": rad, "tilt": rad (the map frame's
+                                     orientation in {PT}: it turns with the pan and is
+                                     stabilised in tilt, so tilt is 0), "gaze_tilt": rad
+                                     (where the head looked), "grid": {n, rho_min,
                                      rho_max, dtheta, dphi, theta_min, theta_max, phi_min,
                                      phi_max} (m, rad)}
 occupancy        (n, nθ, nφ) float16  P(O = 1) per cell, egocentric ({E} at time t)
@@ -27,12 +30,14 @@ FORMAT = "impep-bvm-snapshot"
 VERSION = 1
 
 
-def save_snapshot(path: Path, occ: np.ndarray, grid, t: float, pan: float, tilt: float) -> Path:
+def save_snapshot(path: Path, occ: np.ndarray, grid, t: float, pan: float, tilt: float,
+                  gaze_tilt: float | None = None) -> Path:
     g = {k: float(getattr(grid, k)) for k in ("rho_min", "rho_max", "dtheta", "dphi",
                                                 "theta_min", "theta_max", "phi_min", "phi_max")}
     g["n"] = int(grid.n)
     head = {"format": FORMAT, "version": VERSION, "t": float(t), "pan": float(pan),
-            "tilt": float(tilt), "grid": g}
+            "tilt": float(tilt), "gaze_tilt": float(tilt if gaze_tilt is None else gaze_tilt),
+            "grid": g}
     tmp = Path(str(path) + ".part")
     with open(tmp, "wb") as fh:
         np.savez_compressed(fh, header=np.array(json.dumps(head)),
@@ -50,7 +55,7 @@ def load_snapshot(path: Path) -> tuple[dict, np.ndarray]:
 
 
 def save_picture(path: Path, occ: np.ndarray, grid, threshold: float, pan: float,
-                 tilt: float, title: str = "") -> Path:
+                 tilt: float, title: str = "", gaze_tilt: float | None = None) -> Path:
     """Cells above ``threshold`` projected to a frontal view (X–Y, seen from behind the head,
     so the head's left is on the left) and a top view (X–Z), in the neck frame {PT}, opacity
     growing with P(O = 1); the gaze drawn as an arrow."""
@@ -63,7 +68,8 @@ def save_picture(path: Path, occ: np.ndarray, grid, threshold: float, pan: float
     R = head_rotation(pan, tilt)
     pts = pts_e @ R.T
     p = occ[mask]
-    gaze = R @ np.array([0.0, 0.0, 1.0]) * grid.rho_max
+    gaze_tilt = tilt if gaze_tilt is None else gaze_tilt
+    gaze = head_rotation(pan, gaze_tilt) @ np.array([0.0, 0.0, 1.0]) * grid.rho_max
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
     lim = grid.rho_max * 1.05
     alpha = np.clip((p - threshold) / max(1 - threshold, 1e-6), 0.15, 1.0) if len(p) else p
@@ -83,7 +89,7 @@ def save_picture(path: Path, occ: np.ndarray, grid, threshold: float, pan: float
         ax.set_title(name)
         ax.grid(alpha=0.3)
     fig.suptitle(f"BVM cells with P(O=1) > {threshold:g}  {title}  gaze pan "
-                 f"{math.degrees(pan):.1f}°, tilt {math.degrees(tilt):.1f}°")
+                 f"{math.degrees(pan):.1f}°, tilt {math.degrees(gaze_tilt):.1f}°")
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)

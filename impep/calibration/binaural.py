@@ -50,7 +50,9 @@ def _cue_function(samplerate: float) -> Callable:
     from impep.audition import binaural_cues
 
     def cues(rec: np.ndarray, fs: float):
-        return binaural_cues(rec, fs)
+        # the second core filters the next instant while this one is transformed: the same
+        # cues, about 40% less wall time when the core is free (benchmarks/bench_calibration)
+        return binaural_cues(rec, fs, threads=2)
     return cues
 
 

@@ -104,3 +104,28 @@ def test_the_audio_ceiling_mask_moves_with_the_map():
     assert (si, sj) == (-5, 2)
     moved = shift_like_map(before.copy(), si, sj, g.wraps_theta)
     assert np.array_equal(moved > 0.5, f.occupancy() > 0.5)
+
+
+def test_untilt_puts_the_depth_map_in_the_pan_only_map_frame():
+    from types import SimpleNamespace
+
+    from impep.bvm.runtime import untilt
+    from impep.geometry import cartesian_to_spherical, head_rotation, spherical_to_cartesian
+
+    rng = np.random.default_rng(1)
+    th = rng.uniform(-0.4, 0.4, (6, 8)).astype(np.float32)
+    ph = rng.uniform(-0.3, 0.3, (6, 8)).astype(np.float32)
+    d = SimpleNamespace(theta=th, phi=ph, rho=np.ones_like(th), sigma_rho=np.ones_like(th),
+                        confidence=np.ones_like(th))
+    tilt = math.radians(25.0)
+    out = untilt(d, tilt)
+    # the same line of sight in {PT}, seen from the head at (pan 0, tilt) or from the map's
+    # frame at (pan 0, tilt 0)
+    want = spherical_to_cartesian(1.0, th, ph) @ head_rotation(0.0, tilt).T
+    _, t2, p2 = cartesian_to_spherical(want)
+    assert np.allclose(out.theta, t2, atol=1e-5) and np.allclose(out.phi, p2, atol=1e-5)
+    assert out.rho is d.rho
+    straight = untilt(SimpleNamespace(theta=np.zeros(1, np.float32),
+                                      phi=np.zeros(1, np.float32), rho=None, sigma_rho=None,
+                                      confidence=None), tilt)
+    assert straight.phi[0] == pytest.approx(tilt, abs=1e-6)
