@@ -11,6 +11,13 @@ a seeded procedural texture (3-D value noise, checker, stripes or plain) so that
 matcher has something to match; shading is Lambertian under a light at the camera; sensor
 noise is Gaussian (DN) from ``world.rng("cameras")``; images are mono8, like the Guppy's.
 
+Two backends give the same images: ``numba`` (default) casts both views in one compiled,
+parallel, GIL-free pass (:mod:`fakes.raycast_kernels`: per-tile culling, nearest hit, texture
+and shading per pixel), ``numpy`` is the vectorised reference it is tested against. The
+pixel rays are undistorted once; only the pose turns them per frame. A 640×480 pair takes
+~35 ms on two loaded cores against ~1.2 s for the reference
+(``benchmarks/bench_vision.py --renderer-only``).
+
 The renderer also returns the truth of every pixel (the hit point in the camera frame, hence
 depth and range; NaN where the ray escapes), which the depth tests compare against.
 
@@ -486,7 +493,7 @@ class StereoRenderer:
         T_W_C = self.world.head.pose(camera, t)
         d = np.asarray(rays_c, float).reshape(-1, 3)
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
-        if self._kernels is not None:
+        if self._kernels is not None and len(d):
             return self._cast_kernel(d[None], [T_W_C], t)[0][0]
         best, _, _, _ = self._cast(T_W_C.t, T_W_C.rotate(d), t)
         return d * np.where(np.isfinite(best), best, np.nan)[:, None]

@@ -242,6 +242,7 @@ def test_trace_agrees_between_backends():
     np.testing.assert_array_equal(np.isnan(p), np.isnan(q))
     np.testing.assert_allclose(p, q, atol=1e-9)
     assert 0.2 < np.isfinite(p).all(axis=1).mean() < 0.9       # hits and escapes
+    assert StereoRenderer(_all_shapes_world(), SMALL).trace(np.zeros((0, 3))).shape == (0, 3)
 
 
 def test_renders_in_threads_give_the_serial_images():
@@ -258,3 +259,20 @@ def test_renders_in_threads_give_the_serial_images():
 def test_unknown_backend_is_refused():
     with pytest.raises(ValueError, match="backend must be one of numba, numpy"):
         StereoRenderer(_world([_wall()]), SMALL, backend="cuda")
+
+
+def test_numba_matches_the_reference_from_inside_a_room_box():
+    # the camera inside a box (hit from inside, its bounding sphere around the camera), a
+    # sphere behind the head, a cylinder cut by the image's edge
+    objects = (SceneObject("room", "box", np.array([0.5, 0.0, 1.0]), np.array([6.0, 3.0, 7.0]),
+                           texture="checker", texture_scale=0.3, seed=1),
+               SceneObject("behind", "sphere", np.array([0.0, 0.0, -1.5]), np.array([0.8] * 3),
+                           seed=2),
+               SceneObject("post", "cylinder", np.array([0.75, 0.0, 2.0]),
+                           np.array([0.3, 2.5, 0.3]), seed=3))
+    a = StereoRenderer(_world(objects), SMALL).render(0.0)
+    b = StereoRenderer(_world(objects), SMALL, backend="numpy").render(0.0)
+    assert set(np.unique(b.left.object)) == {0, 2}
+    np.testing.assert_array_equal(a.left.object, b.left.object)
+    np.testing.assert_allclose(a.left.points, b.left.points, atol=1e-9)
+    assert np.abs(a.left.image.astype(int) - b.left.image).max() <= 1
