@@ -18,7 +18,6 @@ import json
 import math
 import sys
 import threading
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, TextIO
@@ -146,7 +145,8 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
         cues = _cue_function(audio.samplerate)
         for s in sessions:
             d = plan.distances[s]
-            session_todo = [m for m in plan.measurements(s) if m.index not in journal.done()]
+            complete = journal.done() - {i for i, _ in journal.pending()}
+            session_todo = [m for m in plan.measurements(s) if m.index not in complete]
             if not session_todo:
                 outcome.sessions.append({"distance_m": d, "measured": 0, "complete": True})
                 continue
@@ -177,7 +177,7 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
             if res.stopped:
                 outcome.stopped = res.stopped
                 break
-        done = journal.count()
+        done = journal.count_complete()
         outcome.complete = done == plan.size
         if outcome.complete:
             table = build_table(journal, plan, audio.samplerate, rig)

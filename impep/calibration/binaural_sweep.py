@@ -24,6 +24,7 @@ import sqlite3
 import sys
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, TextIO
 
@@ -34,7 +35,7 @@ from impep.drivers.base import AudioDevice, DeviceError, DeviceTimeout, PanTilt
 from impep.geometry import HeadGeometry
 
 from .binaural_plan import Measurement, SweepPlan, source_in_head, stimulus
-from .journal import Journal, Record, encode_raw
+from .journal import Journal, Record, decode_raw, encode_raw
 
 #: seconds reserved in the schedule for the move to a new cell (the longest move of a PTU-46
 #: across the seed's plan from anywhere takes under 2.5 s at its default speed)
@@ -179,8 +180,10 @@ class BinauralSweep:
         if self.progress:
             self.progress.warn(message)
 
-    def _measure(self, m: Measurement, pan: float, tilt: float, result: SweepResult) -> Record:
-        fs = self.audio.samplerate
+    def _record(self, m: Measurement, pan: float, tilt: float, result: SweepResult
+                ) -> tuple[Record, np.ndarray]:
+        """Play the stimulus and record (retrying an audio overrun): the journal record of
+        the recording, cues still to come, and the recording as journaled (16-bit)."""
         stim = stimulus(self.plan, m, self.seed)
         for attempt in range(1, self.max_attempts + 1):
             t_rep = (self._cell_start(m) + MOVE_ALLOWANCE + self.plan.settle
@@ -199,21 +202,50 @@ class BinauralSweep:
                 self._clip_warned = True
                 self._warn(result, f"the recording clipped at measurement {m.index}: lower the "
                                    f"output or input gain (ILDs of clipped cells are biased)")
-            c = self.cues(rec, fs)
-            if not c.active:
-                self._warn(result, f"the microphones did not hear the stimulus at measurement"
-                                   f" {m.index} (attempt {attempt}): measuring it again")
-                result.retries += 1
-                continue
-            return Record(m=m, t_wall=time.time(), t_clock=t_clock, pan=pan, tilt=tilt,
-                          source=source_in_head(self.geometry, pan, tilt, self.source),
-                          tau=float(c.tau), ild=np.asarray(c.ild, float),
-                          coherence=np.asarray(c.coherence, float), active=True,
-                          overruns=overruns, attempts=attempt,
-                          raw=encode_raw(rec) if self.keep_raw else None)
+            raw = encode_raw(rec)
+            record = Record(m=m, t_wall=time.time(), t_clock=t_clock, pan=pan, tilt=tilt,
+                            source=source_in_head(self.geometry, pan, tilt, self.source),
+                            tau=None, ild=None, coherence=None, active=False,
+                            overruns=overruns, attempts=attempt, raw=raw)
+            # the cues are taken from the recording exactly as journaled, so a resumed sweep
+            # that extracts them from the journal gets the same numbers
+            return record, decode_raw(raw)
         raise SweepStopped(f"measurement {m.index} failed {self.max_attempts} times (audio "
-                           f"overruns or no stimulus heard): check the loudspeaker, the "
-                           f"levels and the audio interface, then run again with --resume")
+                           f"overruns): check the audio interface, then run again with "
+                           f"--resume")
+
+    def _commit(self, record: Record) -> None:
+        try:
+            self.journal.commit(record)
+        except sqlite3.OperationalError as exc:
+            self._raise_journal(exc)
+
+    def _raise_journal(self, exc: Exception) -> None:
+        full = "full" in str(exc).lower()
+        raise SweepStopped(("the disk is full" if full else f"the journal cannot be written "
+                            f"({exc})") + f": {self.journal.count()} measurements are kept in "
+                           f"{self.journal.path}; free space and run again with --resume"
+                           ) from None
+
+    def _complete(self, m: Measurement, c, result: SweepResult) -> bool:
+        """Journal the cues of a recorded measurement; False when nobody heard the stimulus
+        (the measurement is discarded, to be measured again)."""
+        if not c.active:
+            self.journal.discard(m.index)
+            self._warn(result, f"the microphones did not hear the stimulus at measurement "
+                               f"{m.index}: it will be measured again")
+            result.retries += 1
+            return False
+        try:
+            self.journal.complete(m.index, float(c.tau), np.asarray(c.ild, float),
+                                  np.asarray(c.coherence, float), self.keep_raw)
+        except sqlite3.OperationalError as exc:
+            self._raise_journal(exc)
+        result.measured += 1
+        result.total_done += 1
+        if self.progress:
+            self.progress.update(m, float(c.tau))
+        return True
 
     def _move(self, m: Measurement, result: SweepResult) -> tuple[float, float]:
         pan, tilt = self.plan.head_angles(m)
@@ -231,15 +263,53 @@ class BinauralSweep:
 
     # ------------------------------------------------------------------ the session
     def run(self, distance_index: int) -> SweepResult:
+        """Measure what the journal lacks of one session.
+
+        Each recording is committed before the next measurement starts; its cues are
+        extracted on a worker thread while the next stimulus plays (the cochlea and the FFTs
+        release the GIL), and journaled as soon as they are in. A measurement killed before
+        its cues were in keeps its recording: a resumed sweep extracts them from the journal.
+        """
+        fs = self.audio.samplerate
         todo_all = list(self.plan.measurements(distance_index))
+        mine = {m.index: m for m in todo_all}
+        result = SweepResult(total=len(todo_all))
+        # recordings journaled by an interrupted run, cues not in yet
+        for idx, raw in self.journal.pending():
+            if idx in mine:
+                self._complete(mine[idx], self.cues(decode_raw(raw), fs), result)
         done = self.journal.done()
         todo = [m for m in todo_all if m.index not in done]
-        result = SweepResult(total=len(todo_all), total_done=len(todo_all) - len(todo))
+        result.total_done = len(todo_all) - len(todo)
+        result.measured = 0
         t0_wall, t0_clock = time.monotonic(), self.clock.now()
+        worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cues")
+        inflight: tuple[Measurement, Future] | None = None
+        redo: list[Measurement] = []
+        unheard: dict[int, int] = {}
         cell = None
         pan = tilt = 0.0
+
+        def finish() -> None:
+            nonlocal inflight
+            if inflight is None:
+                return
+            m_prev, fut = inflight
+            inflight = None
+            if self._complete(m_prev, fut.result(), result):
+                return
+            unheard[m_prev.index] = unheard.get(m_prev.index, 0) + 1
+            if unheard[m_prev.index] >= self.max_attempts:
+                raise SweepStopped(
+                    f"measurement {m_prev.index}: the microphones did not hear the stimulus "
+                    f"{self.max_attempts} times: check the loudspeaker, the levels and the "
+                    f"audio interface, then run again with --resume")
+            redo.append(m_prev)
+
         try:
-            for m in todo:
+            queue = list(todo)
+            while queue:
+                m = queue.pop(0)
                 if self.stop.is_set():
                     result.stopped = "stopped on request"
                     break
@@ -247,21 +317,15 @@ class BinauralSweep:
                     self._at(self._cell_start(m), "cell", result)
                     pan, tilt = self._move(m, result)
                     cell = m.cell
-                rec = self._measure(m, pan, tilt, result)
-                try:
-                    self.journal.commit(rec)
-                except sqlite3.OperationalError as exc:
-                    full = "full" in str(exc).lower()
-                    raise SweepStopped(
-                        ("the disk is full" if full else f"the journal cannot be written "
-                         f"({exc})") + f": {self.journal.count()} measurements are kept in "
-                        f"{self.journal.path}; free space and run again with --resume"
-                    ) from None
-                result.measured += 1
-                result.total_done += 1
-                if self.progress:
-                    self.progress.update(m, rec.tau)
+                record, rec = self._record(m, pan, tilt, result)
+                self._commit(record)               # durable before anything else happens
+                finish()                            # the previous one's cues, done meanwhile
+                inflight = (m, worker.submit(self.cues, rec, fs))
                 self.clock.sleep(self.plan.pause)
+                if not queue:
+                    finish()                        # may put the last one back in redo
+                    queue, redo = redo, []
+            finish()
         except SweepStopped as exc:
             result.stopped = str(exc)
             self.journal.event("error", str(exc))
@@ -270,6 +334,11 @@ class BinauralSweep:
                               f"with --resume")
             self.journal.event("error", result.stopped)
         finally:
+            try:
+                finish()                            # a recording already journaled: its cues
+            except Exception:
+                pass
+            worker.shutdown(wait=True)
             result.wall_s = time.monotonic() - t0_wall
             result.clock_s = self.clock.now() - t0_clock
         return result

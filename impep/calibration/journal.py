@@ -15,11 +15,14 @@ Schema (version 1)::
                  t_wall REAL, t_clock REAL,            time of the measurement (s)
                  pan REAL, tilt REAL,                  the PTU's reported angles (rad)
                  src_rho REAL, src_theta REAL, src_phi REAL,  the source in {E} (m, rad)
-                 tau REAL,                             ITD (s, left minus right)
+                 tau REAL,                             ITD (s, left minus right); NULL while
+                                                       the cues are being extracted
                  ild BLOB,                             ILDs, float64 little-endian (dB)
                  coherence BLOB,                       float64 per channel
                  active INTEGER, overruns INTEGER, attempts INTEGER,
-                 raw BLOB,                             optional: zlib of int16 PCM (n, 2)
+                 raw BLOB,                             zlib of int16 PCM (n, 2): the
+                                                       recording, kept until its cues are in
+                                                       (for good with --keep-raw)
                  UNIQUE(distance, azimuth, elevation, repetition))
     events(t_wall REAL, level TEXT, message TEXT)     warnings and stops, as they happened
 """
@@ -46,8 +49,8 @@ CREATE TABLE IF NOT EXISTS meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS measurements(
     idx INTEGER PRIMARY KEY, distance INTEGER NOT NULL, azimuth INTEGER NOT NULL,
     elevation INTEGER NOT NULL, repetition INTEGER NOT NULL, t_wall REAL, t_clock REAL,
-    pan REAL, tilt REAL, src_rho REAL, src_theta REAL, src_phi REAL, tau REAL NOT NULL,
-    ild BLOB NOT NULL, coherence BLOB, active INTEGER, overruns INTEGER, attempts INTEGER,
+    pan REAL, tilt REAL, src_rho REAL, src_theta REAL, src_phi REAL, tau REAL,
+    ild BLOB, coherence BLOB, active INTEGER, overruns INTEGER, attempts INTEGER,
     raw BLOB, UNIQUE(distance, azimuth, elevation, repetition));
 CREATE TABLE IF NOT EXISTS events(t_wall REAL, level TEXT, message TEXT);
 """
@@ -67,8 +70,8 @@ class Record:
     pan: float
     tilt: float
     source: tuple[float, float, float]
-    tau: float
-    ild: np.ndarray
+    tau: float | None            # None: recorded, cues not extracted yet
+    ild: np.ndarray | None
     coherence: np.ndarray | None
     active: bool
     overruns: int = 0
@@ -77,9 +80,10 @@ class Record:
 
 
 def encode_raw(recording: np.ndarray) -> bytes:
-    """zlib-compressed int16 PCM of a (n, 2) float recording."""
-    pcm = np.clip(np.asarray(recording) * 32767.0, -32768, 32767).astype("<i2")
-    return zlib.compress(pcm.tobytes(), 6)
+    """zlib-compressed int16 PCM of a (n, 2) float recording (level 1: the sweep writes one
+    per measurement)."""
+    pcm = np.clip(np.round(np.asarray(recording) * 32767.0), -32768, 32767).astype("<i2")
+    return zlib.compress(pcm.tobytes(), 1)
 
 
 def decode_raw(blob: bytes) -> np.ndarray:
@@ -163,7 +167,7 @@ class Journal:
         """Write one measurement durably (one transaction; returns when it is on disk)."""
         row = (r.m.index, r.m.distance_index, r.m.azimuth_index, r.m.elevation_index,
                r.m.repetition, r.t_wall, r.t_clock, r.pan, r.tilt, *r.source, r.tau,
-               np.asarray(r.ild, "<f8").tobytes(),
+               None if r.ild is None else np.asarray(r.ild, "<f8").tobytes(),
                None if r.coherence is None else np.asarray(r.coherence, "<f8").tobytes(),
                int(r.active), r.overruns, r.attempts, r.raw)
         self.db.execute("BEGIN IMMEDIATE")
@@ -174,6 +178,30 @@ class Journal:
         except BaseException:
             self.db.execute("ROLLBACK")
             raise
+
+    def complete(self, index: int, tau: float, ild: np.ndarray, coherence: np.ndarray,
+                 keep_raw: bool) -> None:
+        """Write the cues of a measurement already recorded (one transaction)."""
+        sql = ("UPDATE measurements SET tau = ?, ild = ?, coherence = ?, active = 1"
+               + ("" if keep_raw else ", raw = NULL") + " WHERE idx = ?")
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            self.db.execute(sql, (float(tau), np.asarray(ild, "<f8").tobytes(),
+                                  np.asarray(coherence, "<f8").tobytes(), int(index)))
+            self.db.execute("COMMIT")
+        except BaseException:
+            self.db.execute("ROLLBACK")
+            raise
+
+    def discard(self, index: int) -> None:
+        """Forget a measurement (its stimulus was not heard: it is measured again)."""
+        with self.db:
+            self.db.execute("DELETE FROM measurements WHERE idx = ?", (int(index),))
+
+    def pending(self) -> list[tuple[int, bytes]]:
+        """(index, raw recording) of the measurements recorded whose cues are not in."""
+        return list(self.db.execute(
+            "SELECT idx, raw FROM measurements WHERE tau IS NULL ORDER BY idx"))
 
     def event(self, level: str, message: str) -> None:
         try:
@@ -189,7 +217,13 @@ class Journal:
         return {i for (i,) in self.db.execute("SELECT idx FROM measurements")}
 
     def count(self) -> int:
+        """Measurements recorded (their cues in or not)."""
         return int(self.db.execute("SELECT COUNT(*) FROM measurements").fetchone()[0])
+
+    def count_complete(self) -> int:
+        """Measurements recorded with their cues."""
+        return int(self.db.execute(
+            "SELECT COUNT(*) FROM measurements WHERE tau IS NOT NULL").fetchone()[0])
 
     def events(self) -> list[tuple[float, str, str]]:
         return list(self.db.execute("SELECT t_wall, level, message FROM events"))
@@ -207,6 +241,8 @@ class Journal:
         ild = np.full((D, A, E, R, n_channels), np.nan)
         src = np.full((D, A, E, R, 3), np.nan)
         for row in self.records():
+            if row["tau"] is None:
+                continue
             key = (row["distance"], row["azimuth"], row["elevation"], row["repetition"])
             tau[key] = row["tau"]
             ild[key] = np.frombuffer(row["ild"], "<f8")

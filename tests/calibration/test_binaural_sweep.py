@@ -189,15 +189,15 @@ def test_ptu_that_stops_answering_stops_the_sweep_keeping_the_measurements(tmp_p
 
     monkeypatch.setattr(binaural, "FakeRig", Rig)
     from impep.calibration import binaural_sweep
-    orig = binaural_sweep.BinauralSweep._measure
+    orig = binaural_sweep.BinauralSweep._record
 
-    def measure(self, m, pan, tilt, result):
+    def record(self, m, pan, tilt, result):
         if m.index == 5:     # the unit goes silent after five measurements
             made["rig"].ptu.fake.emulator.faults.disconnected = True
             made["rig"].ptu.timeout = 0.2
         return orig(self, m, pan, tilt, result)
 
-    monkeypatch.setattr(binaural_sweep.BinauralSweep, "_measure", measure)
+    monkeypatch.setattr(binaural_sweep.BinauralSweep, "_record", record)
     outcome = run_binaural(small_rig(), fake=True, out=tmp_path, localisation_sources=0)
     assert not outcome.complete
     assert "PTU stopped answering" in outcome.stopped and "--resume" in outcome.stopped
@@ -240,3 +240,53 @@ def test_audio_overrun_retries_that_measurement(tmp_path, monkeypatch):
     assert outcome.complete
     s = outcome.sessions[0]
     assert s["retries"] == 1 and any("overrun" in w for w in s["warnings"])
+
+
+def test_a_stimulus_nobody_heard_is_measured_again(tmp_path, monkeypatch):
+    import impep.calibration.binaural as binaural
+
+    real = binaural._cue_function
+    calls = {"n": 0}
+
+    def cue_function(fs):
+        f = real(fs)
+
+        def cues(rec, fs2):
+            c = f(rec, fs2)
+            calls["n"] += 1
+            if calls["n"] == 3:                  # the third recording: nothing heard
+                return replace(c, active=False)
+            return c
+        return cues
+
+    monkeypatch.setattr(binaural, "_cue_function", cue_function)
+    outcome = run_binaural(small_rig(), fake=True, out=tmp_path, localisation_sources=0)
+    assert outcome.complete
+    s = outcome.sessions[0]
+    assert any("did not hear" in w for w in s["warnings"]) and s["retries"] == 1
+    db = sqlite3.connect(tmp_path / "journal.sqlite")
+    assert db.execute("SELECT COUNT(*) FROM measurements WHERE tau IS NULL").fetchone()[0] == 0
+    assert db.execute("SELECT COUNT(*) FROM measurements WHERE raw IS NOT NULL").fetchone()[0] == 0
+
+
+def test_a_recording_whose_cues_were_not_in_is_completed_on_resume(tmp_path):
+    from impep.calibration.binaural import _rig_identity
+    from impep.calibration.journal import Record, encode_raw
+    from impep.fakes.audio import open_fake_audio
+    from impep.fakes.world import World
+
+    rig = small_rig()
+    plan = SweepPlan.from_config(rig.binaural_calibration)
+    j = Journal(tmp_path / "journal.sqlite", plan, _rig_identity(rig, True), create=True)
+    m = next(plan.measurements())
+    audio = open_fake_audio(world=World())
+    rec = audio.playrec(stimulus(plan, m, 0))
+    audio.close()
+    j.commit(Record(m, 0.0, 0.0, 0.0, 0.0, (1.0, 0.0, 0.0), None, None, None, False,
+                    raw=encode_raw(rec)))
+    j.close()
+    outcome = run_binaural(rig, fake=True, out=tmp_path, resume=True, localisation_sources=0)
+    assert outcome.complete
+    db = sqlite3.connect(tmp_path / "journal.sqlite")
+    tau = db.execute("SELECT tau FROM measurements WHERE idx = ?", (m.index,)).fetchone()[0]
+    assert tau is not None and abs(tau) < 1e-4
