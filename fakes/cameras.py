@@ -288,7 +288,7 @@ class Texture:
 TILE = 16
 
 
-def tile_cones(rays: np.ndarray, tile_h: int = TILE, tile_w: int = TILE
+def tile_cones(rays: np.ndarray, tile_h: int, tile_w: int
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cones holding each tile's rays: rays (H, W, 3) unit → axis (T, 3) unit, cos and sin
     (T,) of the half-angle (a hair wide), T = ⌈H/tile_h⌉·⌈W/tile_w⌉ tiles, row-major."""
@@ -448,7 +448,8 @@ class StereoRenderer:
             from . import raycast_kernels
             self._kernels = raycast_kernels
             self._table = _ObjectTable(world.scene.objects, self._textures)
-            self._cones = [tile_cones(r.reshape(c.height, c.width, 3))
+            self._tile = (TILE, TILE)
+            self._cones = [tile_cones(r.reshape(c.height, c.width, 3), *self._tile)
                            for r, c in zip(self._rays, self.cameras)]
             self._cones_both = (tuple(np.stack([c[j] for c in self._cones]) for j in range(3))
                                 if self._rays_both is not None else None)
@@ -509,12 +510,15 @@ class StereoRenderer:
         nv, n = rays_c.shape[:2]
         if width is None:
             width = n
+        tile_h, tile_w = self._tile if width < n else (1, 256)
         if cones is None:
-            cs = [tile_cones(r.reshape(n // width, width, 3),
-                             *((TILE, TILE) if width < n else (1, 256))) for r in rays_c]
+            cs = [tile_cones(r.reshape(n // width, width, 3), tile_h, tile_w) for r in rays_c]
             cones = tuple(np.ascontiguousarray(np.stack([c[i] for c in cs]))
                           for i in range(3))
-        tile_h, tile_w = (TILE, TILE) if width < n else (1, 256)
+        n_tiles = -(-(n // width) // tile_h) * -(-width // tile_w)
+        if n % width or any(c.shape[:2] != (nv, n_tiles) for c in cones):
+            raise ValueError(f"cones for {cones[0].shape[:2]} (views, tiles) do not tile "
+                             f"{nv} views of {n} rays in rows of {width} by {tile_h}×{tile_w}")
         T_W_B = self.board_pose(t) if self.board_pose is not None else None
         board_on = T_W_B is not None and self.board is not None
         if board_on:
@@ -534,9 +538,9 @@ class StereoRenderer:
         self._kernels.cast_views(
             np.ascontiguousarray(rays_c, dtype=float), width, tile_h, tile_w, *cones, R, o,
             tb.shape, tb.centres(t), tb.size, tb.bound, tb.normal, tb.axes, tb.half,
-            tb.tex_kind, tb.tex_scale, tb.albedo, tb.tables, tb.offsets, board_on, bc, bn, bax,
-            bhalf, math.hypot(*bhalf) * (1 + 1e-6) + 1e-9, self.background, active, points,
-            which, dn)
+            tb.tex_kind, tb.tex_scale, tb.albedo, tb.tables, tb.offsets, board_on, bc[None],
+            bn[None], bax[None], bhalf[None], math.hypot(*bhalf) * (1 + 1e-6) + 1e-9,
+            self.background, active, points, which, dn)
         return points, which, dn, (T_W_B if board_on else None)
 
     def _cast(self, o: np.ndarray, d_w: np.ndarray, t: float):

@@ -36,18 +36,19 @@ _OPTS = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @njit(inline="always", **_OPTS)
-def _hit_rect(ox, oy, oz, dx, dy, dz, p0, n, ax, half):
-    """Distance to a rectangle (p0 (3,), normal n (3,), axes ax (2, 3), half (2,)); inf
-    where missed."""
-    denom = dx * n[0] + dy * n[1] + dz * n[2]
-    num = (p0[0] - ox) * n[0] + (p0[1] - oy) * n[1] + (p0[2] - oz) * n[2]
+def _hit_rect(ox, oy, oz, dx, dy, dz, p0, n, ax, half, k):
+    """Distance to rectangle k (p0 (M, 3), normal n (M, 3), axes ax (M, 2, 3), half
+    (M, 2)); inf where missed. (Indexed, not sliced: a slice would be a reference-counted
+    array view per call.)"""
+    denom = dx * n[k, 0] + dy * n[k, 1] + dz * n[k, 2]
+    num = (p0[k, 0] - ox) * n[k, 0] + (p0[k, 1] - oy) * n[k, 1] + (p0[k, 2] - oz) * n[k, 2]
     if not num * denom > 0:                   # s = num / denom ≤ 0 or NaN: behind, missed
         return math.inf
     s = num / denom
-    qx, qy, qz = ox + s * dx - p0[0], oy + s * dy - p0[1], oz + s * dz - p0[2]
-    a = qx * ax[0, 0] + qy * ax[0, 1] + qz * ax[0, 2]
-    b = qx * ax[1, 0] + qy * ax[1, 1] + qz * ax[1, 2]
-    if s > _EPS and abs(a) <= half[0] and abs(b) <= half[1] and math.isfinite(s):
+    qx, qy, qz = ox + s * dx - p0[k, 0], oy + s * dy - p0[k, 1], oz + s * dz - p0[k, 2]
+    a = qx * ax[k, 0, 0] + qy * ax[k, 0, 1] + qz * ax[k, 0, 2]
+    b = qx * ax[k, 1, 0] + qy * ax[k, 1, 1] + qz * ax[k, 1, 2]
+    if s > _EPS and abs(a) <= half[k, 0] and abs(b) <= half[k, 1] and math.isfinite(s):
         return s
     return math.inf
 
@@ -79,10 +80,10 @@ def _sign(x):
 @njit(inline="always", **_OPTS)
 def _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size, pn, pax, phalf):
     """(distance, normal x, y, z) of object k; distance inf where missed."""
-    c = centre[k]
+    c0, c1, c2 = centre[k, 0], centre[k, 1], centre[k, 2]
     sh = shape[k]
     if sh == PLANE:
-        s = _hit_rect(ox, oy, oz, dx, dy, dz, c, pn[k], pax[k], phalf[k])
+        s = _hit_rect(ox, oy, oz, dx, dy, dz, centre, pn, pax, phalf, k)
         return s, pn[k, 0], pn[k, 1], pn[k, 2]
     if sh == BOX:
         o3 = (ox, oy, oz)
@@ -92,8 +93,8 @@ def _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size, pn, pax, phalf):
         axis = 0
         best_tn = -math.inf
         for j in range(3):
-            lo = c[j] - size[k, j] / 2
-            hi = c[j] + size[k, j] / 2
+            lo = centre[k, j] - size[k, j] / 2
+            hi = centre[k, j] + size[k, j] / 2
             inv = 1.0 / d3[j]
             t1 = (lo - o3[j]) * inv
             t2 = (hi - o3[j]) * inv
@@ -113,7 +114,7 @@ def _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size, pn, pax, phalf):
                 nrm if axis == 2 else 0.0)
     if sh == SPHERE:
         r = size[k, 0] / 2
-        ocx, ocy, ocz = ox - c[0], oy - c[1], oz - c[2]
+        ocx, ocy, ocz = ox - c0, oy - c1, oz - c2
         b = dx * ocx + dy * ocy + dz * ocz
         disc = b * b - ((ocx * ocx + ocy * ocy + ocz * ocz) - r * r)
         s = math.inf
@@ -125,11 +126,11 @@ def _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size, pn, pax, phalf):
             elif s2 > _EPS:
                 s = s2
         sp = s if math.isfinite(s) else 0.0
-        return (s, (ox + sp * dx - c[0]) / r, (oy + sp * dy - c[1]) / r,
-                (oz + sp * dz - c[2]) / r)
+        return (s, (ox + sp * dx - c0) / r, (oy + sp * dy - c1) / r,
+                (oz + sp * dz - c2) / r)
     # cylinder: vertical axis, diameter size[0], height size[1]
     r, h = size[k, 0] / 2, size[k, 1] / 2
-    ocx, ocy, ocz = ox - c[0], oy - c[1], oz - c[2]
+    ocx, ocy, ocz = ox - c0, oy - c1, oz - c2
     a = dx * dx + dz * dz
     b = dx * ocx + dz * ocz
     cc = ocx * ocx + ocz * ocz - r * r
@@ -159,17 +160,19 @@ def _hit_object(k, ox, oy, oz, dx, dy, dz, shape, centre, size, pn, pax, phalf):
 
 
 @njit(inline="always", **_OPTS)
-def _lattice(table, i, j, k):
+def _lattice(tables, t, i, j, k):
     h = (i * 73856093) ^ (j * 19349663) ^ (k * 83492791)
     h ^= h >> 13
-    return table[h & 4095]
+    return tables[t, h & 4095]
 
 
 @njit(inline="always", **_OPTS)
-def _value_noise(table, off, px, py, pz):
+def _value_noise(tables, t, offsets, px, py, pz):
     flx, fly, flz = math.floor(px), math.floor(py), math.floor(pz)
     fx, fy, fz = px - flx, py - fly, pz - flz
-    ix, iy, iz = np.int64(flx) + off[0], np.int64(fly) + off[1], np.int64(flz) + off[2]
+    ix = np.int64(flx) + offsets[t, 0]
+    iy = np.int64(fly) + offsets[t, 1]
+    iz = np.int64(flz) + offsets[t, 2]
     w0, w1, w2 = fx * fx * (3 - 2 * fx), fy * fy * (3 - 2 * fy), fz * fz * (3 - 2 * fz)
     out = 0.0
     for ddx in range(2):
@@ -178,13 +181,14 @@ def _value_noise(table, off, px, py, pz):
             wy = w1 if ddy else 1 - w1
             for ddz in range(2):
                 wz = w2 if ddz else 1 - w2
-                out += wx * wy * wz * _lattice(table, ix + ddx, iy + ddy, iz + ddz)
+                out += wx * wy * wz * _lattice(tables, t, ix + ddx, iy + ddy, iz + ddz)
     return out
 
 
 @njit(inline="always", **_OPTS)
-def _texture(kind, scale, table, off, lx, ly, lz):
-    """Reflectance in [0, 1] at a point in the object's frame (m); see Texture."""
+def _texture(kind, scale, tables, t, offsets, lx, ly, lz):
+    """Reflectance in [0, 1] of object t's texture at a point in its frame (m); see
+    Texture."""
     if kind == PLAIN:
         return 0.7
     px, py, pz = lx / scale, ly / scale, lz / scale
@@ -193,8 +197,8 @@ def _texture(kind, scale, table, off, lx, ly, lz):
         return 0.85 if s % 2 == 0 else 0.2
     if kind == STRIPES:
         return 0.5 + 0.35 * _sign(math.sin(math.pi * px))
-    v = (_value_noise(table, off, px, py, pz)
-         + 0.6 * _value_noise(table, off, px * 2.7 + 17.0, py * 2.7 + 17.0,
+    v = (_value_noise(tables, t, offsets, px, py, pz)
+         + 0.6 * _value_noise(tables, t, offsets, px * 2.7 + 17.0, py * 2.7 + 17.0,
                               pz * 2.7 + 17.0)) / 1.6
     return min(max(0.1 + 0.9 * v, 0.0), 1.0)
 
@@ -218,15 +222,15 @@ def _cone_meets_sphere(ax, ay, az, cos_half, sin_half, ox, oy, oz, cx, cy, cz, r
 
 
 @njit(inline="always", **_OPTS)
-def _cone_meets_plane(ax, ay, az, sin_half, ox, oy, oz, p0, n):
+def _cone_meets_plane(ax, ay, az, sin_half, ox, oy, oz, p0, n, k):
     """Does any ray from o within the cone (unit axis a, half-angle α) point towards the
     plane through p0 with normal n? Not when the angle γ between a and the direction m
     towards the plane exceeds π/2 + α, i.e. a · m ≤ −sin α (a hair wide)."""
-    h = (ox - p0[0]) * n[0] + (oy - p0[1]) * n[1] + (oz - p0[2]) * n[2]
+    h = (ox - p0[k, 0]) * n[k, 0] + (oy - p0[k, 1]) * n[k, 1] + (oz - p0[k, 2]) * n[k, 2]
     if h == 0:
         return True
     sgn = -1.0 if h > 0 else 1.0
-    return sgn * (ax * n[0] + ay * n[1] + az * n[2]) > -sin_half - 1e-9
+    return sgn * (ax * n[k, 0] + ay * n[k, 1] + az * n[k, 2]) > -sin_half - 1e-9
 
 
 @njit(parallel=True, **_OPTS)
@@ -251,8 +255,9 @@ def cast_views(rays_c, width, tile_h, tile_w, cone_axis, cone_cos, cone_sin, R, 
         unused for other shapes).
     tex_kind, tex_scale, albedo : (K,) texture code, cell size (m), albedo.
     tables, offsets : (K, 4096) float64 value-noise lattices, (K, 3) int64 lattice offsets.
-    board_on : bool, the calibration target's sheet (centre bc (3,), normal bn (3,), axes
-        bax (2, 3), half-extents bhalf (2,), in {W}; bounding radius board_bound) is placed.
+    board_on : bool, the calibration target's sheet (centre bc (1, 3), normal bn (1, 3),
+        axes bax (1, 2, 3), half-extents bhalf (1, 2), in {W}; bounding radius board_bound)
+        is placed.
     background : reflectance where nothing is hit.
     active : (V · T, K) int64 scratch (each tile's list of objects to test).
 
@@ -286,11 +291,12 @@ def cast_views(rays_c, width, tile_h, tile_w, cone_axis, cone_cos, cone_sin, R, 
             if (_cone_meets_sphere(ax, ay, az, chc, chs, ox, oy, oz, centre[k, 0],
                                    centre[k, 1], centre[k, 2], bound[k])
                     and (shape[k] != PLANE
-                         or _cone_meets_plane(ax, ay, az, chs, ox, oy, oz, centre[k], pn[k]))):
+                         or _cone_meets_plane(ax, ay, az, chs, ox, oy, oz, centre, pn, k))):
                 active[q, na] = k
                 na += 1
         board_here = board_on and _cone_meets_sphere(ax, ay, az, chc, chs, ox, oy, oz,
-                                                     bc[0], bc[1], bc[2], board_bound)
+                                                     bc[0, 0], bc[0, 1], bc[0, 2],
+                                                     board_bound)
         for row in range(ty * tile_h, min(height, (ty + 1) * tile_h)):
             for col in range(tx * tile_w, min(width, (tx + 1) * tile_w)):
                 p = row * width + col
@@ -317,9 +323,9 @@ def cast_views(rays_c, width, tile_h, tile_w, cone_axis, cone_cos, cone_sin, R, 
                     if s < best:
                         best, hit_k, nx, ny, nz = s, k, hx, hy, hz
                 if board_here:
-                    s = _hit_rect(ox, oy, oz, dx, dy, dz, bc, bn, bax, bhalf)
+                    s = _hit_rect(ox, oy, oz, dx, dy, dz, bc, bn, bax, bhalf, 0)
                     if s < best:
-                        best, hit_k, nx, ny, nz = s, TARGET, bn[0], bn[1], bn[2]
+                        best, hit_k, nx, ny, nz = s, TARGET, bn[0, 0], bn[0, 1], bn[0, 2]
                 which[v, p] = hit_k
                 if hit_k == NOTHING:
                     points[v, p, 0] = points[v, p, 1] = points[v, p, 2] = math.nan
@@ -332,11 +338,10 @@ def cast_views(rays_c, width, tile_h, tile_w, cone_axis, cone_cos, cone_sin, R, 
                 if hit_k == TARGET:
                     dn[v, p] = cos_i
                     continue
-                c = centre[hit_k]
-                refl = albedo[hit_k] * _texture(tex_kind[hit_k], tex_scale[hit_k],
-                                                tables[hit_k], offsets[hit_k],
-                                                ox + best * dx - c[0], oy + best * dy - c[1],
-                                                oz + best * dz - c[2])
+                refl = albedo[hit_k] * _texture(tex_kind[hit_k], tex_scale[hit_k], tables,
+                                                hit_k, offsets, ox + best * dx - centre[hit_k, 0],
+                                                oy + best * dy - centre[hit_k, 1],
+                                                oz + best * dz - centre[hit_k, 2])
                 dn[v, p] = 255.0 * refl * (0.35 + 0.65 * cos_i)
 
 
