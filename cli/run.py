@@ -220,8 +220,9 @@ def live(rig, args: argparse.Namespace) -> int:
     objs = "; ".join(f"az {o['azimuth_deg']:+.1f} el {o['elevation_deg']:+.1f} deg "
                      f"{o['distance_m']:.2f} m p {o['p_max']:.2f} ({o['cells']} cells)"
                      for o in summary.objects) or "none"
+    late = f", {summary.late_slots} late slots skipped" if summary.late_slots else ""
     print(f"{summary.steps} steps in {summary.duration_s:.1f} s ({summary.rate_hz:.1f} Hz, "
-          f"jitter {summary.jitter_ms:.1f} ms, {summary.wall_s:.1f} s wall), "
+          f"jitter {summary.jitter_ms:.1f} ms, {summary.wall_s:.1f} s wall{late}), "
           f"{len(summary.gaze)} gaze shifts; objects: {objs}; {summary.stopped}"
           + (f"; wrote {out}/summary.json" if out else ""))
     if summary.failed:

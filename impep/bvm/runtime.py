@@ -29,7 +29,7 @@ import math
 import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -210,6 +210,7 @@ class RunSummary:
     objects_now: list = field(default_factory=list)  # those in the final map
     mean_entropy: float = 0.0
     stopped: str = "duration reached"
+    late_slots: int = 0          # step slots skipped because the loop could not keep up
     scenario: str | None = None
     failed: bool = False
 
@@ -448,18 +449,17 @@ class Runtime:
         t0 = self._timed("vision_model", t0)
         salience = None
         if self.audition is not None and self.cues is not None:
-            # the cue vectors of one step (about ten 10 ms instants) are far from independent:
-            # their evidence is averaged, one observation per step
+            # the cue vectors of one step (one per 50 ms buffer) are far from independent: they
+            # are pooled into one observation per step, their mean (ITD and each ILD), which
+            # is also one evaluation of the model instead of one per buffer
             active = [c for c in self.cues.take() if getattr(c, "active", False)]
             if active:
-                s1 = np.zeros(self.grid.shape, np.float32)
-                s0 = np.zeros(self.grid.shape, np.float32)
-                for c in active:
-                    a1, a0 = self.audition.loglik(c)
-                    s1 += a1
-                    s0 += a0
-                s1 /= len(active)
-                s0 /= len(active)
+                c = active[0] if len(active) == 1 else replace(
+                    active[-1], tau=float(np.mean([a.tau for a in active])),
+                    ild=np.mean([a.ild for a in active], axis=0))
+                a1, a0 = self.audition.loglik(c)
+                s1 = np.array(a1, np.float32)
+                s0 = np.array(a0, np.float32)
                 salience = auditory_salience(s1 - s0, self.grid, self._table_phi)
                 if self._occupancy is not None:
                     # a voice alone never confirms a cell (bvm.audio_ceiling): audition adds
@@ -505,9 +505,18 @@ class Runtime:
         last_objects = t_start
         step_times: list[float] = []
         k = 0
+        slot = 0
         try:
             while not self.stop_event.is_set():
-                t_due = t_start + (k + 1) * self.dt
+                slot += 1
+                if not self.fast:
+                    # steps stay on the grid t0 + k·Δt: a step that could not keep up skips
+                    # the slots it missed rather than drifting (counted as late)
+                    behind = int((self.clock.now() - t_start) / self.dt)
+                    if behind >= slot:
+                        s.late_slots += behind - slot + 1
+                        slot = behind + 1
+                t_due = t_start + slot * self.dt
                 if duration is not None and t_due - t_start > duration + 1e-9:
                     break
                 self.clock.advance_to(t_due)
