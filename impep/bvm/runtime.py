@@ -262,7 +262,7 @@ def shift_like_map(a: np.ndarray, si: int, sj: int, wrap_theta: bool) -> np.ndar
 #: the most one step of audition may raise a cell's log-odds (nats). With the default ceiling
 #: (0.45) a cell's own odds would stop at 0.5, but the prediction mixes in its neighbours
 #: (local motion), which lifts a voiced region further: measured on the single_speaker scene,
-#: audio-only cells peaked at 0.674 with (0.45, 0.2) and at 0.744 with (0.5, 0.3), both
+#: audio-only cells peaked at 0.685 with (0.45, 0.2) and at 0.744 with (0.5, 0.3), both
 #: below the 0.75 report threshold; (0.6, 0.5) reached 0.76
 AUDIO_STEP_LOGODDS = 0.2
 
