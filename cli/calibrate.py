@@ -16,9 +16,8 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from .calibrate_binaural import add_binaural
-from .common import Parser, RunFailure, UsageError, add_verbose, run_main
+from .common import Body, Parser, RunFailure, UsageError, add_verbose, run_main
 
-Body = Callable[[argparse.Namespace], int]
 
 
 # --------------------------------------------------------------------------------------------

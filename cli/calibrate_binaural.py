@@ -14,11 +14,8 @@ import signal
 import sys
 import threading
 from pathlib import Path
-from typing import Callable
 
-from .common import RunFailure, UsageError, add_verbose
-
-Body = Callable[[argparse.Namespace], int]
+from .common import Body, RunFailure, UsageError, add_verbose
 
 
 def add_binaural(sub: argparse._SubParsersAction) -> Body:
@@ -75,15 +72,14 @@ def run(args: argparse.Namespace) -> int:
     from impep.drivers.base import scheme_of
     simulated = args.fake or scheme_of(rig.devices.ptu) == scheme_of(rig.devices.audio) == "fake"
     live_sessions = len(rig.binaural_calibration.distances) if sessions is None else len(sessions)
-    ask = None
-    if not simulated and live_sessions > 1:
-        if not sys.stdin.isatty():
-            raise UsageError("the plan has several distances and the loudspeaker is moved by "
-                             "hand between them: run one session at a time with --session N")
-    if not simulated:
-        def ask(prompt: str) -> None:
-            if sys.stdin.isatty():
-                input(prompt + " ")
+    if not simulated and live_sessions > 1 and not sys.stdin.isatty():
+        raise UsageError("the plan has several distances and the loudspeaker is moved by "
+                         "hand between them: run one session at a time with --session N")
+
+    def ask(prompt: str) -> None:
+        # the operator moves the loudspeaker; with one session and no terminal, just go on
+        if sys.stdin.isatty():
+            input(prompt + " ")
 
     stop = threading.Event()
     presses = {"n": 0}
@@ -101,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         outcome = run_binaural(rig, fake=args.fake, out=out, resume=args.resume,
                                sessions=sessions, keep_raw=args.keep_raw, report=args.report,
-                               seed=args.seed, stop=stop, ask=ask)
+                               seed=args.seed, stop=stop, ask=None if simulated else ask)
     except JournalError as exc:
         raise UsageError(str(exc)) from None
     except CalibrationUsageError as exc:

@@ -17,6 +17,10 @@ EXIT_FAILURE = 1
 EXIT_USAGE = 2
 
 
+#: what a command's body is: parsed arguments in, exit code out
+Body = Callable[[argparse.Namespace], int]
+
+
 class UsageError(Exception):
     """Bad usage or bad configuration: exit 2 with this message."""
 
@@ -38,7 +42,7 @@ def add_verbose(parser: argparse.ArgumentParser) -> None:
                         help="show debug logging and tracebacks")
 
 
-def run_main(prog: str, body: Callable[[argparse.Namespace], int],
+def run_main(prog: str, body: Body,
              parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
     """Parse ``argv``, run ``body``, and turn exceptions into the exit codes above."""
     args = parser.parse_args(argv)

@@ -158,7 +158,7 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
                         f"it, then press Enter")
                 source = np.array([0.0, 0.0, d])
             progress = Progress(plan, plan.session_size(), plan.session_size() -
-                                len(session_todo), stream, clock=ptu.clock)
+                                len(session_todo), stream)
             sweep = BinauralSweep(plan, journal, ptu, audio, geometry=rig.head_geometry(),
                                   source_position=source, cues=cues, seed=seed,
                                   keep_raw=keep_raw, progress=progress, stop=stop)

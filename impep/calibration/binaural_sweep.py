@@ -64,7 +64,7 @@ class Progress:
     line is written every ``every_s`` seconds."""
 
     def __init__(self, plan: SweepPlan, total: int, done: int, stream: TextIO | None = None,
-                 every_s: float = 10.0, clock: Clock | None = None) -> None:
+                 every_s: float = 10.0) -> None:
         self.plan = plan
         self.total = total
         self.done0 = done
@@ -72,7 +72,6 @@ class Progress:
         self.stream = stream if stream is not None else sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.every_s = every_s
-        self.clock = clock
         self.t0 = time.monotonic()
         self._last = -math.inf
         self._line = ""

@@ -72,15 +72,18 @@ def test_gaze_goes_to_the_evidence_within_the_limits(grid):
 def test_targets_beyond_the_limits_are_never_chosen(grid):
     f = OccupancyFilter(grid)
     l1, l0, _ = evidence(grid, 5, 0.0, -80 * DEG, half=(3, 1))   # far below the tilt range
-    f.step(l1, l0)
+    for _ in range(2):
+        f.step(l1, l0)
     m = Explorer(grid).evaluate(f)
+    assert m.utility.max() > 0
     g = GazeChooser(grid, LIMITS)
     ok, tp, tt = g.reachable(0.0, 0.0)
     best = np.unravel_index(np.argmax(m.utility), m.utility.shape)
     assert not ok[best]                                  # the unconstrained argmax is out
-    target = g.choose(1.0, m.utility, 0.0, 0.0)
-    if target is not None:
-        assert LIMITS[1][0] <= target[1] <= LIMITS[1][1]
+    target = g.choose(1.0, m.utility, 0.0, 0.0)          # the best site inside instead
+    assert target is not None
+    pan, tilt = target
+    assert LIMITS[1][0] <= tilt <= LIMITS[1][1] and LIMITS[0][0] <= pan <= LIMITS[0][1]
 
 
 def test_damping_dwell_hysteresis_and_dead_zone(grid):

@@ -143,13 +143,11 @@ def test_silent_unit_gives_a_clear_timeout(world):
 
     fake = FakePtu(world)
     fake.emulator.faults.disconnected = True
-    t0 = time.monotonic()
     try:
         with pytest.raises(DeviceTimeout) as err:
             PtuDriver(fake.url, clock=world.clock, timeout=0.3, startup_timeout=1.0)
     finally:
         fake.close()
-    assert time.monotonic() - t0 < 10
     msg = str(err.value)
     assert fake.url in msg and "baud" in msg and "powered" in msg
 

@@ -43,10 +43,13 @@ def test_fast_clock_followers_wake_when_time_is_advanced():
 
 def test_scaled_clock_runs_faster_than_wall_time():
     c = SimClock(rate=50.0)
+    w0 = time.monotonic()
     t0 = c.now()
     c.sleep(1.0)                # 1 simulated second = 20 ms of wall time
     elapsed = c.now() - t0
-    assert 1.0 <= elapsed < 10.0
+    wall = time.monotonic() - w0
+    # simulated time is rate × wall time, and a sleep lasts at least what was asked
+    assert 1.0 <= elapsed <= 50.0 * wall + 1e-6
     assert c.wall_seconds(1.0) == pytest.approx(0.02)
 
 
