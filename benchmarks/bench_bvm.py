@@ -230,8 +230,8 @@ def main() -> None:
 
     rng = np.random.default_rng(0)
 
-    def filter_case(g, motions, goal, label, numpy_too=False):
-        f = OccupancyFilter(g, motions=motions)
+    def filter_case(g, motions, goal, label, numpy_too=False, marginals=True):
+        f = OccupancyFilter(g, motions=motions, marginals=marginals)
         l1 = rng.normal(0, 1, g.shape).astype(np.float32)
         l0 = np.zeros(g.shape, np.float32)
         t = best_of(lambda: f.step(l1, l0), reps)
@@ -241,7 +241,7 @@ def main() -> None:
         mem = f"{(f.nbytes + peak) / MB:.0f} MB = {(f.nbytes + peak) / sb:.2f}× state"
         row(label, f"{g.size:,} × {f.n_motions}", t, goal, moved, mem)
         if numpy_too:
-            tn = best_of(lambda: numpy_filter_step(f._buf, l0, l1, f.motions, f.epsilon,
+            tn = best_of(lambda: numpy_filter_step(f.buffer, l0, l1, f.motions, f.epsilon,
                                                    f.motion_mix, f.prior, g.wraps_theta), 1)
             row("  before: numpy filter step", f"{g.size:,} × {f.n_motions}", tn, None, moved,
                 note=f"numba is {tn / t:.0f}× faster")
@@ -250,6 +250,20 @@ def main() -> None:
         return t
 
     t_step = filter_case(seed_grid, 27, 0.012, "filter step N=10, Δθ=1°, Δφ=2°", numpy_too=True)
+    filter_case(seed_grid, 27, None, "  same without the fused entropy and P(O=1)",
+                marginals=False)
+    f = OccupancyFilter(seed_grid)
+    f.step(None, None)
+    f.rotate_head(0.0, 2.1 * DEG)        # a tilt: the state did not come from a step
+    from impep.bvm import explore_kernels
+    ent = np.empty(seed_grid.shape, np.float32)
+    occ = np.empty(seed_grid.shape, np.float32)
+    t_ent = best_of(lambda: explore_kernels.entropy_and_occupancy(f.buffer, ent, occ, 0), reps)
+    row("  entropy and P(O=1) as a separate pass", f"{seed_grid.size:,} × 27", t_ent, None,
+        seed_grid.memory_bytes(27)["state"] + 2 * ent.nbytes,
+        note="what the fused last pass saves")
+    f = None
+    gc.collect()
     threads = numba.get_num_threads()
     numba.set_num_threads(1)
     filter_case(seed_grid, 27, None, "  same on 1 thread")
@@ -263,9 +277,9 @@ def main() -> None:
         f.step(l1, l0)
     t_pan = best_of(pan_and_step, reps)
     sb = seed_grid.memory_bytes(27)["state"]
-    row("  egomotion pan + filter step (shift fused)", f"{seed_grid.size:,} × 27", t_pan, None,
+    row("  egomotion pan + filter step", f"{seed_grid.size:,} × 27", t_pan, None,
         2 * sb + 2 * l1.nbytes, f"{f.nbytes / MB:.0f} MB = {f.nbytes / sb:.2f}× state",
-        note="double-buffered: the rows move")
+        note="a pan relabels the rows: no data moves")
     f = None
     gc.collect()
     filter_case(Grid(20, 1.0, 2.5, 1 * DEG, 2 * DEG), 27, 0.025, "filter step N=20")

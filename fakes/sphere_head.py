@@ -19,6 +19,11 @@ from impep.geometry import HeadGeometry
 SPEED_OF_SOUND = 343.0  # m/s, air at 20 °C
 
 
+def _kernels():
+    from . import sphere_kernels      # numba: compiled (or loaded from cache) on first use
+    return sphere_kernels
+
+
 def sphere_response(f: np.ndarray, r: float, theta: float, a: float,
                     c: float = SPEED_OF_SOUND, threshold: float = 1e-8) -> np.ndarray:
     """Pressure on a rigid sphere relative to the free field at its centre.
@@ -50,36 +55,10 @@ def sphere_response(f: np.ndarray, r: float, theta: float, a: float,
     if r <= a:
         raise ValueError(f"source distance {r} m must exceed the sphere radius {a} m")
     # f = 0: the limit, taken at 0.5 Hz (a near source's pressure ratio is not 1 at DC)
-    f = np.where(f > 0, f, 0.5)
-    out = np.ones(f.shape, dtype=complex)
-    pos = f > 0
-    x = math.cos(theta)
-    mu = 2.0 * np.pi * f[pos] * a / c
-    rho = r / a
-    zr = 1.0 / (1j * mu * rho)
-    za = 1.0 / (1j * mu)
-    qr2, qr1 = zr, zr * (1.0 - zr)
-    qa2, qa1 = za, za * (1.0 - za)
-    p2, p1 = 1.0, x
-    total = zr / (za * (za - 1.0))
-    total = total + 3.0 * x * zr * (zr - 1.0) / (za * (2.0 * za * za - 2.0 * za + 1.0))
-    m = 2
-    m_min = float(mu.max()) + 3.0
-    while True:
-        qr = -(2 * m - 1) * zr * qr1 + qr2
-        qa = -(2 * m - 1) * za * qa1 + qa2
-        p = ((2 * m - 1) * x * p1 - (m - 1) * p2) / m
-        term = (2 * m + 1) * p * qr / ((m + 1) * za * qa - qa1)
-        total = total + term
-        m += 1
-        qr2, qr1, qa2, qa1, p2, p1 = qr1, qr, qa1, qa, p1, p
-        if m > m_min and np.all(np.abs(term) <= threshold * np.abs(total)):
-            break
-        if m > 1000:  # pragma: no cover - the series converges well before
-            break
-    # D&M's sign convention is e^{+iωt}; conjugate to numpy's (delay ↔ e^{−iωt})
-    out[pos] = np.conj(rho * np.exp(-1j * mu) * total / (1j * mu))
-    out[np.asarray(f) == 0.5] = np.abs(out[np.asarray(f) == 0.5])
+    dc = ~(f > 0)
+    mu = 2.0 * np.pi * np.where(dc, 0.5, f) * a / c
+    out = _kernels().sphere_series(mu, float(r) / a, math.cos(theta), float(threshold))
+    out[dc] = np.abs(out[dc])
     return out
 
 

@@ -84,8 +84,10 @@ class Explorer:
             raise ValueError(f"Explorer: the filter's grid {filt.grid.shape} is not the "
                              f"explorer's {self.grid.shape}")
         k = _kernels()
-        # the filter's buffer in its internal layout (same package: see kernels.py)
-        k.entropy_and_occupancy(filt._buf, self._ent, self._occ)
+        # the step has usually summed them already, in its last pass over the state
+        ent, occ = filt.marginals()
+        np.copyto(self._ent, ent)
+        np.copyto(self._occ, occ)
         k.frontier_utility(self._ent, self._occ, self.grid.wraps_theta, self.threshold,
                            self._frontier, self._grad, self._free)
         on = self._frontier >= 0

@@ -1,14 +1,13 @@
 """Numba kernels of the entropy-based exploration (imported lazily by exploration.py).
 
-They read the filter's buffer in its internal layout ``buf[i, v, o, k, j]`` (azimuth,
-motion, occupancy, distance, elevation; see :mod:`impep.bvm.kernels`).
+They read the filter's buffer in its internal layout ``buf[i, v, o, k, j]`` (azimuth row,
+rotated by ``rot``; motion, occupancy, distance, elevation; see :mod:`impep.bvm.kernels`).
 
 The joint entropy needs one logarithm per (cell, o, v): 17.5 million at the seed's 324,000
-cells × 54 states. ``np.log`` is not vectorised by numba on this machine, so the logarithm
-is computed from the float's bits: log2(p) = e + log2(m) with p = m·2^e, m ∈ [1, 2), and
-log2(m) ≈ (m − 1)·P5(m), a degree-5 polynomial fitted on [1, 2] (max error 1.9e-5 in log2,
-so the entropy is within 1.3e-5·Σp = 1.3e-5 nats of the exact value). Pure integer and float
-arithmetic, which LLVM vectorises over the contiguous elevation axis.
+cells × 54 states; it is computed from the float's bits (:func:`impep.bvm.kernels.
+neg_plogp_add`). The filter's step computes it already in its last pass over the state
+(:meth:`impep.bvm.OccupancyFilter.marginals`); :func:`entropy_and_occupancy` is the separate
+pass for a state that did not come from a step (after a reset, a tilt shift).
 """
 
 from __future__ import annotations
@@ -16,45 +15,33 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-# log2(m)/(m-1) on [1, 2], Chebyshev fit converted to a power series (numpy.polynomial)
-_C0, _C1, _C2 = np.float32(3.11075639), np.float32(-3.30890996), np.float32(2.58092798)
-_C3, _C4, _C5 = np.float32(-1.22147409), np.float32(0.31554175), np.float32(-0.0341732)
-_LN2 = np.float32(0.6931471805599453)
+from .kernels import neg_plogp_add
 
 
-@njit(parallel=True, fastmath=True, cache=True)
-def entropy_and_occupancy(buf, ent, occ):
-    """ent[k, i, j] = −Σ_{o,v} p ln p (nats); occ[k, i, j] = Σ_v p(o=1, v)."""
+@njit(parallel=True, fastmath=True, cache=True, nogil=True)
+def entropy_and_occupancy(buf, ent, occ, rot):
+    """ent[k, g, j] = −Σ_{o,v} p ln p (nats); occ[k, g, j] = Σ_v p(o=1, v); g = i − rot."""
     nt, V, _, n, npf = buf.shape
     for i in prange(nt):
+        g = (i - rot) % nt
         mant = np.empty(npf, np.int32)
-        mf = mant.view(np.float32)
         acc = np.empty(npf, np.float32)
         p1 = np.empty(npf, np.float32)
         for k in range(n):
             acc[:] = 0.0
             p1[:] = 0.0
-            for o in range(2):
-                for v in range(V):
-                    row = buf[i, v, o, k]
-                    bits = row.view(np.int32)
-                    for j in range(npf):
-                        mant[j] = (bits[j] & 0x007FFFFF) | 0x3F800000
-                    for j in range(npf):
-                        e = np.float32(((bits[j] >> 23) & 0xFF) - 127)
-                        m = mf[j]
-                        poly = ((((_C5 * m + _C4) * m + _C3) * m + _C2) * m + _C1) * m + _C0
-                        p = row[j]
-                        acc[j] -= p * (e + (m - np.float32(1.0)) * poly) * _LN2
-                    if o == 1:
-                        for j in range(npf):
-                            p1[j] += row[j]
+            for v in range(V):
+                neg_plogp_add(buf[i, v, 0, k], acc, mant)
+                row = buf[i, v, 1, k]
+                neg_plogp_add(row, acc, mant)
+                for j in range(npf):
+                    p1[j] += row[j]
             for j in range(npf):
-                ent[k, i, j] = acc[j]
-                occ[k, i, j] = p1[j]
+                ent[k, g, j] = acc[j]
+                occ[k, g, j] = p1[j]
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def frontier_utility(ent, occ, wrap_theta, threshold, frontier, grad, free):
     """Per line of sight (i, j): the frontier cell (the one just before the first cell with
     P(O=1) > threshold; the farthest cell when there is none; −1 when the first cell is

@@ -18,14 +18,20 @@ per step along (ρ, θ, φ)). One step, with antecedent a = c − v:
 Outputs: P(O_c = 1) = Σ_v β(1, v) and the motion distribution Σ_o β(o, v).
 
 Egomotion (rotation only, seed 002 §4.1.1) is an index shift of θ and φ with the sub-cell
-remainder kept for the next shift. On a full turn of azimuth a pan is kept pending and fused
-into the next prediction (antecedent c − v − (0, Δi, 0); θ wraps, so this is exactly the shift
-followed by the step) and costs no extra pass over the map; reading the state first applies
-it. Tilts (φ shifts, which fill with the prior) are applied at once.
+remainder kept for the next shift. On a full turn of azimuth a θ shift is a relabelling of the
+rows: the buffer holds grid row g in row (g + rot) mod n_θ, a pan only changes ``rot``, and
+the kernels index the observations and outputs through it (no data moves; reading
+:attr:`OccupancyFilter.state` first puts the rows back in grid order). φ shifts (tilts, which
+fill with the prior) and θ shifts of a partial turn move the data.
+
+The step's last pass can also sum, per cell, the joint entropy −Σ_{o,v} P ln P and P(O = 1)
+while the new values are in cache (``marginals=True``, the default): the exploration needs
+both every step, and a separate pass over the 70 MB state would cost as much again as the
+memory traffic of the step itself.
 
 Memory: one float32 state buffer (2|V| values per cell: 70 MB at 324,000 cells × 27 motions),
 updated in place row by row (each thread keeps the two old rows it still needs); a second
-buffer appears for the egomotion shift and for motion sets with |di| > 1 (double-buffered).
+buffer appears for φ shifts and for motion sets with |di| > 1 (double-buffered).
 """
 
 from __future__ import annotations
@@ -93,6 +99,9 @@ class OccupancyFilter:
         Fraction m of the uniform motion distribution mixed back in at each prediction, [0, 1[.
     prior : float
         Prior occupancy P(O = 1) of a cell with no history, in ]0, 1[.
+    marginals : bool
+        Compute each cell's joint entropy and P(O = 1) in the step's last pass (see
+        :meth:`marginals`).
 
     Attributes
     ----------
@@ -104,7 +113,7 @@ class OccupancyFilter:
     """
 
     def __init__(self, grid: Grid, motions: int | np.ndarray = 27, epsilon: float = 0.01,
-                 motion_mix: float = 0.01, prior: float = 0.1) -> None:
+                 motion_mix: float = 0.01, prior: float = 0.1, marginals: bool = True) -> None:
         if not isinstance(grid, Grid):
             raise TypeError(f"OccupancyFilter: grid must be an impep.bvm.Grid, got "
                             f"{type(grid).__name__}")
@@ -125,7 +134,11 @@ class OccupancyFilter:
         self._spare: np.ndarray | None = None        # second buffer: shifts, wide motions
         self._inplace = bool(np.all(np.abs(self.motions[:, 1]) <= 1))
         self._edge: np.ndarray | None = None
-        self._pending = 0                            # whole-cell θ shift not yet applied
+        self._rot = 0                   # grid row g is buffer row (g + rot) mod n_theta
+        self.fused_marginals = bool(marginals)
+        self._ent = np.empty(grid.shape, np.float32)
+        self._occ = np.empty(grid.shape, np.float32)
+        self._fresh = False             # _ent, _occ describe the current state
         self._zeros: np.ndarray | None = None
         self._remainder = [0.0, 0.0]
         self.steps = 0
@@ -147,16 +160,20 @@ class OccupancyFilter:
     @property
     def buffer(self) -> np.ndarray:
         """The state in its internal layout ``(n_theta, V, 2, n, n_phi)`` (float32, C order;
-        see :mod:`impep.bvm.kernels`), any pending egomotion applied: for other kernels (the
-        exploration's entropy) to read without a copy."""
-        self._apply_pending()
+        see :mod:`impep.bvm.kernels`), its rows put back in grid order first: for other
+        kernels to read without a copy (:attr:`rotated_buffer` avoids the reordering)."""
+        self._unrotate()
         return self._data
 
-    _buf = buffer
+    @property
+    def rotated_buffer(self) -> tuple[np.ndarray, int]:
+        """(buffer, rot): the internal buffer as it is, grid row g in buffer row
+        (g + rot) mod n_theta (for kernels that take ``rot``)."""
+        return self._data, self._rot
 
     @property
     def state(self) -> np.ndarray:
-        self._apply_pending()
+        self._unrotate()
         return self._data.transpose(3, 0, 4, 2, 1)
 
     @property
@@ -168,7 +185,8 @@ class OccupancyFilter:
     def reset(self) -> None:
         """Every cell back to the prior P(o) / |V|; the egomotion remainder cleared."""
         _kernels().fill_prior(self._data, self.prior)
-        self._pending = 0
+        self._rot = 0
+        self._fresh = False
         self._remainder = [0.0, 0.0]
         self.steps = 0
 
@@ -202,25 +220,20 @@ class OccupancyFilter:
                              f"values (0 for no evidence). The map was not updated.")
         k = _kernels()
         args = (l0, l1, self.motions, self.epsilon, self.motion_mix, self.prior,
-                self.grid.wraps_theta, FLOOR)
-        if self._pending:
-            # egomotion fused into the prediction: antecedent c − v − (0, si, 0) (θ wraps, so
-            # this equals shifting first); double-buffered since rows move
-            spare = self._spare_buffer()
-            mot = self.motions + np.array([0, self._pending, 0], np.int64)
-            k.bof_step(self._data, spare, l0, l1, mot, *args[3:])
-            self._data, self._spare = spare, self._data
-            self._pending = 0
-        elif self._inplace:
+                self.grid.wraps_theta, FLOOR, self._rot)
+        if self._inplace:
             import numba
             chunks = max(1, min(numba.get_num_threads(), self.grid.n_theta))
             if self._edge is None or self._edge.shape[0] != chunks:
                 self._edge = np.empty((chunks, 2) + self._data.shape[1:], np.float32)
-            k.bof_step_inplace(self._data, self._edge, *args)
+            k.bof_step_inplace(self._data, self._edge, *args, self.fused_marginals,
+                               self._ent, self._occ)
+            self._fresh = self.fused_marginals
         else:
             spare = self._spare_buffer()
             k.bof_step(self._data, spare, *args)
             self._data, self._spare = spare, self._data
+            self._fresh = False
         self.steps += 1
 
     def _spare_buffer(self) -> np.ndarray:
@@ -230,18 +243,32 @@ class OccupancyFilter:
 
     # ---------------------------------------------------------------------------- outputs
     def occupancy(self) -> np.ndarray:
-        """P(O_c = 1) per cell, float32 (n, n_theta, n_phi)."""
-        self._apply_pending()
+        """P(O_c = 1) per cell, float32 (n, n_theta, n_phi) (a new array)."""
+        if self._fresh:
+            return self._occ.copy()
         out = np.empty(self.grid.shape, np.float32)
-        _kernels().occupancy(self._data, out)
+        _kernels().occupancy(self._data, out, self._rot)
         return out
+
+    def marginals(self) -> tuple[np.ndarray, np.ndarray]:
+        """(entropy, occupancy) per cell, float32 (n, n_theta, n_phi): the joint entropy
+        H(C) = −Σ_{o,v} P(o, v) ln P(o, v) (nats; 1.3e-5 nats accurate, see
+        :mod:`impep.bvm.kernels`) and P(O_c = 1).
+
+        Computed by the last step when it could (``marginals=True``, in-place step) or by a
+        pass over the state now. The arrays belong to the filter and are overwritten by the
+        next step: copy them to keep them."""
+        if not self._fresh:
+            from impep.bvm import explore_kernels
+            explore_kernels.entropy_and_occupancy(self._data, self._ent, self._occ, self._rot)
+            self._fresh = True
+        return self._ent, self._occ
 
     def motion_distribution(self, occupied: bool = False) -> np.ndarray:
         """Per cell the motion distribution, float32 (n, n_theta, n_phi, V): Σ_o P(o, v), or
         P(v | O = 1) with ``occupied=True``. Motion v is ``motions[v]`` (dk, di, dj)."""
-        self._apply_pending()
         out = np.empty(self.grid.shape + (self.n_motions,), np.float32)
-        _kernels().motion_marginal(self._data, out, bool(occupied))
+        _kernels().motion_marginal(self._data, out, bool(occupied), self._rot)
         return out
 
     # ---------------------------------------------------------------------------- egomotion
@@ -272,23 +299,25 @@ class OccupancyFilter:
             self._remainder[ax] = total - c * step
             cells.append(int(c))
         si, sj = cells
-        if g.wraps_theta and not sj:
-            # a pan on a full turn: kept pending and fused into the next step's prediction
-            # (or applied when the state is read), so it costs no extra pass over the map
-            self._pending = (self._pending + si) % g.n_theta
-        elif si or sj:
-            self._apply_pending()
+        if si or sj:
+            self._fresh = False
+        if g.wraps_theta:
+            # a pan on a full turn relabels the rows: what was grid row g − si is now row g
+            self._rot = (self._rot - si) % g.n_theta
+            si = 0
+        if si or sj:
             spare = self._spare_buffer()
             _kernels().shift_state(self._data, spare, si, sj, self.prior, g.wraps_theta)
             self._data, self._spare = spare, self._data
-        return si, sj
+        return cells[0], cells[1]
 
-    def _apply_pending(self) -> None:
-        if self._pending:
+    def _unrotate(self) -> None:
+        """Put the buffer's rows back in grid order (rot = 0)."""
+        if self._rot:
             spare = self._spare_buffer()
-            _kernels().shift_state(self._data, spare, self._pending, 0, self.prior, True)
+            _kernels().shift_state(self._data, spare, -self._rot, 0, self.prior, True)
             self._data, self._spare = spare, self._data
-            self._pending = 0
+            self._rot = 0
 
     def rotate_head(self, dpan: float, dtilt: float = 0.0) -> tuple[int, int]:
         """Egomotion: the head turned by ``dpan`` (rad, positive left) and tilted by ``dtilt``

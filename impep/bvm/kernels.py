@@ -1,7 +1,10 @@
 """Numba kernels of the BVM (imported lazily: ``import impep.bvm`` does not import numba).
 
 The filter's state buffer has the memory layout ``(n_theta, V, 2, n, n_phi)`` (float32,
-C order): for one azimuth row every motion, occupancy state and distance is a contiguous run
+C order), its azimuth rows rotated: on a full turn of azimuth the grid's row g is held in
+buffer row (g + rot) mod n_theta, so that a pan (a whole-cell θ shift) only changes ``rot``
+and moves no data. The kernels take ``rot`` and index the grid-shaped arrays (observations,
+outputs) by g. Within a row: for one azimuth row every motion, occupancy state and distance is a contiguous run
 over elevation, so the prediction through the antecedent cells c − v reads shifted contiguous
 runs (SIMD-friendly) and the three azimuth rows a row needs stay in cache: each state value
 crosses the memory bus once per step. The public view is :attr:`OccupancyFilter.state`.
@@ -23,11 +26,41 @@ _FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 # --------------------------------------------------------------------------------------------
+# −p ln p from the float's bits (for the joint entropy of the exploration)
+#
+# ``np.log`` is not vectorised by numba on this machine, so log2(p) = e + log2(m) with
+# p = m·2^e, m ∈ [1, 2), and log2(m) ≈ (m − 1)·P5(m), a degree-5 polynomial fitted on [1, 2]
+# (Chebyshev fit converted to a power series with numpy.polynomial; max error 1.9e-5 in log2,
+# so an entropy is within 1.3e-5·Σp nats of the exact value). Integer and float arithmetic
+# only, which LLVM vectorises over a contiguous run.
+
+_C0, _C1, _C2 = np.float32(3.11075639), np.float32(-3.30890996), np.float32(2.58092798)
+_C3, _C4, _C5 = np.float32(-1.22147409), np.float32(0.31554175), np.float32(-0.0341732)
+_LN2 = np.float32(0.6931471805599453)
+
+
+@njit(fastmath=True, inline="always", nogil=True)
+def neg_plogp_add(row, acc, mant):
+    """acc[f] −= row[f] ln row[f] for a contiguous float32 ``row`` (values > 0); ``mant``:
+    int32 scratch of the same length."""
+    bits = row.view(np.int32)
+    mf = mant.view(np.float32)
+    for f in range(row.size):
+        mant[f] = (bits[f] & 0x007FFFFF) | 0x3F800000
+    for f in range(row.size):
+        e = np.float32(((bits[f] >> 23) & 0xFF) - 127)
+        m = mf[f]
+        poly = ((((_C5 * m + _C4) * m + _C3) * m + _C2) * m + _C1) * m + _C0
+        acc[f] -= row[f] * (e + (m - np.float32(1.0)) * poly) * _LN2
+
+
+# --------------------------------------------------------------------------------------------
 # Bayesian occupancy filter (Tay et al. 2008; seed 002 §4.1.1)
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
-def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
-    """One prediction + estimation step, ``src4`` → ``dst4`` (both ``(nT, V, 2, N, nP)``).
+def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot):
+    """One prediction + estimation step, ``src4`` → ``dst4`` (both ``(nT, V, 2, N, nP)``,
+    rows rotated by ``rot``, see the module docstring).
 
     ``ll0``, ``ll1``: (N, nT, nP) log-likelihoods of the observations for O = 0 and O = 1;
     ``mot``: (V, 3) int64 displacements (dk, di, dj) per step. Each (row, motion, o) block is
@@ -107,11 +140,12 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
             for f in range(M):
                 A1[f] += d1[f]
         nbad = 0
+        g = (i - rot) % nT
         for k in range(N):
             for j in range(nP):
                 f = k * nP + j
-                a = ll0[k, i, j]
-                b = ll1[k, i, j]
+                a = ll0[k, g, j]
+                b = ll1[k, g, j]
                 if not (math.isfinite(a) and math.isfinite(b)):
                     nbad += 1
                     a = np.float32(0.0)
@@ -140,15 +174,18 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
 
 
 @njit(fastmath=_FAST, inline="always", nogil=True)
-def _bof_row(i, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, mot, e, pa0, pa1,
-             keep, share, fl, N, nP):
-    """Row i of the in-place step, written over ``out`` (= row i, (V, 2, N·nP)).
+def _bof_row(i, g, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, mot, e, pa0,
+             pa1, keep, share, fl, N, nP, stats, ent, occ, mant):
+    """Row i of the in-place step, written over ``out`` (= row i, (V, 2, N·nP)); ``g`` the
+    grid row it holds (the observations' and the statistics' index).
 
     Motion slice v of the new row only depends on slice v of the old rows i − di: for
     di = −1 it reads ``nxt`` (old row i + 1, not yet overwritten); for di = 0 its own old
     slice, copied to ``tmp`` (2, N·nP) first; for di = +1 the old row i − 1 kept in ``prev``,
     and it saves its own old slice into ``save`` for row i + 1. So only 2/3 of a row is copied,
-    in cache."""
+    in cache. With ``stats`` the last pass also sums, per cell of the new row, the joint
+    entropy −Σ p ln p into ``ent`` and P(O = 1) into ``occ`` (both (N, nT, nP), row g), while
+    the values are in cache (``S0``, ``S1`` are reused as accumulators; ``mant`` scratch)."""
     V = out.shape[0]
     M = N * nP
     for f in range(M):
@@ -214,8 +251,8 @@ def _bof_row(i, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, m
     for k in range(N):
         for j in range(nP):
             f = k * nP + j
-            a = ll0[k, i, j]
-            b = ll1[k, i, j]
+            a = ll0[k, g, j]
+            b = ll1[k, g, j]
             if not (math.isfinite(a) and math.isfinite(b)):
                 nbad += 1
                 a = np.float32(0.0)
@@ -238,12 +275,30 @@ def _bof_row(i, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, m
         d1 = out[v, 1]
         for f in range(M):
             d1[f] = max(d1[f] * S1[f] + A1[f], fl)
+    if stats:
+        # S0, S1 are free now: entropy and occupancy accumulators over the row's cells
+        for f in range(M):
+            S0[f] = 0.0
+            S1[f] = 0.0
+        for v in range(V):
+            neg_plogp_add(out[v, 0], S0, mant)
+            neg_plogp_add(out[v, 1], S0, mant)
+            d1 = out[v, 1]
+            for f in range(M):
+                S1[f] += d1[f]
+        for k in range(N):
+            for j in range(nP):
+                ent[k, g, j] = S0[k * nP + j]
+                occ[k, g, j] = S1[k * nP + j]
     return nbad
 
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
-def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
-    """The step of :func:`bof_step` done in place (motions with |di| <= 1 only).
+def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot, stats, ent,
+                     occ):
+    """The step of :func:`bof_step` done in place (motions with |di| <= 1 only); with
+    ``stats`` it also writes each cell's joint entropy (nats) and P(O = 1) into ``ent`` and
+    ``occ`` ((N, nT, nP), grid order; see :func:`_bof_row`).
 
     The rows are split into ``edge6.shape[0]`` chunks, one per thread; each thread keeps the
     old slices it still needs in a small scratch (in cache, see :func:`_bof_row`), and the old
@@ -279,6 +334,7 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
         A1 = np.empty(M, np.float32)
         S0 = np.empty(M, np.float32)
         S1 = np.empty(M, np.float32)
+        mant = np.empty(M, np.int32)
         nbad = 0
         for i in range(a, b):
             slot = (i - a) % 2
@@ -287,8 +343,9 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor):
             nxt = edge[c, 1] if i == b - 1 else buf[i + 1]
             okp = wrap or i > 0
             okn = wrap or i < nT - 1
-            nbad += _bof_row(i, prev, save, tmp, nxt, okp, okn, buf[i], A0, A1, S0, S1, ll0, ll1,
-                             mot, e, pa0, pa1, keep, share, fl, N, nP)
+            nbad += _bof_row(i, (i - rot) % nT, prev, save, tmp, nxt, okp, okn, buf[i], A0, A1,
+                             S0, S1, ll0, ll1, mot, e, pa0, pa1, keep, share, fl, N, nP, stats,
+                             ent, occ, mant)
         bad[c] = nbad
     return bad.sum()
 
@@ -337,24 +394,27 @@ def fill_prior(dst, prior1):
 
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
-def occupancy(src, out):
-    """``out`` (N, nT, nP) = Σ_v P(O = 1, v)."""
+def occupancy(src, out, rot):
+    """``out`` (N, nT, nP) = Σ_v P(O = 1, v), in grid order (buffer rows rotated by ``rot``)."""
     nT, V, _, N, nP = src.shape
     for i in prange(nT):
+        g = (i - rot) % nT
         for k in range(N):
             for j in range(nP):
-                out[k, i, j] = 0.0
+                out[k, g, j] = 0.0
             for v in range(V):
                 s = src[i, v, 1, k]
                 for j in range(nP):
-                    out[k, i, j] += s[j]
+                    out[k, g, j] += s[j]
 
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
-def motion_marginal(src, out, occupied_only):
-    """``out`` (N, nT, nP, V) = Σ_o P(o, v), or P(v | O = 1) when ``occupied_only``."""
+def motion_marginal(src, out, occupied_only, rot):
+    """``out`` (N, nT, nP, V) = Σ_o P(o, v), or P(v | O = 1) when ``occupied_only``, in grid
+    order (buffer rows rotated by ``rot``)."""
     nT, V, _, N, nP = src.shape
     for i in prange(nT):
+        g = (i - rot) % nT
         for k in range(N):
             for j in range(nP):
                 tot = 0.0
@@ -362,10 +422,10 @@ def motion_marginal(src, out, occupied_only):
                     x = src[i, v, 1, k, j]
                     if not occupied_only:
                         x += src[i, v, 0, k, j]
-                    out[k, i, j, v] = x
+                    out[k, g, j, v] = x
                     tot += x
                 for v in range(V):
-                    out[k, i, j, v] /= tot
+                    out[k, g, j, v] /= tot
 
 
 # --------------------------------------------------------------------------------------------

@@ -225,7 +225,7 @@ def test_bad_input_is_refused_and_leaves_the_map_alone():
         f.shift(float("nan"))
 
 
-def test_a_pan_is_fused_into_the_next_step_exactly():
+def test_a_pan_relabels_the_rows_exactly():
     g = small_grid()
     rng = np.random.default_rng(5)
     a, b = OccupancyFilter(g), OccupancyFilter(g)
@@ -233,15 +233,47 @@ def test_a_pan_is_fused_into_the_next_step_exactly():
         f.step(*evidence(g, [(2, 3, 1), (4, 9, 4)]))
     l1, l0 = rng.normal(0, 2, g.shape), rng.normal(0, 2, g.shape)
     a.shift(3 * g.dtheta)
-    a.step(l1, l0)                         # shift fused into the prediction
+    a.step(l1, l0)                         # stepped with its rows rotated
     b.shift(3 * g.dtheta)
-    _ = b.state                            # shift applied on reading
+    _ = b.state                            # rows put back in grid order on reading
     b.step(l1, l0)
+    assert a.rotated_buffer[1] != 0 and b.rotated_buffer[1] == 0
+    # every output is in grid order whatever the rotation
+    assert np.allclose(a.occupancy(), b.occupancy(), atol=1e-7)
+    assert np.allclose(a.motion_distribution(), b.motion_distribution(), atol=1e-6)
+    ea, oa = (x.copy() for x in a.marginals())
+    eb, ob = b.marginals()
+    assert np.allclose(ea, eb, atol=1e-6) and np.allclose(oa, ob, atol=1e-7)
     assert np.allclose(a.state, b.state, atol=1e-7)
     assert a.shift(-g.dtheta) == (-1, 0)
-    raw = a.buffer                         # internal layout, the pending pan applied
+    raw = a.buffer                         # internal layout, rows in grid order
     assert np.array_equal(raw.transpose(3, 0, 4, 2, 1), np.roll(b.state, -1, axis=1))
     assert np.array_equal(a.occupancy(), np.roll(b.occupancy(), -1, axis=1))
+
+
+def test_fused_marginals_equal_the_separate_pass_and_the_exact_sums():
+    g = small_grid()
+    rng = np.random.default_rng(8)
+    fused, plain = OccupancyFilter(g), OccupancyFilter(g, marginals=False)
+    for k in range(3):
+        l1, l0 = rng.normal(0, 2, g.shape), rng.normal(0, 2, g.shape)
+        for f in (fused, plain):
+            f.rotate_head(2 * g.dtheta)     # rows rotated: the outputs still in grid order
+            f.step(l1, l0)
+    ent_f, occ_f = (x.copy() for x in fused.marginals())     # summed by the step
+    ent_p, occ_p = plain.marginals()                           # a separate pass
+    np.testing.assert_allclose(ent_f, ent_p, atol=1e-6)
+    np.testing.assert_allclose(occ_f, occ_p, atol=1e-7)
+    p = fused.state.astype(np.float64)
+    exact = -(p * np.log(p)).sum(axis=(3, 4))
+    # the bit-level log is accurate to 1.9e-5 in log2: 1.3e-5 nats per unit of probability
+    assert np.abs(ent_f - exact).max() < 5e-5
+    np.testing.assert_allclose(occ_f, p[..., 1, :].sum(-1), atol=1e-6)
+    # a tilt moves the data: the marginals are recomputed, not stale
+    fused.rotate_head(0.0, 3 * g.dphi)
+    ent_t, occ_t = fused.marginals()
+    np.testing.assert_allclose(occ_t, fused.occupancy(), atol=1e-7)
+    assert not np.allclose(occ_t, occ_f)
 
 
 @pytest.mark.parametrize("n_theta, wrap", [(1, True), (3, True), (1, False)])
