@@ -45,6 +45,19 @@ def test_sphere_is_transparent_at_low_frequency_and_doubles_pressure_facing_the_
     assert back > flank
 
 
+def test_sphere_series_is_continuous_across_the_equator_and_finite_near_the_head():
+    # on the equator (θ = 90°) every odd Legendre term vanishes: a series stopped on one
+    # small term would end early there
+    f = np.fft.rfftfreq(256, 1 / FS)
+    on = sphere_response(f, 3.2, math.pi / 2, A)
+    off = sphere_response(f, 3.2, math.pi / 2 + 1e-5, A)     # 0.0006°: < 4e-4 change
+    np.testing.assert_allclose(on, off, rtol=1e-3)
+    # a source almost touching the sphere at low frequency: the Hankel recurrences would
+    # overflow without rescaling
+    near = sphere_response(f, 1.05 * A, 0.3, A)
+    assert np.all(np.isfinite(near)) and abs(near[0]) > 1.0
+
+
 @pytest.mark.parametrize("deg", [0, 45, 90, 135, 180])
 def test_sphere_low_frequency_delay_is_kuhns_three_halves(deg):
     # Kuhn (1977): below ~500 Hz the arrival relative to the centre is −(3a/2c) cos θ
