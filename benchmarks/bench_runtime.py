@@ -68,7 +68,7 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
             filt.rotate_head(p - last[0], t - last[1])
             last = (p, t)
             t1 = time.perf_counter()
-            depth = cyclopean_depth(frame.left, frame.right, srig)
+            depth = cyclopean_depth(frame.left, frame.right, srig, full_resolution=False)
             t2 = time.perf_counter()
             l1, l0 = vision.loglik(depth)
             l1 = np.array(l1, np.float32)

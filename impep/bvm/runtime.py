@@ -441,7 +441,9 @@ class Runtime:
         if self._occupancy is not None and (si or sj):
             self._occupancy = shift_like_map(self._occupancy, si, sj, self.grid.wraps_theta)
         t0 = self._timed("egomotion", t0)
-        depth = untilt(cyclopean_depth(frame.left, frame.right, self.stereo_rig), tilt)
+        # on the matcher's grid: the mixture-pooled vision model needs no interpolated pixels
+        depth = untilt(cyclopean_depth(frame.left, frame.right, self.stereo_rig,
+                                       full_resolution=False), tilt)
         t0 = self._timed("stereo", t0)
         l1, l0 = self.vision.loglik(depth)
         l1 = np.array(l1, np.float32)

@@ -504,13 +504,15 @@ def cyclopean_points(u: np.ndarray, v: np.ndarray, disparity: np.ndarray, rig: S
 
 
 def depth_from_disparity(disp: Disparity, rig: StereoRig,
-                         timings: dict[str, float] | None = None) -> CyclopeanDepth:
+                         timings: dict[str, float] | None = None, *,
+                         full_resolution: bool = True) -> CyclopeanDepth:
     """Refer a disparity map to the cyclopean view: (θ, φ, ρ̂, σρ) per pixel.
 
     A map on the matcher's coarser grid (``disp.scale`` < 1) is reprojected there, at the
     full-resolution coordinates of its pixels, and the results are interpolated (bilinear)
     to the full image: the same numbers as reprojecting the interpolated disparity, to
-    first order, for a quarter of the work.
+    first order, for a quarter of the work. ``full_resolution=False`` keeps them on the
+    matcher's grid.
     """
     tick = time.perf_counter()
     h, w = disp.disparity.shape
@@ -538,7 +540,7 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
         sigma = np.float32(rig.sigma_min) / lam
         sigma[bad] = np.nan
     lam = np.where(bad, np.float32(0.0), lam)
-    if disp.scale != 1:
+    if disp.scale != 1 and full_resolution:
         # bilinear among the valid neighbours (normalised interpolation): a full-resolution
         # pixel has a depth when most of its interpolation weight falls on pixels with one
         import cv2
@@ -559,17 +561,22 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
     return out
 
 
-def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig) -> CyclopeanDepth:
+def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig, *,
+                    full_resolution: bool = True) -> CyclopeanDepth:
     """A raw stereo pair → the cyclopean depth map (θ, φ, ρ̂, σρ, λ), arrays (H, W).
 
     ``left``, ``right``: (H, W) uint8 mono or (H, W, 3) uint8 BGR, as the cameras give them
-    (rectified here unless the rig says they come rectified).
+    (rectified here unless the rig says they come rectified). ``full_resolution=False``
+    returns the arrays on the matcher's grid (``rig.scale`` × (H, W), each pixel's line of
+    sight exact) instead of interpolating them to the full image: the BVM's vision model
+    pools a column's pixels as a mixture (:mod:`impep.bvm.vision_model`), so the map gets the
+    same evidence from a quarter of the pixels (one 1° × 2° column still holds ~70 of them).
     """
     timings: dict[str, float] = {}
     tick = time.perf_counter()
     left_r, right_r = rig.rectify(left, right)
     timings["rectify_ms"] = (time.perf_counter() - tick) * 1e3
     disp = compute_disparity(left_r, right_r, rig, timings, full_resolution=False)
-    out = depth_from_disparity(disp, rig, timings)
+    out = depth_from_disparity(disp, rig, timings, full_resolution=full_resolution)
     timings["total_ms"] = (time.perf_counter() - tick) * 1e3
     return out

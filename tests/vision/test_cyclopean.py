@@ -1,5 +1,6 @@
 """Cyclopean depth: the seed's geometry on known points, and depth on rendered scenes."""
 
+import math
 import subprocess
 import sys
 
@@ -143,3 +144,27 @@ def test_full_resolution_matching_is_as_accurate(rectified_scene):
     err = disp.disparity[ok] - F * B / z[ok]
     assert np.median(np.abs(err)) < 0.25                # px, after sub-pixel refinement
     assert abs(np.median(err)) < 0.1                    # no pixel-locking bias left
+
+
+def test_the_matcher_grid_depth_gives_the_map_the_same_evidence(rectified_scene, depth):
+    # full_resolution=False skips the interpolation to the full image (what the live loop
+    # uses): each of its pixels is exact, and the vision model pools a column's pixels as a
+    # mixture, so a quarter of the pixels give the same log-likelihoods except at the
+    # columns straddling a depth edge (where the interpolated pixels blend two surfaces)
+    from impep.bvm import Grid, VisionModel
+
+    renderer, pair, truth = rectified_scene
+    full, _ = depth
+    cam = renderer.cameras[0]
+    rig = _rig(cx=cam.K[0, 2], cy=cam.K[1, 2])
+    half = cyclopean_depth(pair.left.image, pair.right.image, rig, full_resolution=False)
+    assert half.rho.shape == (full.rho.shape[0] // 2, full.rho.shape[1] // 2)
+    model = VisionModel(Grid(10, 0.9, 4.5, math.radians(1.0), math.radians(2.0)))
+    a1, a0 = model.loglik(full)
+    b1, b0 = model.loglik(half)
+    seen_a = (a1 != 0).any(axis=0)
+    seen_b = (b1 != 0).any(axis=0)
+    assert seen_a.sum() > 300
+    assert (seen_a != seen_b).sum() <= 0.02 * seen_a.sum()
+    diff = np.abs((a1 - a0) - (b1 - b0))[:, seen_a & seen_b]
+    assert np.median(diff) < 0.01 and np.percentile(diff, 90) < 0.5    # nats; |log-odds| ~ 6
