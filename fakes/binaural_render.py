@@ -13,6 +13,13 @@ the span) nor the source moves, the span has one filter pair: one FFT convolutio
 whole span, both ears from one transform of the signal (a 1 s calibration playback: one
 filter look-up instead of ~170). Emissions that ended before the span can reach the
 microphones are skipped.
+
+The sphere's response is kept on a grid of incidence angles (``SPHERE_STEP`` = 0.1°, per
+millimetre of source distance) and interpolated linearly between its two nearest angles: a
+turning head needs new filters at every hop, and the series costs ~0.2 ms each, while the
+angles a head sweeps back and forth between its gaze targets repeat. Between two grid angles
+the response's phase moves by at most 2πf·aΔθ/c = 0.06 rad at 22 kHz, so the interpolation is
+within 0.05 % in magnitude of the exact series.
 """
 
 from __future__ import annotations
@@ -91,6 +98,8 @@ class BinauralRenderer:
 
     PRE = 48  # samples of the FIR before the (fractional) direct arrival at the head centre
     SPECTRA_KEPT = 8
+    SPHERE_STEP = math.radians(0.1)   # the sphere responses' angle grid (see the docstring)
+    SPHERE_KEPT = 8192                # responses kept (2 kB each)
 
     def __init__(self, world: World, samplerate: float = 44100.0, *,
                  full_scale_spl: float = 110.0, noise_spl: float | None = 25.0,
@@ -114,6 +123,7 @@ class BinauralRenderer:
         tail = self.n_fir // 4
         self._taper[-tail:] = 0.5 * (1 + np.cos(np.linspace(0, np.pi, tail)))
         self._filters: OrderedDict[tuple, tuple[_EarFilter, _EarFilter]] = OrderedDict()
+        self._sphere: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
         self.static_spans = True
         # the filter pairs' FFTs at a span's transform size (2, N/2 + 1), by (pair, N): a few
         # (a 1 s span's pair is 0.7 MB; one geometry is used for a whole static stretch)
@@ -200,7 +210,7 @@ class BinauralRenderer:
         shift = np.exp(-2j * np.pi * self._freqs * frac / self.fs) / r_k
         pair = []
         for e in range(2):
-            H = sphere_response(self._freqs, r_k, key[1 + e] * 1e-5, self.head.radius)
+            H = self.sphere_at(r_k, key[1 + e] * 1e-5)
             # the Nyquist bin must be real for a real FIR
             G = H * shift
             G[-1] = G[-1].real
@@ -211,6 +221,30 @@ class BinauralRenderer:
         if len(self._filters) > 512:
             self._filters.popitem(last=False)
         return result
+
+    def sphere_at(self, r: float, theta: float) -> np.ndarray:
+        """The sphere's response (F,) at the FIR's frequencies for a source at ``r`` m and
+        incidence ``theta`` rad: linear between the two nearest angles of the grid, at r
+        rounded to the millimetre."""
+        r_mm = int(round(r * 1e3))
+        x = min(max(theta, 0.0), math.pi) / self.SPHERE_STEP
+        b = min(int(x), int(math.pi / self.SPHERE_STEP))
+        w = x - b
+        h0 = self._sphere_bin(r_mm, b)
+        return h0 if w == 0.0 else h0 + w * (self._sphere_bin(r_mm, b + 1) - h0)
+
+    def _sphere_bin(self, r_mm: int, b: int) -> np.ndarray:
+        key = (r_mm, b)
+        H = self._sphere.get(key)
+        if H is None:
+            H = sphere_response(self._freqs, r_mm * 1e-3, min(b * self.SPHERE_STEP, math.pi),
+                                self.head.radius)
+            self._sphere[key] = H
+            if len(self._sphere) > self.SPHERE_KEPT:
+                self._sphere.popitem(last=False)
+        else:
+            self._sphere.move_to_end(key)
+        return H
 
     # -- rendering
     def render(self, n0: int, n: int, noise: bool = True) -> np.ndarray:
@@ -272,6 +306,17 @@ class BinauralRenderer:
         for s in starts:
             tc = (s + H / 2) / self.fs
             filt.append(self.ear_filters(em.position(tc), tc))
+        # the emitted signal the whole span reads, fetched once (a pure function of the
+        # sample indices, so slicing it is the same as asking for each hop's part)
+        L = self.n_fir
+        delays = [f.delay for pair in [prev] + filt for f in pair]
+        base = n0 - max(delays) - L + 1
+        sig = em.signal.segment(base, n0 + n - min(delays) - base)
+
+        def conv(f: _EarFilter, a: int, m: int) -> np.ndarray:
+            lo = a - f.delay - L + 1 - base
+            return np.convolve(sig[lo:lo + m + L - 1], f.fir, mode="valid")
+
         # runs of hops sharing one filter pair
         i = 0
         while i < len(starts):
@@ -282,12 +327,12 @@ class BinauralRenderer:
             b = min(starts[j] + H, n0 + n)
             before = prev if i == 0 else filt[i - 1]
             for e in range(2):
-                y = self._convolve(em, filt[i][e], a, b - a)
+                y = conv(filt[i][e], a, b - a)
                 if before is not filt[i]:
                     # cross-fade the first hop of the run from the previous filter
                     m = min(starts[i] + H, b) - a
                     ramp_pos = (np.arange(a, a + m) - starts[i] + 0.5) / H
-                    y_old = self._convolve(em, before[e], a, m)
+                    y_old = conv(before[e], a, m)
                     y[:m] = y_old + (y[:m] - y_old) * ramp_pos
                 out[a - n0:b - n0, e] += em.gain * y
             i = j + 1
