@@ -14,12 +14,13 @@ whole span, both ears from one transform of the signal (a 1 s calibration playba
 filter look-up instead of ~170). Emissions that ended before the span can reach the
 microphones are skipped.
 
-The sphere's response is kept on a grid of incidence angles (``SPHERE_STEP`` = 0.1°, per
-millimetre of source distance) and interpolated linearly between its two nearest angles: a
-turning head needs new filters at every hop, and the series costs ~0.2 ms each, while the
-angles a head sweeps back and forth between its gaze targets repeat. Between two grid angles
-the response's phase moves by at most 2πf·aΔθ/c = 0.06 rad at 22 kHz, so the interpolation is
-within 0.05 % in magnitude of the exact series.
+The sphere's response is kept on a grid of incidence angle (``SPHERE_STEP`` = 0.1°) and
+log-distance (``SPHERE_RSTEP`` = 1 %) and interpolated bilinearly: a turning head needs new
+filters at every hop, and the series costs ~0.2 ms each, while the angles and distances a head
+sweeps back and forth between its gaze targets repeat. Between two grid angles the response's
+phase moves by at most 2πf·aΔθ/c = 0.06 rad at 22 kHz; the interpolated response is within
+1e-3 (relative, worst bin, 0.3–4 m: 0.01 dB, 1 mrad) of the exact series
+(``tests/fakes/test_audio.py``).
 """
 
 from __future__ import annotations
@@ -98,8 +99,9 @@ class BinauralRenderer:
 
     PRE = 48  # samples of the FIR before the (fractional) direct arrival at the head centre
     SPECTRA_KEPT = 8
-    SPHERE_STEP = math.radians(0.1)   # the sphere responses' angle grid (see the docstring)
-    SPHERE_KEPT = 8192                # responses kept (2 kB each)
+    SPHERE_STEP = math.radians(0.1)   # the sphere responses' grid (see the docstring):
+    SPHERE_RSTEP = math.log(1.01)     # angle (rad) and log-distance
+    SPHERE_KEPT = 16384               # responses kept (2 kB each)
 
     def __init__(self, world: World, samplerate: float = 44100.0, *,
                  full_scale_spl: float = 110.0, noise_spl: float | None = 25.0,
@@ -224,20 +226,25 @@ class BinauralRenderer:
 
     def sphere_at(self, r: float, theta: float) -> np.ndarray:
         """The sphere's response (F,) at the FIR's frequencies for a source at ``r`` m and
-        incidence ``theta`` rad: linear between the two nearest angles of the grid, at r
-        rounded to the millimetre."""
-        r_mm = int(round(r * 1e3))
+        incidence ``theta`` rad: bilinear on the (log r, θ) grid."""
         x = min(max(theta, 0.0), math.pi) / self.SPHERE_STEP
         b = min(int(x), int(math.pi / self.SPHERE_STEP))
         w = x - b
-        h0 = self._sphere_bin(r_mm, b)
-        return h0 if w == 0.0 else h0 + w * (self._sphere_bin(r_mm, b + 1) - h0)
+        y = math.log(r) / self.SPHERE_RSTEP
+        c = math.floor(y)
+        v = y - c
+        lo = self._sphere_bin(c, b)
+        lo = lo + w * (self._sphere_bin(c, b + 1) - lo)
+        hi = self._sphere_bin(c + 1, b)
+        hi = hi + w * (self._sphere_bin(c + 1, b + 1) - hi)
+        return lo + v * (hi - lo)
 
-    def _sphere_bin(self, r_mm: int, b: int) -> np.ndarray:
-        key = (r_mm, b)
+    def _sphere_bin(self, c: int, b: int) -> np.ndarray:
+        key = (c, b)
         H = self._sphere.get(key)
         if H is None:
-            H = sphere_response(self._freqs, r_mm * 1e-3, min(b * self.SPHERE_STEP, math.pi),
+            r = max(math.exp(c * self.SPHERE_RSTEP), 1.001 * self.head.radius)
+            H = sphere_response(self._freqs, r, min(b * self.SPHERE_STEP, math.pi),
                                 self.head.radius)
             self._sphere[key] = H
             if len(self._sphere) > self.SPHERE_KEPT:

@@ -428,3 +428,15 @@ def test_an_emission_is_heard_exactly_as_long_as_it_can_reach_the_microphones(di
     assert not r._may_reach(em, n + delay + 2000, 3000) and not np.any(late)
     if delay > 3500:                       # the first chunk ends before the sound arrives
         assert skipped >= 1 and not r._may_reach(em, 0, 3000)
+
+
+def test_the_renderers_sphere_grid_is_within_a_thousandth_of_the_series():
+    from impep.fakes.binaural_render import BinauralRenderer
+    r = BinauralRenderer(World.from_scenario("empty"))
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        dist = math.exp(rng.uniform(math.log(0.3), math.log(4.0)))
+        theta = rng.uniform(0.0, math.pi)
+        exact = sphere_response(r._freqs, dist, theta, r.head.radius)
+        got = r.sphere_at(dist, theta)
+        assert np.max(np.abs(got - exact) / np.abs(exact)) < 1e-3
