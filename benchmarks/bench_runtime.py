@@ -48,7 +48,9 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
         pan, tilt = opened.ptu.position()
         opened.ptu.move_to(0.3, 0.0, wait=False)
         for k in range(steps):
-            frames.append((opened.stereo.grab(5.0), opened.ptu.position()))
+            frame = opened.stereo.grab(5.0)
+            frame.left                       # the fake renders on first read: not timed
+            frames.append((frame, opened.ptu.position()))
             block = opened.audio.read_block(4410, 5.0)
             cue_sets.append([c for c in stream.push(block.data, block.t) if c.active])
         grid = Grid.from_config(rig.bvm)

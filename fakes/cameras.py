@@ -34,6 +34,7 @@ itself; pass ``advance_clock=False`` to make it wait for another controller inst
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -392,6 +393,17 @@ class RenderedPair:
     T_W_C2: Transform = field(repr=False)
 
 
+@dataclass(frozen=True)
+class Exposure:
+    """The state a frame at time t sees: the cameras' poses {W} ← {C1}, {W} ← {C2} and the
+    calibration target's ``board`` = (pose or None,)."""
+
+    t: float
+    T_W_C1: Transform
+    T_W_C2: Transform
+    board: tuple
+
+
 class StereoRenderer:
     """Renders the world through the rig's two cameras.
 
@@ -499,8 +511,14 @@ class StereoRenderer:
         best, _, _, _ = self._cast(T_W_C.t, T_W_C.rotate(d), t)
         return d * np.where(np.isfinite(best), best, np.nan)[:, None]
 
+    def _board_at(self, t: float, board=None):
+        """The target's pose {W} ← {B} at t, or the one captured with an exposure."""
+        if board is not None:
+            return board[0]
+        return self.board_pose(t) if self.board_pose is not None else None
+
     def _cast_kernel(self, rays_c: np.ndarray, poses: Sequence[Transform], t: float,
-                     width: int | None = None, cones=None):
+                     width: int | None = None, cones=None, board=None):
         """The compiled pass over unit rays (V, N, 3) in the frames of V cameras at ``poses``
         ({W} ← {C}), rows of ``width`` (default: one row) cut in tiles whose ``cones``
         ((V, T, 3), (V, T), (V, T), from :func:`tile_cones`) are computed here if not
@@ -519,7 +537,7 @@ class StereoRenderer:
         if n % width or any(c.shape[:2] != (nv, n_tiles) for c in cones):
             raise ValueError(f"cones for {cones[0].shape[:2]} (views, tiles) do not tile "
                              f"{nv} views of {n} rays in rows of {width} by {tile_h}×{tile_w}")
-        T_W_B = self.board_pose(t) if self.board_pose is not None else None
+        T_W_B = self._board_at(t, board)
         board_on = T_W_B is not None and self.board is not None
         if board_on:
             x0, x1, y0, y1 = self.board.extent
@@ -543,7 +561,7 @@ class StereoRenderer:
             self.background, active, points, which, dn)
         return points, which, dn, (T_W_B if board_on else None)
 
-    def _cast(self, o: np.ndarray, d_w: np.ndarray, t: float):
+    def _cast(self, o: np.ndarray, d_w: np.ndarray, t: float, board=None):
         """Nearest hit of each ray: distance (N,), object index (N,) (−1 none, −2 the
         target), normal (N, 3), and the target's pose {W} ← {B} (or None)."""
         n = len(d_w)
@@ -556,7 +574,7 @@ class StereoRenderer:
             best = np.where(closer, s, best)
             which[closer] = k
             normal[closer] = nn[closer]
-        T_W_B = self.board_pose(t) if self.board_pose is not None else None
+        T_W_B = self._board_at(t, board)
         if T_W_B is not None and self.board is not None:
             x0, x1, y0, y1 = self.board.extent
             centre_b = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
@@ -569,13 +587,14 @@ class StereoRenderer:
             normal[closer] = T_W_B.R[:, 2]
         return best, which, normal, T_W_B
 
-    def _view(self, cam_index: int, T_W_C: Transform, t: float, noise: bool) -> RenderedView:
+    def _view(self, cam_index: int, T_W_C: Transform, t: float, noise: bool, board=None
+              ) -> RenderedView:
         if self._kernels is not None:
-            return self._views_kernel((cam_index,), (T_W_C,), t, noise)[0]
-        return self._view_numpy(cam_index, T_W_C, t, noise)
+            return self._views_kernel((cam_index,), (T_W_C,), t, noise, board)[0]
+        return self._view_numpy(cam_index, T_W_C, t, noise, board)
 
     def _views_kernel(self, cams: Sequence[int], poses: Sequence[Transform], t: float,
-                      noise: bool) -> list[RenderedView]:
+                      noise: bool, board=None) -> list[RenderedView]:
         """The views of cameras ``cams`` (same image size) at ``poses``, in one compiled
         pass; the noise drawn camera after camera, as the reference does."""
         both = tuple(cams) == (0, 1) and self._rays_both is not None
@@ -583,7 +602,7 @@ class StereoRenderer:
         cones = (self._cones_both if both else
                  tuple(np.stack([self._cones[i][j] for i in cams]) for j in range(3)))
         points, which, dn, T_W_B = self._cast_kernel(rays, poses, t,
-                                                     self.cameras[cams[0]].width, cones)
+                                                     self.cameras[cams[0]].width, cones, board)
         views = []
         for v, (i, T_W_C) in enumerate(zip(cams, poses)):
             cam = self.cameras[i]
@@ -609,13 +628,13 @@ class StereoRenderer:
                                       which[v].reshape(cam.height, cam.width)))
         return views
 
-    def _view_numpy(self, cam_index: int, T_W_C: Transform, t: float, noise: bool
-                    ) -> RenderedView:
+    def _view_numpy(self, cam_index: int, T_W_C: Transform, t: float, noise: bool,
+                    board=None) -> RenderedView:
         cam = self.cameras[cam_index]
         d_w = T_W_C.rotate(self._rays[cam_index])
         o = T_W_C.t
         n = len(d_w)
-        best, which, normal, T_W_B = self._cast(o, d_w, t)
+        best, which, normal, T_W_B = self._cast(o, d_w, t, board)
         board_xy = (which == -2) if T_W_B is not None and self.board is not None else None
         hit = np.isfinite(best)
         p_w = o + np.where(hit, best, np.nan)[:, None] * d_w
@@ -638,15 +657,26 @@ class StereoRenderer:
         p_c = T_W_C.inverse().apply(p_w).reshape(cam.height, cam.width, 3)
         return RenderedView(img, p_c, which.reshape(cam.height, cam.width))
 
-    def render(self, t: float | None = None, *, noise: bool = True) -> RenderedPair:
-        """Both views at time ``t`` (default: the clock's now), with their truth."""
+    def expose(self, t: float | None = None) -> "Exposure":
+        """What a frame at time ``t`` sees, fixed now: the cameras' poses and the target's.
+        The scene's objects move on scripted paths (a function of t), so
+        ``render(exposure=...)`` gives the same pixels later as it would now."""
         t = self.world.clock.now() if t is None else float(t)
-        T1 = self.world.head.pose("C1", t)
-        T2 = self.world.head.pose("C2", t)
+        return Exposure(t, self.world.head.pose("C1", t), self.world.head.pose("C2", t),
+                        (self._board_at(t),))
+
+    def render(self, t: float | None = None, *, noise: bool = True,
+               exposure: "Exposure | None" = None) -> RenderedPair:
+        """Both views at time ``t`` (default: the clock's now), with their truth; or of an
+        ``exposure`` taken earlier (:meth:`expose`)."""
+        if exposure is None:
+            exposure = self.expose(t)
+        t, T1, T2, board = exposure.t, exposure.T_W_C1, exposure.T_W_C2, exposure.board
         if self._kernels is not None and self._rays_both is not None:
-            left, right = self._views_kernel((0, 1), (T1, T2), t, noise)
+            left, right = self._views_kernel((0, 1), (T1, T2), t, noise, board)
         else:
-            left, right = self._view(0, T1, t, noise), self._view(1, T2, t, noise)
+            left, right = (self._view(0, T1, t, noise, board),
+                           self._view(1, T2, t, noise, board))
         return RenderedPair(t, left, right, T1, T2)
 
 
@@ -654,10 +684,51 @@ class StereoRenderer:
 # The device
 
 
+class RenderedOnRead(StereoFrame):
+    """A frame of the simulated pair: exposed at ``t`` (the cameras' and the target's poses
+    fixed when it was grabbed, :meth:`StereoRenderer.expose`), its pixels rendered the first
+    time ``left``, ``right`` or ``pair`` is read, once (thread-safe). A reader thread drains
+    the camera at its frame rate as it must a real one; the frames the live loop skips are
+    never rendered, which keeps the simulator's cost at the rate the loop consumes. The image
+    noise is drawn from the renderer's generator at render time (in reading order)."""
+
+    def __init__(self, t: float, index: int, renderer: "StereoRenderer", exposure: Exposure):
+        object.__setattr__(self, "t", float(t))
+        object.__setattr__(self, "index", int(index))
+        object.__setattr__(self, "_renderer", renderer)
+        object.__setattr__(self, "_exposure", exposure)
+        object.__setattr__(self, "_pair", None)
+        object.__setattr__(self, "_lock", threading.Lock())
+
+    @property
+    def pair(self) -> RenderedPair:
+        """The rendered views with their truth."""
+        with self._lock:
+            if self._pair is None:
+                object.__setattr__(self, "_pair", self._renderer.render(exposure=self._exposure))
+            return self._pair
+
+    @property
+    def rendered(self) -> bool:
+        return self._pair is not None
+
+    @property
+    def left(self) -> np.ndarray:          # type: ignore[override]
+        return self.pair.left.image
+
+    @property
+    def right(self) -> np.ndarray:         # type: ignore[override]
+        return self.pair.right.image
+
+    def __repr__(self) -> str:
+        return f"RenderedOnRead(t={self.t:.4f}, index={self.index}, rendered={self.rendered})"
+
+
 class FakeStereo(StereoCamera):
     """The simulated Guppy pair behind :class:`StereoCamera` (see the module's timing notes).
 
-    ``last`` holds the :class:`RenderedPair` of the last frame grabbed (its truth).
+    Frames are :class:`RenderedOnRead`: rendered when first read. ``last`` is the
+    :class:`RenderedPair` (the truth) of the last frame grabbed.
     """
 
     def __init__(self, world: World, config: CameraConfig | None = None, *,
@@ -680,7 +751,12 @@ class FakeStereo(StereoCamera):
         self.advance_clock = fast if advance_clock is None else bool(advance_clock)
         self.renderer = StereoRenderer(world, self.config, **render_opts)
         self._next = 0               # index of the next frame not yet delivered
-        self.last: RenderedPair | None = None
+        self._last: RenderedOnRead | None = None
+
+    @property
+    def last(self) -> RenderedPair | None:
+        """The truth of the last frame grabbed (rendering it if nobody has read it yet)."""
+        return None if self._last is None else self._last.pair
 
     def _grab(self, timeout: float) -> StereoFrame:
         now = self.clock.now()
@@ -699,10 +775,10 @@ class FakeStereo(StereoCamera):
                                             f"{self.clock.now():.3f} s)",
                              "the simulated clock is not advancing: drive it, or let the "
                              "camera advance it (advance_clock=True)")
-        pair = self.renderer.render(t_k)
-        self.last = pair
+        frame = RenderedOnRead(t_k, due, self.renderer, self.renderer.expose(t_k))
+        self._last = frame
         self._next = due + 1
-        return StereoFrame(t_k, pair.left.image, pair.right.image, due)
+        return frame
 
     def true_rig(self, **kw):
         """The rig of the simulated cameras (see :meth:`StereoRenderer.true_rig`)."""

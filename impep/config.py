@@ -184,6 +184,9 @@ class BinauralCalibrationConfig:
 @dataclass(frozen=True)
 class RuntimeConfig:
     rate_hz: float = _f(10.0, check=(lambda v: 0 < v <= 100, "]0, 100] Hz"))
+    depth_thread: bool = _f(True, doc="stereo depth on its own thread, overlapping the map "
+                                      "update (the visual evidence one step late); false: "
+                                      "the depth of the step's own frame, in the step")
 
 
 @dataclass(frozen=True)

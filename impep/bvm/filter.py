@@ -44,6 +44,7 @@ import numpy as np
 from impep.bvm.grid import Grid
 
 FLOOR = 1e-30
+CHUNKS_PER_THREAD = 4
 
 
 def motion_set(spec: int | np.ndarray | list = 27) -> np.ndarray:
@@ -223,11 +224,16 @@ class OccupancyFilter:
                 self.grid.wraps_theta, FLOOR, self._rot)
         if self._inplace:
             import numba
-            chunks = max(1, min(numba.get_num_threads(), self.grid.n_theta))
+            # four chunks of rows per thread, handed out one at a time: a thread the OS
+            # preempts (the live loop shares two cores with the cameras and the matcher)
+            # leaves its other chunks to the rest instead of holding up the whole step
+            chunks = max(1, min(CHUNKS_PER_THREAD * numba.get_num_threads(),
+                                self.grid.n_theta))
             if self._edge is None or self._edge.shape[0] != chunks:
                 self._edge = np.empty((chunks, 2) + self._data.shape[1:], np.float32)
-            k.bof_step_inplace(self._data, self._edge, *args, self.fused_marginals,
-                               self._ent, self._occ)
+            with numba.parallel_chunksize(1):
+                k.bof_step_inplace(self._data, self._edge, *args, self.fused_marginals,
+                                   self._ent, self._occ)
             self._fresh = self.fused_marginals
         else:
             spare = self._spare_buffer()

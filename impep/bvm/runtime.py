@@ -38,6 +38,8 @@ import numpy as np
 from impep.drivers.base import DeviceError, DeviceTimeout
 from impep.geometry import head_rotation
 
+from .depth_worker import since_frame
+
 log = logging.getLogger("impep.runtime")
 
 
@@ -399,9 +401,13 @@ class Runtime:
         self._stage: dict[str, list[float]] = defaultdict(list)
         self.tracks: list[ObjectTrack] = []
         self.objects_every = 1.0        # s of clock time between object searches
+        self.depth_worker = None        # started with the readers (rig.runtime.depth_thread)
 
     # ------------------------------------------------------------------ readers
     def _start_readers(self) -> None:
+        if self.rig.runtime.depth_thread:
+            from .depth_worker import DepthWorker
+            self.depth_worker = DepthWorker(self.stereo_rig)
         timeout = max(0.5, 3 * self.dt)
         self.readers.append(Reader("stereo", lambda: self.stereo.grab(timeout),
                                    self.frames.put))
@@ -441,13 +447,28 @@ class Runtime:
         if self._occupancy is not None and (si or sj):
             self._occupancy = shift_like_map(self._occupancy, si, sj, self.grid.wraps_theta)
         t0 = self._timed("egomotion", t0)
-        # on the matcher's grid: the mixture-pooled vision model needs no interpolated pixels
-        depth = untilt(cyclopean_depth(frame.left, frame.right, self.stereo_rig,
-                                       full_resolution=False), tilt)
-        t0 = self._timed("stereo", t0)
-        l1, l0 = self.vision.loglik(depth)
-        l1 = np.array(l1, np.float32)
-        l0 = np.array(l0, np.float32)
+        if self.depth_worker is not None:
+            # this frame goes to the depth thread; the previous frame's depth comes back,
+            # its lines of sight turned by the pan since that frame
+            job = self.depth_worker.swap(frame, pan, tilt)
+            t0 = self._timed("stereo_wait", t0)
+            depth = None
+            if job is not None:
+                self._stage["stereo"].append(job.compute_ms)
+                depth = since_frame(untilt(job.depth, job.tilt), pan - job.pan)
+        else:
+            # on the matcher's grid: the mixture-pooled vision model needs no interpolated
+            # pixels
+            depth = untilt(cyclopean_depth(frame.left, frame.right, self.stereo_rig,
+                                           full_resolution=False), tilt)
+            t0 = self._timed("stereo", t0)
+        if depth is not None:
+            l1, l0 = self.vision.loglik(depth)
+            l1 = np.array(l1, np.float32)
+            l0 = np.array(l0, np.float32)
+        else:
+            l1 = np.zeros(self.grid.shape, np.float32)
+            l0 = np.zeros(self.grid.shape, np.float32)
         t0 = self._timed("vision_model", t0)
         salience = None
         if self.audition is not None and self.cues is not None:
@@ -601,6 +622,8 @@ class Runtime:
         s = self.summary
         for r in self.readers:
             r.stop()
+        if self.depth_worker is not None:
+            self.depth_worker.close()
         try:
             self.ptu.halt()
         except DeviceError as exc:
