@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from impep.sched import DEVICE_NICE, lower_priority
+
 
 @dataclass
 class WireFaults:
@@ -122,6 +124,7 @@ class Link:
         return self
 
     def _run(self) -> None:
+        lower_priority(DEVICE_NICE)     # a simulated device yields to the loop (impep.sched)
         connected = False
         while not self._stop.is_set():
             fd = self._read_fd()

@@ -242,16 +242,20 @@ class HeadGeometry:
     def e_from_i(self) -> Transform:
         return Transform(np.asarray(self.R_E_I, float), np.asarray(self.imu_position, float))
 
+    #: the frames :meth:`frame` knows, and {E} ← that frame (None: {E} itself; PT: the base)
+    _FROM_E = {"PT": None, "E": None, "C1": "e_from_c1", "C2": "e_from_c2", "M1": "e_from_m1",
+               "M2": "e_from_m2", "I": "e_from_i"}
+
     def frame(self, name: str, pan: float = 0.0, tilt: float = 0.0) -> Transform:
         """{PT} ← {name} for name in E, PT, C1, C2, M1, M2, I."""
+        key = name.upper()
+        if key not in self._FROM_E:
+            raise ValueError(f"unknown frame {name!r}; frames are {', '.join(self._FROM_E)}")
+        if key == "PT":
+            return Transform.identity()
         pt_e = self.pt_from_e(pan, tilt)
-        table = {"PT": Transform.identity(), "E": pt_e, "C1": pt_e @ self.e_from_c1(),
-                 "C2": pt_e @ self.e_from_c2(), "M1": pt_e @ self.e_from_m1(),
-                 "M2": pt_e @ self.e_from_m2(), "I": pt_e @ self.e_from_i()}
-        try:
-            return table[name.upper()]
-        except KeyError:
-            raise ValueError(f"unknown frame {name!r}; frames are {', '.join(table)}") from None
+        e_from = self._FROM_E[key]
+        return pt_e if e_from is None else pt_e @ getattr(self, e_from)()
 
     def transform(self, to: str, frm: str, pan: float = 0.0, tilt: float = 0.0) -> Transform:
         """{to} ← {frm} at the given joint angles."""

@@ -1,16 +1,21 @@
-"""Stereo depth on its own thread, one step ahead of the map.
+"""Stereo depth and the vision sensor model on their own thread, one step ahead of the map.
 
 The seed's BVM consumed depth maps from a separate stereo module (seed 002 §4.2: a GPU matcher
 producing left and right disparity maps), so matching and the map update ran side by side.
-:class:`DepthWorker` does the same on the CPU: at step k the loop hands it frame k and takes
-the depth map of frame k − 1, computed while the map absorbed step k − 1's evidence. OpenCV's
-matcher and the filter's kernels release the GIL, so on two cores the two overlap; the price
-is one step of latency on the visual evidence (100 ms at 10 Hz), whose lines of sight are
-turned into the map's current frame with the pan the head had at that frame
-(:func:`since_frame`).
+:class:`DepthWorker` does the same on the CPU: at step k the loop hands it frame k (with the
+head's pose then) and takes the vision evidence of frame k − 1, computed while the map absorbed
+step k − 1: the cyclopean depth map, its lines of sight put in the map's frame of that step
+(:func:`untilt`) and the vision model's log-likelihoods there. The loop moves those by the
+whole cells the map has turned since, as the filter moves its own cells.
+OpenCV's matcher and the numba kernels release the GIL, so on two cores the two overlap; the
+price is one step of latency on the visual evidence (100 ms at 10 Hz).
 
-The result depends only on the frame, never on the threads' timing: a run on a simulated
-clock stays reproducible.
+The worker's thread runs at a lower scheduling priority (:mod:`impep.sched`; the threads it
+starts inherit it): when both want the cores the map update goes first, and the worker has the
+whole step period to finish.
+
+The result depends only on the frame and the pose, never on the threads' timing: a run on a
+simulated clock stays reproducible.
 """
 
 from __future__ import annotations
@@ -23,33 +28,43 @@ from typing import Any
 
 import numpy as np
 
+from impep.sched import HELPER_NICE, lower_priority
+
 
 @dataclass
 class DepthJob:
-    """A frame handed to the worker, with the head's pose when it was taken (rad)."""
+    """A frame handed to the worker with the head's pose when it was taken (rad), and what
+    the worker made of it: ``depth`` (in the head frame), ``loglik`` (occupied, free) in the
+    map's frame of the step the frame was handed over at (None without a vision model)."""
 
     frame: Any
     pan: float
     tilt: float
     depth: Any = None
+    loglik: tuple[np.ndarray, np.ndarray] | None = None
     compute_ms: float = 0.0
     error: BaseException | None = None
 
 
 class DepthWorker:
-    """One frame in flight: :meth:`swap` waits for the previous frame's depth map and hands
+    """One frame in flight: :meth:`swap` waits for the previous frame's evidence and hands
     over the next frame.
 
     Parameters
     ----------
     rig : :class:`impep.vision.StereoRig` (used by this thread only: a rig caches its
         matchers, one per thread).
+    vision : :class:`impep.bvm.VisionModel` or None; owned by this thread from now on.
     full_resolution : passed to :func:`impep.vision.cyclopean_depth`.
+    nice : added to the thread's nice value (0: same priority as the loop).
     """
 
-    def __init__(self, rig, *, full_resolution: bool = False) -> None:
+    def __init__(self, rig, *, vision=None, full_resolution: bool = False,
+                 nice: int = HELPER_NICE) -> None:
         self.rig = rig
+        self.vision = vision
         self.full_resolution = bool(full_resolution)
+        self.nice = int(nice)
         self._job: DepthJob | None = None        # submitted, maybe not done
         self._done = threading.Event()
         self._work = threading.Event()
@@ -60,6 +75,7 @@ class DepthWorker:
     def _run(self) -> None:
         from impep.vision import cyclopean_depth
 
+        lower_priority(self.nice)
         while True:
             self._work.wait()
             self._work.clear()
@@ -70,6 +86,9 @@ class DepthWorker:
             try:
                 job.depth = cyclopean_depth(job.frame.left, job.frame.right, self.rig,
                                             full_resolution=self.full_resolution)
+                if self.vision is not None:
+                    l1, l0 = self.vision.loglik(untilt(job.depth, job.tilt))
+                    job.loglik = (np.array(l1, np.float32), np.array(l0, np.float32))
             except BaseException as exc:        # handed to the loop at the next swap
                 job.error = exc
             job.compute_ms = (time.perf_counter() - t0) * 1e3
@@ -77,8 +96,8 @@ class DepthWorker:
 
     def swap(self, frame, pan: float, tilt: float, timeout: float = 10.0) -> DepthJob | None:
         """Hand over ``frame`` (taken at head pose ``pan``, ``tilt``) and return the previous
-        job, its depth computed (None on the first call). Raises what the computation raised,
-        or :class:`TimeoutError` after ``timeout`` s (a matcher that never returns)."""
+        job, computed (None on the first call). Raises what the computation raised, or
+        :class:`TimeoutError` after ``timeout`` s (a matcher that never returns)."""
         if self._closed:
             raise RuntimeError("DepthWorker: closed")
         prev = self._job
@@ -98,21 +117,26 @@ class DepthWorker:
         self._thread.join(timeout=5.0)
 
 
-def since_frame(depth, dpan: float):
-    """``depth`` (lines of sight θ, φ already in the map's frame at the frame's pan) turned to
-    the map's frame now, after the head panned by ``dpan`` rad (positive left): a direction at
-    map azimuth θ then is at θ − dpan now. Duck-types :class:`impep.vision.CyclopeanDepth`.
-    The angles are not wrapped back to ]−π, π]: the vision model wraps them (once, so
-    |dpan| < 2π), and numpy's float remainder would cost more than the model."""
-    if dpan == 0.0:
+class _Depth:
+    """A cyclopean depth map with its lines of sight in another frame (duck-types
+    :class:`impep.vision.CyclopeanDepth` for the vision model)."""
+
+    def __init__(self, depth, theta, phi):
+        self.theta, self.phi = theta, phi
+        self.rho, self.sigma_rho, self.confidence = depth.rho, depth.sigma_rho, depth.confidence
+
+
+def untilt(depth, tilt: float):
+    """The depth map's lines of sight (θ, φ in the tilted head frame {E}) in the map's frame,
+    which turns with the pan only: rotation by R_x(−tilt) (see geometry.head_rotation)."""
+    if tilt == 0.0:
         return depth
-    if not abs(dpan) < 2 * math.pi:
-        raise ValueError(f"since_frame: the head panned by {dpan!r} rad since the frame")
-    return _Turned(depth, np.asarray(depth.theta, np.float32) - np.float32(dpan))
-
-
-class _Turned:
-    def __init__(self, depth, theta) -> None:
-        self.theta = theta
-        self.phi, self.rho = depth.phi, depth.rho
-        self.sigma_rho, self.confidence = depth.sigma_rho, depth.confidence
+    th = np.asarray(depth.theta, np.float32)
+    ph = np.asarray(depth.phi, np.float32)
+    c = np.cos(ph)
+    x, y, z = c * np.sin(th), np.sin(ph), c * np.cos(th)
+    ct, st = np.float32(math.cos(tilt)), np.float32(math.sin(tilt))
+    # R_x(−t) = [[1, 0, 0], [0, cos t, sin t], [0, −sin t, cos t]]
+    y2 = ct * y + st * z
+    z2 = -st * y + ct * z
+    return _Depth(depth, np.arctan2(x, z2), np.arcsin(np.clip(y2, -1.0, 1.0)))

@@ -23,6 +23,7 @@ the PTU halted, every device closed, the last map written, and the reason in the
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -37,8 +38,9 @@ import numpy as np
 
 from impep.drivers.base import DeviceError, DeviceTimeout
 from impep.geometry import head_rotation
+from impep.sched import lower_priority
 
-from .depth_worker import since_frame
+from .depth_worker import untilt  # noqa: F401  (part of this module's API)
 
 log = logging.getLogger("impep.runtime")
 
@@ -60,10 +62,12 @@ class Reader(threading.Thread):
         self.error: Exception | None = None
         self.watermark = -math.inf
         self.count = 0
+        self.nice = 0                   # added to this thread's nice value when it starts
         self._halted = threading.Event()
         self._cond = threading.Condition()
 
     def run(self) -> None:
+        lower_priority(self.nice)       # see impep.sched
         while not self._halted.is_set():
             try:
                 item = self.fetch()
@@ -217,31 +221,6 @@ class RunSummary:
     failed: bool = False
 
 
-class _Depth:
-    """A cyclopean depth map with its lines of sight in another frame (duck-types
-    :class:`impep.vision.CyclopeanDepth` for the vision model)."""
-
-    def __init__(self, depth, theta, phi):
-        self.theta, self.phi = theta, phi
-        self.rho, self.sigma_rho, self.confidence = depth.rho, depth.sigma_rho, depth.confidence
-
-
-def untilt(depth, tilt: float):
-    """The depth map's lines of sight (θ, φ in the tilted head frame {E}) in the map's frame,
-    which turns with the pan only: rotation by R_x(−tilt) (see geometry.head_rotation)."""
-    if tilt == 0.0:
-        return depth
-    th = np.asarray(depth.theta, np.float32)
-    ph = np.asarray(depth.phi, np.float32)
-    c = np.cos(ph)
-    x, y, z = c * np.sin(th), np.sin(ph), c * np.cos(th)
-    ct, st = np.float32(math.cos(tilt)), np.float32(math.sin(tilt))
-    # R_x(−t) = [[1, 0, 0], [0, cos t, sin t], [0, −sin t, cos t]]
-    y2 = ct * y + st * z
-    z2 = -st * y + ct * z
-    return _Depth(depth, np.arctan2(x, z2), np.arcsin(np.clip(y2, -1.0, 1.0)))
-
-
 def shift_like_map(a: np.ndarray, si: int, sj: int, wrap_theta: bool) -> np.ndarray:
     """``a`` (n, nθ, nφ) moved by (si, sj) whole cells as the filter's egomotion shift moves
     the map; what enters from outside is 0."""
@@ -260,6 +239,9 @@ def shift_like_map(a: np.ndarray, si: int, sj: int, wrap_theta: bool) -> np.ndar
             a[:, :, sj:] = 0.0
     return a
 
+
+#: steps after which the run's objects are frozen out of the cyclic GC (see Runtime.run)
+FREEZE_AFTER_STEPS = 3
 
 #: the most one step of audition may raise a cell's log-odds (nats). With the default ceiling
 #: (0.45) a cell's own odds would stop at 0.5, but the prediction mixes in its neighbours
@@ -406,8 +388,11 @@ class Runtime:
     # ------------------------------------------------------------------ readers
     def _start_readers(self) -> None:
         if self.rig.runtime.depth_thread:
+            from impep.bvm import VisionModel
+
             from .depth_worker import DepthWorker
-            self.depth_worker = DepthWorker(self.stereo_rig)
+            self.depth_worker = DepthWorker(
+                self.stereo_rig, vision=VisionModel(self.grid, prior=self.rig.bvm.prior_occupancy))
         timeout = max(0.5, 3 * self.dt)
         self.readers.append(Reader("stereo", lambda: self.stereo.grab(timeout),
                                    self.frames.put))
@@ -448,27 +433,26 @@ class Runtime:
             self._occupancy = shift_like_map(self._occupancy, si, sj, self.grid.wraps_theta)
         t0 = self._timed("egomotion", t0)
         if self.depth_worker is not None:
-            # this frame goes to the depth thread; the previous frame's depth comes back,
-            # its lines of sight turned by the pan since that frame
+            # this frame goes to the depth thread; the previous frame's vision evidence comes
+            # back, in the map's frame of the previous step: moved by the cells it turned since
             job = self.depth_worker.swap(frame, pan, tilt)
             t0 = self._timed("stereo_wait", t0)
-            depth = None
             if job is not None:
-                self._stage["stereo"].append(job.compute_ms)
-                depth = since_frame(untilt(job.depth, job.tilt), pan - job.pan)
+                self._stage["depth_thread"].append(job.compute_ms)
+                l1, l0 = (shift_like_map(a, si, 0, self.grid.wraps_theta)
+                          for a in job.loglik)
+            else:
+                l1 = np.zeros(self.grid.shape, np.float32)
+                l0 = np.zeros(self.grid.shape, np.float32)
         else:
             # on the matcher's grid: the mixture-pooled vision model needs no interpolated
             # pixels
             depth = untilt(cyclopean_depth(frame.left, frame.right, self.stereo_rig,
                                            full_resolution=False), tilt)
             t0 = self._timed("stereo", t0)
-        if depth is not None:
             l1, l0 = self.vision.loglik(depth)
             l1 = np.array(l1, np.float32)
             l0 = np.array(l0, np.float32)
-        else:
-            l1 = np.zeros(self.grid.shape, np.float32)
-            l0 = np.zeros(self.grid.shape, np.float32)
         t0 = self._timed("vision_model", t0)
         salience = None
         if self.audition is not None and self.cues is not None:
@@ -529,6 +513,7 @@ class Runtime:
         step_times: list[float] = []
         k = 0
         slot = 0
+        frozen = False
         try:
             while not self.stop_event.is_set():
                 slot += 1
@@ -569,6 +554,13 @@ class Runtime:
                 step_times.append(now)
                 self.step(now, frame, pan, tilt)
                 k += 1
+                if k == FREEZE_AFTER_STEPS:
+                    # everything the set-up made (modules, kernels, devices, the map) is
+                    # moved out of the cyclic collector's reach: a full collection then no
+                    # longer stops every thread for tens of ms in the middle of a step
+                    gc.collect()
+                    gc.freeze()
+                    frozen = True
                 s.steps = k
                 if now - last_objects >= self.objects_every:
                     self.track_objects(now - t_start)
@@ -585,6 +577,8 @@ class Runtime:
         except KeyboardInterrupt:
             s.stopped = "interrupted"
         finally:
+            if frozen:
+                gc.unfreeze()
             if self.stop_event.is_set() and s.stopped == "duration reached":
                 s.stopped = "stopped on request"
             self._finish(t_start, wall0, step_times)
@@ -611,8 +605,8 @@ class Runtime:
         rate = (len(step_times) - 1) / (step_times[-1] - step_times[0]) if len(step_times) > 1 \
             else 0.0
         stages = " ".join(f"{n} {np.mean(v[-10:]):.0f}" for n, v in self._stage.items()
-                          if n in ("stereo", "vision_model", "auditory_model", "filter",
-                                   "exploration"))
+                          if n in ("stereo", "depth_thread", "vision_model",
+                                   "auditory_model", "filter", "exploration"))
         return (f"t {elapsed:6.1f} s  step {k:5d}  {rate:5.1f} Hz  ms: {stages}  gaze pan "
                 f"{math.degrees(self._pan):6.1f} tilt {math.degrees(self._tilt):5.1f}  "
                 f"H {self._entropy:.3f}  heard {self._heard}")

@@ -52,7 +52,9 @@ def test_outputs_and_summary(tmp_path):
     d = json.loads((tmp_path / "summary.json").read_text())
     for key in ("steps", "rate_hz", "stage_ms", "gaze", "objects", "stopped"):
         assert key in d
-    assert set(d["stage_ms"]) >= {"stereo", "vision_model", "filter", "exploration"}
+    # stereo and the vision model run on the depth thread (rig.runtime.depth_thread)
+    assert set(d["stage_ms"]) >= {"depth_thread", "stereo_wait", "vision_model", "filter",
+                                  "exploration"}
     assert (tmp_path / "map_final.npz").exists() and (tmp_path / "map_final.png").exists()
     assert any(p.name.startswith("map_0") for p in tmp_path.glob("*.png"))
     from impep.bvm.snapshot import load_snapshot
@@ -129,3 +131,30 @@ def test_untilt_puts_the_depth_map_in_the_pan_only_map_frame():
                                       phi=np.zeros(1, np.float32), rho=None, sigma_rho=None,
                                       confidence=None), tilt)
     assert straight.phi[0] == pytest.approx(tilt, abs=1e-6)
+
+
+def test_the_depth_thread_builds_the_map_the_in_step_depth_builds():
+    # runtime.depth_thread = false computes the step's own frame in the step; the thread
+    # hands the evidence over one step late. The gaze then wanders differently (the
+    # exploration sees a map one frame behind), but the same object is found
+    from impep.bvm.runtime import find_objects
+
+    found, stages = [], []
+    for extra in ("", "[runtime]\ndepth_thread = false\n"):
+        r = rig(extra)
+        opened = open_rig(r, fake=True, scenario="lab", rate=math.inf)
+        rt = Runtime(r, ptu=opened.ptu, stereo=opened.stereo, audio=None, imu=None,
+                     stereo_rig=opened.stereo_rig, cue_table=None, out=None, scenario="lab")
+        try:
+            s = rt.run(2.0)
+        finally:
+            opened.close()
+        assert s.steps == 20 and not s.failed
+        found.append(find_objects(rt.filter.occupancy(), rt.grid, 0.75, rt._pan, 0.0)[0])
+        stages.append(set(s.stage_ms))
+    assert "depth_thread" in stages[0] and "stereo" not in stages[0]
+    assert "stereo" in stages[1] and "depth_thread" not in stages[1]
+    a, b = found
+    assert abs(a.azimuth_deg - b.azimuth_deg) < 3.0
+    assert abs(math.log(a.distance_m / b.distance_m)) < 0.1
+    assert 0.7 < a.cells / b.cells < 1.4

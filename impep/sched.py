@@ -1,0 +1,35 @@
+"""Thread scheduling priority: the live loop's thread first, helpers after it.
+
+On two cores the live loop's step (the filter's kernels) shares the CPU with the reader
+threads, the depth thread and, on the simulated rig, the devices' emulators. Linux schedules
+threads by their nice value, per thread: a helper that lowers its own priority leaves the
+cores to the step when both want them, and still gets them when the step waits (the helpers
+have a whole step period, or a device buffer, of slack). Threads a helper starts afterwards
+(OpenCV's and numba's worker pools) inherit its nice value.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+log = logging.getLogger("impep")
+
+#: nice added to the live loop's helper threads (readers, the depth thread)
+HELPER_NICE = 5
+#: nice added to the simulated devices' threads (on a real rig they are hardware)
+DEVICE_NICE = 10
+
+
+def lower_priority(nice: int) -> bool:
+    """Add ``nice`` to the calling thread's nice value (on Linux ``setpriority`` with
+    PRIO_PROCESS and 0 acts on the calling thread). Returns False where it cannot (another
+    OS, a container refusing it); raising priority is never attempted."""
+    if nice <= 0 or not hasattr(os, "setpriority"):
+        return False
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, min(19, os.getpriority(os.PRIO_PROCESS, 0) + nice))
+        return True
+    except OSError as exc:
+        log.debug("could not lower this thread's priority: %s", exc)
+        return False

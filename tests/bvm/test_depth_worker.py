@@ -1,0 +1,105 @@
+"""The depth thread: one frame in flight, its evidence one step late, errors handed over,
+the same map as the loop computing depth in its own step (up to that step of latency)."""
+
+import math
+import os
+import threading
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from impep.bvm.depth_worker import DepthWorker
+
+
+class _Rig:
+    """A stand-in StereoRig: cyclopean_depth is replaced below, so only identity matters."""
+
+
+@pytest.fixture
+def fake_depth(monkeypatch):
+    calls = []
+
+    def depth(left, right, rig, full_resolution=True):
+        calls.append((threading.current_thread().name, int(left[0, 0])))
+        if left[0, 0] == 99:
+            raise ValueError("matcher failed")
+        v = np.full((4, 4), float(left[0, 0]), np.float32)
+        return SimpleNamespace(theta=v * 0, phi=v * 0, rho=v + 1.0, sigma_rho=v * 0 + 0.01,
+                               confidence=v * 0 + 1.0)
+
+    monkeypatch.setattr("impep.vision.cyclopean_depth", depth)
+    return calls
+
+
+def frame(value):
+    img = np.full((4, 4), value, np.uint8)
+    return SimpleNamespace(left=img, right=img, t=float(value))
+
+
+def test_swap_returns_the_previous_frame_computed_on_the_worker_thread(fake_depth):
+    w = DepthWorker(_Rig(), nice=0)
+    try:
+        assert w.swap(frame(1), 0.1, 0.0) is None            # nothing in flight yet
+        job = w.swap(frame(2), 0.2, 0.05)
+        assert job.frame.t == 1.0 and job.pan == 0.1 and job.tilt == 0.0
+        assert float(job.depth.rho[0, 0]) == 2.0              # depth of frame 1 (value 1)
+        assert job.loglik is None and job.compute_ms >= 0.0
+        job = w.swap(frame(3), 0.3, 0.0)
+        assert job.frame.t == 2.0 and job.tilt == 0.05
+        assert {name for name, _ in fake_depth} == {"depth-worker"}
+        assert [v for _, v in fake_depth][:2] == [1, 2]
+    finally:
+        w.close()
+    assert not w._thread.is_alive()
+
+
+def test_an_error_in_the_worker_reaches_the_loop_at_the_next_swap(fake_depth):
+    w = DepthWorker(_Rig(), nice=0)
+    try:
+        w.swap(frame(99), 0.0, 0.0)
+        with pytest.raises(ValueError, match="matcher failed"):
+            w.swap(frame(1), 0.0, 0.0)
+    finally:
+        w.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        w.swap(frame(1), 0.0, 0.0)
+
+
+def test_a_worker_that_never_finishes_times_out(monkeypatch):
+    gate = threading.Event()
+
+    def stuck(*a, **k):
+        gate.wait(5.0)
+
+    monkeypatch.setattr("impep.vision.cyclopean_depth", stuck)
+    w = DepthWorker(_Rig(), nice=0)
+    try:
+        w.swap(frame(1), 0.0, 0.0)
+        with pytest.raises(TimeoutError, match="longer than 0.2 s"):
+            w.swap(frame(2), 0.0, 0.0, timeout=0.2)
+    finally:
+        gate.set()
+        w.close()
+
+
+@pytest.mark.skipif(not hasattr(os, "getpriority"), reason="no per-thread nice here")
+def test_the_worker_runs_below_the_loops_priority(monkeypatch):
+    seen = []
+
+    def depth(*a, **k):
+        seen.append(os.getpriority(os.PRIO_PROCESS, 0))
+        v = np.zeros((2, 2), np.float32)
+        return SimpleNamespace(theta=v, phi=v, rho=v + 1, sigma_rho=v + 0.01, confidence=v + 1)
+
+    monkeypatch.setattr("impep.vision.cyclopean_depth", depth)
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    w = DepthWorker(_Rig(), nice=3)
+    try:
+        w.swap(frame(1), 0.0, 0.0)
+        w.swap(frame(2), 0.0, 0.0)
+    finally:
+        w.close()
+    assert seen and seen[0] == min(19, base + 3)
+    assert os.getpriority(os.PRIO_PROCESS, 0) == base       # the caller's is untouched
