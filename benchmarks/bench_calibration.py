@@ -21,8 +21,9 @@ with its static-span path against its general per-hop path (the head forced to c
 moving), and ``binaural_cues`` against a reused :class:`~impep.audition.BinauralUnit` and
 against ``threads=2`` (the cochlea's next instant filtered while this one is transformed).
 
-``--cue-threads 2`` runs the sweep with ``binaural_cues(rec, fs, threads=2)`` in place of the
-sweep's own cue function: the change proposed for ``impep.calibration.binaural``.
+``--cue-mode thread|process``, ``--cue-workers N`` and ``--cue-threads N`` run the sweep with
+another cue extraction than its own (``impep.calibration.binaural.CUE_MODE``, ``CUE_WORKERS``,
+``CUE_THREADS``): run it once per setting to compare them on the same machine.
 
 Run: ``python benchmarks/bench_calibration.py`` (the whole seed plan, ~3 min when fast) or
 ``--quick`` (a 1/10 plan: 2 repetitions per cell instead of 20, every cell and move kept).
@@ -55,6 +56,7 @@ class Timers:
     def __init__(self) -> None:
         self.s: dict[str, float] = defaultdict(float)
         self.n: dict[str, int] = defaultdict(int)
+        self.cues_elsewhere = False     # "cues" is the worker processes' CPU time
 
     def wrap(self, stage: str, fn: Callable) -> Callable:
         def timed(*a: Any, **k: Any) -> Any:
@@ -67,13 +69,16 @@ class Timers:
         return timed
 
 
-def run_sweep(rig: RigConfig, out: Path, cue_threads: int | None = None
+def run_sweep(rig: RigConfig, out: Path, cue_threads: int | None = None,
+              cue_workers: int | None = None, cue_mode: str | None = None
               ) -> tuple[Any, Timers, float]:
-    """One instrumented sweep; returns (outcome, timers, wall s). ``cue_threads``: replace
-    the sweep's cue function by ``binaural_cues(rec, fs, threads=N)`` (the change proposed
-    for the sweep; None: the sweep's own)."""
+    """One instrumented sweep; returns (outcome, timers, wall s). ``cue_threads``,
+    ``cue_workers``, ``cue_mode``: the sweep's cue extraction (None: its own,
+    ``binaural.CUE_THREADS``, ``CUE_WORKERS``, ``CUE_MODE``). On threads the cue calls are
+    timed; in worker processes the ``cues`` column is the workers' CPU time instead."""
     timers = Timers()
     real_rig, real_cues, real_commit = binaural.FakeRig, binaural._cue_function, Journal.commit
+    real = (binaural.CUE_WORKERS, binaural.CUE_MODE, binaural.CUE_THREADS)
 
     class TimedRig(real_rig):
         def __init__(self, *a: Any, **k: Any) -> None:
@@ -83,11 +88,9 @@ def run_sweep(rig: RigConfig, out: Path, cue_threads: int | None = None
             self.ptu.position = timers.wrap("ptu", self.ptu.position)
 
     def cue_function(samplerate: float) -> Callable:
-        if cue_threads is None:
-            return timers.wrap("cues", real_cues(samplerate))
-        from impep.audition import binaural_cues
-
-        return timers.wrap("cues", lambda rec, fs: binaural_cues(rec, fs, threads=cue_threads))
+        f = real_cues(samplerate)
+        # a process worker runs binaural_cues itself: a wrapper would put it on a thread
+        return f if binaural.CUE_MODE == "process" else timers.wrap("cues", f)
 
     def commit(self: Journal, record: Any) -> Any:
         t0 = time.perf_counter()
@@ -98,20 +101,33 @@ def run_sweep(rig: RigConfig, out: Path, cue_threads: int | None = None
             timers.n["commit"] += 1
 
     binaural.FakeRig, binaural._cue_function, Journal.commit = TimedRig, cue_function, commit
+    binaural.CUE_WORKERS = cue_workers or real[0]
+    binaural.CUE_MODE = cue_mode or real[1]
+    binaural.CUE_THREADS = cue_threads or real[2]
     try:
         t0 = time.perf_counter()
+        c0 = os.times()
         outcome = binaural.run_binaural(rig, fake=True, out=out, localisation_sources=0,
                                         stream=io.StringIO())
         wall = time.perf_counter() - t0
+        if binaural.CUE_MODE == "process":
+            c1 = os.times()
+            timers.s["cues"] = (c1.children_user + c1.children_system
+                                - c0.children_user - c0.children_system)
+            timers.n["cues"] = outcome.measured
+            timers.cues_elsewhere = True
     finally:
         binaural.FakeRig, binaural._cue_function, Journal.commit = real_rig, real_cues, real_commit
+        binaural.CUE_WORKERS, binaural.CUE_MODE, binaural.CUE_THREADS = real
     return outcome, timers, wall
 
 
 def sweep_table(outcome: Any, timers: Timers, wall: float) -> str:
     n = outcome.measured
     sim_h = sum(s.get("clock_s", 0.0) for s in outcome.sessions) / 3600.0
-    staged = sum(timers.s[k] for k in ("playrec", "cues", "commit", "ptu"))
+    # in worker processes the cues are CPU time elsewhere, not part of the sweep's wall time
+    staged = sum(timers.s[k] for k in ("playrec", "commit", "ptu")) + (
+        0.0 if timers.cues_elsewhere else timers.s["cues"])
     ms = {k: 1e3 * timers.s[k] / max(n, 1) for k in ("playrec", "cues", "commit", "ptu")}
     other = 1e3 * (wall - staged) / max(n, 1)
     rows = ["| measurements | wall s | meas/s | ms/meas | playrec | cues | commit | PTU | other "
@@ -217,6 +233,11 @@ def main() -> None:
     ap.add_argument("--cue-threads", type=int, default=None,
                     help="run the sweep's cues as binaural_cues(..., threads=N) (the "
                          "proposed sweep change) instead of the sweep's own cue function")
+    ap.add_argument("--cue-workers", type=int, default=None,
+                    help="recordings whose cues are extracted at once (default: the "
+                         "sweep's, impep.calibration.binaural.CUE_WORKERS)")
+    ap.add_argument("--cue-mode", choices=("thread", "process"), default=None,
+                    help="where the cues are extracted (default: the sweep's, CUE_MODE)")
     args = ap.parse_args()
     rig = RigConfig()
     if args.quick:
@@ -227,9 +248,14 @@ def main() -> None:
           f"load average {load:.2f} on {os.cpu_count()} cores)\n")
     if not args.peers_only:
         with tempfile.TemporaryDirectory(prefix="bench_calibration_") as tmp:
-            outcome, timers, wall = run_sweep(rig, Path(tmp), args.cue_threads)
-        how = ("the sweep's cue function" if args.cue_threads is None else
-               f"cues by binaural_cues(threads={args.cue_threads})")
+            outcome, timers, wall = run_sweep(rig, Path(tmp), args.cue_threads,
+                                              args.cue_workers, args.cue_mode)
+        mode = args.cue_mode or binaural.CUE_MODE
+        how = (f"cues by binaural_cues(threads={args.cue_threads or binaural.CUE_THREADS}) "
+               f"in {args.cue_workers or binaural.CUE_WORKERS} worker {mode}(es), one "
+               f"recording each" + ("; cues column: the workers' CPU ms per measurement"
+                                    if mode == "process" else "; cues column: wall ms per "
+                                    "call, summed over the workers"))
         print(f"{how}; load average {os.getloadavg()[0]:.2f} at the end\n")
         print(sweep_table(outcome, timers, wall))
         if outcome.stopped:

@@ -41,6 +41,14 @@ from .world import SoundSource, World
 P_REF = 20e-6            # Pa, 0 dB SPL
 
 
+def _mix64(seed: int, k: int) -> int:
+    """SplitMix64's finaliser of (seed, k): a well-spread 64-bit hash (k may be negative)."""
+    x = (seed ^ ((k * 0x9E3779B97F4A7C15) & 0xFFFFFFFFFFFFFFFF)) & 0xFFFFFFFFFFFFFFFF
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    return x ^ (x >> 31)
+
+
 @dataclass(frozen=True)
 class _Emitter:
     """A point that sounds: where it is at time t ({W}), what it emits (anything with
@@ -135,6 +143,7 @@ class BinauralRenderer:
         self._centre_radius = float(np.linalg.norm(
             self.head.centre + np.asarray(world.head.geometry.tilt_axis_to_eyes, float)))
         self._noise_seed = int(world.rng("audio.mic").integers(2 ** 62))
+        self._mic_bank: np.ndarray | None = None
         self._emitters: list[_Emitter] = []
         self._scene_emitters = [self._emitter_of(s) for s in world.scene.sources]
         self._transient: list[tuple[int, int, _Emitter]] = []   # (n_start, n_end, emitter)
@@ -375,10 +384,21 @@ class BinauralRenderer:
         y = sfft.irfft(spectra * S, N, axis=-1)
         return y[:, L - 1:L - 1 + m].T
 
+    MIC_BANK = 1 << 20   # frames of the microphones' noise bank (16 MB)
+
     def _mic_noise(self, n0: int, n: int) -> np.ndarray:
+        """The microphones' self-noise for samples n0 … n0 + n − 1, (n, 2): white, one
+        column per microphone (independent). A pure function of the sample index: page k
+        (``SourceSignal.PAGE`` frames) is a window of a bank of standard normal draws, made
+        once, at an offset hashed from (seed, k) — no generator per page (that cost ~2 ms per
+        second of audio)."""
         P = SourceSignal.PAGE
         sigma = 10.0 ** ((self.noise_spl - self.full_scale_spl) / 20.0)
+        if self._mic_bank is None:
+            self._mic_bank = np.random.default_rng([self._noise_seed, 1]).standard_normal(
+                (self.MIC_BANK, 2))
         k0, k1 = n0 // P, (n0 + n - 1) // P
-        pages = [np.random.default_rng([self._noise_seed, k & 0x7FFFFFFFFFFFFFFF, k < 0])
-                 .standard_normal((P, 2)) for k in range(k0, k1 + 1)]
+        span = self.MIC_BANK - P + 1
+        pages = [self._mic_bank[o:o + P] for o in
+                 (_mix64(self._noise_seed, k) % span for k in range(k0, k1 + 1))]
         return sigma * np.concatenate(pages)[n0 - k0 * P: n0 - k0 * P + n]

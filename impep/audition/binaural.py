@@ -203,14 +203,19 @@ class BinauralUnit:
         # the filterbank itself; energies and cross-correlations
         J, sub = plan.instants, plan.sub
         pad = J * sub - n
+        # the channels' instants are stored and transformed in float32 (the filters run in
+        # float64): half the FFT time, and energies and correlations of ~9,000 samples keep
+        # ~6 significant digits, 1e-4 dB on an ILD; the ITD's GCC-PHAT stays in float64
         if self.threads > 1 and J > 1 and sub >= self.samplerate / 10:
             ys, ccs = self._instants_overlapped(x, plan)
         else:
-            ys = self.cochlea.process_instants(x, J, sub, plan.nsub)
+            ys = self.cochlea.process_instants(
+                x, J, sub, plan.nsub,
+                out=np.empty((self.cochlea.n_channels, 2, J, plan.nsub), np.float32))
             Ys = _fft.rfft(ys, axis=-1)
             ccs = _fft.irfft(Ys[:, 0] * np.conj(Ys[:, 1]), plan.nsub, axis=-1)
         M = ys.shape[0]
-        es = np.einsum("kcjn,kcjn->kcj", ys, ys)               # (M, 2, J) (padding is 0)
+        es = np.einsum("kcjn,kcjn->kcj", ys, ys).astype(np.float64)   # (M, 2, J), padding 0
         # lags −L … L, scaled by sub / (sub − |lag|) for the overlap an instant loses at a lag
         ccs = np.concatenate([ccs[..., :L + 1], ccs[..., plan.nsub - L:]], axis=-1) * plan.unbias_sub
         # coherence of channel k at instant j over plan.win[k] instants around j: a narrow
@@ -263,7 +268,7 @@ class BinauralUnit:
 
         J = plan.instants
         M = self.cochlea.n_channels
-        ys = np.empty((M, 2, J, plan.nsub))
+        ys = np.empty((M, 2, J, plan.nsub), np.float32)        # see process()
         ready = [threading.Event() for _ in range(J)]
         failed: list[BaseException] = []
         left: list[np.ndarray] = [np.empty(0)] * J     # the left ears' spectra, per instant
@@ -284,7 +289,7 @@ class BinauralUnit:
 
         worker = threading.Thread(target=fill, name="impep-cochlea", daemon=True)
         worker.start()
-        ccs = np.empty((M, J, plan.nsub))
+        ccs = np.empty((M, J, plan.nsub), np.float32)
         try:
             for j in range(J):
                 # the filters take ~1 ms per 0.2 s instant; a minute means a dead thread

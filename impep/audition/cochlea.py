@@ -255,8 +255,9 @@ class Cochlea:
             J instants of ``sub`` frames (the last one may be short: zeros after the data).
         width : int
             Row length ≥ sub: each instant's frames, then zeros.
-        out : (M, n_ears, J, width) float64, C-contiguous, optional
-            Where to write (a fresh array by default).
+        out : (M, n_ears, J, width) float64 or float32, C-contiguous, optional
+            Where to write (a fresh float64 array by default). The filters run in float64
+            whatever ``out`` is; float32 only rounds what is stored (for float32 FFTs).
         done : callable, optional
             Called with j as soon as instant j is written (the filters then run instant by
             instant, state carried: the same output), so that another thread can start on
@@ -278,8 +279,10 @@ class Cochlea:
         shape = (M, E, instants, width)
         if out is None:
             out = np.empty(shape)
-        elif out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous:
-            raise ValueError(f"out must be a C-contiguous float64 array of shape {shape}")
+        elif (out.shape != shape or out.dtype not in (np.float64, np.float32)
+              or not out.flags.c_contiguous):
+            raise ValueError(f"out must be a C-contiguous float64 or float32 array of shape "
+                             f"{shape}")
         flat = out.reshape(M * E, instants, width)
         flat[:, :, sub:] = 0.0
         tail = instants * sub - n

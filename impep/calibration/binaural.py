@@ -15,6 +15,7 @@ Files written into ``--out DIR``:
 from __future__ import annotations
 
 import json
+import functools
 import math
 import sys
 import threading
@@ -45,14 +46,20 @@ class BinauralOutcome:
     localisation: dict | None = None
 
 
-def _cue_function(samplerate: float) -> Callable:
+#: where and how the sweep extracts a measurement's cues while the next ones play: two
+#: recordings at a time, each in its own worker process (one thread each): no GIL shared with
+#: the fake rig's renderer, SQLite and the PTU link, and two cores busy. Measured on the
+#: seed plan with benchmarks/bench_calibration.py (--cue-mode, --cue-workers, --cue-threads).
+CUE_WORKERS = 2
+CUE_MODE = "process"
+CUE_THREADS = 1
+
+
+def _cue_function(samplerate: float, threads: int | None = None) -> Callable:
+    """The sweep's cue function (``threads`` default ``CUE_THREADS``)."""
     from impep.audition import binaural_cues
 
-    def cues(rec: np.ndarray, fs: float):
-        # the second core filters the next instant while this one is transformed: the same
-        # cues, about 40% less wall time when the core is free (benchmarks/bench_calibration)
-        return binaural_cues(rec, fs, threads=2)
-    return cues
+    return functools.partial(binaural_cues, threads=CUE_THREADS if threads is None else threads)
 
 
 def _rig_identity(rig, fake: bool) -> dict:
@@ -161,7 +168,8 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
                                 len(session_todo), stream)
             sweep = BinauralSweep(plan, journal, ptu, audio, geometry=rig.head_geometry(),
                                   source_position=source, cues=cues, seed=seed,
-                                  keep_raw=keep_raw, progress=progress, stop=stop)
+                                  keep_raw=keep_raw, progress=progress, stop=stop,
+                                  cue_workers=CUE_WORKERS, cue_mode=CUE_MODE)
             res: SweepResult = sweep.run(s)
             progress.close()
             outcome.measured += res.measured

@@ -24,7 +24,8 @@ import sqlite3
 import sys
 import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections import deque
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Callable, TextIO
 
@@ -35,7 +36,8 @@ from impep.drivers.base import AudioDevice, DeviceError, DeviceTimeout, PanTilt
 from impep.geometry import HeadGeometry
 
 from .binaural_plan import Measurement, SweepPlan, source_in_head, stimulus
-from .journal import Journal, Record, decode_raw, encode_raw
+from .cue_worker import CueWorker
+from .journal import Journal, Record, decode_raw, encode_raw, from_pcm, to_pcm
 
 #: seconds reserved in the schedule for the move to a new cell (the longest move of a PTU-46
 #: across the seed's plan from anywhere takes under 2.5 s at its default speed)
@@ -134,13 +136,22 @@ class BinauralSweep:
     seed : seeds the stimuli (with each measurement's cell and repetition).
     keep_raw : journal the recordings too (zlib int16, about 150 kB each).
     stop : an Event; set it to finish the measurement in flight and stop.
+    cue_workers : recordings whose cues are extracted at once; they are journaled in
+        measurement order.
+    cue_mode : "thread" or "process": where (see :mod:`impep.calibration.cue_worker`; only
+        ``binaural_cues`` itself runs in a process).
     """
 
     def __init__(self, plan: SweepPlan, journal: Journal, ptu: PanTilt, audio: AudioDevice, *,
                  geometry: HeadGeometry, source_position: np.ndarray,
                  cues: Callable, seed: int = 0, keep_raw: bool = False,
                  progress: Progress | None = None, stop: threading.Event | None = None,
-                 max_attempts: int = 3, clock: Clock | None = None) -> None:
+                 max_attempts: int = 3, clock: Clock | None = None,
+                 cue_workers: int = 1, cue_mode: str = "thread") -> None:
+        if int(cue_workers) < 1:
+            raise ValueError(f"cue_workers must be >= 1, got {cue_workers!r}")
+        self.cue_workers = int(cue_workers)
+        self.cue_mode = cue_mode
         self.plan, self.journal, self.ptu, self.audio = plan, journal, ptu, audio
         self.geometry = geometry
         self.source = np.asarray(source_position, float)
@@ -201,14 +212,16 @@ class BinauralSweep:
                 self._clip_warned = True
                 self._warn(result, f"the recording clipped at measurement {m.index}: lower the "
                                    f"output or input gain (ILDs of clipped cells are biased)")
-            raw = encode_raw(rec)
+            pcm = to_pcm(rec)
+            # kept recordings are compressed; one dropped when its cues are in is not
+            raw = encode_raw(pcm, level=1 if self.keep_raw else 0)
             record = Record(m=m, t_wall=time.time(), t_clock=t_clock, pan=pan, tilt=tilt,
                             source=source_in_head(self.geometry, pan, tilt, self.source),
                             tau=None, ild=None, coherence=None, active=False,
                             overruns=overruns, attempts=attempt, raw=raw)
             # the cues are taken from the recording exactly as journaled, so a resumed sweep
             # that extracts them from the journal gets the same numbers
-            return record, decode_raw(raw)
+            return record, from_pcm(pcm)
         raise SweepStopped(f"measurement {m.index} failed {self.max_attempts} times (audio "
                            f"overruns): check the audio interface, then run again with "
                            f"--resume")
@@ -236,8 +249,10 @@ class BinauralSweep:
             result.retries += 1
             return False
         try:
+            # written with the next measurement's recording (one disk sync per measurement;
+            # lost to a kill, it is extracted again from the recording on resume)
             self.journal.complete(m.index, float(c.tau), np.asarray(c.ild, float),
-                                  np.asarray(c.coherence, float), self.keep_raw)
+                                  np.asarray(c.coherence, float), self.keep_raw, defer=True)
         except sqlite3.OperationalError as exc:
             self._raise_journal(exc)
         result.measured += 1
@@ -282,19 +297,18 @@ class BinauralSweep:
         result.total_done = len(todo_all) - len(todo)
         result.measured = 0
         t0_wall, t0_clock = time.monotonic(), self.clock.now()
-        worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cues")
-        inflight: tuple[Measurement, Future] | None = None
+        worker = CueWorker(self.cues, self.cue_mode, self.cue_workers)
+        inflight: deque[tuple[Measurement, Future]] = deque()
         redo: list[Measurement] = []
         unheard: dict[int, int] = {}
         cell = None
         pan = tilt = 0.0
 
         def finish() -> None:
-            nonlocal inflight
-            if inflight is None:
+            """Journal the cues of the oldest recording in flight (waiting for them)."""
+            if not inflight:
                 return
-            m_prev, fut = inflight
-            inflight = None
+            m_prev, fut = inflight.popleft()
             if self._complete(m_prev, fut.result(), result):
                 return
             unheard[m_prev.index] = unheard.get(m_prev.index, 0) + 1
@@ -318,13 +332,16 @@ class BinauralSweep:
                     cell = m.cell
                 record, rec = self._record(m, pan, tilt, result)
                 self._commit(record)               # durable before anything else happens
-                finish()                            # the previous one's cues, done meanwhile
-                inflight = (m, worker.submit(self.cues, rec, fs))
+                if len(inflight) >= self.cue_workers:
+                    finish()                        # the oldest one's cues, done meanwhile
+                inflight.append((m, worker.submit(rec, fs)))
                 self.clock.sleep(self.plan.pause)
                 if not queue:
-                    finish()                        # may put the last one back in redo
+                    while inflight:
+                        finish()                    # may put the last ones back in redo
                     queue, redo = redo, []
-            finish()
+            while inflight:
+                finish()
         except SweepStopped as exc:
             result.stopped = str(exc)
             self.journal.event("error", str(exc))
@@ -334,10 +351,16 @@ class BinauralSweep:
             self.journal.event("error", result.stopped)
         finally:
             try:
-                finish()                            # a recording already journaled: its cues
+                while inflight:
+                    finish()                        # recordings already journaled: their cues
             except Exception:
                 pass
-            worker.shutdown(wait=True)
+            worker.close()
+            try:
+                self.journal.flush()
+            except sqlite3.OperationalError as exc:
+                if result.stopped is None:
+                    result.stopped = f"the journal could not be written: {exc}"
             result.wall_s = time.monotonic() - t0_wall
             result.clock_s = self.clock.now() - t0_clock
         return result

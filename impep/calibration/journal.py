@@ -79,15 +79,27 @@ class Record:
     raw: bytes | None = None
 
 
-def encode_raw(recording: np.ndarray) -> bytes:
-    """zlib-compressed int16 PCM of a (n, 2) float recording (level 1: the sweep writes one
-    per measurement)."""
-    pcm = np.clip(np.round(np.asarray(recording) * 32767.0), -32768, 32767).astype("<i2")
-    return zlib.compress(pcm.tobytes(), 1)
+def to_pcm(recording: np.ndarray) -> np.ndarray:
+    """A (n, 2) float recording (full scale ±1) as the journal keeps it: int16 PCM."""
+    return np.clip(np.round(np.asarray(recording) * 32767.0), -32768, 32767).astype("<i2")
+
+
+def from_pcm(pcm: np.ndarray) -> np.ndarray:
+    """int16 PCM (n, 2) → float32 full scale: what the cues are extracted from."""
+    return pcm.astype(np.float32) / 32767
+
+
+def encode_raw(recording: np.ndarray, level: int = 1) -> bytes:
+    """zlib stream of the int16 PCM of a (n, 2) float recording (or of :func:`to_pcm`'s
+    output). ``level`` 0 stores it uncompressed inside the stream (what the sweep does with a
+    recording it drops once its cues are in: compressing 1 s of noise-like audio takes ~5 ms
+    and saves a fifth of it); the stream reads back the same way whatever the level."""
+    pcm = recording if recording.dtype == np.dtype("<i2") else to_pcm(recording)
+    return zlib.compress(pcm.tobytes(), level)
 
 
 def decode_raw(blob: bytes) -> np.ndarray:
-    return np.frombuffer(zlib.decompress(blob), "<i2").reshape(-1, 2).astype(np.float32) / 32767
+    return from_pcm(np.frombuffer(zlib.decompress(blob), "<i2").reshape(-1, 2))
 
 
 class Journal:
@@ -106,6 +118,7 @@ class Journal:
             self._check_header()
         try:
             self.db = sqlite3.connect(str(self.path), timeout=5.0, isolation_level=None)
+            self._deferred: list[tuple[str, tuple]] = []   # completions for the next commit
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=FULL")
             self.db.executescript(_SCHEMA)
@@ -170,36 +183,49 @@ class Journal:
                None if r.ild is None else np.asarray(r.ild, "<f8").tobytes(),
                None if r.coherence is None else np.asarray(r.coherence, "<f8").tobytes(),
                int(r.active), r.overruns, r.attempts, r.raw)
+        self._transaction([("INSERT INTO measurements VALUES "
+                            "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", row)])
+
+    def _transaction(self, statements: list[tuple[str, tuple]]) -> None:
+        """The deferred completions and ``statements`` in one transaction (on disk when it
+        returns: synchronous=FULL)."""
+        todo = self._deferred + statements
         self.db.execute("BEGIN IMMEDIATE")
         try:
-            self.db.execute("INSERT INTO measurements VALUES "
-                            "(?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", row)
+            for sql, args in todo:
+                self.db.execute(sql, args)
             self.db.execute("COMMIT")
         except BaseException:
             self.db.execute("ROLLBACK")
             raise
+        self._deferred = []
 
     def complete(self, index: int, tau: float, ild: np.ndarray, coherence: np.ndarray,
-                 keep_raw: bool) -> None:
-        """Write the cues of a measurement already recorded (one transaction)."""
+                 keep_raw: bool, defer: bool = False) -> None:
+        """Write the cues of a measurement already recorded (one transaction), or with
+        ``defer`` in the next one (:meth:`commit`'s or :meth:`flush`'s): a deferred
+        completion lost to a kill costs nothing, the recording is on disk and a resumed
+        sweep extracts its cues again (:meth:`pending`); the sweep so pays one disk sync per
+        measurement, not two."""
         sql = ("UPDATE measurements SET tau = ?, ild = ?, coherence = ?, active = 1"
                + ("" if keep_raw else ", raw = NULL") + " WHERE idx = ?")
-        self.db.execute("BEGIN IMMEDIATE")
-        try:
-            self.db.execute(sql, (float(tau), np.asarray(ild, "<f8").tobytes(),
-                                  np.asarray(coherence, "<f8").tobytes(), int(index)))
-            self.db.execute("COMMIT")
-        except BaseException:
-            self.db.execute("ROLLBACK")
-            raise
+        self._deferred.append((sql, (float(tau), np.asarray(ild, "<f8").tobytes(),
+                                     np.asarray(coherence, "<f8").tobytes(), int(index))))
+        if not defer:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the deferred completions now."""
+        if self._deferred:
+            self._transaction([])
 
     def discard(self, index: int) -> None:
         """Forget a measurement (its stimulus was not heard: it is measured again)."""
-        with self.db:
-            self.db.execute("DELETE FROM measurements WHERE idx = ?", (int(index),))
+        self._transaction([("DELETE FROM measurements WHERE idx = ?", (int(index),))])
 
     def pending(self) -> list[tuple[int, bytes]]:
         """(index, raw recording) of the measurements recorded whose cues are not in."""
+        self.flush()
         return list(self.db.execute(
             "SELECT idx, raw FROM measurements WHERE tau IS NULL ORDER BY idx"))
 
@@ -222,6 +248,7 @@ class Journal:
 
     def count_complete(self) -> int:
         """Measurements recorded with their cues."""
+        self.flush()
         return int(self.db.execute(
             "SELECT COUNT(*) FROM measurements WHERE tau IS NOT NULL").fetchone()[0])
 
@@ -229,6 +256,7 @@ class Journal:
         return list(self.db.execute("SELECT t_wall, level, message FROM events"))
 
     def records(self) -> Iterator[sqlite3.Row]:
+        self.flush()
         cur = self.db.execute("SELECT * FROM measurements ORDER BY idx")
         cur.row_factory = sqlite3.Row
         yield from cur
@@ -236,6 +264,7 @@ class Journal:
     def cue_arrays(self, n_channels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """τ (D, A, E, R), ILD (D, A, E, R, M) and the source directions (D, A, E, R, 3)
         (ρ, θ, φ); NaN where a measurement is missing."""
+        self.flush()
         D, A, E, R = self.plan.shape
         tau = np.full((D, A, E, R), np.nan)
         ild = np.full((D, A, E, R, n_channels), np.nan)
@@ -250,6 +279,10 @@ class Journal:
         return tau, ild, src
 
     def close(self) -> None:
+        try:
+            self.flush()
+        except sqlite3.Error:
+            pass
         try:
             self.db.close()
         except sqlite3.Error:
