@@ -97,6 +97,79 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
         opened.close()
 
 
+def pipelined(scenario: str, steps: int, rig) -> dict:
+    """The same stages as the live loop runs them (rig.runtime.depth_thread): stereo and the
+    vision model of frame k on the depth thread while the map absorbs frame k − 1 on this
+    one. Returns the throughput (frames/s) and this thread's stage times."""
+    from impep.audition import CueStream
+    from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
+    from impep.bvm.depth_worker import DepthWorker
+    from impep.bvm.exploration import Explorer, GazeChooser
+    from impep.bvm.runtime import shift_like_map
+    from impep.bvm.session import open_rig
+
+    opened = open_rig(rig, fake=True, scenario=scenario, rate=math.inf)
+    try:
+        opened.stereo.advance_clock = True
+        opened.audio.advance_clock = True
+        frames, cue_sets = [], []
+        stream = CueStream(opened.audio.samplerate)
+        opened.ptu.move_to(0.3, 0.0, wait=False)
+        for k in range(steps + 3):
+            frame = opened.stereo.grab(5.0)
+            frame.left                       # the fake renders on first read: not timed
+            frames.append((frame, opened.ptu.position()))
+            block = opened.audio.read_block(4410, 5.0)
+            cue_sets.append([c for c in stream.push(block.data, block.t) if c.active])
+        grid = Grid.from_config(rig.bvm)
+        filt = OccupancyFilter.from_config(rig.bvm, grid)
+        audition = AuditoryModel(grid, opened.cue_table)
+        explorer = Explorer(grid)
+        chooser = GazeChooser(grid, opened.ptu.limits)
+        worker = DepthWorker(opened.stereo_rig.with_settings(),
+                             vision=VisionModel(grid, prior=rig.bvm.prior_occupancy))
+        times = {k: [] for k in ("stereo_wait", "auditory_model", "filter", "exploration",
+                                 "depth_thread")}
+        last = frames[0][1]
+        t_start = None
+        try:
+            for k, ((frame, (p, t)), cues) in enumerate(zip(frames, cue_sets)):
+                if k == 3:                   # three warm-up steps compile the kernels
+                    t_start = time.perf_counter()
+                    times = {n: [] for n in times}
+                si, _ = filt.rotate_head(p - last[0], t - last[1])
+                last = (p, t)
+                t0 = time.perf_counter()
+                job = worker.swap(frame, p, t)
+                t1 = time.perf_counter()
+                if job is None:
+                    l1 = np.zeros(grid.shape, np.float32)
+                    l0 = np.zeros(grid.shape, np.float32)
+                else:
+                    times["depth_thread"].append(job.compute_ms)
+                    l1, l0 = (shift_like_map(a, si, 0, grid.wraps_theta) for a in job.loglik)
+                for c in cues:
+                    a1, a0 = audition.loglik(c)
+                    l1 += a1
+                    l0 += a0
+                t2 = time.perf_counter()
+                filt.step(l1, l0)
+                t3 = time.perf_counter()
+                m = explorer.evaluate(filt)
+                chooser.choose(k * 0.1, m.utility, p, t)
+                t4 = time.perf_counter()
+                for name, a, b in (("stereo_wait", t0, t1), ("auditory_model", t1, t2),
+                                   ("filter", t2, t3), ("exploration", t3, t4)):
+                    times[name].append((b - a) * 1e3)
+            wall = time.perf_counter() - t_start
+        finally:
+            worker.close()
+        times["rate_hz"] = steps / wall
+        return times
+    finally:
+        opened.close()
+
+
 def live(scenario: str, seconds: float) -> dict:
     from impep.bvm.runtime import Runtime
     from impep.bvm.session import open_rig
@@ -146,6 +219,18 @@ def main(argv=None) -> int:
     print("| rate (1 / mean total) | " + " | ".join(
         f"{1e3 / np.mean(t['total']):.1f} Hz | " for t in rows.values()) + "")
     print("\nGoal ≥ 30 Hz at the seed's map size; the seed's GPU loop ran at 6–10 Hz.")
+    prow = {name: pipelined(args.scenario, args.steps, rig) for name, rig in variants.items()}
+    print("\n## The same, pipelined as the live loop runs it (depth thread)\n")
+    print("Stereo and the vision model of frame k on the depth thread while this thread moves "
+          "the map with frame k − 1 (rig runtime.depth_thread); throughput in frames/s.\n")
+    print("| stage | " + " | ".join(f"{m}: mean ms | p95 ms" for m in prow) + " |")
+    print("|---|" + "---|---|" * len(prow))
+    for stage in ("depth_thread", "stereo_wait", "auditory_model", "filter", "exploration"):
+        cells = []
+        for m in prow:
+            cells += list(_stats(prow[m][stage]))
+        print(f"| {stage} | " + " | ".join(cells) + " |")
+    print("| throughput | " + " | ".join(f"{t['rate_hz']:.1f} Hz | " for t in prow.values()))
     if args.live > 0:
         r = live(args.scenario, args.live)
         print(f"\n## Live loop on the simulated rig, real time, 10 Hz, {args.live:g} s\n")

@@ -7,8 +7,11 @@ cues since the last step, the inertial estimate). The loop runs regular time ste
 
 1. egomotion: the head's rotation since the last step, from the PTU's encoders (the index
    shift of seed 002 §4.1.1); the inertial estimate is logged beside it;
-2. the vision sensor model on the cyclopean depth map of the frame;
-3. the auditory sensor model on each active cue vector since the last step;
+2. vision: the frame goes to the depth thread (:mod:`.depth_worker`, ``rig.runtime.
+   depth_thread``), which hands back the previous frame's cyclopean depth and vision-model
+   log-likelihoods, moved by the cells the map turned since (one step of latency; with
+   ``depth_thread = false`` the step computes its own frame's depth instead);
+3. the auditory sensor model on the cue vectors since the last step (pooled);
 4. one filter step with the summed log-likelihoods;
 5. exploration: entropy, frontier, utility; the gaze chooser;
 6. a non-blocking gaze command to the PTU.
