@@ -30,8 +30,27 @@ def _stats(v):
     return f"{v.mean():.1f}", f"{np.percentile(v, 95):.1f}"
 
 
-def pipeline(scenario: str, steps: int, rig) -> dict:
+def recorded_inputs(opened, steps: int) -> tuple[list, list]:
+    """``steps`` stereo frames (rendered now, so that rendering is not timed) with the PTU's
+    position, and the active cue vectors of 0.1 s of audio after each; the head panning."""
     from impep.audition import CueStream
+
+    # a single controller here: let the fakes drive the simulated clock themselves
+    opened.stereo.advance_clock = True
+    opened.audio.advance_clock = True
+    frames, cue_sets = [], []
+    stream = CueStream(opened.audio.samplerate)
+    opened.ptu.move_to(0.3, 0.0, wait=False)
+    for _ in range(steps):
+        frame = opened.stereo.grab(5.0)
+        frame.left                           # the fake renders on first read
+        frames.append((frame, opened.ptu.position()))
+        block = opened.audio.read_block(4410, 5.0)
+        cue_sets.append([c for c in stream.push(block.data, block.t) if c.active])
+    return frames, cue_sets
+
+
+def pipeline(scenario: str, steps: int, rig) -> dict:
     from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
     from impep.bvm.exploration import Explorer, GazeChooser
     from impep.bvm.session import open_rig
@@ -39,20 +58,8 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
 
     opened = open_rig(rig, fake=True, scenario=scenario, rate=math.inf)
     try:
-        clock = opened.world.clock
-        # a single controller here: let the fakes drive the simulated clock themselves
-        opened.stereo.advance_clock = True
-        opened.audio.advance_clock = True
-        frames, cue_sets = [], []
-        stream = CueStream(opened.audio.samplerate)
         pan, tilt = opened.ptu.position()
-        opened.ptu.move_to(0.3, 0.0, wait=False)
-        for k in range(steps):
-            frame = opened.stereo.grab(5.0)
-            frame.left                       # the fake renders on first read: not timed
-            frames.append((frame, opened.ptu.position()))
-            block = opened.audio.read_block(4410, 5.0)
-            cue_sets.append([c for c in stream.push(block.data, block.t) if c.active])
+        frames, cue_sets = recorded_inputs(opened, steps)
         grid = Grid.from_config(rig.bvm)
         filt = OccupancyFilter.from_config(rig.bvm, grid)
         vision = VisionModel(grid, prior=rig.bvm.prior_occupancy)
@@ -101,7 +108,6 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
     """The same stages as the live loop runs them (rig.runtime.depth_thread): stereo and the
     vision model of frame k on the depth thread while the map absorbs frame k − 1 on this
     one. Returns the throughput (frames/s) and this thread's stage times."""
-    from impep.audition import CueStream
     from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
     from impep.bvm.depth_worker import DepthWorker
     from impep.bvm.exploration import Explorer, GazeChooser
@@ -110,17 +116,7 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
 
     opened = open_rig(rig, fake=True, scenario=scenario, rate=math.inf)
     try:
-        opened.stereo.advance_clock = True
-        opened.audio.advance_clock = True
-        frames, cue_sets = [], []
-        stream = CueStream(opened.audio.samplerate)
-        opened.ptu.move_to(0.3, 0.0, wait=False)
-        for k in range(steps + 3):
-            frame = opened.stereo.grab(5.0)
-            frame.left                       # the fake renders on first read: not timed
-            frames.append((frame, opened.ptu.position()))
-            block = opened.audio.read_block(4410, 5.0)
-            cue_sets.append([c for c in stream.push(block.data, block.t) if c.active])
+        frames, cue_sets = recorded_inputs(opened, steps + 3)
         grid = Grid.from_config(rig.bvm)
         filt = OccupancyFilter.from_config(rig.bvm, grid)
         audition = AuditoryModel(grid, opened.cue_table)
