@@ -4,10 +4,10 @@ The filter's state buffer has the memory layout ``(n_theta, V, 2, n, n_phi)`` (f
 C order), its azimuth rows rotated: on a full turn of azimuth the grid's row g is held in
 buffer row (g + rot) mod n_theta, so that a pan (a whole-cell θ shift) only changes ``rot``
 and moves no data. The kernels take ``rot`` and index the grid-shaped arrays (observations,
-outputs) by g. Within a row: for one azimuth row every motion, occupancy state and distance is a contiguous run
-over elevation, so the prediction through the antecedent cells c − v reads shifted contiguous
-runs (SIMD-friendly) and the three azimuth rows a row needs stay in cache: each state value
-crosses the memory bus once per step. The public view is :attr:`OccupancyFilter.state`.
+outputs) by g. Within a row every motion, occupancy state and distance is a contiguous run
+over elevation, so the prediction through the antecedent cells c − v reads shifted
+contiguous runs (SIMD-friendly) and the three azimuth rows a row needs stay in cache: each
+state value crosses the memory bus once per step. The public view is :attr:`OccupancyFilter.state`.
 
 Every kernel is ``cache=True`` (compiled once per machine) and ``parallel=True`` over azimuth
 rows or pixel chunks. The equations are documented in :mod:`impep.bvm.filter`,

@@ -41,7 +41,6 @@ import numpy as np
 
 from impep.drivers.base import DeviceError, DeviceTimeout
 from impep.geometry import head_rotation
-from impep.sched import lower_priority
 
 from .depth_worker import untilt  # noqa: F401  (part of this module's API)
 
@@ -65,12 +64,11 @@ class Reader(threading.Thread):
         self.error: Exception | None = None
         self.watermark = -math.inf
         self.count = 0
-        self.nice = 0                   # added to this thread's nice value when it starts
         self._halted = threading.Event()
         self._cond = threading.Condition()
 
     def run(self) -> None:
-        lower_priority(self.nice)       # see impep.sched
+        # (readers keep the loop's priority: lowered, they delivered frames late)
         while not self._halted.is_set():
             try:
                 item = self.fetch()
@@ -394,8 +392,8 @@ class Runtime:
             from impep.bvm import VisionModel
 
             from .depth_worker import DepthWorker
-            self.depth_worker = DepthWorker(
-                self.stereo_rig, vision=VisionModel(self.grid, prior=self.rig.bvm.prior_occupancy))
+            vision = VisionModel(self.grid, prior=self.rig.bvm.prior_occupancy)
+            self.depth_worker = DepthWorker(self.stereo_rig, vision=vision)
         timeout = max(0.5, 3 * self.dt)
         self.readers.append(Reader("stereo", lambda: self.stereo.grab(timeout),
                                    self.frames.put))
