@@ -15,7 +15,8 @@ import os
 
 log = logging.getLogger("impep")
 
-#: nice added to the live loop's helper threads (readers, the depth thread)
+#: nice added to the live loop's depth thread (the readers keep the loop's priority: lowered,
+#: they delivered the frames late and the loop lost steps)
 HELPER_NICE = 5
 #: nice added to the simulated devices' threads (on a real rig they are hardware)
 DEVICE_NICE = 10

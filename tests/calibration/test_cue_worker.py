@@ -103,3 +103,16 @@ def test_a_killed_sweep_leaves_no_worker_behind():
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+def test_a_worker_process_that_dies_fails_its_jobs_with_a_clear_error():
+    w = CueWorker(binaural_cues, "process")
+    try:
+        assert w.submit(recording(5), FS).result(timeout=60).active     # started, serving
+        proc = w._procs[0].proc
+        proc.kill()
+        proc.wait(timeout=10)
+        with pytest.raises(RuntimeError, match="cue worker process"):
+            w.submit(recording(6), FS).result(timeout=10)
+    finally:
+        w.close()
