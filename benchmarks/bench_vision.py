@@ -182,28 +182,29 @@ def main() -> None:
     for scene_name, cams, renderer, rig, plain in cases:
         pair = renderer.render(0.0)
         rho_true, which = truth_on_rectified_grid(renderer, rig)
-        internal = rig.with_settings(lr_check="sgbm")
-        for name, fn in (("SGBM + LR maps (impep)", cyclopean_depth),
-                         ("SGBM, internal LR check", lambda a, b, _r: cyclopean_depth(
-                             a, b, internal)),
+        maps = rig.with_settings(lr_check="maps")
+        for name, fn in (("SGBM, internal LR check (impep default)", cyclopean_depth),
+                         ("SGBM + LR maps", lambda a, b, _r: cyclopean_depth(a, b, maps)),
                          ("StereoBM (peer)", stereobm_depth)):
             d = fn(pair.left.image, pair.right.image, rig)
             region, ok, rel = accuracy(d, rho_true, which, plain)
             print(f"| {scene_name} | {cams} | {name} | {ok.sum() / region.sum():.1%} | "
                   f"{100 * np.median(rel):.2f} % | {100 * np.percentile(rel, 90):.2f} % | "
                   f"{(rel > 0.05).mean():.2%} |")
-            if name.startswith("SGBM + LR"):
-                curves.append((scene_name, cams, d.confidence[ok], rel))
+            if name.startswith("SGBM"):
+                curves.append((scene_name, cams, name.split(" (")[0], d.confidence[ok], rel))
 
-    print("\n### Confidence λ ranks the errors (SGBM + LR maps, pixels in quartiles of λ)\n")
-    print("| scene | cameras | λ quartile | λ range | mean error | median error | > 5 % |")
-    print("|---|---|---|---|---:|---:|---:|")
-    for scene_name, cams, lam, rel in curves:
+    print("\n### Confidence λ ranks the errors (pixels in quartiles of λ)\n")
+    print("| scene | cameras | matcher | λ quartile | λ range | mean error | median error "
+          "| > 5 % |")
+    print("|---|---|---|---|---|---:|---:|---:|")
+    for scene_name, cams, matcher, lam, rel in curves:
         order = np.argsort(-lam)
         n = len(order)
         for q in range(4):
             sel = order[q * n // 4:(q + 1) * n // 4]
-            print(f"| {scene_name} | {cams} | {q + 1} (top)"[:-6 if q else None] + " | "
+            print(f"| {scene_name} | {cams} | {matcher} | {q + 1} (top)"[:-6 if q else None]
+                  + " | "
                   f"{lam[sel].min():.2f}–{lam[sel].max():.2f} | {100 * rel[sel].mean():.2f} % "
                   f"| {100 * np.median(rel[sel]):.2f} % | {(rel[sel] > 0.05).mean():.2%} |")
 
@@ -241,10 +242,10 @@ def speed(renderer: StereoRenderer, rig_cal: StereoRig, runs: int) -> None:
           f"medians; seed: 15 Hz = 66.7 ms; target 25 ms)\n")
     pair = renderer.render(0.0)
     rows = []
-    for label, rig in (("SGBM + LR maps, half-res matching (default)", rig_cal),
-                       ("SGBM internal LR check, half-res", rig_cal.with_settings(
-                           lr_check="sgbm")),
-                       ("SGBM + LR maps, full-res matching", rig_cal.with_settings(scale=1.0))):
+    for label, rig in (("SGBM internal LR check, half-res matching (default)", rig_cal),
+                       ("SGBM + LR maps, half-res", rig_cal.with_settings(lr_check="maps")),
+                       ("SGBM + LR maps, full-res matching", rig_cal.with_settings(
+                           scale=1.0, lr_check="maps"))):
         total, best, cpu, st = timed(
             lambda r=rig: cyclopean_depth(pair.left.image, pair.right.image, r), runs)
         rows.append((label, total, best, cpu, st))

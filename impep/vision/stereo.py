@@ -23,9 +23,10 @@ and σρ = σmin / λ (seed 000, eq. (2) of "Stereovision Calibration"). {E} is 
 rectified left camera's frame moved to the cyclopean point (the rectification rotation R1 of
 a well-built head is a fraction of a degree).
 
-Disparity: OpenCV's StereoSGBM (Hirschmüller 2008) on the left image and, through
-``cv2.ximgproc.createRightMatcher``, on the right one; the two maps are compared (left-right
-consistency, as the seed's GPU matcher did, 002 §4.2); the disparities are refined against
+Disparity: OpenCV's StereoSGBM (Hirschmüller 2008) on the left image, checked left-right (as
+the seed's GPU matcher did, 002 §4.2) either by SGBM itself on its cost volume (the default)
+or by matching the right image too (``cv2.ximgproc.createRightMatcher``) and comparing the
+two maps (``StereoRig.lr_check = "maps"``); the disparities are refined against
 SGBM's pixel locking (:func:`refine_subpixel`); the left-right residual, the matching
 residual, the local texture and the local disparity smoothness are turned into λ (see
 :func:`confidence`). By default the matcher runs on images halved by pixel averaging (4×
@@ -68,9 +69,10 @@ class StereoRig:
     ``max_depth``] (m); ``scale`` the matcher's image scale (0.5 or 1); ``block_size`` the
     SGBM window (odd px); ``min_confidence`` below which a pixel gets no depth; ``refine`` the
     sub-pixel refinement of SGBM's disparities (:func:`refine_subpixel`); ``lr_check`` the
-    left-right consistency: ``"maps"`` matches the right image too and compares the two maps
-    (the seed's way, a residual in px for λ), ``"sgbm"`` uses SGBM's own check on its cost
-    volume (half the matching time; pass or fail only).
+    left-right consistency: ``"sgbm"`` (the default) uses SGBM's own check on its cost
+    volume (pass or fail only), ``"maps"`` matches the right image too and compares the two
+    maps (a residual in px for λ, at 1.4× the CPU time; the vision benchmark found the two
+    equally accurate, with λ ranking the errors alike).
 
     A rig caches its rectification maps and matchers (built on first use): use one rig per
     thread (``with_settings()`` makes a fresh copy).
@@ -90,7 +92,7 @@ class StereoRig:
     block_size: int = 5
     min_confidence: float = 0.05
     refine: bool = True
-    lr_check: str = "maps"
+    lr_check: str = "sgbm"
     K1: np.ndarray | None = field(default=None, repr=False)
     D1: np.ndarray | None = field(default=None, repr=False)
     R1: np.ndarray | None = field(default=None, repr=False)
