@@ -90,7 +90,7 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
             t4 = time.perf_counter()
             filt.step(l1, l0)
             t5 = time.perf_counter()
-            m = explorer.evaluate(filt)
+            m = explorer.evaluate(filt, full_entropy=False)
             chooser.choose(k * 0.1, m.utility, p, t)
             t6 = time.perf_counter()
             if k == 0:
@@ -151,7 +151,7 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
                 t2 = time.perf_counter()
                 filt.step(l1, l0)
                 t3 = time.perf_counter()
-                m = explorer.evaluate(filt)
+                m = explorer.evaluate(filt, full_entropy=False)
                 chooser.choose(k * 0.1, m.utility, p, t)
                 t4 = time.perf_counter()
                 for name, a, b in (("stereo_wait", t0, t1), ("auditory_model", t1, t2),

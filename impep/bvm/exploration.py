@@ -51,16 +51,21 @@ def _kernels():
 
 @dataclass
 class ExplorationMap:
-    """One evaluation. entropy, occupancy: (n, n_theta, n_phi) (nats, probability);
-    frontier: (n_theta, n_phi) distance index of the frontier cell (−1: none); utility:
-    (n_theta, n_phi) U of the frontier cell of each line of sight, in [0, 1]."""
+    """One evaluation. entropy, occupancy: (n, n_theta, n_phi) (nats, probability; entropy
+    None when only the frontier's was computed, see :meth:`Explorer.evaluate`); frontier:
+    (n_theta, n_phi) distance index of the frontier cell (−1: none); utility: (n_theta,
+    n_phi) U of the frontier cell of each line of sight, in [0, 1]."""
 
-    entropy: np.ndarray
+    entropy: np.ndarray | None
     occupancy: np.ndarray
     frontier: np.ndarray
     utility: np.ndarray
 
     def mean_entropy(self) -> float:
+        if self.entropy is None:
+            raise ValueError("ExplorationMap.mean_entropy: this evaluation computed the "
+                             "entropy around the frontier only; evaluate with "
+                             "full_entropy=True (or use OccupancyFilter.marginals())")
         return float(self.entropy.mean())
 
 
@@ -79,23 +84,45 @@ class Explorer:
         self._grad = np.empty((nt, npf), np.float32)
         self._free = np.empty((nt, npf), np.float32)
 
-    def evaluate(self, filt: OccupancyFilter) -> ExplorationMap:
+    def evaluate(self, filt: OccupancyFilter, full_entropy: bool = True) -> ExplorationMap:
+        """Entropy, frontier and utility of the filter's current state.
+
+        ``full_entropy=False`` computes the entropy only where the utility needs it (the
+        frontier cells and their backward neighbours: a fraction of the 17.5 million
+        logarithms of the whole map), the same frontier and utility, with ``entropy`` None:
+        taken from the filter's last step when it found them (a filter with
+        ``frontier_threshold`` equal to this explorer's threshold), else read from its buffer
+        (:func:`impep.bvm.explore_kernels.frontier_utility_from_state`). The live loop does
+        that every step."""
         if filt.grid.shape != self.grid.shape:
             raise ValueError(f"Explorer: the filter's grid {filt.grid.shape} is not the "
                              f"explorer's {self.grid.shape}")
         k = _kernels()
-        # the step has usually summed them already, in its last pass over the state
-        ent, occ = filt.marginals()
-        np.copyto(self._ent, ent)
-        np.copyto(self._occ, occ)
-        k.frontier_utility(self._ent, self._occ, self.grid.wraps_theta, self.threshold,
-                           self._frontier, self._grad, self._free)
+        if full_entropy:
+            # the step has summed them already when the filter fuses the entropy
+            ent, occ = filt.marginals()
+            np.copyto(self._ent, ent)
+            np.copyto(self._occ, occ)
+            k.frontier_utility(self._ent, self._occ, self.grid.wraps_theta, self.threshold,
+                               self._frontier, self._grad, self._free)
+        else:
+            np.copyto(self._occ, filt.occupancy(copy=False))   # summed by the step
+            terms = filt.frontier_terms(self.threshold)
+            if terms is not None:          # found by the step's last pass, in cache
+                for dst, src in zip((self._frontier, self._grad, self._free), terms):
+                    np.copyto(dst, src)
+            else:
+                buf, rot = filt.rotated_buffer
+                k.frontier_utility_from_state(buf, rot, self._occ, self.grid.wraps_theta,
+                                              self.threshold, self._frontier, self._grad,
+                                              self._free, self._ent)
         on = self._frontier >= 0
         gmax = float(self._grad[on].max()) if on.any() else 0.0
         util = np.zeros_like(self._grad)
         if gmax > 0:
             np.multiply(self._free, self._grad / gmax, out=util, where=on)
-        return ExplorationMap(self._ent, self._occ, self._frontier, util)
+        return ExplorationMap(self._ent if full_entropy else None, self._occ, self._frontier,
+                              util)
 
 
 class GazeChooser:

@@ -71,3 +71,73 @@ def frontier_utility(ent, occ, wrap_theta, threshold, frontier, grad, free):
             frontier[i, j] = f
             grad[i, j] = np.sqrt(dr * dr + dt * dt + dp * dp)
             free[i, j] = 1.0 - occ[f, i, j]
+
+
+@njit(parallel=True, fastmath=True, cache=True, nogil=True)
+def frontier_utility_from_state(buf, rot, occ, wrap_theta, threshold, frontier, grad, free,
+                                ent):
+    """:func:`frontier_utility` with the entropies taken from the filter's buffer, only where
+    the gradients read them: per azimuth row g, the distances k = f and f − 1 of its own
+    frontier cells and k = f of the next row's (its backward θ neighbour), each summed over
+    a whole run of elevations (vectorised as in :func:`entropy_and_occupancy`). The other
+    cells of ``ent`` (N, nT, nP) are left as they were: scratch, not a result.
+
+    On an unexplored map every frontier is at the farthest cell, so two or three of the N
+    distances per row are summed instead of N."""
+    n, nt, npf = occ.shape
+    V = buf.shape[1]
+    for g in prange(nt):
+        for j in range(npf):
+            first = n
+            for k in range(n):
+                if occ[k, g, j] > threshold:
+                    first = k
+                    break
+            if first == 0:
+                frontier[g, j] = -1
+                free[g, j] = 0.0
+            else:
+                f = first - 1 if first < n else n - 1
+                frontier[g, j] = f
+                free[g, j] = 1.0 - occ[f, g, j]
+    for g in prange(nt):
+        need = np.zeros(n, np.bool_)
+        gn = g + 1
+        if gn == nt:
+            gn = 0 if wrap_theta else -1
+        for j in range(npf):
+            f = frontier[g, j]
+            if f >= 0:
+                need[f] = True
+                if f > 0:
+                    need[f - 1] = True
+            if gn >= 0:
+                f = frontier[gn, j]
+                if f >= 0:
+                    need[f] = True
+        i = (g + rot) % nt
+        mant = np.empty(npf, np.int32)
+        acc = np.empty(npf, np.float32)
+        for k in range(n):
+            if not need[k]:
+                continue
+            acc[:] = 0.0
+            for v in range(V):
+                neg_plogp_add(buf[i, v, 0, k], acc, mant)
+                neg_plogp_add(buf[i, v, 1, k], acc, mant)
+            for j in range(npf):
+                ent[k, g, j] = acc[j]
+    for g in prange(nt):
+        gb = g - 1
+        if gb < 0:
+            gb = nt - 1 if wrap_theta else 0
+        for j in range(npf):
+            f = frontier[g, j]
+            if f < 0:
+                grad[g, j] = 0.0
+                continue
+            h = ent[f, g, j]
+            dr = h - ent[f - 1, g, j] if f > 0 else 0.0
+            dt = h - ent[f, gb, j]
+            dp = h - ent[f, g, j - 1] if j > 0 else 0.0
+            grad[g, j] = np.sqrt(dr * dr + dt * dt + dp * dp)

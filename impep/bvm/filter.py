@@ -24,10 +24,13 @@ the kernels index the observations and outputs through it (no data moves; readin
 :attr:`OccupancyFilter.state` first puts the rows back in grid order). φ shifts (tilts, which
 fill with the prior) and θ shifts of a partial turn move the data.
 
-The step's last pass can also sum, per cell, the joint entropy −Σ_{o,v} P ln P and P(O = 1)
-while the new values are in cache (``marginals=True``, the default): the exploration needs
-both every step, and a separate pass over the 70 MB state would cost as much again as the
-memory traffic of the step itself.
+The step's last pass also sums, per cell, P(O = 1) while the new values are in cache
+(``marginals=True``, the default; the exploration needs it every step), and with
+``fused_entropy=True`` the joint entropy −Σ_{o,v} P ln P as well. The entropy costs a third of
+the step (one logarithm per state value: 8 of 24 ms on one core at the seed's size), and the
+exploration only needs it around each line of sight's frontier
+(:func:`impep.bvm.explore_kernels.frontier_utility_from_state` reads those cells from the
+buffer), so by default it is computed when :meth:`OccupancyFilter.marginals` asks for it.
 
 Memory: one float32 state buffer (2|V| values per cell: 70 MB at 324,000 cells × 27 motions),
 updated in place row by row (each thread keeps the two old rows it still needs); a second
@@ -101,8 +104,14 @@ class OccupancyFilter:
     prior : float
         Prior occupancy P(O = 1) of a cell with no history, in ]0, 1[.
     marginals : bool
-        Compute each cell's joint entropy and P(O = 1) in the step's last pass (see
-        :meth:`marginals`).
+        Sum each cell's P(O = 1) in the step's last pass (see :meth:`occupancy`).
+    fused_entropy : bool
+        Sum each cell's joint entropy there too (see :meth:`marginals`); otherwise it is a
+        separate pass when asked for.
+    frontier_threshold : float or None
+        When set (and ``fused_entropy`` is not), the last pass also finds the exploration's
+        frontier for this P(O = 1) threshold and the entropy gradient there (see
+        :meth:`frontier_terms`), summing the entropy only where those differences read it.
 
     Attributes
     ----------
@@ -114,7 +123,8 @@ class OccupancyFilter:
     """
 
     def __init__(self, grid: Grid, motions: int | np.ndarray = 27, epsilon: float = 0.01,
-                 motion_mix: float = 0.01, prior: float = 0.1, marginals: bool = True) -> None:
+                 motion_mix: float = 0.01, prior: float = 0.1, marginals: bool = True,
+                 fused_entropy: bool = False, frontier_threshold: float | None = None) -> None:
         if not isinstance(grid, Grid):
             raise TypeError(f"OccupancyFilter: grid must be an impep.bvm.Grid, got "
                             f"{type(grid).__name__}")
@@ -137,9 +147,18 @@ class OccupancyFilter:
         self._edge: np.ndarray | None = None
         self._rot = 0                   # grid row g is buffer row (g + rot) mod n_theta
         self.fused_marginals = bool(marginals)
+        self.fused_entropy = bool(fused_entropy)
+        if frontier_threshold is not None and not 0 < frontier_threshold < 1:
+            raise ValueError(f"OccupancyFilter: frontier_threshold = {frontier_threshold!r} "
+                             f"must be in ]0, 1[ (or None)")
+        self.frontier_threshold = frontier_threshold
+        self._front = np.empty(grid.shape[1:], np.int32)       # frontier terms, grid order
+        self._front_f = np.empty((4,) + grid.shape[1:], np.float32)   # grad, free, scratch×2
+        self._fresh_front: float | None = None    # the threshold _front* describe now
         self._ent = np.empty(grid.shape, np.float32)
         self._occ = np.empty(grid.shape, np.float32)
-        self._fresh = False             # _ent, _occ describe the current state
+        self._fresh_occ = False         # _occ describes the current state
+        self._fresh_ent = False         # _ent does
         self._zeros: np.ndarray | None = None
         self._remainder = [0.0, 0.0]
         self.steps = 0
@@ -187,7 +206,7 @@ class OccupancyFilter:
         """Every cell back to the prior P(o) / |V|; the egomotion remainder cleared."""
         _kernels().fill_prior(self._data, self.prior)
         self._rot = 0
-        self._fresh = False
+        self._stale()
         self._remainder = [0.0, 0.0]
         self.steps = 0
 
@@ -232,15 +251,43 @@ class OccupancyFilter:
             if self._edge is None or self._edge.shape[0] != chunks:
                 self._edge = np.empty((chunks, 2) + self._data.shape[1:], np.float32)
             with numba.parallel_chunksize(1):
-                k.bof_step_inplace(self._data, self._edge, *args, self.fused_marginals,
-                                   self._ent, self._occ)
-            self._fresh = self.fused_marginals
+                stats = self._stats_wanted()
+                thr = float(self.frontier_threshold) if stats == 3 else 0.5
+                k.bof_step_inplace(self._data, self._edge, *args, stats, self._ent, self._occ,
+                                   thr, self._front, self._front_f[0], self._front_f[1],
+                                   self._front_f[2:])
+            self._fresh_occ = self.fused_marginals
+            self._fresh_ent = self.fused_marginals and self.fused_entropy
+            self._fresh_front = thr if stats == 3 else None
         else:
             spare = self._spare_buffer()
             k.bof_step(self._data, spare, *args)
             self._data, self._spare = spare, self._data
-            self._fresh = False
+            self._stale()
         self.steps += 1
+
+    def _stats_wanted(self) -> int:
+        """The in-place step's ``stats``: 0 nothing, 1 P(O = 1), 2 and the entropy, 3 and
+        the frontier terms."""
+        if not self.fused_marginals:
+            return 0
+        if self.fused_entropy:
+            return 2
+        return 3 if self.frontier_threshold is not None else 1
+
+    def _stale(self) -> None:
+        self._fresh_occ = False
+        self._fresh_ent = False
+        self._fresh_front = None
+
+    def frontier_terms(self, threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(frontier, grad, free), each (n_theta, n_phi) in grid order, as the last step found
+        them for ``threshold`` (see :func:`impep.bvm.explore_kernels.frontier_utility`), or None
+        when it did not (no ``frontier_threshold``, another threshold, or the map changed
+        since). The filter's own arrays: the next step overwrites them."""
+        if self._fresh_front is None or self._fresh_front != threshold:
+            return None
+        return self._front, self._front_f[0], self._front_f[1]
 
     def _spare_buffer(self) -> np.ndarray:
         if self._spare is None:
@@ -248,26 +295,27 @@ class OccupancyFilter:
         return self._spare
 
     # ---------------------------------------------------------------------------- outputs
-    def occupancy(self) -> np.ndarray:
-        """P(O_c = 1) per cell, float32 (n, n_theta, n_phi) (a new array)."""
-        if self._fresh:
-            return self._occ.copy()
-        out = np.empty(self.grid.shape, np.float32)
-        _kernels().occupancy(self._data, out, self._rot)
-        return out
+    def occupancy(self, copy: bool = True) -> np.ndarray:
+        """P(O_c = 1) per cell, float32 (n, n_theta, n_phi): a new array, or with
+        ``copy=False`` the filter's own (summed by the last step when it could), which the
+        next step overwrites."""
+        if not self._fresh_occ:
+            _kernels().occupancy(self._data, self._occ, self._rot)
+            self._fresh_occ = True
+        return self._occ.copy() if copy else self._occ
 
     def marginals(self) -> tuple[np.ndarray, np.ndarray]:
         """(entropy, occupancy) per cell, float32 (n, n_theta, n_phi): the joint entropy
         H(C) = −Σ_{o,v} P(o, v) ln P(o, v) (nats; 1.3e-5 nats accurate, see
         :mod:`impep.bvm.kernels`) and P(O_c = 1).
 
-        Computed by the last step when it could (``marginals=True``, in-place step) or by a
-        pass over the state now. The arrays belong to the filter and are overwritten by the
-        next step: copy them to keep them."""
-        if not self._fresh:
+        Computed by the last step when it could (``fused_entropy=True``, in-place step) or
+        by a pass over the state now. The arrays belong to the filter and are overwritten by
+        the next step: copy them to keep them."""
+        if not self._fresh_ent:
             from impep.bvm import explore_kernels
             explore_kernels.entropy_and_occupancy(self._data, self._ent, self._occ, self._rot)
-            self._fresh = True
+            self._fresh_ent = self._fresh_occ = True
         return self._ent, self._occ
 
     def motion_distribution(self, occupied: bool = False) -> np.ndarray:
@@ -306,7 +354,7 @@ class OccupancyFilter:
             cells.append(int(c))
         si, sj = cells
         if si or sj:
-            self._fresh = False
+            self._stale()
         if g.wraps_theta:
             # a pan on a full turn relabels the rows: what was grid row g − si is now row g
             self._rot = (self._rot - si) % g.n_theta

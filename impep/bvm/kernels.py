@@ -183,8 +183,9 @@ def _bof_row(i, g, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1
     di = −1 it reads ``nxt`` (old row i + 1, not yet overwritten); for di = 0 its own old
     slice, copied to ``tmp`` (2, N·nP) first; for di = +1 the old row i − 1 kept in ``prev``,
     and it saves its own old slice into ``save`` for row i + 1. So only 2/3 of a row is copied,
-    in cache. With ``stats`` the last pass also sums, per cell of the new row, the joint
-    entropy −Σ p ln p into ``ent`` and P(O = 1) into ``occ`` (both (N, nT, nP), row g), while
+    in cache. With ``stats`` ≥ 1 the last pass also sums, per cell of the new row, P(O = 1)
+    into ``occ``, and with ``stats`` = 2 the joint entropy −Σ p ln p into ``ent`` (both
+    (N, nT, nP), row g), while
     the values are in cache (``S0``, ``S1`` are reused as accumulators; ``mant`` scratch)."""
     V = out.shape[0]
     M = N * nP
@@ -275,30 +276,127 @@ def _bof_row(i, g, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1
         d1 = out[v, 1]
         for f in range(M):
             d1[f] = max(d1[f] * S1[f] + A1[f], fl)
-    if stats:
+    if stats > 0:
         # S0, S1 are free now: entropy and occupancy accumulators over the row's cells
         for f in range(M):
-            S0[f] = 0.0
             S1[f] = 0.0
         for v in range(V):
-            neg_plogp_add(out[v, 0], S0, mant)
-            neg_plogp_add(out[v, 1], S0, mant)
             d1 = out[v, 1]
             for f in range(M):
                 S1[f] += d1[f]
         for k in range(N):
             for j in range(nP):
-                ent[k, g, j] = S0[k * nP + j]
                 occ[k, g, j] = S1[k * nP + j]
+    if stats > 1:
+        for f in range(M):
+            S0[f] = 0.0
+        for v in range(V):
+            neg_plogp_add(out[v, 0], S0, mant)
+            neg_plogp_add(out[v, 1], S0, mant)
+        for k in range(N):
+            for j in range(nP):
+                ent[k, g, j] = S0[k * nP + j]
     return nbad
+
+
+@njit(fastmath=_FAST, inline="always", nogil=True)
+def _run_entropy(row, k0, k1, nP, out, mant):
+    """out[k0·nP : k1·nP] = the joint entropy of the cells (k0 … k1 − 1, ·) of ``row``
+    (V, 2, N·nP), summed over v then o like :func:`impep.bvm.explore_kernels.
+    entropy_and_occupancy`; consecutive distances are one contiguous run per plane."""
+    acc = out[k0 * nP:k1 * nP]
+    acc[:] = 0.0
+    for v in range(row.shape[0]):
+        neg_plogp_add(row[v, 0, k0 * nP:k1 * nP], acc, mant)
+        neg_plogp_add(row[v, 1, k0 * nP:k1 * nP], acc, mant)
+
+
+@njit(fastmath=_FAST, inline="always", nogil=True)
+def _needed_runs(row, need, have, N, nP, out, mant):
+    """The entropy runs of the distances flagged in ``need`` and not yet in ``have``, each
+    span of consecutive ones in one go; ``have`` updated."""
+    k = 0
+    while k < N:
+        if need[k] and not have[k]:
+            k1 = k + 1
+            while k1 < N and need[k1] and not have[k1]:
+                k1 += 1
+            _run_entropy(row, k, k1, nP, out, mant)
+            for q in range(k, k1):
+                have[q] = True
+            k = k1
+        else:
+            k += 1
+
+
+@njit(fastmath=_FAST, inline="always", nogil=True)
+def _frontier_row(g, row, prow, dt_mode, S1, thr, N, nP, E, Ep, have, havep, mant, frontier,
+                  grad, free, part):
+    """The exploration's terms for grid row g, from its new values ``row`` (V, 2, N·nP) and
+    their P(O = 1) ``S1`` (N·nP), while they are in cache: per line of sight j the frontier
+    cell f (the one before the first cell with P(O = 1) > ``thr``; N − 1 when none; −1 when
+    the first one is), 1 − P(O = 1) there, and ‖∇H‖ there from backward differences along
+    ρ, θ, φ (as :func:`impep.bvm.explore_kernels.frontier_utility`). Entropies are summed for
+    the distance runs the differences read only, into ``E`` (N·nP; ``have`` flags them).
+    The θ difference reads the previous row ``prow`` (``dt_mode`` 1; its runs already in
+    ``Ep``/``havep`` are reused), is 0 at a non-wrapping edge (``dt_mode`` 0), or is left to
+    :func:`bof_step_inplace`'s fix-up when the previous row belongs to another thread
+    (``dt_mode`` 2: ``part`` (2, nT, nP) keeps ρ²+φ² and H for it)."""
+    need = np.zeros(N, np.bool_)
+    for k in range(N):
+        have[k] = False
+    for j in range(nP):
+        first = N
+        for k in range(N):
+            if S1[k * nP + j] > thr:
+                first = k
+                break
+        if first == 0:
+            frontier[g, j] = -1
+            free[g, j] = 0.0
+            grad[g, j] = 0.0
+            continue
+        f = first - 1 if first < N else N - 1
+        frontier[g, j] = f
+        free[g, j] = 1.0 - S1[f * nP + j]
+        need[f] = True
+        if f > 0:
+            need[f - 1] = True
+    _needed_runs(row, need, have, N, nP, E, mant)
+    if dt_mode == 1:                 # the previous row's runs at this row's frontier distances
+        for k in range(N):
+            need[k] = False
+        for j in range(nP):
+            if frontier[g, j] >= 0:
+                need[frontier[g, j]] = True
+        _needed_runs(prow, need, havep, N, nP, Ep, mant)
+    for j in range(nP):
+        f = frontier[g, j]
+        if f < 0:
+            continue
+        h = E[f * nP + j]
+        dr = h - E[(f - 1) * nP + j] if f > 0 else np.float32(0.0)
+        dp = h - E[f * nP + j - 1] if j > 0 else np.float32(0.0)
+        q = dr * dr + dp * dp
+        if dt_mode == 1:
+            dt = h - Ep[f * nP + j]
+            grad[g, j] = math.sqrt(q + dt * dt)
+        elif dt_mode == 0:
+            grad[g, j] = math.sqrt(q)
+        else:
+            part[0, g, j] = q
+            part[1, g, j] = h
 
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot, stats, ent,
-                     occ):
+                     occ, thr, frontier, grad, free, part):
     """The step of :func:`bof_step` done in place (motions with |di| <= 1 only); with
-    ``stats`` it also writes each cell's joint entropy (nats) and P(O = 1) into ``ent`` and
-    ``occ`` ((N, nT, nP), grid order; see :func:`_bof_row`).
+    ``stats`` = 1 it also writes each cell's P(O = 1) into ``occ``, with ``stats`` = 2 its
+    joint entropy (nats) into ``ent`` too ((N, nT, nP), grid order; see :func:`_bof_row`);
+    with ``stats`` = 3 P(O = 1) and the exploration's frontier terms for the threshold
+    ``thr`` into ``frontier``, ``grad``, ``free`` ((nT, nP), grid order; ``part`` (2, nT, nP)
+    scratch; see :func:`_frontier_row`), the entropy summed only where those read it.
 
     The rows are split into ``edge6.shape[0]`` chunks, one per thread; each thread keeps the
     old slices it still needs in a small scratch (in cache, see :func:`_bof_row`), and the old
@@ -324,7 +422,7 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, 
         b = (c + 1) * nT // nch
         edge[c, 0] = buf[(a - 1) % nT]
         edge[c, 1] = buf[b % nT]
-    bad = np.zeros(nch, np.int64)
+    bad = 0                 # a reduction: an array here would be a parallel region of its own
     for c in prange(nch):
         a = c * nT // nch
         b = (c + 1) * nT // nch
@@ -335,6 +433,8 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, 
         S0 = np.empty(M, np.float32)
         S1 = np.empty(M, np.float32)
         mant = np.empty(M, np.int32)
+        E = np.empty((2, M), np.float32)          # entropy runs: this row, the previous one
+        have = np.zeros((2, N), np.bool_)
         nbad = 0
         for i in range(a, b):
             slot = (i - a) % 2
@@ -343,11 +443,53 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, 
             nxt = edge[c, 1] if i == b - 1 else buf[i + 1]
             okp = wrap or i > 0
             okn = wrap or i < nT - 1
-            nbad += _bof_row(i, (i - rot) % nT, prev, save, tmp, nxt, okp, okn, buf[i], A0, A1,
-                             S0, S1, ll0, ll1, mot, e, pa0, pa1, keep, share, fl, N, nP, stats,
-                             ent, occ, mant)
-        bad[c] = nbad
-    return bad.sum()
+            g = (i - rot) % nT
+            nbad += _bof_row(i, g, prev, save, tmp, nxt, okp, okn, buf[i], A0, A1,
+                             S0, S1, ll0, ll1, mot, e, pa0, pa1, keep, share, fl, N, nP,
+                             1 if stats == 3 else stats, ent, occ, mant)
+            if stats == 3:
+                # the previous row's new values are in cache if this thread made them
+                dt_mode = 0 if not okp else (1 if i > a else 2)
+                if i == a:
+                    have[1 - slot, :] = False
+                _frontier_row(g, buf[i], buf[(i - 1) % nT], dt_mode, S1, thr, N, nP, E[slot],
+                              E[1 - slot], have[slot], have[1 - slot], mant, frontier, grad,
+                              free, part)
+        bad += nbad
+    if stats == 3:
+        _frontier_chunk_starts(buf, nch, wrap, rot, frontier, grad, part)
+    return bad
+
+
+@njit(fastmath=_FAST, cache=True, nogil=True)
+def _frontier_chunk_starts(buf, nch, wrap, rot, frontier, grad, part):
+    """The θ differences of each chunk's first row, whose previous row another thread made
+    (all rows are new now). Serial, and a function of its own: inside the parallel kernel
+    numba would turn each array expression here into a parallel region of its own."""
+    nT, V, _, M = buf.shape
+    nP = frontier.shape[1]
+    N = M // nP
+    E = np.empty(M, np.float32)
+    mant = np.empty(M, np.int32)
+    need = np.zeros(N, np.bool_)
+    done = np.zeros(N, np.bool_)
+    for c in range(nch):
+        a = c * nT // nch
+        if not (wrap or a > 0):
+            continue
+        g = (a - rot) % nT
+        need[:] = False
+        done[:] = False
+        for j in range(nP):
+            if frontier[g, j] >= 0:
+                need[frontier[g, j]] = True
+        _needed_runs(buf[(a - 1) % nT], need, done, N, nP, E, mant)
+        for j in range(nP):
+            f = frontier[g, j]
+            if f < 0:
+                continue
+            dt = part[1, g, j] - E[f * nP + j]
+            grad[g, j] = math.sqrt(part[0, g, j] + dt * dt)
 
 
 @njit(parallel=True, cache=True, nogil=True)

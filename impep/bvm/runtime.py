@@ -363,6 +363,9 @@ class Runtime:
         self.audition = (AuditoryModel(self.grid, cue_table)
                          if cue_table is not None and audio is not None else None)
         self.explorer = Explorer(self.grid)
+        # the step finds the frontier and its entropy gradient while the new values are in
+        # cache (OccupancyFilter.frontier_terms): a separate pass would fetch them again
+        self.filter.frontier_threshold = self.explorer.threshold
         self._table_phi = None
         if cue_table is not None:
             half = 0.5 * (float(np.max(np.diff(cue_table.elevations))) if
@@ -484,9 +487,9 @@ class Runtime:
         t0 = self._timed("auditory_model", t0)
         self.filter.step(l1, l0)
         t0 = self._timed("filter", t0)
-        emap = self.explorer.evaluate(self.filter)
+        # the entropy only around the frontier (the map's mean is taken for the status line)
+        emap = self.explorer.evaluate(self.filter, full_entropy=False)
         self._occupancy = emap.occupancy          # after this step: the next step's ceiling
-        self._entropy = emap.mean_entropy()
         target = self.chooser.choose(t, emap.utility, pan, 0.0, salience, gaze=(pan, tilt))
         t0 = self._timed("exploration", t0)
         if target is not None:
@@ -571,6 +574,7 @@ class Runtime:
                     last_snapshot = now
                 if self.status and time.monotonic() - last_status >= 1.0:
                     last_status = time.monotonic()
+                    self._entropy = self.mean_entropy()
                     self.status(self.status_line(now - t_start, k, step_times))
         except DeviceError as exc:
             s.stopped = f"device failed: {exc}"
@@ -602,6 +606,13 @@ class Runtime:
     def stereo_fps(self) -> float:
         return float(getattr(self.stereo, "fps", self.rig.cameras.fps))
 
+    def mean_entropy(self) -> float:
+        """The map's mean joint entropy per cell (nats; NaN before the first step): a pass
+        over the whole state, so taken once a second for the status line, not every step."""
+        if self.filter.steps == 0:
+            return float("nan")
+        return float(self.filter.marginals()[0].mean())
+
     def status_line(self, elapsed: float, k: int, step_times: list[float]) -> str:
         rate = (len(step_times) - 1) / (step_times[-1] - step_times[0]) if len(step_times) > 1 \
             else 0.0
@@ -632,6 +643,7 @@ class Runtime:
         s.stage_ms = {n: {"mean": round(float(np.mean(v)), 3),
                           "p95": round(float(np.percentile(v, 95)), 3)}
                       for n, v in self._stage.items() if v}
+        self._entropy = self.mean_entropy()
         s.mean_entropy = round(float(self._entropy), 5) if math.isfinite(self._entropy) else 0.0
         now = self.track_objects(self.clock.now() - t_start)
         s.objects_now = [o.__dict__ for o in now]

@@ -254,16 +254,22 @@ def test_a_pan_relabels_the_rows_exactly():
 def test_fused_marginals_equal_the_separate_pass_and_the_exact_sums():
     g = small_grid()
     rng = np.random.default_rng(8)
-    fused, plain = OccupancyFilter(g), OccupancyFilter(g, marginals=False)
+    fused = OccupancyFilter(g, fused_entropy=True)
+    occ_only, plain = OccupancyFilter(g), OccupancyFilter(g, marginals=False)
     for k in range(3):
         l1, l0 = rng.normal(0, 2, g.shape), rng.normal(0, 2, g.shape)
-        for f in (fused, plain):
+        for f in (fused, occ_only, plain):
             f.rotate_head(2 * g.dtheta)     # rows rotated: the outputs still in grid order
             f.step(l1, l0)
+    assert fused._stats_wanted() == 2 and occ_only._stats_wanted() == 1
+    occ_o = occ_only.occupancy(copy=False)                     # summed by the step
+    assert occ_only.occupancy(copy=False) is occ_o             # not summed again
     ent_f, occ_f = (x.copy() for x in fused.marginals())     # summed by the step
     ent_p, occ_p = plain.marginals()                           # a separate pass
     np.testing.assert_allclose(ent_f, ent_p, atol=1e-6)
     np.testing.assert_allclose(occ_f, occ_p, atol=1e-7)
+    np.testing.assert_allclose(occ_o, occ_p, atol=1e-7)
+    np.testing.assert_allclose(occ_only.marginals()[0], ent_p, atol=1e-6)
     p = fused.state.astype(np.float64)
     exact = -(p * np.log(p)).sum(axis=(3, 4))
     # the bit-level log is accurate to 1.9e-5 in log2: 1.3e-5 nats per unit of probability

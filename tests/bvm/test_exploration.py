@@ -53,6 +53,41 @@ def test_frontier_is_the_cell_before_the_first_occupied(grid):
     assert 0 <= m.utility.min() and 0 < m.utility.max() <= 1.0
 
 
+@pytest.mark.parametrize("theta_half_range", [math.pi, math.pi / 2])
+def test_frontier_only_entropy_gives_the_same_utility(theta_half_range):
+    """The live loop's evaluation (entropy only around the frontier, read from the rotated
+    buffer) against the whole map's entropy: same frontier, same utility; on a full turn
+    after pans (rows relabelled) and on a partial turn (no wrap)."""
+    g = Grid(10, 1.0, 2.5, 2 * DEG, 4 * DEG, theta_min=-theta_half_range,
+             theta_max=theta_half_range)
+    plain = OccupancyFilter(g)
+    fused = OccupancyFilter(g, frontier_threshold=0.5)    # the step finds the frontier terms
+    rng = np.random.default_rng(3)
+    l1, l0, _ = evidence(g, 5, 20 * DEG, 0.0)
+    near, _, _ = evidence(g, 0, -60 * DEG, 8 * DEG, half=(1, 1))
+    mid, _, _ = evidence(g, 2, 40 * DEG, -12 * DEG, half=(2, 1))
+    for step in range(4):
+        z = l1 + near + mid + rng.normal(0, 0.3, g.shape).astype(np.float32)
+        for f in (plain, fused):
+            f.rotate_head(5 * DEG if step % 2 else 0.0)    # pans: rows relabelled
+            f.step(z, l0)
+    assert plain.frontier_terms(0.5) is None and fused.frontier_terms(0.4) is None
+    assert fused.frontier_terms(0.5) is not None
+    full = Explorer(g).evaluate(plain)
+    assert set(np.unique(full.frontier)) >= {-1, 1, 4, g.n - 1}    # varied frontiers
+    for f in (plain, fused):
+        part = Explorer(g).evaluate(f, full_entropy=False)
+        assert part.entropy is None
+        with pytest.raises(ValueError, match="full_entropy"):
+            part.mean_entropy()
+        np.testing.assert_array_equal(part.frontier, full.frontier)
+        np.testing.assert_allclose(part.utility, full.utility, atol=1e-6)
+        np.testing.assert_allclose(part.occupancy, full.occupancy, atol=1e-7)
+    # a pan after the step: the terms are no longer the map's, and are not used
+    fused.rotate_head(4 * DEG)
+    assert fused.frontier_terms(0.5) is None
+
+
 def test_gaze_goes_to_the_evidence_within_the_limits(grid):
     f = OccupancyFilter(grid)
     l1, l0, _ = evidence(grid, 5, 40 * DEG, 5 * DEG)
