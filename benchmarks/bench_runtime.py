@@ -65,6 +65,7 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
         vision = VisionModel(grid, prior=rig.bvm.prior_occupancy)
         audition = AuditoryModel(grid, opened.cue_table)
         explorer = Explorer(grid)
+        explorer.attach(filt)               # as the live loop does
         chooser = GazeChooser(grid, opened.ptu.limits)
         srig = opened.stereo_rig
         times = {k: [] for k in ("egomotion", "stereo", "vision_model", "auditory_model",
@@ -121,6 +122,7 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
         filt = OccupancyFilter.from_config(rig.bvm, grid)
         audition = AuditoryModel(grid, opened.cue_table)
         explorer = Explorer(grid)
+        explorer.attach(filt)               # as the live loop does
         chooser = GazeChooser(grid, opened.ptu.limits)
         worker = DepthWorker(opened.stereo_rig.with_settings(),
                              vision=VisionModel(grid, prior=rig.bvm.prior_occupancy))

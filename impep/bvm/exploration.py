@@ -84,6 +84,12 @@ class Explorer:
         self._grad = np.empty((nt, npf), np.float32)
         self._free = np.empty((nt, npf), np.float32)
 
+    def attach(self, filt: OccupancyFilter) -> None:
+        """Have ``filt``'s steps find this explorer's frontier terms in their last pass, while
+        the new values are in cache (:meth:`OccupancyFilter.frontier_terms`), for
+        ``evaluate(filt, full_entropy=False)``: a separate pass would fetch them again."""
+        filt.frontier_threshold = self.threshold
+
     def evaluate(self, filt: OccupancyFilter, full_entropy: bool = True) -> ExplorationMap:
         """Entropy, frontier and utility of the filter's current state.
 

@@ -363,9 +363,7 @@ class Runtime:
         self.audition = (AuditoryModel(self.grid, cue_table)
                          if cue_table is not None and audio is not None else None)
         self.explorer = Explorer(self.grid)
-        # the step finds the frontier and its entropy gradient while the new values are in
-        # cache (OccupancyFilter.frontier_terms): a separate pass would fetch them again
-        self.filter.frontier_threshold = self.explorer.threshold
+        self.explorer.attach(self.filter)   # the step finds the frontier terms
         self._table_phi = None
         if cue_table is not None:
             half = 0.5 * (float(np.max(np.diff(cue_table.elevations))) if
