@@ -8,7 +8,9 @@ Rendering is in hops of ``hop`` samples aligned to absolute sample indices: per 
 pose and source position are taken at the hop's centre, and each ear's FIR (bulk integer
 delay plus a ``n_fir``-tap filter holding the fractional delay, 1/r and the sphere's response)
 is convolved with the emitted signal; when the filter changes between hops the two outputs
-are cross-faded over the hop. When neither the head (no motion segment of either joint over
+are cross-faded over the hop. A span's hops are computed together: their geometry vectorised,
+their new filters made by one inverse FFT, and every hop's convolutions done as one batch of
+FFT convolutions (overlap-save), not hop by hop in Python. When neither the head (no motion segment of either joint over
 the span) nor the source moves, the span has one filter pair: one FFT convolution of the
 whole span, both ears from one transform of the signal (a 1 s calibration playback: one
 filter look-up instead of ~170). Emissions that ended before the span can reach the
@@ -37,6 +39,7 @@ from scipy import signal as sps
 from .sound_signals import SourceSignal, _BufferSignal
 from .sphere_head import SPEED_OF_SOUND, SphereHead, sphere_response
 from .world import SoundSource, World
+from impep.geometry import head_rotation
 
 P_REF = 20e-6            # Pa, 0 dB SPL
 
@@ -204,34 +207,57 @@ class BinauralRenderer:
     # -- filters
     def ear_filters(self, p_w: np.ndarray, t: float) -> tuple[_EarFilter, _EarFilter]:
         """The two microphones' filters for a source at ``p_w`` ({W}) at time ``t``."""
+        return self.ear_filters_at(np.asarray(p_w, float)[None, :], [t])[0]
+
+    def ear_filters_at(self, p_w: np.ndarray, times) -> list[tuple[_EarFilter, _EarFilter]]:
+        """:meth:`ear_filters` for K instants at once: source positions ``p_w`` (K, 3) in
+        {W} at ``times`` (K,). The geometry is vectorised and the new filters made with one
+        inverse FFT; instants with the same (rounded) geometry share one filter pair object."""
         head = self.world.head
-        pose = head.geometry.pt_from_e(*head.joint_angles(t))     # {W} <- {E} at t
-        p_e = pose.inverse().apply(p_w)
-        r, theta = self.head.incidence(p_e)
-        r = max(r, 1.05 * self.head.radius)
-        key = (round(r * 1e4), round(float(theta[0]) * 1e5), round(float(theta[1]) * 1e5))
-        cached = self._filters.get(key)
-        if cached is not None:
-            self._filters.move_to_end(key)
-            return cached
-        r_k = key[0] * 1e-4
-        total = r_k / SPEED_OF_SOUND * self.fs
-        bulk = int(math.floor(total)) - self.PRE
-        frac = total - bulk
-        shift = np.exp(-2j * np.pi * self._freqs * frac / self.fs) / r_k
-        pair = []
-        for e in range(2):
-            H = self.sphere_at(r_k, key[1 + e] * 1e-5)
-            # the Nyquist bin must be real for a real FIR
-            G = H * shift
-            G[-1] = G[-1].real
-            fir = np.fft.irfft(G, self.n_fir) * self._taper
-            pair.append(_EarFilter(bulk, fir, key + (e,)))
-        result = (pair[0], pair[1])
-        self._filters[key] = result
-        if len(self._filters) > 512:
-            self._filters.popitem(last=False)
-        return result
+        g = head.geometry
+        eyes = np.asarray(g.tilt_axis_to_eyes, float)
+        Rs = np.stack([head_rotation(*head.joint_angles(t)) for t in times])   # {PT} <- {E}
+        # p_e = R^T (p_w − R·eyes) = R^T p_w − eyes
+        p_e = np.einsum("kji,kj->ki", Rs, p_w) - eyes
+        v = p_e - self.head.centre
+        r = np.maximum(np.linalg.norm(v, axis=1), 1.05 * self.head.radius)
+        u = (self.head.mics - self.head.centre) / self.head.radius            # (2, 3)
+        cos_t = np.clip((v @ u.T) / np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None],
+                        -1.0, 1.0)
+        theta = np.arccos(cos_t)                                               # (K, 2)
+        keys = [(round(float(rk) * 1e4), round(float(a) * 1e5), round(float(b) * 1e5))
+                for rk, (a, b) in zip(r, theta)]
+        out: list = [None] * len(keys)
+        new: dict[tuple, list[int]] = {}
+        for k, key in enumerate(keys):
+            cached = self._filters.get(key)
+            if cached is not None:
+                self._filters.move_to_end(key)
+                out[k] = cached
+            else:
+                new.setdefault(key, []).append(k)
+        if new:
+            G = np.empty((len(new), 2, len(self._freqs)), complex)
+            bulks = []
+            for q, key in enumerate(new):
+                r_k = key[0] * 1e-4
+                total = r_k / SPEED_OF_SOUND * self.fs
+                bulk = int(math.floor(total)) - self.PRE
+                shift = np.exp(-2j * np.pi * self._freqs * (total - bulk) / self.fs) / r_k
+                for e in range(2):
+                    G[q, e] = self.sphere_at(r_k, key[1 + e] * 1e-5) * shift
+                bulks.append(bulk)
+            G[..., -1] = G[..., -1].real        # the Nyquist bin must be real for a real FIR
+            firs = np.fft.irfft(G, self.n_fir, axis=-1) * self._taper
+            for q, (key, ks) in enumerate(new.items()):
+                pair = (_EarFilter(bulks[q], firs[q, 0], key + (0,)),
+                        _EarFilter(bulks[q], firs[q, 1], key + (1,)))
+                self._filters[key] = pair
+                for k in ks:
+                    out[k] = pair
+            while len(self._filters) > 512:
+                self._filters.popitem(last=False)
+        return out
 
     def sphere_at(self, r: float, theta: float) -> np.ndarray:
         """The sphere's response (F,) at the FIR's frequencies for a source at ``r`` m and
@@ -317,41 +343,60 @@ class BinauralRenderer:
             pair = self.ear_filters(em.position(tp), tp)
             out += em.gain * self._convolve_pair(em, pair, n0, n)
             return
-        prev = self.ear_filters(em.position(tp), tp)
-        filt = []
-        for s in starts:
-            tc = (s + H / 2) / self.fs
-            filt.append(self.ear_filters(em.position(tc), tc))
+        times = [tp] + [(s + H / 2) / self.fs for s in starts]
+        pairs = self.ear_filters_at(np.stack([em.position(t) for t in times]), times)
+        out += em.gain * self._convolve_hops(em, pairs, starts, n0, n)
+
+    def _convolve_hops(self, em: _Emitter, pairs: list, starts: range, n0: int,
+                       n: int) -> np.ndarray:
+        """Output samples n0 … n0 + n − 1 (n, 2) of the signal through hop k's filter pair
+        ``pairs[k + 1]`` (``pairs[0]``: the hop before), each hop whose pair changed
+        cross-faded from the previous pair's output over the hop. All hops at once: one
+        batch of FFT convolutions (overlap-save, N ≥ hop + n_fir − 1) instead of two direct
+        convolutions per hop and ear."""
+        H, L = self.hop, self.n_fir
+        K = len(starts)
+        s0 = np.asarray(starts, np.int64)
+        a = np.maximum(s0, n0)
+        m = np.minimum(s0 + H, n0 + n) - a
         # the emitted signal the whole span reads, fetched once (a pure function of the
         # sample indices, so slicing it is the same as asking for each hop's part)
-        L = self.n_fir
-        delays = [f.delay for pair in [prev] + filt for f in pair]
-        base = n0 - max(delays) - L + 1
-        sig = em.signal.segment(base, n0 + n - min(delays) - base)
+        delays = np.array([p[0].delay for p in pairs], np.int64)   # both ears share it
+        base = n0 - int(delays.max()) - L + 1
+        sig = em.signal.segment(base, n0 + n - int(delays.min()) - base)
+        N = sfft.next_fast_len(H + L - 1, real=True)
+        # each distinct pair's spectra, once
+        index: dict[int, int] = {}
+        for p in pairs:
+            index.setdefault(id(p), len(index))
+        uniq = {id(p): p for p in pairs}
+        firs = np.stack([np.stack([uniq[i][0].fir, uniq[i][1].fir]) for i in index])
+        spectra = sfft.rfft(firs, N, axis=-1)                       # (P, 2, N/2 + 1)
+        new_i = np.array([index[id(p)] for p in pairs[1:]])
+        old_i = np.array([index[id(p)] for p in pairs[:-1]])
+        fade = new_i != old_i
+        taps = np.arange(H + L - 1)
 
-        def conv(f: _EarFilter, a: int, m: int) -> np.ndarray:
-            lo = a - f.delay - L + 1 - base
-            return np.convolve(sig[lo:lo + m + L - 1], f.fir, mode="valid")
+        def through(hops: np.ndarray, offset: int) -> np.ndarray:
+            # hop k through pairs[k + offset] (1: its own, 0: the one before): segments
+            # a − delay − L + 1 … (+ H + L − 2); reading past a short last hop's end only
+            # touches outputs beyond it (clipped to the signal)
+            lo = a[hops] - delays[hops + offset] - L + 1 - base
+            idx = np.minimum(lo[:, None] + taps[None, :], len(sig) - 1)
+            S = sfft.rfft(sig[idx], N, axis=-1)                    # (h, N/2 + 1)
+            which = (new_i if offset else old_i)[hops]
+            y = sfft.irfft(S[:, None, :] * spectra[which], N, axis=-1)
+            return y[:, :, L - 1:L - 1 + H]                         # (h, 2, H)
 
-        # runs of hops sharing one filter pair
-        i = 0
-        while i < len(starts):
-            j = i
-            while j + 1 < len(starts) and filt[j + 1] is filt[i]:
-                j += 1
-            a = max(starts[i], n0)
-            b = min(starts[j] + H, n0 + n)
-            before = prev if i == 0 else filt[i - 1]
-            for e in range(2):
-                y = conv(filt[i][e], a, b - a)
-                if before is not filt[i]:
-                    # cross-fade the first hop of the run from the previous filter
-                    m = min(starts[i] + H, b) - a
-                    ramp_pos = (np.arange(a, a + m) - starts[i] + 0.5) / H
-                    y_old = conv(before[e], a, m)
-                    y[:m] = y_old + (y[:m] - y_old) * ramp_pos
-                out[a - n0:b - n0, e] += em.gain * y
-            i = j + 1
+        y = through(np.arange(K), 1)
+        if fade.any():
+            hops = np.flatnonzero(fade)
+            y_old = through(hops, 0)
+            pos = (a[hops] - s0[hops])[:, None] + np.arange(H)[None, :] + 0.5
+            ramp = (pos / H)[:, None, :]
+            y[hops] = y_old + (y[hops] - y_old) * ramp
+        valid = np.arange(H)[None, :] < m[:, None]                  # (K, H), hops in order
+        return y.transpose(0, 2, 1)[valid]
 
     def _convolve(self, em: _Emitter, f: _EarFilter, a: int, m: int) -> np.ndarray:
         """Output samples a … a + m − 1 of signal ∗ filter."""

@@ -27,6 +27,13 @@ import numpy as np
 from impep.sched import DEVICE_NICE, lower_priority
 
 
+#: termios speed constant → baud (B9600 → 9600), built once: an emulator checks the line on
+#: every frame it sends (100+ a second), and scanning dir(termios) each time cost more than
+#: the frame itself
+_TERMIOS_SPEEDS = {getattr(termios, n): int(n[1:]) for n in dir(termios)
+                   if n.startswith("B") and n[1:].isdigit()}
+
+
 @dataclass
 class WireFaults:
     """Faults on the wire, applied to what the emulator sends. Probabilities per write."""
@@ -223,9 +230,7 @@ class PtyLink(Link):
             attrs = termios.tcgetattr(self._slave)
         except (termios.error, OSError):
             return None
-        speeds = {getattr(termios, n): int(n[1:]) for n in dir(termios)
-                  if n.startswith("B") and n[1:].isdigit()}
-        return speeds.get(attrs[5]), 2 if attrs[2] & termios.CSTOPB else 1
+        return _TERMIOS_SPEEDS.get(attrs[5]), 2 if attrs[2] & termios.CSTOPB else 1
 
 
 class TcpLink(Link):

@@ -108,6 +108,18 @@ def _clean_playrec(dev, sig, attempts: int = 4):
     pytest.skip(f"{attempts} playrecs in a row hit JACK xruns: machine too busy")
 
 
+def _latency(dev, seed: int = 0, attempts: int = 8) -> int:
+    """measure_latency, skipped like :func:`_clean_playrec` when JACK xruns spoil every
+    probe (the driver refuses a spoiled probe: what the test checks is a clean one)."""
+    from impep.drivers.base import DeviceError
+    try:
+        return dev.measure_latency(seed=seed, attempts=attempts)
+    except DeviceError as exc:
+        if "overflow or underflow" not in str(exc):
+            raise
+        pytest.skip(f"{attempts} latency probes in a row hit JACK xruns: machine too busy")
+
+
 @needs_jack
 def test_capture_blocks_are_contiguous_and_time_stamped(loop):
     assert loop.samplerate == FS
@@ -131,10 +143,10 @@ def test_capture_blocks_are_contiguous_and_time_stamped(loop):
 
 @needs_jack
 def test_playrec_round_trip_is_measured_and_aligned(loop):
-    rt = loop.measure_latency()
+    rt = _latency(loop)
     # JACK's feedback path delays by whole periods; PortAudio reports more than that
     assert rt > 0 and rt % PERIOD == 0
-    assert loop.measure_latency(seed=3) == rt          # the same on a second probe
+    assert _latency(loop, seed=3) == rt                # the same on a second probe
     rng = np.random.default_rng(5)
     n = 22050
     s = 0.3 * rng.standard_normal(n - 200).astype(np.float32)
@@ -151,7 +163,7 @@ def test_playrec_round_trip_is_measured_and_aligned(loop):
 
 @needs_jack
 def test_stimulus_is_heard_on_the_capture_stream_too(loop):
-    loop.measure_latency()
+    _latency(loop)
     loop.read_block(PERIOD)                        # catch up with the stream
     while loop.read_block(PERIOD).t < loop.clock.now() - 0.1:
         pass

@@ -403,6 +403,38 @@ def test_a_head_moving_during_the_span_is_rendered_hop_by_hop():
     assert abs((lv[1][0] - lv[1][1]) - (lv[0][0] - lv[0][1])) > 1.0
 
 
+def test_a_turning_head_is_each_hop_through_its_filters_cross_faded():
+    """The batched FFT convolution of a moving span against the model written out directly:
+    per hop, the signal through the filter pair at the hop's centre (np.convolve), faded in
+    over the hop from the previous hop's pair; spans cut anywhere give the same samples."""
+    stim = 0.1 * np.random.default_rng(7).standard_normal(FS // 4)
+    w = _speaker_world()
+    w.head.pan_axis.move(0.0, math.radians(25))               # turning all through
+    r = BinauralRenderer(w, FS, noise_spl=None)
+    r.add_transient(0, stim, np.array([0.4, 0.0, 1.2]), 94.0)
+    em = r._transient[0][2]
+    n0, n = 3000, 2400                                        # hops cut at both ends
+    got = r.render(n0, n)
+    H, L = r.hop, r.n_fir
+    want = np.zeros((n, 2))
+    for s in range((n0 // H) * H, n0 + n, H):
+        pair = r.ear_filters(em.position(0.0), (s + H / 2) / FS)
+        before = r.ear_filters(em.position(0.0), (s - H / 2) / FS)
+        a, b = max(s, n0), min(s + H, n0 + n)
+        ramp = (np.arange(a, b) - s + 0.5) / H
+        for e in range(2):
+            def through(f):
+                seg = em.signal.segment(a - f.delay - L + 1, b - a + L - 1)
+                return np.convolve(seg, f.fir, mode="valid")
+            y_new, y_old = through(pair[e]), through(before[e])
+            y = y_new if pair is before else y_old + (y_new - y_old) * ramp
+            want[a - n0:b - n0, e] = em.gain * y
+    assert np.max(np.abs(want)) > 1e-3
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.max(np.abs(want)))
+    parts = np.concatenate([r.render(n0, 700), r.render(n0 + 700, n - 700)])
+    np.testing.assert_allclose(parts, got, rtol=0, atol=1e-12 * np.max(np.abs(want)))
+
+
 @pytest.mark.parametrize("dist", [0.32, 3.2, 60.0])
 def test_an_emission_is_heard_exactly_as_long_as_it_can_reach_the_microphones(dist):
     """Finished emissions are skipped, never one that is still in flight (a far speaker's
