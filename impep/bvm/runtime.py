@@ -374,6 +374,7 @@ class Runtime:
         self.out = Path(out) if out is not None else None
         self.status = status
         self.snapshot_every = snapshot_every
+        self._undrawn: list[Path] = []  # snapshots whose pictures are drawn at the end
         self.record = record
         self.scenario = scenario
         self.stop_event = threading.Event()
@@ -466,19 +467,19 @@ class Runtime:
                 c = active[0] if len(active) == 1 else replace(
                     active[-1], tau=float(np.mean([a.tau for a in active])),
                     ild=np.mean([a.ild for a in active], axis=0))
-                a1, a0 = self.audition.loglik(c)
-                s1 = np.array(a1, np.float32)
-                s0 = np.array(a0, np.float32)
-                salience = auditory_salience(s1 - s0, self.grid, self._table_phi)
+                s1, s0 = self.audition.loglik(c)    # new float32 arrays: ours to change
+                diff = np.subtract(s1, s0)
+                salience = auditory_salience(diff, self.grid, self._table_phi)
                 if self._occupancy is not None:
                     # a voice alone never confirms a cell (bvm.audio_ceiling): audition adds
                     # nothing where the map already believes it beyond the ceiling
                     over = self._occupancy > self.rig.bvm.audio_ceiling
-                    s1[over] = 0.0
-                    s0[over] = 0.0
+                    np.copyto(s1, 0.0, where=over)
+                    np.copyto(s0, 0.0, where=over)
                 # and never more than AUDIO_STEP_LOGODDS nats in one step, so a cell just
                 # under the ceiling cannot jump past the report threshold
-                np.minimum(s1, s0 + AUDIO_STEP_LOGODDS, out=s1)
+                np.add(s0, AUDIO_STEP_LOGODDS, out=diff)
+                np.minimum(s1, diff, out=s1)
                 l1 += s1
                 l0 += s0
                 self._heard += len(active)
@@ -651,14 +652,36 @@ class Runtime:
         if self.out is not None:
             self.write_snapshot(self.clock.now(), final=True)
             (self.out / "summary.json").write_text(json.dumps(s.__dict__, indent=2))
+            self.draw_pictures()
 
     def write_snapshot(self, t: float, final: bool = False) -> None:
+        """The map now to ``map_<t>s.npz`` (a few ms); its picture is drawn at the end of
+        the run (:meth:`draw_pictures`: matplotlib takes ~150 ms a picture, more than a
+        step), except the final one, drawn now."""
         from .snapshot import save_picture, save_snapshot
 
         self.out.mkdir(parents=True, exist_ok=True)
         name = "map_final" if final else f"map_{t:08.2f}s"
         occ = self.filter.occupancy()
-        save_snapshot(self.out / f"{name}.npz", occ, self.grid, t, self._pan, 0.0,
-                      gaze_tilt=self._tilt)
-        save_picture(self.out / f"{name}.png", occ, self.grid, self.rig.bvm.threshold,
-                     self._pan, 0.0, title=f"t = {t:.1f} s", gaze_tilt=self._tilt)
+        path = save_snapshot(self.out / f"{name}.npz", occ, self.grid, t, self._pan, 0.0,
+                             gaze_tilt=self._tilt)
+        if final:
+            save_picture(self.out / f"{name}.png", occ, self.grid, self.rig.bvm.threshold,
+                         self._pan, 0.0, title=f"t = {t:.1f} s", gaze_tilt=self._tilt)
+        else:
+            self._undrawn.append(path)
+
+    def draw_pictures(self) -> None:
+        """The pictures of the snapshots written during the run, from their files."""
+        from .snapshot import load_snapshot, save_picture
+
+        while self._undrawn:
+            path = self._undrawn.pop(0)
+            try:
+                head, occ = load_snapshot(path)
+            except (OSError, ValueError) as exc:
+                log.warning("could not draw %s: %s", path, exc)
+                continue
+            save_picture(path.with_suffix(".png"), occ, self.grid, self.rig.bvm.threshold,
+                         head["pan"], head["tilt"], title=f"t = {head['t']:.1f} s",
+                         gaze_tilt=head["gaze_tilt"])
