@@ -69,6 +69,10 @@ class PtuFaults:
 class PtuEmulator(Emulator):
     """The unit. Construct with the world whose head it moves."""
 
+    #: not lowered: the loop's gaze command waits for the unit's answer (a real PTU answers
+    #: within a few ms; at nice 10 on a busy machine the emulator took up to 75 ms)
+    nice = 0
+
     def __init__(self, world: World, model: PtuModel | None = None, seed: int = 0) -> None:
         super().__init__(seed=seed)
         self.world = world

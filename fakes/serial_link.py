@@ -49,6 +49,8 @@ class Emulator:
 
     #: wall seconds between on_tick calls (the emulator's own scheduling granularity)
     tick_interval = 0.002
+    #: nice added to the link's thread: a simulated device yields to the loop (impep.sched)
+    nice = DEVICE_NICE
 
     def __init__(self, seed: int = 0) -> None:
         self.faults = WireFaults()
@@ -131,7 +133,7 @@ class Link:
         return self
 
     def _run(self) -> None:
-        lower_priority(DEVICE_NICE)     # a simulated device yields to the loop (impep.sched)
+        lower_priority(self.emulator.nice)
         connected = False
         while not self._stop.is_set():
             fd = self._read_fd()

@@ -18,7 +18,8 @@ log = logging.getLogger("impep")
 #: nice added to the live loop's depth thread (the readers keep the loop's priority: lowered,
 #: they delivered the frames late and the loop lost steps)
 HELPER_NICE = 5
-#: nice added to the simulated devices' threads (on a real rig they are hardware)
+#: nice added to the simulated devices' threads (on a real rig they are hardware); the PTU's
+#: emulator keeps the loop's priority: the gaze command waits for its answer (fakes/ptu.py)
 DEVICE_NICE = 10
 
 

@@ -204,6 +204,15 @@ class ObjectTrack:
         self.looks += 1
 
 
+@dataclass(frozen=True)
+class _NeutralCues:
+    """A cue set for :meth:`Runtime.warm_up` (the auditory model's duck type)."""
+
+    tau: float
+    ild: np.ndarray
+    active: bool
+
+
 @dataclass
 class RunSummary:
     steps: int = 0
@@ -500,12 +509,40 @@ class Runtime:
             self.record.log_step(t, frame, self.filter, target, pan, 0.0)
 
     # ------------------------------------------------------------------ the loop
+    def warm_up(self) -> None:
+        """Load every compiled kernel the step calls before the clock starts: the first call
+        of each reads it from numba's cache (tens of ms each), which made the first steps
+        miss their slots. Neutral inputs; the map is not touched (a throwaway filter on a
+        coarse grid runs the filter's kernels: compiled code depends on types, not sizes)."""
+        from impep.bvm import Grid, OccupancyFilter
+        from impep.vision.stereo import CyclopeanDepth
+
+        g = self.grid
+        tiny = Grid(2, g.rho_min, g.rho_max, math.radians(45.0), math.radians(45.0),
+                    theta_min=g.theta_min, theta_max=g.theta_max, phi_min=g.phi_min,
+                    phi_max=g.phi_max)
+        f = OccupancyFilter(tiny, motions=self.filter.motions, epsilon=self.filter.epsilon,
+                            motion_mix=self.filter.motion_mix, prior=self.filter.prior,
+                            frontier_threshold=self.filter.frontier_threshold)
+        z = np.zeros(tiny.shape, np.float32)
+        f.step(z, z)
+        f.marginals()
+        from impep.bvm.exploration import Explorer
+        Explorer(tiny).evaluate(f, full_entropy=False)
+        nan = np.full((2, 2), np.nan, np.float32)
+        self.vision.loglik(CyclopeanDepth(nan, nan, nan, nan, np.zeros((2, 2), np.float32),
+                                          nan))
+        if self.audition is not None:
+            m = len(self.audition.table.centre_freqs)
+            self.audition.loglik(_NeutralCues(0.0, np.zeros(m), True))
+
     def run(self, duration: float | None = None) -> RunSummary:
         s = self.summary
         self._pan, self._tilt = self.ptu.position()
         self._entropy = float("nan")
         self._occupancy = None
         self._heard = 0
+        self.warm_up()
         self._start_readers()
         t_start = self.clock.now()
         wall0 = time.monotonic()
