@@ -65,6 +65,26 @@ def test_outputs_and_summary(tmp_path):
     assert "H" in opened.ptu.fake.emulator.commands_seen
 
 
+def test_outputs_pictures_match_their_snapshots_and_warm_up_leaves_the_map(tmp_path):
+    r = rig()
+    opened = open_rig(r, fake=True, scenario="lab", rate=math.inf)
+    try:
+        rt = Runtime(r, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
+                     imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
+                     out=tmp_path, scenario="lab", snapshot_every=0.5)
+        before = rt.filter.state.copy()
+        rt.warm_up()                   # kernels loaded on a throwaway filter
+        np.testing.assert_array_equal(rt.filter.state, before)
+        assert rt.filter.steps == 0
+        rt.run(1.6)
+    finally:
+        opened.close()
+    snaps = sorted(tmp_path.glob("map_0*.npz"))
+    assert len(snaps) >= 2 and not rt._undrawn
+    # every snapshot of the run got its picture, drawn when the run ended
+    assert all(p.with_suffix(".png").stat().st_size > 0 for p in snaps)
+
+
 def test_stop_request_ends_cleanly(tmp_path):
     rt, opened, s = run("lab", 60.0, out=tmp_path, stop_after=3.0)
     assert s.stopped == "stopped on request" and not s.failed
