@@ -279,38 +279,59 @@ def _matchers(rig: StereoRig):
     return m
 
 
+def _kernels():
+    from impep.vision import stereo_kernels      # numba: compiled (or loaded) on first use
+    return stereo_kernels
+
+
+def _zero_mean(img: np.ndarray, k: int) -> np.ndarray:
+    """``img`` as float32 minus its local mean over a k × k window."""
+    import cv2
+    f = img.astype(np.float32)
+    f -= cv2.blur(f, (k, k))
+    return f
+
+
+def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    cols = np.broadcast_to(np.arange(w, dtype=np.float32)[None, :], (h, w))
+    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
+    return cols, rows
+
+
 def match_residual(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
-                   window: int = 5) -> np.ndarray:
+                   window: int = 5, *, zero_mean: tuple | None = None) -> np.ndarray:
     """Normalised matching residual r ∈ [0, 2] per pixel (H, W) float32.
 
     With L̃, R̃ the images minus their local mean and R̃_w the right one warped by the
     disparity (bilinear), r = Σ(L̃ − R̃_w)² / (ΣL̃² + ΣR̃_w²) over a ``window``² box: 0 for a
     perfect match, 1 for uncorrelated patches (a wrong match, an occlusion, or a blank
-    surface where only sensor noise is left), 2 for anti-correlated ones.
+    surface where only sensor noise is left), 2 for anti-correlated ones. ``zero_mean``:
+    (L̃, R̃) already made (over (2·window + 1)² boxes).
     """
     import cv2
+    K = _kernels()
     h, w = disparity.shape
-    Lf = left.astype(np.float32)
-    Rf = right.astype(np.float32)
-    k = (2 * window + 1, 2 * window + 1)
-    Lf -= cv2.blur(Lf, k)
-    Rf -= cv2.blur(Rf, k)
-    cols = np.broadcast_to(np.arange(w, dtype=np.float32)[None, :], (h, w))
-    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
-    x = cols - np.nan_to_num(disparity, nan=0.0).astype(np.float32)
-    rw = cv2.remap(Rf, x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    k = 2 * window + 1
+    Lf, Rf = zero_mean if zero_mean is not None else (_zero_mean(left, k), _zero_mean(right, k))
+    cols, rows = _pixel_grid(h, w)
+    d = np.empty((h, w), np.float32)
+    K.zero_nan(np.asarray(disparity, np.float32), d)
+    rw = cv2.remap(Rf, cols - d, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    q, ll, rr = (np.empty((h, w), np.float32) for _ in range(3))
+    K.residual_products(Lf, rw, q, ll, rr)
     box = (window, window)
-    num = cv2.blur((Lf - rw) ** 2, box)
-    den = cv2.blur(Lf * Lf, box) + cv2.blur(rw * rw, box) + 1e-3
-    return (num / den).astype(np.float32)
+    out = np.empty((h, w), np.float32)
+    K.residual_ratio(cv2.blur(q, box), cv2.blur(ll, box), cv2.blur(rr, box), out)
+    return out
 
 
-def confidence(lr_error: np.ndarray, image: np.ndarray, disparity: np.ndarray,
+def confidence(lr_error: np.ndarray | None, image: np.ndarray, disparity: np.ndarray,
                residual: np.ndarray | None = None) -> np.ndarray:
     """λ ∈ [0, 1] per pixel: the product of four factors, each in [0, 1].
 
     * left-right consistency (seed 002 §4.2): exp(−e² / 2σ²), e the residual between the
-      left map and the right map read at the matched pixel (σ = ``LR_SIGMA_PX``);
+      left map and the right map read at the matched pixel (σ = ``LR_SIGMA_PX``); 1 when
+      ``lr_error`` is None (SGBM's own check, pass or fail, already refused the rest);
     * matching residual: exp(−r / r0), r from :func:`match_residual` (r0 =
       ``RESIDUAL_SCALE``) — how well the two patches agree once matched;
     * texture: s² / (s² + s0²), s the local grey-level std — a match on a blank surface is
@@ -320,28 +341,32 @@ def confidence(lr_error: np.ndarray, image: np.ndarray, disparity: np.ndarray,
 
     The product was chosen on the fake's scenes for ranking pixels by their depth error
     (the curve is in the vision benchmark). All arrays (H, W) at the matcher's scale; NaN
-    disparities give λ = 0.
+    disparities give λ = 0. Window statistics over 5 × 5 boxes (OpenCV), the arithmetic in
+    one pass (:mod:`impep.vision.stereo_kernels`).
     """
     import cv2
+    K = _kernels()
     img = image.astype(np.float32)
-    mean = cv2.blur(img, (5, 5))
-    var_i = np.maximum(cv2.blur(img * img, (5, 5)) - mean * mean, 0.0)
-    valid = np.isfinite(disparity)
-    d = np.where(valid, disparity, 0.0).astype(np.float32)
-    w = valid.astype(np.float32)
-    n = np.maximum(cv2.blur(w, (5, 5)), 1e-6)
-    md = cv2.blur(d, (5, 5)) / n
-    var_d = np.maximum(cv2.blur(d * d, (5, 5)) / n - md * md, 0.0)
-    e = np.where(valid, lr_error, np.inf)
-    lam = (np.exp(-0.5 * (e / LR_SIGMA_PX) ** 2) * (var_i / (var_i + TEXTURE_DN ** 2))
-           / (1.0 + var_d / SMOOTH_PX ** 2) * np.minimum(n * 1.25, 1.0))
-    if residual is not None:
-        lam = lam * np.exp(-residual / RESIDUAL_SCALE)
-    return np.where(valid, lam, 0.0).astype(np.float32)
+    d = np.asarray(disparity, np.float32)
+    h, w = d.shape
+    img2, wv, dd, dd2 = (np.empty((h, w), np.float32) for _ in range(4))
+    K.confidence_inputs(img, d, img2, wv, dd, dd2)
+    box = (5, 5)
+    lr = np.zeros((1, 1), np.float32) if lr_error is None else \
+        np.asarray(lr_error, np.float32)
+    res = np.zeros((1, 1), np.float32) if residual is None else \
+        np.asarray(residual, np.float32)
+    out = np.empty((h, w), np.float32)
+    K.confidence_combine(d, lr, lr_error is not None, cv2.blur(img, box), cv2.blur(img2, box),
+                         cv2.blur(wv, box), cv2.blur(dd, box), cv2.blur(dd2, box), res,
+                         residual is not None, LR_SIGMA_PX, TEXTURE_DN, SMOOTH_PX,
+                         RESIDUAL_SCALE, out)
+    return out
 
 
 def refine_subpixel(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
-                    iterations: int = 1, window: int = 9) -> np.ndarray:
+                    iterations: int = 1, window: int = 9, *,
+                    zero_mean: tuple | None = None) -> np.ndarray:
     """Sub-pixel refinement of a disparity map by Gauss-Newton steps (Lucas & Kanade 1981,
     in 1-D along the epipolar line).
 
@@ -350,33 +375,33 @@ def refine_subpixel(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     that is the same over a whole fronto-parallel surface. Each step warps the right image
     by the current disparity (bilinear), and solves the window's least squares
     L(u) ≈ R(u − d) − Δ·∂R/∂x for the update Δ (clipped to ±0.5 px).
-    left, right (H, W) uint8 rectified; disparity (H, W) float32 px, NaN kept.
+    left, right (H, W) uint8 rectified; disparity (H, W) float32 px, NaN kept. ``zero_mean``:
+    the images minus their local mean over (window + 2)² boxes, already made.
     """
     import cv2
-    valid = np.isfinite(disparity)
+    K = _kernels()
+    disparity = np.asarray(disparity, np.float32)
     h, w = disparity.shape
     # zero-mean images: the cameras see a surface with a slightly different brightness
     # (shading, vignetting, gain), which biases the step unless the local mean is removed
-    Lf = left.astype(np.float32)
-    Rf = right.astype(np.float32)
-    Lf -= cv2.blur(Lf, (window + 2, window + 2))
-    Rf -= cv2.blur(Rf, (window + 2, window + 2))
+    k = window + 2
+    Lf, Rf = zero_mean if zero_mean is not None else (_zero_mean(left, k), _zero_mean(right, k))
     gx = cv2.Sobel(Rf, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-    cols = np.broadcast_to(np.arange(w, dtype=np.float32)[None, :], (h, w))
-    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
-    d = np.where(valid, disparity, 0.0).astype(np.float32)
-    m = valid.astype(np.float32)
-    k = (window, window)
+    cols, rows = _pixel_grid(h, w)
+    d = np.empty((h, w), np.float32)
+    K.zero_nan(disparity, d)
+    p_gr, p_gg = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
+    box = (window, window)
     for _ in range(iterations):
         x = cols - d
         rw = cv2.remap(Rf, x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        gw = cv2.remap(gx, x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) * m
-        r = (Lf - rw) * m
-        num = cv2.boxFilter(gw * r, -1, k, normalize=False)
-        den = cv2.boxFilter(gw * gw, -1, k, normalize=False)
-        step = np.where(den > 1e-3, -num / np.maximum(den, 1e-3), 0.0)
-        d = d + np.clip(step, -0.5, 0.5).astype(np.float32)
-    return np.where(valid, d, np.nan).astype(np.float32)
+        gw = cv2.remap(gx, x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        K.refine_products(Lf, rw, gw, disparity, p_gr, p_gg)
+        K.refine_update(d, cv2.boxFilter(p_gr, -1, box, normalize=False),
+                        cv2.boxFilter(p_gg, -1, box, normalize=False), d)
+    out = np.empty((h, w), np.float32)
+    K.masked(d, disparity, out)
+    return out
 
 
 def lr_residual(dl: np.ndarray, dr: np.ndarray, lo: int, hi: int) -> np.ndarray:
@@ -430,16 +455,20 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
     # a best match on the edge of the searched range is a surface beyond it (too near or too
     # far), where both maps agree on the edge: no disparity
     hi = lo + m_left.getNumDisparities() - 1
-    dl = raw_l.astype(np.float32) / 16.0
-    dl[(dl < lo + 1) | (dl > hi - 1)] = np.nan
+    K = _kernels()
+    dl = np.empty(raw_l.shape, np.float32)
+    K.valid_disparity(np.ascontiguousarray(raw_l), lo, hi, dl)
     if m_right is not None:
         e = lr_residual(dl, -raw_r.astype(np.float32) / 16.0, lo, hi)
         dl[e > LR_REJECT_PX] = np.nan
     else:                 # SGBM's own check has already refused the inconsistent pixels
-        e = np.where(np.isfinite(dl), 0.0, np.inf).astype(np.float32)
+        e = np.where(np.isfinite(dl), np.float32(0.0), np.float32(np.inf))
+    # the refinement's and the residual's zero-mean images (both over 11 × 11 boxes)
+    zm = (_zero_mean(L, 11), _zero_mean(R, 11))
     if rig.refine:
-        dl = refine_subpixel(L, R, dl)
-    lam = confidence(e, L, dl, match_residual(L, R, dl))
+        dl = refine_subpixel(L, R, dl, zero_mean=zm)
+    lam = confidence(e if m_right is not None else None, L, dl,
+                     match_residual(L, R, dl, zero_mean=zm))
     scale = 1.0
     if rig.scale != 1:
         dl = dl / np.float32(rig.scale)
@@ -448,9 +477,9 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
             dl = cv2.resize(dl, size, interpolation=cv2.INTER_LINEAR)
             lam = cv2.resize(lam, size, interpolation=cv2.INTER_LINEAR)
             e = cv2.resize(np.minimum(e, 1e3), size, interpolation=cv2.INTER_NEAREST)
+            lam = np.where(np.isfinite(dl), np.clip(lam, 0.0, 1.0), 0.0).astype(np.float32)
         else:
             scale = float(rig.scale)
-    lam = np.where(np.isfinite(dl), np.clip(lam, 0.0, 1.0), 0.0).astype(np.float32)
     if timings is not None:
         timings["match_ms"] = (t_match - tick) * 1e3
         timings["confidence_ms"] = (time.perf_counter() - t_match) * 1e3

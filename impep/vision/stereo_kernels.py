@@ -1,0 +1,142 @@
+"""Numba kernels of the depth pipeline's per-pixel arithmetic (imported lazily by stereo.py).
+
+The window sums (box filters), the Sobel derivative and the warps stay with OpenCV, which does
+them fastest; these fuse the element-wise steps between them, which numpy did as one pass
+(and one temporary array) per operation: a dozen ``np.where``/``np.exp`` passes over the
+matcher's image cost more than all the window sums together (bench_vision). Each kernel
+is one pass over (H, W) float32 arrays, serial (77,000 pixels at the matcher's scale: a
+parallel region would cost more than it saves) and without fast-math (NaN is data here).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def valid_disparity(raw, lo, hi, out):
+    """out = raw / 16 (SGBM's fixed point → px), NaN outside ]lo + 1, hi − 1[ (a best match
+    on the edge of the searched range is a surface beyond it). raw (H, W) int16."""
+    h, w = raw.shape
+    for i in range(h):
+        for j in range(w):
+            d = np.float32(raw[i, j]) / np.float32(16.0)
+            out[i, j] = d if (d >= lo + 1) and (d <= hi - 1) else np.nan
+
+
+@njit(cache=True, nogil=True)
+def zero_nan(disparity, out):
+    """out = the disparity with 0 where it is NaN (the warps need a number everywhere)."""
+    h, w = disparity.shape
+    for i in range(h):
+        for j in range(w):
+            d = disparity[i, j]
+            out[i, j] = d if math.isfinite(d) else np.float32(0.0)
+
+
+@njit(cache=True, nogil=True)
+def refine_products(lf, rw, gw, disparity, p_gr, p_gg):
+    """Inputs of one Gauss-Newton step's window sums: with m = 1 where ``disparity`` is
+    finite (0 elsewhere), p_gr = (gw·m)·((lf − rw)·m) and p_gg = (gw·m)²."""
+    h, w = lf.shape
+    for i in range(h):
+        for j in range(w):
+            if math.isfinite(disparity[i, j]):
+                g = gw[i, j]
+                p_gr[i, j] = g * (lf[i, j] - rw[i, j])
+                p_gg[i, j] = g * g
+            else:
+                p_gr[i, j] = 0.0
+                p_gg[i, j] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def refine_update(d, num, den, out):
+    """out = d + clip(−num / den, ±0.5) (0 where den ≤ 1e-3): the step along the line."""
+    h, w = d.shape
+    for i in range(h):
+        for j in range(w):
+            dn = den[i, j]
+            step = -num[i, j] / dn if dn > 1e-3 else np.float32(0.0)
+            out[i, j] = d[i, j] + min(max(step, np.float32(-0.5)), np.float32(0.5))
+
+
+@njit(cache=True, nogil=True)
+def masked(d, valid_from, out):
+    """out = d where ``valid_from`` is finite, NaN elsewhere."""
+    h, w = d.shape
+    for i in range(h):
+        for j in range(w):
+            out[i, j] = d[i, j] if math.isfinite(valid_from[i, j]) else np.nan
+
+
+@njit(cache=True, nogil=True)
+def residual_products(lf, rw, q, ll, rr):
+    """q = (lf − rw)², ll = lf², rr = rw²: the residual's window sums' inputs."""
+    h, w = lf.shape
+    for i in range(h):
+        for j in range(w):
+            a = lf[i, j]
+            b = rw[i, j]
+            q[i, j] = (a - b) * (a - b)
+            ll[i, j] = a * a
+            rr[i, j] = b * b
+
+
+@njit(cache=True, nogil=True)
+def residual_ratio(num, den_l, den_r, out):
+    """out = num / (den_l + den_r + 1e-3)."""
+    h, w = num.shape
+    for i in range(h):
+        for j in range(w):
+            out[i, j] = num[i, j] / (den_l[i, j] + den_r[i, j] + np.float32(1e-3))
+
+
+@njit(cache=True, nogil=True)
+def confidence_inputs(img, disparity, img2, wv, dd, dd2):
+    """img2 = img², wv = 1 where the disparity is finite, dd = the disparity (0 for NaN),
+    dd2 = dd²: what the confidence's 5×5 window statistics sum."""
+    h, w = img.shape
+    for i in range(h):
+        for j in range(w):
+            x = img[i, j]
+            img2[i, j] = x * x
+            d = disparity[i, j]
+            if math.isfinite(d):
+                wv[i, j] = 1.0
+                dd[i, j] = d
+                dd2[i, j] = d * d
+            else:
+                wv[i, j] = 0.0
+                dd[i, j] = 0.0
+                dd2[i, j] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def confidence_combine(disparity, lr_error, use_lr, mean, mean_sq, n_w, sum_d, sum_d2,
+                       residual, use_residual, lr_sigma, texture_dn, smooth_px, r0, out):
+    """λ per pixel from the window statistics (see :func:`impep.vision.stereo.confidence`):
+    the left-right, texture, smoothness, coverage and matching-residual factors; 0 where the
+    disparity is NaN. ``use_lr`` False: no left-right residual (the factor is 1)."""
+    h, w = disparity.shape
+    t2 = texture_dn * texture_dn
+    s2 = smooth_px * smooth_px
+    for i in range(h):
+        for j in range(w):
+            if not math.isfinite(disparity[i, j]):
+                out[i, j] = 0.0
+                continue
+            var_i = max(mean_sq[i, j] - mean[i, j] * mean[i, j], 0.0)
+            n = max(n_w[i, j], 1e-6)
+            md = sum_d[i, j] / n
+            var_d = max(sum_d2[i, j] / n - md * md, 0.0)
+            lam = var_i / (var_i + t2) / (1.0 + var_d / s2) * min(n * 1.25, 1.0)
+            if use_lr:
+                e = lr_error[i, j] / lr_sigma
+                lam *= math.exp(-0.5 * e * e)
+            if use_residual:
+                lam *= math.exp(-residual[i, j] / r0)
+            out[i, j] = lam
