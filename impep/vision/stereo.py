@@ -550,27 +550,14 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
     k = np.float32(1.0 / disp.scale)
     u = (np.arange(w, dtype=np.float32)[None, :] + np.float32(0.5)) * k - np.float32(0.5)
     v = (np.arange(h, dtype=np.float32)[:, None] + np.float32(0.5)) * k - np.float32(0.5)
-    lam = disp.confidence
-    ok = np.isfinite(disp.disparity) & (lam >= max(rig.min_confidence, 1e-6))
-    d = np.where(ok, disp.disparity, np.nan).astype(np.float32)
-    # the same geometry as cyclopean_points, in fewer passes: with x = u − cx − δ/2,
-    # y = v − cy (px), θ = atan2(−x, f), φ = atan2(−y, √(x² + f²)), ρ = (b/δ) √(x² + y² + f²)
-    delta = d + np.float32(rig.doff)
-    f = np.float32(rig.focal_px)
-    x = (u - np.float32(rig.cx)) - np.float32(0.5) * delta
-    y = np.broadcast_to(v - np.float32(rig.cy), x.shape)
-    hxz = np.sqrt(x * x + f * f)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rho = np.sqrt(hxz * hxz + y * y) * (np.float32(rig.baseline_m) / delta)
-        bad = ~(delta > 0)
-        rho[bad] = np.nan
-        theta = np.arctan2(-x, f)
-        theta[bad] = np.nan
-        phi = np.arctan2(-y, hxz)
-        phi[bad] = np.nan
-        sigma = np.float32(rig.sigma_min) / lam
-        sigma[bad] = np.nan
-    lam = np.where(bad, np.float32(0.0), lam)
+    # the same geometry as cyclopean_points, in one pass (stereo_kernels.reproject)
+    theta, phi, rho, sigma, d, lam = (np.empty((h, w), np.float32) for _ in range(6))
+    _kernels().reproject(np.asarray(disp.disparity, np.float32),
+                         np.asarray(disp.confidence, np.float32), u[0], v[:, 0],
+                         max(rig.min_confidence, 1e-6), rig.doff, rig.cx, rig.cy,
+                         rig.focal_px, rig.baseline_m, rig.sigma_min, theta, phi, rho, sigma,
+                         d, lam)
+    bad = ~np.isfinite(rho)
     if disp.scale != 1 and full_resolution:
         # bilinear among the valid neighbours (normalised interpolation): a full-resolution
         # pixel has a depth when most of its interpolation weight falls on pixels with one

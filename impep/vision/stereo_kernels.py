@@ -140,3 +140,36 @@ def confidence_combine(disparity, lr_error, use_lr, mean, mean_sq, n_w, sum_d, s
             if use_residual:
                 lam *= math.exp(-residual[i, j] / r0)
             out[i, j] = lam
+
+
+@njit(cache=True, nogil=True)
+def reproject(disparity, confidence, u, v, min_conf, doff, cx, cy, f, baseline, sigma_min,
+              theta, phi, rho, sigma, disp_out, lam_out):
+    """The cyclopean reprojection per pixel (see :func:`impep.vision.stereo.
+    depth_from_disparity`): pixel (u[j], v[i]) (full-resolution px) with disparity δ' and
+    confidence λ ≥ ``min_conf`` → θ = atan2(−x, f), φ = atan2(−y, √(x² + f²)),
+    ρ = (b/δ) √(x² + y² + f²), σρ = σmin/λ, with δ = δ' + doff, x = u − cx − δ/2,
+    y = v − cy; NaN (λ 0) where there is no depth or δ ≤ 0."""
+    h, w = disparity.shape
+    for i in range(h):
+        y = v[i] - cy
+        for j in range(w):
+            d = disparity[i, j]
+            lam = confidence[i, j]
+            delta = d + doff
+            if not (math.isfinite(d) and lam >= min_conf and delta > 0):
+                theta[i, j] = np.nan
+                phi[i, j] = np.nan
+                rho[i, j] = np.nan
+                sigma[i, j] = np.nan
+                disp_out[i, j] = np.nan
+                lam_out[i, j] = 0.0
+                continue
+            x = u[j] - cx - 0.5 * delta
+            hxz = math.sqrt(x * x + f * f)
+            rho[i, j] = math.sqrt(hxz * hxz + y * y) * (baseline / delta)
+            theta[i, j] = math.atan2(-x, f)
+            phi[i, j] = math.atan2(-y, hxz)
+            sigma[i, j] = sigma_min / lam
+            disp_out[i, j] = d
+            lam_out[i, j] = lam
