@@ -53,6 +53,7 @@ def recorded_inputs(opened, steps: int) -> tuple[list, list]:
 def pipeline(scenario: str, steps: int, rig) -> dict:
     from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
     from impep.bvm.exploration import Explorer, GazeChooser
+    from impep.bvm.runtime import pool_cues
     from impep.bvm.session import open_rig
     from impep.vision import cyclopean_depth
 
@@ -84,8 +85,8 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
             l1 = np.array(l1, np.float32)
             l0 = np.array(l0, np.float32)
             t3 = time.perf_counter()
-            for c in cues:
-                a1, a0 = audition.loglik(c)
+            if cues:                           # pooled into one observation, as live
+                a1, a0 = audition.loglik(pool_cues(cues))
                 l1 += a1
                 l0 += a0
             t4 = time.perf_counter()
@@ -112,7 +113,7 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
     from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
     from impep.bvm.depth_worker import DepthWorker
     from impep.bvm.exploration import Explorer, GazeChooser
-    from impep.bvm.runtime import shift_like_map
+    from impep.bvm.runtime import pool_cues, shift_like_map
     from impep.bvm.session import open_rig
 
     opened = open_rig(rig, fake=True, scenario=scenario, rate=math.inf)
@@ -146,8 +147,8 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
                 else:
                     times["depth_thread"].append(job.compute_ms)
                     l1, l0 = (shift_like_map(a, si, 0, grid.wraps_theta) for a in job.loglik)
-                for c in cues:
-                    a1, a0 = audition.loglik(c)
+                if cues:
+                    a1, a0 = audition.loglik(pool_cues(cues))
                     l1 += a1
                     l0 += a0
                 t2 = time.perf_counter()

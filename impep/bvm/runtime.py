@@ -231,6 +231,16 @@ class RunSummary:
     failed: bool = False
 
 
+def pool_cues(active: list):
+    """One observation from a step's active cue vectors (one per 50 ms buffer): they are far
+    from independent, so they are pooled into their mean (ITD and each ILD) — one
+    evaluation of the auditory model per step instead of one per buffer."""
+    if len(active) == 1:
+        return active[0]
+    return replace(active[-1], tau=float(np.mean([a.tau for a in active])),
+                   ild=np.mean([a.ild for a in active], axis=0))
+
+
 def shift_like_map(a: np.ndarray, si: int, sj: int, wrap_theta: bool) -> np.ndarray:
     """``a`` (n, nθ, nφ) moved by (si, sj) whole cells as the filter's egomotion shift moves
     the map; what enters from outside is 0."""
@@ -473,10 +483,7 @@ class Runtime:
             # is also one evaluation of the model instead of one per buffer
             active = [c for c in self.cues.take() if getattr(c, "active", False)]
             if active:
-                c = active[0] if len(active) == 1 else replace(
-                    active[-1], tau=float(np.mean([a.tau for a in active])),
-                    ild=np.mean([a.ild for a in active], axis=0))
-                s1, s0 = self.audition.loglik(c)    # new float32 arrays: ours to change
+                s1, s0 = self.audition.loglik(pool_cues(active))   # new arrays: ours
                 diff = np.subtract(s1, s0)
                 salience = auditory_salience(diff, self.grid, self._table_phi)
                 if self._occupancy is not None:
