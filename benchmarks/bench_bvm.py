@@ -250,8 +250,39 @@ def main() -> None:
         return t
 
     t_step = filter_case(seed_grid, 27, 0.012, "filter step N=10, Δθ=1°, Δφ=2°", numpy_too=True)
-    filter_case(seed_grid, 27, None, "  same without the fused entropy and P(O=1)",
-                marginals=False)
+    filter_case(seed_grid, 27, None, "  same without the fused P(O=1)", marginals=False)
+
+    # exploration (issue 8 item 1: ≤ 5 ms at 324,000 cells): what the live loop does (the
+    # step's last pass finds the frontier terms, Explorer.attach) against the whole map's
+    # entropy in the step, and against a separate pass over the state
+    from impep.bvm.exploration import Explorer
+    l1 = rng.normal(0, 1, seed_grid.shape).astype(np.float32)
+    l0 = np.zeros(seed_grid.shape, np.float32)
+    ex = Explorer(seed_grid)
+    for label, kw, full in (("  + frontier terms (live loop: Explorer.attach)", {}, False),
+                            ("  + the whole map's entropy fused", {"fused_entropy": True},
+                             True)):
+        f = OccupancyFilter(seed_grid, **kw)
+        if not full:
+            ex.attach(f)
+        t = best_of(lambda: f.step(l1, l0), reps)
+        row(label, f"{seed_grid.size:,} × 27", t, None, 2 * state_bytes + 2 * l1.nbytes,
+            note=f"{(t - t_step) * 1e3:+.2f} ms on the step" + (
+                "; random evidence puts frontiers at every distance: the worst case (on the "
+                "fake lab scene a quarter of the runs, bench_runtime)" if not full else ""))
+        t_ev = best_of(lambda: ex.evaluate(f, full_entropy=full), reps)
+        row("exploration: frontier, ‖∇H‖, utility" + (" (frontier terms from the step)"
+                                                        if not full else " (whole map)"),
+            f"{seed_grid.size:,} cells", t_ev, 0.005)
+        f = None
+        gc.collect()
+    f = OccupancyFilter(seed_grid, marginals=False)
+    f.step(l1, l0)
+    t_sep = best_of(lambda: (f._stale(), ex.evaluate(f, full_entropy=True)), reps)
+    row("exploration with a separate entropy pass", f"{seed_grid.size:,} cells", t_sep, 0.005,
+        state_bytes, note="what the fused terms save")
+    f = None
+    gc.collect()
     f = OccupancyFilter(seed_grid)
     f.step(None, None)
     f.rotate_head(0.0, 2.1 * DEG)        # a tilt: the state did not come from a step
