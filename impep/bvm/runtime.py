@@ -542,6 +542,29 @@ class Runtime:
         if self.audition is not None:
             m = len(self.audition.table.centre_freqs)
             self.audition.loglik(_NeutralCues(0.0, np.zeros(m), True))
+        # the depth pipeline's kernels, on a small flat pair with a rig of its own
+        r = self.stereo_rig
+        if r is not None:
+            from impep.vision.stereo import StereoRig, cyclopean_depth
+            small = StereoRig.from_rectified(r.focal_px / 8, r.baseline_m, 40.0, 30.0, 80, 60,
+                                             lr_check=r.lr_check, refine=r.refine)
+            flat = np.full((60, 80), 128, np.uint8)
+            self.vision.loglik(cyclopean_depth(flat, flat, small, full_resolution=False))
+
+    def _await_first_frame(self, timeout: float = 10.0) -> None:
+        """Real time: the clock's step grid starts once the cameras' first frame is here and
+        read (a camera takes a moment to start streaming; the simulated one renders its
+        first frame while loading its compiled kernels, ~0.3 s). The frame is the first
+        step's. Errors are left to the loop, which reports them."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not self.stop_event.is_set():
+            frame, seq = self.frames.get()
+            if seq > 0:
+                frame.left, frame.right          # (a simulated frame renders on first read)
+                return
+            if self._failed_reader() is not None:
+                return
+            time.sleep(0.005)
 
     def run(self, duration: float | None = None) -> RunSummary:
         s = self.summary
@@ -551,6 +574,8 @@ class Runtime:
         self._heard = 0
         self.warm_up()
         self._start_readers()
+        if not self.fast:
+            self._await_first_frame()
         t_start = self.clock.now()
         wall0 = time.monotonic()
         last_seq = 0
