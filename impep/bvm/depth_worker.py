@@ -46,6 +46,9 @@ class DepthJob:
     error: BaseException | None = None
 
 
+#: how long the first frame's depth may take (s): it can include compiling kernels
+FIRST_JOB_TIMEOUT_S = 300.0
+
 class DepthWorker:
     """One frame in flight: :meth:`swap` waits for the previous frame's evidence and hands
     over the next frame.
@@ -57,15 +60,19 @@ class DepthWorker:
     vision : :class:`impep.bvm.VisionModel` or None; owned by this thread from now on.
     full_resolution : passed to :func:`impep.vision.cyclopean_depth`.
     nice : added to the thread's nice value (0: same priority as the loop).
+    first_timeout : s the first frame's depth may take (it can include compiling kernels);
+        later frames get :meth:`swap`'s ``timeout``.
     """
 
     def __init__(self, rig, *, vision=None, full_resolution: bool = False,
-                 nice: int = HELPER_NICE) -> None:
+                 nice: int = HELPER_NICE, first_timeout: float = FIRST_JOB_TIMEOUT_S) -> None:
         self.rig = rig
         self.vision = vision
         self.full_resolution = bool(full_resolution)
         self.nice = int(nice)
         self._job: DepthJob | None = None        # submitted, maybe not done
+        self._jobs_done = 0
+        self.first_timeout = float(first_timeout)
         self._done = threading.Event()
         self._work = threading.Event()
         self._closed = False
@@ -102,8 +109,12 @@ class DepthWorker:
             raise RuntimeError("DepthWorker: closed")
         prev = self._job
         if prev is not None:
-            if not self._done.wait(timeout):
-                raise TimeoutError(f"stereo depth took longer than {timeout:g} s")
+            # the first frame may compile kernels in this thread (a fresh install: numba's
+            # cache is empty; the simulated cameras render on first read): its own limit
+            limit = timeout if self._jobs_done else max(timeout, self.first_timeout)
+            if not self._done.wait(limit):
+                raise TimeoutError(f"stereo depth took longer than {limit:g} s")
+            self._jobs_done += 1
             if prev.error is not None:
                 raise prev.error
         self._done.clear()

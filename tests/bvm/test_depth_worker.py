@@ -74,13 +74,33 @@ def test_a_worker_that_never_finishes_times_out(monkeypatch):
         gate.wait(5.0)
 
     monkeypatch.setattr("impep.vision.cyclopean_depth", stuck)
-    w = DepthWorker(_Rig(), nice=0)
+    w = DepthWorker(_Rig(), nice=0, first_timeout=0.2)
     try:
         w.swap(frame(1), 0.0, 0.0)
         with pytest.raises(TimeoutError, match="longer than 0.2 s"):
             w.swap(frame(2), 0.0, 0.0, timeout=0.2)
     finally:
         gate.set()
+        w.close()
+
+
+def test_the_first_frame_may_take_longer_than_the_rest(monkeypatch):
+    """The first frame can include compiling kernels (a fresh install): it gets
+    ``first_timeout``; every later frame the step's ``timeout``."""
+    def slow(left, right, rig, full_resolution=True):
+        time.sleep(0.5)
+        v = np.ones((4, 4), np.float32)
+        return SimpleNamespace(theta=v * 0, phi=v * 0, rho=v, sigma_rho=v * 0.01,
+                               confidence=v)
+
+    monkeypatch.setattr("impep.vision.cyclopean_depth", slow)
+    w = DepthWorker(_Rig(), nice=0, first_timeout=5.0)
+    try:
+        w.swap(frame(1), 0.0, 0.0)
+        assert w.swap(frame(2), 0.0, 0.0, timeout=0.2) is not None    # the first: 0.5 s
+        with pytest.raises(TimeoutError, match="longer than 0.2 s"):
+            w.swap(frame(3), 0.0, 0.0, timeout=0.2)
+    finally:
         w.close()
 
 
