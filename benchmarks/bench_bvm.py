@@ -268,8 +268,9 @@ def main() -> None:
         t = best_of(lambda: f.step(l1, l0), reps)
         row(label, f"{seed_grid.size:,} × 27", t, None, 2 * state_bytes + 2 * l1.nbytes,
             note=f"{(t - t_step) * 1e3:+.2f} ms on the step" + (
-                "; random evidence puts frontiers at every distance: the worst case (on the "
-                "fake lab scene a quarter of the runs, bench_runtime)" if not full else ""))
+                "; random evidence puts frontiers at every distance, so the step mostly "
+                "sums the whole entropy instead (filter.FRONTIER_SWITCH); on the fake lab "
+                "scene the frontier needs a quarter of the runs" if not full else ""))
         t_ev = best_of(lambda: ex.evaluate(f, full_entropy=full), reps)
         row("exploration: frontier, ‖∇H‖, utility" + (" (frontier terms from the step)"
                                                         if not full else " (whole map)"),

@@ -117,6 +117,9 @@ class Explorer:
             if terms is not None:          # found by the step's last pass, in cache
                 for dst, src in zip((self._frontier, self._grad, self._free), terms):
                     np.copyto(dst, src)
+            elif filt.entropy_ready:       # the step summed the whole map's entropy
+                k.frontier_utility(filt.marginals()[0], self._occ, self.grid.wraps_theta,
+                                   self.threshold, self._frontier, self._grad, self._free)
             else:
                 buf, rot = filt.rotated_buffer
                 k.frontier_utility_from_state(buf, rot, self._occ, self.grid.wraps_theta,

@@ -48,6 +48,12 @@ from impep.bvm.grid import Grid
 
 FLOOR = 1e-30
 CHUNKS_PER_THREAD = 4
+#: the frontier terms sum the entropy of the distance runs their differences read; past this
+#: fraction of all runs (frontiers at every distance: a cluttered or noisy map) the whole
+#: map's entropy, fused in the last pass, is cheaper (bench_bvm: +6.8 vs +5.1 ms a step on
+#: random evidence), so the step sums that instead and tries again RECHECK_STEPS later
+FRONTIER_SWITCH = 0.7
+RECHECK_STEPS = 10
 
 
 def motion_set(spec: int | np.ndarray | list = 27) -> np.ndarray:
@@ -111,7 +117,9 @@ class OccupancyFilter:
     frontier_threshold : float or None
         When set (and ``fused_entropy`` is not), the last pass also finds the exploration's
         frontier for this P(O = 1) threshold and the entropy gradient there (see
-        :meth:`frontier_terms`), summing the entropy only where those differences read it.
+        :meth:`frontier_terms`), summing the entropy only where those differences read it;
+        when that was most of the map (``FRONTIER_SWITCH``), the next steps sum the whole
+        entropy instead (:attr:`entropy_ready`).
 
     Attributes
     ----------
@@ -155,6 +163,7 @@ class OccupancyFilter:
         self._front = np.empty(grid.shape[1:], np.int32)       # frontier terms, grid order
         self._front_f = np.empty((4,) + grid.shape[1:], np.float32)   # grad, free, scratch×2
         self._fresh_front: float | None = None    # the threshold _front* describe now
+        self._whole_entropy_until = 0    # steps before which the frontier sums it all
         self._ent = np.empty(grid.shape, np.float32)
         self._occ = np.empty(grid.shape, np.float32)
         self._fresh_occ = False         # _occ describes the current state
@@ -253,11 +262,13 @@ class OccupancyFilter:
             with numba.parallel_chunksize(1):
                 stats = self._stats_wanted()
                 thr = float(self.frontier_threshold) if stats == 3 else 0.5
-                k.bof_step_inplace(self._data, self._edge, *args, stats, self._ent, self._occ,
-                                   thr, self._front, self._front_f[0], self._front_f[1],
-                                   self._front_f[2:])
-            self._fresh_occ = self.fused_marginals
-            self._fresh_ent = self.fused_marginals and self.fused_entropy
+                _, runs = k.bof_step_inplace(self._data, self._edge, *args, stats, self._ent,
+                                             self._occ, thr, self._front, self._front_f[0],
+                                             self._front_f[1], self._front_f[2:])
+            if stats == 3 and runs > FRONTIER_SWITCH * self.grid.n * self.grid.n_theta:
+                self._whole_entropy_until = self.steps + 1 + RECHECK_STEPS
+            self._fresh_occ = stats >= 1
+            self._fresh_ent = stats == 2
             self._fresh_front = thr if stats == 3 else None
         else:
             spare = self._spare_buffer()
@@ -273,12 +284,20 @@ class OccupancyFilter:
             return 0
         if self.fused_entropy:
             return 2
-        return 3 if self.frontier_threshold is not None else 1
+        if self.frontier_threshold is None:
+            return 1
+        return 2 if self.steps < self._whole_entropy_until else 3
 
     def _stale(self) -> None:
         self._fresh_occ = False
         self._fresh_ent = False
         self._fresh_front = None
+
+    @property
+    def entropy_ready(self) -> bool:
+        """True when :meth:`marginals` has the current state's entropy without a pass (the
+        last step summed it)."""
+        return self._fresh_ent
 
     def frontier_terms(self, threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(frontier, grad, free), each (n_theta, n_phi) in grid order, as the last step found

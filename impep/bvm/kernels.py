@@ -314,8 +314,9 @@ def _run_entropy(row, k0, k1, nP, out, mant):
 @njit(fastmath=_FAST, inline="always", nogil=True)
 def _needed_runs(row, need, have, N, nP, out, mant):
     """The entropy runs of the distances flagged in ``need`` and not yet in ``have``, each
-    span of consecutive ones in one go; ``have`` updated."""
+    span of consecutive ones in one go; ``have`` updated. Returns how many were summed."""
     k = 0
+    done = 0
     while k < N:
         if need[k] and not have[k]:
             k1 = k + 1
@@ -324,9 +325,11 @@ def _needed_runs(row, need, have, N, nP, out, mant):
             _run_entropy(row, k, k1, nP, out, mant)
             for q in range(k, k1):
                 have[q] = True
+            done += k1 - k
             k = k1
         else:
             k += 1
+    return done
 
 
 @njit(fastmath=_FAST, inline="always", nogil=True)
@@ -362,14 +365,14 @@ def _frontier_row(g, row, prow, dt_mode, S1, thr, N, nP, E, Ep, have, havep, man
         need[f] = True
         if f > 0:
             need[f - 1] = True
-    _needed_runs(row, need, have, N, nP, E, mant)
+    runs = _needed_runs(row, need, have, N, nP, E, mant)
     if dt_mode == 1:                 # the previous row's runs at this row's frontier distances
         for k in range(N):
             need[k] = False
         for j in range(nP):
             if frontier[g, j] >= 0:
                 need[frontier[g, j]] = True
-        _needed_runs(prow, need, havep, N, nP, Ep, mant)
+        runs += _needed_runs(prow, need, havep, N, nP, Ep, mant)
     for j in range(nP):
         f = frontier[g, j]
         if f < 0:
@@ -386,6 +389,7 @@ def _frontier_row(g, row, prow, dt_mode, S1, thr, N, nP, E, Ep, have, havep, man
         else:
             part[0, g, j] = q
             part[1, g, j] = h
+    return runs
 
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
@@ -397,6 +401,7 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, 
     with ``stats`` = 3 P(O = 1) and the exploration's frontier terms for the threshold
     ``thr`` into ``frontier``, ``grad``, ``free`` ((nT, nP), grid order; ``part`` (2, nT, nP)
     scratch; see :func:`_frontier_row`), the entropy summed only where those read it.
+    Returns (non-finite observations, distance runs summed for the frontier terms).
 
     The rows are split into ``edge6.shape[0]`` chunks, one per thread; each thread keeps the
     old slices it still needs in a small scratch (in cache, see :func:`_bof_row`), and the old
@@ -422,7 +427,8 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, 
         b = (c + 1) * nT // nch
         edge[c, 0] = buf[(a - 1) % nT]
         edge[c, 1] = buf[b % nT]
-    bad = 0                 # a reduction: an array here would be a parallel region of its own
+    bad = 0                 # reductions: an array here would be a parallel region of its own
+    runs = 0                # distance runs whose entropy the frontier terms summed
     for c in prange(nch):
         a = c * nT // nch
         b = (c + 1) * nT // nch
@@ -452,13 +458,13 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, 
                 dt_mode = 0 if not okp else (1 if i > a else 2)
                 if i == a:
                     have[1 - slot, :] = False
-                _frontier_row(g, buf[i], buf[(i - 1) % nT], dt_mode, S1, thr, N, nP, E[slot],
-                              E[1 - slot], have[slot], have[1 - slot], mant, frontier, grad,
-                              free, part)
+                runs += _frontier_row(g, buf[i], buf[(i - 1) % nT], dt_mode, S1, thr, N, nP,
+                                      E[slot], E[1 - slot], have[slot], have[1 - slot], mant,
+                                      frontier, grad, free, part)
         bad += nbad
     if stats == 3:
         _frontier_chunk_starts(buf, nch, wrap, rot, frontier, grad, part)
-    return bad
+    return bad, runs
 
 
 @njit(fastmath=_FAST, cache=True, nogil=True)

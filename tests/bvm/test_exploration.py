@@ -88,6 +88,29 @@ def test_frontier_only_entropy_gives_the_same_utility(theta_half_range):
     assert fused.frontier_terms(0.5) is None
 
 
+def test_frontiers_everywhere_switch_the_step_to_the_whole_entropy():
+    """Noisy evidence puts a frontier at every distance: summing the runs the differences
+    read costs more than the whole map's entropy, so the step switches to that for a while
+    (filter.FRONTIER_SWITCH, RECHECK_STEPS), with the same utility, then tries again."""
+    from impep.bvm import filter as F
+    g = Grid(10, 1.0, 2.5, 2 * DEG, 4 * DEG)
+    f = OccupancyFilter(g, frontier_threshold=0.5)
+    ref = OccupancyFilter(g)
+    rng = np.random.default_rng(11)
+    modes = []
+    for _ in range(F.RECHECK_STEPS + 4):
+        z = rng.normal(0, 2.0, g.shape).astype(np.float32)
+        modes.append(f._stats_wanted())
+        for x in (f, ref):
+            x.step(z, np.zeros_like(z))
+        m = Explorer(g).evaluate(f, full_entropy=False)
+        full = Explorer(g).evaluate(ref)
+        np.testing.assert_array_equal(m.frontier, full.frontier)
+        np.testing.assert_allclose(m.utility, full.utility, atol=1e-6)
+    assert modes[0] == 3 and modes[1] == 2        # frontiers everywhere: whole entropy next
+    assert 3 in modes[2:]                          # and the frontier terms tried again
+
+
 def test_gaze_goes_to_the_evidence_within_the_limits(grid):
     f = OccupancyFilter(grid)
     l1, l0, _ = evidence(grid, 5, 40 * DEG, 5 * DEG)
