@@ -624,6 +624,10 @@ class Runtime:
                 pan, tilt = self.ptu.position()
                 now = self.clock.now()
                 step_times.append(now)
+                # the status line's mean entropy: summed by this step's last pass (+2 ms)
+                # rather than by a pass of its own after it (5–12 ms)
+                self.filter.fused_entropy = bool(
+                    self.status and time.monotonic() - last_status >= 1.0 - self.dt)
                 self.step(now, frame, pan, tilt)
                 k += 1
                 if k == FREEZE_AFTER_STEPS:
@@ -675,8 +679,9 @@ class Runtime:
         return float(getattr(self.stereo, "fps", self.rig.cameras.fps))
 
     def mean_entropy(self) -> float:
-        """The map's mean joint entropy per cell (nats; NaN before the first step): a pass
-        over the whole state, so taken once a second for the status line, not every step."""
+        """The map's mean joint entropy per cell (nats; NaN before the first step): summed
+        by the last step when it was asked to (the loop does, before a status line), else a
+        pass over the whole state."""
         if self.filter.steps == 0:
             return float("nan")
         return float(self.filter.marginals()[0].mean())
