@@ -218,6 +218,7 @@ class OccupancyFilter:
         self._stale()
         self._remainder = [0.0, 0.0]
         self.steps = 0
+        self._whole_entropy_until = 0
 
     def _loglik(self, a, name: str) -> np.ndarray:
         if a is None:
