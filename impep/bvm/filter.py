@@ -28,9 +28,11 @@ The step's last pass also sums, per cell, P(O = 1) while the new values are in c
 (``marginals=True``, the default; the exploration needs it every step), and with
 ``fused_entropy=True`` the joint entropy −Σ_{o,v} P ln P as well. The entropy costs a third of
 the step (one logarithm per state value: 8 of 24 ms on one core at the seed's size), and the
-exploration only needs it around each line of sight's frontier
-(:func:`impep.bvm.explore_kernels.frontier_utility_from_state` reads those cells from the
-buffer), so by default it is computed when :meth:`OccupancyFilter.marginals` asks for it.
+exploration only needs it around each line of sight's frontier: with ``frontier_threshold``
+set (:meth:`impep.bvm.exploration.Explorer.attach`) the last pass finds the frontier and sums
+the entropy of only the distance runs its gradient reads (:meth:`frontier_terms`; the whole
+entropy instead when that would be most of the map, ``FRONTIER_SWITCH``). Otherwise the
+entropy is a pass of its own when :meth:`OccupancyFilter.marginals` asks for it.
 
 Memory: one float32 state buffer (2|V| values per cell: 70 MB at 324,000 cells × 27 motions),
 updated in place row by row (each thread keeps the two old rows it still needs); a second
