@@ -5,9 +5,13 @@ rotated by ``rot``; motion, occupancy, distance, elevation; see :mod:`impep.bvm.
 
 The joint entropy needs one logarithm per (cell, o, v): 17.5 million at the seed's 324,000
 cells × 54 states; it is computed from the float's bits (:func:`impep.bvm.kernels.
-neg_plogp_add`). The filter's step computes it already in its last pass over the state
-(:meth:`impep.bvm.OccupancyFilter.marginals`); :func:`entropy_and_occupancy` is the separate
-pass for a state that did not come from a step (after a reset, a tilt shift).
+neg_plogp_add`). The live loop's filter step finds the exploration's terms itself in its last
+pass, summing only the entropy runs the frontier's gradient reads
+(:meth:`impep.bvm.OccupancyFilter.frontier_terms`, :func:`impep.bvm.kernels._frontier_row`).
+Here: :func:`entropy_and_occupancy`, the whole map's entropy as a pass of its own (the status
+line, a state that did not come from a step); :func:`frontier_utility` from a whole entropy;
+:func:`frontier_utility_from_state`, the frontier-only entropy read from the buffer (a filter
+without ``frontier_threshold``).
 """
 
 from __future__ import annotations
