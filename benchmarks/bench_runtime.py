@@ -50,10 +50,19 @@ def recorded_inputs(opened, steps: int) -> tuple[list, list]:
     return frames, cue_sets
 
 
+def add_audition(l1: np.ndarray, l0: np.ndarray, audition, cues: list) -> None:
+    """The step's cue vectors, pooled into one observation as the live loop does, added to
+    the log-likelihoods in place."""
+    from impep.bvm.runtime import pool_cues
+    if cues:
+        a1, a0 = audition.loglik(pool_cues(cues))
+        l1 += a1
+        l0 += a0
+
+
 def pipeline(scenario: str, steps: int, rig) -> dict:
     from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
     from impep.bvm.exploration import Explorer, GazeChooser
-    from impep.bvm.runtime import pool_cues
     from impep.bvm.session import open_rig
     from impep.vision import cyclopean_depth
 
@@ -85,10 +94,7 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
             l1 = np.array(l1, np.float32)
             l0 = np.array(l0, np.float32)
             t3 = time.perf_counter()
-            if cues:                           # pooled into one observation, as live
-                a1, a0 = audition.loglik(pool_cues(cues))
-                l1 += a1
-                l0 += a0
+            add_audition(l1, l0, audition, cues)
             t4 = time.perf_counter()
             filt.step(l1, l0)
             t5 = time.perf_counter()
@@ -113,7 +119,7 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
     from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
     from impep.bvm.depth_worker import DepthWorker
     from impep.bvm.exploration import Explorer, GazeChooser
-    from impep.bvm.runtime import pool_cues, shift_like_map
+    from impep.bvm.runtime import shift_like_map
     from impep.bvm.session import open_rig
 
     opened = open_rig(rig, fake=True, scenario=scenario, rate=math.inf)
@@ -147,10 +153,7 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
                 else:
                     times["depth_thread"].append(job.compute_ms)
                     l1, l0 = (shift_like_map(a, si, 0, grid.wraps_theta) for a in job.loglik)
-                if cues:
-                    a1, a0 = audition.loglik(pool_cues(cues))
-                    l1 += a1
-                    l0 += a0
+                add_audition(l1, l0, audition, cues)
                 t2 = time.perf_counter()
                 filt.step(l1, l0)
                 t3 = time.perf_counter()

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .kernels import neg_plogp_add
+from .kernels import frontier_cell, neg_plogp_add
 
 
 @njit(parallel=True, fastmath=True, cache=True, nogil=True)
@@ -57,17 +57,12 @@ def frontier_utility(ent, occ, wrap_theta, threshold, frontier, grad, free):
         if ib < 0:
             ib = nt - 1 if wrap_theta else 0
         for j in range(npf):
-            first = n
-            for k in range(n):
-                if occ[k, i, j] > threshold:
-                    first = k
-                    break
-            if first == 0:
+            f = frontier_cell(occ, i, j, n, threshold)
+            if f < 0:
                 frontier[i, j] = -1
                 grad[i, j] = 0.0
                 free[i, j] = 0.0
                 continue
-            f = first - 1 if first < n else n - 1
             h = ent[f, i, j]
             dr = h - ent[f - 1, i, j] if f > 0 else 0.0
             dt = h - ent[f, ib, j]
@@ -92,18 +87,9 @@ def frontier_utility_from_state(buf, rot, occ, wrap_theta, threshold, frontier, 
     V = buf.shape[1]
     for g in prange(nt):
         for j in range(npf):
-            first = n
-            for k in range(n):
-                if occ[k, g, j] > threshold:
-                    first = k
-                    break
-            if first == 0:
-                frontier[g, j] = -1
-                free[g, j] = 0.0
-            else:
-                f = first - 1 if first < n else n - 1
-                frontier[g, j] = f
-                free[g, j] = 1.0 - occ[f, g, j]
+            f = frontier_cell(occ, g, j, n, threshold)
+            frontier[g, j] = f
+            free[g, j] = 1.0 - occ[f, g, j] if f >= 0 else 0.0
     for g in prange(nt):
         need = np.zeros(n, np.bool_)
         gn = g + 1

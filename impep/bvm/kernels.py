@@ -299,6 +299,17 @@ def _bof_row(i, g, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1
     return nbad
 
 
+@njit(inline="always", nogil=True)
+def frontier_cell(occ, g, j, n, threshold):
+    """The frontier cell of line of sight (g, j) of ``occ`` (n, nT, nP): the one just before
+    the first cell with P(O = 1) > ``threshold``; n − 1 when there is none (the edge of what
+    was explored); −1 when the first cell already is (no frontier)."""
+    for k in range(n):
+        if occ[k, g, j] > threshold:
+            return k - 1
+    return n - 1
+
+
 @njit(fastmath=_FAST, inline="always", nogil=True)
 def _run_entropy(row, k0, k1, nP, out, mant):
     """out[k0·nP : k1·nP] = the joint entropy of the cells (k0 … k1 − 1, ·) of ``row``
@@ -348,18 +359,14 @@ def _frontier_row(g, row, prow, dt_mode, S1, thr, N, nP, E, Ep, have, havep, man
     need = np.zeros(N, np.bool_)
     for k in range(N):
         have[k] = False
+    occ = S1.reshape(N, 1, nP)
     for j in range(nP):
-        first = N
-        for k in range(N):
-            if S1[k * nP + j] > thr:
-                first = k
-                break
-        if first == 0:
+        f = frontier_cell(occ, 0, j, N, thr)
+        if f < 0:
             frontier[g, j] = -1
             free[g, j] = 0.0
             grad[g, j] = 0.0
             continue
-        f = first - 1 if first < N else N - 1
         frontier[g, j] = f
         free[g, j] = 1.0 - S1[f * nP + j]
         need[f] = True
