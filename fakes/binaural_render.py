@@ -366,12 +366,13 @@ class BinauralRenderer:
         sig = em.signal.segment(base, n0 + n - int(delays.min()) - base)
         N = sfft.next_fast_len(H + L - 1, real=True)
         # each distinct pair's spectra, once
-        index: dict[int, int] = {}
+        index: dict[int, int] = {}          # by identity: a pair holds arrays, not hashable
+        firs = []
         for p in pairs:
-            index.setdefault(id(p), len(index))
-        uniq = {id(p): p for p in pairs}
-        firs = np.stack([np.stack([uniq[i][0].fir, uniq[i][1].fir]) for i in index])
-        spectra = sfft.rfft(firs, N, axis=-1)                       # (P, 2, N/2 + 1)
+            if id(p) not in index:
+                index[id(p)] = len(firs)
+                firs.append((p[0].fir, p[1].fir))
+        spectra = sfft.rfft(np.array(firs), N, axis=-1)             # (P, 2, N/2 + 1)
         new_i = np.array([index[id(p)] for p in pairs[1:]])
         old_i = np.array([index[id(p)] for p in pairs[:-1]])
         fade = new_i != old_i

@@ -45,6 +45,17 @@ def entropy_and_occupancy(buf, ent, occ, rot):
                 occ[k, g, j] = p1[j]
 
 
+@njit(inline="always", nogil=True)
+def _gradient_norm(ent, f, g, gb, j):
+    """‖∇H‖ at cell (f, g, j) from backward differences along ρ, θ (to row ``gb``) and φ, in
+    index units; 0 across the grid's first distance or elevation."""
+    h = ent[f, g, j]
+    dr = h - ent[f - 1, g, j] if f > 0 else 0.0
+    dt = h - ent[f, gb, j]
+    dp = h - ent[f, g, j - 1] if j > 0 else 0.0
+    return np.sqrt(dr * dr + dt * dt + dp * dp)
+
+
 @njit(parallel=True, cache=True, nogil=True)
 def frontier_utility(ent, occ, wrap_theta, threshold, frontier, grad, free):
     """Per line of sight (i, j): the frontier cell (the one just before the first cell with
@@ -63,12 +74,8 @@ def frontier_utility(ent, occ, wrap_theta, threshold, frontier, grad, free):
                 grad[i, j] = 0.0
                 free[i, j] = 0.0
                 continue
-            h = ent[f, i, j]
-            dr = h - ent[f - 1, i, j] if f > 0 else 0.0
-            dt = h - ent[f, ib, j]
-            dp = h - ent[f, i, j - 1] if j > 0 else 0.0
             frontier[i, j] = f
-            grad[i, j] = np.sqrt(dr * dr + dt * dt + dp * dp)
+            grad[i, j] = _gradient_norm(ent, f, i, ib, j)
             free[i, j] = 1.0 - occ[f, i, j]
 
 
@@ -123,11 +130,4 @@ def frontier_utility_from_state(buf, rot, occ, wrap_theta, threshold, frontier, 
             gb = nt - 1 if wrap_theta else 0
         for j in range(npf):
             f = frontier[g, j]
-            if f < 0:
-                grad[g, j] = 0.0
-                continue
-            h = ent[f, g, j]
-            dr = h - ent[f - 1, g, j] if f > 0 else 0.0
-            dt = h - ent[f, gb, j]
-            dp = h - ent[f, g, j - 1] if j > 0 else 0.0
-            grad[g, j] = np.sqrt(dr * dr + dt * dt + dp * dp)
+            grad[g, j] = _gradient_norm(ent, f, g, gb, j) if f >= 0 else 0.0

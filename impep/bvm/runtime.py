@@ -35,6 +35,7 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Callable
 
 import numpy as np
@@ -202,15 +203,6 @@ class ObjectTrack:
         self.cells = max(self.cells, o.cells)
         self.last_seen_s = round(t, 3)
         self.looks += 1
-
-
-@dataclass(frozen=True)
-class _NeutralCues:
-    """A cue set for :meth:`Runtime.warm_up` (the auditory model's duck type)."""
-
-    tau: float
-    ild: np.ndarray
-    active: bool
 
 
 @dataclass
@@ -478,9 +470,7 @@ class Runtime:
         t0 = self._timed("vision_model", t0)
         salience = None
         if self.audition is not None and self.cues is not None:
-            # the cue vectors of one step (one per 50 ms buffer) are far from independent: they
-            # are pooled into one observation per step, their mean (ITD and each ILD), which
-            # is also one evaluation of the model instead of one per buffer
+            # the step's cue vectors, pooled into one observation (pool_cues)
             active = [c for c in self.cues.take() if getattr(c, "active", False)]
             if active:
                 s1, s0 = self.audition.loglik(pool_cues(active))   # new arrays: ours
@@ -536,20 +526,22 @@ class Runtime:
         f.marginals()
         from impep.bvm.exploration import Explorer
         Explorer(tiny).evaluate(f, full_entropy=False)
-        nan = np.full((2, 2), np.nan, np.float32)
-        self.vision.loglik(CyclopeanDepth(nan, nan, nan, nan, np.zeros((2, 2), np.float32),
-                                          nan))
         if self.audition is not None:
             m = len(self.audition.table.centre_freqs)
-            self.audition.loglik(_NeutralCues(0.0, np.zeros(m), True))
-        # the depth pipeline's kernels, on a small flat pair with a rig of its own
+            self.audition.loglik(SimpleNamespace(tau=0.0, ild=np.zeros(m), active=True))
+        # the depth pipeline's and the vision model's kernels, on a small flat pair with a
+        # rig of its own
         r = self.stereo_rig
         if r is not None:
             from impep.vision.stereo import StereoRig, cyclopean_depth
             small = StereoRig.from_rectified(r.focal_px / 8, r.baseline_m, 40.0, 30.0, 80, 60,
                                              lr_check=r.lr_check, refine=r.refine)
             flat = np.full((60, 80), 128, np.uint8)
-            self.vision.loglik(cyclopean_depth(flat, flat, small, full_resolution=False))
+            depth = cyclopean_depth(flat, flat, small, full_resolution=False)
+        else:
+            nan = np.full((2, 2), np.nan, np.float32)
+            depth = CyclopeanDepth(nan, nan, nan, nan, np.zeros((2, 2), np.float32), nan)
+        self.vision.loglik(depth)
 
     def _await_first_frame(self, timeout: float = 10.0) -> None:
         """Real time: the clock's step grid starts once the cameras' first frame is here and

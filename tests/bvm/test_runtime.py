@@ -65,7 +65,8 @@ def test_outputs_and_summary(tmp_path):
     assert "H" in opened.ptu.fake.emulator.commands_seen
 
 
-def test_outputs_pictures_match_their_snapshots_and_warm_up_leaves_the_map(tmp_path):
+def test_outputs_pictures_match_their_snapshots_and_warm_up_leaves_the_map(tmp_path,
+                                                                            caplog):
     r = rig()
     opened = open_rig(r, fake=True, scenario="lab", rate=math.inf)
     try:
@@ -83,6 +84,16 @@ def test_outputs_pictures_match_their_snapshots_and_warm_up_leaves_the_map(tmp_p
     assert len(snaps) >= 2 and not rt._undrawn
     # every snapshot of the run got its picture, drawn when the run ended
     assert all(p.with_suffix(".png").stat().st_size > 0 for p in snaps)
+    # a snapshot that cannot be read is reported and the others are still drawn
+    for p in snaps:
+        p.with_suffix(".png").unlink()
+    snaps[0].write_bytes(b"not a snapshot")
+    rt._undrawn = list(snaps)
+    with caplog.at_level("WARNING", logger="impep"):
+        rt.draw_pictures()
+    assert "could not draw" in caplog.text and snaps[0].name in caplog.text
+    assert not snaps[0].with_suffix(".png").exists()
+    assert all(p.with_suffix(".png").stat().st_size > 0 for p in snaps[1:])
 
 
 def test_stop_request_ends_cleanly(tmp_path):
