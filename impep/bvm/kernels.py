@@ -55,6 +55,35 @@ def neg_plogp_add(row, acc, mant):
 
 
 # --------------------------------------------------------------------------------------------
+# exp(t) for t ≤ 0 over a run, from the float's bits (numba's math.exp is a scalar call here)
+#
+# exp(t) = 2^n · 2^r with n = floor(t log2 e), r ∈ [0, 1), and 2^r ≈ Q5(r), a degree-5
+# polynomial (Chebyshev fit on [0, 1] converted to a power series with numpy.polynomial;
+# max relative error 2.3e-7, about two float32 roundings). t below −87 (2^−126) gives 2^−126
+# times Q5, not 0: the filter's likelihoods only need the ratio, and 1e-38 is zero to it.
+
+_Q0, _Q1, _Q2 = np.float32(0.99999976), np.float32(0.6931568), np.float32(0.24013169)
+_Q3, _Q4, _Q5 = np.float32(0.05587656), np.float32(0.00894058), np.float32(0.00189438)
+_LOG2E = np.float32(1.4426950408889634)
+_INF = np.float32(np.inf)
+
+
+@njit(fastmath=True, inline="always", nogil=True)
+def exp_neg_run(x, scale):
+    """x[f] ← exp(x[f]) in place for a contiguous float32 run of values ≤ 0; ``scale``:
+    int32 scratch of the same length."""
+    sf = scale.view(np.float32)
+    for f in range(x.size):
+        t = max(x[f] * _LOG2E, np.float32(-126.0))
+        n = np.floor(t)
+        r = t - n
+        scale[f] = (np.int32(n) + np.int32(127)) << np.int32(23)
+        x[f] = ((((_Q5 * r + _Q4) * r + _Q3) * r + _Q2) * r + _Q1) * r + _Q0
+    for f in range(x.size):
+        x[f] *= sf[f]
+
+
+# --------------------------------------------------------------------------------------------
 # Bayesian occupancy filter (Tay et al. 2008; seed 002 §4.1.1)
 
 @njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
@@ -248,27 +277,34 @@ def _bof_row(i, g, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1
             A0[f] += d0[f]
         for f in range(M):
             A1[f] += d1[f]
+    # the update's factors per cell, in three branch-free runs that LLVM vectorises (a scalar
+    # exp and a branch per cell kept the loop scalar): the log-likelihood ratio d in S1,
+    # exp(−|d|) in S0, then the factors from both
     nbad = 0
     for k in range(N):
+        r0 = ll0[k, g]
+        r1 = ll1[k, g]
+        d = S1[k * nP:(k + 1) * nP]
         for j in range(nP):
-            f = k * nP + j
-            a = ll0[k, g, j]
-            b = ll1[k, g, j]
-            if not (math.isfinite(a) and math.isfinite(b)):
-                nbad += 1
-                a = np.float32(0.0)
-                b = np.float32(0.0)
-            d = b - a
-            x = math.exp(-abs(d))
-            l0 = x if d > 0 else np.float32(1.0)
-            l1 = np.float32(1.0) if d > 0 else x
-            x0 = l0 * A0[f]
-            x1 = l1 * A1[f]
-            inv = np.float32(1.0) / (x0 + x1)
-            S0[f] = keep * l0 * inv
-            S1[f] = keep * l1 * inv
-            A0[f] = share * x0 * inv
-            A1[f] = share * x1 * inv
+            x = r1[j] - r0[j]
+            ok = abs(x) < _INF            # False for NaN and ±inf, in either term
+            nbad += 0 if ok else 1
+            d[j] = x if ok else np.float32(0.0)
+    for f in range(M):
+        S0[f] = -abs(S1[f])
+    exp_neg_run(S0, mant)
+    for f in range(M):
+        x = S0[f]
+        pos = S1[f] > 0
+        l0 = x if pos else np.float32(1.0)
+        l1 = np.float32(1.0) if pos else x
+        x0 = l0 * A0[f]
+        x1 = l1 * A1[f]
+        inv = np.float32(1.0) / (x0 + x1)
+        S0[f] = keep * l0 * inv
+        S1[f] = keep * l1 * inv
+        A0[f] = share * x0 * inv
+        A1[f] = share * x1 * inv
     for v in range(V):
         d0 = out[v, 0]
         for f in range(M):

@@ -295,3 +295,17 @@ def test_tiny_azimuth_ranges_follow_the_equations(n_theta, wrap):
         ref = reference_step(ref, ll1, ll0, f.motions, 0.05, 0.1, 0.2, g.wraps_theta)
         f.step(ll1, ll0)
     assert np.allclose(f.state, ref, atol=2e-6)
+
+
+def test_the_kernels_exp_is_float32_accurate():
+    from impep.bvm import kernels
+    t = np.concatenate([-np.geomspace(1e-8, 87.0, 20001), [0.0, -0.0, -90.0, -1e4, -np.inf]])
+    x = t.astype(np.float32)
+    kernels.exp_neg_run(x, np.empty(x.size, np.int32))
+    exact = np.exp(t.astype(np.float32).astype(np.float64))
+    ok = t >= -87.0
+    # the polynomial's 2.3e-7, plus the rounding of t·log2(e) in float32, which grows with |t|
+    rel = np.abs(x[ok] / exact[ok] - 1.0)
+    assert np.all(rel <= 4e-7 + 1.5e-7 * np.abs(t[ok])), rel.max()
+    # below 2^-126 the result is ~1e-38: zero as far as the filter's likelihood ratio goes
+    assert np.all((x[~ok] >= 0) & (x[~ok] < 2e-38))
