@@ -117,7 +117,7 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
     vision model of frame k on the depth thread while the map absorbs frame k − 1 on this
     one. Returns the throughput (frames/s) and this thread's stage times."""
     from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
-    from impep.bvm.depth_worker import DepthWorker
+    from impep.bvm.depth_worker import DepthWorker, ParallelThreads, split_cores
     from impep.bvm.exploration import Explorer, GazeChooser
     from impep.bvm.runtime import shift_like_map
     from impep.bvm.session import open_rig
@@ -131,8 +131,11 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
         explorer = Explorer(grid)
         explorer.attach(filt)               # as the live loop does
         chooser = GazeChooser(grid, opened.ptu.limits)
+        loop_threads, depth_threads = split_cores() if rig.runtime.split_cores else (None, None)
         worker = DepthWorker(opened.stereo_rig.with_settings(),
-                             vision=VisionModel(grid, prior=rig.bvm.prior_occupancy))
+                             vision=VisionModel(grid, prior=rig.bvm.prior_occupancy),
+                             threads=depth_threads)
+        counts = ParallelThreads(loop_threads, opencv=False) if loop_threads else None
         times = {k: [] for k in ("stereo_wait", "auditory_model", "filter", "exploration",
                                  "depth_thread")}
         last = frames[0][1]
@@ -166,6 +169,8 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
             wall = time.perf_counter() - t_start
         finally:
             worker.close()
+            if counts is not None:
+                counts.restore()
         times["rate_hz"] = steps / wall
         return times
     finally:
@@ -190,11 +195,17 @@ def live(scenario: str, seconds: float) -> dict:
         opened.close()
 
 
+def _median_run(runs: list[dict]) -> dict:
+    """The run with the median throughput."""
+    return sorted(runs, key=lambda t: t["rate_hz"])[(len(runs) - 1) // 2]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--live", type=float, default=15.0, metavar="S")
     ap.add_argument("--scenario", default="two_speakers")
+    ap.add_argument("--repeats", type=int, default=3, help="interleaved pipelined runs")
     args = ap.parse_args(argv)
     print(f"# live loop benchmark (load average {os.getloadavg()[0]:.2f}, "
           f"{os.cpu_count()} cores)\n")
@@ -221,10 +232,24 @@ def main(argv=None) -> int:
     print("| rate (1 / mean total) | " + " | ".join(
         f"{1e3 / np.mean(t['total']):.1f} Hz | " for t in rows.values()) + "")
     print("\nGoal ≥ 30 Hz at the seed's map size; the seed's GPU loop ran at 6–10 Hz.")
-    prow = {name: pipelined(args.scenario, args.steps, rig) for name, rig in variants.items()}
+    pvariants = dict(variants)
+    pvariants["640x480, 27 motions, cores not split"] = replace(
+        base, runtime=replace(base.runtime, split_cores=False))
+    # interleaved repeats: the host's slow phases then fall on every variant alike
+    runs = {name: [] for name in pvariants}
+    for _ in range(args.repeats):
+        for name, rig in pvariants.items():
+            runs[name].append(pipelined(args.scenario, args.steps, rig))
+    prow = {name: _median_run(r) for name, r in runs.items()}
     print("\n## The same, pipelined as the live loop runs it (depth thread)\n")
+    every = "; ".join(f"{m}: " + ", ".join(f"{t['rate_hz']:.1f}" for t in r)
+                      for m, r in runs.items())
     print("Stereo and the vision model of frame k on the depth thread while this thread moves "
-          "the map with frame k − 1 (rig runtime.depth_thread); throughput in frames/s.\n")
+          "the map with frame k − 1 (rig runtime.depth_thread); throughput in frames/s. The "
+          "two threads split the cores between their parallel kernels and OpenCV (rig "
+          "runtime.split_cores; the last column: both on all cores). Of "
+          f"{args.repeats} interleaved runs per column, the one with the median throughput "
+          f"(every run, Hz: {every}).\n")
     print("| stage | " + " | ".join(f"{m}: mean ms | p95 ms" for m in prow) + " |")
     print("|---|" + "---|---|" * len(prow))
     for stage in ("depth_thread", "stereo_wait", "auditory_model", "filter", "exploration"):

@@ -187,6 +187,10 @@ class RuntimeConfig:
     depth_thread: bool = _f(True, doc="stereo depth on its own thread, overlapping the map "
                                       "update (the visual evidence one step late); false: "
                                       "the depth of the step's own frame, in the step")
+    split_cores: bool = _f(True, doc="with depth_thread: the loop thread and the depth thread "
+                                     "each run their parallel kernels and OpenCV on half of "
+                                     "the cores (one each on two) instead of both on all of "
+                                     "them, contending")
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,12 @@ The worker's thread runs at a lower scheduling priority (:mod:`impep.sched`; the
 starts inherit it): when both want the cores the map update goes first, and the worker has the
 whole step period to finish.
 
+With ``threads`` the worker runs its numba kernels and OpenCV on that many threads, and the
+loop its own kernels on the rest of the cores (:func:`split_cores`; ``rig.runtime.split_cores``).
+Left to themselves both would use every core: on two cores the filter's two numba threads,
+the matcher's two OpenCV threads and the worker's two numba threads then contend for two
+cores, and every switch costs cache (``benchmarks/bench_runtime.py`` measures both).
+
 The result depends only on the frame and the pose, never on the threads' timing: a run on a
 simulated clock stays reproducible.
 """
@@ -49,6 +55,41 @@ class DepthJob:
 #: how long the first frame's depth may take (s): it can include compiling kernels
 FIRST_JOB_TIMEOUT_S = 300.0
 
+
+def split_cores(total: int | None = None) -> tuple[int, int]:
+    """(loop thread, depth thread): how many threads each runs its parallel work on when
+    the two overlap — the ``total`` cores (numba's thread count by default) shared, the
+    larger half to the loop; at least one each."""
+    if total is None:
+        import numba
+        total = numba.config.NUMBA_NUM_THREADS
+    loop = max(1, (int(total) + 1) // 2)
+    return loop, max(1, int(total) - loop)
+
+
+class ParallelThreads:
+    """Sets the calling thread's numba thread count (numba keeps one per thread) and, with
+    ``opencv``, OpenCV's (one for the process) for a while; :meth:`restore` puts them back."""
+
+    def __init__(self, n: int, opencv: bool) -> None:
+        import numba
+        self._numba = numba.get_num_threads()
+        numba.set_num_threads(min(int(n), numba.config.NUMBA_NUM_THREADS))
+        self._cv = None
+        if opencv:
+            import cv2
+            self._cv = cv2.getNumThreads()
+            cv2.setNumThreads(int(n))
+
+    def restore(self, numba_too: bool = True) -> None:
+        """Put the counts back; ``numba_too`` only from the thread that set them."""
+        if numba_too:
+            import numba
+            numba.set_num_threads(self._numba)
+        if self._cv is not None:
+            import cv2
+            cv2.setNumThreads(self._cv)
+
 class DepthWorker:
     """One frame in flight: :meth:`swap` waits for the previous frame's evidence and hands
     over the next frame.
@@ -62,11 +103,18 @@ class DepthWorker:
     nice : added to the thread's nice value (0: same priority as the loop).
     first_timeout : s the first frame's depth may take (it can include compiling kernels);
         later frames get :meth:`swap`'s ``timeout``.
+    threads : the number of threads this worker's numba kernels and OpenCV run on (None:
+        all); OpenCV's count is the process's, put back by :meth:`close`.
     """
 
     def __init__(self, rig, *, vision=None, full_resolution: bool = False,
-                 nice: int = HELPER_NICE, first_timeout: float = FIRST_JOB_TIMEOUT_S) -> None:
+                 nice: int = HELPER_NICE, first_timeout: float = FIRST_JOB_TIMEOUT_S,
+                 threads: int | None = None) -> None:
+        if threads is not None and int(threads) < 1:
+            raise ValueError(f"DepthWorker: threads must be at least 1, got {threads}")
         self.rig = rig
+        self.threads = None if threads is None else int(threads)
+        self._counts: ParallelThreads | None = None
         self.vision = vision
         self.full_resolution = bool(full_resolution)
         self.nice = int(nice)
@@ -83,6 +131,8 @@ class DepthWorker:
         from impep.vision import cyclopean_depth
 
         lower_priority(self.nice)
+        if self.threads is not None:
+            self._counts = ParallelThreads(self.threads, opencv=True)
         while True:
             self._work.wait()
             self._work.clear()
@@ -126,6 +176,9 @@ class DepthWorker:
         self._closed = True
         self._work.set()
         self._thread.join(timeout=5.0)
+        if self._counts is not None and not self._thread.is_alive():
+            self._counts.restore(numba_too=False)   # the worker's numba count went with it
+            self._counts = None
 
 
 class _Depth:

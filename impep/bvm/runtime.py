@@ -404,9 +404,10 @@ class Runtime:
         if self.rig.runtime.depth_thread:
             from impep.bvm import VisionModel
 
-            from .depth_worker import DepthWorker
+            from .depth_worker import DepthWorker, split_cores
             vision = VisionModel(self.grid, prior=self.rig.bvm.prior_occupancy)
-            self.depth_worker = DepthWorker(self.stereo_rig, vision=vision)
+            threads = split_cores()[1] if self.rig.runtime.split_cores else None
+            self.depth_worker = DepthWorker(self.stereo_rig, vision=vision, threads=threads)
         timeout = max(0.5, 3 * self.dt)
         self.readers.append(Reader("stereo", lambda: self.stereo.grab(timeout),
                                    self.frames.put))
@@ -559,12 +560,23 @@ class Runtime:
             time.sleep(0.005)
 
     def run(self, duration: float | None = None) -> RunSummary:
-        s = self.summary
         self._pan, self._tilt = self.ptu.position()
         self._entropy = float("nan")
         self._occupancy = None
         self._heard = 0
         self.warm_up()
+        counts = None
+        if self.rig.runtime.depth_thread and self.rig.runtime.split_cores:
+            from .depth_worker import ParallelThreads, split_cores
+            counts = ParallelThreads(split_cores()[0], opencv=False)   # this thread's kernels
+        try:
+            return self._run(duration)
+        finally:
+            if counts is not None:
+                counts.restore()
+
+    def _run(self, duration: float | None) -> RunSummary:
+        s = self.summary
         self._start_readers()
         if not self.fast:
             self._await_first_frame()

@@ -123,3 +123,36 @@ def test_the_worker_runs_below_the_loops_priority(monkeypatch):
         w.close()
     assert seen and seen[0] == min(19, base + 3)
     assert os.getpriority(os.PRIO_PROCESS, 0) == base       # the caller's is untouched
+
+
+def test_split_cores_shares_the_cores_between_the_two_threads():
+    from impep.bvm.depth_worker import split_cores
+    assert split_cores(2) == (1, 1)
+    assert split_cores(1) == (1, 1)          # one core: both still run, one thread each
+    assert split_cores(3) == (2, 1)
+    assert split_cores(8) == (4, 4)
+
+
+def test_the_worker_runs_its_kernels_on_its_threads_and_gives_opencvs_back(monkeypatch):
+    import cv2
+    import numba
+    seen = []
+
+    def depth(*a, **k):
+        seen.append((numba.get_num_threads(), cv2.getNumThreads()))
+        v = np.zeros((2, 2), np.float32)
+        return SimpleNamespace(theta=v, phi=v, rho=v + 1, sigma_rho=v + 0.01, confidence=v + 1)
+
+    monkeypatch.setattr("impep.vision.cyclopean_depth", depth)
+    cv_before, nb_before = cv2.getNumThreads(), numba.get_num_threads()
+    w = DepthWorker(_Rig(), nice=0, threads=1)
+    try:
+        w.swap(frame(1), 0.0, 0.0)
+        w.swap(frame(2), 0.0, 0.0)
+        assert numba.get_num_threads() == nb_before       # the caller's count is its own
+    finally:
+        w.close()
+    assert seen == [(1, 1)]
+    assert cv2.getNumThreads() == cv_before               # OpenCV's is the process's: back
+    with pytest.raises(ValueError, match="threads must be at least 1"):
+        DepthWorker(_Rig(), threads=0)
