@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True, fastmath={"contract", "arcp", "nsz"})
+@njit(error_model="numpy", cache=True, nogil=True, fastmath={"contract", "arcp", "nsz"})
 def sphere_series(mu, rho, x, threshold):
     """Duda & Martens (1998) eq. (8) per normalised frequency μ = 2πfa/c (F,), source at
     ρ = r/a, cos θ = ``x``: the pressure ratio (F,) complex in numpy's sign convention.

@@ -99,7 +99,7 @@ def _cascade_kernel():
     that importing this module does not import numba."""
     import numba
 
-    @numba.njit(cache=True, fastmath=False, nogil=True)
+    @numba.njit(error_model="numpy", cache=True, fastmath=False, nogil=True)
     def cascade(coef, z, x, ear, out, sub, j0):  # pragma: no cover - compiled
         # coef (S, 5, K): b0 b1 b2 a1 a2 of section s of filter k; z (S, 2, K) state;
         # x (n, E) input; ear (K,) which input column filter k reads; out (K, J, W): sample

@@ -22,7 +22,7 @@ from numba import njit, prange
 from .kernels import frontier_cell, neg_plogp_add
 
 
-@njit(parallel=True, fastmath=True, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, fastmath=True, cache=True, nogil=True)
 def entropy_and_occupancy(buf, ent, occ, rot):
     """ent[k, g, j] = −Σ_{o,v} p ln p (nats); occ[k, g, j] = Σ_v p(o=1, v); g = i − rot."""
     nt, V, _, n, npf = buf.shape
@@ -45,7 +45,7 @@ def entropy_and_occupancy(buf, ent, occ, rot):
                 occ[k, g, j] = p1[j]
 
 
-@njit(inline="always", nogil=True)
+@njit(error_model="numpy", inline="always", nogil=True)
 def _gradient_norm(ent, f, g, gb, j):
     """‖∇H‖ at cell (f, g, j) from backward differences along ρ, θ (to row ``gb``) and φ, in
     index units; 0 across the grid's first distance or elevation."""
@@ -56,7 +56,7 @@ def _gradient_norm(ent, f, g, gb, j):
     return np.sqrt(dr * dr + dt * dt + dp * dp)
 
 
-@njit(parallel=True, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, cache=True, nogil=True)
 def frontier_utility(ent, occ, wrap_theta, threshold, frontier, grad, free):
     """Per line of sight (i, j): the frontier cell (the one just before the first cell with
     P(O=1) > threshold; the farthest cell when there is none; −1 when the first cell is
@@ -79,7 +79,7 @@ def frontier_utility(ent, occ, wrap_theta, threshold, frontier, grad, free):
             free[i, j] = 1.0 - occ[f, i, j]
 
 
-@njit(parallel=True, fastmath=True, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, fastmath=True, cache=True, nogil=True)
 def frontier_utility_from_state(buf, rot, occ, wrap_theta, threshold, frontier, grad, free,
                                 ent):
     """:func:`frontier_utility` with the entropies taken from the filter's buffer, only where

@@ -39,7 +39,7 @@ _C3, _C4, _C5 = np.float32(-1.22147409), np.float32(0.31554175), np.float32(-0.0
 _LN2 = np.float32(0.6931471805599453)
 
 
-@njit(fastmath=True, inline="always", nogil=True)
+@njit(error_model="numpy", fastmath=True, inline="always", nogil=True)
 def neg_plogp_add(row, acc, mant):
     """acc[f] −= row[f] ln row[f] for a contiguous float32 ``row`` (values > 0); ``mant``:
     int32 scratch of the same length."""
@@ -68,7 +68,7 @@ _LOG2E = np.float32(1.4426950408889634)
 _INF = np.float32(np.inf)
 
 
-@njit(fastmath=True, inline="always", nogil=True)
+@njit(error_model="numpy", fastmath=True, inline="always", nogil=True)
 def exp_neg_run(x, scale):
     """x[f] ← exp(x[f]) in place for a contiguous float32 run of values ≤ 0; ``scale``:
     int32 scratch of the same length."""
@@ -86,7 +86,7 @@ def exp_neg_run(x, scale):
 # --------------------------------------------------------------------------------------------
 # Bayesian occupancy filter (Tay et al. 2008; seed 002 §4.1.1)
 
-@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot):
     """One prediction + estimation step, ``src4`` → ``dst4`` (both ``(nT, V, 2, N, nP)``,
     rows rotated by ``rot``, see the module docstring).
@@ -202,7 +202,7 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot):
     return bad.sum()
 
 
-@njit(fastmath=_FAST, inline="always", nogil=True)
+@njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
 def _bof_row(i, g, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1, mot, e, pa0,
              pa1, keep, share, fl, N, nP, stats, ent, occ, mant):
     """Row i of the in-place step, written over ``out`` (= row i, (V, 2, N·nP)); ``g`` the
@@ -335,7 +335,7 @@ def _bof_row(i, g, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1
     return nbad
 
 
-@njit(inline="always", nogil=True)
+@njit(error_model="numpy", inline="always", nogil=True)
 def frontier_cell(occ, g, j, n, threshold):
     """The frontier cell of line of sight (g, j) of ``occ`` (n, nT, nP): the one just before
     the first cell with P(O = 1) > ``threshold``; n − 1 when there is none (the edge of what
@@ -346,7 +346,7 @@ def frontier_cell(occ, g, j, n, threshold):
     return n - 1
 
 
-@njit(fastmath=_FAST, inline="always", nogil=True)
+@njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
 def _run_entropy(row, k0, k1, nP, out, mant):
     """out[k0·nP : k1·nP] = the joint entropy of the cells (k0 … k1 − 1, ·) of ``row``
     (V, 2, N·nP), summed over v then o like :func:`impep.bvm.explore_kernels.
@@ -358,7 +358,7 @@ def _run_entropy(row, k0, k1, nP, out, mant):
         neg_plogp_add(row[v, 1, k0 * nP:k1 * nP], acc, mant)
 
 
-@njit(fastmath=_FAST, inline="always", nogil=True)
+@njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
 def _needed_runs(row, need, have, N, nP, out, mant):
     """The entropy runs of the distances flagged in ``need`` and not yet in ``have``, each
     span of consecutive ones in one go; ``have`` updated. Returns how many were summed."""
@@ -379,7 +379,7 @@ def _needed_runs(row, need, have, N, nP, out, mant):
     return done
 
 
-@njit(fastmath=_FAST, inline="always", nogil=True)
+@njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
 def _frontier_row(g, row, prow, dt_mode, S1, thr, N, nP, E, Ep, have, havep, mant, frontier,
                   grad, free, part):
     """The exploration's terms for grid row g, from its new values ``row`` (V, 2, N·nP) and
@@ -435,7 +435,7 @@ def _frontier_row(g, row, prow, dt_mode, S1, thr, N, nP, E, Ep, have, havep, man
     return runs
 
 
-@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot, stats, ent,
                      occ, thr, frontier, grad, free, part):
     """The step of :func:`bof_step` done in place (motions with |di| <= 1 only); with
@@ -510,7 +510,7 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, 
     return bad, runs
 
 
-@njit(fastmath=_FAST, cache=True, nogil=True)
+@njit(error_model="numpy", fastmath=_FAST, cache=True, nogil=True)
 def _frontier_chunk_starts(buf, nch, wrap, rot, frontier, grad, part):
     """The θ differences of each chunk's first row, whose previous row another thread made
     (all rows are new now). Serial, and a function of its own: inside the parallel kernel
@@ -541,7 +541,7 @@ def _frontier_chunk_starts(buf, nch, wrap, rot, frontier, grad, part):
             grad[g, j] = math.sqrt(part[0, g, j] + dt * dt)
 
 
-@njit(parallel=True, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, cache=True, nogil=True)
 def shift_state(src, dst, si, sj, prior1, wrap):
     """``dst`` = ``src`` moved by (si, sj) whole cells in (θ, φ); cells coming from outside
     the grid get the prior P(o) / V."""
@@ -570,7 +570,7 @@ def shift_state(src, dst, si, sj, prior1, wrap):
                             d[j] = pv
 
 
-@njit(parallel=True, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, cache=True, nogil=True)
 def fill_prior(dst, prior1):
     """Every cell to the prior joint P(o) / V."""
     nT, V, _, N, nP = dst.shape
@@ -584,7 +584,7 @@ def fill_prior(dst, prior1):
                     dst[i, v, 1, k, j] = p1v
 
 
-@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def occupancy(src, out, rot):
     """``out`` (N, nT, nP) = Σ_v P(O = 1, v), in grid order (buffer rows rotated by ``rot``)."""
     nT, V, _, N, nP = src.shape
@@ -599,7 +599,7 @@ def occupancy(src, out, rot):
                     out[k, g, j] += s[j]
 
 
-@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def motion_marginal(src, out, occupied_only, rot):
     """``out`` (N, nT, nP, V) = Σ_o P(o, v), or P(v | O = 1) when ``occupied_only``, in grid
     order (buffer rows rotated by ``rot``)."""
@@ -622,7 +622,7 @@ def motion_marginal(src, out, occupied_only, rot):
 # --------------------------------------------------------------------------------------------
 # Vision sensor model (seed 000 "Soft Evidence", seed 001 §3, after Yguel et al. 2007)
 
-@njit(inline="always", fastmath=_FAST)
+@njit(error_model="numpy", inline="always", fastmath=_FAST)
 def _table(tab, lo, inv_h, x, below, slope_above):
     """Linear interpolation in a tabulated function on [lo, −lo]; constant ``below`` under
     the table, and past it either 1 (Φ) or x itself (ψ) as ``slope_above`` says."""
@@ -637,7 +637,7 @@ def _table(tab, lo, inv_h, x, below, slope_above):
     return tab[m] + f * (tab[m + 1] - tab[m])
 
 
-@njit(inline="always", fastmath=_FAST)
+@njit(error_model="numpy", inline="always", fastmath=_FAST)
 def _clamped(tab, lo, inv_h, x):
     """Branch-free linear interpolation in ``tab`` sampled on [lo, −lo], held at its ends."""
     t = min(max((x - lo) * inv_h, 0.0), tab.size - 1.000001)
@@ -646,7 +646,7 @@ def _clamped(tab, lo, inv_h, x):
     return tab[m] + f * (tab[m + 1] - tab[m])
 
 
-@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def vision_accumulate(theta, phi, rho, sigma, conf, acc, wsum, used,
                       n, rho_min, log_b, theta_min, dtheta, n_theta, phi_min, dphi, n_phi,
                       wrap, u, eta, far_free, max_range, sigma_min,
@@ -791,7 +791,7 @@ def vision_accumulate(theta, phi, rho, sigma, conf, acc, wsum, used,
         used[ch] = cnt
 
 
-@njit(parallel=True, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, cache=True, nogil=True)
 def vision_finish(acc, wsum, out0, out1, e0, pixels_per_reading, readings_per_frame):
     """Columns → log-likelihoods: ll_o = κ log(Σ w L_o / Σ w), κ = min(Σ w / m, r);
     0 where no pixel fell. acc holds difference arrays of w·(L − e0); out0, out1: (N, nT, nP)
@@ -824,7 +824,7 @@ def vision_finish(acc, wsum, out0, out1, e0, pixels_per_reading, readings_per_fr
 # --------------------------------------------------------------------------------------------
 # Auditory sensor model (seed 000 DASM / IASM)
 
-@njit(parallel=True, fastmath=_FAST, cache=True, nogil=True)
+@njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def auditory_loglik(x, mu, inv_sigma, lognorm, d0, d1, wd, log_ps, log_1ps, weight,
                     out0, out1):
     """x: (Q,) cues [τ, ΔL_1..ΔL_M]; mu, inv_sigma: (D, 2, nT, nP, Q) normal parameters per

@@ -25,7 +25,7 @@ from numba import njit
 REST_STATE_SIZE = 13
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def _rest_step(gx, gy, gz, ax, ay, az, dt, par, rest, bias):
     """Rest detection and the gyro bias it gives (after VQF, Laidig & Seel, Information
     Fusion 90:187-204, 2023, §3.4): gyro and accelerometer are low-passed (time constant
@@ -83,7 +83,7 @@ def _rest_step(gx, gy, gz, ax, ay, az, dt, par, rest, bias):
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def _systematic(w, total, u0, idx):
     """Systematic resampling (Kitagawa 1996): one uniform, N evenly spaced pointers over the
     cumulative weights ``w`` (unnormalised, summing to ``total``)."""
@@ -100,7 +100,7 @@ def _systematic(w, total, u0, idx):
         pointer += step
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
               out_q, out_om, out_spread, out_ess, scratch_q, scratch_om, idx, bias, qprev,
               rest):

@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def valid_disparity(raw, lo, hi, out):
     """out = raw / 16 (SGBM's fixed point → px), NaN outside ]lo + 1, hi − 1[ (a best match
     on the edge of the searched range is a surface beyond it). raw (H, W) int16."""
@@ -27,7 +27,7 @@ def valid_disparity(raw, lo, hi, out):
             out[i, j] = d if (d >= lo + 1) and (d <= hi - 1) else np.nan
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def zero_nan(disparity, out):
     """out = the disparity with 0 where it is NaN (the warps need a number everywhere)."""
     h, w = disparity.shape
@@ -37,7 +37,7 @@ def zero_nan(disparity, out):
             out[i, j] = d if math.isfinite(d) else np.float32(0.0)
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def refine_products(lf, rw, gw, disparity, p_gr, p_gg):
     """Inputs of one Gauss-Newton step's window sums: with m = 1 where ``disparity`` is
     finite (0 elsewhere), p_gr = (gw·m)·((lf − rw)·m) and p_gg = (gw·m)²."""
@@ -53,7 +53,7 @@ def refine_products(lf, rw, gw, disparity, p_gr, p_gg):
                 p_gg[i, j] = 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def refine_update(d, num, den, out):
     """out = d + clip(−num / den, ±0.5) (0 where den ≤ 1e-3): the step along the line."""
     h, w = d.shape
@@ -64,7 +64,7 @@ def refine_update(d, num, den, out):
             out[i, j] = d[i, j] + min(max(step, np.float32(-0.5)), np.float32(0.5))
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def masked(d, valid_from, out):
     """out = d where ``valid_from`` is finite, NaN elsewhere."""
     h, w = d.shape
@@ -73,7 +73,7 @@ def masked(d, valid_from, out):
             out[i, j] = d[i, j] if math.isfinite(valid_from[i, j]) else np.nan
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def residual_products(lf, rw, q, ll, rr):
     """q = (lf − rw)², ll = lf², rr = rw²: the residual's window sums' inputs."""
     h, w = lf.shape
@@ -86,7 +86,7 @@ def residual_products(lf, rw, q, ll, rr):
             rr[i, j] = b * b
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def residual_ratio(num, den_l, den_r, out):
     """out = num / (den_l + den_r + 1e-3)."""
     h, w = num.shape
@@ -95,7 +95,7 @@ def residual_ratio(num, den_l, den_r, out):
             out[i, j] = num[i, j] / (den_l[i, j] + den_r[i, j] + np.float32(1e-3))
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def confidence_inputs(img, disparity, img2, wv, dd, dd2):
     """img2 = img², wv = 1 where the disparity is finite, dd = the disparity (0 for NaN),
     dd2 = dd²: what the confidence's 5×5 window statistics sum."""
@@ -115,7 +115,7 @@ def confidence_inputs(img, disparity, img2, wv, dd, dd2):
                 dd2[i, j] = 0.0
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def confidence_combine(disparity, lr_error, use_lr, mean, mean_sq, n_w, sum_d, sum_d2,
                        residual, use_residual, lr_sigma, texture_dn, smooth_px, r0, out):
     """λ per pixel from the window statistics (see :func:`impep.vision.stereo.confidence`):
@@ -142,7 +142,7 @@ def confidence_combine(disparity, lr_error, use_lr, mean, mean_sq, n_w, sum_d, s
             out[i, j] = lam
 
 
-@njit(cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True)
 def reproject(disparity, confidence, u, v, min_conf, doff, cx, cy, f, baseline, sigma_min,
               theta, phi, rho, sigma, disp_out, lam_out):
     """The cyclopean reprojection per pixel (see :func:`impep.vision.stereo.
