@@ -61,11 +61,7 @@ def depth_world() -> World:
 def stereobm_depth(left, right, rig: StereoRig):
     """The peer: StereoBM in the same harness (rectify, scale, pad, reject range edges)."""
     import cv2
-    l, r = rig.rectify(left, right)
-    small = (int(rig.width * rig.scale), int(rig.height * rig.scale))
-    if rig.scale != 1:
-        l = cv2.resize(l, small, interpolation=cv2.INTER_AREA)
-        r = cv2.resize(r, small, interpolation=cv2.INTER_AREA)
+    l, r = rig.rectify_for_matching(left, right)
     lo, num = rig.disparity_search()
     bm = rig._cache.get("bm")
     if bm is None:

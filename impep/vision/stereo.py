@@ -214,6 +214,41 @@ class StereoRig:
                 cv2.remap(right, *maps[1], cv2.INTER_LINEAR))
 
 
+    @property
+    def matcher_size(self) -> tuple[int, int]:
+        """(width, height) of the images the matcher sees (``scale`` × the full size)."""
+        return int(round(self.width * self.scale)), int(round(self.height * self.scale))
+
+    def rectify_for_matching(self, left: np.ndarray, right: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray]:
+        """A raw pair (mono8 or BGR, (H, W[, 3])) → the rectified mono8 pair the matcher
+        sees, at ``scale`` × (H, W). With ``scale`` < 1 each raw image is area-averaged to
+        that scale first and remapped there, through the maps of the cameras scaled alike
+        (pixel centres: x' = (x + ½)·scale − ½): a quarter of :meth:`rectify`'s remapping,
+        and the same images as rectifying at full size and then averaging, to within the
+        interpolation (tested)."""
+        _check_pair(left, right, self)
+        left, right = _mono8(left), _mono8(right)
+        if self.scale == 1:
+            return self.rectify(left, right)
+        import cv2
+        size = self.matcher_size
+        left = cv2.resize(left, size, interpolation=cv2.INTER_AREA)
+        right = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
+        if self.rectified:
+            return left, right
+        maps = self._cache.get("maps_small")
+        if maps is None:
+            s = float(self.scale)
+            scale = np.array([[s, 0.0, 0.5 * s - 0.5], [0.0, s, 0.5 * s - 0.5], [0, 0, 1]])
+            maps = [cv2.initUndistortRectifyMap(scale @ K, D, R, scale @ P, size, cv2.CV_16SC2)
+                    for K, D, R, P in ((self.K1, self.D1, self.R1, self.P1),
+                                       (self.K2, self.D2, self.R2, self.P2))]
+            self._cache["maps_small"] = maps
+        return (cv2.remap(left, *maps[0], cv2.INTER_LINEAR),
+                cv2.remap(right, *maps[1], cv2.INTER_LINEAR))
+
+
 def _check_pair(left: np.ndarray, right: np.ndarray, rig: StereoRig) -> None:
     for name, img in (("left", left), ("right", right)):
         if not isinstance(img, np.ndarray) or img.ndim not in (2, 3):
@@ -422,20 +457,27 @@ def lr_residual(dl: np.ndarray, dr: np.ndarray, lo: int, hi: int) -> np.ndarray:
 
 def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
                       timings: dict[str, float] | None = None, *,
-                      full_resolution: bool = True) -> Disparity:
+                      full_resolution: bool = True, prescaled: bool = False) -> Disparity:
     """SGBM disparity of a *rectified* pair, checked left-right, with its confidence λ.
 
-    Returns full-resolution arrays (H, W) (or the matcher's grid with
-    ``full_resolution=False``); disparities in full-resolution pixels; those outside the
-    searched range or failing the left-right check (residual > ``LR_REJECT_PX``) are NaN.
+    The pair is full size (H, W), or with ``prescaled`` already at the matcher's size
+    (:meth:`StereoRig.rectify_for_matching`). Returns full-resolution arrays (H, W) (or the
+    matcher's grid with ``full_resolution=False``); disparities in full-resolution pixels;
+    those outside the searched range or failing the left-right check (residual >
+    ``LR_REJECT_PX``) are NaN.
     """
     import cv2
     tick = time.perf_counter()
     left_r, right_r = _mono8(left_r), _mono8(right_r)
-    if rig.scale != 1:
-        small = (int(round(rig.width * rig.scale)), int(round(rig.height * rig.scale)))
-        L = cv2.resize(left_r, small, interpolation=cv2.INTER_AREA)
-        R = cv2.resize(right_r, small, interpolation=cv2.INTER_AREA)
+    size = rig.matcher_size if prescaled else (rig.width, rig.height)
+    for name, img in (("left", left_r), ("right", right_r)):
+        if img.shape[:2] != (size[1], size[0]):
+            raise ValueError(f"compute_disparity: the {name} image is {img.shape[1]} x "
+                             f"{img.shape[0]} px; expected {size[0]} x {size[1]}"
+                             + (" (the matcher's size: prescaled=True)" if prescaled else ""))
+    if rig.scale != 1 and not prescaled:
+        L = cv2.resize(left_r, rig.matcher_size, interpolation=cv2.INTER_AREA)
+        R = cv2.resize(right_r, rig.matcher_size, interpolation=cv2.INTER_AREA)
     else:
         L, R = left_r, right_r
     m_left, m_right, lo = _matchers(rig)
@@ -592,9 +634,10 @@ def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig, *,
     """
     timings: dict[str, float] = {}
     tick = time.perf_counter()
-    left_r, right_r = rig.rectify(left, right)
+    small_l, small_r = rig.rectify_for_matching(left, right)
     timings["rectify_ms"] = (time.perf_counter() - tick) * 1e3
-    disp = compute_disparity(left_r, right_r, rig, timings, full_resolution=False)
+    disp = compute_disparity(small_l, small_r, rig, timings, full_resolution=False,
+                             prescaled=True)
     out = depth_from_disparity(disp, rig, timings, full_resolution=full_resolution)
     timings["total_ms"] = (time.perf_counter() - tick) * 1e3
     return out

@@ -89,6 +89,34 @@ def test_saved_calibration_loads_into_the_depth_pipeline(fake_calibration, tmp_p
     assert np.median(rel) < 0.02
 
 
+def test_rectifying_at_the_matchers_scale_is_rectifying_then_averaging(fake_calibration,
+                                                                       tmp_path):
+    import cv2
+
+    from impep.vision.stereo import compute_disparity
+    _, _, cal = fake_calibration
+    cal.save(tmp_path)
+    rig = StereoRig.load(tmp_path)
+    pair = StereoRenderer(World.from_scenario("lab"), rng=np.random.default_rng(5)).render(0.0)
+    small = rig.rectify_for_matching(pair.left.image, pair.right.image)
+    full = rig.rectify(pair.left.image, pair.right.image)
+    averaged = [cv2.resize(f, rig.matcher_size, interpolation=cv2.INTER_AREA) for f in full]
+    for a, b in zip(small, averaged):
+        assert a.shape == b.shape == (240, 320) and a.dtype == np.uint8
+        # the two interpolate in a different order: ~1 grey level apart on a texture whose
+        # standard deviation is ~21 (the image borders, filled by each remap, left out)
+        diff = np.abs(a.astype(int) - b.astype(int))[8:-8, 8:-8]
+        assert np.median(diff) <= 1 and diff.mean() < 2.5
+    d_small = compute_disparity(*small, rig, full_resolution=False, prescaled=True)
+    d_full = compute_disparity(*full, rig, full_resolution=False)
+    both = np.isfinite(d_small.disparity) & np.isfinite(d_full.disparity)
+    assert both.mean() > 0.6
+    # the same disparities to within the sub-pixel refinement's noise (full-size px)
+    assert np.median(np.abs(d_small.disparity[both] - d_full.disparity[both])) < 0.2
+    with pytest.raises(ValueError, match="expected 320 x 240"):
+        compute_disparity(*full, rig, prescaled=True)
+
+
 def test_too_few_views_is_an_error_that_says_so(fake_calibration):
     _, views, _ = fake_calibration
     with pytest.raises(CalibrationError, match="only 3 usable views of the 10 taken"):
