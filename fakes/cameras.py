@@ -22,9 +22,12 @@ The renderer also returns the truth of every pixel (the hit point in the camera 
 depth and range; NaN where the ray escapes), which the depth tests compare against.
 
 Timing (:class:`FakeStereo`): frame k is exposed at ``t_k = k / fps`` on ``world.clock``;
-both cameras expose together (the external trigger of the real rig). A grab returns the next
-frame not yet delivered that is due at or after the current time; frames whose time passed
-while nobody grabbed are counted in ``stats.dropped``. The camera is a follower of the
+both cameras expose together (the external trigger of the real rig). Exposed frames wait in
+a ring of ``buffers`` frames (the DMA ring the real driver sets up, 4 by default, see
+:class:`impep.drivers.guppy.ThreadedSource`): a grab returns the oldest frame in it not yet
+delivered, at once, or waits for the next exposure; frames pushed out of a full ring before
+anyone grabbed them are counted in ``stats.dropped``. So a reader that wakes late (the
+process busy) catches up instead of losing the next frame too. The camera is a follower of the
 clock: it waits with ``wait_until``. When the clock runs as fast as possible (rate = inf),
 a grab is a blocking request of the controller, so (as the PTU emulator does for its
 blocking moves, see :class:`fakes.world.SimClock`) it advances the clock to the frame's time
@@ -747,13 +750,16 @@ class FakeStereo(StereoCamera):
     def __init__(self, world: World, config: CameraConfig | None = None, *,
                  fps: float | None = None, advance_clock: bool | None = None,
                  drop_rate: float = 0.0, port: str = "fake://", timeout: float = 2.0,
-                 **render_opts) -> None:
+                 buffers: int = 4, **render_opts) -> None:
         super().__init__(port=port, clock=world.clock, timeout=timeout)
         self.world = world
         self.config = config or CameraConfig()
         self.fps = float(fps if fps is not None else self.config.fps)
         if not (self.fps > 0 and math.isfinite(self.fps)):
             raise ValueError(f"fps must be a finite rate > 0 frames/s, got {fps!r}")
+        if not (isinstance(buffers, int) and buffers >= 1):
+            raise ValueError(f"buffers must be a whole number of frames >= 1, got {buffers!r}")
+        self.buffers = buffers
         if not 0 <= drop_rate < 1:
             raise ValueError(f"drop_rate must be a probability in [0, 1[, got {drop_rate!r}")
         #: the bus loses a frame now and then (an isochronous packet dropped on IEEE 1394):
@@ -773,14 +779,18 @@ class FakeStereo(StereoCamera):
 
     def _grab(self, timeout: float) -> StereoFrame:
         now = self.clock.now()
-        due = max(self._next, math.ceil(now * self.fps - 1e-9))
+        # frames 0 … exposed have been taken; the ring still holds the newest `buffers`
+        exposed = math.floor(now * self.fps + 1e-9)
+        due = max(self._next, exposed - self.buffers + 1)
         if due > self._next:
             self.stats.dropped += due - self._next
         while self.drop_rate and self._drops.random() < self.drop_rate:
             self.stats.dropped += 1                       # lost on the bus: wait for the next
             due += 1
         t_k = due / self.fps
-        if self.advance_clock:
+        if t_k <= now:
+            pass                                          # in the ring already
+        elif self.advance_clock:
             self.clock.advance_to(t_k)
         elif not self.clock.wait_until(t_k, wall_timeout=timeout):
             raise self.error(DeviceTimeout, f"no frame within {timeout:g} s (frame {due} due "

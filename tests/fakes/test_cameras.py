@@ -114,7 +114,7 @@ def test_chessboard_corners_and_reflectance():
 
 def test_fake_stereo_paces_frames_on_a_fast_clock():
     w = _world([_wall()])
-    cam = FakeStereo(w, SMALL, fps=10.0)
+    cam = FakeStereo(w, SMALL, fps=10.0, buffers=1)
     ts = [cam.grab().t for _ in range(3)]
     assert ts == pytest.approx([0.0, 0.1, 0.2]) and w.clock.now() == pytest.approx(0.2)
     w.clock.advance_to(1.0)            # a controller moved time on: frames 3..9 were missed
@@ -122,6 +122,20 @@ def test_fake_stereo_paces_frames_on_a_fast_clock():
     assert f.t == pytest.approx(1.0) and f.index == 10 and cam.stats.dropped == 7
     assert f.left.shape == (120, 160) and f.left.dtype == np.uint8
     assert cam.last is not None and cam.last.t == f.t
+    cam.close()
+
+
+def test_a_late_reader_gets_the_frames_still_in_the_ring():
+    w = _world([_wall()])
+    cam = FakeStereo(w, SMALL, fps=10.0)            # a ring of 4, as the real driver's
+    assert cam.grab().index == 0
+    w.clock.advance_to(1.05)           # frames 1..10 exposed meanwhile: 7..10 still kept
+    got = [cam.grab() for _ in range(5)]
+    assert [f.index for f in got] == [7, 8, 9, 10, 11] and cam.stats.dropped == 6
+    assert w.clock.now() == pytest.approx(1.1)     # only the last one was waited for
+    assert got[0].t == pytest.approx(0.7)          # each keeps its exposure time
+    with pytest.raises(ValueError, match="buffers"):
+        FakeStereo(w, SMALL, buffers=0)
     cam.close()
     with pytest.raises(DeviceClosed):
         cam.grab()
