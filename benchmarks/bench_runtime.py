@@ -117,7 +117,8 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
     vision model of frame k on the depth thread while the map absorbs frame k − 1 on this
     one. Returns the throughput (frames/s) and this thread's stage times."""
     from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
-    from impep.bvm.depth_worker import DepthWorker, ParallelThreads, split_cores
+    from impep.bvm.depth_worker import (DepthWorker, ParallelThreads, split_cores,
+                                        splits_cores)
     from impep.bvm.exploration import Explorer, GazeChooser
     from impep.bvm.runtime import shift_like_map
     from impep.bvm.session import open_rig
@@ -131,7 +132,9 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
         explorer = Explorer(grid)
         explorer.attach(filt)               # as the live loop does
         chooser = GazeChooser(grid, opened.ptu.limits)
-        loop_threads, depth_threads = split_cores() if rig.runtime.split_cores else (None, None)
+        # as fast as it can: throughput-bound, so "auto" splits the cores
+        split = splits_cores(rig.runtime.split_cores, throughput_bound=True)
+        loop_threads, depth_threads = split_cores() if split else (None, None)
         worker = DepthWorker(opened.stereo_rig.with_settings(),
                              vision=VisionModel(grid, prior=rig.bvm.prior_occupancy),
                              threads=depth_threads)
@@ -234,7 +237,7 @@ def main(argv=None) -> int:
     print("\nGoal ≥ 30 Hz at the seed's map size; the seed's GPU loop ran at 6–10 Hz.")
     pvariants = dict(variants)
     pvariants["640x480, 27 motions, cores not split"] = replace(
-        base, runtime=replace(base.runtime, split_cores=False))
+        base, runtime=replace(base.runtime, split_cores="never"))
     # interleaved repeats: the host's slow phases then fall on every variant alike
     runs = {name: [] for name in pvariants}
     for _ in range(args.repeats):

@@ -187,10 +187,14 @@ class RuntimeConfig:
     depth_thread: bool = _f(True, doc="stereo depth on its own thread, overlapping the map "
                                       "update (the visual evidence one step late); false: "
                                       "the depth of the step's own frame, in the step")
-    split_cores: bool = _f(True, doc="with depth_thread: the loop thread and the depth thread "
-                                     "each run their parallel kernels and OpenCV on half of "
-                                     "the cores (one each on two) instead of both on all of "
-                                     "them, contending")
+    split_cores: str = _f("auto", check=(lambda v: v in ("auto", "always", "never"),
+                                         "auto, always or never"),
+                          doc="with depth_thread: the loop thread and the depth thread each "
+                              "run their parallel kernels and OpenCV on half of the cores "
+                              "(one each on two) instead of both on all of them, contending; "
+                              "auto: when the loop runs as fast as it can (--speed max), "
+                              "where throughput counts, not in real time, where the loop's "
+                              "step is shorter on all the cores")
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,16 @@ class DepthJob:
 FIRST_JOB_TIMEOUT_S = 300.0
 
 
+def splits_cores(setting: str, throughput_bound: bool) -> bool:
+    """Whether the loop and the depth thread split the cores (``rig.runtime.split_cores``):
+    ``"always"``, ``"never"``, or ``"auto"``: when the loop is ``throughput_bound`` (it runs
+    as fast as it can). In real time a step has slack and the other core is often idle, so
+    the loop's kernels finish sooner on all of them (measured: benchmarks/bench_runtime.py)."""
+    if setting not in ("auto", "always", "never"):
+        raise ValueError(f"split_cores must be auto, always or never, got {setting!r}")
+    return setting == "always" or (setting == "auto" and throughput_bound)
+
+
 def split_cores(total: int | None = None) -> tuple[int, int]:
     """(loop thread, depth thread): how many threads each runs its parallel work on when
     the two overlap — the ``total`` cores (numba's thread count by default) shared, the

@@ -406,7 +406,7 @@ class Runtime:
 
             from .depth_worker import DepthWorker, split_cores
             vision = VisionModel(self.grid, prior=self.rig.bvm.prior_occupancy)
-            threads = split_cores()[1] if self.rig.runtime.split_cores else None
+            threads = split_cores()[1] if self._splits_cores() else None
             self.depth_worker = DepthWorker(self.stereo_rig, vision=vision, threads=threads)
         timeout = max(0.5, 3 * self.dt)
         self.readers.append(Reader("stereo", lambda: self.stereo.grab(timeout),
@@ -566,7 +566,7 @@ class Runtime:
         self._heard = 0
         self.warm_up()
         counts = None
-        if self.rig.runtime.depth_thread and self.rig.runtime.split_cores:
+        if self._splits_cores():
             from .depth_worker import ParallelThreads, split_cores
             counts = ParallelThreads(split_cores()[0], opencv=False)   # this thread's kernels
         try:
@@ -574,6 +574,11 @@ class Runtime:
         finally:
             if counts is not None:
                 counts.restore()
+
+    def _splits_cores(self) -> bool:
+        from .depth_worker import splits_cores
+        return bool(self.rig.runtime.depth_thread) and splits_cores(
+            self.rig.runtime.split_cores, throughput_bound=self.fast)
 
     def _run(self, duration: float | None) -> RunSummary:
         s = self.summary

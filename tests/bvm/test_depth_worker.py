@@ -126,7 +126,12 @@ def test_the_worker_runs_below_the_loops_priority(monkeypatch):
 
 
 def test_split_cores_shares_the_cores_between_the_two_threads():
-    from impep.bvm.depth_worker import split_cores
+    from impep.bvm.depth_worker import split_cores, splits_cores
+    assert splits_cores("auto", throughput_bound=True)
+    assert not splits_cores("auto", throughput_bound=False)
+    assert splits_cores("always", False) and not splits_cores("never", True)
+    with pytest.raises(ValueError, match="auto, always or never"):
+        splits_cores("yes", True)
     assert split_cores(2) == (1, 1)
     assert split_cores(1) == (1, 1)          # one core: both still run, one thread each
     assert split_cores(3) == (2, 1)

@@ -189,3 +189,23 @@ def test_the_depth_thread_builds_the_map_the_in_step_depth_builds():
     assert abs(a.azimuth_deg - b.azimuth_deg) < 3.0
     assert abs(math.log(a.distance_m / b.distance_m)) < 0.1
     assert 0.7 < a.cells / b.cells < 1.4
+
+
+def test_as_fast_as_it_can_the_loop_and_depth_threads_split_the_cores(monkeypatch):
+    import numba
+
+    from impep.bvm import runtime as rt_mod
+    seen = []
+    step = rt_mod.Runtime.step
+
+    def spy(self, *a, **k):
+        seen.append((numba.get_num_threads(), self.depth_worker.threads))
+        return step(self, *a, **k)
+
+    monkeypatch.setattr(rt_mod.Runtime, "step", spy)
+    before = numba.get_num_threads()
+    run("lab", 0.3)                      # simulated time as fast as it can: "auto" splits
+    from impep.bvm.depth_worker import split_cores
+    loop, depth = split_cores()
+    assert seen and all(s == (loop, depth) for s in seen)
+    assert numba.get_num_threads() == before       # the caller's count back after the run
