@@ -116,6 +116,7 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot):
         A1 = np.zeros(M, np.float32)
         S0 = np.empty(M, np.float32)
         S1 = np.empty(M, np.float32)
+        mant = np.empty(M, np.int32)
         for v in range(V):
             dk = mot[v, 0]
             di = mot[v, 1]
@@ -168,29 +169,8 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot):
                 A0[f] += d0[f]
             for f in range(M):
                 A1[f] += d1[f]
-        nbad = 0
         g = (i - rot) % nT
-        for k in range(N):
-            for j in range(nP):
-                f = k * nP + j
-                a = ll0[k, g, j]
-                b = ll1[k, g, j]
-                if not (math.isfinite(a) and math.isfinite(b)):
-                    nbad += 1
-                    a = np.float32(0.0)
-                    b = np.float32(0.0)
-                # the larger likelihood is 1, the other exp(−|a − b|): one exp per cell
-                d = b - a
-                x = math.exp(-abs(d))
-                l0 = x if d > 0 else np.float32(1.0)
-                l1 = np.float32(1.0) if d > 0 else x
-                x0 = l0 * A0[f]
-                x1 = l1 * A1[f]
-                inv = np.float32(1.0) / (x0 + x1)
-                S0[f] = keep * l0 * inv
-                S1[f] = keep * l1 * inv
-                A0[f] = share * x0 * inv
-                A1[f] = share * x1 * inv
+        nbad = _update_factors(ll0, ll1, g, A0, A1, S0, S1, keep, share, N, nP, mant)
         bad[i] = nbad
         for v in range(V):
             d0 = dst[i, v, 0]
@@ -200,6 +180,43 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot):
             for f in range(M):
                 d1[f] = max(d1[f] * S1[f] + A1[f], fl)
     return bad.sum()
+
+
+@njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
+def _update_factors(ll0, ll1, g, A0, A1, S0, S1, keep, share, N, nP, mant):
+    """The update's factors for grid row g, from the predicted sums A0, A1 (N·nP) over v and
+    the observations: S0, S1 (the share kept) and A0, A1 (the share mixed over the motions)
+    overwritten so that p ← max(p·S + A, floor). Three branch-free runs that LLVM vectorises
+    (a scalar exp and a branch per cell kept the loop scalar): the log-likelihood ratio d in
+    S1, exp(−|d|) in S0, then the factors from both. Non-finite observations count as no
+    evidence; returns how many there were."""
+    M = N * nP
+    nbad = 0
+    for k in range(N):
+        r0 = ll0[k, g]
+        r1 = ll1[k, g]
+        d = S1[k * nP:(k + 1) * nP]
+        for j in range(nP):
+            x = r1[j] - r0[j]
+            ok = abs(x) < _INF            # False for NaN and ±inf, in either term
+            nbad += 0 if ok else 1
+            d[j] = x if ok else np.float32(0.0)
+    for f in range(M):
+        S0[f] = -abs(S1[f])
+    exp_neg_run(S0, mant)
+    for f in range(M):
+        x = S0[f]
+        pos = S1[f] > 0
+        l0 = x if pos else np.float32(1.0)
+        l1 = np.float32(1.0) if pos else x
+        x0 = l0 * A0[f]
+        x1 = l1 * A1[f]
+        inv = np.float32(1.0) / (x0 + x1)
+        S0[f] = keep * l0 * inv
+        S1[f] = keep * l1 * inv
+        A0[f] = share * x0 * inv
+        A1[f] = share * x1 * inv
+    return nbad
 
 
 @njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
@@ -277,34 +294,7 @@ def _bof_row(i, g, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1
             A0[f] += d0[f]
         for f in range(M):
             A1[f] += d1[f]
-    # the update's factors per cell, in three branch-free runs that LLVM vectorises (a scalar
-    # exp and a branch per cell kept the loop scalar): the log-likelihood ratio d in S1,
-    # exp(−|d|) in S0, then the factors from both
-    nbad = 0
-    for k in range(N):
-        r0 = ll0[k, g]
-        r1 = ll1[k, g]
-        d = S1[k * nP:(k + 1) * nP]
-        for j in range(nP):
-            x = r1[j] - r0[j]
-            ok = abs(x) < _INF            # False for NaN and ±inf, in either term
-            nbad += 0 if ok else 1
-            d[j] = x if ok else np.float32(0.0)
-    for f in range(M):
-        S0[f] = -abs(S1[f])
-    exp_neg_run(S0, mant)
-    for f in range(M):
-        x = S0[f]
-        pos = S1[f] > 0
-        l0 = x if pos else np.float32(1.0)
-        l1 = np.float32(1.0) if pos else x
-        x0 = l0 * A0[f]
-        x1 = l1 * A1[f]
-        inv = np.float32(1.0) / (x0 + x1)
-        S0[f] = keep * l0 * inv
-        S1[f] = keep * l1 * inv
-        A0[f] = share * x0 * inv
-        A1[f] = share * x1 * inv
+    nbad = _update_factors(ll0, ll1, g, A0, A1, S0, S1, keep, share, N, nP, mant)
     for v in range(V):
         d0 = out[v, 0]
         for f in range(M):
