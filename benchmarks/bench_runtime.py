@@ -18,9 +18,7 @@ import argparse
 import math
 import os
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 

@@ -100,6 +100,7 @@ class ParallelThreads:
             import cv2
             cv2.setNumThreads(self._cv)
 
+
 class DepthWorker:
     """One frame in flight: :meth:`swap` waits for the previous frame's evidence and hands
     over the next frame.
