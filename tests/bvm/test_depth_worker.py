@@ -157,7 +157,8 @@ def test_the_worker_runs_its_kernels_on_its_threads_and_gives_opencvs_back(monke
         assert numba.get_num_threads() == nb_before       # the caller's count is its own
     finally:
         w.close()
-    assert seen == [(1, 1)]
+    # the second frame may or may not have been computed before close: every job on 1 thread
+    assert seen and all(s == (1, 1) for s in seen)
     assert cv2.getNumThreads() == cv_before               # OpenCV's is the process's: back
     with pytest.raises(ValueError, match="threads must be at least 1"):
         DepthWorker(_Rig(), threads=0)
