@@ -788,11 +788,9 @@ class FakeStereo(StereoCamera):
             self.stats.dropped += 1                       # lost on the bus: wait for the next
             due += 1
         t_k = due / self.fps
-        if t_k <= now:
-            pass                                          # in the ring already
-        elif self.advance_clock:
+        if t_k > now and self.advance_clock:              # (a frame in the ring: at once)
             self.clock.advance_to(t_k)
-        elif not self.clock.wait_until(t_k, wall_timeout=timeout):
+        elif t_k > now and not self.clock.wait_until(t_k, wall_timeout=timeout):
             raise self.error(DeviceTimeout, f"no frame within {timeout:g} s (frame {due} due "
                                             f"at t = {t_k:.3f} s, clock at "
                                             f"{self.clock.now():.3f} s)",
