@@ -252,9 +252,6 @@ def shift_like_map(a: np.ndarray, si: int, sj: int, wrap_theta: bool) -> np.ndar
     return a
 
 
-#: steps after which the run's objects are frozen out of the cyclic GC (see Runtime.run)
-FREEZE_AFTER_STEPS = 3
-
 #: the most one step of audition may raise a cell's log-odds (nats). With the default ceiling
 #: (0.45) a cell's own odds would stop at 0.5, but the prediction mixes in its neighbours
 #: (local motion), which lifts a voiced region further: measured on the single_speaker scene,
@@ -585,6 +582,12 @@ class Runtime:
         self._start_readers()
         if not self.fast:
             self._await_first_frame()
+        # everything the set-up made (modules, kernels, devices, the map) is moved out of the
+        # cyclic collector's reach before the clock starts: a full collection then no longer
+        # stops every thread for tens of ms in the middle of a step (this one took 67 ms
+        # when it ran at the third step)
+        gc.collect()
+        gc.freeze()
         t_start = self.clock.now()
         wall0 = time.monotonic()
         last_seq = 0
@@ -594,7 +597,6 @@ class Runtime:
         step_times: list[float] = []
         k = 0
         slot = 0
-        frozen = False
         try:
             while not self.stop_event.is_set():
                 slot += 1
@@ -639,13 +641,6 @@ class Runtime:
                     self.status and time.monotonic() - last_status >= 1.0 - self.dt)
                 self.step(now, frame, pan, tilt)
                 k += 1
-                if k == FREEZE_AFTER_STEPS:
-                    # everything the set-up made (modules, kernels, devices, the map) is
-                    # moved out of the cyclic collector's reach: a full collection then no
-                    # longer stops every thread for tens of ms in the middle of a step
-                    gc.collect()
-                    gc.freeze()
-                    frozen = True
                 s.steps = k
                 if now - last_objects >= self.objects_every:
                     self.track_objects(now - t_start)
@@ -663,8 +658,7 @@ class Runtime:
         except KeyboardInterrupt:
             s.stopped = "interrupted"
         finally:
-            if frozen:
-                gc.unfreeze()
+            gc.unfreeze()
             if self.stop_event.is_set() and s.stopped == "duration reached":
                 s.stopped = "stopped on request"
             self._finish(t_start, wall0, step_times)
