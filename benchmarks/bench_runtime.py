@@ -115,8 +115,7 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
     vision model of frame k on the depth thread while the map absorbs frame k − 1 on this
     one. Returns the throughput (frames/s) and this thread's stage times."""
     from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
-    from impep.bvm.depth_worker import (DepthWorker, ParallelThreads, split_cores,
-                                        splits_cores)
+    from impep.bvm.depth_worker import DepthWorker, ParallelThreads, thread_counts
     from impep.bvm.exploration import Explorer, GazeChooser
     from impep.bvm.runtime import shift_like_map
     from impep.bvm.session import open_rig
@@ -131,8 +130,7 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
         explorer.attach(filt)               # as the live loop does
         chooser = GazeChooser(grid, opened.ptu.limits)
         # as fast as it can: throughput-bound, so "auto" splits the cores
-        split = splits_cores(rig.runtime.split_cores, throughput_bound=True)
-        loop_threads, depth_threads = split_cores() if split else (None, None)
+        loop_threads, depth_threads = thread_counts(rig.runtime.split_cores, True)
         worker = DepthWorker(opened.stereo_rig.with_settings(),
                              vision=VisionModel(grid, prior=rig.bvm.prior_occupancy),
                              threads=depth_threads)

@@ -77,6 +77,13 @@ def split_cores(total: int | None = None) -> tuple[int, int]:
     return loop, max(1, int(total) - loop)
 
 
+def thread_counts(setting: str, throughput_bound: bool) -> tuple[int | None, int | None]:
+    """(loop thread, depth thread) thread counts for ``rig.runtime.split_cores`` (see
+    :func:`splits_cores`): :func:`split_cores` when the cores are split, else (None, None),
+    each thread on all of them."""
+    return split_cores() if splits_cores(setting, throughput_bound) else (None, None)
+
+
 class ParallelThreads:
     """Sets the calling thread's numba thread count (numba keeps one per thread) and, with
     ``opencv``, OpenCV's (one for the process) for a while; :meth:`restore` puts them back."""

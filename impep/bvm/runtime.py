@@ -395,16 +395,17 @@ class Runtime:
         self.tracks: list[ObjectTrack] = []
         self.objects_every = 1.0        # s of clock time between object searches
         self.depth_worker = None        # started with the readers (rig.runtime.depth_thread)
+        self._threads: tuple[int | None, int | None] = (None, None)   # (loop, depth): run()
 
     # ------------------------------------------------------------------ readers
     def _start_readers(self) -> None:
         if self.rig.runtime.depth_thread:
             from impep.bvm import VisionModel
 
-            from .depth_worker import DepthWorker, split_cores
+            from .depth_worker import DepthWorker
             vision = VisionModel(self.grid, prior=self.rig.bvm.prior_occupancy)
-            threads = split_cores()[1] if self._splits_cores() else None
-            self.depth_worker = DepthWorker(self.stereo_rig, vision=vision, threads=threads)
+            self.depth_worker = DepthWorker(self.stereo_rig, vision=vision,
+                                            threads=self._threads[1])
         timeout = max(0.5, 3 * self.dt)
         self.readers.append(Reader("stereo", lambda: self.stereo.grab(timeout),
                                    self.frames.put))
@@ -562,20 +563,17 @@ class Runtime:
         self._occupancy = None
         self._heard = 0
         self.warm_up()
-        counts = None
-        if self._splits_cores():
-            from .depth_worker import ParallelThreads, split_cores
-            counts = ParallelThreads(split_cores()[0], opencv=False)   # this thread's kernels
+        from .depth_worker import ParallelThreads, thread_counts
+        self._threads = thread_counts(self.rig.runtime.split_cores, throughput_bound=self.fast) \
+            if self.rig.runtime.depth_thread else (None, None)
+        # this thread's kernels (the depth worker sets its own)
+        counts = None if self._threads[0] is None else \
+            ParallelThreads(self._threads[0], opencv=False)
         try:
             return self._run(duration)
         finally:
             if counts is not None:
                 counts.restore()
-
-    def _splits_cores(self) -> bool:
-        from .depth_worker import splits_cores
-        return bool(self.rig.runtime.depth_thread) and splits_cores(
-            self.rig.runtime.split_cores, throughput_bound=self.fast)
 
     def _run(self, duration: float | None) -> RunSummary:
         s = self.summary

@@ -213,7 +213,6 @@ class StereoRig:
         return (cv2.remap(left, *maps[0], cv2.INTER_LINEAR),
                 cv2.remap(right, *maps[1], cv2.INTER_LINEAR))
 
-
     @property
     def matcher_size(self) -> tuple[int, int]:
         """(width, height) of the images the matcher sees (``scale`` × the full size)."""

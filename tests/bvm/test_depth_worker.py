@@ -126,7 +126,10 @@ def test_the_worker_runs_below_the_loops_priority(monkeypatch):
 
 
 def test_split_cores_shares_the_cores_between_the_two_threads():
-    from impep.bvm.depth_worker import split_cores, splits_cores
+    from impep.bvm.depth_worker import split_cores, splits_cores, thread_counts
+    assert thread_counts("auto", throughput_bound=True) == split_cores()
+    assert thread_counts("auto", throughput_bound=False) == (None, None)
+    assert thread_counts("never", True) == (None, None)
     assert splits_cores("auto", throughput_bound=True)
     assert not splits_cores("auto", throughput_bound=False)
     assert splits_cores("always", False) and not splits_cores("never", True)
