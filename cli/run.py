@@ -221,6 +221,9 @@ def live(rig, args: argparse.Namespace) -> int:
                      f"{o['distance_m']:.2f} m p {o['p_max']:.2f} ({o['cells']} cells)"
                      for o in summary.objects) or "none"
     late = f", {summary.late_slots} late slots skipped" if summary.late_slots else ""
+    if summary.late_starts:
+        late += (f", {summary.late_starts} steps started late (p95 "
+                 f"{summary.start_lateness_ms['p95']:.0f} ms)")
     print(f"{summary.steps} steps in {summary.duration_s:.1f} s ({summary.rate_hz:.1f} Hz, "
           f"jitter {summary.jitter_ms:.1f} ms, {summary.wall_s:.1f} s wall{late}), "
           f"{len(summary.gaze)} gaze shifts; objects: {objs}; {summary.stopped}"

@@ -195,6 +195,11 @@ class RuntimeConfig:
                               "auto: when the loop runs as fast as it can (--speed max), "
                               "where throughput counts, not in real time, where the loop's "
                               "step is shorter on all the cores")
+    late_start: float = _f(0.5, check=(lambda v: 0 <= v < 1, "[0, 1[ of a step period"),
+                           doc="in real time, how late a step may start, as a fraction of "
+                               "the step period, and still take its slot; a step later "
+                               "than that skips to the next slot it can make (0: any "
+                               "overrun skips a slot)")
 
 
 @dataclass(frozen=True)

@@ -44,8 +44,13 @@ from impep.drivers.base import DeviceError, DeviceTimeout
 from impep.geometry import head_rotation
 
 from .depth_worker import untilt  # noqa: F401  (part of this module's API)
+from .slots import next_slot
 
 log = logging.getLogger("impep.runtime")
+
+#: a step that starts more than this after its slot's time counts as a late start (the
+#: summary's ``late_starts``; the frame poll alone makes steps ~1 ms late)
+LATE_START_NOTICE_MS = 10.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -219,6 +224,8 @@ class RunSummary:
     mean_entropy: float = 0.0
     stopped: str = "duration reached"
     late_slots: int = 0          # step slots skipped because the loop could not keep up
+    late_starts: int = 0         # steps started > LATE_START_NOTICE_MS after their slot
+    start_lateness_ms: dict = field(default_factory=dict)   # p50, p95, max after the slot
     scenario: str | None = None
     failed: bool = False
 
@@ -593,18 +600,20 @@ class Runtime:
         last_snapshot = t_start
         last_objects = t_start
         step_times: list[float] = []
+        start_lateness: list[float] = []     # s after its slot's time each step started
         k = 0
         slot = 0
         try:
             while not self.stop_event.is_set():
-                slot += 1
-                if not self.fast:
-                    # steps stay on the grid t0 + k·Δt: a step that could not keep up skips
-                    # the slots it missed rather than drifting (counted as late)
-                    behind = int((self.clock.now() - t_start) / self.dt)
-                    if behind >= slot:
-                        s.late_slots += behind - slot + 1
-                        slot = behind + 1
+                if self.fast:
+                    slot += 1
+                else:
+                    # steps stay on the grid t0 + k·Δt: a step a little late runs at once,
+                    # one too late for its slot takes the next it can make, rather than
+                    # drifting (the slots skipped counted as late; slots.py)
+                    slot, skipped = next_slot(slot, self.clock.now() - t_start, self.dt,
+                                              self.rig.runtime.late_start)
+                    s.late_slots += skipped
                 t_due = t_start + slot * self.dt
                 if duration is not None and t_due - t_start > duration + 1e-9:
                     break
@@ -633,6 +642,7 @@ class Runtime:
                 pan, tilt = self.ptu.position()
                 now = self.clock.now()
                 step_times.append(now)
+                start_lateness.append(now - t_due)
                 # the status line's mean entropy: summed by this step's last pass (+2 ms)
                 # rather than by a pass of its own after it (5–12 ms)
                 self.filter.fused_entropy = bool(
@@ -659,7 +669,7 @@ class Runtime:
             gc.unfreeze()
             if self.stop_event.is_set() and s.stopped == "duration reached":
                 s.stopped = "stopped on request"
-            self._finish(t_start, wall0, step_times)
+            self._finish(t_start, wall0, step_times, start_lateness)
         return s
 
     def track_objects(self, t: float) -> list[FoundObject]:
@@ -698,7 +708,8 @@ class Runtime:
                 f"H {self._entropy:.3f}  heard {self._heard}")
 
     # ------------------------------------------------------------------ ending
-    def _finish(self, t_start: float, wall0: float, step_times: list[float]) -> None:
+    def _finish(self, t_start: float, wall0: float, step_times: list[float],
+                start_lateness: list[float]) -> None:
         s = self.summary
         for r in self.readers:
             r.stop()
@@ -714,6 +725,13 @@ class Runtime:
             d = np.diff(step_times)
             s.rate_hz = round(float(len(d) / (step_times[-1] - step_times[0])), 3)
             s.jitter_ms = round(float(np.std(d) * 1e3), 3)
+        if start_lateness:
+            late = np.asarray(start_lateness) * 1e3
+            # (simulated time as fast as possible: the clock is at the slot, 0)
+            s.late_starts = int(np.count_nonzero(late > LATE_START_NOTICE_MS))
+            s.start_lateness_ms = {"p50": round(float(np.percentile(late, 50)), 3),
+                                   "p95": round(float(np.percentile(late, 95)), 3),
+                                   "max": round(float(late.max()), 3)}
         s.stage_ms = {n: {"mean": round(float(np.mean(v)), 3),
                           "p95": round(float(np.percentile(v, 95)), 3)}
                       for n, v in self._stage.items() if v}

@@ -49,6 +49,8 @@ def test_outputs_and_summary(tmp_path):
     rt, opened, s = run("lab", 1.5, out=tmp_path, snapshot_every=1.0)
     assert s.steps == 15 and s.rate_hz == pytest.approx(10.0, rel=1e-6)
     assert s.jitter_ms < 1.0                      # simulated time: the steps are exact
+    assert s.late_slots == 0 and s.late_starts == 0
+    assert set(s.start_lateness_ms) == {"p50", "p95", "max"}
     d = json.loads((tmp_path / "summary.json").read_text())
     for key in ("steps", "rate_hz", "stage_ms", "gaze", "objects", "stopped"):
         assert key in d
