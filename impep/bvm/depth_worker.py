@@ -110,7 +110,7 @@ class ParallelThreads:
 
 class DepthWorker:
     """One frame in flight: :meth:`swap` waits for the previous frame's evidence and hands
-    over the next frame.
+    over the next frame; :meth:`offer` does so only if that evidence is ready.
 
     Parameters
     ----------
@@ -138,6 +138,7 @@ class DepthWorker:
         self.nice = int(nice)
         self._job: DepthJob | None = None        # submitted, maybe not done
         self._jobs_done = 0
+        self._submitted = 0.0                     # time.monotonic() of the job in flight
         self.first_timeout = float(first_timeout)
         self._done = threading.Event()
         self._work = threading.Event()
@@ -186,9 +187,27 @@ class DepthWorker:
             if prev.error is not None:
                 raise prev.error
         self._done.clear()
+        self._submitted = time.monotonic()
         self._job = DepthJob(frame, float(pan), float(tilt))
         self._work.set()
         return prev
+
+    def offer(self, frame, pan: float, tilt: float,
+              timeout: float = 10.0) -> tuple[DepthJob | None, bool]:
+        """:meth:`swap` without waiting, for a loop on a real-time grid: when the previous
+        job is computed (or there is none), hand over ``frame`` and return ``(previous job,
+        True)``; while it is still being computed, return ``(None, False)`` and leave
+        ``frame`` (the thread is a frame behind: the step goes on without it). Raises what
+        the computation raised, or :class:`TimeoutError` once the job in flight has taken
+        longer than ``timeout`` s (the first job: at least ``first_timeout``)."""
+        if self._closed:
+            raise RuntimeError("DepthWorker: closed")
+        if self._job is not None and not self._done.is_set():
+            limit = timeout if self._jobs_done else max(timeout, self.first_timeout)
+            if time.monotonic() - self._submitted > limit:
+                raise TimeoutError(f"stereo depth took longer than {limit:g} s")
+            return None, False
+        return self.swap(frame, pan, tilt, timeout), True
 
     def close(self) -> None:
         self._closed = True

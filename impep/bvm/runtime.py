@@ -225,6 +225,7 @@ class RunSummary:
     stopped: str = "duration reached"
     late_slots: int = 0          # step slots skipped because the loop could not keep up
     late_starts: int = 0         # steps started > LATE_START_NOTICE_MS after their slot
+    frames_left_out: int = 0     # real time: steps whose frame the busy depth thread missed
     start_lateness_ms: dict = field(default_factory=dict)   # p50, p95, max after the slot
     scenario: str | None = None
     failed: bool = False
@@ -403,6 +404,7 @@ class Runtime:
         self.objects_every = 1.0        # s of clock time between object searches
         self.depth_worker = None        # started with the readers (rig.runtime.depth_thread)
         self._threads: tuple[int | None, int | None] = (None, None)   # (loop, depth): run()
+        self._depth_shift = 0           # θ cells the map turned since the depth job's step
 
     # ------------------------------------------------------------------ readers
     def _start_readers(self) -> None:
@@ -454,12 +456,23 @@ class Runtime:
         t0 = self._timed("egomotion", t0)
         if self.depth_worker is not None:
             # this frame goes to the depth thread; the previous frame's vision evidence comes
-            # back, in the map's frame of the previous step: moved by the cells it turned since
-            job = self.depth_worker.swap(frame, pan, tilt)
+            # back, in the map's frame of the step that handed it over: moved by the cells the
+            # map turned since. In real time the step does not wait for it: while the thread
+            # is still busy this frame is left out and the evidence comes at a later step
+            self._depth_shift += si
+            if self.fast:
+                job, taken = self.depth_worker.swap(frame, pan, tilt), True
+            else:
+                job, taken = self.depth_worker.offer(frame, pan, tilt)
             t0 = self._timed("stereo_wait", t0)
+            if not taken:
+                self.summary.frames_left_out += 1
+            shift = self._depth_shift
+            if taken:
+                self._depth_shift = 0
             if job is not None:
                 self._stage["depth_thread"].append(job.compute_ms)
-                l1, l0 = (shift_like_map(a, si, 0, self.grid.wraps_theta)
+                l1, l0 = (shift_like_map(a, shift, 0, self.grid.wraps_theta)
                           for a in job.loglik)
             else:
                 l1 = np.zeros(self.grid.shape, np.float32)

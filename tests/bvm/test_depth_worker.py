@@ -84,6 +84,45 @@ def test_a_worker_that_never_finishes_times_out(monkeypatch):
         w.close()
 
 
+def test_offer_leaves_the_frame_while_the_thread_is_busy_and_never_waits(monkeypatch):
+    """The real-time loop's hand-over: a busy thread does not take the step's frame (the
+    step goes on), a done one gives its evidence and takes the frame; a job stuck past the
+    timeout is an error, not an endless stream of refusals."""
+    gate = threading.Event()
+    seen = []
+
+    def gated(left, right, rig, full_resolution=True):
+        seen.append(int(left[0, 0]))
+        gate.wait(5.0)
+        v = np.full((4, 4), float(left[0, 0]), np.float32)
+        return SimpleNamespace(theta=v * 0, phi=v * 0, rho=v, sigma_rho=v * 0.01,
+                               confidence=v)
+
+    monkeypatch.setattr("impep.vision.cyclopean_depth", gated)
+    w = DepthWorker(_Rig(), nice=0, first_timeout=0.0)
+    try:
+        assert w.offer(frame(1), 0.1, 0.0) == (None, True)     # nothing in flight: taken
+        t0 = time.monotonic()
+        assert w.offer(frame(2), 0.2, 0.0) == (None, False)    # busy: left out, no wait
+        assert time.monotonic() - t0 < 1.0
+        gate.set()
+        w._done.wait(5.0)
+        job, taken = w.offer(frame(3), 0.3, 0.0)
+        assert taken and job.frame.t == 1.0 and float(job.depth.rho[0, 0]) == 1.0
+        w._done.wait(5.0)
+        assert seen == [1, 3]                                 # frame 2 never computed
+        gate.clear()
+        w.offer(frame(4), 0.4, 0.0)                            # 3's evidence; 4 in flight
+        with pytest.raises(TimeoutError, match="longer than 0.2 s"):
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline:
+                w.offer(frame(5), 0.5, 0.0, timeout=0.2)
+                time.sleep(0.02)
+    finally:
+        gate.set()
+        w.close()
+
+
 def test_the_first_frame_may_take_longer_than_the_rest(monkeypatch):
     """The first frame can include compiling kernels (a fresh install): it gets
     ``first_timeout``; every later frame the step's ``timeout``."""
