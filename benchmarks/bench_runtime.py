@@ -177,21 +177,39 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
 
 
 def live(scenario: str, seconds: float) -> dict:
+    """The live loop in real time, the host's pauses measured beside it (host_pauses.py):
+    each step's wall time, and the same without the host's pauses inside it."""
+    from host_pauses import HostPauseProbe
+
     from impep.bvm.runtime import Runtime
     from impep.bvm.session import open_rig
     from impep.config import RigConfig
 
     rig = RigConfig()
     opened = open_rig(rig, fake=True, scenario=scenario, rate=1.0)
+    spans = []
     try:
         rt = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
                      imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
                      out=None, scenario=scenario)
-        s = rt.run(seconds)
-        return {"steps": s.steps, "rate_hz": s.rate_hz, "jitter_ms": s.jitter_ms,
-                "wall_s": s.wall_s, "duration_s": s.duration_s, "stage_ms": s.stage_ms}
+        step = rt.step
+
+        def timed_step(*a, **k):
+            t0 = time.monotonic()
+            step(*a, **k)
+            spans.append((t0, time.monotonic()))
+        rt.step = timed_step
+        with HostPauseProbe() as probe:
+            s = rt.run(seconds)
     finally:
         opened.close()
+    wall = np.array([b - a for a, b in spans]) * 1e3
+    own = np.array([b - a - probe.paused_within(a, b) for a, b in spans]) * 1e3
+    return {"steps": s.steps, "rate_hz": s.rate_hz, "jitter_ms": s.jitter_ms,
+            "wall_s": s.wall_s, "duration_s": s.duration_s, "stage_ms": s.stage_ms,
+            "late_slots": s.late_slots, "late_starts": s.late_starts,
+            "start_lateness_ms": s.start_lateness_ms, "pauses": probe.summary(),
+            "step_wall_ms": wall, "step_own_ms": own, "dt_ms": rt.dt * 1e3}
 
 
 def _median_run(runs: list[dict]) -> dict:
@@ -258,10 +276,26 @@ def main(argv=None) -> int:
         print(f"| {stage} | " + " | ".join(cells) + " |")
     print("| throughput | " + " | ".join(f"{t['rate_hz']:.1f} Hz | " for t in prow.values()))
     if args.live > 0:
+        from host_pauses import HostPauseProbe, describe
+        with HostPauseProbe() as idle:
+            time.sleep(min(10.0, args.live))
         r = live(args.scenario, args.live)
+        slots = int(round(args.live * 1e3 / r["dt_ms"]))
         print(f"\n## Live loop on the simulated rig, real time, 10 Hz, {args.live:g} s\n")
-        print("| steps | rate Hz | jitter ms | wall s |\n|---|---|---|---|")
-        print(f"| {r['steps']} | {r['rate_hz']:.2f} | {r['jitter_ms']:.1f} | {r['wall_s']:.1f} |")
+        print("| steps of slots | late slots skipped | late starts (> 10 ms) | start lateness "
+              "p95 / max ms | rate Hz | jitter ms | wall s |\n|---|---|---|---|---|---|---|")
+        sl = r["start_lateness_ms"]
+        print(f"| {r['steps']} of {slots} | {r['late_slots']} | {r['late_starts']} | "
+              f"{sl.get('p95', 0):.1f} / {sl.get('max', 0):.1f} | {r['rate_hz']:.2f} | "
+              f"{r['jitter_ms']:.1f} | {r['wall_s']:.1f} |")
+        print(f"\nThe host's pauses (benchmarks/host_pauses.py: no thread of this machine ran), "
+              f"idle before the run: {describe(idle.summary())}; during the run: "
+              f"{describe(r['pauses'])}.\n")
+        w, o, dt = r["step_wall_ms"], r["step_own_ms"], r["dt_ms"]
+        print("| step | mean ms | p95 ms | max ms | longer than a period |\n|---|---|---|---|---|")
+        for name, v in (("wall", w), ("wall less the host's pauses in it", o)):
+            print(f"| {name} | {v.mean():.1f} | {np.percentile(v, 95):.1f} | {v.max():.1f} | "
+                  f"{int(np.count_nonzero(v > dt))} |")
         print("\n| stage | mean ms | p95 ms |\n|---|---|---|")
         for name, v in r["stage_ms"].items():
             print(f"| {name} | {v['mean']:.1f} | {v['p95']:.1f} |")
