@@ -242,3 +242,53 @@ def test_in_real_time_a_slow_depth_thread_does_not_hold_the_step_grid(monkeypatc
     assert s.frames_left_out >= s.steps // 3
     assert len(rt._stage["depth_thread"]) >= 4          # the evidence still arrives
     assert not s.failed
+
+
+def test_late_vision_evidence_is_turned_by_every_pan_since_its_frame(monkeypatch):
+    """In real time a job handed over at step 1 and ready only at step 4 carries the map's
+    frame of step 1: it enters turned by the θ cells of steps 2, 3 and 4 together, and the
+    next job, handed over at step 4, by step 5's alone. Steps 2 and 3 get no visual
+    evidence. (A scripted depth thread: the step's bookkeeping, not the thread, is tested.)"""
+    from types import SimpleNamespace
+
+    from impep.bvm.runtime import shift_like_map
+
+    r = rig()
+    opened = open_rig(r, fake=True, scenario="lab", rate=1.0)
+    try:
+        rt = Runtime(r, ptu=opened.ptu, stereo=opened.stereo, audio=None, imu=None,
+                     stereo_rig=opened.stereo_rig, cue_table=None, scenario="lab")
+        assert not rt.fast
+        rng = np.random.default_rng(3)
+        shape = rt.grid.shape
+        jobs = [SimpleNamespace(loglik=(rng.normal(size=shape).astype(np.float32),
+                                        np.zeros(shape, np.float32)), compute_ms=1.0)
+                for _ in range(2)]
+        script = iter([(None, True), (None, False), (None, False), (jobs[0], True),
+                       (jobs[1], True)])
+        rt.depth_worker = SimpleNamespace(offer=lambda *a, **k: next(script))
+        shifts, got = [], []
+        rotate = rt.filter.rotate_head
+
+        def spy_rotate(dpan, dtilt=0.0):
+            si, sj = rotate(dpan, dtilt)
+            shifts.append(si)
+            return si, sj
+        monkeypatch.setattr(rt.filter, "rotate_head", spy_rotate)
+        step = rt.filter.step
+        monkeypatch.setattr(rt.filter, "step",
+                            lambda l1, l0: (got.append(np.array(l1)), step(l1, l0)))
+        rt._pan, rt._tilt, rt._occupancy = 0.0, 0.0, None      # as run() starts
+        d = rt.grid.dtheta
+        for k, pan in enumerate([0.0, 2 * d, 3 * d, 5 * d, 6 * d]):
+            rt.step(0.1 * k, SimpleNamespace(), pan, 0.0)
+    finally:
+        opened.close()
+    assert [abs(s) for s in shifts] == [0, 2, 1, 2, 1]
+    wraps = rt.grid.wraps_theta
+    assert not got[1].any() and not got[2].any()           # busy: no visual evidence
+    np.testing.assert_array_equal(got[3], shift_like_map(jobs[0].loglik[0],
+                                                         sum(shifts[1:4]), 0, wraps))
+    np.testing.assert_array_equal(got[4], shift_like_map(jobs[1].loglik[0], shifts[4], 0,
+                                                         wraps))
+    assert rt.summary.frames_left_out == 2
