@@ -2,14 +2,18 @@
 
 One reader thread per streaming device keeps its newest output (the stereo frame, the binaural
 cues since the last step, the inertial estimate). The loop runs regular time steps (seed 002
-§6): step k is due at t0 + k·Δt; it waits for a stereo frame newer than the last one it used
-(so steps stay evenly spaced and never reuse a frame), then
+§6): step k is due at t0 + k·Δt (a step up to ``rig.runtime.late_start`` of a period late
+still takes its slot, a later one the next it can make: :mod:`.slots`); it waits for a
+stereo frame newer than the last one it used (so steps stay evenly spaced and never reuse a
+frame), then
 
 1. egomotion: the head's rotation since the last step, from the PTU's encoders (the index
    shift of seed 002 §4.1.1); the inertial estimate is logged beside it;
 2. vision: the frame goes to the depth thread (:mod:`.depth_worker`, ``rig.runtime.
    depth_thread``), which hands back the previous frame's cyclopean depth and vision-model
-   log-likelihoods, moved by the cells the map turned since (one step of latency; with
+   log-likelihoods, moved by the cells the map turned since (one step of latency; in real
+   time the step does not wait for a thread still busy with the previous frame: this frame
+   is left out, and that evidence enters at a later step, moved by all the turn since; with
    ``depth_thread = false`` the step computes its own frame's depth instead);
 3. the auditory sensor model on the cue vectors since the last step (pooled);
 4. one filter step with the summed log-likelihoods;
@@ -465,11 +469,11 @@ class Runtime:
             else:
                 job, taken = self.depth_worker.offer(frame, pan, tilt)
             t0 = self._timed("stereo_wait", t0)
-            if not taken:
-                self.summary.frames_left_out += 1
             shift = self._depth_shift
             if taken:
-                self._depth_shift = 0
+                self._depth_shift = 0          # this frame's evidence: in this step's frame
+            else:
+                self.summary.frames_left_out += 1
             if job is not None:
                 self._stage["depth_thread"].append(job.compute_ms)
                 l1, l0 = (shift_like_map(a, shift, 0, self.grid.wraps_theta)
