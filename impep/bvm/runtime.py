@@ -13,8 +13,9 @@ frame), then
    depth_thread``), which hands back the previous frame's cyclopean depth and vision-model
    log-likelihoods, moved by the cells the map turned since (one step of latency; in real
    time the step does not wait for a thread still busy with the previous frame: this frame
-   is left out, and that evidence enters at a later step, moved by all the turn since; with
-   ``depth_thread = false`` the step computes its own frame's depth instead);
+   is left out and the step ends here, the map turned with the head; that evidence enters
+   at a later step, moved by all the turn since; with ``depth_thread = false`` the step
+   computes its own frame's depth instead);
 3. the auditory sensor model on the cue vectors since the last step (pooled);
 4. one filter step with the summed log-likelihoods;
 5. exploration: entropy, frontier, utility; the gaze chooser;
@@ -229,7 +230,8 @@ class RunSummary:
     stopped: str = "duration reached"
     late_slots: int = 0          # step slots skipped because the loop could not keep up
     late_starts: int = 0         # steps started > LATE_START_NOTICE_MS after their slot
-    frames_left_out: int = 0     # real time: steps whose frame the busy depth thread missed
+    frames_left_out: int = 0     # real time: steps whose frame the busy depth thread could
+    #                              not take (the map turned with the head, no filter step)
     start_lateness_ms: dict = field(default_factory=dict)   # p50, p95, max after the slot
     scenario: str | None = None
     failed: bool = False
@@ -470,10 +472,17 @@ class Runtime:
                 job, taken = self.depth_worker.offer(frame, pan, tilt)
             t0 = self._timed("stereo_wait", t0)
             shift = self._depth_shift
-            if taken:
-                self._depth_shift = 0          # this frame's evidence: in this step's frame
-            else:
+            if not taken:
+                # no new visual evidence: the map only turns with the head. A filter step
+                # without it would be a bare prediction for every cell in view, which the
+                # motion model spreads over its neighbours (a confident cell: 0.999 → 0.56 in
+                # one step), then restored by the next frame: a map that blinks. The cues
+                # wait in their buffer for the next filter step.
                 self.summary.frames_left_out += 1
+                if self.record is not None:
+                    self.record.log_step(t, frame, self.filter, None, pan, 0.0)
+                return
+            self._depth_shift = 0              # this frame's evidence: in this step's frame
             if job is not None:
                 self._stage["depth_thread"].append(job.compute_ms)
                 l1, l0 = (shift_like_map(a, shift, 0, self.grid.wraps_theta)

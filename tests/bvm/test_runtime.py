@@ -247,8 +247,9 @@ def test_in_real_time_a_slow_depth_thread_does_not_hold_the_step_grid(monkeypatc
 def test_late_vision_evidence_is_turned_by_every_pan_since_its_frame(monkeypatch):
     """In real time a job handed over at step 1 and ready only at step 4 carries the map's
     frame of step 1: it enters turned by the θ cells of steps 2, 3 and 4 together, and the
-    next job, handed over at step 4, by step 5's alone. Steps 2 and 3 get no visual
-    evidence. (A scripted depth thread: the step's bookkeeping, not the thread, is tested.)"""
+    next job, handed over at step 4, by step 5's alone. Steps 2 and 3, without new visual
+    evidence, only turn the map: no filter step (a bare prediction would blur every cell in
+    view). (A scripted depth thread: the step's bookkeeping, not the thread, is tested.)"""
     from types import SimpleNamespace
 
     from impep.bvm.runtime import shift_like_map
@@ -284,11 +285,12 @@ def test_late_vision_evidence_is_turned_by_every_pan_since_its_frame(monkeypatch
             rt.step(0.1 * k, SimpleNamespace(), pan, 0.0)
     finally:
         opened.close()
-    assert [abs(s) for s in shifts] == [0, 2, 1, 2, 1]
+    assert [abs(s) for s in shifts] == [0, 2, 1, 2, 1]    # the map turned at every step
     wraps = rt.grid.wraps_theta
-    assert not got[1].any() and not got[2].any()           # busy: no visual evidence
-    np.testing.assert_array_equal(got[3], shift_like_map(jobs[0].loglik[0],
+    assert len(got) == 3 and rt.filter.steps == 3           # steps 1, 4, 5 only
+    assert not got[0].any()                                 # step 1: nothing computed yet
+    np.testing.assert_array_equal(got[1], shift_like_map(jobs[0].loglik[0],
                                                          sum(shifts[1:4]), 0, wraps))
-    np.testing.assert_array_equal(got[4], shift_like_map(jobs[1].loglik[0], shifts[4], 0,
+    np.testing.assert_array_equal(got[2], shift_like_map(jobs[1].loglik[0], shifts[4], 0,
                                                          wraps))
     assert rt.summary.frames_left_out == 2
