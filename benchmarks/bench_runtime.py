@@ -212,6 +212,28 @@ def live(scenario: str, seconds: float) -> dict:
             "step_wall_ms": wall, "step_own_ms": own, "dt_ms": rt.dt * 1e3}
 
 
+def reference_step_ms(repeats: int = 7) -> float:
+    """The host's speed now: the median wall time of one filter step at the seed's map size on
+    a prior map with no evidence (all cores). The same code on the same data each time, so
+    it moves only with the machine (this project's host has slow phases in which it takes
+    well over its usual time); printed at the start and the end of a run, so that runs on
+    different days can be compared with the host's speed in view."""
+    from impep.bvm import Grid, OccupancyFilter
+    from impep.config import RigConfig
+
+    rig = RigConfig()
+    grid = Grid.from_config(rig.bvm)
+    f = OccupancyFilter.from_config(rig.bvm, grid)
+    z = np.zeros(grid.shape, np.float32)
+    f.step(z, z)                                   # compiled kernels loaded
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f.step(z, z)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
 def _median_run(runs: list[dict]) -> dict:
     """The run with the median throughput."""
     return sorted(runs, key=lambda t: t["rate_hz"])[(len(runs) - 1) // 2]
@@ -225,7 +247,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="interleaved pipelined runs")
     args = ap.parse_args(argv)
     print(f"# live loop benchmark (load average {os.getloadavg()[0]:.2f}, "
-          f"{os.cpu_count()} cores)\n")
+          f"{os.cpu_count()} cores; the host's speed: reference filter step "
+          f"{reference_step_ms():.1f} ms at the start)\n")
     from dataclasses import replace
 
     from impep.config import RigConfig
@@ -299,6 +322,8 @@ def main(argv=None) -> int:
         print("\n| stage | mean ms | p95 ms |\n|---|---|---|")
         for name, v in r["stage_ms"].items():
             print(f"| {name} | {v['mean']:.1f} | {v['p95']:.1f} |")
+    print(f"\nThe host's speed at the end: reference filter step {reference_step_ms():.1f} ms "
+          f"(see reference_step_ms).")
     return 0
 
 
