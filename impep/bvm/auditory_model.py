@@ -195,18 +195,17 @@ class AuditoryModel:
     def loglik(self, cues) -> tuple[np.ndarray, np.ndarray]:
         g = self.grid
         x = self.cue_vector(cues)
-        out0 = np.zeros(g.shape, np.float32)
-        out1 = np.zeros(g.shape, np.float32)
-        if x is None:
-            return out1, out0
-        mask = np.isfinite(x).astype(np.float32)
-        if not self.use_ild:
+        mask = None if x is None else np.isfinite(x).astype(np.float32)
+        if mask is not None and not self.use_ild:
             mask[1:] = 0.0
-        if mask.sum() == 0:
-            return out1, out0
+        if mask is None or mask.sum() == 0:       # nothing heard: no evidence
+            return np.zeros(g.shape, np.float32), np.zeros(g.shape, np.float32)
         x = np.where(mask > 0, x, 0.0)
         inv = self._inv if mask.all() else self._inv * mask
         from impep.bvm import kernels
+        # every cell is written by the kernel
+        out0 = np.empty(g.shape, np.float32)
+        out1 = np.empty(g.shape, np.float32)
         ps = self.p_source
         kernels.auditory_loglik(x, self._mu, inv, self._lognorm(mask), self._d0, self._d1,
                                 self._wd, math.log(ps), math.log(max(1.0 - ps, 1e-300)),

@@ -848,3 +848,21 @@ def auditory_loglik(x, mu, inv_sigma, lognorm, d0, d1, wd, log_ps, log_1ps, weig
                 w = wd[k]
                 out0[k, i, j] = weight * ((1.0 - w) * ll[a, 0] + w * ll[b, 0])
                 out1[k, i, j] = weight * ((1.0 - w) * ll[a, 1] + w * ll[b, 1])
+
+
+@njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
+def add_audition(l1, l0, s1, s0, occ, ceiling, step_max, masked):
+    """The auditory log-likelihoods added to the step's evidence, in one pass (the live loop;
+    runtime.py says why each rule is there): where ``masked`` and the map's P(O = 1) ``occ``
+    is above ``ceiling`` nothing is added; elsewhere l0 += s0 and l1 += min(s1, s0 +
+    step_max), so one step moves a cell's log-odds by at most ``step_max`` nats.
+    l1, l0, s1, s0: (N, nT, nP) float32; occ the same shape (read only when ``masked``)."""
+    N, nT, nP = l1.shape
+    for i in prange(nT):
+        for k in range(N):
+            for j in range(nP):
+                if masked and occ[k, i, j] > ceiling:
+                    continue
+                a0 = s0[k, i, j]
+                l1[k, i, j] += min(s1[k, i, j], a0 + step_max)
+                l0[k, i, j] += a0

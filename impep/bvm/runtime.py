@@ -505,21 +505,18 @@ class Runtime:
             # the step's cue vectors, pooled into one observation (pool_cues)
             active = [c for c in self.cues.take() if getattr(c, "active", False)]
             if active:
-                s1, s0 = self.audition.loglik(pool_cues(active))   # new arrays: ours
-                diff = np.subtract(s1, s0)
-                salience = auditory_salience(diff, self.grid, self._table_phi)
-                if self._occupancy is not None:
-                    # a voice alone never confirms a cell (bvm.audio_ceiling): audition adds
-                    # nothing where the map already believes it beyond the ceiling
-                    over = self._occupancy > self.rig.bvm.audio_ceiling
-                    np.copyto(s1, 0.0, where=over)
-                    np.copyto(s0, 0.0, where=over)
-                # and never more than AUDIO_STEP_LOGODDS nats in one step, so a cell just
-                # under the ceiling cannot jump past the report threshold
-                np.add(s0, AUDIO_STEP_LOGODDS, out=diff)
-                np.minimum(s1, diff, out=s1)
-                l1 += s1
-                l0 += s0
+                from . import kernels
+                s1, s0 = self.audition.loglik(pool_cues(active))
+                salience = auditory_salience(np.subtract(s1, s0), self.grid, self._table_phi)
+                # a voice alone never confirms a cell (bvm.audio_ceiling): audition adds
+                # nothing where the map already believes it beyond the ceiling; and never
+                # more than AUDIO_STEP_LOGODDS nats in one step, so a cell just under the
+                # ceiling cannot jump past the report threshold (one pass: the masked
+                # copies and sums in numpy took 3 ms)
+                occ = self._occupancy
+                kernels.add_audition(l1, l0, s1, s0, s1 if occ is None else occ,
+                                     float(self.rig.bvm.audio_ceiling),
+                                     float(AUDIO_STEP_LOGODDS), occ is not None)
                 self._heard += len(active)
         t0 = self._timed("auditory_model", t0)
         self.filter.step(l1, l0)
@@ -561,6 +558,8 @@ class Runtime:
         if self.audition is not None:
             m = len(self.audition.table.centre_freqs)
             self.audition.loglik(SimpleNamespace(tau=0.0, ild=np.zeros(m), active=True))
+            from . import kernels
+            kernels.add_audition(z.copy(), z.copy(), z, z, z, 0.5, 0.2, True)
         # the depth pipeline's and the vision model's kernels, on a small flat pair with a
         # rig of its own
         r = self.stereo_rig

@@ -131,3 +131,28 @@ def test_errors():
         AuditoryModel(GRID, TABLE, p_source=0.0)
     with pytest.raises(TypeError, match="BinauralTable"):
         AuditoryModel(GRID, {"tau": 1})
+
+
+@pytest.mark.parametrize("masked", [True, False])
+def test_the_loops_one_pass_audition_follows_its_rules(masked):
+    """kernels.add_audition (the live loop's sum of the auditory evidence) against the rules
+    written out in numpy: nothing above the ceiling, at most step_max nats of log-odds."""
+    from impep.bvm import kernels
+    rng = np.random.default_rng(5)
+    shape = (3, 7, 5)
+    l1, l0 = (rng.normal(size=shape).astype(np.float32) for _ in range(2))
+    s1, s0 = (rng.normal(scale=2.0, size=shape).astype(np.float32) for _ in range(2))
+    occ = rng.random(shape).astype(np.float32)
+    ceiling, step = 0.6, 0.2
+    e1, e0 = l1.copy(), l0.copy()
+    b1, b0 = l1.copy(), l0.copy()
+    keep = ~(occ > ceiling) if masked else np.ones(shape, bool)
+    e1[keep] += np.minimum(s1, s0 + np.float32(step))[keep]
+    e0[keep] += s0[keep]
+    kernels.add_audition(l1, l0, s1, s0, occ, ceiling, step, masked)
+    np.testing.assert_allclose(l1, e1, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(l0, e0, rtol=0, atol=1e-6)
+    moved = (l1 - b1) - (l0 - b0)                     # the step's change of log-odds
+    assert np.all(moved <= step + 1e-6)
+    if masked:
+        assert (occ > ceiling).any() and np.all(moved[occ > ceiling] == 0)
