@@ -58,6 +58,7 @@ class HostPauseProbe:
     pauses: list[tuple[float, float]] = field(default_factory=list)
     t0: float = 0.0
     t1: float = 0.0
+    failed: str | None = None          # why the probe gave no result (then no pauses known)
 
     def __enter__(self) -> "HostPauseProbe":
         self._proc = subprocess.Popen([sys.executable, "-c", _PROBE, str(self.threshold)],
@@ -73,7 +74,8 @@ class HostPauseProbe:
             d = json.loads(out.strip().splitlines()[-1])
             self.realtime = bool(d["realtime"])
             self.pauses = [(a, b) for a, b in d["pauses"] if a >= self.t0]
-        except (subprocess.TimeoutExpired, ValueError, IndexError):
+        except (subprocess.TimeoutExpired, ValueError, IndexError) as exc:
+            self.failed = f"the probe gave no result ({type(exc).__name__})"
             self._proc.kill()
             self._proc.wait()
 
@@ -87,10 +89,12 @@ class HostPauseProbe:
         span = max(self.t1 - self.t0, 1e-9)
         return {"count": len(d), "share": sum(d) / span, "max_ms": max(d, default=0.0) * 1e3,
                 "over_50ms": sum(x > 0.05 for x in d), "seconds": span,
-                "realtime": self.realtime}
+                "realtime": self.realtime, "failed": self.failed}
 
 
 def describe(s: dict) -> str:
+    if s.get("failed"):
+        return f"not measured: {s['failed']}"
     return (f"{s['count']} pauses > 5 ms in {s['seconds']:.0f} s ({s['share'] * 100:.1f} % of "
             f"the time), {s['over_50ms']} longer than 50 ms, longest {s['max_ms']:.0f} ms"
             + ("" if s["realtime"] else " (probe at normal priority: includes waiting for "

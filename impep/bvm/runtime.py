@@ -752,7 +752,7 @@ class Runtime:
             s.jitter_ms = round(float(np.std(d) * 1e3), 3)
         if start_lateness:
             late = np.asarray(start_lateness) * 1e3
-            # (simulated time as fast as possible: the clock is at the slot, 0)
+            # (as fast as possible the loop sets the clock to each slot: every lateness 0)
             s.late_starts = int(np.count_nonzero(late > LATE_START_NOTICE_MS))
             s.start_lateness_ms = {"p50": round(float(np.percentile(late, 50)), 3),
                                    "p95": round(float(np.percentile(late, 95)), 3),
