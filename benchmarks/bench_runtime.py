@@ -194,10 +194,11 @@ def live(scenario: str, seconds: float) -> dict:
                      out=None, scenario=scenario)
         step = rt.step
 
-        def timed_step(*a, **k):
-            t0 = time.monotonic()
+        def timed_step(*a, **k):        # the steps that updated the map
+            n, t0 = rt.filter.steps, time.monotonic()
             step(*a, **k)
-            spans.append((t0, time.monotonic()))
+            if rt.filter.steps > n:
+                spans.append((t0, time.monotonic()))
         rt.step = timed_step
         with HostPauseProbe() as probe:
             s = rt.run(seconds)
@@ -208,6 +209,7 @@ def live(scenario: str, seconds: float) -> dict:
     return {"steps": s.steps, "rate_hz": s.rate_hz, "jitter_ms": s.jitter_ms,
             "wall_s": s.wall_s, "duration_s": s.duration_s, "stage_ms": s.stage_ms,
             "late_slots": s.late_slots, "late_starts": s.late_starts,
+            "filter_steps": s.filter_steps,
             "start_lateness_ms": s.start_lateness_ms, "pauses": probe.summary(),
             "step_wall_ms": wall, "step_own_ms": own, "dt_ms": rt.dt * 1e3}
 
@@ -305,16 +307,20 @@ def main(argv=None) -> int:
         r = live(args.scenario, args.live)
         slots = int(round(args.live * 1e3 / r["dt_ms"]))
         print(f"\n## Live loop on the simulated rig, real time, 10 Hz, {args.live:g} s\n")
-        print("| steps of slots | late slots skipped | late starts (> 10 ms) | start lateness "
-              "p95 / max ms | rate Hz | jitter ms | wall s |\n|---|---|---|---|---|---|---|")
+        print("| steps of slots | map updates | late slots skipped | late starts (> 10 ms) | "
+              "start lateness p95 / max ms | rate Hz | jitter ms | wall s |\n"
+              "|---|---|---|---|---|---|---|---|")
         sl = r["start_lateness_ms"]
-        print(f"| {r['steps']} of {slots} | {r['late_slots']} | {r['late_starts']} | "
+        print(f"| {r['steps']} of {slots} | {r['filter_steps']} | {r['late_slots']} | "
+              f"{r['late_starts']} | "
               f"{sl.get('p95', 0):.1f} / {sl.get('max', 0):.1f} | {r['rate_hz']:.2f} | "
               f"{r['jitter_ms']:.1f} | {r['wall_s']:.1f} |")
         print(f"\nThe host's pauses (benchmarks/host_pauses.py: no thread of this machine ran), "
               f"idle before the run: {describe(idle.summary())}; during the run: "
               f"{describe(r['pauses'])}.\n")
         w, o, dt = r["step_wall_ms"], r["step_own_ms"], r["dt_ms"]
+        print("Steps that updated the map (a step whose frame the busy depth thread could not "
+              "take only turns the map):\n")
         print("| step | mean ms | p95 ms | max ms | longer than a period |\n|---|---|---|---|---|")
         for name, v in (("wall", w), ("wall less the host's pauses in it", o)):
             print(f"| {name} | {v.mean():.1f} | {np.percentile(v, 95):.1f} | {v.max():.1f} | "

@@ -225,7 +225,8 @@ def live(rig, args: argparse.Namespace) -> int:
         late += (f", {summary.late_starts} steps started late (p95 "
                  f"{summary.start_lateness_ms['p95']:.0f} ms)")
     if summary.frames_left_out:
-        late += f", {summary.frames_left_out} frames left out by the busy depth thread"
+        late += (f", {summary.frames_left_out} frames left out by the busy depth thread: "
+                 f"{summary.filter_steps} map updates")
     print(f"{summary.steps} steps in {summary.duration_s:.1f} s ({summary.rate_hz:.1f} Hz, "
           f"jitter {summary.jitter_ms:.1f} ms, {summary.wall_s:.1f} s wall{late}), "
           f"{len(summary.gaze)} gaze shifts; objects: {objs}; {summary.stopped}"

@@ -200,6 +200,11 @@ class RuntimeConfig:
                                "the step period, and still take its slot; a step later "
                                "than that skips to the next slot it can make (0: any "
                                "overrun skips a slot)")
+    depth_wait: float = _f(0.3, check=(lambda v: 0 <= v <= 1, "[0, 1] of a step period"),
+                           doc="with depth_thread, in real time: how long after its slot's "
+                               "time a step may wait for the depth thread's evidence, as a "
+                               "fraction of the step period; after that the step's frame is "
+                               "left out and the map only turns with the head")
 
 
 @dataclass(frozen=True)

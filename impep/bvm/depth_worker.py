@@ -8,11 +8,13 @@ step k − 1: the cyclopean depth map, its lines of sight put in the map's frame
 (:func:`untilt`) and the vision model's log-likelihoods there. The loop moves those by the
 whole cells the map has turned since, as the filter moves its own cells.
 OpenCV's matcher and the numba kernels release the GIL, so on two cores the two overlap; the
-price is one step of latency on the visual evidence (100 ms at 10 Hz).
+price is one step of latency on the visual evidence (100 ms at 10 Hz). A real-time loop uses
+:meth:`DepthWorker.offer`, which waits only a bounded time: when the worker is still busy the
+loop's frame is left out and the evidence comes at a later step (more than one step late).
 
 The worker's thread runs at a lower scheduling priority (:mod:`impep.sched`; the threads it
-starts inherit it): when both want the cores the map update goes first, and the worker has the
-whole step period to finish.
+starts inherit it): when both want the cores the map update goes first, and the worker has
+about a step period to finish.
 
 With ``threads`` the worker runs its numba kernels and OpenCV on that many threads, and the
 loop its own kernels on the rest of the cores (:func:`split_cores`; ``rig.runtime.split_cores``).
@@ -120,7 +122,7 @@ class DepthWorker:
     full_resolution : passed to :func:`impep.vision.cyclopean_depth`.
     nice : added to the thread's nice value (0: same priority as the loop).
     first_timeout : s the first frame's depth may take (it can include compiling kernels);
-        later frames get :meth:`swap`'s ``timeout``.
+        later frames get the ``timeout`` of :meth:`swap` or :meth:`offer`.
     threads : the number of threads this worker's numba kernels and OpenCV run on (None:
         all); OpenCV's count is the process's, put back by :meth:`close`.
     """
@@ -178,9 +180,7 @@ class DepthWorker:
             raise RuntimeError("DepthWorker: closed")
         prev = self._job
         if prev is not None:
-            # the first frame may compile kernels in this thread (a fresh install: numba's
-            # cache is empty; the simulated cameras render on first read): its own limit
-            limit = timeout if self._jobs_done else max(timeout, self.first_timeout)
+            limit = self._limit(timeout)
             if not self._done.wait(limit):
                 raise TimeoutError(f"stereo depth took longer than {limit:g} s")
             self._jobs_done += 1
@@ -192,18 +192,23 @@ class DepthWorker:
         self._work.set()
         return prev
 
-    def offer(self, frame, pan: float, tilt: float,
+    def _limit(self, timeout: float) -> float:
+        # the first frame may compile kernels in this thread (a fresh install: numba's cache
+        # is empty; the simulated cameras render on first read): its own limit
+        return timeout if self._jobs_done else max(timeout, self.first_timeout)
+
+    def offer(self, frame, pan: float, tilt: float, wait: float = 0.0,
               timeout: float = 10.0) -> tuple[DepthJob | None, bool]:
-        """:meth:`swap` without waiting, for a loop on a real-time grid: when the previous
-        job is computed (or there is none), hand over ``frame`` and return ``(previous job,
-        True)``; while it is still being computed, return ``(None, False)`` and leave
-        ``frame`` (the thread is a frame behind: the step goes on without it). Raises what
-        the computation raised, or :class:`TimeoutError` once the job in flight has taken
-        longer than ``timeout`` s (the first job: at least ``first_timeout``)."""
+        """:meth:`swap` with a bounded wait, for a loop on a real-time grid: when the previous
+        job is computed within ``wait`` s (or there is none), hand over ``frame`` and return
+        ``(previous job, True)``; while it is still being computed, return ``(None, False)``
+        and leave ``frame`` (the thread is a frame behind: the step goes on without it).
+        Raises what the computation raised, or :class:`TimeoutError` once the job in flight
+        has taken longer than ``timeout`` s (the first job: at least ``first_timeout``)."""
         if self._closed:
             raise RuntimeError("DepthWorker: closed")
-        if self._job is not None and not self._done.is_set():
-            limit = timeout if self._jobs_done else max(timeout, self.first_timeout)
+        if self._job is not None and not self._done.wait(max(0.0, wait)):
+            limit = self._limit(timeout)
             if time.monotonic() - self._submitted > limit:
                 raise TimeoutError(f"stereo depth took longer than {limit:g} s")
             return None, False

@@ -12,10 +12,11 @@ frame), then
 2. vision: the frame goes to the depth thread (:mod:`.depth_worker`, ``rig.runtime.
    depth_thread``), which hands back the previous frame's cyclopean depth and vision-model
    log-likelihoods, moved by the cells the map turned since (one step of latency; in real
-   time the step does not wait for a thread still busy with the previous frame: this frame
-   is left out and the step ends here, the map turned with the head; that evidence enters
-   at a later step, moved by all the turn since; with ``depth_thread = false`` the step
-   computes its own frame's depth instead);
+   time the step waits for a thread still busy with the previous frame only until
+   ``rig.runtime.depth_wait`` of a period past its slot: then this frame is left out and the
+   step ends here, the map turned with the head, the cues since dropped; that evidence
+   enters at a later step, moved by all the turn since; with ``depth_thread = false`` the
+   step computes its own frame's depth instead);
 3. the auditory sensor model on the cue vectors since the last step (pooled);
 4. one filter step with the summed log-likelihoods;
 5. exploration: entropy, frontier, utility; the gaze chooser;
@@ -232,6 +233,7 @@ class RunSummary:
     late_starts: int = 0         # steps started > LATE_START_NOTICE_MS after their slot
     frames_left_out: int = 0     # real time: steps whose frame the busy depth thread could
     #                              not take (the map turned with the head, no filter step)
+    filter_steps: int = 0        # steps that updated the map (steps - frames_left_out)
     start_lateness_ms: dict = field(default_factory=dict)   # p50, p95, max after the slot
     scenario: str | None = None
     failed: bool = False
@@ -411,6 +413,7 @@ class Runtime:
         self.depth_worker = None        # started with the readers (rig.runtime.depth_thread)
         self._threads: tuple[int | None, int | None] = (None, None)   # (loop, depth): run()
         self._depth_shift = 0           # θ cells the map turned since the depth job's step
+        self._slot_due: float | None = None   # real time: the clock time of this step's slot
 
     # ------------------------------------------------------------------ readers
     def _start_readers(self) -> None:
@@ -468,8 +471,12 @@ class Runtime:
             self._depth_shift += si
             if self.fast:
                 job, taken = self.depth_worker.swap(frame, pan, tilt), True
-            else:
-                job, taken = self.depth_worker.offer(frame, pan, tilt)
+            else:   # a bounded wait: until runtime.depth_wait of a period past the slot
+                wait = 0.0
+                if self._slot_due is not None:
+                    wait = (self._slot_due + self.rig.runtime.depth_wait * self.dt
+                            - self.clock.now()) / getattr(self.clock, "rate", 1.0)
+                job, taken = self.depth_worker.offer(frame, pan, tilt, wait=wait)
             t0 = self._timed("stereo_wait", t0)
             shift = self._depth_shift
             if not taken:
@@ -477,8 +484,11 @@ class Runtime:
                 # without it would be a bare prediction for every cell in view, which the
                 # motion model spreads over its neighbours (a confident cell: 0.999 → 0.56 in
                 # one step), then restored by the next frame: a map that blinks. The cues
-                # wait in their buffer for the next filter step.
+                # heard meanwhile are dropped: they were heard at a pose the head has left,
+                # and the next filter step would take them for its own.
                 self.summary.frames_left_out += 1
+                if self.cues is not None:
+                    self.cues.take()
                 if self.record is not None:
                     self.record.log_step(t, frame, self.filter, None, pan, 0.0)
                 return
@@ -664,10 +674,11 @@ class Runtime:
                 if self.stop_event.is_set():
                     break
                 last_seq = seq
+                start_lateness.append(self.clock.now() - t_due)   # (before the PTU's answer)
+                self._slot_due = None if self.fast else t_due
                 pan, tilt = self.ptu.position()
                 now = self.clock.now()
                 step_times.append(now)
-                start_lateness.append(now - t_due)
                 # the status line's mean entropy: summed by this step's last pass (+2 ms)
                 # rather than by a pass of its own after it (5–12 ms)
                 self.filter.fused_entropy = bool(
@@ -750,6 +761,7 @@ class Runtime:
             d = np.diff(step_times)
             s.rate_hz = round(float(len(d) / (step_times[-1] - step_times[0])), 3)
             s.jitter_ms = round(float(np.std(d) * 1e3), 3)
+        s.filter_steps = s.steps - s.frames_left_out
         if start_lateness:
             late = np.asarray(start_lateness) * 1e3
             # (as fast as possible the loop sets the clock to each slot: every lateness 0)

@@ -113,10 +113,18 @@ def test_offer_leaves_the_frame_while_the_thread_is_busy_and_never_waits(monkeyp
         assert seen == [1, 3]                                 # frame 2 never computed
         gate.clear()
         w.offer(frame(4), 0.4, 0.0)                            # 3's evidence; 4 in flight
+        # a bounded wait takes a job that finishes within it
+        threading.Timer(0.1, gate.set).start()
+        job, taken = w.offer(frame(5), 0.5, 0.0, wait=3.0)
+        assert taken and job.frame.t == 4.0
+        w._done.wait(5.0)
+        gate.clear()
+        w.offer(frame(6), 0.6, 0.0)                            # 5's evidence; 6 in flight
+        assert w.offer(frame(7), 0.7, 0.0, wait=0.05) == (None, False)   # still busy
         with pytest.raises(TimeoutError, match="longer than 0.2 s"):
             deadline = time.monotonic() + 3.0
             while time.monotonic() < deadline:
-                w.offer(frame(5), 0.5, 0.0, timeout=0.2)
+                w.offer(frame(8), 0.8, 0.0, timeout=0.2)
                 time.sleep(0.02)
     finally:
         gate.set()

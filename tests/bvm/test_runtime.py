@@ -214,17 +214,17 @@ def test_as_fast_as_it_can_the_loop_and_depth_threads_split_the_cores(monkeypatc
 
 
 def test_in_real_time_a_slow_depth_thread_does_not_hold_the_step_grid(monkeypatch):
-    """Stereo slower than the step period (250 ms a frame at 10 Hz): the steps keep their
-    slots and go on without the frames the busy depth thread cannot take, whose evidence
-    comes at a later step; blocking on it would give ~4 steps a second. (The bound leaves
-    room for a loaded machine: the host's pauses cost a slot now and then.)"""
+    """Stereo much slower than the step period (400 ms a frame at 10 Hz): the steps keep
+    their slots and go on without the frames the busy depth thread cannot take, whose
+    evidence comes at a later step; blocking on it would give ~2.5 steps a second. (The
+    bounds leave room for a loaded machine: the host's pauses cost a slot now and then.)"""
     import time as _time
 
     from impep import vision
     real = vision.cyclopean_depth
 
     def slow(*a, **k):
-        _time.sleep(0.25)
+        _time.sleep(0.4)
         return real(*a, **k)
 
     r = rig()
@@ -233,14 +233,14 @@ def test_in_real_time_a_slow_depth_thread_does_not_hold_the_step_grid(monkeypatc
         rt = Runtime(r, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
                      imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
                      scenario="lab")
-        rt.warm_up()
         monkeypatch.setattr(vision, "cyclopean_depth", slow)
-        s = rt.run(2.0)
+        s = rt.run(3.0)
     finally:
         opened.close()
-    assert s.steps >= 14, (s.steps, s.late_slots)
-    assert s.frames_left_out >= s.steps // 3
-    assert len(rt._stage["depth_thread"]) >= 4          # the evidence still arrives
+    assert s.steps >= 20, (s.steps, s.late_slots)           # of 30 (blocking: ~8)
+    assert s.frames_left_out >= s.steps // 2
+    assert s.filter_steps == s.steps - s.frames_left_out == rt.filter.steps
+    assert len(rt._stage["depth_thread"]) >= 3              # the evidence still arrives
     assert not s.failed
 
 
