@@ -466,8 +466,8 @@ class Runtime:
         if self.depth_worker is not None:
             # this frame goes to the depth thread; the previous frame's vision evidence comes
             # back, in the map's frame of the step that handed it over: moved by the cells the
-            # map turned since. In real time the step does not wait for it: while the thread
-            # is still busy this frame is left out and the evidence comes at a later step
+            # map turned since. In real time the step waits for it a bounded time only: if the
+            # thread is still busy then, this frame is left out and the evidence comes later
             self._depth_shift += si
             if self.fast:
                 job, taken = self.depth_worker.swap(frame, pan, tilt), True
@@ -478,7 +478,6 @@ class Runtime:
                             - self.clock.now()) / getattr(self.clock, "rate", 1.0)
                 job, taken = self.depth_worker.offer(frame, pan, tilt, wait=wait)
             t0 = self._timed("stereo_wait", t0)
-            shift = self._depth_shift
             if not taken:
                 # no new visual evidence: the map only turns with the head. A filter step
                 # without it would be a bare prediction for every cell in view, which the
@@ -492,7 +491,8 @@ class Runtime:
                 if self.record is not None:
                     self.record.log_step(t, frame, self.filter, None, pan, 0.0)
                 return
-            self._depth_shift = 0              # this frame's evidence: in this step's frame
+            # this frame's evidence will be in this step's frame
+            shift, self._depth_shift = self._depth_shift, 0
             if job is not None:
                 self._stage["depth_thread"].append(job.compute_ms)
                 l1, l0 = (shift_like_map(a, shift, 0, self.grid.wraps_theta)

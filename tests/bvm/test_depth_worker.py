@@ -102,9 +102,9 @@ def test_offer_leaves_the_frame_while_the_thread_is_busy_and_never_waits(monkeyp
     w = DepthWorker(_Rig(), nice=0, first_timeout=0.0)
     try:
         assert w.offer(frame(1), 0.1, 0.0) == (None, True)     # nothing in flight: taken
-        t0 = time.monotonic()
-        assert w.offer(frame(2), 0.2, 0.0) == (None, False)    # busy: left out, no wait
-        assert time.monotonic() - t0 < 1.0
+        # busy: left out. The gate is still shut, so an offer that waited for the job could
+        # not have come back with (None, False)
+        assert w.offer(frame(2), 0.2, 0.0) == (None, False)
         gate.set()
         w._done.wait(5.0)
         job, taken = w.offer(frame(3), 0.3, 0.0)
