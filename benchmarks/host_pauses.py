@@ -67,15 +67,15 @@ class HostPauseProbe:
         self.t0 = time.monotonic()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc_info) -> None:
         self.t1 = time.monotonic()
         try:
             out, _ = self._proc.communicate(timeout=10.0)
             d = json.loads(out.strip().splitlines()[-1])
             self.realtime = bool(d["realtime"])
             self.pauses = [(a, b) for a, b in d["pauses"] if a >= self.t0]
-        except (subprocess.TimeoutExpired, ValueError, IndexError) as exc:
-            self.failed = f"the probe gave no result ({type(exc).__name__})"
+        except (subprocess.TimeoutExpired, ValueError, IndexError) as err:
+            self.failed = f"the probe gave no result ({type(err).__name__})"
             self._proc.kill()
             self._proc.wait()
 

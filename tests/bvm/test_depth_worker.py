@@ -1,7 +1,6 @@
 """The depth thread: one frame in flight, its evidence one step late, errors handed over,
 the same map as the loop computing depth in its own step (up to that step of latency)."""
 
-import math
 import os
 import threading
 import time
