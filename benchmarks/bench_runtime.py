@@ -1,6 +1,7 @@
 """The live loop's speed: the perception pipeline alone, and the whole loop on the fake rig.
 
     python benchmarks/bench_runtime.py [--steps 60] [--live 15] [--scenario two_speakers]
+    python benchmarks/bench_runtime.py --pipelined-only --repeats 15 --live 0
 
 1. Pipeline alone (devices excluded): frames and cue vectors are rendered first; then each step
    runs egomotion, cyclopean depth, the vision and auditory sensor models, the filter step and
@@ -21,6 +22,13 @@ import sys
 import time
 
 import numpy as np
+
+
+def _process_cpu_s() -> float:
+    """CPU time (user + system, s) of this process's threads so far."""
+    import resource
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def _stats(v):
@@ -79,8 +87,9 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
         times = {k: [] for k in ("egomotion", "stereo", "vision_model", "auditory_model",
                                  "filter", "exploration", "total")}
         last = (pan, tilt)
-        # one warm-up step compiles the kernels
-        for k, ((frame, (p, t)), cues) in enumerate([(frames[0], cue_sets[0])] +
+        # one warm-up step loads the kernels, the auditory ones with the first cues heard
+        heard = next((c for c in cue_sets if c), [])
+        for k, ((frame, (p, t)), cues) in enumerate([(frames[0], heard)] +
                                                    list(zip(frames, cue_sets))):
             t0 = time.perf_counter()
             filt.rotate_head(p - last[0], t - last[1])
@@ -139,10 +148,13 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
                                  "depth_thread")}
         last = frames[0][1]
         t_start = None
+        z = np.zeros(grid.shape, np.float32)        # the auditory kernels loaded untimed
+        add_audition(z, z.copy(), audition, next((c for c in cue_sets if c), []))
         try:
             for k, ((frame, (p, t)), cues) in enumerate(zip(frames, cue_sets)):
                 if k == 3:                   # three warm-up steps compile the kernels
                     t_start = time.perf_counter()
+                    cpu_start = _process_cpu_s()
                     times = {n: [] for n in times}
                 si, _ = filt.rotate_head(p - last[0], t - last[1])
                 last = (p, t)
@@ -166,11 +178,13 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
                                    ("filter", t2, t3), ("exploration", t3, t4)):
                     times[name].append((b - a) * 1e3)
             wall = time.perf_counter() - t_start
+            cpu = _process_cpu_s() - cpu_start
         finally:
             worker.close()
             if counts is not None:
                 counts.restore()
         times["rate_hz"] = steps / wall
+        times["cpu_ms_per_frame"] = cpu / steps * 1e3
         return times
     finally:
         opened.close()
@@ -247,6 +261,9 @@ def main(argv=None) -> int:
     ap.add_argument("--live", type=float, default=15.0, metavar="S")
     ap.add_argument("--scenario", default="two_speakers")
     ap.add_argument("--repeats", type=int, default=3, help="interleaved pipelined runs")
+    ap.add_argument("--pipelined-only", action="store_true",
+                    help="only the pipelined runs of the default rig (--repeats of them; the "
+                         "host's speed drifts, so many runs give the distribution)")
     args = ap.parse_args(argv)
     print(f"# live loop benchmark (load average {os.getloadavg()[0]:.2f}, "
           f"{os.cpu_count()} cores; the host's speed: reference filter step "
@@ -261,27 +278,31 @@ def main(argv=None) -> int:
                                                               height=240, focal_px=350.0)),
         "640x480, 9 motions": replace(base, bvm=replace(base.bvm, motions=9)),
     }
-    rows = {name: pipeline(args.scenario, args.steps, rig) for name, rig in variants.items()}
-    print("## Perception pipeline alone, seed's map size (324,000 cells × 27 motions)\n")
-    print("| stage | " + " | ".join(f"{m}: mean ms | p95 ms" for m in rows) + " |")
-    print("|---|" + "---|---|" * len(rows))
-    for stage in ("egomotion", "stereo", "vision_model", "auditory_model", "filter",
-                  "exploration", "total"):
-        cells = []
-        for m in rows:
-            cells += list(_stats(rows[m][stage]))
-        print(f"| {stage} | " + " | ".join(cells) + " |")
-    print("| rate (1 / mean total) | " + " | ".join(
-        f"{1e3 / np.mean(t['total']):.1f} Hz | " for t in rows.values()) + "")
-    print("\nGoal ≥ 30 Hz at the seed's map size; the seed's GPU loop ran at 6–10 Hz.")
+    if not args.pipelined_only:
+        rows = {name: pipeline(args.scenario, args.steps, rig) for name, rig in variants.items()}
+        print("## Perception pipeline alone, seed's map size (324,000 cells × 27 motions)\n")
+        print("| stage | " + " | ".join(f"{m}: mean ms | p95 ms" for m in rows) + " |")
+        print("|---|" + "---|---|" * len(rows))
+        for stage in ("egomotion", "stereo", "vision_model", "auditory_model", "filter",
+                      "exploration", "total"):
+            cells = []
+            for m in rows:
+                cells += list(_stats(rows[m][stage]))
+            print(f"| {stage} | " + " | ".join(cells) + " |")
+        print("| rate (1 / mean total) | " + " | ".join(
+            f"{1e3 / np.mean(t['total']):.1f} Hz | " for t in rows.values()) + "")
+        print("\nGoal ≥ 30 Hz at the seed's map size; the seed's GPU loop ran at 6–10 Hz.")
     pvariants = dict(variants)
     pvariants["640x480, 27 motions, cores not split"] = replace(
         base, runtime=replace(base.runtime, split_cores="never"))
+    if args.pipelined_only:
+        pvariants = {"640x480, 27 motions": base}
     # interleaved repeats: the host's slow phases then fall on every variant alike
     runs = {name: [] for name in pvariants}
     for _ in range(args.repeats):
         for name, rig in pvariants.items():
-            runs[name].append(pipelined(args.scenario, args.steps, rig))
+            ref = reference_step_ms(5)          # the host's speed just before the run
+            runs[name].append(pipelined(args.scenario, args.steps, rig) | {"ref_ms": ref})
     prow = {name: _median_run(r) for name, r in runs.items()}
     print("\n## The same, pipelined as the live loop runs it (depth thread)\n")
     every = "; ".join(f"{m}: " + ", ".join(f"{t['rate_hz']:.1f}" for t in r)
@@ -300,6 +321,21 @@ def main(argv=None) -> int:
             cells += list(_stats(prow[m][stage]))
         print(f"| {stage} | " + " | ".join(cells) + " |")
     print("| throughput | " + " | ".join(f"{t['rate_hz']:.1f} Hz | " for t in prow.values()))
+    print("\nEach run: its throughput, the CPU time its frames took (both threads, per frame: the "
+          "same work each run, so it moves with the speed the host gives this machine's cores) "
+          "and the host's speed just before it (reference filter step):\n")
+    print("| variant | run | Hz | CPU ms per frame | reference step ms |\n|---|---|---|---|---|")
+    for m, r in runs.items():
+        for i, t in enumerate(r):
+            print(f"| {m} | {i + 1} | {t['rate_hz']:.1f} | {t['cpu_ms_per_frame']:.1f} | "
+                  f"{t['ref_ms']:.1f} |")
+    print("\n| variant | runs | median Hz | quartiles Hz | min – max Hz | runs ≥ 30 Hz |\n"
+          "|---|---|---|---|---|---|")
+    for m, r in runs.items():
+        hz = np.array([t["rate_hz"] for t in r])
+        q1, q2, q3 = np.percentile(hz, [25, 50, 75])
+        print(f"| {m} | {len(hz)} | {q2:.1f} | {q1:.1f} – {q3:.1f} | {hz.min():.1f} – "
+              f"{hz.max():.1f} | {int(np.count_nonzero(hz >= 30))} |")
     if args.live > 0:
         from host_pauses import HostPauseProbe, describe
         with HostPauseProbe() as idle:
