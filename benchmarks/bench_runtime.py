@@ -38,7 +38,9 @@ def _stats(v):
 
 def recorded_inputs(opened, steps: int) -> tuple[list, list]:
     """``steps`` stereo frames (rendered now, so that rendering is not timed) with the PTU's
-    position, and the active cue vectors of 0.1 s of audio after each; the head panning."""
+    position, and the active cue vectors of 0.1 s of audio after each; the head panning.
+    The callers close the devices afterwards: the fake IMU's link thread, unread, would
+    otherwise retry its full pipe every millisecond while the pipeline is timed."""
     from impep.audition import CueStream
 
     # a single controller here: let the fakes drive the simulated clock themselves
@@ -76,13 +78,15 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
     try:
         pan, tilt = opened.ptu.position()
         frames, cue_sets = recorded_inputs(opened, steps)
+        limits = opened.ptu.limits
+        opened.close()          # devices excluded: none of their threads runs while timed
         grid = Grid.from_config(rig.bvm)
         filt = OccupancyFilter.from_config(rig.bvm, grid)
         vision = VisionModel(grid, prior=rig.bvm.prior_occupancy)
         audition = AuditoryModel(grid, opened.cue_table)
         explorer = Explorer(grid)
         explorer.attach(filt)               # as the live loop does
-        chooser = GazeChooser(grid, opened.ptu.limits)
+        chooser = GazeChooser(grid, limits)
         srig = opened.stereo_rig
         times = {k: [] for k in ("egomotion", "stereo", "vision_model", "auditory_model",
                                  "filter", "exploration", "total")}
@@ -132,12 +136,14 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
     opened = open_rig(rig, fake=True, scenario=scenario, rate=math.inf)
     try:
         frames, cue_sets = recorded_inputs(opened, steps + 3)
+        limits = opened.ptu.limits
+        opened.close()          # devices excluded: none of their threads runs while timed
         grid = Grid.from_config(rig.bvm)
         filt = OccupancyFilter.from_config(rig.bvm, grid)
         audition = AuditoryModel(grid, opened.cue_table)
         explorer = Explorer(grid)
         explorer.attach(filt)               # as the live loop does
-        chooser = GazeChooser(grid, opened.ptu.limits)
+        chooser = GazeChooser(grid, limits)
         # as fast as it can: throughput-bound, so "auto" splits the cores
         loop_threads, depth_threads = thread_counts(rig.runtime.split_cores, True)
         worker = DepthWorker(opened.stereo_rig.with_settings(),
