@@ -142,6 +142,36 @@ def confidence_combine(disparity, lr_error, use_lr, mean, mean_sq, n_w, sum_d, s
             out[i, j] = lam
 
 
+# atan in float32 without a library call, so that the reprojection loop vectorises (two
+# scalar libm atan2 calls a pixel made it 2.2 ms at the matcher's 320 × 240; 0.15 ms so): the
+# argument reduced to [−tan π/8, tan π/8] by atan x = π/2 + atan(−1/x) and
+# atan x = π/4 + atan((x − 1)/(x + 1)), then an odd degree-9 polynomial. The reduction and the
+# coefficients are those of the Cephes library's atanf (S. L. Moshier); max error 2.4e-7 rad
+# against math.atan2 (tests/vision/test_stereo_kernels.py).
+_PI_2 = np.float32(math.pi / 2)
+_PI_4 = np.float32(math.pi / 4)
+_TAN_3PI_8 = np.float32(2.414213562373095)
+_TAN_PI_8 = np.float32(0.4142135623730950)
+_AT0, _AT1 = np.float32(8.05374449538e-2), np.float32(-1.38776856032e-1)
+_AT2, _AT3 = np.float32(1.99777106478e-1), np.float32(-3.33329491539e-1)
+
+
+@njit(error_model="numpy", inline="always", nogil=True)
+def atan2_pos(num, den):
+    """atan2(num, den) for float32 ``den`` > 0 (a line of sight in front of the camera),
+    branch-free so that a loop over pixels vectorises."""
+    x = num / den
+    ax = abs(x)
+    big = ax > _TAN_3PI_8
+    mid = ax > _TAN_PI_8
+    one = np.float32(1.0)
+    t = -one / ax if big else ((ax - one) / (ax + one) if mid else ax)
+    y0 = _PI_2 if big else (_PI_4 if mid else np.float32(0.0))
+    z = t * t
+    r = y0 + (((_AT0 * z + _AT1) * z + _AT2) * z + _AT3) * z * t + t
+    return r if x >= np.float32(0.0) else -r
+
+
 @njit(error_model="numpy", cache=True, nogil=True)
 def reproject(disparity, confidence, u, v, min_conf, doff, cx, cy, f, baseline, sigma_min,
               theta, phi, rho, sigma, disp_out, lam_out):
@@ -149,27 +179,33 @@ def reproject(disparity, confidence, u, v, min_conf, doff, cx, cy, f, baseline, 
     depth_from_disparity`): pixel (u[j], v[i]) (full-resolution px) with disparity δ' and
     confidence λ ≥ ``min_conf`` → θ = atan2(−x, f), φ = atan2(−y, √(x² + f²)),
     ρ = (b/δ) √(x² + y² + f²), σρ = σmin/λ, with δ = δ' + doff, x = u − cx − δ/2,
-    y = v − cy; NaN (λ 0) where there is no depth or δ ≤ 0."""
+    y = v − cy; NaN (λ 0) where there is no depth or δ ≤ 0. float32 throughout; every
+    pixel is computed and the invalid ones then replaced (selects, not branches: the loop
+    vectorises)."""
     h, w = disparity.shape
+    nan = np.float32(np.nan)
+    inf = np.float32(np.inf)
+    zero = np.float32(0.0)
+    mc, do = np.float32(min_conf), np.float32(doff)
+    cx_, cy_ = np.float32(cx), np.float32(cy)
+    f_, b_, s_ = np.float32(f), np.float32(baseline), np.float32(sigma_min)
+    ff = f_ * f_
     for i in range(h):
-        y = v[i] - cy
+        y = v[i] - cy_
+        yy = y * y
         for j in range(w):
             d = disparity[i, j]
             lam = confidence[i, j]
-            delta = d + doff
-            if not (math.isfinite(d) and lam >= min_conf and delta > 0):
-                theta[i, j] = np.nan
-                phi[i, j] = np.nan
-                rho[i, j] = np.nan
-                sigma[i, j] = np.nan
-                disp_out[i, j] = np.nan
-                lam_out[i, j] = 0.0
-                continue
-            x = u[j] - cx - 0.5 * delta
-            hxz = math.sqrt(x * x + f * f)
-            rho[i, j] = math.sqrt(hxz * hxz + y * y) * (baseline / delta)
-            theta[i, j] = math.atan2(-x, f)
-            phi[i, j] = math.atan2(-y, hxz)
-            sigma[i, j] = sigma_min / lam
-            disp_out[i, j] = d
-            lam_out[i, j] = lam
+            delta = d + do
+            ok = (abs(d) < inf) & (lam >= mc) & (delta > zero)     # False for NaN too
+            x = u[j] - cx_ - np.float32(0.5) * delta
+            hxz = math.sqrt(x * x + ff)
+            r = math.sqrt(hxz * hxz + yy) * (b_ / delta)
+            th = atan2_pos(-x, f_)
+            ph = atan2_pos(-y, hxz)
+            theta[i, j] = th if ok else nan
+            phi[i, j] = ph if ok else nan
+            rho[i, j] = r if ok else nan
+            sigma[i, j] = s_ / lam if ok else nan
+            disp_out[i, j] = d if ok else nan
+            lam_out[i, j] = lam if ok else zero
