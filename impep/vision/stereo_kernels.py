@@ -15,6 +15,8 @@ import math
 import numpy as np
 from numba import njit
 
+from impep.kernel_math import exp_neg_run
+
 
 @njit(error_model="numpy", cache=True, nogil=True)
 def valid_disparity(raw, lo, hi, out):
@@ -120,26 +122,47 @@ def confidence_combine(disparity, lr_error, use_lr, mean, mean_sq, n_w, sum_d, s
                        residual, use_residual, lr_sigma, texture_dn, smooth_px, r0, out):
     """λ per pixel from the window statistics (see :func:`impep.vision.stereo.confidence`):
     the left-right, texture, smoothness, coverage and matching-residual factors; 0 where the
-    disparity is NaN. ``use_lr`` False: no left-right residual (the factor is 1)."""
+    disparity is NaN. ``use_lr`` False: no left-right residual (the factor is 1).
+
+    Branch-free in two vectorised passes: the rational factors and the sum of the two
+    exponents, then one exp per pixel (:func:`impep.kernel_math.exp_neg_run`, 2.3e-7
+    relative; a library exp a pixel kept the loop scalar: 1.0 ms at 320 × 240)."""
     h, w = disparity.shape
-    t2 = texture_dn * texture_dn
-    s2 = smooth_px * smooth_px
+    zero = np.float32(0.0)
+    t2 = np.float32(texture_dn * texture_dn)
+    inv_s2 = np.float32(1.0 / (smooth_px * smooth_px))
+    inv_lr = np.float32(1.0 / lr_sigma)
+    inv_r0 = np.float32(1.0 / r0)
+    inf = np.float32(np.inf)
+    arg = np.empty((h, w), np.float32)
+    scale = np.empty(h * w, np.int32)
     for i in range(h):
         for j in range(w):
-            if not math.isfinite(disparity[i, j]):
-                out[i, j] = 0.0
-                continue
-            var_i = max(mean_sq[i, j] - mean[i, j] * mean[i, j], 0.0)
-            n = max(n_w[i, j], 1e-6)
+            ok = abs(disparity[i, j]) < inf                 # False for NaN
+            m = mean[i, j]
+            var_i = max(mean_sq[i, j] - m * m, zero)
+            # the disparity's window moments in float64: d² ~ 10⁴ px² would leave a
+            # float32 variance of a few px² with 1e-4 of cancellation error
+            n = max(np.float64(n_w[i, j]), 1e-6)
             md = sum_d[i, j] / n
             var_d = max(sum_d2[i, j] / n - md * md, 0.0)
-            lam = var_i / (var_i + t2) / (1.0 + var_d / s2) * min(n * 1.25, 1.0)
+            lam = (var_i / (var_i + t2) / (np.float32(1.0) + np.float32(var_d) * inv_s2)
+                   * min(np.float32(n) * np.float32(1.25), np.float32(1.0)))
+            a = zero
             if use_lr:
-                e = lr_error[i, j] / lr_sigma
-                lam *= math.exp(-0.5 * e * e)
+                e = lr_error[i, j] * inv_lr
+                a -= np.float32(0.5) * e * e
             if use_residual:
-                lam *= math.exp(-residual[i, j] / r0)
-            out[i, j] = lam
+                a -= residual[i, j] * inv_r0
+            # an infinite left-right residual (no match in the right map) is λ = 0
+            ok2 = ok & (a > -inf)
+            out[i, j] = lam if ok2 else zero
+            arg[i, j] = a if ok2 else zero
+    flat = arg.reshape(h * w)
+    exp_neg_run(flat, scale)
+    for i in range(h):
+        for j in range(w):
+            out[i, j] *= arg[i, j]
 
 
 # atan in float32 without a library call, so that the reprojection loop vectorises (two

@@ -81,3 +81,35 @@ def test_reproject_matches_the_float64_formulas_and_marks_invalid_pixels():
         else:
             np.testing.assert_allclose(got[fin], want[fin], rtol=1e-6, err_msg=name)
     assert np.all(out[5][~np.isfinite(ref[0])] == 0.0)
+
+
+def test_confidence_combine_matches_the_float64_product_of_its_factors():
+    rng = np.random.default_rng(4)
+    h, w = 50, 70
+    d = rng.uniform(5, 60, (h, w)).astype(np.float32)
+    d[rng.random((h, w)) < 0.15] = np.nan
+    mean = rng.uniform(20, 200, (h, w)).astype(np.float32)
+    mean_sq = (mean.astype(np.float64) ** 2 + rng.uniform(0, 400, (h, w))).astype(np.float32)
+    n_w = rng.uniform(0, 1, (h, w)).astype(np.float32)
+    sum_d = (n_w * d).astype(np.float32)
+    sum_d2 = (n_w * (np.nan_to_num(d) ** 2 + rng.uniform(0, 4, (h, w)))).astype(np.float32)
+    sum_d = np.nan_to_num(sum_d)
+    lr = rng.uniform(0, 2, (h, w)).astype(np.float32)
+    lr[rng.random((h, w)) < 0.1] = np.inf          # no match in the right map
+    res = rng.uniform(0, 2, (h, w)).astype(np.float32)
+    sig, tdn, spx, r0 = 0.5, 3.0, 0.75, 0.1
+    out = np.empty((h, w), np.float32)
+    K.confidence_combine(d, lr, True, mean, mean_sq, n_w, sum_d, sum_d2, res, True, sig, tdn,
+                         spx, r0, out)
+    # the grey-level variance is a float32 difference in the kernel (as the images' window
+    # means are float32): the same here; the rest in float64
+    var_i = np.maximum(mean_sq - mean * mean, np.float32(0.0)).astype(np.float64)
+    n = np.maximum(n_w.astype(np.float64), 1e-6)
+    md = sum_d / n
+    var_d = np.maximum(sum_d2 / n - md * md, 0.0)
+    want = (var_i / (var_i + tdn ** 2) / (1.0 + var_d / spx ** 2) * np.minimum(n * 1.25, 1.0)
+            * np.exp(-0.5 * (lr.astype(np.float64) / sig) ** 2) * np.exp(-res / r0))
+    want = np.where(np.isfinite(d), want, 0.0)
+    assert np.all(out[~np.isfinite(d)] == 0.0) and np.all(out[np.isinf(lr)] == 0.0)
+    # float32 rational factors (~1e-6 relative) and the polynomial exp (2.3e-7)
+    np.testing.assert_allclose(out, want, rtol=1e-5, atol=1e-12)
