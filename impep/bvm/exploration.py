@@ -164,35 +164,64 @@ class GazeChooser:
         self.min_utility = float(min_utility)
         T, P = np.meshgrid(grid.theta_centres(), grid.phi_centres(), indexing="ij")
         c = np.cos(P)
-        self._dirs = np.stack([c * np.sin(T), np.sin(P), c * np.cos(T)], axis=-1)  # {E}
+        # float32: the chooser runs every step past the dwell, over every line of sight
+        self._dirs = np.stack([c * np.sin(T), np.sin(P), c * np.cos(T)],
+                              axis=-1).astype(np.float32)                 # {E}
         self.target: tuple[float, float] | None = None
         self.t_last = -math.inf
         self.shifts = 0
 
-    def _targets(self, pan: float, tilt: float) -> tuple[np.ndarray, np.ndarray]:
+    def _in_pt(self, pan: float, tilt: float) -> np.ndarray:
+        """Every line of sight's direction in {PT} (n_theta, n_phi, 3) float32."""
+        R = head_rotation(pan, tilt).astype(np.float32)
+        return self._dirs @ R.T
+
+    def _targets(self, pan: float, tilt: float, d: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
         """Head angles that put each line of sight on the gaze axis: with pan-then-tilt the
         gaze direction in {PT} is (sin p cos t, sin t, cos p cos t), so p = atan2(x, z),
-        t = asin(y) of the line of sight rotated into {PT}."""
-        d = self._dirs @ head_rotation(pan, tilt).T
+        t = asin(y) of the line of sight rotated into {PT} (``d``, if already made)."""
+        d = self._in_pt(pan, tilt) if d is None else d
         return np.arctan2(d[..., 0], d[..., 2]), np.arcsin(np.clip(d[..., 1], -1, 1))
 
-    def reachable(self, pan: float, tilt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        tp, tt = self._targets(pan, tilt)
+    def _target_of(self, i: int, j: int, pan: float, tilt: float) -> tuple[float, float]:
+        """The head angles of line of sight (i, j) in float64, held within the limits (the
+        float32 test of the whole map may admit one a rounding beyond them)."""
+        th, ph = self.grid.theta_centres()[i], self.grid.phi_centres()[j]
+        d = head_rotation(pan, tilt) @ np.array([math.cos(ph) * math.sin(th), math.sin(ph),
+                                                 math.cos(ph) * math.cos(th)])
+        (p0, p1), (t0, t1) = self.limits
+        return (min(max(math.atan2(d[0], d[2]), p0), p1),
+                min(max(math.asin(max(-1.0, min(1.0, d[1]))), t0), t1))
+
+    def reachable(self, pan: float, tilt: float, d: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        tp, tt = self._targets(pan, tilt, d)
         (p0, p1), (t0, t1) = self.limits
         return (tp >= p0) & (tp <= p1) & (tt >= t0) & (tt <= t1), tp, tt
 
-    def inhibition(self, t: float, pan: float, tilt: float) -> np.ndarray:
-        """(n_theta, n_phi) factor in [1 − strength, 1] on each line of sight."""
-        self.fixations = [(tf, d) for tf, d in self.fixations if t - tf < 3 * self.ior_time]
+    def inhibition(self, t: float, pan: float, tilt: float,
+                   d: np.ndarray | None = None) -> np.ndarray:
+        """(n_theta, n_phi) factor in [1 − strength, 1] on each line of sight: the product
+        over the recent fixations g of 1 − a_g exp(−angle²/2w²), angle² ≈ 2(1 − d·g) for
+        small angles, a_g = strength · exp(−age/ior_time). float32, all fixations in one
+        matrix product (per fixation in float64 it took 0.45 ms a fixation)."""
+        self.fixations = [(tf, g) for tf, g in self.fixations if t - tf < 3 * self.ior_time]
+        shape = self._dirs.shape[:2]
         if not self.fixations or self.ior_strength <= 0:
-            return np.ones(self._dirs.shape[:2])
-        d_pt = self._dirs @ head_rotation(pan, tilt).T
-        keep = np.ones(self._dirs.shape[:2])
-        for tf, g in self.fixations:
-            ang2 = 2.0 * (1.0 - np.clip(d_pt @ g, -1.0, 1.0))     # ≈ angle² for small angles
-            keep *= 1.0 - self.ior_strength * math.exp(-(t - tf) / self.ior_time) * np.exp(
-                -0.5 * ang2 / self.ior_width ** 2)
-        return keep
+            return np.ones(shape, np.float32)
+        d = self._in_pt(pan, tilt) if d is None else d
+        G = np.array([g for _, g in self.fixations], np.float32)              # (F, 3)
+        amp = np.array([self.ior_strength * math.exp(-(t - tf) / self.ior_time)
+                        for tf, _ in self.fixations], np.float32)
+        e = d.reshape(-1, 3) @ G.T                                            # cos angle
+        np.minimum(e, np.float32(1.0), out=e)
+        e -= np.float32(1.0)
+        e *= np.float32(1.0 / self.ior_width ** 2)           # −angle²/2w²
+        np.exp(e, out=e)
+        e *= -amp
+        e += np.float32(1.0)
+        return e.prod(axis=1).reshape(shape)
 
     def choose(self, t: float, utility: np.ndarray, pan: float, tilt: float,
                salience: np.ndarray | None = None,
@@ -205,15 +234,16 @@ class GazeChooser:
         gaze = (pan, tilt) if gaze is None else gaze
         if t - self.t_last < self.dwell:
             return None
-        ok, tp, tt = self.reachable(pan, tilt)
+        d = self._in_pt(pan, tilt)
+        ok, tp, tt = self.reachable(pan, tilt, d)
         score = utility if salience is None else utility + self.salience_weight * salience
-        u = np.where(ok, score * self.inhibition(t, pan, tilt), 0.0)
+        u = np.where(ok, score * self.inhibition(t, pan, tilt, d), 0.0)
         flat = int(np.argmax(u))
         i, j = np.unravel_index(flat, u.shape)
         best = float(u[i, j])
         if best < self.min_utility:
             return None
-        cand = (float(tp[i, j]), float(tt[i, j]))
+        cand = self._target_of(i, j, pan, tilt)
         if math.hypot(cand[0] - gaze[0], cand[1] - gaze[1]) < self.dead_zone:
             return None
         if self.target is not None:

@@ -196,3 +196,31 @@ def test_inhibition_of_return_moves_the_gaze_on(grid):
     g0.choose(0.5, u2, 0.0, 0.0)
     back = g0.choose(1.0, u3, 0.0, 0.0)
     assert back[0] == pytest.approx(grid.theta_centres()[ia], abs=1e-9)
+
+
+def test_inhibition_is_the_product_over_fixations_of_its_gaussian_dips(grid):
+    from impep.geometry import head_rotation
+    ch = GazeChooser(grid, ((-2.7, 2.7), (-0.5, 0.5)), ior_strength=0.8,
+                     ior_width=math.radians(12.0), ior_time=4.0)
+    rng = np.random.default_rng(2)
+    fix = []
+    for k in range(5):
+        p, q = rng.uniform(-2, 2), rng.uniform(-0.4, 0.4)
+        fix.append((0.8 * k, np.array([math.sin(p) * math.cos(q), math.sin(q),
+                                       math.cos(p) * math.cos(q)])))
+    ch.fixations = list(fix)
+    t, pan, tilt = 5.0, 0.4, -0.1
+    got = ch.inhibition(t, pan, tilt)
+    # float64, one fixation at a time, as the model reads
+    T, P = np.meshgrid(grid.theta_centres(), grid.phi_centres(), indexing="ij")
+    d = np.stack([np.cos(P) * np.sin(T), np.sin(P), np.cos(P) * np.cos(T)], -1)
+    d = d @ head_rotation(pan, tilt).T
+    want = np.ones(T.shape)
+    for tf, g in fix:
+        ang2 = 2.0 * (1.0 - np.clip(d @ g, -1.0, 1.0))
+        want *= 1.0 - 0.8 * math.exp(-(t - tf) / 4.0) * np.exp(-0.5 * ang2 / math.radians(12) ** 2)
+    assert want.min() < 0.5                      # some directions are well inhibited
+    np.testing.assert_allclose(got, want, atol=1e-5)    # float32 products of five factors
+    # a fixation older than three time constants is forgotten
+    ch.fixations = [(t - 12.5, fix[0][1])]
+    assert np.all(ch.inhibition(t, pan, tilt) == 1.0) and ch.fixations == []
