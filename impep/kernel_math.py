@@ -8,6 +8,8 @@ which LLVM vectorises.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -36,3 +38,44 @@ def exp_neg_run(x, scale):
         x[f] = ((((_Q5 * r + _Q4) * r + _Q3) * r + _Q2) * r + _Q1) * r + _Q0
     for f in range(x.size):
         x[f] *= sf[f]
+
+
+# atan in float32 without a library call, so that the reprojection loop vectorises (two
+# scalar libm atan2 calls a pixel made the stereo reprojection 2.2 ms at the matcher's
+# 320 × 240; 0.15 ms so): the
+# argument reduced to [−tan π/8, tan π/8] by atan x = π/2 + atan(−1/x) and
+# atan x = π/4 + atan((x − 1)/(x + 1)), then an odd degree-9 polynomial. The reduction and the
+# coefficients are those of the Cephes library's atanf (S. L. Moshier); max error 2.4e-7 rad
+# against math.atan2 (tests/vision/test_stereo_kernels.py).
+_PI_2 = np.float32(math.pi / 2)
+_PI_4 = np.float32(math.pi / 4)
+_TAN_3PI_8 = np.float32(2.414213562373095)
+_TAN_PI_8 = np.float32(0.4142135623730950)
+_AT0, _AT1 = np.float32(8.05374449538e-2), np.float32(-1.38776856032e-1)
+_AT2, _AT3 = np.float32(1.99777106478e-1), np.float32(-3.33329491539e-1)
+
+
+@njit(error_model="numpy", inline="always", nogil=True)
+def atan2_pos(num, den):
+    """atan2(num, den) for float32 ``den`` > 0 (a line of sight in front of the camera),
+    branch-free so that a loop over pixels vectorises."""
+    x = num / den
+    ax = abs(x)
+    big = ax > _TAN_3PI_8
+    mid = ax > _TAN_PI_8
+    one = np.float32(1.0)
+    t = -one / ax if big else ((ax - one) / (ax + one) if mid else ax)
+    y0 = _PI_2 if big else (_PI_4 if mid else np.float32(0.0))
+    z = t * t
+    r = y0 + (((_AT0 * z + _AT1) * z + _AT2) * z + _AT3) * z * t + t
+    return r if x >= np.float32(0.0) else -r
+
+
+@njit(error_model="numpy", inline="always", nogil=True)
+def atan2_f32(y, x):
+    """atan2(y, x) in float32 for any x (from :func:`atan2_pos`), in [−π, π]; NaN for
+    (0, 0)."""
+    a = atan2_pos(y, abs(x))
+    pi = np.float32(math.pi)
+    return a if x >= np.float32(0.0) else ((pi if y >= np.float32(0.0) else -pi) - a)
+

@@ -134,6 +134,13 @@ class Explorer:
                               util)
 
 
+def _times_transpose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b.T for a (..., 3) and b (m, 3) float32, as three broadcast multiply-adds: a matrix
+    product this thin starts OpenBLAS's thread pool, whose threads then spin (a third of both
+    cores in the live loop, perf 2026-12-12)."""
+    return (a[..., 0:1] * b[:, 0] + a[..., 1:2] * b[:, 1]) + a[..., 2:3] * b[:, 2]
+
+
 class GazeChooser:
     """Turns a utility map into a gaze target (pan, tilt), with damping.
 
@@ -174,14 +181,13 @@ class GazeChooser:
     def _in_pt(self, pan: float, tilt: float) -> np.ndarray:
         """Every line of sight's direction in {PT} (n_theta, n_phi, 3) float32."""
         R = head_rotation(pan, tilt).astype(np.float32)
-        return self._dirs @ R.T
+        return _times_transpose(self._dirs, R)
 
-    def _targets(self, pan: float, tilt: float, d: np.ndarray | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
+    def _targets(self, pan: float, tilt: float) -> tuple[np.ndarray, np.ndarray]:
         """Head angles that put each line of sight on the gaze axis: with pan-then-tilt the
         gaze direction in {PT} is (sin p cos t, sin t, cos p cos t), so p = atan2(x, z),
-        t = asin(y) of the line of sight rotated into {PT} (``d``, if already made)."""
-        d = self._in_pt(pan, tilt) if d is None else d
+        t = asin(y) of the line of sight rotated into {PT}."""
+        d = self._in_pt(pan, tilt)
         return np.arctan2(d[..., 0], d[..., 2]), np.arcsin(np.clip(d[..., 1], -1, 1))
 
     def _target_of(self, i: int, j: int, pan: float, tilt: float) -> tuple[float, float]:
@@ -194,34 +200,37 @@ class GazeChooser:
         return (min(max(math.atan2(d[0], d[2]), p0), p1),
                 min(max(math.asin(max(-1.0, min(1.0, d[1]))), t0), t1))
 
-    def reachable(self, pan: float, tilt: float, d: np.ndarray | None = None
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        tp, tt = self._targets(pan, tilt, d)
+    def reachable(self, pan: float, tilt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        tp, tt = self._targets(pan, tilt)
         (p0, p1), (t0, t1) = self.limits
         return (tp >= p0) & (tp <= p1) & (tt >= t0) & (tt <= t1), tp, tt
 
-    def inhibition(self, t: float, pan: float, tilt: float,
-                   d: np.ndarray | None = None) -> np.ndarray:
-        """(n_theta, n_phi) factor in [1 − strength, 1] on each line of sight: the product
-        over the recent fixations g of 1 − a_g exp(−angle²/2w²), angle² ≈ 2(1 − d·g) for
-        small angles, a_g = strength · exp(−age/ior_time). float32, all fixations in one
-        matrix product (per fixation in float64 it took 0.45 ms a fixation)."""
+    def _gaze_terms(self, t: float, pan: float, tilt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(reachable, inhibition), each (n_theta, n_phi), in one pass
+        (:func:`impep.bvm.explore_kernels.gaze_terms`; the numpy version took 2.7 ms a step
+        with four fixations, and its matrix products woke OpenBLAS's spinning threads)."""
+        from impep.bvm import explore_kernels
         self.fixations = [(tf, g) for tf, g in self.fixations if t - tf < 3 * self.ior_time]
-        shape = self._dirs.shape[:2]
-        if not self.fixations or self.ior_strength <= 0:
-            return np.ones(shape, np.float32)
-        d = self._in_pt(pan, tilt) if d is None else d
-        G = np.array([g for _, g in self.fixations], np.float32)              # (F, 3)
+        fix = self.fixations if self.ior_strength > 0 else []
+        G = np.array([g for _, g in fix], np.float32).reshape(len(fix), 3)
         amp = np.array([self.ior_strength * math.exp(-(t - tf) / self.ior_time)
-                        for tf, _ in self.fixations], np.float32)
-        e = d.reshape(-1, 3) @ G.T                                            # cos angle
-        np.minimum(e, np.float32(1.0), out=e)
-        e -= np.float32(1.0)
-        e *= np.float32(1.0 / self.ior_width ** 2)           # −angle²/2w²
-        np.exp(e, out=e)
-        e *= -amp
-        e += np.float32(1.0)
-        return e.prod(axis=1).reshape(shape)
+                        for tf, _ in fix], np.float32)
+        (p0, p1), (t0, t1) = self.limits
+        half = math.pi / 2
+        shape = self._dirs.shape[:2]
+        ok = np.empty(shape, np.bool_)
+        inhib = np.empty(shape, np.float32)
+        explore_kernels.gaze_terms(self._dirs, head_rotation(pan, tilt).astype(np.float32),
+                                   float(p0), float(p1), math.sin(max(t0, -half)),
+                                   math.sin(min(t1, half)), G, amp,
+                                   1.0 / self.ior_width ** 2, ok, inhib)
+        return ok, inhib
+
+    def inhibition(self, t: float, pan: float, tilt: float) -> np.ndarray:
+        """(n_theta, n_phi) factor in [1 − strength, 1] on each line of sight: the product
+        over the fixations g of the last 3 ``ior_time`` of 1 − a_g exp(−angle²/2w²),
+        angle² ≈ 2(1 − d·g) for small angles, a_g = strength · exp(−age / ior_time)."""
+        return self._gaze_terms(t, pan, tilt)[1]
 
     def choose(self, t: float, utility: np.ndarray, pan: float, tilt: float,
                salience: np.ndarray | None = None,
@@ -234,10 +243,9 @@ class GazeChooser:
         gaze = (pan, tilt) if gaze is None else gaze
         if t - self.t_last < self.dwell:
             return None
-        d = self._in_pt(pan, tilt)
-        ok, tp, tt = self.reachable(pan, tilt, d)
+        ok, inhib = self._gaze_terms(t, pan, tilt)
         score = utility if salience is None else utility + self.salience_weight * salience
-        u = np.where(ok, score * self.inhibition(t, pan, tilt, d), 0.0)
+        u = np.where(ok, score * inhib, 0.0)
         flat = int(np.argmax(u))
         i, j = np.unravel_index(flat, u.shape)
         best = float(u[i, j])

@@ -19,6 +19,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from impep.kernel_math import atan2_f32, exp_neg_run
+
 from .kernels import frontier_cell, neg_plogp_add
 
 
@@ -131,3 +133,42 @@ def frontier_utility_from_state(buf, rot, occ, wrap_theta, threshold, frontier, 
         for j in range(npf):
             f = frontier[g, j]
             grad[g, j] = _gradient_norm(ent, f, g, gb, j) if f >= 0 else 0.0
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
+def gaze_terms(dirs, R, pan_lo, pan_hi, sin_lo, sin_hi, G, amp, inv_w2, ok, inhib):
+    """Per line of sight (the gaze chooser's, :class:`impep.bvm.exploration.GazeChooser`):
+    whether the head can look along it, and its inhibition of return.
+
+    dirs (nT, nP, 3) float32 unit vectors in the map's frame; R (3, 3) float32 = head_rotation
+    (into {PT}); a direction d = R·dir is reachable when its pan atan2(d_x, d_z) is in
+    [pan_lo, pan_hi] and its tilt asin(d_y) in the limits, i.e. d_y in [sin_lo, sin_hi].
+    inhib = Π_f (1 − amp_f exp((min(d·G_f, 1) − 1) · inv_w2)) over the fixations G (F, 3)
+    (angle² ≈ 2(1 − cos), so the exponent is −angle²/2w²). ok (nT, nP) bool, inhib (nT, nP)
+    float32 written. One pass, no matrix product (OpenBLAS's threads spin after one) and
+    the exponentials a row at a time (impep.kernel_math.exp_neg_run)."""
+    nT, nP, _ = dirs.shape
+    F = G.shape[0]
+    arg = np.empty(max(F, 1) * nP, np.float32)
+    scale = np.empty(max(F, 1) * nP, np.int32)
+    one = np.float32(1.0)
+    for i in range(nT):
+        for j in range(nP):
+            a = dirs[i, j, 0]
+            b = dirs[i, j, 1]
+            c = dirs[i, j, 2]
+            x = R[0, 0] * a + R[0, 1] * b + R[0, 2] * c
+            y = R[1, 0] * a + R[1, 1] * b + R[1, 2] * c
+            z = R[2, 0] * a + R[2, 1] * b + R[2, 2] * c
+            p = atan2_f32(x, z)
+            ok[i, j] = (p >= pan_lo) & (p <= pan_hi) & (y >= sin_lo) & (y <= sin_hi)
+            for f in range(F):
+                cs = min(x * G[f, 0] + y * G[f, 1] + z * G[f, 2], one)
+                arg[f * nP + j] = (cs - one) * inv_w2
+        if F:
+            exp_neg_run(arg, scale)
+        for j in range(nP):
+            k = one
+            for f in range(F):
+                k *= one - amp[f] * arg[f * nP + j]
+            inhib[i, j] = k

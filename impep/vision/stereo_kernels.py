@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numba import njit
 
-from impep.kernel_math import exp_neg_run
+from impep.kernel_math import atan2_pos, exp_neg_run  # noqa: F401  (also K.atan2_pos)
 
 
 @njit(error_model="numpy", cache=True, nogil=True)
@@ -163,36 +163,6 @@ def confidence_combine(disparity, lr_error, use_lr, mean, mean_sq, n_w, sum_d, s
     for i in range(h):
         for j in range(w):
             out[i, j] *= arg[i, j]
-
-
-# atan in float32 without a library call, so that the reprojection loop vectorises (two
-# scalar libm atan2 calls a pixel made it 2.2 ms at the matcher's 320 × 240; 0.15 ms so): the
-# argument reduced to [−tan π/8, tan π/8] by atan x = π/2 + atan(−1/x) and
-# atan x = π/4 + atan((x − 1)/(x + 1)), then an odd degree-9 polynomial. The reduction and the
-# coefficients are those of the Cephes library's atanf (S. L. Moshier); max error 2.4e-7 rad
-# against math.atan2 (tests/vision/test_stereo_kernels.py).
-_PI_2 = np.float32(math.pi / 2)
-_PI_4 = np.float32(math.pi / 4)
-_TAN_3PI_8 = np.float32(2.414213562373095)
-_TAN_PI_8 = np.float32(0.4142135623730950)
-_AT0, _AT1 = np.float32(8.05374449538e-2), np.float32(-1.38776856032e-1)
-_AT2, _AT3 = np.float32(1.99777106478e-1), np.float32(-3.33329491539e-1)
-
-
-@njit(error_model="numpy", inline="always", nogil=True)
-def atan2_pos(num, den):
-    """atan2(num, den) for float32 ``den`` > 0 (a line of sight in front of the camera),
-    branch-free so that a loop over pixels vectorises."""
-    x = num / den
-    ax = abs(x)
-    big = ax > _TAN_3PI_8
-    mid = ax > _TAN_PI_8
-    one = np.float32(1.0)
-    t = -one / ax if big else ((ax - one) / (ax + one) if mid else ax)
-    y0 = _PI_2 if big else (_PI_4 if mid else np.float32(0.0))
-    z = t * t
-    r = y0 + (((_AT0 * z + _AT1) * z + _AT2) * z + _AT3) * z * t + t
-    return r if x >= np.float32(0.0) else -r
 
 
 @njit(error_model="numpy", cache=True, nogil=True)

@@ -221,6 +221,11 @@ def test_inhibition_is_the_product_over_fixations_of_its_gaussian_dips(grid):
         want *= 1.0 - 0.8 * math.exp(-(t - tf) / 4.0) * np.exp(-0.5 * ang2 / math.radians(12) ** 2)
     assert want.min() < 0.5                      # some directions are well inhibited
     np.testing.assert_allclose(got, want, atol=1e-5)    # float32 products of five factors
+    # the kernel's reachability (tilt compared through its sine) is the angles' test, but
+    # for float32 rounding on the limits' edge
+    ok, _ = ch._gaze_terms(t, pan, tilt)
+    assert np.count_nonzero(ok != ch.reachable(pan, tilt)[0]) <= 0.001 * ok.size
+    assert 0.2 * ok.size < np.count_nonzero(ok) < ok.size
     # a fixation older than three time constants is forgotten
     ch.fixations = [(t - 12.5, fix[0][1])]
     assert np.all(ch.inhibition(t, pan, tilt) == 1.0) and ch.fixations == []
