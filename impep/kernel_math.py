@@ -1,9 +1,9 @@
 """Vectorisable float32 maths for the numba kernels (imported by them, so lazily: this
 module imports numba).
 
-numba's ``math.exp`` is a scalar library call here, which keeps a loop around it scalar;
-these work on contiguous runs from the floats' bits, with integer and float arithmetic only,
-which LLVM vectorises.
+numba's ``math.exp``, ``math.log`` and ``math.atan2`` are scalar library calls here, which
+keep a loop around them scalar; these work from the floats' bits or by polynomials, with
+integer and float arithmetic only, which LLVM vectorises.
 """
 
 from __future__ import annotations
@@ -40,11 +40,58 @@ def exp_neg_run(x, scale):
         x[f] *= sf[f]
 
 
+# −p ln p and ln(1 + x) from the float's bits (the exploration's joint entropy, the
+# auditory model's log-sum-exp)
+#
+# ``np.log`` is not vectorised by numba on this machine, so log2(p) = e + log2(m) with
+# p = m·2^e, m ∈ [1, 2), and log2(m) ≈ (m − 1)·P5(m), a degree-5 polynomial fitted on [1, 2]
+# (Chebyshev fit converted to a power series with numpy.polynomial; max error 1.9e-5 in log2,
+# so an entropy is within 1.3e-5·Σp nats of the exact value). Integer and float arithmetic
+# only, which LLVM vectorises over a contiguous run.
+
+_C0, _C1, _C2 = np.float32(3.11075639), np.float32(-3.30890996), np.float32(2.58092798)
+_C3, _C4, _C5 = np.float32(-1.22147409), np.float32(0.31554175), np.float32(-0.0341732)
+_LN2 = np.float32(0.6931471805599453)
+
+
+@njit(error_model="numpy", fastmath=True, inline="always", nogil=True)
+def neg_plogp_add(row, acc, mant):
+    """acc[f] −= row[f] ln row[f] for a contiguous float32 ``row`` (values > 0); ``mant``:
+    int32 scratch of the same length."""
+    bits = row.view(np.int32)
+    mf = mant.view(np.float32)
+    for f in range(row.size):
+        mant[f] = (bits[f] & 0x007FFFFF) | 0x3F800000
+    for f in range(row.size):
+        e = np.float32(((bits[f] >> 23) & 0xFF) - 127)
+        m = mf[f]
+        poly = ((((_C5 * m + _C4) * m + _C3) * m + _C2) * m + _C1) * m + _C0
+        acc[f] -= row[f] * (e + (m - np.float32(1.0)) * poly) * _LN2
+
+
+@njit(error_model="numpy", fastmath=True, inline="always", nogil=True)
+def ln1p_run(x, mant):
+    """x[f] ← ln(1 + x[f]) in place for a contiguous float32 run of values in [0, 1]
+    (within 1.3e-5 of the exact value: the log2 polynomial above, on 1 + x ∈ [1, 2]);
+    ``mant``: int32 scratch of the same length."""
+    for f in range(x.size):
+        x[f] = np.float32(1.0) + x[f]
+    bits = x.view(np.int32)
+    mf = mant.view(np.float32)
+    for f in range(x.size):
+        mant[f] = (bits[f] & 0x007FFFFF) | 0x3F800000
+    for f in range(x.size):
+        e = np.float32(((bits[f] >> 23) & 0xFF) - 127)
+        m = mf[f]
+        poly = ((((_C5 * m + _C4) * m + _C3) * m + _C2) * m + _C1) * m + _C0
+        x[f] = (e + (m - np.float32(1.0)) * poly) * _LN2
+
+
 # atan in float32 without a library call, so that the reprojection loop vectorises (two
 # scalar libm atan2 calls a pixel made the stereo reprojection 2.2 ms at the matcher's
-# 320 × 240; 0.15 ms so): the
-# argument reduced to [−tan π/8, tan π/8] by atan x = π/2 + atan(−1/x) and
-# atan x = π/4 + atan((x − 1)/(x + 1)), then an odd degree-9 polynomial. The reduction and the
+# 320 × 240; 0.15 ms so): the argument reduced to [−tan π/8, tan π/8] by
+# atan x = π/2 + atan(−1/x) and atan x = π/4 + atan((x − 1)/(x + 1)), then an odd
+# degree-9 polynomial. The reduction and the
 # coefficients are those of the Cephes library's atanf (S. L. Moshier); max error 2.4e-7 rad
 # against math.atan2 (tests/vision/test_stereo_kernels.py).
 _PI_2 = np.float32(math.pi / 2)

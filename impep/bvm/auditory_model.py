@@ -134,9 +134,12 @@ class AuditoryModel:
         # the per-cell normalisation of the filter.
         mu = np.concatenate([mu_tau[..., None] * 1e6, mu_ild], axis=-1)
         sd = np.concatenate([sd_tau[..., None] * 1e6, sd_ild], axis=-1)
-        self._mu = np.ascontiguousarray(mu, np.float32)
-        self._inv = np.ascontiguousarray(1.0 / sd, np.float32)
         self._logsig = np.log(sd).astype(np.float32)
+        # the kernel's layout (D, S, Q, nT, nP): the cue channels outermost, so that each one is
+        # a contiguous pass over a run of columns (SIMD; channel-innermost, the 17 channels of
+        # a column were a short reduction each: 2.5 vs 1.4 ms a call on one thread)
+        self._mu = np.ascontiguousarray(np.moveaxis(mu, -1, 2), np.float32)
+        self._inv = np.ascontiguousarray(np.moveaxis(1.0 / sd, -1, 2), np.float32)
         # distance mapping: BVM distance centres → (d0, d1, weight of d1), linear in log ρ
         dist = t.distances
         rc = g.rho_centres()
@@ -163,6 +166,7 @@ class AuditoryModel:
         if ln is None:
             ln = (-(self._logsig * mask).sum(axis=-1)
                   - 0.5 * math.log(2 * math.pi) * mask.sum()).astype(np.float32)
+            ln = np.ascontiguousarray(ln)
             self._lognorm_cache = {key: ln}
         return ln
 
@@ -201,7 +205,7 @@ class AuditoryModel:
         if mask is None or mask.sum() == 0:       # nothing heard: no evidence
             return np.zeros(g.shape, np.float32), np.zeros(g.shape, np.float32)
         x = np.where(mask > 0, x, 0.0)
-        inv = self._inv if mask.all() else self._inv * mask
+        inv = self._inv if mask.all() else self._inv * mask[:, None, None]
         from impep.bvm import kernels
         # every cell is written by the kernel
         out0 = np.empty(g.shape, np.float32)

@@ -21,43 +21,14 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from impep.kernel_math import exp_neg_run  # noqa: F401  (also kernels.exp_neg_run)
+from impep.kernel_math import exp_neg_run, ln1p_run, neg_plogp_add  # noqa: F401
 
 # fast-math without "no NaN / no inf" (the kernels test for non-finite inputs)
 _FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
-# --------------------------------------------------------------------------------------------
-# −p ln p from the float's bits (for the joint entropy of the exploration)
-#
-# ``np.log`` is not vectorised by numba on this machine, so log2(p) = e + log2(m) with
-# p = m·2^e, m ∈ [1, 2), and log2(m) ≈ (m − 1)·P5(m), a degree-5 polynomial fitted on [1, 2]
-# (Chebyshev fit converted to a power series with numpy.polynomial; max error 1.9e-5 in log2,
-# so an entropy is within 1.3e-5·Σp nats of the exact value). Integer and float arithmetic
-# only, which LLVM vectorises over a contiguous run.
-
-_C0, _C1, _C2 = np.float32(3.11075639), np.float32(-3.30890996), np.float32(2.58092798)
-_C3, _C4, _C5 = np.float32(-1.22147409), np.float32(0.31554175), np.float32(-0.0341732)
-_LN2 = np.float32(0.6931471805599453)
-
-
-@njit(error_model="numpy", fastmath=True, inline="always", nogil=True)
-def neg_plogp_add(row, acc, mant):
-    """acc[f] −= row[f] ln row[f] for a contiguous float32 ``row`` (values > 0); ``mant``:
-    int32 scratch of the same length."""
-    bits = row.view(np.int32)
-    mf = mant.view(np.float32)
-    for f in range(row.size):
-        mant[f] = (bits[f] & 0x007FFFFF) | 0x3F800000
-    for f in range(row.size):
-        e = np.float32(((bits[f] >> 23) & 0xFF) - 127)
-        m = mf[f]
-        poly = ((((_C5 * m + _C4) * m + _C3) * m + _C2) * m + _C1) * m + _C0
-        acc[f] -= row[f] * (e + (m - np.float32(1.0)) * poly) * _LN2
-
-
-# exp(t) for t ≤ 0 over a run without a library call: impep.kernel_math (shared with the
-# depth pipeline's kernels)
+# exp, ln(1 + x) and −p ln p over runs without a library call (so that the loops around them
+# vectorise): impep.kernel_math, shared with the depth pipeline's and the gaze's kernels
 _INF = np.float32(np.inf)
 
 
@@ -812,37 +783,75 @@ def vision_finish(acc, wsum, out0, out1, e0, pixels_per_reading, readings_per_fr
 @njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def auditory_loglik(x, mu, inv_sigma, lognorm, d0, d1, wd, log_ps, log_1ps, weight,
                     out0, out1):
-    """x: (Q,) cues [τ, ΔL_1..ΔL_M]; mu, inv_sigma: (D, 2, nT, nP, Q) normal parameters per
-    calibration distance d and S (0: source elsewhere, 1: source here), already interpolated
-    in angle onto the BVM columns; lognorm: (D, 2, nT, nP) = −Σ_q log(σ_q √(2π));
-    d0, d1, wd: (N,) the two calibration distances around each BVM distance and the weight
-    of d1 (linear in log-distance): log P(Z | O) per calibration distance is interpolated.
-    out0, out1: (N, nT, nP)."""
-    D, _, nT, nP, Q = mu.shape
+    """x: (Q,) cues [τ, ΔL_1..ΔL_M]; mu, inv_sigma: (D, 2, Q, nT, nP) normal parameters per
+    calibration distance d, S (0: source elsewhere, 1: source here) and cue channel q,
+    already interpolated in angle onto the BVM columns; lognorm: (D, 2, nT, nP) =
+    −Σ_q log(σ_q √(2π)); d0, d1, wd: (N,) the two calibration distances around each BVM
+    distance and the weight of d1 (linear in log-distance): log P(Z | O) per calibration
+    distance is interpolated. out0, out1: (N, nT, nP).
+
+    The columns in 16 runs of consecutive ones, handed to the threads one at a time; in a run
+    each channel is one contiguous pass (float32 sums of squared z-scores), and the
+    log-sum-exp of the source term is one vectorised pass (impep.kernel_math)."""
+    D, _, Q, nT, nP = mu.shape
     N = d0.size
-    for i in prange(nT):
-        ll = np.empty((D, 2))
-        for j in range(nP):
-            for d in range(D):
-                for s in range(2):
-                    acc = 0.0
-                    m = mu[d, s, i, j]
-                    iv = inv_sigma[d, s, i, j]
-                    for q in range(Q):
-                        t = (x[q] - m[q]) * iv[q]
-                        acc += t * t
-                    ll[d, s] = lognorm[d, s, i, j] - 0.5 * acc
-                # O = 1: P(S=1|O=1) P(Z | S=1) + P(S=0|O=1) P(Z | S=0), in logs
-                p = log_ps + ll[d, 1]
-                q0 = log_1ps + ll[d, 0]
-                hi = max(p, q0)
-                ll[d, 1] = hi + math.log1p(math.exp(min(p, q0) - hi))
-            for k in range(N):
-                a = d0[k]
-                b = d1[k]
-                w = wd[k]
-                out0[k, i, j] = weight * ((1.0 - w) * ll[a, 0] + w * ll[b, 0])
-                out1[k, i, j] = weight * ((1.0 - w) * ll[a, 1] + w * ll[b, 1])
+    C = nT * nP
+    muf = mu.reshape(D, 2, Q, C)
+    ivf = inv_sigma.reshape(D, 2, Q, C)
+    lnf = lognorm.reshape(D, 2, C)
+    o0 = out0.reshape(N, C)
+    o1 = out1.reshape(N, C)
+    nch = 16
+    for c in prange(nch):
+        a = c * C // nch
+        b = (c + 1) * C // nch
+        L = b - a
+        ll = np.empty((D, 2, L), np.float32)
+        hi = np.empty(L, np.float32)
+        mant = np.empty(L, np.int32)
+        for d in range(D):
+            for s in range(2):
+                acc = ll[d, s]
+                acc[:] = 0.0
+                for q in range(Q):
+                    xq = np.float32(x[q])
+                    m = muf[d, s, q, a:b]
+                    iv = ivf[d, s, q, a:b]
+                    for j in range(L):
+                        t = (xq - m[j]) * iv[j]
+                        acc[j] += t * t
+                ln = lnf[d, s, a:b]
+                for j in range(L):
+                    acc[j] = ln[j] - np.float32(0.5) * acc[j]
+            # O = 1: P(S=1|O=1) P(Z | S=1) + P(S=0|O=1) P(Z | S=0), in logs: hi + ln(1 + e^−Δ)
+            # (exp and ln1p from the floats' bits, within 1.3e-5 nats; a library call each
+            # kept the loop scalar)
+            l0 = ll[d, 0]
+            l1 = ll[d, 1]
+            ps = np.float32(log_ps)
+            qs = np.float32(log_1ps)
+            for j in range(L):
+                hi[j] = max(ps + l1[j], qs + l0[j])
+            for j in range(L):
+                l1[j] = min(ps + l1[j], qs + l0[j]) - hi[j]
+            exp_neg_run(l1, mant)
+            ln1p_run(l1, mant)
+            for j in range(L):
+                l1[j] += hi[j]
+        for k in range(N):
+            w = np.float32(wd[k])
+            wa = np.float32(weight) * (np.float32(1.0) - w)
+            wb = np.float32(weight) * w
+            la0 = ll[d0[k], 0]
+            lb0 = ll[d1[k], 0]
+            la1 = ll[d0[k], 1]
+            lb1 = ll[d1[k], 1]
+            r0 = o0[k, a:b]
+            r1 = o1[k, a:b]
+            for j in range(L):
+                r0[j] = wa * la0[j] + wb * lb0[j]
+            for j in range(L):
+                r1[j] = wa * la1[j] + wb * lb1[j]
 
 
 @njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
