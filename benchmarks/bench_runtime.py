@@ -316,7 +316,8 @@ def main(argv=None) -> int:
     print("Stereo and the vision model of frame k on the depth thread while this thread moves "
           "the map with frame k − 1 (rig runtime.depth_thread); throughput in frames/s. The "
           "two threads split the cores between their parallel kernels and OpenCV (rig "
-          "runtime.split_cores; the last column: both on all cores). Of "
+          "runtime.split_cores" + ("" if args.pipelined_only else
+                                   "; the last column: both on all cores") + "). Of "
           f"{args.repeats} interleaved runs per column, the one with the median throughput "
           f"(every run, Hz: {every}).\n")
     print("| stage | " + " | ".join(f"{m}: mean ms | p95 ms" for m in prow) + " |")
