@@ -55,18 +55,29 @@ _LN2 = np.float32(0.6931471805599453)
 
 
 @njit(error_model="numpy", fastmath=True, inline="always", nogil=True)
+def _ln_of_bits(bits, m):
+    """ln p from p's float32 bits (int32) and its mantissa m ∈ [1, 2) as a float."""
+    e = np.float32(((bits >> 23) & 0xFF) - 127)
+    poly = ((((_C5 * m + _C4) * m + _C3) * m + _C2) * m + _C1) * m + _C0
+    return (e + (m - np.float32(1.0)) * poly) * _LN2
+
+
+@njit(error_model="numpy", fastmath=True, inline="always", nogil=True)
+def _mantissas(bits, mant):
+    """mant[f] ← the bits of p's mantissa as a float in [1, 2), p's bits in ``bits``."""
+    for f in range(bits.size):
+        mant[f] = (bits[f] & 0x007FFFFF) | 0x3F800000
+
+
+@njit(error_model="numpy", fastmath=True, inline="always", nogil=True)
 def neg_plogp_add(row, acc, mant):
     """acc[f] −= row[f] ln row[f] for a contiguous float32 ``row`` (values > 0); ``mant``:
     int32 scratch of the same length."""
     bits = row.view(np.int32)
     mf = mant.view(np.float32)
+    _mantissas(bits, mant)
     for f in range(row.size):
-        mant[f] = (bits[f] & 0x007FFFFF) | 0x3F800000
-    for f in range(row.size):
-        e = np.float32(((bits[f] >> 23) & 0xFF) - 127)
-        m = mf[f]
-        poly = ((((_C5 * m + _C4) * m + _C3) * m + _C2) * m + _C1) * m + _C0
-        acc[f] -= row[f] * (e + (m - np.float32(1.0)) * poly) * _LN2
+        acc[f] -= row[f] * _ln_of_bits(bits[f], mf[f])
 
 
 @njit(error_model="numpy", fastmath=True, inline="always", nogil=True)
@@ -78,13 +89,9 @@ def ln1p_run(x, mant):
         x[f] = np.float32(1.0) + x[f]
     bits = x.view(np.int32)
     mf = mant.view(np.float32)
+    _mantissas(bits, mant)
     for f in range(x.size):
-        mant[f] = (bits[f] & 0x007FFFFF) | 0x3F800000
-    for f in range(x.size):
-        e = np.float32(((bits[f] >> 23) & 0xFF) - 127)
-        m = mf[f]
-        poly = ((((_C5 * m + _C4) * m + _C3) * m + _C2) * m + _C1) * m + _C0
-        x[f] = (e + (m - np.float32(1.0)) * poly) * _LN2
+        x[f] = _ln_of_bits(bits[f], mf[f])
 
 
 # atan in float32 without a library call, so that the reprojection loop vectorises (two
