@@ -134,7 +134,8 @@ class AuditoryModel:
         # the per-cell normalisation of the filter.
         mu = np.concatenate([mu_tau[..., None] * 1e6, mu_ild], axis=-1)
         sd = np.concatenate([sd_tau[..., None] * 1e6, sd_ild], axis=-1)
-        self._logsig = np.log(sd).astype(np.float32)
+        # C order, as the kernel reshapes its lognorm (sd keeps the swapped axes' strides)
+        self._logsig = np.ascontiguousarray(np.log(sd), np.float32)
         # the kernel's layout (D, S, Q, nT, nP): the cue channels outermost, so that each one is
         # a contiguous pass over a run of columns (SIMD; channel-innermost, the 17 channels of
         # a column were a short reduction each: 2.5 vs 1.4 ms a call on one thread)
@@ -166,7 +167,6 @@ class AuditoryModel:
         if ln is None:
             ln = (-(self._logsig * mask).sum(axis=-1)
                   - 0.5 * math.log(2 * math.pi) * mask.sum()).astype(np.float32)
-            ln = np.ascontiguousarray(ln)
             self._lognorm_cache = {key: ln}
         return ln
 

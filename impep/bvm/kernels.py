@@ -396,7 +396,8 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, 
     with ``stats`` = 3 P(O = 1) and the exploration's frontier terms for the threshold
     ``thr`` into ``frontier``, ``grad``, ``free`` ((nT, nP), grid order; ``part`` (2, nT, nP)
     scratch; see :func:`_frontier_row`), the entropy summed only where those read it.
-    Returns (non-finite observations, distance runs summed for the frontier terms).
+    Returns (non-finite observations, and NaN state values should there ever be any (the
+    read-ahead sums them), distance runs summed for the frontier terms).
 
     The rows are split into ``edge6.shape[0]`` chunks, one per thread; each thread keeps the
     old slices it still needs in a small scratch (in cache, see :func:`_bof_row`), and the old
