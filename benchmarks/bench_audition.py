@@ -38,7 +38,7 @@ from scipy import signal as sps
 
 from impep.audition import BinauralUnit, Cochlea, CueStream
 from impep.fakes.audio import SPEED_OF_SOUND, BinauralRenderer, sphere_response, woodworth_delay
-from impep.fakes.world import Scenario, SoundSource, World
+from impep.fakes.sim.world import Scenario, SoundSource, World
 from impep.geometry import spherical_to_cartesian
 
 FS = 44100
@@ -155,7 +155,7 @@ def accuracy(n_buf: int) -> None:
     print(table(["az °", "mean θ̂ °", "max |Δaz| °"], rows))
 
     print("\n### τ under harder conditions, source at 30° left, 2 m\n")
-    from impep.fakes.world import SceneObject
+    from impep.fakes.sim.world import SceneObject
     wall = SceneObject("wall", "plane", np.array([0.0, 0.0, 3.0]), np.array([6.0, 3.0, 0.01]),
                        normal=np.array([0.0, 0.0, -1.0]))
     side = SceneObject("side", "plane", np.array([-1.5, 0.0, 0.0]), np.array([0.01, 3.0, 6.0]),
@@ -288,7 +288,7 @@ def jack_latency(seconds: float, period: int) -> tuple | None:
             if time.monotonic() > deadline or proc.poll() is not None:
                 return None
             time.sleep(0.1)
-        from impep.drivers.base import open_audio
+        from impep.drivers.registry import open_audio
         lat = []
         with open_audio("sounddevice://system", block=period, rescan=True) as dev:
             stream = CueStream(dev.samplerate)

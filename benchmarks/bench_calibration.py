@@ -154,7 +154,7 @@ def peers_table(runs: int) -> str:
     from impep.audition import BinauralUnit, binaural_cues
     from impep.calibration.binaural_plan import Measurement, SweepPlan, stimulus
     from impep.fakes.audio import open_fake_audio
-    from impep.fakes.world import World, load_scenario
+    from impep.fakes.sim.world import World, load_scenario
 
     rig = RigConfig()
     plan = SweepPlan.from_config(rig.binaural_calibration, rig.audio.samplerate)

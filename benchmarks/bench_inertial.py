@@ -147,7 +147,7 @@ def broad(dir_: Path, quick: bool):
 
 def fake_head_sweeps(duration: float, seed: int = 11):
     """Read the emulated MTi through the real driver while the fake PTU sweeps the head."""
-    from impep.fakes.world import SimClock, World
+    from impep.fakes.sim.world import SimClock, World
     from impep.fakes.xsens import open_fake_imu
 
     world = World(clock=SimClock(), seed=seed)          # as fast as possible, driven from here

@@ -62,7 +62,7 @@ def ptu_round_trips(ptu, seconds: float) -> tuple[list[float], list[float]]:
 
 def imu_local(seconds: float) -> list[float]:
     from impep.drivers import open_imu
-    from impep.fakes.world import World
+    from impep.fakes.sim.world import World
 
     w = World.from_scenario("lab", rate=1.0)
     imu = open_imu("fake://", world=w, rate_hz=100.0)
@@ -79,8 +79,8 @@ def imu_local(seconds: float) -> list[float]:
 
 
 def imu_served(port: int, seconds: float) -> tuple[list[float], list[float]]:
-    from impep.drivers import wire
-    from impep.drivers.zenoh_remote import keys, open_session, zenoh_config
+    from impep.net import wire
+    from impep.net.client import keys, open_session, zenoh_config
 
     lat = []
     session = open_session(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]), "bench")
@@ -100,9 +100,9 @@ def imu_served(port: int, seconds: float) -> tuple[list[float], list[float]]:
 
 
 def stereo_transport(seconds: float) -> tuple[float, float]:
-    from impep.drivers import wire
-    from impep.drivers.base import StereoFrame
-    from impep.drivers.zenoh_remote import open_session, zenoh_config
+    from impep.net import wire
+    from impep.drivers.samples import StereoFrame
+    from impep.net.client import open_session, zenoh_config
 
     port = free_port()
     pub_s = open_session(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]), "bench-pub")
@@ -158,7 +158,7 @@ def stereo_served(port: int, seconds: float) -> tuple[float, float]:
 
 def stereo_local(seconds: float) -> tuple[float, float]:
     from impep.drivers import open_stereo
-    from impep.fakes.world import World
+    from impep.fakes.sim.world import World
 
     w = World.from_scenario("lab", rate=1.0)
     cam = open_stereo("fake://", world=w, advance_clock=False)
@@ -196,7 +196,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=3.0, help="per measurement (default 3)")
     args = ap.parse_args(argv)
     from impep.drivers import open_pantilt
-    from impep.fakes.world import World
+    from impep.fakes.sim.world import World
 
     sec = args.seconds
     rows = []

@@ -61,7 +61,7 @@ def recorded_inputs(opened, steps: int) -> tuple[list, list]:
 def add_audition(l1: np.ndarray, l0: np.ndarray, audition, cues: list) -> None:
     """The step's cue vectors, pooled into one observation as the live loop does, added to
     the log-likelihoods in place."""
-    from impep.bvm.runtime import pool_cues
+    from impep.bvm.live.audition import pool_cues
     if cues:
         a1, a0 = audition.loglik(pool_cues(cues))
         l1 += a1
@@ -71,7 +71,7 @@ def add_audition(l1: np.ndarray, l0: np.ndarray, audition, cues: list) -> None:
 def pipeline(scenario: str, steps: int, rig) -> dict:
     from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
     from impep.bvm.exploration import Explorer, GazeChooser
-    from impep.bvm.session import open_rig
+    from impep.bvm.live import open_rig
     from impep.vision import cyclopean_depth
 
     opened = open_rig(rig, fake=True, scenario=scenario, rate=math.inf)
@@ -128,10 +128,10 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
     vision model of frame k on the depth thread while the map absorbs frame k − 1 on this
     one. Returns the throughput (frames/s) and this thread's stage times."""
     from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
-    from impep.bvm.depth_worker import DepthWorker, ParallelThreads, thread_counts
+    from impep.bvm.live.depth_worker import DepthWorker, ParallelThreads, thread_counts
     from impep.bvm.exploration import Explorer, GazeChooser
-    from impep.bvm.runtime import shift_like_map
-    from impep.bvm.session import open_rig
+    from impep.bvm.live.loop import shift_like_map
+    from impep.bvm.live import open_rig
 
     opened = open_rig(rig, fake=True, scenario=scenario, rate=math.inf)
     try:
@@ -201,8 +201,8 @@ def live(scenario: str, seconds: float) -> dict:
     each step's wall time, and the same without the host's pauses inside it."""
     from host_pauses import HostPauseProbe
 
-    from impep.bvm.runtime import Runtime
-    from impep.bvm.session import open_rig
+    from impep.bvm.live import Runtime
+    from impep.bvm.live import open_rig
     from impep.config import RigConfig
 
     rig = RigConfig()

@@ -33,9 +33,8 @@ import time
 import numpy as np
 
 from impep.calibration.stereo import Chessboard, calibrate, detect_view
-from impep.fakes.cameras import (StereoRenderer, calibration_poses, render_calibration_views,
-                                 rig_cameras)
-from impep.fakes.world import Scenario, SceneObject, World, load_scenario
+from impep.fakes.sim.camera_render import (StereoRenderer, calibration_poses, render_calibration_views, rig_cameras)
+from impep.fakes.sim.world import Scenario, SceneObject, World, load_scenario
 from impep.config import CameraConfig
 from impep.geometry import spherical_to_cartesian
 from impep.vision import StereoRig, cyclopean_depth

@@ -49,8 +49,8 @@ def add_stereo(sub: argparse._SubParsersAction) -> Body:
 def _fake_views(rig, board, n_views: int, seed: int):
     """The fake: the board at ``n_views`` scripted poses before the simulated head."""
     from impep.calibration.stereo import detect_view
-    from impep.fakes.cameras import StereoRenderer, calibration_poses, render_calibration_views
-    from impep.fakes.world import World, load_scenario
+    from impep.fakes.sim.camera_render import (StereoRenderer, calibration_poses, render_calibration_views)
+    from impep.fakes.sim.world import World, load_scenario
     world = World(load_scenario("empty"), geometry=rig.head_geometry(), seed=seed)
     renderer = StereoRenderer(world, rig.cameras)
     poses = calibration_poses(renderer, board, n_views, seed=seed)
@@ -67,17 +67,16 @@ def _fake_views(rig, board, n_views: int, seed: int):
 
 
 def _live_views(rig, board, n_views: int, timeout: float):
+    import math
+
+    import impep.drivers as drivers
     from impep.calibration.stereo import collect_live_views
-    from impep.drivers import base
-    url = rig.devices.stereo
-    if base.scheme_of(url) == "fake":       # the simulated rig of the file's scenario
-        from impep.fakes.cameras import open_fake_stereo
-        from impep.fakes.world import World
-        world = World.from_scenario(rig.devices.scenario, geometry=rig.head_geometry())
-        camera = open_fake_stereo(url, world=world, config=rig.cameras)
-    else:
-        camera = base.open_stereo(url, pair_tolerance=rig.cameras.pair_tolerance,
-                                  fps=rig.cameras.fps)
+    from impep.drivers.rig_devices import open_from_rig
+    world = None
+    if drivers.scheme_of(rig.devices.stereo) == "fake":   # the simulated rig of the scenario
+        from impep.fakes.sim.world import World
+        world = World.for_rig(rig, rate=math.inf)
+    camera = open_from_rig(rig, "stereo", world=world)
     try:
         print(f"move the {board.cols}x{board.rows} board in front of both cameras; "
               f"{n_views} views to take", file=sys.stderr)

@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a directory")
-    from impep.drivers.base import scheme_of
+    from impep.drivers.registry import scheme_of
     simulated = args.fake or scheme_of(rig.devices.ptu) == scheme_of(rig.devices.audio) == "fake"
     live_sessions = len(rig.binaural_calibration.distances) if sessions is None else len(sessions)
     if not simulated and live_sessions > 1 and not sys.stdin.isatty():

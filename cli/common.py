@@ -51,7 +51,7 @@ def run_main(prog: str, body: Body,
                         format="%(levelname)s %(name)s: %(message)s")
     # imported here so that `--help` never needs the heavy parts
     from impep.config import ConfigError
-    from impep.drivers.base import DeviceError
+    from impep.drivers.errors import DeviceError
 
     def fail(code: int, message: str) -> int:
         if verbose:

@@ -9,20 +9,12 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import sys
 from typing import Any, Callable, Sequence
 
 from .common import EXIT_FAILURE, EXIT_OK, Parser, UsageError, add_verbose, run_main
 
 PROG = "impep-run"
-
-# (kind, rig.devices attribute, opener name in impep.drivers.base, label)
-DEVICES = (("ptu", "ptu", "open_pantilt", "pan-tilt"),
-           ("imu", "imu", "open_imu", "inertial"),
-           ("audio", "audio", "open_audio", "audio"),
-           ("stereo", "stereo", "open_stereo", "stereo"))
-
 
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog=PROG, description="Run the IMPEP head: the BVM live loop with "
@@ -69,71 +61,36 @@ def _describe(info: dict[str, Any]) -> str:
     return ", ".join(f"{k} {v}" for k, v in info.items())
 
 
-def _backend_present(kind: str, url: str) -> bool:
-    from impep.drivers import base
-
-    table = base._BACKENDS[kind]
-    scheme = base.scheme_of(url)
-    target = table.get(scheme)
-    if target is None:
-        return True   # let the opener raise its clear "unknown scheme" error
-    return importlib.util.find_spec(target.split(":")[0]) is not None
-
-
 def check(rig, fake: bool, scenario: str | None, out: Callable[[str], None]) -> int:
     """Open, describe and close each device. Returns the exit code."""
-    from impep.drivers import base
+    import impep.drivers as drivers
+    from impep.drivers.rig_devices import device_url, open_from_rig
 
+    urls = {kind: "fake://" if fake else device_url(rig, kind) for kind in drivers.KINDS}
     world = None
-    urls = {kind: "fake://" if fake else getattr(rig.devices, attr)
-            for kind, attr, _, _ in DEVICES}
-    if any(base.scheme_of(u) == "fake" for u in urls.values()):
-        # one world for every fake, so they behave as one rig
-        from impep.fakes.world import World
-        # real time: streaming fakes pace themselves on the clock
-        world = World.from_scenario(scenario or rig.devices.scenario, rate=1.0,
-                                    geometry=rig.head_geometry())
+    if any(drivers.scheme_of(u) == "fake" for u in urls.values()):
+        from impep.fakes.sim.world import World
+        world = World.for_rig(rig, scenario)      # one world for every fake: one rig
     failures = 0
-    for kind, attr, opener, label in DEVICES:
+    for kind, spec in drivers.KINDS.items():
         url = urls[kind]
-        if not _backend_present(kind, url):
-            out(f"{label:9s} skipped  {url}: no {kind} backend in this version of impep")
-            continue
-        opts: dict[str, Any] = {"world": world} if base.scheme_of(url) == "fake" else {}
-        opts.update(_device_options(rig, kind, base.scheme_of(url) == "fake"))
-        try:
-            dev = getattr(base, opener)(url, **opts)
-        except base.DeviceError as exc:
-            failures += 1
-            out(f"{label:9s} FAILED   {exc}")
+        if not drivers.backend_present(kind, url):
+            out(f"{spec.label:9s} skipped  {url}: no {kind} backend in this version of impep")
             continue
         try:
-            out(f"{label:9s} ok       {_describe(dev.info())}")
-        except base.DeviceError as exc:
+            dev = open_from_rig(rig, kind, url=url, world=world)
+        except drivers.DeviceError as exc:
             failures += 1
-            out(f"{label:9s} FAILED   {exc}")
+            out(f"{spec.label:9s} FAILED   {exc}")
+            continue
+        try:
+            out(f"{spec.label:9s} ok       {_describe(dev.info())}")
+        except drivers.DeviceError as exc:
+            failures += 1
+            out(f"{spec.label:9s} FAILED   {exc}")
         finally:
             dev.close()
     return EXIT_FAILURE if failures else EXIT_OK
-
-
-def _device_options(rig, kind: str, fake: bool) -> dict[str, Any]:
-    """Driver options from the rig file (the fake takes the same ones)."""
-    if kind == "ptu":
-        return {"baudrate": rig.ptu.baudrate, "timeout": rig.ptu.timeout,
-                "pan_sign": rig.ptu.pan_sign, "tilt_sign": rig.ptu.tilt_sign}
-    if kind == "imu":
-        opts = {"rate_hz": rig.imu.rate_hz, "timeout": rig.imu.timeout}
-        if not fake:
-            opts.update(baudrate=rig.imu.baudrate, stopbits=rig.imu.stopbits)
-        return opts
-    if kind == "audio":
-        return {"samplerate": rig.audio.samplerate, "block": rig.audio.block,
-                "channels_in": tuple(rig.audio.channels_in)}
-    if kind == "stereo":
-        return {"config": rig.cameras} if fake else {"fps": rig.cameras.fps,
-                                                      "pair_tolerance": rig.cameras.pair_tolerance}
-    return {}
 
 
 def body(args: argparse.Namespace) -> int:
@@ -171,8 +128,7 @@ def live(rig, args: argparse.Namespace) -> int:
     import signal
     from pathlib import Path
 
-    from impep.bvm.runtime import Runtime
-    from impep.bvm.session import RigError, open_rig
+    from impep.bvm.live import RigError, Runtime, open_rig
 
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration {args.duration}: give a number of seconds > 0")
@@ -181,7 +137,7 @@ def live(rig, args: argparse.Namespace) -> int:
     speed = _speed(args.speed) if args.fake else 1.0
     record = None
     if args.record:
-        from impep.bvm.recording import RecordingUnavailable, RerunRecording
+        from impep.bvm.live.recording import RecordingUnavailable, RerunRecording
         try:
             record = RerunRecording(args.record)
         except RecordingUnavailable as exc:

@@ -1,4 +1,4 @@
-"""``impep-run --serve DEVICES``: the device host (see :mod:`impep.netserve`).
+"""``impep-run --serve DEVICES``: the device host (see :mod:`impep.net.host`).
 
     impep-run --serve all --config RIG.toml          serve the rig's devices on loopback
     impep-run --serve ptu,imu --fake                 serve the simulated rig's PTU and IMU
@@ -20,7 +20,6 @@ from typing import Any, Sequence
 from .common import EXIT_FAILURE, EXIT_OK, Parser, UsageError, add_verbose, run_main
 
 PROG = "impep-run"
-KINDS = ("ptu", "imu", "audio", "stereo")
 
 
 def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,6 +46,8 @@ def add_serve_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _kinds(text: str) -> list[str]:
+    from impep.drivers import KINDS
+
     if text.strip() == "all":
         return list(KINDS)
     kinds = [k.strip() for k in text.split(",") if k.strip()]
@@ -58,10 +59,10 @@ def _kinds(text: str) -> list[str]:
 
 
 def host_config(args: argparse.Namespace):
-    """The :class:`impep.netserve.HostConfig` the options ask for."""
+    """The :class:`impep.net.host.HostConfig` the options ask for."""
     import os
 
-    from impep.netserve import HostConfig, ServeError
+    from impep.net.host import HostConfig, ServeError
 
     tls: dict[str, Any] = {}
     for opt, key in (("tls_ca", "root_ca_certificate"), ("tls_cert", "listen_certificate"),
@@ -93,35 +94,24 @@ def host_config(args: argparse.Namespace):
 def open_devices(rig, kinds: list[str], fake: bool, scenario: str | None) -> dict[str, Any]:
     """Open ``kinds`` with their usual drivers (the simulated rig in real time when
     ``fake``). Closes what it opened if one fails."""
-    from impep.drivers import base
+    import impep.drivers as drivers
+    from impep.drivers.rig_devices import device_url, open_from_rig
 
-    from .run import DEVICES, _device_options
-
-    world = None
-    urls = {kind: "fake://" if fake else getattr(rig.devices, attr)
-            for kind, attr, _, _ in DEVICES}
-    if any(base.scheme_of(urls[k]) == "zenoh" for k in kinds):
+    urls = {kind: "fake://" if fake else device_url(rig, kind) for kind in kinds}
+    if any(drivers.scheme_of(u) == "zenoh" for u in urls.values()):
         raise UsageError("a served device cannot itself be zenoh:// (set the host's rig file "
                          "to the local ports)")
-    if any(base.scheme_of(urls[k]) == "fake" for k in kinds):
-        from impep.fakes.world import World
-        # real time: the fakes pace themselves on the clock, as real devices do
-        world = World.from_scenario(scenario or rig.devices.scenario, rate=1.0,
-                                    geometry=rig.head_geometry())
+    world = None
+    if any(drivers.scheme_of(u) == "fake" for u in urls.values()):
+        from impep.fakes.sim.world import World
+        world = World.for_rig(rig, scenario)
     opened: dict[str, Any] = {}
     try:
-        for kind, _attr, opener, _label in DEVICES:
-            if kind not in kinds:
-                continue
-            is_fake = base.scheme_of(urls[kind]) == "fake"
-            opts = _device_options(rig, kind, is_fake)
-            if is_fake:
-                opts["world"] = world
-                if kind == "stereo":
-                    opts["advance_clock"] = False
-                if kind == "audio":
-                    opts.pop("channels_in", None)
-            opened[kind] = getattr(base, opener)(urls[kind], **opts)
+        for kind in drivers.KINDS:
+            if kind in kinds:
+                # the served pair renders on its own clock: the host does not drive it
+                extra = {"advance_clock": False} if kind == "stereo" and world else {}
+                opened[kind] = open_from_rig(rig, kind, url=urls[kind], world=world, **extra)
     except BaseException:
         for dev in opened.values():
             dev.close()
@@ -134,7 +124,7 @@ def serve(rig, args: argparse.Namespace) -> int:
     ``args.duration`` wall seconds. Returns the exit code."""
     import signal
 
-    from impep.netserve import DeviceHost
+    from impep.net.host import DeviceHost
 
     kinds = _kinds(args.serve)
     duration = getattr(args, "duration", None)

@@ -50,12 +50,14 @@ from typing import Any
 
 import numpy as np
 
-from impep.drivers.base import AudioBlock, AudioDevice, DeviceTimeout
+from impep.drivers.errors import DeviceTimeout
+from impep.drivers.interfaces import AudioDevice
+from impep.drivers.samples import AudioBlock
 
-from .binaural_render import P_REF, BinauralRenderer
-from .sound_signals import SourceSignal
-from .sphere_head import SPEED_OF_SOUND, SphereHead, sphere_response, woodworth_delay
-from .world import World
+from .sim.binaural_render import P_REF, BinauralRenderer
+from .sim.sound_signals import SourceSignal
+from .sim.sphere_head import SPEED_OF_SOUND, SphereHead, sphere_response, woodworth_delay
+from .sim.world import World
 
 __all__ = ["FakeAudio", "open_fake_audio", "BinauralRenderer", "SourceSignal", "SphereHead",
            "sphere_response", "woodworth_delay", "SPEED_OF_SOUND", "P_REF",

@@ -31,7 +31,7 @@ from urllib.parse import parse_qs, urlparse
 from impep.drivers.ptu import ARCSEC, PtuDriver
 
 from .serial_link import Emulator, start_link
-from .world import World
+from .sim.world import World
 
 _CMD = re.compile(r"^([A-Za-z]{1,2}?)([-+]?\d+)?$")
 
@@ -376,7 +376,7 @@ class PtuEmulator(Emulator):
         self._await_until = end
         self._await_echo = f"{e} *" if self.echo else "*"
         clock = self.world.clock
-        if math.isinf(getattr(clock, "rate", 1.0)):
+        if math.isinf(clock.rate):
             clock.advance_to(end)   # the controller is blocked on A: time runs to the end
 
     def _halt_axes(self, echo: str, value: int | None, axes: tuple[int, ...]) -> None:
@@ -403,7 +403,7 @@ class PtuEmulator(Emulator):
             self._axis(k).set_position(now, 0.0)
         self._await_until = now + dur
         self._await_echo = f"{e} !T!T!P!P*" if self.echo else "!T!T!P!P*"
-        if math.isinf(getattr(self.world.clock, "rate", 1.0)):
+        if math.isinf(self.world.clock.rate):
             self.world.clock.advance_to(now + dur)
 
     # --- modes and settings

@@ -49,7 +49,7 @@ from impep.drivers.xsens_codec import MID, DataId, MTData, OutputMode, OutputSet
 from impep.geometry import R_IMU_E, quat_from_matrix
 
 from .serial_link import Emulator, start_link
-from .world import SimClock, World
+from .sim.world import SimClock, World
 
 # the unit's global frames from {W} (X left, Y up, Z forward = north)
 L_FROM_W = {"NWU": R_IMU_E.copy(),

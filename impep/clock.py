@@ -2,7 +2,7 @@
 
 Every driver, fake and loop asks a :class:`Clock` for the time and sleeps through it, so the
 same code runs against live devices (:class:`WallClock`) and against the simulated world
-(:class:`impep.fakes.world.SimClock`), where a six-hour calibration sweep can run in minutes.
+(:class:`impep.fakes.sim.world.SimClock`), where a six-hour calibration sweep can run in minutes.
 
 Times are seconds as floats on a monotonic scale; only differences are meaningful.
 """

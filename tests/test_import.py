@@ -15,8 +15,9 @@ def _loaded(modules: str) -> set[str]:
 
 
 def test_import_impep_and_its_interfaces_is_light():
-    assert _loaded("impep, impep.config, impep.geometry, impep.clock, impep.drivers.base, "
-                   "impep.drivers.ptu, impep.drivers.ptu_codec") == set()
+    assert _loaded("impep, impep.config, impep.geometry, impep.clock, impep.drivers, "
+                   "impep.drivers.ptu, impep.drivers.ptu_codec, impep.drivers.rig_devices, impep.bvm, "
+                   "impep.bvm.live, impep.net.wire, impep.net.keys") == set()
 
 
 def test_the_cli_help_is_light():

@@ -5,7 +5,7 @@
 - :class:`VisionModel` / :func:`vision_loglik`: the stereovision sensor model (cyclopean depth).
 - :class:`AuditoryModel` / :func:`auditory_loglik`: the binaural sensor model (cue table).
 
-``import impep.bvm`` does not import numba: the kernels (:mod:`impep.bvm.kernels`) are
+``import impep.bvm`` does not import numba: the kernels (``*_kernels`` beside each model) are
 compiled, or loaded from numba's cache, on first use.
 """
 

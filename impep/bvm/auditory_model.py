@@ -206,7 +206,7 @@ class AuditoryModel:
             return np.zeros(g.shape, np.float32), np.zeros(g.shape, np.float32)
         x = np.where(mask > 0, x, 0.0)
         inv = self._inv if mask.all() else self._inv * mask[:, None, None]
-        from impep.bvm import kernels
+        from impep.bvm import auditory_kernels as kernels
         # every cell is written by the kernel
         out0 = np.empty(g.shape, np.float32)
         out1 = np.empty(g.shape, np.float32)

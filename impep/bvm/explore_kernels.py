@@ -19,9 +19,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from impep.kernel_math import atan2_f32, exp_neg_run
+from impep.kernel_math import atan2_f32, exp_neg_run, neg_plogp_add
 
-from .kernels import frontier_cell, neg_plogp_add
+from .filter_kernels import frontier_cell
 
 
 @njit(error_model="numpy", parallel=True, fastmath=True, cache=True, nogil=True)

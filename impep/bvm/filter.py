@@ -93,7 +93,8 @@ def _count_non_finite(*arrays: np.ndarray) -> int:
 
 
 def _kernels():
-    from impep.bvm import kernels          # numba: compiled (or loaded from cache) on first use
+    # numba: compiled (or loaded from cache) on first use
+    from impep.bvm import filter_kernels as kernels
     return kernels
 
 

@@ -31,7 +31,7 @@ would otherwise free a cell forever from one mismatched pixel).
                      + (1−u)^{c−1} [Σ_{j>c} u(1−u)^{j−c−1} P_j + (1−u)^{N−c} P_{N+1}]
 
 (:meth:`VisionModel.ray_likelihoods` evaluates them term by term; the kernel uses the
-equivalent window form of :func:`impep.bvm.kernels.vision_accumulate`, tested equal). Cells
+equivalent window form of :func:`impep.bvm.vision_kernels.vision_accumulate`, tested equal). Cells
 behind the surface get a ratio near 1 (occluded: no information), cells in front of it a
 ratio < 1, the cell of the reading > 1.
 
@@ -200,7 +200,7 @@ class VisionModel:
                 raise ValueError(f"VisionModel: depth.{name} has shape {a.shape}, depth.theta "
                                  f"has {shape}; all five arrays must have the image's shape")
             arrays.append(np.ascontiguousarray(a, dtype=np.float32).ravel())
-        from impep.bvm import kernels
+        from impep.bvm import vision_kernels as kernels
         import numba
         g = self.grid
         chunks = max(1, numba.get_num_threads())

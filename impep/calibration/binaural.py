@@ -76,14 +76,13 @@ class FakeRig:
     placed "by hand" at each session's distance."""
 
     def __init__(self, rig, seed: int = 0) -> None:
-        from impep.drivers import open_pantilt
-        from impep.fakes.audio import open_fake_audio
-        from impep.fakes.world import World, load_scenario
+        from impep.drivers.rig_devices import open_from_rig
+        from impep.fakes.sim.world import World, load_scenario
 
         self.world = World(load_scenario("empty"), geometry=rig.head_geometry(), seed=seed)
-        self.ptu = open_pantilt("fake://", world=self.world)
+        self.ptu = open_from_rig(rig, "ptu", url="fake://", world=self.world)
         try:
-            self.audio = open_fake_audio(world=self.world, samplerate=rig.audio.samplerate)
+            self.audio = open_from_rig(rig, "audio", url="fake://", world=self.world)
         except BaseException:
             self.ptu.close()
             raise
@@ -109,7 +108,7 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
     live session so the operator can move the loudspeaker (not used on the fake).
     """
     stream = stream if stream is not None else sys.stderr
-    from impep.drivers.base import scheme_of
+    from impep.drivers.registry import scheme_of
     fakes = [scheme_of(u) == "fake" for u in (rig.devices.ptu, rig.devices.audio)]
     if not fake and any(fakes):
         if not all(fakes):
@@ -132,11 +131,9 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
             devices = FakeRig(rig, seed)
             ptu, audio = devices.ptu, devices.audio
         else:
-            from impep.drivers import open_audio, open_pantilt
-            ptu = open_pantilt(rig.devices.ptu, baudrate=rig.ptu.baudrate,
-                               timeout=rig.ptu.timeout, pan_sign=rig.ptu.pan_sign,
-                               tilt_sign=rig.ptu.tilt_sign)
-            audio = open_audio(rig.devices.audio, samplerate=rig.audio.samplerate)
+            from impep.drivers.rig_devices import open_from_rig
+            ptu = open_from_rig(rig, "ptu")
+            audio = open_from_rig(rig, "audio")
         bad = plan.unreachable(ptu.limits)
         if bad:
             cells = "; ".join(f"az {math.degrees(plan.azimuths[m.azimuth_index]):g} el "

@@ -32,7 +32,8 @@ from typing import Callable, TextIO
 import numpy as np
 
 from impep.clock import Clock
-from impep.drivers.base import AudioDevice, DeviceError, DeviceTimeout, PanTilt
+from impep.drivers.errors import DeviceError, DeviceTimeout
+from impep.drivers.interfaces import AudioDevice, PanTilt
 from impep.geometry import HeadGeometry
 
 from .binaural_plan import Measurement, SweepPlan, source_in_head, stimulus
@@ -162,7 +163,7 @@ class BinauralSweep:
         self.stop = stop or threading.Event()
         self.max_attempts = max_attempts
         self.clock = clock or ptu.clock
-        self.scheduled = math.isinf(getattr(self.clock, "rate", 1.0))
+        self.scheduled = math.isinf(self.clock.rate)
         self._clip_warned = False
         self._overrun_warned = False
         self._cell_period = (plan.repetitions * plan.seconds_per_measurement() + plan.settle

@@ -222,7 +222,7 @@ def collect_live_views(camera, board: Chessboard, n_views: int, *,
                        feedback: Callable[[str], None] = print, timeout: float = 300.0,
                        grab_timeout: float = 2.0, min_change_px: float = 40.0,
                        min_size: float = 0.2) -> list[View]:
-    """Grab pairs from ``camera`` (a :class:`impep.drivers.base.StereoCamera`) while the
+    """Grab pairs from ``camera`` (a :class:`impep.drivers.StereoCamera`) while the
     user moves the board; take a view when the board is seen well (whole in both images,
     its corner grid at least ``min_size`` of the image width across) and differs from the
     views already taken. Stops after ``n_views`` views or ``timeout`` seconds of the

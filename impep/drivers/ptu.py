@@ -26,7 +26,8 @@ from typing import Any
 
 from impep.clock import Clock
 
-from .base import DeviceNotFound, DeviceRefused, DeviceTimeout, PanTilt, ProtocolError
+from .errors import DeviceNotFound, DeviceRefused, DeviceTimeout, ProtocolError
+from .interfaces import PanTilt
 from .ptu_codec import LineSplitter, Reply, encode, is_query, parse_line
 
 ARCSEC = math.pi / (180.0 * 3600.0)
@@ -52,14 +53,16 @@ class PtuDriver(PanTilt):
     timeout : seconds to wait for a reply (wall time).
     pan_sign, tilt_sign : +1 when the unit's positive direction is impep's (pan left, tilt up).
     speed : slew speed to set at open (rad/s), or None to keep the unit's.
+    clamp : targets beyond the limits clamped (True) or refused (False) by default.
     startup_timeout : seconds to keep trying while a unit still initialising does not answer.
     """
 
     def __init__(self, url: str, *, clock: Clock | None = None, baudrate: int = 9600,
                  timeout: float = 2.0, pan_sign: int = 1, tilt_sign: int = 1,
-                 speed: float | None = None, startup_timeout: float = 10.0,
+                 speed: float | None = None, clamp: bool = True, startup_timeout: float = 10.0,
                  **serial_opts: Any) -> None:
         super().__init__(port=url, clock=clock, timeout=timeout)
+        self.clamp = bool(clamp)
         if pan_sign not in (1, -1) or tilt_sign not in (1, -1):
             raise ValueError("pan_sign and tilt_sign must be 1 or -1")
         self.sign = (pan_sign, tilt_sign)

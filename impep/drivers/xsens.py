@@ -33,8 +33,9 @@ import numpy as np
 
 from impep.clock import Clock
 from impep.drivers import xsens_codec as xc
-from impep.drivers.base import (DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout,
-                                ImuSample, InertialSensor, ProtocolError)
+from .errors import DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout, ProtocolError
+from .interfaces import InertialSensor
+from .samples import ImuSample
 from impep.drivers.xsens_codec import MID, DataId, OutputMode, OutputSettings
 
 #: rates tried by the detection, most likely first (115200 is the factory default)

@@ -273,7 +273,7 @@ def test_a_recording_whose_cues_were_not_in_is_completed_on_resume(tmp_path):
     from impep.calibration.binaural import _rig_identity
     from impep.calibration.journal import Record, encode_raw
     from impep.fakes.audio import open_fake_audio
-    from impep.fakes.world import World
+    from impep.fakes.sim.world import World
 
     rig = small_rig()
     plan = SweepPlan.from_config(rig.binaural_calibration)

@@ -8,9 +8,9 @@ import pytest
 from impep.calibration.stereo import (CalibrationError, Chessboard, Coverage, calibrate,
                                       collect_live_views, detect_corners, detect_view)
 from impep.config import CameraConfig
-from impep.fakes.cameras import (FakeStereo, StereoRenderer, board_visible, calibration_poses,
-                                 render_calibration_views)
-from impep.fakes.world import World, load_scenario
+from impep.fakes.cameras import FakeStereo
+from impep.fakes.sim.camera_render import (StereoRenderer, board_visible, calibration_poses, render_calibration_views)
+from impep.fakes.sim.world import World, load_scenario
 from impep.geometry import R_CAM_E, Transform
 from impep.vision import StereoRig, cyclopean_depth
 

@@ -10,7 +10,7 @@ import os
 import pytest
 
 from impep.drivers import open_pantilt
-from impep.drivers.base import DeviceClosed, DeviceRefused, LimitError
+from impep.drivers.errors import DeviceClosed, DeviceRefused, LimitError
 
 DEG = math.pi / 180
 

@@ -8,10 +8,10 @@ import time
 import pytest
 
 from impep.drivers import open_pantilt
-from impep.drivers.base import DeviceNotFound, DeviceTimeout
+from impep.drivers.errors import DeviceNotFound, DeviceTimeout
 from impep.fakes.motor import move_duration
 from impep.fakes.ptu import PtuModel
-from impep.fakes.world import SimClock, World
+from impep.fakes.sim.world import SimClock, World
 
 DEG = math.pi / 180
 

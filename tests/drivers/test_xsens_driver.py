@@ -10,10 +10,10 @@ import pytest
 
 from impep.drivers import open_imu
 from impep.drivers import xsens_codec as xc
-from impep.drivers.base import DeviceClosed, DeviceRefused, DeviceTimeout
+from impep.drivers.errors import DeviceClosed, DeviceRefused, DeviceTimeout
 from impep.drivers.xsens import XsensDriver
 from impep.drivers.xsens_codec import MID
-from impep.fakes.world import SimClock, World
+from impep.fakes.sim.world import SimClock, World
 from impep.fakes.xsens import XsensFaults, open_fake_imu
 
 

@@ -8,10 +8,11 @@ import pytest
 from scipy import signal as sps
 
 from impep.audition import CueStream, binaural_cues
-from impep.drivers.base import DeviceTimeout, open_audio
+from impep.drivers.errors import DeviceTimeout
+from impep.drivers.registry import open_audio
 from impep.fakes.audio import (SPEED_OF_SOUND, BinauralRenderer, FakeAudio, SourceSignal,
                                sphere_response, woodworth_delay)
-from impep.fakes.world import Scenario, SceneObject, SimClock, SoundSource, World
+from impep.fakes.sim.world import Scenario, SceneObject, SimClock, SoundSource, World
 from impep.geometry import spherical_to_cartesian
 
 FS = 44100
@@ -463,7 +464,7 @@ def test_an_emission_is_heard_exactly_as_long_as_it_can_reach_the_microphones(di
 
 
 def test_the_renderers_sphere_grid_is_within_a_thousandth_of_the_series():
-    from impep.fakes.binaural_render import BinauralRenderer
+    from impep.fakes.sim.binaural_render import BinauralRenderer
     r = BinauralRenderer(World.from_scenario("empty"))
     rng = np.random.default_rng(1)
     for _ in range(100):

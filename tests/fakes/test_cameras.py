@@ -7,9 +7,12 @@ import pytest
 
 from impep.calibration.stereo import Chessboard
 from impep.config import CameraConfig
-from impep.drivers.base import DeviceClosed, DeviceTimeout, open_stereo
-from impep.fakes.cameras import FakeStereo, StereoRenderer, Texture, rig_cameras
-from impep.fakes.world import Scenario, SceneObject, SimClock, World
+from impep.drivers.errors import DeviceClosed, DeviceTimeout
+from impep.drivers.registry import open_stereo
+from impep.fakes.cameras import FakeStereo
+from impep.fakes.sim.camera_render import StereoRenderer, rig_cameras
+from impep.fakes.sim.textures import Texture
+from impep.fakes.sim.world import Scenario, SceneObject, SimClock, World
 
 SMALL = CameraConfig(width=160, height=120, focal_px=175.0)
 
@@ -232,7 +235,7 @@ def test_numba_renders_the_numpy_reference_images_and_truth(t):
 
 
 def test_numba_renders_the_calibration_target_like_the_reference():
-    from impep.fakes.cameras import board_visible, calibration_poses
+    from impep.fakes.sim.camera_render import board_visible, calibration_poses
     board = Chessboard(9, 6, 0.04)
     imgs = []
     for backend in ("numba", "numpy"):

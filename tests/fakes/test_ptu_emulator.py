@@ -6,7 +6,7 @@ import pytest
 import serial
 
 from impep.fakes.ptu import FakePtu
-from impep.fakes.world import World
+from impep.fakes.sim.world import World
 
 
 @pytest.fixture

@@ -4,9 +4,9 @@ failing on the host reaches the client as the host's own words."""
 import pytest
 
 from impep.drivers import open_imu
-from impep.drivers.base import DeviceNotFound
-from impep.fakes.world import World
-from impep.netserve import DeviceHost, HostConfig, ServeError
+from impep.drivers.errors import DeviceNotFound
+from impep.fakes.sim.world import World
+from impep.net.host import DeviceHost, HostConfig, ServeError
 
 from .conftest import free_port
 

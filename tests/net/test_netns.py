@@ -77,6 +77,6 @@ p.close(); i.close()
             proc.wait(timeout=5)
     # the loopback of this machine does not reach the host in its namespace
     from impep.drivers import open_pantilt
-    from impep.drivers.base import DeviceNotFound
+    from impep.drivers.errors import DeviceNotFound
     with pytest.raises(DeviceNotFound):
         open_pantilt(f"zenoh://127.0.0.1:{port}/ptu", timeout=0.5)

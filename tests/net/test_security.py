@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from impep.drivers import open_pantilt, open_stereo
-from impep.drivers.base import DeviceNotFound
+from impep.drivers.errors import DeviceNotFound
 
 from .conftest import free_port
 

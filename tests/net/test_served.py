@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from impep.drivers import open_audio, open_imu, open_pantilt, open_stereo
-from impep.drivers.base import DeviceNotFound, LimitError
-from impep.drivers import wire
+from impep.drivers.errors import DeviceNotFound, LimitError
+from impep.net import wire
 
 from .conftest import SMALL, child, free_port, wait_text
 
@@ -114,7 +114,7 @@ time.sleep(60)
     try:
         wait_text(log, "moving", 30, proc)
         # watch the published PTU state, as any observer would (no commands: no heartbeat)
-        from impep.drivers.zenoh_remote import keys, open_session, zenoh_config
+        from impep.net.client import keys, open_session, zenoh_config
         states = []
         session = open_session(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]), "observer")
         sub = session.declare_subscriber(keys("impep", "ptu")["stream"], lambda s: states.append(
@@ -154,8 +154,8 @@ time.sleep(60)
 
 
 def _runtime(port: int):
-    from impep.bvm.runtime import Runtime
-    from impep.bvm.session import fake_cue_table_path
+    from impep.bvm.live import Runtime
+    from impep.bvm.live.rig import fake_cue_table_path
     from impep.calibration.binaural_table import BinauralTable
     from impep.config import parse_rig
 
@@ -192,7 +192,7 @@ def test_live_loop_on_served_devices_then_host_dies(start_host, tmp_path):
     import subprocess
     import sys
 
-    from impep.bvm.session import fake_cue_table_path
+    from impep.bvm.live.rig import fake_cue_table_path
 
     host, port = start_host()
     # 1. impep-run itself, every device served from the host process

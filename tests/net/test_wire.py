@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from impep.drivers import wire
-from impep.drivers.base import AudioBlock, ImuSample, PanTiltState, StereoFrame
+from impep.net import wire
+from impep.drivers.samples import AudioBlock, ImuSample, PanTiltState, StereoFrame
 
 
 def test_frame_round_trip_keeps_capture_time_and_pixels():
@@ -84,7 +84,7 @@ def test_any_arrays_round_trip_bit_exact(arrays, t):
 @settings(max_examples=100, deadline=None)
 @given(junk=st.binary(max_size=64), cut=st.integers(0, 200))
 def test_garbage_is_a_wire_error_never_something_else(junk, cut):
-    good = wire.encode(wire.from_ptu_state(__import__("impep.drivers.base", fromlist=["x"])
+    good = wire.encode(wire.from_ptu_state(__import__("impep.drivers", fromlist=["x"])
                                            .PanTiltState(1.0, 0.1, 0.2, False)))
     for data in (junk, good[:cut], good[:12] + junk):
         try:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from impep.config import CameraConfig
-from impep.fakes.cameras import StereoRenderer, rig_cameras
-from impep.fakes.world import Scenario, SceneObject, World
+from impep.fakes.sim.camera_render import StereoRenderer, rig_cameras
+from impep.fakes.sim.world import Scenario, SceneObject, World
 from impep.geometry import spherical_to_cartesian
 
 PLAIN = 4      # index of the textureless object

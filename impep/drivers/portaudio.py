@@ -1,5 +1,7 @@
-"""The Edirol FA-66 (or any PortAudio device) as the binaural input and stimulus output.
+"""A PortAudio device as the binaural input and stimulus output.
 
+Tested with the IMPEP head's Edirol FA-66 (FireWire, two AKG C417 microphones on inputs 1–2,
+the calibration loudspeaker on output 1) and, in the test suite, with JACK's dummy backend.
 Over ``sounddevice`` (PortAudio), imported here only. One full-duplex stream runs from
 ``open`` to ``close``:
 
@@ -40,7 +42,9 @@ import numpy as np
 
 from impep.clock import Clock
 
-from .base import AudioBlock, AudioDevice, DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout
+from .errors import DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout
+from .interfaces import AudioDevice
+from .samples import AudioBlock
 
 DEFAULT_NAME = "FA-66"
 
@@ -122,7 +126,7 @@ class _Play:
     done: bool = False
 
 
-class EdirolAudio(AudioDevice):
+class PortAudioBinaural(AudioDevice):
     """Binaural capture and stimulus playback on a PortAudio device (the Edirol FA-66).
 
     Parameters

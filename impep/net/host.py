@@ -1,11 +1,11 @@
 """The device host: serve opened devices over Zenoh (``impep-run --serve``).
 
 The machine the devices are plugged into opens them with their usual drivers and serves
-them; other machines open ``zenoh://HOST/KIND`` (:mod:`impep.drivers.zenoh_remote`). This
+them; other machines open ``zenoh://HOST/KIND`` (:mod:`impep.net.client`). This
 is the two-PC split of seed 002 (§4.2, Fig. 8: one PC for sensing and the BVM, one for the
 head's motors, over Carmen IPC), on Zenoh instead of Carmen.
 
-Keys under ``PREFIX`` (default ``impep``; wire format in :mod:`impep.drivers.wire`):
+Keys under ``PREFIX`` (default ``impep``; wire format in :mod:`impep.net.wire`):
 
 =========================  ===========  ==================================================
 key                        Zenoh        what
@@ -45,13 +45,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from impep.drivers import wire
-from impep.drivers.base import (AudioDevice, DeviceError, DeviceTimeout, InertialSensor,
-                                LimitError, PanTilt, StereoCamera)
-from impep.drivers.zenoh_remote import (DEFAULT_PORT, DEFAULT_PREFIX, alive_key, keys,
+from impep.net import wire
+from impep.drivers.errors import DeviceError, DeviceTimeout, LimitError, NotSupported
+from impep.drivers.interfaces import AudioDevice, InertialSensor, PanTilt, StereoCamera
+from impep.net.client import (DEFAULT_PORT, DEFAULT_PREFIX, alive_key, keys,
                                         open_session, zenoh_config)
 
-log = logging.getLogger("impep.netserve")
+log = logging.getLogger("impep.net.host")
 
 DEFAULT_LISTEN = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 
@@ -172,13 +172,11 @@ class _Served:
         elif isinstance(dev, AudioDevice):
             info.update(samplerate=float(dev.samplerate))
         elif isinstance(dev, StereoCamera):
-            info.update(fps=float(getattr(dev, "fps", 0.0) or 0.0))
-            true_rig = getattr(dev, "true_rig", None)
-            if true_rig is not None:
-                try:
-                    info["true_rig"] = _rig_fields(true_rig())
-                except Exception as exc:   # real cameras have none
-                    log.debug("no true rig: %s", exc)
+            info.update(fps=float(dev.fps or 0.0))
+            try:
+                info["true_rig"] = _rig_fields(dev.true_rig())
+            except NotSupported as exc:   # real cameras have none
+                log.debug("no true rig: %s", exc)
         return info
 
     def start(self) -> None:

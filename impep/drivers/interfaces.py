@@ -1,162 +1,23 @@
-"""Device interfaces, samples, errors and the ``open_*`` factories.
+"""The device interfaces: small ABCs whose public methods do the shared work once.
 
-The pattern follows python-can's bus: each interface is a small ABC whose *public* methods do
-the shared work once (closed-state check, argument and limit checks, default timeouts,
-logging) and call one *private* hook (``_move_to``, ``_read`` …) that a backend implements.
-
-Backends are found by the URL's scheme and imported only when opened, so ``import impep``
-never pulls in cv2, sounddevice or numba:
-
-=================  ==============================================================
-URL                backend
-=================  ==============================================================
-``fake://``        the simulated device of :mod:`impep.fakes` (a digital twin)
-``/dev/ttyUSB0``   the real driver on that serial port
-``socket://h:p``   the real driver over any pyserial URL (``rfc2217://``, ``loop://`` …)
-``zenoh://h/ptu``  a device served by another machine (:mod:`impep.drivers.zenoh_remote`)
-=================  ==============================================================
-
-Units inside: seconds, metres, radians, m/s², rad/s. Degrees only at the user's edge.
+After python-can's bus: each interface's *public* methods do the closed-state check, argument
+and limit checks, default timeouts and logging, then call one *private* hook (``_move_to``,
+``_read`` …) that a backend implements. Units inside: seconds, metres, radians, m/s², rad/s.
 """
 
 from __future__ import annotations
 
-import importlib
 import logging
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
 import numpy as np
 
 from impep.clock import Clock, WallClock
 
-log = logging.getLogger("impep.drivers")
-
-
-# --------------------------------------------------------------------------------------------
-# Errors
-
-
-class DeviceError(Exception):
-    """A device failed. Says which device, on which port, and what to check."""
-
-    def __init__(self, message: str, *, device: str = "device", port: str | None = None,
-                 hint: str | None = None) -> None:
-        self.message = message
-        self.device = device
-        self.port = port
-        self.hint = hint
-        super().__init__(str(self))
-
-    def __str__(self) -> str:
-        where = f"{self.device} on {self.port}" if self.port else self.device
-        text = f"{where}: {self.message}"
-        if self.hint:
-            text += f" ({self.hint})"
-        return text
-
-
-class DeviceNotFound(DeviceError):
-    """Nothing there: no such port, no such device, backend library missing."""
-
-
-class DeviceTimeout(DeviceError):
-    """The device did not answer in time."""
-
-
-class ProtocolError(DeviceError):
-    """The device answered, but not in its protocol (garbage, bad checksum, wrong reply)."""
-
-
-class DeviceRefused(DeviceError):
-    """The unit said no. ``reply`` holds its own words."""
-
-    def __init__(self, message: str, *, reply: str = "", **kw: Any) -> None:
-        self.reply = reply
-        super().__init__(message, **kw)
-
-
-class DeviceClosed(DeviceError):
-    """The device was used after ``close()``."""
-
-
-class LimitError(ValueError):
-    """A command outside the unit's limits, refused before anything was sent."""
-
-
-# --------------------------------------------------------------------------------------------
-# Samples
-
-
-@dataclass(frozen=True)
-class ImuSample:
-    """One inertial measurement, in the sensor frame {I}.
-
-    t: host monotonic time of arrival (s); acc (3,) m/s²; gyr (3,) rad/s; mag (3,) in units
-    of the earth field (arbitrary scale); quat (4,) w, x, y, z sensor → world as the unit
-    estimates it, or None; counter: the unit's sample counter, or None; t_device: the unit's
-    own time stamp (s), or None.
-    """
-
-    t: float
-    acc: np.ndarray
-    gyr: np.ndarray
-    mag: np.ndarray | None = None
-    quat: np.ndarray | None = None
-    counter: int | None = None
-    t_device: float | None = None
-
-
-@dataclass(frozen=True)
-class StereoFrame:
-    """A left/right image pair exposed together.
-
-    t: capture time (s, the clock of the capturing machine); left, right: (H, W) uint8 mono
-    or (H, W, 3) uint8 BGR; index: frame number since the stream started.
-    """
-
-    t: float
-    left: np.ndarray
-    right: np.ndarray
-    index: int = 0
-
-
-@dataclass(frozen=True)
-class AudioBlock:
-    """Binaural samples: data (n, 2) float32 in [-1, 1], left then right; t: capture time of
-    the first sample (s); samplerate (Hz)."""
-
-    t: float
-    data: np.ndarray
-    samplerate: float
-
-
-@dataclass(frozen=True)
-class PanTiltState:
-    """Where the head is: pan, tilt (rad) measured by the unit, and whether it is moving."""
-
-    t: float
-    pan: float
-    tilt: float
-    moving: bool = False
-
-
-@dataclass
-class StreamStats:
-    """Counters a stream keeps so that nothing is lost silently."""
-
-    samples: int = 0
-    gaps: int = 0          # samples the unit skipped (counter jumps)
-    wraps: int = 0         # counter wrap-arounds
-    dropped: int = 0       # frames dropped by the host (checksum, overrun, unpaired)
-    overruns: int = 0
-    extra: dict[str, int] = field(default_factory=dict)
-
-
-# --------------------------------------------------------------------------------------------
-# Base device
+from .errors import DeviceClosed, DeviceError, LimitError, NotSupported
+from .samples import AudioBlock, ImuSample, PanTiltState, StereoFrame, StreamStats
 
 
 class Device(ABC):
@@ -241,6 +102,9 @@ class PanTilt(Device):
     (counter-clockwise seen from above), tilt positive raises the gaze."""
 
     kind = "ptu"
+    #: targets beyond the limits are clamped (True) or refused with LimitError (False) by
+    #: default; a driver's ``clamp`` option sets it for its unit
+    clamp: bool = True
 
     @property
     @abstractmethod
@@ -266,15 +130,16 @@ class PanTilt(Device):
                 f"tilt [{math.degrees(t0):.2f}°, {math.degrees(t1):.2f}°]")
         return min(max(pan, p0), p1), min(max(tilt, t0), t1)
 
-    def move_to(self, pan: float, tilt: float, wait: bool = True, *, clamp: bool = True,
+    def move_to(self, pan: float, tilt: float, wait: bool = True, *, clamp: bool | None = None,
                 timeout: float | None = None) -> tuple[float, float]:
         """Command an absolute position (rad). Returns the target actually sent.
 
-        ``clamp=True`` clamps to the limits, ``clamp=False`` raises :class:`LimitError`;
-        nothing beyond the limits is ever sent. ``wait=False`` returns at once (the gaze loop's
+        ``clamp=True`` clamps to the limits, ``clamp=False`` raises :class:`LimitError`
+        (None: the unit's :attr:`clamp`); nothing beyond the limits is ever sent. ``wait=False`` returns at once (the gaze loop's
         non-blocking move); ``wait=True`` returns when the move is done.
         """
         self._check_open()
+        clamp = self.clamp if clamp is None else clamp
         pan, tilt = self.check_target(float(pan), float(tilt), clamp)
         self.log.debug("move_to pan=%.5f tilt=%.5f wait=%s", pan, tilt, wait)
         sent = self._move_to(pan, tilt)
@@ -432,13 +297,27 @@ class AudioDevice(Device):
 
 
 class StereoCamera(Device):
-    """A synchronised stereo pair."""
+    """A synchronised stereo pair.
+
+    ``fps``: the pair's nominal frame rate (frames/s), or None where the backend cannot know
+    it (a free-running webcam). :meth:`true_rig` is an optional capability.
+    """
 
     kind = "stereo"
 
-    def __init__(self, **kw: Any) -> None:
+    def __init__(self, *, fps: float | None = None, **kw: Any) -> None:
         super().__init__(**kw)
+        self.fps: float | None = None if fps is None else float(fps)
         self.stats = StreamStats()
+
+    def true_rig(self):
+        """The pair's exact :class:`impep.vision.StereoRig`, known only to a simulated pair.
+
+        Raises :class:`NotSupported` on real cameras: calibrate them (``impep-calibrate
+        stereo``) and give the rig file's ``cameras.calibration``.
+        """
+        raise self.error(NotSupported, "real cameras do not know their own rig",
+                         "run impep-calibrate stereo and set cameras.calibration")
 
     def grab(self, timeout: float | None = None) -> StereoFrame:
         """The next left/right pair; :class:`DeviceTimeout` if none within ``timeout`` s."""
@@ -449,74 +328,3 @@ class StereoCamera(Device):
 
     @abstractmethod
     def _grab(self, timeout: float) -> StereoFrame: ...
-
-
-# --------------------------------------------------------------------------------------------
-# Factories
-
-# kind -> scheme -> "module:callable". "" is the default for serial paths and pyserial URLs.
-_BACKENDS: dict[str, dict[str, str]] = {
-    "ptu": {"fake": "impep.fakes.ptu:open_fake_pantilt", "": "impep.drivers.ptu:PtuDriver"},
-    "imu": {"fake": "impep.fakes.xsens:open_fake_imu", "": "impep.drivers.xsens:XsensDriver"},
-    "audio": {"fake": "impep.fakes.audio:open_fake_audio",
-              "": "impep.drivers.edirol:EdirolAudio",
-              "sounddevice": "impep.drivers.edirol:EdirolAudio"},
-    "stereo": {"fake": "impep.fakes.cameras:open_fake_stereo",
-               "dc1394": "impep.drivers.guppy:open_dc1394",
-               "opencv": "impep.drivers.guppy:open_opencv",
-               "replay": "impep.drivers.guppy:open_replay"},
-}
-# served by another machine (impep-run --serve): zenoh://HOST[:PORT]/KIND
-_BACKENDS["ptu"]["zenoh"] = "impep.drivers.zenoh_remote:open_remote_pantilt"
-_BACKENDS["imu"]["zenoh"] = "impep.drivers.zenoh_remote:open_remote_imu"
-_BACKENDS["audio"]["zenoh"] = "impep.drivers.zenoh_remote:open_remote_audio"
-_BACKENDS["stereo"]["zenoh"] = "impep.drivers.zenoh_remote:open_remote_stereo"
-
-# schemes that are pyserial URLs, passed through to serial.serial_for_url unchanged
-SERIAL_SCHEMES = {"socket", "rfc2217", "loop", "spy", "alt", "hwgrep", "cp2110"}
-
-
-def scheme_of(url: str) -> str:
-    """``'fake'`` for ``fake://…``, ``''`` for a device path or a pyserial URL."""
-    if "://" not in url:
-        return ""
-    scheme = url.split("://", 1)[0].lower()
-    return "" if scheme in SERIAL_SCHEMES else scheme
-
-
-def _backend(kind: str, url: str) -> Callable[..., Any]:
-    if not isinstance(url, str) or not url:
-        raise ValueError(f"{kind} URL must be a non-empty string, got {url!r}")
-    table = _BACKENDS[kind]
-    scheme = scheme_of(url)
-    if scheme not in table:
-        known = ", ".join(f"{s}://" for s in table if s) + (", a serial path or pyserial URL"
-                                                          if "" in table else "")
-        raise ValueError(f"unknown {kind} URL scheme {scheme!r} in {url!r}; use {known}")
-    module_name, attr = table[scheme].split(":")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise DeviceNotFound(f"backend {module_name} cannot be imported: {exc}", device=kind,
-                             port=url, hint="install the package it names") from exc
-    return getattr(module, attr)
-
-
-def open_pantilt(url: str, **opts: Any) -> PanTilt:
-    """Open a pan-tilt unit: ``/dev/ttyUSB0``, ``socket://host:4000`` or ``fake://``."""
-    return _backend("ptu", url)(url, **opts)
-
-
-def open_imu(url: str, **opts: Any) -> InertialSensor:
-    """Open an inertial unit: ``/dev/ttyUSB1``, any pyserial URL, or ``fake://``."""
-    return _backend("imu", url)(url, **opts)
-
-
-def open_audio(url: str, **opts: Any) -> AudioDevice:
-    """Open the binaural audio: a PortAudio device name (``FA-66``) or ``fake://``."""
-    return _backend("audio", url)(url, **opts)
-
-
-def open_stereo(url: str, **opts: Any) -> StereoCamera:
-    """Open a stereo pair: ``dc1394://GUID``, ``opencv://INDEX``, ``replay://DIR``, ``fake://``."""
-    return _backend("stereo", url)(url, **opts)

@@ -1,4 +1,4 @@
-"""The wire format of served devices (``impep-run --serve``, :mod:`impep.drivers.zenoh_remote`).
+"""The wire format of served devices (``impep-run --serve``, :mod:`impep.net.client`).
 
 A pure codec: :func:`encode` turns a :class:`Message` into bytes, :func:`decode` turns bytes
 back into a :class:`Message`; nothing here touches the network. No pickle: the only things a
@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from impep.drivers.base import AudioBlock, ImuSample, PanTiltState, StereoFrame
+from impep.drivers.samples import AudioBlock, ImuSample, PanTiltState, StereoFrame
 
 MAGIC = b"IMPW"
 VERSION = 1

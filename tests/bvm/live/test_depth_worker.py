@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from impep.bvm.depth_worker import DepthWorker
+from impep.bvm.live.depth_worker import DepthWorker
 
 
 class _Rig:
@@ -172,7 +172,7 @@ def test_the_worker_runs_below_the_loops_priority(monkeypatch):
 
 
 def test_split_cores_shares_the_cores_between_the_two_threads():
-    from impep.bvm.depth_worker import split_cores, splits_cores, thread_counts
+    from impep.bvm.live.depth_worker import split_cores, splits_cores, thread_counts
     assert thread_counts("auto", throughput_bound=True) == split_cores()
     assert thread_counts("auto", throughput_bound=False) == (None, None)
     assert thread_counts("never", True) == (None, None)

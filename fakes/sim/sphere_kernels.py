@@ -1,4 +1,4 @@
-"""The rigid-sphere series of :func:`fakes.sphere_head.sphere_response`, compiled.
+"""The rigid-sphere series of :func:`fakes.sim.sphere_head.sphere_response`, compiled.
 
 The renderer asks for new ear responses at every hop while the head turns (a few hundred
 series a second with a moving head and two sources); in numpy the series' loop held the GIL

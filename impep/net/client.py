@@ -1,7 +1,7 @@
 """Devices served by another machine over Zenoh: ``zenoh://HOST[:PORT]/KIND``.
 
 The head of seed 002 (§4.2, Fig. 8) ran on two PCs; here the machine the devices are plugged
-into runs ``impep-run --serve`` (:mod:`impep.netserve`) and every other machine opens them as
+into runs ``impep-run --serve`` (:mod:`impep.net.host`) and every other machine opens them as
 one more backend behind the usual interfaces::
 
     open_pantilt("zenoh://127.0.0.1:7447/ptu")       # a PanTilt
@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import collections
 import itertools
-import json
 import logging
 import math
 import os
@@ -44,75 +43,16 @@ from urllib.parse import parse_qs, urlparse
 
 import numpy as np
 
-from impep.drivers import wire
-from impep.drivers.base import (AudioBlock, AudioDevice, DeviceError, DeviceNotFound,
-                                DeviceRefused, DeviceTimeout, ImuSample, InertialSensor,
-                                LimitError, PanTilt, ProtocolError, StereoCamera, StereoFrame)
+from impep.net import wire
+from impep.drivers.errors import (DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout,
+                                  LimitError, NotSupported, ProtocolError)
+from impep.drivers.interfaces import AudioDevice, InertialSensor, PanTilt, StereoCamera
+from impep.drivers.samples import AudioBlock, ImuSample, StereoFrame
 
-log = logging.getLogger("impep.drivers.zenoh")
+from .keys import DEFAULT_PORT, DEFAULT_PREFIX, alive_key, keys
+from .session import open_session, zenoh_config
 
-DEFAULT_PORT = 7447
-DEFAULT_PREFIX = "impep"
-KINDS = ("ptu", "imu", "audio", "stereo")
-
-
-# --------------------------------------------------------------------------------------------
-# Keys and configuration (shared with the host)
-
-
-def keys(prefix: str, kind: str) -> dict[str, str]:
-    """The key expressions of one served device."""
-    base = f"{prefix}/{kind}"
-    return {"cmd": f"{base}/cmd", "stream": f"{base}/stream", "heartbeat": f"{base}/heartbeat"}
-
-
-def alive_key(prefix: str) -> str:
-    return f"{prefix}/host/alive"
-
-
-def zenoh_config(*, listen: list[str] | tuple[str, ...] = (),
-                 connect: list[str] | tuple[str, ...] = (), config_file: str | None = None,
-                 tls: dict[str, Any] | None = None):
-    """A Zenoh peer configuration with explicit endpoints and no scouting.
-
-    ``config_file``: a Zenoh JSON5 file loaded first (Zenoh's own format: TLS, ACLs …);
-    ``tls``: keys of ``transport/link/tls`` (``root_ca_certificate``, ``listen_certificate``,
-    ``listen_private_key``, ``connect_certificate``, ``connect_private_key``,
-    ``enable_mtls``) set on top.
-    """
-    import zenoh
-
-    if config_file:
-        if not os.path.isfile(config_file):
-            raise DeviceNotFound(f"Zenoh configuration file {config_file} does not exist",
-                                 device="zenoh", hint="give the path of a JSON5 file")
-        conf = zenoh.Config.from_file(config_file)
-    else:
-        conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    if connect:
-        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    for k, v in (tls or {}).items():
-        conf.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
-    return conf
-
-
-def open_session(conf, what: str):
-    try:
-        import zenoh
-    except ImportError as exc:
-        raise DeviceNotFound(f"the Zenoh library is missing: {exc}", device=what,
-                             hint="pip install 'impep[net]' (eclipse-zenoh)") from None
-    try:
-        return zenoh.open(conf)
-    except Exception as exc:   # zenoh.ZError: bad endpoint, port in use, bad certificate …
-        raise DeviceNotFound(f"cannot open a Zenoh session: {exc}", device=what,
-                             hint="check the endpoint and the TLS files") from None
-
+log = logging.getLogger("impep.net.client")
 
 # --------------------------------------------------------------------------------------------
 # URL
@@ -444,6 +384,7 @@ class RemotePanTilt(_Remote, PanTilt):
     def __init__(self, url: str, *, timeout: float = 2.0, clock=None,
                  heartbeat: float | None = None, **opts: Any) -> None:
         PanTilt.__init__(self, port=url, clock=clock, timeout=timeout)
+        self.clamp = bool(opts.pop("clamp", True))
         self._connect(url, opts)
         self._limits = tuple(tuple(map(float, ax)) for ax in self._info["limits"])
         self._speed_limits = tuple(tuple(map(float, ax)) for ax in self._info["speed_limits"])
@@ -603,11 +544,11 @@ class RemoteStereo(_Remote, StereoCamera):
 
     def true_rig(self, **kw):
         """The simulated cameras' rig when the host serves the fake pair (its fields travel
-        in the device's info); :class:`DeviceError` for real cameras. Keywords override
+        in the device's info); :class:`NotSupported` for real cameras. Keywords override
         pipeline settings, as in :meth:`impep.vision.StereoRig.load`."""
         fields_ = self._info.get("true_rig")
         if not fields_:
-            raise self.error(DeviceError, "the host serves real cameras: no true rig",
+            raise self.error(NotSupported, "the host serves real cameras: no true rig",
                              "use the stereo calibration (cameras.calibration)")
         from impep.vision import StereoRig
         values = {k: np.asarray(v, float) if isinstance(v, list) else v
@@ -635,7 +576,8 @@ def open_remote_stereo(url: str, **opts: Any) -> RemoteStereo:
 
 #: driver options of the local backends that mean nothing on this side (the host's rig file
 #: sets them for the real driver)
-_HOST_SIDE = ("baudrate", "stopbits", "pan_sign", "tilt_sign", "pair_tolerance", "block",
+_HOST_SIDE = ("baudrate", "stopbits", "pan_sign", "tilt_sign", "speed", "pair_tolerance", "block",
+              "width", "height",
               "channels_in", "world", "config", "mode", "transport")
 
 

@@ -26,7 +26,7 @@ from impep.clock import Clock
 from impep.geometry import (HeadGeometry, Transform, head_rotation, rot_x, rot_y,
                             spherical_to_cartesian)
 
-from .motor import Axis
+from ..motor import Axis
 
 GRAVITY = 9.80665  # m/s², standard gravity
 
@@ -267,6 +267,15 @@ class World:
                       seed: int | None = None, geometry: HeadGeometry | None = None) -> "World":
         return cls(load_scenario(name_or_path), clock=SimClock(rate), seed=seed,
                    geometry=geometry)
+
+    @classmethod
+    def for_rig(cls, rig, scenario: str | None = None, *, rate: float = 1.0,
+                seed: int | None = None) -> "World":
+        """The simulated world a rig file describes: ``scenario`` (default the rig's
+        ``devices.scenario``), the rig's head geometry; ``rate`` 1 runs in real time, so the
+        fakes pace themselves on the clock as real devices do."""
+        return cls.from_scenario(scenario or rig.devices.scenario, rate=rate, seed=seed,
+                                 geometry=rig.head_geometry())
 
     def __repr__(self) -> str:
         return f"World({self.scenario.name!r}, {self.clock!r})"

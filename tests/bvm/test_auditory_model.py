@@ -137,7 +137,7 @@ def test_errors():
 def test_the_loops_one_pass_audition_follows_its_rules(masked):
     """kernels.add_audition (the live loop's sum of the auditory evidence) against the rules
     written out in numpy: nothing above the ceiling, at most step_max nats of log-odds."""
-    from impep.bvm import kernels
+    from impep.bvm import auditory_kernels as kernels
     rng = np.random.default_rng(5)
     shape = (3, 7, 5)
     l1, l0 = (rng.normal(size=shape).astype(np.float32) for _ in range(2))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from impep.fakes.motor import Axis, move_duration
-from impep.fakes.world import (Head, ScenarioError, SimClock, World, load_scenario,
+from impep.fakes.sim.world import (Head, ScenarioError, SimClock, World, load_scenario,
                                scenario_names)
 
 

@@ -50,22 +50,21 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
     """Open the devices of ``rig`` (or the simulated rig). ``rate``: the simulated clock's
     speed (1 real time, ``math.inf`` as fast as possible)."""
     from impep.calibration.binaural_table import BinauralTable, BinauralTableError
-    from impep.drivers import open_audio, open_imu, open_pantilt, open_stereo
-    from impep.drivers.base import scheme_of
+    from impep.drivers import NotSupported, scheme_of
+    from impep.drivers.rig_devices import open_from_rig
 
     opened = OpenRig(ptu=None, stereo=None)
     try:
         if fake:
-            from impep.fakes.world import World
+            from impep.fakes.sim.world import World
             world = World.from_scenario(scenario or rig.devices.scenario, rate=rate,
                                         geometry=rig.head_geometry(), seed=seed)
             opened.world = world
-            opened.ptu = open_pantilt("fake://", world=world)
-            opened.stereo = open_stereo("fake://", world=world, config=rig.cameras,
-                                        advance_clock=False)
-            opened.audio = open_audio("fake://", world=world, samplerate=rig.audio.samplerate,
-                                      block=rig.audio.block)
-            opened.imu = open_imu("fake://", world=world, rate_hz=rig.imu.rate_hz)
+            # the loop drives the simulated clock, not the cameras
+            extra = {"stereo": {"advance_clock": False}}
+            for kind in ("ptu", "stereo", "audio", "imu"):
+                setattr(opened, kind, open_from_rig(rig, kind, url="fake://", world=world,
+                                                    **extra.get(kind, {})))
             opened.stereo_rig = opened.stereo.true_rig()
             table_path = Path(rig.audio.calibration) if rig.audio.calibration else \
                 fake_cue_table_path()
@@ -73,23 +72,15 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
             if any(scheme_of(u) == "fake" for u in (rig.devices.ptu, rig.devices.stereo)):
                 raise RigError(f"{rig.source}: the live loop on fake devices is --fake (one "
                                f"simulated world); set devices.* to real ports for a real run")
-            opened.ptu = open_pantilt(rig.devices.ptu, baudrate=rig.ptu.baudrate,
-                                      timeout=rig.ptu.timeout, pan_sign=rig.ptu.pan_sign,
-                                      tilt_sign=rig.ptu.tilt_sign)
-            opened.stereo = open_stereo(rig.devices.stereo, fps=rig.cameras.fps,
-                                        pair_tolerance=rig.cameras.pair_tolerance)
-            opened.audio = open_audio(rig.devices.audio, samplerate=rig.audio.samplerate,
-                                      block=rig.audio.block)
-            opened.imu = open_imu(rig.devices.imu, baudrate=rig.imu.baudrate,
-                                  rate_hz=rig.imu.rate_hz)
+            for kind in ("ptu", "stereo", "audio", "imu"):
+                setattr(opened, kind, open_from_rig(rig, kind))
             if rig.cameras.calibration:
                 from impep.vision import StereoRig
                 opened.stereo_rig = StereoRig.load(rig.cameras.calibration)
             else:
-                from impep.drivers.base import DeviceError
                 try:   # a served simulated pair knows its own rig; real cameras do not
                     opened.stereo_rig = opened.stereo.true_rig()
-                except (AttributeError, DeviceError):
+                except NotSupported:
                     raise RigError(f"{rig.source}: cameras.calibration is empty: run "
                                    f"impep-calibrate stereo and give the stereo.yaml it "
                                    f"wrote") from None

@@ -1,4 +1,4 @@
-"""The real-time step grid: which slot a step takes after an overrun (impep/bvm/slots.py)."""
+"""The real-time step grid: which slot a step takes after an overrun (impep/bvm/live/slots.py)."""
 
 import math
 
@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from impep.bvm.slots import next_slot
+from impep.bvm.live.slots import next_slot
 
 DT = 0.1
 

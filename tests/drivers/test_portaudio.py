@@ -14,7 +14,8 @@ import uuid
 import numpy as np
 import pytest
 
-from impep.drivers.base import DeviceNotFound, DeviceRefused, open_audio
+from impep.drivers.errors import DeviceNotFound, DeviceRefused
+from impep.drivers.registry import open_audio
 
 FS = 44100
 PERIOD = 1024
@@ -111,7 +112,7 @@ def _clean_playrec(dev, sig, attempts: int = 4):
 def _latency(dev, seed: int = 0, attempts: int = 8) -> int:
     """measure_latency, skipped like :func:`_clean_playrec` when JACK xruns spoil every
     probe (the driver refuses a spoiled probe: what the test checks is a clean one)."""
-    from impep.drivers.base import DeviceError
+    from impep.drivers.errors import DeviceError
     try:
         return dev.measure_latency(seed=seed, attempts=attempts)
     except DeviceError as exc:
@@ -215,7 +216,7 @@ def test_bad_arguments_are_refused_before_touching_portaudio():
 
 
 def test_device_names_match_case_insensitively_preferring_full_duplex():
-    from impep.drivers.edirol import _match, device_name_of
+    from impep.drivers.portaudio import _match, device_name_of
 
     devices = [{"name": "HDA Intel: ALC (hw:0,0)", "max_input_channels": 2,
                 "max_output_channels": 2},

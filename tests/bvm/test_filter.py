@@ -298,7 +298,7 @@ def test_tiny_azimuth_ranges_follow_the_equations(n_theta, wrap):
 
 
 def test_the_kernels_exp_is_float32_accurate():
-    from impep.bvm import kernels
+    from impep.bvm import filter_kernels as kernels
     t = np.concatenate([-np.geomspace(1e-8, 87.0, 20001), [0.0, -0.0, -90.0, -1e4, -np.inf]])
     x = t.astype(np.float32)
     kernels.exp_neg_run(x, np.empty(x.size, np.int32))

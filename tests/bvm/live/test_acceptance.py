@@ -14,8 +14,8 @@ import math
 import numpy as np
 import pytest
 
-from impep.bvm.runtime import Runtime
-from impep.bvm.session import open_rig
+from impep.bvm.live import Runtime
+from impep.bvm.live import open_rig
 from impep.config import parse_rig
 
 SMALL = """

@@ -8,10 +8,10 @@ import threading
 import numpy as np
 import pytest
 
-from impep.bvm.runtime import Runtime
-from impep.bvm.session import open_rig
+from impep.bvm.live import Runtime
+from impep.bvm.live import open_rig
 from impep.config import parse_rig
-from impep.drivers.base import DeviceNotFound
+from impep.drivers.errors import DeviceNotFound
 
 # small images keep the renderer cheap; the loop and the models are the same code
 SMALL = """
@@ -127,7 +127,7 @@ def test_a_failing_device_stops_the_loop_with_its_name(tmp_path, monkeypatch):
 
 def test_the_audio_ceiling_mask_moves_with_the_map():
     from impep.bvm import Grid, OccupancyFilter
-    from impep.bvm.runtime import shift_like_map
+    from impep.bvm.live.loop import shift_like_map
 
     g = Grid(10, 1.0, 2.5, math.radians(1), math.radians(2))
     f = OccupancyFilter(g)
@@ -144,7 +144,7 @@ def test_the_audio_ceiling_mask_moves_with_the_map():
 def test_untilt_puts_the_depth_map_in_the_pan_only_map_frame():
     from types import SimpleNamespace
 
-    from impep.bvm.runtime import untilt
+    from impep.bvm.live.depth_worker import untilt
     from impep.geometry import cartesian_to_spherical, head_rotation, spherical_to_cartesian
 
     rng = np.random.default_rng(1)
@@ -170,7 +170,7 @@ def test_the_depth_thread_builds_the_map_the_in_step_depth_builds():
     # runtime.depth_thread = false computes the step's own frame in the step; the thread
     # hands the evidence over one step late. The gaze then wanders differently (the
     # exploration sees a map one frame behind), but the same object is found
-    from impep.bvm.runtime import find_objects
+    from impep.bvm.live.objects import find_objects
 
     found, stages = [], []
     for extra in ("", "[runtime]\ndepth_thread = false\n"):
@@ -196,7 +196,7 @@ def test_the_depth_thread_builds_the_map_the_in_step_depth_builds():
 def test_as_fast_as_it_can_the_loop_and_depth_threads_split_the_cores(monkeypatch):
     import numba
 
-    from impep.bvm import runtime as rt_mod
+    from impep.bvm.live import loop as rt_mod
     seen = []
     step = rt_mod.Runtime.step
 
@@ -207,7 +207,7 @@ def test_as_fast_as_it_can_the_loop_and_depth_threads_split_the_cores(monkeypatc
     monkeypatch.setattr(rt_mod.Runtime, "step", spy)
     before = numba.get_num_threads()
     run("lab", 0.3)                      # simulated time as fast as it can: "auto" splits
-    from impep.bvm.depth_worker import split_cores
+    from impep.bvm.live.depth_worker import split_cores
     loop, depth = split_cores()
     assert seen and all(s == (loop, depth) for s in seen)
     assert numba.get_num_threads() == before       # the caller's count back after the run
@@ -252,7 +252,7 @@ def test_late_vision_evidence_is_turned_by_every_pan_since_its_frame(monkeypatch
     view). (A scripted depth thread: the step's bookkeeping, not the thread, is tested.)"""
     from types import SimpleNamespace
 
-    from impep.bvm.runtime import shift_like_map
+    from impep.bvm.live.loop import shift_like_map
 
     r = rig()
     opened = open_rig(r, fake=True, scenario="lab", rate=1.0)

@@ -30,7 +30,6 @@ A stop request (Ctrl-C), the end of ``duration``, or a device failing ends the l
 the PTU halted, every device closed, the last map written, and the reason in the summary.
 """
 
-from __future__ import annotations
 
 import gc
 import json
@@ -39,215 +38,22 @@ import math
 import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
-from impep.drivers.base import DeviceError, DeviceTimeout
-from impep.geometry import head_rotation
+from impep.drivers.errors import DeviceError, DeviceTimeout
 
-from .depth_worker import untilt  # noqa: F401  (part of this module's API)
+from .audition import AUDIO_STEP_LOGODDS, auditory_salience, pool_cues
+from .depth_worker import untilt
+from .objects import FoundObject, ObjectTrack, find_objects
+from .readers import CueBuffer, InertialState, LatestFrame, Reader
 from .slots import next_slot
+from .summary import LATE_START_NOTICE_MS, RunSummary
 
-log = logging.getLogger("impep.runtime")
-
-#: a step that starts more than this after its slot's time counts as a late start (the
-#: summary's ``late_starts``; the frame poll alone makes steps ~1 ms late)
-LATE_START_NOTICE_MS = 10.0
-
-
-# --------------------------------------------------------------------------------------------
-# Readers
-
-
-class Reader(threading.Thread):
-    """Calls ``fetch()`` in a loop and hands each result to ``consume``; remembers the first
-    device error so the loop can stop with it. ``watermark`` is the device time up to which
-    data has been consumed."""
-
-    def __init__(self, name: str, fetch: Callable[[], Any], consume: Callable[[Any], float]):
-        super().__init__(name=f"reader-{name}", daemon=True)
-        self.device = name
-        self.fetch = fetch
-        self.consume = consume
-        self.error: Exception | None = None
-        self.watermark = -math.inf
-        self.count = 0
-        self._halted = threading.Event()
-        self._cond = threading.Condition()
-
-    def run(self) -> None:
-        # (readers keep the loop's priority: lowered, they delivered frames late)
-        while not self._halted.is_set():
-            try:
-                item = self.fetch()
-            except DeviceTimeout:
-                continue            # nothing this time; the loop decides what is too late
-            except Exception as exc:  # a device that failed: report it, stop reading
-                if not self._halted.is_set():
-                    self.error = exc
-                with self._cond:
-                    self._cond.notify_all()
-                return
-            t = self.consume(item)
-            with self._cond:
-                self.watermark = max(self.watermark, t)
-                self.count += 1
-                self._cond.notify_all()
-
-    def wait_for(self, t: float, wall_timeout: float) -> bool:
-        """Block until data up to device time ``t`` is in (or an error, or the timeout)."""
-        end = time.monotonic() + wall_timeout
-        with self._cond:
-            while self.watermark < t and self.error is None and not self._halted.is_set():
-                left = end - time.monotonic()
-                if left <= 0:
-                    return False
-                self._cond.wait(left)
-        return self.watermark >= t
-
-    def stop(self) -> None:
-        self._halted.set()
-
-
-class LatestFrame:
-    """The newest stereo frame and its sequence number."""
-
-    def __init__(self) -> None:
-        self.frame = None
-        self.seq = 0
-        self._lock = threading.Lock()
-
-    def put(self, frame) -> float:
-        with self._lock:
-            self.frame = frame
-            self.seq += 1
-        return float(frame.t)
-
-    def get(self):
-        with self._lock:
-            return self.frame, self.seq
-
-
-class CueBuffer:
-    """Binaural cue vectors since the last step (each with its time)."""
-
-    def __init__(self, stream) -> None:
-        self.stream = stream
-        self.items: list = []
-        self._lock = threading.Lock()
-
-    def put(self, block) -> float:
-        cues = self.stream.push(block.data, block.t)
-        with self._lock:
-            self.items.extend(cues)
-        return float(block.t + len(block.data) / block.samplerate)
-
-    def take(self) -> list:
-        with self._lock:
-            out, self.items = self.items, []
-        return out
-
-
-class InertialState:
-    """The vestibular filter fed sample by sample; its latest estimate."""
-
-    def __init__(self, filt) -> None:
-        self.filt = filt
-        self.estimate = None
-        self._last_t: float | None = None
-        self._lock = threading.Lock()
-
-    def put(self, s) -> float:
-        dt = None if self._last_t is None else max(1e-4, s.t_device - self._last_t
-                                                   if s.t_device is not None else 0.01)
-        with self._lock:
-            if self._last_t is None:
-                self.filt.initialise(np.asarray(s.acc, float))
-            else:
-                self.estimate = self.filt.update(np.asarray(s.gyr, float),
-                                                 np.asarray(s.acc, float), dt)
-        self._last_t = s.t_device if s.t_device is not None else s.t
-        return float(s.t_device if s.t_device is not None else s.t)
-
-
-# --------------------------------------------------------------------------------------------
-# Results
-
-
-@dataclass
-class FoundObject:
-    azimuth_deg: float          # in the neck frame {PT}, positive left
-    elevation_deg: float
-    distance_m: float
-    p_max: float
-    cells: int
-
-
-@dataclass
-class ObjectTrack:
-    """An object found during the run, merged over the looks at it (neck frame {PT})."""
-
-    azimuth_deg: float
-    elevation_deg: float
-    distance_m: float
-    p_max: float
-    cells: int
-    first_seen_s: float
-    last_seen_s: float
-    looks: int = 1
-
-    def matches(self, o: FoundObject, max_angle_deg: float = 8.0) -> bool:
-        d_az = abs((o.azimuth_deg - self.azimuth_deg + 180.0) % 360.0 - 180.0)
-        return (math.hypot(d_az, o.elevation_deg - self.elevation_deg) < max_angle_deg
-                and abs(math.log(o.distance_m / self.distance_m)) < 0.3)
-
-    def update(self, o: FoundObject, t: float) -> None:
-        w = self.looks
-        self.azimuth_deg = round((w * self.azimuth_deg + o.azimuth_deg) / (w + 1), 2)
-        self.elevation_deg = round((w * self.elevation_deg + o.elevation_deg) / (w + 1), 2)
-        self.distance_m = round((w * self.distance_m + o.distance_m) / (w + 1), 3)
-        self.p_max = max(self.p_max, o.p_max)
-        self.cells = max(self.cells, o.cells)
-        self.last_seen_s = round(t, 3)
-        self.looks += 1
-
-
-@dataclass
-class RunSummary:
-    steps: int = 0
-    rate_hz: float = 0.0
-    duration_s: float = 0.0
-    wall_s: float = 0.0
-    stage_ms: dict = field(default_factory=dict)
-    jitter_ms: float = 0.0
-    gaze: list = field(default_factory=list)        # [t, pan_deg, tilt_deg] per gaze shift
-    objects: list = field(default_factory=list)     # every object found during the run
-    objects_now: list = field(default_factory=list)  # those in the final map
-    mean_entropy: float = 0.0
-    stopped: str = "duration reached"
-    late_slots: int = 0          # step slots skipped because the loop could not keep up
-    late_starts: int = 0         # steps started > LATE_START_NOTICE_MS after their slot
-    frames_left_out: int = 0     # real time: steps whose frame the busy depth thread could
-    #                              not take (the map turned with the head, no filter step)
-    filter_steps: int = 0        # steps that updated the map (steps - frames_left_out)
-    start_lateness_ms: dict = field(default_factory=dict)   # p50, p95, max after the slot
-    scenario: str | None = None
-    failed: bool = False
-
-
-def pool_cues(active: list):
-    """One observation from a step's active cue vectors (one per 50 ms buffer): they are far
-    from independent, so they are pooled into their mean (ITD and each ILD) — one
-    evaluation of the auditory model per step instead of one per buffer."""
-    if len(active) == 1:
-        return active[0]
-    return replace(active[-1], tau=float(np.mean([a.tau for a in active])),
-                   ild=np.mean([a.ild for a in active], axis=0))
-
+log = logging.getLogger("impep.bvm.live")
 
 def shift_like_map(a: np.ndarray, si: int, sj: int, wrap_theta: bool) -> np.ndarray:
     """``a`` (n, nθ, nφ) moved by (si, sj) whole cells as the filter's egomotion shift moves
@@ -266,89 +72,6 @@ def shift_like_map(a: np.ndarray, si: int, sj: int, wrap_theta: bool) -> np.ndar
         else:
             a[:, :, sj:] = 0.0
     return a
-
-
-#: the most one step of audition may raise a cell's log-odds (nats). With the default ceiling
-#: (0.45) a cell's own odds would stop at 0.5, but the prediction mixes in its neighbours
-#: (local motion), which lifts a voiced region further: measured on the single_speaker scene,
-#: audio-only cells peaked at 0.685 with (0.45, 0.2) and at 0.744 with (0.5, 0.3), both
-#: below the 0.75 report threshold; (0.6, 0.5) reached 0.76
-AUDIO_STEP_LOGODDS = 0.2
-
-
-def auditory_salience(log_odds: np.ndarray, grid, phi_range: tuple[float, float] | None = None,
-                      horizon_sigma: float = math.radians(20.0)) -> np.ndarray | None:
-    """Per line of sight, how strongly the cues just heard point there: the best log-odds
-    along the ray, above its median over the map, scaled to [0, 1]; None when flat.
-
-    Binaural cues cannot tell front from back (the table is built symmetric, seed 000): the
-    map keeps both images, but for the gaze the back image is folded onto the front one
-    (θ ↔ π − θ), which the cameras can then check. Beyond a metre binaural cues fix the
-    azimuth well and the elevation poorly (seed 000: cones of confusion), so the salience of an
-    azimuth is its best support over the calibrated elevations, spread over elevation with a
-    horizon prior (Gaussian, σ = ``horizon_sigma``): the gaze takes the voice's azimuth and
-    lets vision find its height.
-    """
-    best = log_odds.max(axis=0)
-    best = best - np.median(best)
-    th = grid.theta_centres()
-    back = np.abs(th) > np.pi / 2
-    if back.any() and grid.wraps_theta:
-        mirror = grid.theta_index(np.where(th >= 0, np.pi - th, -np.pi - th))
-        front = ~back & (mirror >= 0)
-        best[front] = np.maximum(best[front], best[mirror[front]])
-        best[back] = 0.0
-    ph = grid.phi_centres()
-    if phi_range is not None:
-        best[:, (ph < phi_range[0]) | (ph > phi_range[1])] = -np.inf
-    per_azimuth = best.max(axis=1)
-    top = float(per_azimuth.max())
-    if not top > 1.0:        # less than e:1 over the typical direction: nothing stands out
-        return None
-    s = np.clip(per_azimuth / top, 0.0, 1.0)
-    return s[:, None] * np.exp(-0.5 * (ph[None, :] / horizon_sigma) ** 2)
-
-
-#: clusters smaller than this are speckle, not objects (20 cells of 1° × 2° at one distance
-#: cell: a patch of about 4 × 7 cm at 1 m)
-MIN_OBJECT_CELLS = 20
-
-
-def find_objects(occ: np.ndarray, grid, threshold: float, pan: float, tilt: float,
-                 min_cells: int = MIN_OBJECT_CELLS) -> list[FoundObject]:
-    """Clusters of at least ``min_cells`` cells with P(O=1) > threshold (26-connected, θ
-    wrapping), reported in the neck frame {PT} with the head at (pan, tilt)."""
-    from scipy import ndimage
-
-    mask = occ > threshold
-    if not mask.any():
-        return []
-    labels, n = ndimage.label(mask, structure=np.ones((3, 3, 3)))
-    if grid.wraps_theta and n > 1:   # merge clusters that meet across θ = ±π
-        a, b = labels[:, 0, :], labels[:, -1, :]
-        for la, lb in set(zip(a[(a > 0) & (b > 0)].tolist(), b[(a > 0) & (b > 0)].tolist())):
-            if la != lb:
-                labels[labels == lb] = la
-    rho, th, ph = grid.centres()
-    R = head_rotation(pan, tilt)
-    out = []
-    for lab in np.unique(labels[labels > 0]):
-        sel = labels == lab
-        if sel.sum() < min_cells:
-            continue
-        w = occ[sel].astype(float)
-        c = np.cos(ph[sel])
-        d = np.stack([c * np.sin(th[sel]), np.sin(ph[sel]), c * np.cos(th[sel])], -1)
-        mean_dir = (w[:, None] * d).sum(0)
-        mean_dir = R @ (mean_dir / np.linalg.norm(mean_dir))
-        out.append(FoundObject(
-            azimuth_deg=round(math.degrees(math.atan2(mean_dir[0], mean_dir[2])), 2),
-            elevation_deg=round(math.degrees(math.asin(np.clip(mean_dir[1], -1, 1))), 2),
-            distance_m=round(float(np.exp((w * np.log(rho[sel])).sum() / w.sum())), 3),
-            p_max=round(float(occ[sel].max()), 4), cells=int(sel.sum())))
-    out.sort(key=lambda o: -o.cells)
-    return out
-
 
 # --------------------------------------------------------------------------------------------
 # The loop
@@ -378,7 +101,7 @@ class Runtime:
         self.ptu, self.stereo, self.audio, self.imu = ptu, stereo, audio, imu
         self.stereo_rig = stereo_rig
         self.clock = ptu.clock
-        self.fast = math.isinf(getattr(self.clock, "rate", 1.0))
+        self.fast = math.isinf(self.clock.rate)
         self.rate_hz = float(rate_hz or rig.runtime.rate_hz)
         self.dt = 1.0 / self.rate_hz
         self.grid = Grid.from_config(rig.bvm)
@@ -475,7 +198,7 @@ class Runtime:
                 wait = 0.0
                 if self._slot_due is not None:
                     wait = (self._slot_due + self.rig.runtime.depth_wait * self.dt
-                            - self.clock.now()) / getattr(self.clock, "rate", 1.0)
+                            - self.clock.now()) / self.clock.rate
                 job, taken = self.depth_worker.offer(frame, pan, tilt, wait=wait)
             t0 = self._timed("stereo_wait", t0)
             if not taken:
@@ -515,7 +238,7 @@ class Runtime:
             # the step's cue vectors, pooled into one observation (pool_cues)
             active = [c for c in self.cues.take() if getattr(c, "active", False)]
             if active:
-                from . import kernels
+                from impep.bvm import auditory_kernels as kernels
                 s1, s0 = self.audition.loglik(pool_cues(active))
                 salience = auditory_salience(np.subtract(s1, s0), self.grid, self._table_phi)
                 # a voice alone never confirms a cell (bvm.audio_ceiling): audition adds
@@ -568,7 +291,7 @@ class Runtime:
         if self.audition is not None:
             m = len(self.audition.table.centre_freqs)
             self.audition.loglik(SimpleNamespace(tau=0.0, ild=np.zeros(m), active=True))
-            from . import kernels
+            from impep.bvm import auditory_kernels as kernels
             kernels.add_audition(z.copy(), z.copy(), z, z, z, 0.5, 0.2, True)
         # the depth pipeline's and the vision model's kernels, on a small flat pair with a
         # rig of its own
@@ -723,7 +446,7 @@ class Runtime:
         return found
 
     def stereo_fps(self) -> float:
-        return float(getattr(self.stereo, "fps", self.rig.cameras.fps))
+        return float(self.stereo.fps or self.rig.cameras.fps)
 
     def mean_entropy(self) -> float:
         """The map's mean joint entropy per cell (nats; NaN before the first step): summed
@@ -788,7 +511,7 @@ class Runtime:
         """The map now to ``map_<t>s.npz`` (a few ms); its picture is drawn at the end of
         the run (:meth:`draw_pictures`: matplotlib takes ~150 ms a picture, more than a
         step), except the final one, drawn now."""
-        from .snapshot import save_picture, save_snapshot
+        from impep.bvm.snapshot import save_picture, save_snapshot
 
         self.out.mkdir(parents=True, exist_ok=True)
         name = "map_final" if final else f"map_{t:08.2f}s"
@@ -803,7 +526,7 @@ class Runtime:
 
     def draw_pictures(self) -> None:
         """The pictures of the snapshots written during the run, from their files."""
-        from .snapshot import load_snapshot, save_picture
+        from impep.bvm.snapshot import load_snapshot, save_picture
 
         while self._undrawn:
             path = self._undrawn.pop(0)

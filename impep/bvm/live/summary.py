@@ -1,0 +1,31 @@
+"""What a run reports: its summary (written to ``summary.json``).
+"""
+
+
+from dataclasses import dataclass, field
+
+#: a step that starts more than this after its slot's time counts as a late start (the
+#: summary's ``late_starts``; the frame poll alone makes steps ~1 ms late)
+LATE_START_NOTICE_MS = 10.0
+
+@dataclass
+class RunSummary:
+    steps: int = 0
+    rate_hz: float = 0.0
+    duration_s: float = 0.0
+    wall_s: float = 0.0
+    stage_ms: dict = field(default_factory=dict)
+    jitter_ms: float = 0.0
+    gaze: list = field(default_factory=list)        # [t, pan_deg, tilt_deg] per gaze shift
+    objects: list = field(default_factory=list)     # every object found during the run
+    objects_now: list = field(default_factory=list)  # those in the final map
+    mean_entropy: float = 0.0
+    stopped: str = "duration reached"
+    late_slots: int = 0          # step slots skipped because the loop could not keep up
+    late_starts: int = 0         # steps started > LATE_START_NOTICE_MS after their slot
+    frames_left_out: int = 0     # real time: steps whose frame the busy depth thread could
+    #                              not take (the map turned with the head, no filter step)
+    filter_steps: int = 0        # steps that updated the map (steps - frames_left_out)
+    start_lateness_ms: dict = field(default_factory=dict)   # p50, p95, max after the slot
+    scenario: str | None = None
+    failed: bool = False
