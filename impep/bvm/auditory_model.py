@@ -216,6 +216,18 @@ class AuditoryModel:
                                 float(self.weight), out0, out1)
         return out1, out0
 
+    @staticmethod
+    def add_capped(l1: np.ndarray, l0: np.ndarray, s1: np.ndarray, s0: np.ndarray,
+                   occupancy: np.ndarray | None, ceiling: float, step_max: float) -> None:
+        """Add the auditory evidence (s1, s0) to the summed evidence (l1, l0) in place, where
+        it may count: only in cells whose P(O=1) (``occupancy``, grid-shaped; None: every
+        cell) is below ``ceiling``, and never more than ``step_max`` nats of log-odds a
+        step. A voice alone then never confirms a cell: vision must."""
+        from impep.bvm import auditory_kernels as kernels
+        masked = occupancy is not None
+        kernels.add_audition(l1, l0, s1, s0, occupancy if masked else s1, float(ceiling),
+                             float(step_max), masked)
+
 
 def auditory_loglik(cues, grid: Grid, table, **params) -> tuple[np.ndarray, np.ndarray]:
     """One-shot :class:`AuditoryModel` ``(loglik_occupied, loglik_free)`` (build the model once

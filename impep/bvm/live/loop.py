@@ -38,6 +38,7 @@ import math
 import threading
 import time
 from collections import defaultdict
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Callable
@@ -75,6 +76,23 @@ def shift_like_map(a: np.ndarray, si: int, sj: int, wrap_theta: bool) -> np.ndar
 
 # --------------------------------------------------------------------------------------------
 # The loop
+
+
+@dataclass
+class _Pace:
+    """Where a run is on its step grid, and what it has measured of its own timing."""
+
+    t_start: float
+    slot: int = 0
+    last_seq: int = 0
+    last_status: float = -math.inf
+    last_snapshot: float = field(default=-math.inf)
+    last_objects: float = field(default=-math.inf)
+    step_times: list[float] = field(default_factory=list)
+    start_lateness: list[float] = field(default_factory=list)   # s after the slot's time
+
+    def __post_init__(self) -> None:
+        self.last_snapshot = self.last_objects = self.t_start
 
 
 class Runtime:
@@ -174,98 +192,117 @@ class Runtime:
         return t1
 
     def step(self, t: float, frame, pan: float, tilt: float) -> None:
-        from impep.vision import cyclopean_depth
-
+        """One step at clock time ``t`` on ``frame`` with the head at (pan, tilt): the six
+        stages of the module's docstring."""
         t0 = time.perf_counter()
-        dpan = pan - self._pan
+        si = self._egomotion(pan, tilt)                                   # 1
+        t0 = self._timed("egomotion", t0)
+        evidence, t0 = self._vision_evidence(frame, pan, tilt, si, t0)    # 2
+        if evidence is None:
+            self._leave_frame_out(t, frame, pan)
+            return
+        l1, l0 = evidence
+        t0 = self._timed("vision_model", t0)
+        salience = self._auditory_evidence(l1, l0)                        # 3
+        t0 = self._timed("auditory_model", t0)
+        self.filter.step(l1, l0)                                          # 4
+        t0 = self._timed("filter", t0)
+        target = self._explore(t, pan, tilt, salience)                    # 5
+        t0 = self._timed("exploration", t0)
+        self._command_gaze(t, target)                                     # 6
+        self._timed("gaze", t0)
+        if self.record is not None:   # the map's frame: panned, not tilted
+            self.record.log_step(t, frame, self.filter, target, pan, 0.0)
+
+    def _egomotion(self, pan: float, tilt: float) -> int:
+        """Turn the map with the pan since the last step; the θ cells it turned."""
         # the map turns with the pan (an exact index shift in θ) and is stabilised in tilt:
         # a tilt is not an index shift except on the gaze meridian, so it enters through the
         # sensor models instead (the depth map's lines of sight rotated into the map's frame)
-        si, sj = self.filter.rotate_head(dpan, 0.0)
+        si, sj = self.filter.rotate_head(pan - self._pan, 0.0)
         self._pan, self._tilt = pan, tilt
         if self._occupancy is not None and (si or sj):
             self._occupancy = shift_like_map(self._occupancy, si, sj, self.grid.wraps_theta)
-        t0 = self._timed("egomotion", t0)
-        if self.depth_worker is not None:
-            # this frame goes to the depth thread; the previous frame's vision evidence comes
-            # back, in the map's frame of the step that handed it over: moved by the cells the
-            # map turned since. In real time the step waits for it a bounded time only: if the
-            # thread is still busy then, this frame is left out and the evidence comes later
-            self._depth_shift += si
-            if self.fast:
-                job, taken = self.depth_worker.swap(frame, pan, tilt), True
-            else:   # a bounded wait: until runtime.depth_wait of a period past the slot
-                wait = 0.0
-                if self._slot_due is not None:
-                    wait = (self._slot_due + self.rig.runtime.depth_wait * self.dt
-                            - self.clock.now()) / self.clock.rate
-                job, taken = self.depth_worker.offer(frame, pan, tilt, wait=wait)
-            t0 = self._timed("stereo_wait", t0)
-            if not taken:
-                # no new visual evidence: the map only turns with the head. A filter step
-                # without it would be a bare prediction for every cell in view, which the
-                # motion model spreads over its neighbours (a confident cell: 0.999 → 0.56 in
-                # one step), then restored by the next frame: a map that blinks. The cues
-                # heard meanwhile are dropped: they were heard at a pose the head has left,
-                # and the next filter step would take them for its own.
-                self.summary.frames_left_out += 1
-                if self.cues is not None:
-                    self.cues.take()
-                if self.record is not None:
-                    self.record.log_step(t, frame, self.filter, None, pan, 0.0)
-                return
-            # this frame's evidence will be in this step's frame
-            shift, self._depth_shift = self._depth_shift, 0
-            if job is not None:
-                self._stage["depth_thread"].append(job.compute_ms)
-                l1, l0 = (shift_like_map(a, shift, 0, self.grid.wraps_theta)
-                          for a in job.loglik)
-            else:
-                l1 = np.zeros(self.grid.shape, np.float32)
-                l0 = np.zeros(self.grid.shape, np.float32)
-        else:
+        return si
+
+    def _vision_evidence(self, frame, pan: float, tilt: float, si: int, t0: float):
+        """The vision model's (log P(Z|O=1), log P(Z|O=0)) for this step, or None when the
+        busy depth thread could not take the frame; and the stage clock."""
+        if self.depth_worker is None:
+            from impep.vision import cyclopean_depth
+
             # on the matcher's grid: the mixture-pooled vision model needs no interpolated
             # pixels
             depth = untilt(cyclopean_depth(frame.left, frame.right, self.stereo_rig,
                                            full_resolution=False), tilt)
             t0 = self._timed("stereo", t0)
             l1, l0 = self.vision.loglik(depth)
-            l1 = np.array(l1, np.float32)
-            l0 = np.array(l0, np.float32)
-        t0 = self._timed("vision_model", t0)
-        salience = None
-        if self.audition is not None and self.cues is not None:
-            # the step's cue vectors, pooled into one observation (pool_cues)
-            active = [c for c in self.cues.take() if getattr(c, "active", False)]
-            if active:
-                from impep.bvm import auditory_kernels as kernels
-                s1, s0 = self.audition.loglik(pool_cues(active))
-                salience = auditory_salience(np.subtract(s1, s0), self.grid, self._table_phi)
-                # a voice alone never confirms a cell (bvm.audio_ceiling): audition adds
-                # nothing where the map already believes it beyond the ceiling; and never
-                # more than AUDIO_STEP_LOGODDS nats in one step, so a cell just under the
-                # ceiling cannot jump past the report threshold (one pass: the masked
-                # copies and sums in numpy took 3 ms)
-                occ = self._occupancy
-                kernels.add_audition(l1, l0, s1, s0, s1 if occ is None else occ,
-                                     float(self.rig.bvm.audio_ceiling),
-                                     float(AUDIO_STEP_LOGODDS), occ is not None)
-                self._heard += len(active)
-        t0 = self._timed("auditory_model", t0)
-        self.filter.step(l1, l0)
-        t0 = self._timed("filter", t0)
+            return (np.array(l1, np.float32), np.array(l0, np.float32)), t0
+        # this frame goes to the depth thread; the previous frame's evidence comes back in
+        # the map's frame of the step that handed it over: moved by the cells turned since
+        self._depth_shift += si
+        if self.fast:
+            job, taken = self.depth_worker.swap(frame, pan, tilt), True
+        else:   # a bounded wait: until runtime.depth_wait of a period past the slot
+            wait = 0.0
+            if self._slot_due is not None:
+                wait = (self._slot_due + self.rig.runtime.depth_wait * self.dt
+                        - self.clock.now()) / self.clock.rate
+            job, taken = self.depth_worker.offer(frame, pan, tilt, wait=wait)
+        t0 = self._timed("stereo_wait", t0)
+        if not taken:
+            return None, t0
+        shift, self._depth_shift = self._depth_shift, 0
+        if job is None:            # the first frame: no evidence yet
+            z = np.zeros(self.grid.shape, np.float32)
+            return (z, z.copy()), t0
+        self._stage["depth_thread"].append(job.compute_ms)
+        l1, l0 = (shift_like_map(a, shift, 0, self.grid.wraps_theta) for a in job.loglik)
+        return (l1, l0), t0
+
+    def _leave_frame_out(self, t: float, frame, pan: float) -> None:
+        """No new visual evidence: the map only turns with the head."""
+        # a filter step without it would be a bare prediction that the motion model spreads
+        # over every cell in view, then restored by the next frame: a map that blinks. The
+        # cues heard meanwhile were heard at a pose the head has left: dropped
+        self.summary.frames_left_out += 1
+        if self.cues is not None:
+            self.cues.take()
+        if self.record is not None:
+            self.record.log_step(t, frame, self.filter, None, pan, 0.0)
+
+    def _auditory_evidence(self, l1: np.ndarray, l0: np.ndarray) -> np.ndarray | None:
+        """Add the step's pooled cues to (l1, l0) in place; the voice's salience for the
+        gaze, or None when nothing was heard."""
+        if self.audition is None or self.cues is None:
+            return None
+        active = [c for c in self.cues.take() if c.active]
+        if not active:
+            return None
+        s1, s0 = self.audition.loglik(pool_cues(active))
+        salience = auditory_salience(np.subtract(s1, s0), self.grid, self._table_phi)
+        # a voice alone never confirms a cell (bvm.audio_ceiling), and never moves one by
+        # more than AUDIO_STEP_LOGODDS nats a step, so it cannot jump the report threshold
+        self.audition.add_capped(l1, l0, s1, s0, self._occupancy,
+                                 float(self.rig.bvm.audio_ceiling), AUDIO_STEP_LOGODDS)
+        self._heard += len(active)
+        return salience
+
+    def _explore(self, t: float, pan: float, tilt: float,
+                 salience: np.ndarray | None) -> tuple[float, float] | None:
+        """The gaze target (pan, tilt) the exploration chooses, or None to stay."""
         # the entropy only around the frontier (the map's mean is taken for the status line)
         emap = self.explorer.evaluate(self.filter, full_entropy=False)
         self._occupancy = emap.occupancy          # after this step: the next step's ceiling
-        target = self.chooser.choose(t, emap.utility, pan, 0.0, salience, gaze=(pan, tilt))
-        t0 = self._timed("exploration", t0)
-        if target is not None:
-            self.ptu.move_to(target[0], target[1], wait=False)
-            self.summary.gaze.append([round(t, 3), round(math.degrees(target[0]), 2),
-                                      round(math.degrees(target[1]), 2)])
-        self._timed("gaze", t0)
-        if self.record is not None:   # the map's frame: panned, not tilted
-            self.record.log_step(t, frame, self.filter, target, pan, 0.0)
+        return self.chooser.choose(t, emap.utility, pan, 0.0, salience, gaze=(pan, tilt))
+
+    def _command_gaze(self, t: float, target: tuple[float, float] | None) -> None:
+        """Send the gaze to the PTU without waiting for the move."""
+        if target is None:
+            return
+        self.ptu.move_to(target[0], target[1], wait=False)
+        self.summary.gaze.append([round(t, 3), round(math.degrees(target[0]), 2),
+                                  round(math.degrees(target[1]), 2)])
 
     # ------------------------------------------------------------------ the loop
     def warm_up(self) -> None:
@@ -291,8 +328,7 @@ class Runtime:
         if self.audition is not None:
             m = len(self.audition.table.centre_freqs)
             self.audition.loglik(SimpleNamespace(tau=0.0, ild=np.zeros(m), active=True))
-            from impep.bvm import auditory_kernels as kernels
-            kernels.add_audition(z.copy(), z.copy(), z, z, z, 0.5, 0.2, True)
+            self.audition.add_capped(z.copy(), z.copy(), z, z, z, 0.5, 0.2)
         # the depth pipeline's and the vision model's kernels, on a small flat pair with a
         # rig of its own
         r = self.stereo_rig
@@ -345,80 +381,35 @@ class Runtime:
         self._start_readers()
         if not self.fast:
             self._await_first_frame()
-        # everything the set-up made (modules, kernels, devices, the map) is moved out of the
-        # cyclic collector's reach before the clock starts: a full collection then no longer
-        # stops every thread for tens of ms in the middle of a step (this one took 67 ms
-        # when it ran at the third step)
+        # what the set-up made (modules, kernels, devices, the map) leaves the cyclic
+        # collector's reach before the clock starts: no full collection inside a step
         gc.collect()
         gc.freeze()
         t_start = self.clock.now()
         wall0 = time.monotonic()
-        last_seq = 0
-        last_status = -math.inf
-        last_snapshot = t_start
-        last_objects = t_start
-        step_times: list[float] = []
-        start_lateness: list[float] = []     # s after its slot's time each step started
-        k = 0
-        slot = 0
+        pace = _Pace(t_start)
         try:
             while not self.stop_event.is_set():
-                if self.fast:
-                    slot += 1
-                else:
-                    # steps stay on the grid t0 + k·Δt: a step a little late runs at once,
-                    # one too late for its slot takes the next it can make, rather than
-                    # drifting (the slots skipped counted as late; slots.py)
-                    slot, skipped = next_slot(slot, self.clock.now() - t_start, self.dt,
-                                              self.rig.runtime.late_start)
-                    s.late_slots += skipped
-                t_due = t_start + slot * self.dt
+                t_due = self._next_slot(pace)
                 if duration is not None and t_due - t_start > duration + 1e-9:
                     break
                 self.clock.advance_to(t_due)
-                if self.fast:   # every reader must have caught up with the clock
-                    for r in self.readers:
-                        r.wait_for(t_due - (2.0 / self.stereo_fps() if r.device == "stereo"
-                                            else 0.05), wall_timeout=10.0)
-                # the step waits for a frame it has not used yet (seed 002 §6)
-                deadline = time.monotonic() + max(2.0, 5 * self.dt)
-                while True:
-                    frame, seq = self.frames.get()
-                    bad = self._failed_reader()
-                    if bad is not None:
-                        raise bad.error
-                    if seq > last_seq or self.stop_event.is_set():
-                        break
-                    if time.monotonic() > deadline:
-                        raise DeviceTimeout(f"no stereo frame for {max(2.0, 5 * self.dt):g} s",
-                                            device="stereo", port=self.stereo.port,
-                                            hint="check the cameras' cable and trigger")
-                    time.sleep(0.001)
-                if self.stop_event.is_set():
+                if self.fast:
+                    self._await_readers(t_due)
+                frame = self._await_new_frame(pace)       # never a frame used before
+                if frame is None:
                     break
-                last_seq = seq
-                start_lateness.append(self.clock.now() - t_due)   # (before the PTU's answer)
+                pace.start_lateness.append(self.clock.now() - t_due)   # before the PTU answers
                 self._slot_due = None if self.fast else t_due
                 pan, tilt = self.ptu.position()
                 now = self.clock.now()
-                step_times.append(now)
-                # the status line's mean entropy: summed by this step's last pass (+2 ms)
-                # rather than by a pass of its own after it (5–12 ms)
+                pace.step_times.append(now)
+                # the status line's mean entropy is summed by the step's last pass
                 self.filter.fused_entropy = bool(
-                    self.status and time.monotonic() - last_status >= 1.0 - self.dt)
+                    self.status and time.monotonic() - pace.last_status >= 1.0 - self.dt)
                 self.step(now, frame, pan, tilt)
-                k += 1
-                s.steps = k
-                if now - last_objects >= self.objects_every:
-                    self.track_objects(now - t_start)
-                    last_objects = now
-                if self.out is not None and now - last_snapshot >= self.snapshot_every:
-                    self.write_snapshot(now)
-                    last_snapshot = now
-                if self.status and time.monotonic() - last_status >= 1.0:
-                    last_status = time.monotonic()
-                    self._entropy = self.mean_entropy()
-                    self.status(self.status_line(now - t_start, k, step_times))
+                s.steps += 1
+                self._between_steps(now, pace)
         except DeviceError as exc:
             s.stopped = f"device failed: {exc}"
             s.failed = True
@@ -428,8 +419,61 @@ class Runtime:
             gc.unfreeze()
             if self.stop_event.is_set() and s.stopped == "duration reached":
                 s.stopped = "stopped on request"
-            self._finish(t_start, wall0, step_times, start_lateness)
+            self._finish(t_start, wall0, pace.step_times, pace.start_lateness)
         return s
+
+    def _next_slot(self, pace: "_Pace") -> float:
+        """The clock time of the next step's slot on the grid t0 + k·Δt."""
+        if self.fast:
+            pace.slot += 1
+        else:
+            # a step a little late runs at once, one too late for its slot takes the next it
+            # can make, rather than drifting (the slots skipped are counted)
+            pace.slot, skipped = next_slot(pace.slot, self.clock.now() - pace.t_start,
+                                           self.dt, self.rig.runtime.late_start)
+            self.summary.late_slots += skipped
+        return pace.t_start + pace.slot * self.dt
+
+    def _await_readers(self, t_due: float) -> None:
+        """As fast as possible: every reader catches up with the clock before the step."""
+        for r in self.readers:
+            r.wait_for(t_due - (2.0 / self.stereo_fps() if r.device == "stereo" else 0.05),
+                       wall_timeout=10.0)
+
+    def _await_new_frame(self, pace: "_Pace"):
+        """A stereo frame the loop has not used yet (None when asked to stop): the step
+        waits for it, so that steps stay evenly spaced and never reuse a frame."""
+        limit = max(2.0, 5 * self.dt)
+        deadline = time.monotonic() + limit
+        while True:
+            frame, seq = self.frames.get()
+            bad = self._failed_reader()
+            if bad is not None:
+                raise bad.error
+            if self.stop_event.is_set():
+                return None
+            if seq > pace.last_seq:
+                pace.last_seq = seq
+                return frame
+            if time.monotonic() > deadline:
+                raise DeviceTimeout(f"no stereo frame for {limit:g} s", device="stereo",
+                                    port=self.stereo.port,
+                                    hint="check the cameras' cable and trigger")
+            time.sleep(0.001)
+
+    def _between_steps(self, now: float, pace: "_Pace") -> None:
+        """What runs at its own period after a step: objects, snapshots, the status line."""
+        if now - pace.last_objects >= self.objects_every:
+            self.track_objects(now - pace.t_start)
+            pace.last_objects = now
+        if self.out is not None and now - pace.last_snapshot >= self.snapshot_every:
+            self.write_snapshot(now)
+            pace.last_snapshot = now
+        if self.status and time.monotonic() - pace.last_status >= 1.0:
+            pace.last_status = time.monotonic()
+            self._entropy = self.mean_entropy()
+            self.status(self.status_line(now - pace.t_start, self.summary.steps,
+                                         pace.step_times))
 
     def track_objects(self, t: float) -> list[FoundObject]:
         """Find the objects in the map now and merge them into the run's tracks."""
