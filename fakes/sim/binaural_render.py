@@ -28,6 +28,7 @@ phase moves by at most 2πf·aΔθ/c = 0.06 rad at 22 kHz; the interpolated resp
 from __future__ import annotations
 
 import math
+import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -36,6 +37,7 @@ import numpy as np
 from scipy import fft as sfft
 from scipy import signal as sps
 
+from .room import Room
 from .sound_signals import SourceSignal, _BufferSignal
 from .sphere_head import SPEED_OF_SOUND, SphereHead, sphere_response
 from .world import SoundSource, World
@@ -147,6 +149,15 @@ class BinauralRenderer:
             self.head.centre + np.asarray(world.head.geometry.tilt_axis_to_eyes, float)))
         self._noise_seed = int(world.rng("audio.mic").integers(2 ** 62))
         self._mic_bank: np.ndarray | None = None
+        self.room: Room | None = getattr(world.scenario, "room", None)
+        self._room_seed = int(world.rng("audio.room").integers(2 ** 62))
+        self._room_bank: np.ndarray | None = None
+        self._diffuse: _Diffuse | None = None
+        self._images_cache: OrderedDict[tuple, tuple] = OrderedDict()
+        self._early: OrderedDict[tuple, tuple[_EarFilter, _EarFilter]] = OrderedDict()
+        self._tails: OrderedDict[tuple, _Tail] = OrderedDict()
+        self._tail_chunks: OrderedDict[tuple, tuple[Any, np.ndarray]] = OrderedDict()
+        self._noise_spectra: dict[int, np.ndarray] = {}
         self._emitters: list[_Emitter] = []
         self._scene_emitters = [self._emitter_of(s) for s in world.scene.sources]
         self._transient: list[tuple[int, int, _Emitter]] = []   # (n_start, n_end, emitter)
@@ -302,17 +313,25 @@ class BinauralRenderer:
         for em in emitters:
             if isinstance(em.signal, SourceSignal) and em.signal.kind == "silence":
                 continue
+            room = self.room is not None and "~" not in em.name
+            if room and self._may_reach(em, n0, n, tail=True):
+                self._render_tail(em, n0, n, out)
             if not self._may_reach(em, n0, n):
                 continue
             self._render_one(em, n0, n, out)
+            if room:
+                self._render_early(em, n0, n, out)
         if noise and self.noise_spl is not None:
             out += self._mic_noise(n0, n)
+        if noise and self.room is not None and self.room.noise_spl is not None:
+            out += self._room_noise(n0, n)
         return out
 
-    def _may_reach(self, em: _Emitter, n0: int, n: int) -> bool:
+    def _may_reach(self, em: _Emitter, n0: int, n: int, tail: bool = False) -> bool:
         """False when ``em`` is a static one-off emission that cannot be heard in samples
         n0 … n0 + n − 1 whatever the head's pose (it ended before, or starts after): its
-        contribution would be exactly zero."""
+        contribution would be exactly zero. ``tail``: its room's late tail instead (which
+        sounds on for the room's T60 after the emission)."""
         if not (em.static and isinstance(em.signal, _BufferSignal)):
             return True
         d = float(np.linalg.norm(em.position(n0 / self.fs)))
@@ -320,6 +339,10 @@ class BinauralRenderer:
         r_max = max(d + self._centre_radius, 1.05 * self.head.radius)
         k_min = int(math.floor(r_min / SPEED_OF_SOUND * self.fs)) - self.PRE - 2
         k_max = int(math.ceil(r_max / SPEED_OF_SOUND * self.fs)) - self.PRE + 2
+        if self.room is not None:         # the early reflections, and the tail
+            k_max += self._early_length()
+            if tail:
+                k_max += int(math.ceil((self.room.mixing_time + self.room.rt60) * self.fs))
         first = n0 - k_max - self.n_fir + 1          # the signal samples the span reads
         last = n0 + n - k_min
         sig = em.signal
@@ -348,13 +371,15 @@ class BinauralRenderer:
         out += em.gain * self._convolve_hops(em, pairs, starts, n0, n)
 
     def _convolve_hops(self, em: _Emitter, pairs: list, starts: range, n0: int,
-                       n: int) -> np.ndarray:
+                       n: int, hop: int | None = None) -> np.ndarray:
         """Output samples n0 … n0 + n − 1 (n, 2) of the signal through hop k's filter pair
         ``pairs[k + 1]`` (``pairs[0]``: the hop before), each hop whose pair changed
         cross-faded from the previous pair's output over the hop. All hops at once: one
         batch of FFT convolutions (overlap-save, N ≥ hop + n_fir − 1) instead of two direct
-        convolutions per hop and ear."""
-        H, L = self.hop, self.n_fir
+        convolutions per hop and ear. ``hop`` (default ``self.hop``) and the pairs' FIR
+        length may differ (the room's early reflections: longer hops, longer filters)."""
+        H = self.hop if hop is None else int(hop)
+        L = len(pairs[0][0].fir)
         K = len(starts)
         s0 = np.asarray(starts, np.int64)
         a = np.maximum(s0, n0)
@@ -412,7 +437,7 @@ class BinauralRenderer:
         """Output samples a … a + m − 1 of signal ∗ each ear's filter, (m, 2): both ears
         share the bulk delay (it depends on the distance only), so one segment of the
         signal, one real FFT of it and one inverse FFT of both products."""
-        L = self.n_fir
+        L = len(pair[0].fir)
         if pair[0].delay != pair[1].delay or m + L <= 4096:
             return np.stack([self._convolve(em, f, a, m) for f in pair], axis=1)
         s = em.signal.segment(a - pair[0].delay - L + 1, m + L - 1)
@@ -438,13 +463,303 @@ class BinauralRenderer:
         (``SourceSignal.PAGE`` frames) is a window of a bank of standard normal draws, made
         once, at an offset hashed from (seed, k) — no generator per page (that cost ~2 ms per
         second of audio)."""
-        P = SourceSignal.PAGE
         sigma = 10.0 ** ((self.noise_spl - self.full_scale_spl) / 20.0)
         if self._mic_bank is None:
             self._mic_bank = np.random.default_rng([self._noise_seed, 1]).standard_normal(
                 (self.MIC_BANK, 2))
-        k0, k1 = n0 // P, (n0 + n - 1) // P
-        span = self.MIC_BANK - P + 1
-        pages = [self._mic_bank[o:o + P] for o in
-                 (_mix64(self._noise_seed, k) % span for k in range(k0, k1 + 1))]
-        return sigma * np.concatenate(pages)[n0 - k0 * P: n0 - k0 * P + n]
+        return sigma * _bank_pages(self._mic_bank, self._noise_seed, n0, n)
+
+    # -- the room (see fakes.sim.room): early reflections through the head, late tail, noise
+    ROOM_HOP = 2048        # samples between updates of the early reflections while moving
+    ROOM_POSE_STEP = math.radians(0.25)
+    TAIL_CHUNK = 16384     # samples of the late tail's output computed (and kept) at once
+    FAR_STEP = math.radians(1.0)
+    FAR_R = 3.0            # m: the reflections' sphere response is taken at this distance
+
+    def _room_diffuse(self) -> "_Diffuse":
+        """The sphere's far-field response on a 1° grid of incidence, and the diffuse field's
+        filters from it (made once)."""
+        if self._diffuse is None:
+            self._diffuse = _Diffuse.make(self, self.room)
+        return self._diffuse
+
+    def _room_images(self, p_w: np.ndarray, max_path: float) -> tuple[np.ndarray, np.ndarray]:
+        key = tuple(np.round(p_w * 1e3).astype(np.int64).tolist())
+        hit = self._images_cache.get(key)
+        if hit is None:
+            pos, gain, _ = self.room.images(p_w, max_path)
+            hit = (pos, gain)
+            self._images_cache[key] = hit
+            while len(self._images_cache) > 256:
+                self._images_cache.popitem(last=False)
+        else:
+            self._images_cache.move_to_end(key)
+        return hit
+
+    def _early_length(self) -> int:
+        return int(math.ceil(self.room.mixing_time * self.fs)) + self.n_fir + 2 * self.PRE
+
+    def early_filters_at(self, p_w: np.ndarray, times) -> list[tuple[_EarFilter, _EarFilter]]:
+        """The room's early reflections at the two microphones for a source at ``p_w``
+        (K, 3) {W} at ``times`` (K,): per instant a filter pair (bulk delay, FIR of
+        :meth:`_early_length` taps) summing every image source whose path is at most the
+        mixing time longer than the direct one, each through the sphere's response for the
+        direction it arrives from, delayed r/c, scaled by its walls' β and 1/r."""
+        head = self.world.head
+        eyes = np.asarray(head.geometry.tilt_axis_to_eyes, float)
+        room = self.room
+        dif = self._room_diffuse()
+        Le = self._early_length()
+        u = (self.head.mics - self.head.centre) / self.head.radius            # (2, 3)
+        out = []
+        for p, t in zip(np.asarray(p_w, float), times):
+            # the reflections' directions taken on a 0.25° grid of the joints: between two
+            # nodes they move by less than the hop's cross-fade smooths
+            q = self.ROOM_POSE_STEP
+            pan, tilt = (round(a / q) * q for a in head.joint_angles(t))
+            key = (tuple(np.round(p * 1e3).astype(np.int64).tolist()),
+                   round(pan / q), round(tilt / q))
+            hit = self._early.get(key)
+            if hit is not None:
+                self._early.move_to_end(key)
+                out.append(hit)
+                continue
+            R = head_rotation(pan, tilt)
+            pos, gain = self._room_images(p, float(np.linalg.norm(p))
+                                          + SPEED_OF_SOUND * room.mixing_time)
+            c_w = R @ (self.head.centre + eyes)                  # the head centre in {W}
+            r_dir = max(float(np.linalg.norm(p - c_w)), 1.05 * self.head.radius)
+            bulk = int(math.floor(r_dir / SPEED_OF_SOUND * self.fs)) - self.PRE - self.PRE
+            fir = np.zeros((2, Le))
+            if len(pos):
+                v = (pos - c_w) @ R                               # image − centre, in {E}
+                r = np.maximum(np.linalg.norm(v, axis=1), 1.05 * self.head.radius)
+                cos_t = np.clip((v @ u.T) / r[:, None], -1.0, 1.0)            # (K, 2)
+                total = r / SPEED_OF_SOUND * self.fs
+                lag = np.floor(total).astype(np.int64) - self.PRE - bulk
+                ok = (lag >= 0) & (lag + self.n_fir <= Le)
+                if ok.any():
+                    H = dif.far_response(np.arccos(cos_t[ok]))                # (k, 2, F)
+                    frac = (total[ok] - np.floor(total[ok]) + self.PRE)[:, None]
+                    shift = (np.exp(-2j * np.pi * frac * dif.freqs[None, :] / self.fs)
+                             * (gain[ok] / r[ok])[:, None])
+                    G = H * shift[:, None, :]
+                    G[..., -1] = G[..., -1].real
+                    taps = np.fft.irfft(G, self.n_fir, axis=-1) * self._taper      # (k, 2, L)
+                    idx = (lag[ok][:, None] + np.arange(self.n_fir)[None, :]).ravel()
+                    for e in range(2):
+                        fir[e] = np.bincount(idx, taps[:, e].ravel(), minlength=Le)
+            pair = (_EarFilter(bulk, fir[0], ("early",) + key + (0,)),
+                    _EarFilter(bulk, fir[1], ("early",) + key + (1,)))
+            self._early[key] = pair
+            while len(self._early) > 256:
+                self._early.popitem(last=False)
+            out.append(pair)
+        return out
+
+    def _render_early(self, em: _Emitter, n0: int, n: int, out: np.ndarray) -> None:
+        """The early reflections of ``em`` over n0 … n0 + n − 1, added to ``out``: one
+        filter pair and one FFT convolution when neither the head nor the source moves, else
+        in hops of ``ROOM_HOP`` cross-faded as the direct sound's hops are."""
+        if n <= 0:
+            return
+        H = self.ROOM_HOP
+        h0 = (n0 // H) * H
+        starts = range(h0, n0 + n, H)
+        tp = (h0 - H + H / 2) / self.fs
+        t_last = (starts[-1] + H / 2) / self.fs
+        if em.static and self._head_static(tp, t_last):
+            pair = self.early_filters_at(em.position(tp)[None, :], [tp])[0]
+            out += em.gain * self._convolve_pair(em, pair, n0, n)
+            return
+        times = [tp] + [(s0 + H / 2) / self.fs for s0 in starts]
+        pairs = self.early_filters_at(np.stack([em.position(t) for t in times]), times)
+        out += em.gain * self._convolve_hops(em, pairs, starts, n0, n, hop=H)
+
+    def _tail_of(self, em: _Emitter, t: float) -> "_Tail":
+        """The late tail of ``em`` (made once per emitter name and position): it does not
+        depend on the head's pose (a diffuse field looks the same from every direction)."""
+        p = em.position(t)
+        key = (em.name, tuple(np.round(p * 1e2).astype(np.int64).tolist()))
+        tail = self._tails.get(key)
+        if tail is None:
+            seed = [self._room_seed, zlib.crc32(em.name.encode())]     # stable across runs
+            tail = _Tail.make(self, self.room, float(np.linalg.norm(p)), seed)
+            self._tails[key] = tail
+            while len(self._tails) > 16:
+                self._tails.popitem(last=False)
+        else:
+            self._tails.move_to_end(key)
+        return tail
+
+    def _render_tail(self, em: _Emitter, n0: int, n: int, out: np.ndarray) -> None:
+        """The late tail of ``em`` over n0 … n0 + n − 1, added to ``out``, from chunks of
+        ``TAIL_CHUNK`` output samples aligned to absolute indices, each one FFT convolution
+        of the emitted signal with the (long, static) tail, kept for the next calls."""
+        C = self.TAIL_CHUNK
+        tail = self._tail_of(em, n0 / self.fs)
+        for k in range(n0 // C, (n0 + n - 1) // C + 1):
+            key = (id(em.signal), tail.key, k)
+            hit = self._tail_chunks.get(key)
+            if hit is None:
+                a = k * C - tail.delay - tail.length + 1
+                sig = em.signal.segment(a, C + tail.length - 1)
+                if not sig.any():
+                    y = None
+                else:
+                    S = sfft.rfft(sig, tail.nfft)
+                    y = sfft.irfft(S[None, :] * tail.spectra, tail.nfft, axis=-1)
+                    y = np.ascontiguousarray(y[:, tail.length - 1:tail.length - 1 + C].T)
+                hit = (em.signal, y)          # the signal kept: its id stays its own
+                self._tail_chunks[key] = hit
+                while len(self._tail_chunks) > 24:
+                    self._tail_chunks.popitem(last=False)
+            else:
+                self._tail_chunks.move_to_end(key)
+            y = hit[1]
+            if y is None:
+                continue
+            a = max(n0, k * C)
+            b = min(n0 + n, (k + 1) * C)
+            out[a - n0:b - n0] += em.gain * y[a - k * C:b - k * C]
+
+    def _room_noise(self, n0: int, n: int) -> np.ndarray:
+        """The room's diffuse background over n0 … n0 + n − 1, (n, 2): two independent white
+        streams (a pure function of the sample index) through the diffuse field's filter
+        pair, coloured like a fan's noise."""
+        dif = self._room_diffuse()
+        if self._room_bank is None:
+            self._room_bank = np.random.default_rng([self._room_seed, 2]).standard_normal(
+                (self.MIC_BANK // 4, 2))
+        L = dif.noise_p.shape[0]
+        w = _bank_pages(self._room_bank, self._room_seed, n0 - L + 1, n + L - 1)
+        N = sfft.next_fast_len(n + 2 * L - 2, real=True)
+        W = sfft.rfft(w, N, axis=0)                                       # (F, 2)
+        PQ = self._noise_spectra.get(N)
+        if PQ is None:
+            PQ = sfft.rfft(np.stack([dif.noise_p, dif.noise_q]), N, axis=-1)
+            self._noise_spectra = {N: PQ}          # one span length at a time, usually
+        Y0 = W[:, 0] * PQ[0] + W[:, 1] * PQ[1]
+        Y1 = W[:, 0] * PQ[1] + W[:, 1] * PQ[0]
+        y = sfft.irfft(np.stack([Y0, Y1]), N, axis=-1)[:, L - 1:L - 1 + n].T
+        sigma = 10.0 ** ((self.room.noise_spl - self.full_scale_spl) / 20.0)
+        return sigma * y
+
+
+def _bank_pages(bank: np.ndarray, seed: int, n0: int, n: int) -> np.ndarray:
+    """Samples n0 … n0 + n − 1 (n, 2) of a stream of standard normal pairs: page k
+    (``SourceSignal.PAGE`` frames) is a window of ``bank`` at an offset hashed from
+    (seed, k), so the stream is a pure function of the sample index."""
+    P = SourceSignal.PAGE
+    k0, k1 = n0 // P, (n0 + n - 1) // P
+    span = len(bank) - P + 1
+    pages = [bank[o:o + P] for o in (_mix64(seed, k) % span for k in range(k0, k1 + 1))]
+    return np.concatenate(pages)[n0 - k0 * P: n0 - k0 * P + n]
+
+
+def _fibonacci_sphere(n: int) -> np.ndarray:
+    """``n`` nearly uniform unit vectors (n, 3) (the golden-angle spiral)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = math.pi * (3.0 - math.sqrt(5.0)) * k
+    rho = np.sqrt(1.0 - z * z)
+    return np.stack([rho * np.cos(phi), rho * np.sin(phi), z], axis=1)
+
+
+@dataclass(frozen=True)
+class _Diffuse:
+    """The sphere's far-field response over incidence and what a diffuse field does with it.
+
+    ``far`` (n_θ, F): the response (:func:`sphere_response` at ``FAR_R``) on a 1° grid of
+    incidence, for the early reflections. The diffuse field: over N uniform directions, the
+    mean power at a microphone D²(f) and the interaural coherence
+    γ(f) = Re E[H_L H_R*] / D² (real: the microphones are mirror images in the median
+    plane). Two independent white signals w₁, w₂ through P = D cos φ and Q = D sin φ with
+    sin 2φ = γ, left = P w₁ + Q w₂, right = Q w₁ + P w₂, have exactly that power and
+    coherence (zero-phase filters, centred in ``taps`` samples).
+    """
+
+    freqs: np.ndarray
+    far: np.ndarray
+    step: float
+    coherence: np.ndarray
+    power: np.ndarray
+    tail_p: np.ndarray      # (taps,) FIR of P, for the tail
+    tail_q: np.ndarray
+    noise_p: np.ndarray     # (taps,) FIR of P coloured by the background's spectrum
+    noise_q: np.ndarray
+
+    @classmethod
+    def make(cls, r: "BinauralRenderer", room: Room, n_dirs: int = 2000) -> "_Diffuse":
+        freqs = r._freqs
+        thetas = np.arange(0.0, math.pi + 1e-9, r.FAR_STEP)
+        radius = r.head.radius
+        far = np.stack([sphere_response(freqs, r.FAR_R, th, radius) for th in thetas])
+        dirs = _fibonacci_sphere(n_dirs)
+        u = (r.head.mics - r.head.centre) / radius
+        th = np.arccos(np.clip(dirs @ u.T, -1.0, 1.0))                  # (N, 2)
+        tmp = cls(freqs, far, r.FAR_STEP, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0),
+                  np.zeros(0), np.zeros(0))
+        H = tmp.far_response(th)                                         # (N, 2, F)
+        p_l = np.mean(np.abs(H[:, 0]) ** 2, axis=0)
+        p_r = np.mean(np.abs(H[:, 1]) ** 2, axis=0)
+        power = 0.5 * (p_l + p_r)
+        gamma = np.clip(np.real(np.mean(H[:, 0] * np.conj(H[:, 1]), axis=0)) / power, -1, 1)
+        phi = 0.5 * np.arcsin(gamma)
+        D = np.sqrt(power)
+        taps = r.n_fir
+        win = np.hanning(taps + 1)[:taps]
+
+        def fir(G: np.ndarray) -> np.ndarray:
+            return np.roll(np.fft.irfft(G, taps), taps // 2) * win
+
+        tp, tq = fir(D * np.cos(phi)), fir(D * np.sin(phi))
+        # a fan's hum: flat up to 200 Hz, then falling 3 dB an octave (pink), to 8 kHz
+        f = np.maximum(freqs, 1.0)
+        colour = np.where(f < 200.0, 1.0, np.sqrt(200.0 / f)) * (f < 8000.0)
+        npf, nqf = fir(colour * D * np.cos(phi)), fir(colour * D * np.sin(phi))
+        norm = math.sqrt(float(np.sum(npf ** 2 + nqf ** 2)))     # 1 rms at each microphone
+        return cls(freqs, far, r.FAR_STEP, gamma, power, tp, tq, npf / norm, nqf / norm)
+
+    def far_response(self, theta: np.ndarray) -> np.ndarray:
+        """The sphere's response (..., F) at incidences ``theta`` (...) rad, linear in θ."""
+        x = np.clip(theta, 0.0, math.pi) / self.step
+        i = np.minimum(x.astype(np.int64), len(self.far) - 2)
+        w = (x - i)[..., None]
+        return self.far[i] * (1 - w) + self.far[i + 1] * w
+
+
+
+@dataclass(frozen=True)
+class _Tail:
+    """A source's late tail at the two microphones: ``delay`` samples after the emission it
+    starts (the direct path plus the mixing time), ``length`` taps long (the room's T60),
+    its spectra (2, nfft/2 + 1) at the tail chunks' transform size."""
+
+    delay: int
+    length: int
+    nfft: int
+    spectra: np.ndarray
+    key: tuple
+    fir: np.ndarray          # (2, length), for the tests and the benchmark
+
+    @classmethod
+    def make(cls, r: "BinauralRenderer", room: Room, distance: float, seed) -> "_Tail":
+        dif = r._room_diffuse()
+        fs = r.fs
+        t_start = distance / SPEED_OF_SOUND + room.mixing_time
+        delay = int(round(t_start * fs))
+        length = int(math.ceil(room.rt60 * fs))
+        t = t_start + np.arange(length) / fs
+        env = np.sqrt(room.tail_variance(t, fs))
+        ramp = int(0.002 * fs)                # fade in over 2 ms: no click at the mixing time
+        env[:ramp] *= 0.5 * (1 - np.cos(np.pi * (np.arange(ramp) + 0.5) / ramp))
+        w = np.random.default_rng(seed).standard_normal((2, length + len(dif.tail_p) - 1))
+        # white through the diffuse pair, then the decay: the filters are short (6 ms)
+        pw = [sps.oaconvolve(w[e], dif.tail_p, mode="valid") for e in range(2)]
+        qw = [sps.oaconvolve(w[e], dif.tail_q, mode="valid") for e in range(2)]
+        fir = np.stack([pw[0] + qw[1], qw[0] + pw[1]]) * env[None, :]
+        nfft = sfft.next_fast_len(r.TAIL_CHUNK + length - 1, real=True)
+        spectra = sfft.rfft(fir, nfft, axis=-1)
+        return cls(delay, length, nfft, spectra, (delay, length, seed[1]), fir)
+

@@ -23,10 +23,12 @@ from typing import Any
 import numpy as np
 
 from impep.clock import Clock
+from impep.config import ConfigError
 from impep.geometry import (HeadGeometry, Transform, head_rotation, rot_x, rot_y,
                             spherical_to_cartesian)
 
 from ..motor import Axis
+from .room import Room, RoomError
 
 GRAVITY = 9.80665  # m/s², standard gravity
 
@@ -222,6 +224,7 @@ class Scenario:
     objects: tuple[SceneObject, ...]
     sources: tuple[SoundSource, ...]
     source_path: str = ""
+    room: Room | None = None       # None: the free field (anechoic)
 
 
 class Scene:
@@ -285,8 +288,9 @@ class World:
 # Scenario files
 
 
-class ScenarioError(ValueError):
-    """A scenario file that cannot be used; the message names the file and the key."""
+class ScenarioError(ConfigError):
+    """A scenario file that cannot be used; the message names the file and the key (a
+    :class:`~impep.config.ConfigError`, so the commands exit 2 with that one line)."""
 
 
 def scenario_names() -> list[str]:
@@ -384,8 +388,59 @@ def load_scenario(name_or_path: str) -> Scenario:
             level_db=float(s.get("level_db", 65.0)), active=active, attached_to=attached,
             offset=_vec(f"{where}.offset", s.get("offset", [0, 0, 0])),
             frequency=float(s.get("frequency", 1000.0)), seed=int(s.get("seed", seed * 1000 + i))))
+    duration = float(head.get("duration", 30.0))
+    room = _room(origin, doc.get("room"), objects, sources, duration)
     return Scenario(name=head.get("name", Path(origin).stem), description=head.get(
-        "description", ""), duration=float(head.get("duration", 30.0)), seed=seed,
+        "description", ""), duration=duration, seed=seed,
         pan0=math.radians(float(head.get("pan", 0.0))),
         tilt0=math.radians(float(head.get("tilt", 0.0))),
-        objects=tuple(objects), sources=tuple(sources), source_path=origin)
+        objects=tuple(objects), sources=tuple(sources), source_path=origin, room=room)
+
+
+_ROOM_KEYS = {"size", "head", "rt60", "absorption", "noise_db"}
+
+
+def _room(origin: str, d: Any, objects: list, sources: list, duration: float) -> Room | None:
+    """The ``[room]`` table: ``size`` (m, X Y Z), ``head`` (where the pan-tilt axes stand, m
+    from the room's −X −Y −Z corner), ``rt60`` (s) or ``absorption`` (one value or six: x0 x1
+    y0 y1 z0 z1), ``noise_db`` (diffuse background, dB SPL). Every source must be inside."""
+    if d is None:
+        return None
+    where = f"{origin}: room"
+    if not isinstance(d, dict):
+        raise ScenarioError(f"{where}: expected a table [room] with keys "
+                            f"{', '.join(sorted(_ROOM_KEYS))}")
+    unknown = sorted(set(d) - _ROOM_KEYS)
+    if unknown:
+        raise ScenarioError(f"{where}.{unknown[0]}: unknown key; allowed: "
+                            f"{', '.join(sorted(_ROOM_KEYS))}")
+    for key in ("size", "head"):
+        if key not in d:
+            raise ScenarioError(f"{where}.{key}: missing (size = [x, y, z] m and head = "
+                                f"[x, y, z] m from the room's corner)")
+    for key in ("rt60", "noise_db"):
+        if key in d and (isinstance(d[key], bool) or not isinstance(d[key], (int, float))):
+            raise ScenarioError(f"{where}.{key} = {d[key]!r}: expected a number")
+    try:
+        room = Room.build(_vec(f"{where}.size", d["size"]), _vec(f"{where}.head", d["head"]),
+                          rt60=d.get("rt60"), absorption=d.get("absorption"),
+                          noise_spl=d.get("noise_db"))
+    except RoomError as exc:
+        key = str(exc).split(" ", 1)[0]
+        raise ScenarioError(f"{where}.{exc}" if key in _ROOM_KEYS else f"{where}: {exc}"
+                            ) from None
+    by_name = {o.name: o for o in objects}
+    for s in sources:
+        ends = [0.0, duration]
+        for t in ends:
+            if s.attached_to:
+                p = by_name[s.attached_to].position_at(t) + s.offset
+            else:
+                p = np.asarray(s.position, float)
+            if not room.contains(p, 0.05):
+                q = (p + room.origin).round(3).tolist()
+                raise ScenarioError(
+                    f"{where}: source {s.name!r} at {q} m (room coordinates, t = {t:g} s) is "
+                    f"outside the room of size {room.size.tolist()} m; allowed: inside, 5 cm "
+                    f"from every wall (move the source or room.head)")
+    return room

@@ -99,6 +99,14 @@ class CueSettings:
     min_reliable : channels that must have a selected instant for the buffer to be active:
         one or two narrow low channels pass c0 by chance on noise (few degrees of freedom in
         50 ms) and give the GCC-PHAT only a narrow band, whose peak is broad and ambiguous.
+    frame : length of the ITD's analysis frames (s): short enough that a sound's onset (its
+        direct sound) stands out from the reverberation that follows it.
+    onset_power : exponent of the onset weight of a time-frequency unit (see the module
+        docstring); 0 weights every unit alike.
+    integration : time constant (s) over which a stream integrates the weighted
+        cross-spectra while the head is still; 0 integrates each buffer alone.
+    min_peak : a buffer too few of whose channels pass c0 (reverberation lowers every
+        instant's coherence) is still active when its weighted correlation peak reaches this.
     """
 
     max_itd: float = DEFAULT_MAX_ITD
@@ -108,6 +116,10 @@ class CueSettings:
     min_reliable: int = 3
     instants: int = 5
     dof: float = 3.0
+    frame: float = 0.01
+    onset_power: float = 2.0
+    integration: float = 0.5
+    min_peak: float = 0.3
 
 
 def _next_fast_len(n: int) -> int:
@@ -155,13 +167,31 @@ class BinauralUnit:
         self._band_lo = cf - bw
         self._band_hi = cf + bw
         self._plans: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+        if not (s.frame > 0 and s.integration >= 0 and s.onset_power >= 0):
+            raise ValueError(f"frame must be > 0 s, integration >= 0 s and onset_power >= 0, "
+                             f"got {s.frame!r}, {s.integration!r}, {s.onset_power!r}")
+        self._itd = _itd_plan(self.samplerate, tuple(cf.tolist()), self.max_lag,
+                              float(s.frame))
+        # the stream's state: the last frame's smoothed energy (the onset reference) and the
+        # onset-weighted cross- and auto-spectra integrated while the head is still
+        self._last_e: np.ndarray | None = None
+        self._acc: np.ndarray | None = None       # (3, F): Σ w X_L X_R*, Σ w |X_L|², Σ w |X_R|²
 
     @property
     def centre_freqs(self) -> np.ndarray:
         return self.cochlea.centre_freqs
 
     def reset(self) -> None:
+        """Forget the stream: the cochlea's state, the onset reference and the integrated
+        cross-spectra."""
         self.cochlea.reset()
+        self._last_e = None
+        self._acc = None
+
+    def forget_integration(self) -> None:
+        """Drop the integrated cross-spectra (the head moved: they belong to another
+        direction); the next buffer starts a new integration."""
+        self._acc = None
 
     # -- per buffer length: FFT sizes, bin frequencies, bin → channel
     def _plan(self, n: int) -> "_Plan":
@@ -173,7 +203,8 @@ class BinauralUnit:
             self._plans[n] = plan
         return plan
 
-    def process(self, block: np.ndarray, t: float = 0.0) -> BinauralCues:
+    def process(self, block: np.ndarray, t: float = 0.0, integrate: bool = True
+                ) -> BinauralCues:
         """Cues of one buffer.
 
         Parameters
@@ -182,6 +213,10 @@ class BinauralUnit:
             Left then right, full scale ±1.
         t : float
             Capture time of the first frame (s), copied into the result.
+        integrate : bool
+            Add this buffer's weighted cross-spectra to those of the buffers before it
+            (decaying with ``settings.integration``); False (the head is moving) uses this
+            buffer's alone and restarts the integration from it.
         """
         x = np.asarray(block, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != 2:
@@ -244,16 +279,21 @@ class BinauralUnit:
         eR = np.sum(es[:, 1] * use, axis=1)
         ild = 10.0 * np.log10((eL + tiny) / (eR + tiny))
 
-        tau = math.nan
-        peak = 0.0
-        if active:
-            xp = np.concatenate([x, np.zeros((pad, 2))]) if pad else x
-            xs = np.ascontiguousarray(xp.T).reshape(2, J, sub)
-            # bins of instant j that a selected channel covers: (J, F)
-            weight = (selected[:, :, None] & plan.member[:, None, :]).any(axis=0)
-            tau, peak = self._gcc_phat(xs, plan, weight.astype(np.float64))
-            if not math.isfinite(tau):
-                active = False
+        # the ITD: onset-weighted cross-spectra of short frames, integrated over the buffer
+        # (and over the stream's earlier buffers while the head is still)
+        # Faller & Merimaa's selection, softened: a frame in an instant whose channel around
+        # a bin failed the coherence test counts a tenth (in a reverberant room most fail)
+        sel_bins = (selected[:, :, None] & self._itd.member[:, None, :]).any(axis=0)  # (J, F)
+        acc = self._frames(x, sel_bins, sub)
+        if integrate and self._acc is not None and s.integration > 0:
+            keep = math.exp(-n / self.samplerate / s.integration)
+            acc = self._acc * keep + acc
+        self._acc = acc
+        tau, peak = self._tau_of(acc)
+        active = bool(level_db > s.threshold_db and math.isfinite(tau) and
+                      (heard >= max(1, min(s.min_reliable, M)) or peak >= s.min_peak))
+        if not active:
+            tau = math.nan
         return BinauralCues(t=float(t), tau=tau, ild=ild, centre_freqs=self.centre_freqs,
                             coherence=coherence, reliable=reliable, active=active,
                             level_db=level_db, tau_peak=peak, selected=selected)
@@ -303,22 +343,61 @@ class BinauralUnit:
             worker.join(timeout=60.0)
         return ys, ccs
 
-    def _gcc_phat(self, xs: np.ndarray, plan: "_Plan",
-                  weight: np.ndarray) -> tuple[float, float]:
-        """τ (s, left minus right) and the normalised peak height of the GCC-PHAT summed over
-        the cue instants, each instant's bins weighted by its selected channels.
+    def _frames(self, x: np.ndarray, sel_bins: np.ndarray | None = None,
+                sub_instant: int = 0) -> np.ndarray:
+        """The buffer's onset-weighted spectra (3, F): Σ_j w_jf X_L X_R*, Σ_j w_jf |X_L|²,
+        Σ_j w_jf |X_R|² over its frames j (the last partial frame left out), with
+        w_jf = max(0, 1 − E_{j−1,f} / E_{j,f})^p on the energy E smoothed across frequency;
+        the frame before the first is the previous buffer's last (none: weight 0); times
+        0.1 where ``sel_bins`` (J, F), the cue instants of ``sub_instant`` frames, did not
+        select the bin."""
+        it = self._itd
+        K = max(1, len(x) // it.sub)
+        fr = x[:K * it.sub] if len(x) >= it.sub else x
+        X = _fft.rfft(fr.reshape(K, -1, 2), it.nfft, axis=1)          # (K, F, 2)
+        XL, XR = X[..., 0], X[..., 1]
+        PL = XL.real ** 2 + XL.imag ** 2
+        PR = XR.real ** 2 + XR.imag ** 2
+        c = np.cumsum(PL + PR, axis=1)
+        c = np.concatenate([np.zeros((K, 1)), c], axis=1)
+        E = (c[:, it.hi] - c[:, it.lo]) * it.inv_w + 1e-300          # (K, F)
+        p = self.settings.onset_power
+        if p > 0:
+            prev = np.concatenate([E[:1] if self._last_e is None or self._last_e.shape !=
+                                   E[0].shape else self._last_e[None, :], E[:-1]])
+            w = np.clip(1.0 - prev / E, 0.0, 1.0) ** p
+        else:
+            w = np.ones_like(E)
+        self._last_e = E[-1].copy()
+        if sel_bins is not None and sub_instant > 0:
+            j = np.minimum(np.arange(K) * it.sub // sub_instant, len(sel_bins) - 1)
+            w = w * (0.1 + 0.9 * sel_bins[j])
+        G = XL * np.conj(XR)
+        return np.stack([np.einsum("kf,kf->f", w, G), np.einsum("kf,kf->f", w, PL),
+                         np.einsum("kf,kf->f", w, PR)])
 
-        xs : (2, J, sub) the instants' samples; weight : (J, F).
-        """
-        X = _fft.rfft(xs, plan.nsub, axis=-1)                  # (2, J, F)
-        G = X[0] * np.conj(X[1])
+    def _tau_of(self, acc: np.ndarray) -> tuple[float, float]:
+        """τ (s, left minus right) and the normalised peak height of the generalised
+        cross-correlation of the integrated spectra ``acc`` (3, F), each bin phase-normalised
+        and weighted by its squared coherence |Σ w G|² / (Σ w |X_L|² Σ w |X_R|²): the
+        bins where one wave front dominates the onsets count, those of diffuse
+        reverberation and of noise hardly."""
+        it = self._itd
+        G = acc[0]
         mag = np.abs(G)
-        w = weight * (mag > 1e-12 * (mag.max() + 1e-300))
+        den = acc[1].real * acc[2].real
+        ok = it.band & (den > 0) & (mag > 1e-12 * (mag.max() + 1e-300))
+        w = np.where(ok, mag * mag / np.where(den > 0, den, 1.0), 0.0)
         wsum = w.sum()
         if wsum <= 0:
             return math.nan, 0.0
-        P = np.sum(np.where(w > 0, G / np.maximum(mag, 1e-300), 0.0) * w, axis=0)   # (F,)
-        nsub = plan.nsub
+        P = np.where(ok, G / np.maximum(mag, 1e-300), 0.0) * w
+        return self._peak(P, it.f, it.nfft, wsum)
+
+    def _peak(self, P: np.ndarray, f: np.ndarray, nsub: int,
+              wsum: float) -> tuple[float, float]:
+        """The peak of R(τ) = Σ_f |P(f)| cos(∠P(f) + 2π f τ) within ±max_itd: τ (s) and
+        its height over ``wsum``."""
         r = _fft.irfft(P, nsub)
         L = self.max_lag
         window = np.concatenate([r[nsub - L:], r[:L + 1]])      # lags −L … L
@@ -332,7 +411,7 @@ class BinauralUnit:
                 lag0 += 0.5 * (a - c) / den
         amp = np.abs(P)
         sel = amp > 0
-        phi, om, ws = np.angle(P[sel]), 2.0 * np.pi * plan.f[sel], amp[sel]
+        phi, om, ws = np.angle(P[sel]), 2.0 * np.pi * f[sel], amp[sel]
         tau = lag0 / self.samplerate
         for _ in range(self.settings.newton_steps):
             arg = phi + om * tau
@@ -350,6 +429,44 @@ class BinauralUnit:
         if abs(tau) > self.settings.max_itd + 1.0 / self.samplerate:
             return math.nan, peak
         return float(tau), peak
+
+
+@dataclass(frozen=True)
+class _ItdPlan:
+    """The ITD's frames: ``sub`` samples each, transformed at ``nfft`` (≥ 2 sub: linear
+    correlation), bin frequencies ``f`` (F,), the cochlea's band ``band`` (F,) bool, and the
+    energy smoothing across frequency (bins lo … hi − 1 around each bin, 1 / their count)."""
+
+    sub: int
+    nfft: int
+    f: np.ndarray
+    band: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    inv_w: np.ndarray
+    member: np.ndarray      # (M, F) bins inside each channel's band (cf ± ERB)
+
+
+@lru_cache(maxsize=8)
+def _itd_plan(samplerate: float, centre_freqs: tuple[float, ...], L: int,
+              frame: float) -> _ItdPlan:
+    sub = max(int(round(frame * samplerate)), 2 * L + 2)
+    nfft = _next_fast_len(2 * sub)
+    f = np.fft.rfftfreq(nfft, 1.0 / samplerate)
+    cf = np.asarray(centre_freqs)
+    bw = erb(cf)
+    member = (f[None, :] >= (cf - bw)[:, None]) & (f[None, :] <= (cf + bw)[:, None])
+    f_lo, f_hi = float((cf - bw).min()), float((cf + bw).max())
+    # onsets are judged on the energy of a band about a third of an octave wide, at least
+    # 400 Hz (a single bin's energy fluctuates too much to say whether it rose)
+    half = np.maximum(np.round(np.maximum(0.12 * f, 200.0) / (f[1] - f[0])), 1).astype(np.int64)
+    idx = np.arange(len(f))
+    lo = np.clip(idx - half, 0, len(f))
+    hi = np.clip(idx + half + 1, 0, len(f))
+    plan = _ItdPlan(sub, nfft, f, (f >= f_lo) & (f <= f_hi), lo, hi, 1.0 / (hi - lo), member)
+    for a in (plan.f, plan.band, plan.lo, plan.hi, plan.inv_w, plan.member):
+        a.flags.writeable = False
+    return plan
 
 
 @lru_cache(maxsize=64)
@@ -400,7 +517,15 @@ class CueStream:
     samplerate : float
         Hz.
     buffer_s : float
-        Buffer length (s); seed 002 §6 uses 50 ms.
+        Buffer length (s); 50 ms, the rate of the BVM's auditory updates (Ferreira, Lobo &
+        Dias, "Bayesian real-time perception algorithms on GPU", J. Real-Time Image
+        Processing, 2011).
+    motion : callable (t0, t1) -> bool, optional
+        Whether the head moved between capture times t0 and t1 (s), e.g. from the PTU's
+        reported motion. A buffer during which it moved is not integrated with the ones
+        before it (their direction was another), and the integration restarts after it.
+        Without it the stream integrates every buffer (see ``CueSettings.integration``);
+        :meth:`head_moved` or ``push(..., moving=True)`` say it too.
     **unit_opts :
         Passed to :class:`BinauralUnit`.
 
@@ -410,7 +535,10 @@ class CueStream:
     cochlea, so no buffer straddles a gap.
     """
 
-    def __init__(self, samplerate: float, buffer_s: float = 0.05, **unit_opts) -> None:
+    def __init__(self, samplerate: float, buffer_s: float = 0.05, motion=None,
+                 **unit_opts) -> None:
+        self.motion = motion
+        self._moved = False
         self.unit = BinauralUnit(samplerate, **unit_opts)
         self.samplerate = self.unit.samplerate
         self.buffer_frames = int(round(buffer_s * self.samplerate))
@@ -420,7 +548,15 @@ class CueStream:
         self._t_pending: float | None = None
         self.gaps = 0
 
-    def push(self, frames: np.ndarray, t: float) -> list[BinauralCues]:
+    def head_moved(self) -> None:
+        """The head moved (or is moving): the next buffer starts a new integration."""
+        self._moved = True
+
+    def push(self, frames: np.ndarray, t: float, moving: bool | None = None
+             ) -> list[BinauralCues]:
+        """The cues of every buffer these ``frames`` (n, 2) captured from time ``t`` (s)
+        complete. ``moving`` True: the head moved while they were captured (none of their
+        buffers is integrated with earlier ones); None: ask ``motion``, if given."""
         frames = np.asarray(frames, dtype=np.float64)
         if frames.ndim != 2 or frames.shape[1] != 2:
             raise ValueError(f"frames must be (n, 2), got shape {frames.shape}")
@@ -437,7 +573,12 @@ class CueStream:
         out = []
         n = self.buffer_frames
         while len(self._pending) >= n:
-            out.append(self.unit.process(self._pending[:n], self._t_pending))
+            t0 = self._t_pending
+            moved = bool(moving) or self._moved
+            if moving is None and self.motion is not None:
+                moved = moved or bool(self.motion(t0, t0 + n / self.samplerate))
+            self._moved = False
+            out.append(self.unit.process(self._pending[:n], t0, integrate=not moved))
             self._pending = self._pending[n:]
             self._t_pending += n / self.samplerate
         return out
