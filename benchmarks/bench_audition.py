@@ -208,6 +208,222 @@ def accuracy(n_buf: int) -> None:
                  "max |fake − model| dB"], rows))
 
 
+# --------------------------------------------------------------------------------------------
+# ITD in reverberant rooms
+
+
+ROOM_SIZE = (7.0, 3.0, 8.0)        # m: the lab scenario's room
+ROOM_HEAD = (3.5, 1.2, 4.0)        # m: where the pan-tilt axes stand in it
+
+
+def room_world(az_deg: float, dist: float, rt60: float, signal: str, level: float = 80.0,
+               seed: int = 11) -> World:
+    """The head in the lab's room (RT60 0: the free field), one source at ear height."""
+    from impep.fakes.sim.room import Room
+
+    room = None if rt60 == 0 else Room.build(ROOM_SIZE, ROOM_HEAD, rt60=rt60)
+    probe = World(Scenario("probe", "", 10.0, 1, 0.0, 0.0, (), ()))
+    eye = probe.head.pose("E", 0.0).t
+    p = eye + spherical_to_cartesian(dist, math.radians(az_deg), 0.0)
+    src = SoundSource("src", p, signal=signal, level_db=level, seed=seed)
+    return World(Scenario("bench", "", 10.0, 2, 0.0, 0.0, (), (src,), room=room))
+
+
+def gcc_phat_tau(x: np.ndarray, max_lag: int) -> float:
+    """Peer: plain GCC-PHAT of one buffer (Knapp & Carter 1976), whole band, parabolic
+    sub-sample refinement."""
+    n = sfft_next(2 * len(x))
+    X = np.fft.rfft(x, n, axis=0)
+    G = X[:, 0] * np.conj(X[:, 1])
+    r = np.fft.irfft(G / np.maximum(np.abs(G), 1e-30), n)
+    w = np.concatenate([r[-max_lag:], r[:max_lag + 1]])
+    i = int(np.argmax(w))
+    lag = float(i - max_lag)
+    if 0 < i < len(w) - 1:
+        a, b, c = w[i - 1], w[i], w[i + 1]
+        den = a - 2 * b + c
+        if den < 0:
+            lag += 0.5 * (a - c) / den
+    return lag / FS
+
+
+def sfft_next(n: int) -> int:
+    from scipy import fft
+    return fft.next_fast_len(n, real=True)
+
+
+class DoaPeer:
+    """pyroomacoustics' SRP-PHAT or MUSIC on the two microphones as a free-field pair (their
+    positions in the head's frame, X left, Z forward), azimuths on a 0.25° grid of the frontal
+    half-plane; the azimuth turned into τ by ``tau_of_azimuth``."""
+
+    def __init__(self, name: str, mics_xz: np.ndarray, tau_of_azimuth) -> None:
+        import pyroomacoustics as pra
+
+        self.nfft = 512
+        # pyroomacoustics' azimuth is counter-clockwise from its x axis, seen from above: our
+        # Z forward is its x, our X left its y
+        L = np.stack([mics_xz[:, 1], mics_xz[:, 0]])          # (2, M): (forward, left)
+        grid = np.radians(np.arange(-90.0, 90.01, 0.25))
+        self.doa = pra.doa.algorithms[name](L, FS, self.nfft, c=SPEED_OF_SOUND, num_src=1,
+                                            azimuth=grid)
+        self.tau_of_azimuth = tau_of_azimuth
+
+    def tau(self, x: np.ndarray) -> float:
+        import pyroomacoustics as pra
+
+        X = pra.transform.stft.analysis(x, self.nfft, self.nfft // 2).transpose(2, 1, 0)
+        self.doa.locate_sources(X, freq_range=[100.0, 8000.0])
+        return float(self.tau_of_azimuth(float(self.doa.azimuth_recon[0])))
+
+
+def sphere_itd_curve(dist: float, unit: BinauralUnit) -> tuple[np.ndarray, np.ndarray]:
+    """The head model's ITD (:func:`model_itd`) against azimuth, −90 … 90° every 1°."""
+    az = np.arange(-90.0, 90.01, 1.0)
+    tau = np.array([model_itd(BinauralRenderer(world_at(a, dist), FS, noise_spl=None), unit)
+                    for a in az])
+    return np.radians(az), tau
+
+
+def free_field_pair(rt60: float, az_deg: float, dist: float, signal: np.ndarray,
+                    mics_w: np.ndarray, src_w: np.ndarray) -> np.ndarray:
+    """Two omnidirectional microphones in the same room, by pyroomacoustics (image sources to
+    order 3, then its ray tracer for the tail: the image method alone would need order ~120
+    for 1 s), or in the free field (RT60 0): (n, 2)."""
+    import pyroomacoustics as pra
+
+    origin = np.asarray(ROOM_HEAD)
+    # pyroomacoustics' room coordinates: ours from the room's corner
+    if rt60 == 0:
+        room = pra.AnechoicRoom(fs=FS)
+        room.add_source(src_w + origin, signal=signal)
+        room.add_microphone_array((mics_w + origin).T)
+    else:
+        e_abs, _ = pra.inverse_sabine(rt60, ROOM_SIZE)
+        room = pra.ShoeBox(ROOM_SIZE, fs=FS, materials=pra.Material(e_abs), max_order=3,
+                           ray_tracing=True, air_absorption=False)
+        room.set_ray_tracing(n_rays=4000, receiver_radius=0.5, energy_thres=1e-7)
+        room.add_source(src_w + origin, signal=signal)
+        room.add_microphone_array((mics_w + origin).T)
+    room.simulate()
+    return room.mic_array.signals.T
+
+
+def room_table(quick: bool) -> None:
+    """The issue's table: worst azimuth's median ITD error per condition, every estimator on
+    the same buffers."""
+    unit = BinauralUnit(FS)
+    azs = [0.0, 40.0, -80.0, 80.0] if quick else [float(a) for a in range(-80, 81, 10)]
+    rts = [0.0, 0.6, 1.0] if quick else [0.0, 0.3, 0.6, 1.0]
+    dists = [2.0] if quick else [1.0, 2.0]
+    snrs = [20.0, 5.0]
+    signals = ["noise", "speech"]
+    n_buf = 12 if quick else 20
+    probe = BinauralRenderer(world_at(0.0, 1.0), FS, noise_spl=None)
+    head = probe.world.head
+    mics_e = probe.head.mics                                 # (2, 3) in {E}
+    mics_w = head.pose("E", 0.0).apply(mics_e)               # at rest: {W} ← {E}
+    xz = mics_e[:, [0, 2]]
+    spacing = float(np.linalg.norm(mics_e[0] - mics_e[1]))
+
+    def ff_tau(az):     # free field, far: left minus right
+        return -spacing * math.sin(az) / SPEED_OF_SOUND
+
+    names = ["impep stream", "impep buffer", "GCC-PHAT", "SRP-PHAT", "MUSIC"]
+    times = {k: [] for k in names}
+    rows = []
+    curves = {d: sphere_itd_curve(d, unit) for d in dists}
+    for setup in ("sphere head", "free-field pair"):
+        for sig in signals:
+            for rt in rts:
+                for d in dists:
+                    az_c, tau_c = curves[d]
+                    if setup == "sphere head":
+                        conv = (lambda a, az_c=az_c, tau_c=tau_c: float(np.interp(a, az_c, tau_c)))
+                    else:
+                        conv = ff_tau
+                    peers = {"SRP-PHAT": DoaPeer("SRP", xz, conv),
+                             "MUSIC": DoaPeer("MUSIC", xz, conv)}
+                    for snr in snrs:
+                        worst = {k: 0.0 for k in names}
+                        for az in azs:
+                            x, true, heard = room_buffers(setup, sig, rt, d, snr, az, n_buf,
+                                                          unit, mics_w, ff_tau)
+                            errs = {k: [] for k in names}
+                            t0 = time.perf_counter()
+                            cs = CueStream(FS).push(x, 1.0)
+                            times["impep stream"].append((time.perf_counter() - t0) / len(cs))
+                            errs["impep stream"] = [c.tau - true for c in cs]
+                            for k in range(n_buf):
+                                b = x[k * N:(k + 1) * N]
+                                t0 = time.perf_counter()
+                                c = BinauralUnit(FS).process(b)
+                                t1 = time.perf_counter()
+                                g = gcc_phat_tau(b, unit.max_lag)
+                                t2 = time.perf_counter()
+                                errs["impep buffer"].append(c.tau - true)
+                                errs["GCC-PHAT"].append(g - true)
+                                times["impep buffer"].append(t1 - t0)
+                                times["GCC-PHAT"].append(t2 - t1)
+                                for name, peer in peers.items():
+                                    t0 = time.perf_counter()
+                                    errs[name].append(peer.tau(b) - true)
+                                    times[name].append(time.perf_counter() - t0)
+                            for k in names:
+                                e = np.abs(np.asarray(errs[k], float))[heard]
+                                # an inactive buffer (τ NaN) counts as a miss of 1 ms
+                                med = float(np.median(np.where(np.isfinite(e), e, 1e-3)))
+                                worst[k] = max(worst[k], med * 1e6)
+                        best = min(worst, key=worst.get)
+                        rows.append((setup, sig, f"{rt:g}", f"{d:g}", f"{snr:g}") + tuple(
+                            (f"**{worst[k]:.0f}**" if k == best else f"{worst[k]:.0f}")
+                            for k in names))
+    print("\n### ITD in a reverberant room: worst azimuth's median error (µs)\n")
+    print(f"Room {ROOM_SIZE[0]:g} × {ROOM_SIZE[1]:g} × {ROOM_SIZE[2]:g} m, head at "
+          f"{list(ROOM_HEAD)} m, RT60 by Sabine (0: free field); azimuths "
+          f"{azs[0]:g} … {azs[-1]:g}° ({len(azs)}), {n_buf} buffers of 50 ms each, source at "
+          f"ear height. SNR: the direct sound at the head centre over each microphone's white "
+          f"self-noise. Truth: sphere head — the head model's band-limited ITD "
+          f"(`model_itd`); free-field pair — spacing·sin θ / c. SRP-PHAT and MUSIC "
+          f"(pyroomacoustics, 100–8000 Hz, 0.25° grid, free-field steering) turned into τ "
+          f"through the sphere's ITD curve (sphere head) or spacing·sin θ / c (free-field "
+          f"pair). impep stream: CueStream over the buffers (head still); impep buffer: one "
+          f"fresh BinauralUnit per buffer. An inactive buffer counts as 1000 µs. Best per row "
+          f"in bold.\n")
+    print(table(["setup", "sound", "RT60 s", "distance m", "SNR dB"] + names, rows))
+    print("\ntime per 50 ms buffer (median ms): " + ", ".join(
+        f"{k} {1e3 * statistics.median(v):.2f}" for k, v in times.items() if v))
+
+
+def room_buffers(setup: str, sig: str, rt: float, d: float, snr: float, az: float,
+                 n_buf: int, unit: BinauralUnit, mics_w: np.ndarray, ff_tau
+                 ) -> tuple[np.ndarray, float, np.ndarray]:
+    """(n_buf · N, 2) microphone signals of one condition, its true τ (s), and which
+    buffers the source sounds in (n_buf,) bool: within 20 dB of its loudest buffer (speech
+    pauses are not scored, for any estimator)."""
+    from impep.fakes.sim.sound_signals import SourceSignal
+
+    level = 80.0
+    s = SourceSignal(sig, FS, 1.0, 11).segment(0, FS + n_buf * N)
+    e = np.mean(s[FS:].reshape(n_buf, N) ** 2, axis=1)
+    heard = e > 0.01 * e.max()
+    direct_spl = level - 20.0 * math.log10(d)
+    if setup == "sphere head":
+        w = room_world(az, d, rt, sig, level)
+        r = BinauralRenderer(w, FS, noise_spl=direct_spl - snr)
+        true = model_itd(BinauralRenderer(world_at(az, d, signal=sig), FS, noise_spl=None),
+                         unit)
+        return r.render(FS, n_buf * N), true, heard
+    w = room_world(az, d, rt, sig, level)
+    src_w = w.scene.sources[0].position
+    y = free_field_pair(rt, az, d, s, mics_w, src_w)[FS:FS + n_buf * N]
+    # pyroomacoustics' direct path is 1/(4π r): the noise is set against it
+    a = float(np.sqrt(np.mean(s ** 2))) / (4 * math.pi * d)
+    rng = np.random.default_rng([int(rt * 10), int(d), int(snr), int(az + 90)])
+    y = y + a * 10 ** (-snr / 20) * rng.standard_normal(y.shape)
+    return y / (4 * np.max(np.abs(y)) + 1e-12), ff_tau(math.radians(az)), heard
+
+
 def best(fn, reps: int) -> tuple[float, float]:
     ts = []
     for _ in range(reps):
@@ -324,7 +540,11 @@ def jack_latency(seconds: float, period: int) -> tuple | None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer buffers and repetitions")
+    ap.add_argument("--room-only", action="store_true", help="only the reverberant-room table")
     args = ap.parse_args()
+    room_table(args.quick)
+    if args.room_only:
+        return
     accuracy(n_buf=6 if args.quick else 21)
     speed(reps=50 if args.quick else 300)
     rows = [r for r in (jack_latency(2.0 if args.quick else 5.0, p) for p in (1024, 256)) if r]

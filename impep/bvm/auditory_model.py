@@ -66,6 +66,90 @@ def _lerp_weights(x: np.ndarray, xp: np.ndarray, period: float | None):
     return i0, np.minimum(i0 + 1, n - 1), pos - i0
 
 
+def _cell_positions(cell_az: np.ndarray, cell_el: np.ndarray, theta: np.ndarray,
+                    phi: np.ndarray, plan_az: np.ndarray, plan_el: np.ndarray,
+                    iterations: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Where directions (θ, φ) (K,) fall among the calibration cells whose true directions
+    are ``cell_az``, ``cell_el`` (A, E): continuous indices (u, v) (K,) such that the cells'
+    directions interpolated bilinearly at (u, v) are (θ, φ); u periodic over A (azimuths
+    cover the circle), v held within [0, E − 1] (beyond the calibrated elevations).
+
+    Newton's method on the bilinear map, from the plan's own angles: the cells' true
+    directions are their plan angles moved by the neck's interaural-polar geometry and the
+    head's offset, a smooth and nearly identity map.
+    """
+    A, E = cell_az.shape
+    i0, _, w = _lerp_weights(theta, plan_az, 2 * math.pi)
+    u = i0 + w
+    j0, _, v0 = _lerp_weights(phi, plan_el, None)
+    v = np.clip(j0 + v0, 0.0, max(E - 1, 0))
+    if E == 1:
+        v = np.zeros_like(v)
+    for _ in range(iterations):
+        a0 = np.floor(u).astype(np.int64) % A
+        a1 = (a0 + 1) % A
+        fu = u - np.floor(u)
+        e0 = np.minimum(np.floor(v).astype(np.int64), max(E - 2, 0))
+        e1 = np.minimum(e0 + 1, E - 1)
+        fv = v - e0 if E > 1 else np.zeros_like(v)
+        # the azimuths unwrapped around the cell's first corner
+        base = cell_az[a0, e0]
+
+        def unwrap(x):
+            return base + np.remainder(x - base + math.pi, 2 * math.pi) - math.pi
+
+        z00, z10 = base, unwrap(cell_az[a1, e0])
+        z01, z11 = unwrap(cell_az[a0, e1]), unwrap(cell_az[a1, e1])
+        y00, y10, y01, y11 = cell_el[a0, e0], cell_el[a1, e0], cell_el[a0, e1], cell_el[a1, e1]
+        bz = (z00 * (1 - fu) + z10 * fu) * (1 - fv) + (z01 * (1 - fu) + z11 * fu) * fv
+        by = (y00 * (1 - fu) + y10 * fu) * (1 - fv) + (y01 * (1 - fu) + y11 * fu) * fv
+        rz = np.remainder(theta - bz + math.pi, 2 * math.pi) - math.pi
+        ry = phi - by
+        dzu = (z10 - z00) * (1 - fv) + (z11 - z01) * fv
+        dzv = (z01 - z00) * (1 - fu) + (z11 - z10) * fu
+        dyu = (y10 - y00) * (1 - fv) + (y11 - y01) * fv
+        dyv = (y01 - y00) * (1 - fu) + (y11 - y10) * fu
+        if E == 1:
+            du = rz / np.where(np.abs(dzu) > 1e-12, dzu, 1e-12)
+            dv = np.zeros_like(du)
+        else:
+            det = dzu * dyv - dzv * dyu
+            det = np.where(np.abs(det) > 1e-12, det, 1e-12)
+            du = (rz * dyv - dzv * ry) / det
+            dv = (dzu * ry - rz * dyu) / det
+        # at most a cell per step: the map is nearly the identity, a bigger step is a stray
+        u = np.remainder(u + np.clip(du, -1, 1), A)
+        v = np.clip(v + np.clip(dv, -1, 1), 0.0, max(E - 1, 0))
+    return u, v
+
+
+def _map_cells(a: np.ndarray, t, g: Grid, axes=(2, 3)) -> np.ndarray:
+    """``a`` (S, D, A, E[, M]) of table ``t`` interpolated onto the grid's column centres
+    (S, D, nT, nP[, M]) in the coordinates the cells were measured in: for each distance,
+    each column's continuous cell indices (:func:`_cell_positions`), then bilinear."""
+    th, ph = np.meshgrid(g.theta_centres(), g.phi_centres(), indexing="ij")
+    shape = th.shape
+    A, E = len(t.azimuths), len(t.elevations)
+    out = []
+    for d in range(len(t.distances)):
+        u, v = _cell_positions(t.cell_azimuth[d], t.cell_elevation[d], th.ravel(), ph.ravel(),
+                               t.azimuths, t.elevations)
+        a0 = np.floor(u).astype(np.int64) % A
+        a1 = (a0 + 1) % A
+        fu = u - np.floor(u)
+        e0 = np.minimum(np.floor(v).astype(np.int64), max(E - 2, 0))
+        e1 = np.minimum(e0 + 1, E - 1)
+        fv = v - e0 if E > 1 else np.zeros_like(v)
+        ad = a[:, d]                                                   # (S, A, E[, M])
+        extra = (None,) * (ad.ndim - 3)
+        wu = fu[(slice(None),) + extra]
+        wv = fv[(slice(None),) + extra]
+        val = ((ad[:, a0, e0] * (1 - wu) + ad[:, a1, e0] * wu) * (1 - wv)
+               + (ad[:, a0, e1] * (1 - wu) + ad[:, a1, e1] * wu) * wv)   # (S, K[, M])
+        out.append(val.reshape((val.shape[0],) + shape + val.shape[2:]))
+    return np.stack(out, axis=1)
+
+
 def _lerp2(a: np.ndarray, az: np.ndarray, el: np.ndarray, g: Grid, axes=(2, 3)) -> np.ndarray:
     """``a`` (..., A, E, ...) interpolated onto the grid's column centres (..., nT, nP, ...):
     periodic in azimuth, held beyond the calibrated elevations."""
@@ -123,10 +207,10 @@ class AuditoryModel:
         t = self.table.expand_symmetry()
         self.table = t
         g = self.grid
-        mu_tau = _lerp2(t.tau_mean, t.azimuths, t.elevations, g, axes=(2, 3))
-        sd_tau = _lerp2(t.tau_std, t.azimuths, t.elevations, g, axes=(2, 3))
-        mu_ild = _lerp2(t.ild_mean, t.azimuths, t.elevations, g, axes=(2, 3))
-        sd_ild = _lerp2(t.ild_std, t.azimuths, t.elevations, g, axes=(2, 3))
+        mu_tau = _map_cells(t.tau_mean, t, g)
+        sd_tau = _map_cells(t.tau_std, t, g)
+        mu_ild = _map_cells(t.ild_mean, t, g)
+        sd_ild = _map_cells(t.ild_std, t, g)
         # (S, D, nT, nP[, M]) → (D, S, nT, nP[, M])
         mu_tau, sd_tau = mu_tau.swapaxes(0, 1), sd_tau.swapaxes(0, 1)
         mu_ild, sd_ild = mu_ild.swapaxes(0, 1), sd_ild.swapaxes(0, 1)

@@ -73,13 +73,21 @@ def _rig_identity(rig, fake: bool) -> dict:
 
 class FakeRig:
     """The simulated head for the calibration: PTU and audio on one world, the loudspeaker
-    placed "by hand" at each session's distance."""
+    placed "by hand" at each session's distance. The world is empty but for the room of the
+    rig's scenario (``devices.scenario``), its walls and background: a real calibration is
+    measured in the room the head works in."""
 
     def __init__(self, rig, seed: int = 0) -> None:
+        from dataclasses import replace
+
         from impep.drivers.rig_devices import open_from_rig
         from impep.fakes.sim.world import World, load_scenario
 
-        self.world = World(load_scenario("empty"), geometry=rig.head_geometry(), seed=seed)
+        scenario = load_scenario(rig.devices.scenario)
+        self.scenario = scenario
+        self.room = scenario.room
+        self.world = World(replace(load_scenario("empty"), room=scenario.room),
+                           geometry=rig.head_geometry(), seed=seed)
         self.ptu = open_from_rig(rig, "ptu", url="fake://", world=self.world)
         try:
             self.audio = open_from_rig(rig, "audio", url="fake://", world=self.world)
@@ -89,6 +97,13 @@ class FakeRig:
 
     def place_source(self, distance: float) -> np.ndarray:
         p = np.array([0.0, 0.0, float(distance)])
+        if self.room is not None and not self.room.contains(p, 0.05):
+            raise CalibrationUsageError(
+                f"{self.scenario.source_path}: room: the loudspeaker {distance:g} m ahead of "
+                f"the pan-tilt base lies outside the room (head at "
+                f"{self.room.origin.tolist()} m in a room of {self.room.size.tolist()} m); "
+                f"allowed: inside, 5 cm from the walls (move room.head or shorten the plan's "
+                f"distances)")
         self.audio.speaker_position = p
         return p
 
@@ -227,35 +242,47 @@ def build_table(journal: Journal, plan: SweepPlan, samplerate: float, rig,
     tau, ild, src = journal.cue_arrays(len(freqs))
     meta = {"plan": plan.as_dict(), "samplerate": samplerate, "min_std": list(min_std),
             "source_in_head_mean": np.nanmean(src, axis=3).tolist(),
-            "coordinates": "pan = -azimuth, tilt = -elevation (interaural-polar in {E})",
+            "coordinates": "pan = -azimuth, tilt = -elevation (interaural-polar in {E}); "
+                           "cell_azimuth/cell_elevation: the true directions in {E}",
             "journal": str(journal.path)}
     return BinauralTable.from_measurements(plan.distances, plan.azimuths, plan.elevations,
                                            freqs, tau, ild, quadrant=True, meta=meta,
-                                           min_std=min_std)
+                                           min_std=min_std, source=src)
+
+
+#: where the localisation check puts its test sources (m): between the plan's distances, where
+#: a head in a room mostly hears its talkers
+CHECK_DISTANCES = (1.0, 2.0)
 
 
 def localisation_check(devices: FakeRig, plan: SweepPlan, table: BinauralTable,
-                       cues: Callable, n: int, seed: int) -> dict:
-    """Fake sources at positions *not* in the plan (between its azimuths and elevations, off
-    its distances by up to ±15%), each localised with the table as the DASM."""
+                       cues: Callable, n: int, seed: int,
+                       distances: tuple[float, ...] = CHECK_DISTANCES) -> dict:
+    """Fake sources at positions *not* in the plan (between its azimuths and elevations, at
+    ``distances`` in turn), in the rig's room, each localised with the table as the DASM;
+    errors against the source's true azimuth and elevation in the head frame, per distance."""
     from .binaural_localise import localise, summarise
+    from .binaural_plan import source_in_head
 
     rng = np.random.default_rng([seed, 0x10CA1])
     ptu = devices.ptu
+    geometry = devices.world.head.geometry
     az0, az1 = plan.azimuths[0], plan.azimuths[-1]
     el0, el1 = plan.elevations[0], plan.elevations[-1]
     truth, est, est_itd = [], [], []
     for k in range(n):
-        d = plan.distances[k % len(plan.distances)] * rng.uniform(0.85, 1.15)
+        d = distances[k % len(distances)]
         th = rng.uniform(az0, az1)
         ph = rng.uniform(el0, el1)
-        devices.place_source(d)
+        source = devices.place_source(d)
         ptu.move_to(-th, -ph, wait=True)
         ptu.clock.sleep(plan.settle)
         m = Measurement(-1, 0, 0, 0, k)
         rec = devices.audio.playrec(stimulus(plan, m, seed + 7919, stimulus_level(d)))
         c = cues(rec, devices.audio.samplerate)
-        truth.append((d, th, ph))
+        pan, tilt = ptu.position()
+        _, th_true, ph_true = source_in_head(geometry, pan, tilt, source)
+        truth.append((d, th_true, ph_true))
         est.append(localise(table, float(c.tau), np.asarray(c.ild)))
         est_itd.append(localise(table, float(c.tau), np.asarray(c.ild), use_ild=False))
     rep = summarise(truth, est, est_itd, np.asarray(plan.distances))

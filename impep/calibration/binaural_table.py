@@ -1,6 +1,7 @@
 """The binaural cue table: what the binaural calibration writes and the auditory model reads.
 
-Seed 000, "Binaural System Calibration" and "IASM": a broadband source is placed at each
+The calibration of Pinho, Ferreira, Bessière & Dias, "A Bayesian binaural system for 3D
+sound-source localisation" (CogSys 2008): a broadband source is placed at each
 calibration cell (distance d, azimuth θ, elevation φ) of a plan, N_m measurements of the cues
 Z = [τ, ΔL(f_1) … ΔL(f_M)] are taken, and normal distributions are fitted per cell for
 S = 1 (source at the cell: that cell's measurements) and S = 0 (source elsewhere: the
@@ -32,7 +33,17 @@ tau_std         (2, D, A, E)         s     its standard deviation (> 0)
 ild_mean        (2, D, A, E, M)      dB    mean ILD ΔL(f_k) per channel
 ild_std         (2, D, A, E, M)      dB    its standard deviation (> 0)
 counts          (D, A, E)            1     measurements taken at each cell (N_m)
+cell_azimuth    (D, A, E)            rad   optional: the cell's mean true source azimuth
+cell_elevation  (D, A, E)            rad   optional: ... and elevation, in the head frame
 ==============  ===================  ====  =============================================
+
+Where the plan's (θ, φ) was performed by pan and tilt, the source sat at lateral angle θ and
+polar angle φ about the interaural axis (and off by the parallax of the head's offset from the
+pan-tilt axes), not at azimuth θ and elevation φ: at θ = 80°, φ = 25° its elevation is 4°.
+``cell_azimuth`` and ``cell_elevation`` are what each cell really measured, the azimuth
+atan2(x, z) and elevation atan2(y, √(x² + z²)) in {E} of the cell's mean source position
+(from the PTU's reported angles); a table without them (written before they were kept) reads
+as if they were the plan's angles.
 
 ``quadrant`` is true when the plan covers one quadrant only (the seed's 0°–90° azimuths, the
 left side, θ ≥ 0); :meth:`BinauralTable.expand_symmetry` then builds the whole sphere's table:
@@ -61,6 +72,7 @@ FORMAT = "impep-binaural-table"
 VERSION = 1
 _ARRAYS = ("distances", "azimuths", "elevations", "centre_freqs", "tau_mean", "tau_std",
            "ild_mean", "ild_std", "counts")
+_OPTIONAL = ("cell_azimuth", "cell_elevation")
 
 
 def _pool_others(mean: np.ndarray, std: np.ndarray, counts: np.ndarray):
@@ -96,11 +108,21 @@ class BinauralTable:
     counts: np.ndarray
     quadrant: bool = True
     meta: dict = field(default_factory=dict)
+    cell_azimuth: np.ndarray | None = None
+    cell_elevation: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for name in _ARRAYS:
             object.__setattr__(self, name, np.asarray(getattr(self, name),
                                                       np.int64 if name == "counts" else float))
+        shape = (len(self.distances), len(self.azimuths), len(self.elevations))
+        if self.cell_azimuth is None or self.cell_elevation is None:
+            object.__setattr__(self, "cell_azimuth", np.broadcast_to(
+                self.azimuths[None, :, None], shape).copy())
+            object.__setattr__(self, "cell_elevation", np.broadcast_to(
+                self.elevations[None, None, :], shape).copy())
+        for name in _OPTIONAL:
+            object.__setattr__(self, name, np.asarray(getattr(self, name), float))
         self.validate()
 
     # ---------------------------------------------------------------------------- shape
@@ -138,6 +160,15 @@ class BinauralTable:
             if got != shape:
                 raise BinauralTableError(f"binaural table: {name} has shape {got}, expected "
                                          f"{shape} (S, distance, azimuth, elevation[, channel])")
+        for name in _OPTIONAL:
+            a = getattr(self, name)
+            if a.shape != (d, len(self.azimuths), e) or not np.all(np.isfinite(a)):
+                raise BinauralTableError(f"binaural table: {name} must be finite, of shape "
+                                         f"{(d, len(self.azimuths), e)} (distance, azimuth, "
+                                         f"elevation), got {a.shape}")
+        if np.any(np.abs(self.cell_elevation) > math.pi / 2 + 1e-9):
+            raise BinauralTableError("binaural table: cell_elevation must be radians in "
+                                     "[-pi/2, pi/2]")
         for name in ("tau_mean", "ild_mean"):
             if not np.all(np.isfinite(getattr(self, name))):
                 raise BinauralTableError(f"binaural table: {name} has non-finite values")
@@ -155,7 +186,7 @@ class BinauralTable:
     @classmethod
     def from_measurements(cls, distances, azimuths, elevations, centre_freqs, tau, ild,
                           quadrant: bool = True, min_std: tuple[float, float] = (1e-6, 0.05),
-                          meta: dict | None = None) -> "BinauralTable":
+                          meta: dict | None = None, source=None) -> "BinauralTable":
         """Fit the table from raw measurements.
 
         Parameters
@@ -166,9 +197,12 @@ class BinauralTable:
         ild : (D, A, E, R, M) dB
         min_std : (s, dB) floors of the standard deviations (a cell whose cues never varied
             would otherwise get σ = 0)
+        source : (D, A, E, R, 3), optional
+            Each measurement's true source (ρ, θ, φ) in the head frame (m, rad, rad); the
+            cell's mean direction becomes ``cell_azimuth`` / ``cell_elevation``.
 
         S = 1 statistics come from the cell's own measurements, S = 0 from all the other cells'
-        measurements (seed 000, "measurement sets definitions").
+        measurements (Pinho et al. 2008).
         """
         tau = np.asarray(tau, float)
         ild = np.asarray(ild, float)
@@ -204,9 +238,24 @@ class BinauralTable:
 
         tm, ts, n = stats(tau, 3, min_std[0])
         im, isd, _ = stats(ild, 3, min_std[1])
+        cell_az = cell_el = None
+        if source is not None:
+            src = np.asarray(source, float)
+            if src.shape != (d, a, e, r, 3):
+                raise BinauralTableError(f"from_measurements: source has shape {src.shape}, "
+                                         f"expected ({d}, {a}, {e}, {r}, 3)")
+            # the mean of the unit vectors: the mean direction, whatever the distances
+            rho, th, ph = src[..., 0], src[..., 1], src[..., 2]
+            u = np.stack([np.cos(ph) * np.sin(th), np.sin(ph), np.cos(ph) * np.cos(th)], -1)
+            m = np.nanmean(u, axis=3)
+            cell_az = np.arctan2(m[..., 0], m[..., 2])
+            cell_el = np.arctan2(m[..., 1], np.hypot(m[..., 0], m[..., 2]))
+            if not (np.all(np.isfinite(cell_az)) and np.all(np.isfinite(cell_el))):
+                raise BinauralTableError("from_measurements: a cell has no source direction")
         return cls(np.asarray(distances, float), np.asarray(azimuths, float),
                    np.asarray(elevations, float), np.asarray(centre_freqs, float), tm, ts, im,
-                   isd, n, quadrant=quadrant, meta=dict(meta or {}, repetitions=int(r)))
+                   isd, n, quadrant=quadrant, meta=dict(meta or {}, repetitions=int(r)),
+                   cell_azimuth=cell_az, cell_elevation=cell_el)
 
     # ---------------------------------------------------------------------------- symmetry
     def expand_symmetry(self) -> "BinauralTable":
@@ -219,6 +268,9 @@ class BinauralTable:
         for idx, th in enumerate(self.azimuths):
             images += [(th, idx, 1.0, 0), (math.pi - th, idx, 1.0, 1), (-th, idx, -1.0, 2),
                        (th - math.pi, idx, -1.0, 3)]
+        # each image's true directions: the measured ones mirrored the same way
+        mirror = {0: lambda t: t, 1: lambda t: math.pi - t, 2: lambda t: -t,
+                  3: lambda t: t - math.pi}
         best: dict[int, tuple[float, int, float, int]] = {}
         for th, idx, sign, prio in images:
             w = math.remainder(th, 2 * math.pi)
@@ -231,6 +283,9 @@ class BinauralTable:
         az = np.array([r[0] for r in rows])
         src = np.array([r[1] for r in rows])
         sign = np.array([r[2] for r in rows])
+        cell_az = np.stack([np.remainder(mirror[r[3]](self.cell_azimuth[:, r[1]]) + math.pi,
+                                         2 * math.pi) - math.pi for r in rows], axis=1)
+        cell_el = self.cell_elevation[:, src]
         sgn4 = sign[None, None, :, None]
         counts = self.counts[:, src]
         tm1 = self.tau_mean[1][:, src] * sgn4[0]
@@ -247,7 +302,8 @@ class BinauralTable:
                        ild_mean=np.stack([im0, im1]),
                        ild_std=np.stack([np.maximum(is0, floor_l), is1]),
                        counts=counts, quadrant=False,
-                       meta=dict(self.meta, expanded_from_quadrant=True))
+                       meta=dict(self.meta, expanded_from_quadrant=True),
+                       cell_azimuth=cell_az, cell_elevation=cell_el)
 
     # ---------------------------------------------------------------------------- files
     def header(self) -> dict:
@@ -264,7 +320,7 @@ class BinauralTable:
         if p.suffix != ".npz":
             p = p.with_suffix(p.suffix + ".npz")
         tmp = p.with_name(p.name + ".part")
-        arrays = {name: getattr(self, name) for name in _ARRAYS}
+        arrays = {name: getattr(self, name) for name in _ARRAYS + _OPTIONAL}
         with open(tmp, "wb") as fh:
             np.savez(fh, header=np.array(json.dumps(self.header())), **arrays)
         tmp.replace(p)
@@ -280,7 +336,7 @@ class BinauralTable:
                     raise BinauralTableError(f"{p}: not an impep binaural table (no header)")
                 head = json.loads(str(z["header"]))
                 missing = [n for n in _ARRAYS if n not in z]
-                arrays = {n: z[n] for n in _ARRAYS if n in z}
+                arrays = {n: z[n] for n in _ARRAYS + _OPTIONAL if n in z}
         except FileNotFoundError:
             raise BinauralTableError(f"{p}: no such binaural table (run impep-calibrate "
                                      f"binaural, or set audio.calibration)") from None
