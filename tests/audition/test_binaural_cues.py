@@ -207,3 +207,80 @@ def test_two_threads_give_the_same_cues_and_a_bad_count_is_refused():
         np.testing.assert_array_equal(getattr(two, name), getattr(one, name))
     with pytest.raises(ValueError, match="threads must be 1 or 2"):
         BinauralUnit(FS, threads=0)
+
+
+# --------------------------------------------------------------------------------------------
+# in a reverberant room (the simulated lab), and with a moving head
+
+
+def _room_stream(az, rt60, signal, seed, snr_db=20.0, dist=2.0, n_buf=20):
+    """(τ of every buffer of a CueStream in the room, τ of the same source in the free field
+    without noise: the estimator's own answer where nothing disturbs it)."""
+    from dataclasses import replace
+
+    from impep.fakes.audio import BinauralRenderer
+    from impep.fakes.sim.room import Room
+    from impep.fakes.sim.world import Scenario, SoundSource, World
+    from impep.geometry import spherical_to_cartesian
+
+    probe = World(Scenario("probe", "", 10.0, 1, 0.0, 0.0, (), ()))
+    p = probe.head.pose("E", 0.0).t + spherical_to_cartesian(dist, math.radians(az), 0.0)
+    src = SoundSource("s", p, signal=signal, level_db=80.0, seed=seed)
+    free = World(Scenario("t", "", 10.0, 1, 0.0, 0.0, (), (src,)))
+    room = Room.build([7.0, 3.0, 8.0], [3.5, 1.2, 4.0], rt60=rt60)
+    spl = 80.0 - 20 * math.log10(dist)              # the direct sound at the head
+    x = BinauralRenderer(World(replace(free.scenario, room=room)), FS,
+                         noise_spl=spl - snr_db).render(int(FS), n_buf * N)
+    ref = BinauralRenderer(free, FS, noise_spl=None).render(int(FS), n_buf * N)
+    taus = np.array([c.tau for c in CueStream(FS).push(x, 1.0)])
+    truth = np.nanmedian([c.tau for c in CueStream(FS).push(ref, 1.0)])
+    return taus, truth
+
+
+@pytest.mark.parametrize("az, rt60, signal, seed, tol", [
+    (40.0, 0.6, "noise", 3, 20e-6),
+    (80.0, 0.6, "noise", 3, 20e-6),
+    (30.0, 1.0, "noise", 3, 20e-6),
+    (50.0, 0.6, "speech", 3, 40e-6),
+    (20.0, 1.0, "speech", 3, 40e-6),
+])
+def test_the_itd_holds_in_a_reverberant_room(az, rt60, signal, seed, tol):
+    # 2 m, 20 dB SNR: beyond the lab's critical distance (0.7-1 m) the reverberation carries
+    # more energy than the direct sound. The bounds are the issue's goals for the worst
+    # azimuth's median (20 µs broadband, 40 µs speech-like); on these seeded cases the
+    # median is within them with room to spare (a few µs), so the bound is the goal itself
+    taus, truth = _room_stream(az, rt60, signal, seed)
+    assert np.isfinite(taus).mean() > 0.5
+    assert abs(np.nanmedian(taus) - truth) < tol
+
+
+def test_a_moving_head_does_not_bias_the_itd():
+    # the head pans 0 → 30° at 20°/s in the free field, the source 2 m ahead: told the head
+    # moves, the stream integrates no buffer with those before it and follows τ as a fresh
+    # unit per buffer does (within 3 µs on average); integrating across the motion instead
+    # lags behind the turning head
+    from impep.fakes.audio import BinauralRenderer
+    from impep.fakes.sim.world import Scenario, SoundSource, World
+    from impep.geometry import spherical_to_cartesian
+
+    probe = World(Scenario("probe", "", 10.0, 1, 0.0, 0.0, (), ()))
+    p = probe.head.pose("E", 0.0).t + spherical_to_cartesian(2.0, 0.0, 0.0)
+    w = World(Scenario("t", "", 10.0, 1, 0.0, 0.0, (), (SoundSource("s", p, signal="noise",
+                                                                    level_db=80.0, seed=4),)))
+    axis = w.head.pan_axis
+    axis.speed = math.radians(20.0)
+    axis.move(0.5, math.radians(30.0))
+    x = BinauralRenderer(w, FS, noise_spl=40.0).render(0, int(2.0 * FS))
+
+    def moving(t0, t1):
+        return any(s.t0 <= t1 and s.t1 >= t0 for s in axis.segments)
+
+    told = CueStream(FS, motion=moving).push(x, 0.0)
+    blind = CueStream(FS).push(x, 0.0)
+    fresh = [binaural_cues(x[k * N:(k + 1) * N], FS) for k in range(len(told))]
+    during = [k for k, c in enumerate(told) if moving(c.t, c.t + N / FS) and c.t > 0.6]
+    assert len(during) > 10
+    d_told = np.mean([told[k].tau - fresh[k].tau for k in during])
+    d_blind = np.mean([blind[k].tau - fresh[k].tau for k in during])
+    assert abs(d_told) < 3e-6
+    assert abs(d_blind) > 10e-6

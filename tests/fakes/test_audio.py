@@ -473,3 +473,114 @@ def test_the_renderers_sphere_grid_is_within_a_thousandth_of_the_series():
         exact = sphere_response(r._freqs, dist, theta, r.head.radius)
         got = r.sphere_at(dist, theta)
         assert np.max(np.abs(got - exact) / np.abs(exact)) < 1e-3
+
+
+# --------------------------------------------------------------------------------------------
+# the room: image sources to the mixing time, a diffuse tail, the background
+
+
+def room_world(az=40.0, dist=2.0, rt60=0.6, signal="noise", noise_db=None, pan=0.0,
+               silent=False):
+    """``world_with``'s source in the lab's room (7 x 3 x 8 m); ``silent``: no source."""
+    from dataclasses import replace
+
+    from impep.fakes.sim.room import Room
+
+    w = world_with(az=az, dist=dist, signal=signal, pan=pan)
+    room = Room.build([7.0, 3.0, 8.0], [3.5, 1.2, 4.0], rt60=rt60, noise_spl=noise_db)
+    return World(replace(w.scenario, room=room, sources=() if silent else w.scenario.sources))
+
+
+@pytest.mark.parametrize("rt60", [0.3, 0.6, 1.0])
+def test_the_rendered_impulse_response_decays_at_the_rooms_rt60(rt60):
+    # an impulse played through the renderer, Schroeder's backward integration over its
+    # rendered response at each microphone: T20 within 15 % of the asked (Sabine) RT60
+    from impep.fakes.sim.room import schroeder_rt60
+
+    w = room_world(rt60=rt60, silent=True)
+    r = BinauralRenderer(w, FS, noise_spl=None)
+    p = spherical_to_cartesian(2.0, math.radians(40.0), 0.0)
+    r.add_transient(FS, np.array([1.0]), p, r.full_scale_spl)
+    h = r.render(FS, int(1.3 * rt60 * FS) + FS // 10, noise=False)
+    for e in range(2):
+        assert schroeder_rt60(h[:, e], FS) == pytest.approx(rt60, rel=0.15)
+    # the direct sound first (the nearer microphone is up to ~0.2 m closer than the pan-tilt
+    # origin: 26 samples), then the reflections
+    first = int(np.argmax(np.abs(h[:, 0]) > 0.05 * np.abs(h[:, 0]).max()))
+    assert first == pytest.approx(2.0 / SPEED_OF_SOUND * FS, abs=30)
+
+
+def test_the_late_tail_has_the_diffuse_fields_coherence_on_the_sphere():
+    # coherent at low frequency (the wavelength spans the head), incoherent above ~1 kHz
+    w = room_world(rt60=1.0)
+    r = BinauralRenderer(w, FS, noise_spl=None)
+    tail = r._tail_of(r._scene_emitters[0], 0.0).fir
+    f, c = sps.coherence(tail[0], tail[1], FS, nperseg=1024)
+    assert np.mean(c[(f > 100) & (f < 250)]) > 0.6
+    assert np.mean(c[(f > 1500) & (f < 8000)]) < 0.15
+
+
+def test_the_rooms_reflections_follow_the_head_as_it_turns():
+    # the same source and room, the head turned 30° to the left: the early reflections'
+    # filters change (they arrive from other directions in the head), the tail does not
+    w = room_world(az=0.0)
+    r = BinauralRenderer(w, FS, noise_spl=None)
+    p = r._scene_emitters[0].position(0.0)[None, :]
+    ahead = r.early_filters_at(p, [0.0])[0]
+    w.head.pan_axis.set_position(0.0, math.radians(30.0))
+    turned = r.early_filters_at(p, [0.0])[0]
+    for a, b in zip(ahead, turned):
+        assert np.max(np.abs(a.fir - b.fir)) > 0.1 * np.max(np.abs(a.fir))
+
+
+def test_the_room_background_is_diffuse_at_its_level():
+    r = BinauralRenderer(room_world(noise_db=50.0, silent=True), FS, noise_spl=None)
+    x = r.render(0, FS)
+    spl = 10 * np.log10(np.mean(x ** 2, axis=0)) + r.full_scale_spl
+    np.testing.assert_allclose(spl, 50.0, atol=0.5)
+    f, c = sps.coherence(x[:, 0], x[:, 1], FS, nperseg=1024)
+    assert np.mean(c[(f > 2000) & (f < 8000)]) < 0.1
+
+
+ROOM_TOML = """
+[scenario]
+name = "bad"
+[[source]]
+name = "voice"
+position = [0.0, 0.0, 1.0]
+[room]
+"""
+
+
+@pytest.mark.parametrize("room, key", [
+    ("size = [4.0, 3.0, 4.0]\nhead = [5.0, 1.0, 2.0]\nrt60 = 0.5", "room.head"),
+    ("size = [4.0, 3.0, 4.0]\nhead = [2.0, 1.0, 3.5]\nrt60 = 0.5", "source 'voice'"),
+    ("size = [4.0, 3.0, 4.0]\nhead = [2.0, 1.0, 2.0]\nabsorption = 1.5", "room.absorption"),
+    ("size = [4.0, 3.0, 4.0]\nhead = [2.0, 1.0, 2.0]\nrt60 = -0.2", "room.rt60"),
+    ("size = [4.0, 3.0, 4.0]\nhead = [2.0, 1.0, 2.0]\nrt60 = 0.05", "room.rt60"),
+])
+def test_a_bad_room_is_one_line_naming_the_file_key_value_and_what_is_allowed(tmp_path, room,
+                                                                             key, capsys):
+    from impep.cli.run import main
+    from impep.fakes.sim.world import ScenarioError, load_scenario
+
+    path = tmp_path / "bad.toml"
+    path.write_text(ROOM_TOML + room + "\n")
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(str(path))
+    msg = str(err.value)
+    assert str(path) in msg and key in msg and "\n" not in msg
+    assert "allowed" in msg or "must" in msg or "ask for" in msg
+    assert main(["--check", "--fake", "--scenario", str(path)]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and key in lines[0]
+
+
+def test_the_fig16_and_lab_scenarios_have_a_lab_room_and_the_others_none():
+    from impep.fakes.sim.world import load_scenario
+
+    for name in ("two_speakers", "lab"):
+        room = load_scenario(name).room
+        assert room is not None and room.rt60 == pytest.approx(0.5)
+    for name in ("crossing", "single_speaker"):
+        assert load_scenario(name).room is None
