@@ -156,3 +156,26 @@ def test_the_loops_one_pass_audition_follows_its_rules(masked):
     assert np.all(moved <= step + 1e-6)
     if masked:
         assert (occ > ceiling).any() and np.all(moved[occ > ceiling] == 0)
+
+
+def test_the_cells_are_placed_where_they_were_measured():
+    # the same cues measured with the source 6° further left and 4° lower than the plan's
+    # angles (as the neck's geometry does): the model puts each cell's statistics at its
+    # true direction, so a column at the true direction gets exactly that cell's μ
+    az, el = np.arange(1, 90, 2), np.arange(-25, 26, 10)
+    plain = make_table(az, el)
+    shifted = BinauralTable(**{k: getattr(plain, k) for k in (
+        "distances", "azimuths", "elevations", "centre_freqs", "tau_mean", "tau_std",
+        "ild_mean", "ild_std", "counts")},
+        cell_azimuth=np.broadcast_to((az + 6.0)[None, :, None] * DEG, plain.counts.shape),
+        cell_elevation=np.broadcast_to((el - 4.0)[None, None, :] * DEG, plain.counts.shape))
+    grid = Grid(6, 0.6, 2.5, 2 * DEG, 2 * DEG, phi_min=-30 * DEG, phi_max=30 * DEG)
+    m0, m1 = AuditoryModel(grid, plain), AuditoryModel(grid, shifted)
+    th, ph = grid.theta_centres(), grid.phi_centres()
+    for a_deg, e_deg in ((31.0, -5.0), (61.0, 15.0)):
+        i0 = int(np.argmin(np.abs(th - a_deg * DEG)))
+        j0 = int(np.argmin(np.abs(ph - e_deg * DEG)))
+        i1 = int(np.argmin(np.abs(th - (a_deg + 6.0) * DEG)))
+        j1 = int(np.argmin(np.abs(ph - (e_deg - 4.0) * DEG)))
+        np.testing.assert_allclose(m1._mu[..., i1, j1], m0._mu[..., i0, j0], rtol=1e-5,
+                                   atol=1e-3)

@@ -144,3 +144,49 @@ def test_validation():
 def _fields(t):
     return {k: getattr(t, k) for k in ("distances", "azimuths", "elevations", "centre_freqs",
                                        "tau_mean", "tau_std", "ild_mean", "ild_std", "counts")}
+
+
+def interaural_polar_sources(reps: int = 6) -> np.ndarray:
+    """(D, A, E, R, 3) true (ρ, θ, φ) of a plan performed by pan = −θ, tilt = −φ: the source
+    at lateral angle θ and polar angle φ, i.e. at azimuth atan2(sin θ, cos θ cos φ) and
+    elevation asin(cos θ sin φ) in the head."""
+    d, a, e = (PLAN[k] for k in ("distances", "azimuths", "elevations"))
+    th, ph = np.meshgrid(a, e, indexing="ij")
+    x, y, z = np.sin(th), np.cos(th) * np.sin(ph), np.cos(th) * np.cos(ph)
+    az, el = np.arctan2(x, z), np.arcsin(y)
+    src = np.empty((len(d), len(a), len(e), reps, 3))
+    src[..., 0] = d[:, None, None, None]
+    src[..., 1] = az[None, :, :, None]
+    src[..., 2] = el[None, :, :, None]
+    return src
+
+
+def test_the_table_keeps_each_cells_true_direction_and_mirrors_it(tmp_path):
+    src = interaural_polar_sources()
+    t, _, _ = table(source=src)
+    # lateral 88°, polar 25°: the source was 2° above the horizon, not 25°
+    assert math.degrees(t.cell_elevation[0, -1, -1]) == pytest.approx(
+        math.degrees(math.asin(math.cos(88 * DEG) * math.sin(25 * DEG))), abs=1e-6)
+    np.testing.assert_allclose(t.cell_azimuth, src[:, :, :, 0, 1], atol=1e-12)
+    back = BinauralTable.load(t.save(tmp_path / "t.npz"))
+    np.testing.assert_array_equal(back.cell_azimuth, t.cell_azimuth)
+    np.testing.assert_array_equal(back.cell_elevation, t.cell_elevation)
+    full = t.expand_symmetry()
+    # the images of a cell carry its true direction mirrored as its cues are: π − θ (front-
+    # back), −θ (left-right), θ − π; its elevation unchanged
+    i = 10                                            # plan azimuth 20°
+    th = t.cell_azimuth[:, i]
+    for image, expected in ((t.azimuths[i], th), (math.pi - t.azimuths[i], math.pi - th),
+                            (-t.azimuths[i], -th), (t.azimuths[i] - math.pi, th - math.pi)):
+        k = int(np.argmin(np.abs(full.azimuths - image)))
+        np.testing.assert_allclose(np.remainder(full.cell_azimuth[:, k] - expected + math.pi,
+                                                2 * math.pi) - math.pi, 0.0, atol=1e-12)
+        np.testing.assert_allclose(full.cell_elevation[:, k], t.cell_elevation[:, i])
+
+
+def test_a_table_without_true_directions_reads_as_its_plan():
+    t, _, _ = table()
+    np.testing.assert_array_equal(t.cell_azimuth[1, :, 0], t.azimuths)
+    np.testing.assert_array_equal(t.cell_elevation[0, 3], t.elevations)
+    with pytest.raises(BinauralTableError, match="source has shape"):
+        table(source=np.zeros((2, 3, 4)))
