@@ -1,6 +1,6 @@
 """Audition: accuracy of the binaural cues on the fake head, and their speed.
 
-Accuracy (issue 4, item 4), on :mod:`impep.fakes.audio` (rigid sphere, Duda & Martens 1998,
+Accuracy, on :mod:`impep.fakes.audio` (rigid sphere, Duda & Martens 1998,
 microphones where HeadGeometry puts them), broadband noise 2 m away, 50 ms buffers:
 
 1. τ against the head model's true ITD at 20 dB SNR (microphone noise over the whole band).
@@ -16,7 +16,7 @@ microphones where HeadGeometry puts them), broadband noise 2 m away, 50 ms buffe
    predicted from the sphere formula per gammatone channel.
 
 Speed (item 5): one 50 ms stereo buffer at 44.1 kHz through the cochlea and the cues, median
-of many runs on one core, against the seed's 40 Hz binaural rate (002 §6); the cochlea
+of many runs on one core, against the 40 Hz binaural rate of Ferreira, Lobo & Dias (J. Real-Time Image Processing 2011); the cochlea
 alone side by side with scipy's ``sosfilt`` per channel and with scipy's FIR gammatone
 (``scipy.signal.gammatone(ftype="fir")``, applied with ``oaconvolve``).
 
@@ -254,7 +254,7 @@ def sfft_next(n: int) -> int:
 
 class DoaPeer:
     """pyroomacoustics' SRP-PHAT or MUSIC on the two microphones as a free-field pair (their
-    positions in the head's frame, X left, Z forward), azimuths on a 0.25° grid of the frontal
+    positions in the head's frame, X left, Z forward), azimuths on a 0.5° grid of the frontal
     half-plane; the azimuth turned into τ by ``tau_of_azimuth``."""
 
     def __init__(self, name: str, mics_xz: np.ndarray, tau_of_azimuth) -> None:
@@ -264,7 +264,7 @@ class DoaPeer:
         # pyroomacoustics' azimuth is counter-clockwise from its x axis, seen from above: our
         # Z forward is its x, our X left its y
         L = np.stack([mics_xz[:, 1], mics_xz[:, 0]])          # (2, M): (forward, left)
-        grid = np.radians(np.arange(-90.0, 90.01, 0.25))
+        grid = np.radians(np.arange(-90.0, 90.01, 0.5))
         self.doa = pra.doa.algorithms[name](L, FS, self.nfft, c=SPEED_OF_SOUND, num_src=1,
                                             azimuth=grid)
         self.tau_of_azimuth = tau_of_azimuth
@@ -285,13 +285,21 @@ def sphere_itd_curve(dist: float, unit: BinauralUnit) -> tuple[np.ndarray, np.nd
     return np.radians(az), tau
 
 
+_RIRS: dict = {}
+
+
 def free_field_pair(rt60: float, az_deg: float, dist: float, signal: np.ndarray,
                     mics_w: np.ndarray, src_w: np.ndarray) -> np.ndarray:
     """Two omnidirectional microphones in the same room, by pyroomacoustics (image sources to
     order 3, then its ray tracer for the tail: the image method alone would need order ~120
-    for 1 s), or in the free field (RT60 0): (n, 2)."""
+    for 1 s), or in the free field (RT60 0): (n, 2). The responses are computed once per
+    geometry and reused for every sound and SNR."""
     import pyroomacoustics as pra
 
+    key = (rt60, az_deg, dist)
+    if key in _RIRS:
+        rir = _RIRS[key]
+        return np.stack([sps.fftconvolve(signal, h)[:len(signal)] for h in rir], axis=1)
     origin = np.asarray(ROOM_HEAD)
     # pyroomacoustics' room coordinates: ours from the room's corner
     if rt60 == 0:
@@ -305,8 +313,11 @@ def free_field_pair(rt60: float, az_deg: float, dist: float, signal: np.ndarray,
         room.set_ray_tracing(n_rays=4000, receiver_radius=0.5, energy_thres=1e-7)
         room.add_source(src_w + origin, signal=signal)
         room.add_microphone_array((mics_w + origin).T)
-    room.simulate()
-    return room.mic_array.signals.T
+    room.compute_rir()
+    rir = [np.asarray(room.rir[m][0], float) for m in range(2)]
+    n = max(len(h) for h in rir)
+    _RIRS[key] = [np.pad(h, (0, n - len(h))) for h in rir]
+    return free_field_pair(rt60, az_deg, dist, signal, mics_w, src_w)
 
 
 def room_table(quick: bool) -> None:
@@ -318,7 +329,7 @@ def room_table(quick: bool) -> None:
     dists = [2.0] if quick else [1.0, 2.0]
     snrs = [20.0, 5.0]
     signals = ["noise", "speech"]
-    n_buf = 12 if quick else 20
+    n_buf = 12
     probe = BinauralRenderer(world_at(0.0, 1.0), FS, noise_spl=None)
     head = probe.world.head
     mics_e = probe.head.mics                                 # (2, 3) in {E}
@@ -385,7 +396,7 @@ def room_table(quick: bool) -> None:
           f"ear height. SNR: the direct sound at the head centre over each microphone's white "
           f"self-noise. Truth: sphere head — the head model's band-limited ITD "
           f"(`model_itd`); free-field pair — spacing·sin θ / c. SRP-PHAT and MUSIC "
-          f"(pyroomacoustics, 100–8000 Hz, 0.25° grid, free-field steering) turned into τ "
+          f"(pyroomacoustics, 100–8000 Hz, 0.5° grid, free-field steering) turned into τ "
           f"through the sphere's ITD curve (sphere head) or spacing·sin θ / c (free-field "
           f"pair). impep stream: CueStream over the buffers (head still); impep buffer: one "
           f"fresh BinauralUnit per buffer. An inactive buffer counts as 1000 µs. Best per row "
@@ -466,11 +477,11 @@ def speed(reps: int) -> None:
         rows.append((name, f"{med * 1e3:.3f}", f"{mn * 1e3:.3f}", f"{1 / med:.0f}",
                      f"{1 / med / 40:.1f}×"))
     print("\n### speed per 50 ms stereo buffer (44.1 kHz, 16 channels, one core)\n")
-    print(table(["stage", "median ms", "best ms", "buffers/s", "vs seed's 40 Hz"], rows))
+    print(table(["stage", "median ms", "best ms", "buffers/s", "vs 40 Hz"], rows))
     med, _ = best(lambda: unit.process(x), reps)
     print(f"\nlatency from capture to cues: the buffer's last frame → cues {med * 1e3:.2f} ms "
-          f"(processing); its first frame → cues {50 + med * 1e3:.1f} ms (seed 002 §6: 20–70 "
-          f"ms). Budget per issue 4: ≤ 2.5 ms per buffer.")
+          f"(processing); its first frame → cues {50 + med * 1e3:.1f} ms (Ferreira et al. "
+          f"2011: 20–70 ms). Budget: ≤ 2.5 ms per buffer.")
     # the renderer, for the calibration sweep's budget
     r = BinauralRenderer(world_at(30.0, 2.0), FS)
     r.render(0, FS)

@@ -17,6 +17,10 @@ Physics (per source, per microphone):
 - **Microphone noise**: white Gaussian, ``noise_spl`` dB SPL per microphone, independent.
 - **Reflections** (optional): first-order image sources in every plane of the scene (and an
   optional floor), with pressure reflection coefficient ``reflection_gain``.
+- **Room** (the scenario's ``[room]``, :mod:`.sim.room`): a shoebox around the head; its
+  image sources up to the mixing time through the sphere's response for the direction each
+  arrives from, then a diffuse tail with the room's Sabine decay and the interaural coherence
+  of a diffuse field on the sphere; a diffuse background noise (``noise_db``).
 
 Signals (``SoundSource.signal``): ``noise`` (white Gaussian; bursts come from the source's
 ``active`` intervals), ``speech`` (a seeded babble of syllables: voiced harmonic segments at
@@ -65,7 +69,7 @@ __all__ = ["FakeAudio", "open_fake_audio", "BinauralRenderer", "SourceSignal", "
 
 log = logging.getLogger("impep.fakes.audio")
 
-SUPPORTED_RATES = (44100.0, 48000.0)   # the FA-66's rates used by IMPEP (issue 4)
+SUPPORTED_RATES = (44100.0, 48000.0)   # the FA-66's rates the IMPEP head records at
 
 
 class FakeAudio(AudioDevice):

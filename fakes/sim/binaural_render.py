@@ -2,7 +2,30 @@
 
 Per source and microphone (see :mod:`.audio` for the whole model): the rigid sphere's
 response (:mod:`.sphere_head`, Duda & Martens 1998), delay r/c and 1/r spreading, optional
-first-order image sources, white microphone noise.
+first-order image sources in the scene's planes, white microphone noise; and, when the
+scenario has a room (:mod:`.room`), its reverberation and background:
+
+- the early reflections: every image source of the shoebox up to the mixing time, each
+  through the sphere's far-field response for the direction it arrives from in the head,
+  delayed and attenuated by its path and walls, summed into one filter pair per geometry
+  (source position, joint angles on a 0.25° grid). They follow the head: while it (or the
+  source) moves they are updated every ``ROOM_HOP`` samples and cross-faded like the direct
+  sound's hops; while neither moves, one FFT convolution of the span.
+- the late tail: Gaussian noise with the room's exponential decay and energy density, made
+  once per source (a diffuse field looks the same from every direction, so it does not
+  depend on the head's pose), through the filter pair that gives it the diffuse field's
+  power and interaural coherence on this sphere (both computed from the sphere's own
+  response averaged over 2,000 directions); convolved in chunks of ``TAIL_CHUNK`` output
+  samples aligned to absolute indices and kept, so a stream read in small blocks transforms
+  each stretch once.
+- the background (``noise_db``): two independent white streams through the same diffuse
+  pair, coloured like a fan's noise (flat to 200 Hz, then −3 dB an octave to 8 kHz).
+
+Why this and not image sources throughout (or pyroomacoustics' simulator): a second of
+RT60 needs image order ~120 in a lab-sized room (about a million images), each through the
+sphere's directional response and recomputed whenever the head turns; beyond the mixing time
+the reflections' directions no longer matter, only their statistics, which the diffuse tail
+reproduces exactly, at a cost that does not grow with the RT60 or the head's motion.
 
 Rendering is in hops of ``hop`` samples aligned to absolute sample indices: per hop the head
 pose and source position are taken at the hop's centre, and each ear's FIR (bulk integer

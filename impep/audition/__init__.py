@@ -1,5 +1,5 @@
-"""impep.audition: the cochlear and binaural units (seed 002 §3, seed 000 "Binaural Sensor
-Description").
+"""impep.audition: the cochlear and binaural units of the binaural system of Pinho, Ferreira,
+Bessière & Dias, "A Bayesian binaural system for 3D sound-source localisation" (CogSys 2008).
 
 ``binaural_cues(block, samplerate)`` is the one-call entry; :class:`CueStream` cuts a live
 stream into 50 ms buffers with the cochlea's state kept between them. Light to import: numpy

@@ -1,20 +1,42 @@
 """The binaural unit: interaural time and level differences and coherence, per 50 ms buffer.
 
-Seed 000 ("Binaural Sensor Description") and seed 002 §3: the binaural unit compares the
-cochlear channels of the two ears (Faller & Merimaa 2004, "Source localization in complex
-listening situations: selection of binaural cues based on interaural coherence", JASA 116(5))
-and yields the measurement vector Z = [τ, ΔL(f_1) … ΔL(f_M)].
+The binaural unit of Pinho, Ferreira, Bessière & Dias ("A Bayesian binaural system for 3D
+sound-source localisation", CogSys 2008) compares the cochlear channels of the two ears and
+yields the measurement vector Z = [τ, ΔL(f_1) … ΔL(f_M)], with the cue selection of Faller &
+Merimaa ("Source localization in complex listening situations: selection of binaural cues
+based on interaural coherence", JASA 116(5), 2004).
 
 Definitions (per buffer; the buffer is cut into J = 5 *cue instants* of 10 ms):
 
 - ``tau`` τ (s) = t_left − t_right, the arrival time at the left microphone minus the arrival
   time at the right one. τ > 0 when the sound reaches the left microphone *later*, i.e. for a
-  source on the right (θ < 0); τ < 0 for a source on the left. One value for all frequencies:
-  the peak of the generalised cross-correlation with phase transform (GCC-PHAT, Knapp & Carter
-  1976), its phase-normalised cross-spectra summed over the instants, each instant's bins kept
-  only where a channel covering them is coherent at that instant; searched only within
-  ±``max_itd``, refined below one sample by Newton steps on the continuous cross-correlation
-  R(τ) = Σ_f |P(f)| cos(∠P(f) + 2π f τ).
+  source on the right (θ < 0); τ < 0 for a source on the left. One value for all frequencies,
+  made to hold in a reverberant room, where the reflections carry more energy than the direct
+  sound beyond about a metre and are coherent too (so Faller & Merimaa's coherence selection
+  alone keeps reflections as readily as the direct sound):
+
+  1. the buffer is cut into frames of ``frame`` (10 ms) and each time–frequency unit's
+     cross-spectrum X_L X_R* is weighted by how much its energy (smoothed over ~a third of an
+     octave) *rose* since the frame before, w = max(0, 1 − E_{j−1}/E_j)^p: the onsets, where
+     the direct sound arrives before its reflections (the precedence effect; J. Braasch,
+     "Modelling of binaural hearing", in Communication Acoustics, Springer 2005, and his
+     contralateral-inhibition precedence models);
+  2. the weighted cross- and auto-spectra are summed over the buffer and, for a stream whose
+     head is still, over the buffers before it (decaying with ``integration``; reset when
+     the head moves, see :class:`CueStream`): an estimate of the direct path's
+     cross-spectrum that sharpens with time;
+  3. each bin of the sum is phase-normalised and weighted by its squared coherence
+     |Σ w X_L X_R*|² / (Σ w |X_L|² · Σ w |X_R|²): a bin where one wave front dominates the
+     onsets has coherence near 1, one of diffuse reverberation or of noise near 0 — the
+     two-microphone form of the direct-path dominance test of Nadiri & Rafaely
+     ("Localization of multiple speakers under high reverberation using a spherical
+     microphone array and the direct-path dominance test", IEEE/ACM TASLP 22(10), 2014),
+     whose rank-one test of the spatial correlation matrix reduces, for two sensors, to its
+     coherence;
+  4. τ is the peak of that generalised cross-correlation within ±``max_itd``, refined below
+     one sample by Newton steps on R(τ) = Σ_f |P(f)| cos(∠P(f) + 2π f τ).
+
+  A unit in an instant whose channels fail Faller & Merimaa's coherence test counts a tenth.
 - ``ild`` ΔL(f_k) (dB) = 10 log10(E_left,k / E_right,k), the energy ratio of channel k over
   its selected instants (over the whole buffer where none is selected): positive when the
   left ear is louder (source on the left).
@@ -26,9 +48,13 @@ Definitions (per buffer; the buffer is cut into J = 5 *cue instants* of 10 ms):
   selection (the instants where one source dominates), over a window that grows for the
   narrow low channels so that ERB·T ≥ ``dof``. ``reliable`` (M,): IC_k ≥ c0 over the
   buffer.
-- ``active``: the buffer's level is above the activity threshold *and* at least
-  ``min_reliable`` channels (3) have a selected instant. Inactive buffers carry τ = NaN:
-  silence, diffuse noise and sounds too narrow-band to time yield no cues.
+- ``active``: the buffer's level is above the activity threshold *and* either at least
+  ``min_reliable`` channels (3) have a selected instant or the ITD's correlation peak (its
+  coherence-weighted height, in [0, 1]) reaches ``min_peak`` (in a room few instants pass
+  c0). Inactive buffers carry τ = NaN: silence, independent noise and sounds too
+  narrow-band to time yield no cues. A diffuse field that is loud enough is coherent at low
+  frequencies and can pass as a source straight ahead: the level threshold keeps a quiet
+  room's background (a computer's fans, 35 dB SPL) out.
 """
 
 from __future__ import annotations
@@ -117,8 +143,8 @@ class CueSettings:
     instants: int = 5
     dof: float = 3.0
     frame: float = 0.01
-    onset_power: float = 2.0
-    integration: float = 0.5
+    onset_power: float = 4.0
+    integration: float = 1.0
     min_peak: float = 0.3
 
 
@@ -585,7 +611,7 @@ class CueStream:
 
 
 def binaural_cues(block: np.ndarray, samplerate: float, **opts) -> BinauralCues:
-    """Binaural cues of one stereo buffer (public surface, DESIGN §8).
+    """Binaural cues of one stereo buffer (the one-call entry of :mod:`impep.audition`).
 
     Parameters
     ----------

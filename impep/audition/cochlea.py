@@ -1,6 +1,7 @@
 """The monaural cochlear unit: a gammatone filterbank, ERB-spaced, stateful across buffers.
 
-Seed 002 §3 (Fig. 2) and seed 000 ("Binaural Sensor Description"): each ear's signal is split
+As in the binaural system of Pinho, Ferreira, Bessière & Dias ("A Bayesian binaural system
+for 3D sound-source localisation", CogSys 2008), each ear's signal is split
 into M frequency channels by a model of the cochlea before the binaural unit compares them.
 
 The filters are 4th-order gammatone filters (Patterson et al. 1987) in Slaney's cascade of

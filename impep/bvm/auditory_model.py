@@ -1,5 +1,7 @@
-"""The auditory sensor model of the BVM (seed 000, "Audition/Binaural Sensor Model", DASM and
-IASM; seed 002 §4.1.1 and §5.2; Pinho et al.; DESIGN §5).
+"""The auditory sensor model of the BVM: the direct and inverse auditory sensor models (DASM
+and IASM) of Pinho, Ferreira, Bessière & Dias, "A Bayesian binaural system for 3D
+sound-source localisation" (CogSys 2008), in the Bayesian Volumetric Map of Ferreira, Lobo &
+Dias, "Bayesian real-time perception algorithms on GPU" (J. Real-Time Image Processing 2011).
 
 Cues Z = [τ, ΔL(f_1) … ΔL(f_M)] (duck-typed like :class:`impep.audition.BinauralCues`:
 ``.tau`` in s, ``.ild`` in dB of shape (M,), ``.active``). A sound source at cell C, S_C, is a
@@ -8,28 +10,31 @@ special case of occupancy (S_C = 1 implies O_C = 1). The direct auditory sensor 
     P(Z | O_C C) = Σ_S P(S_C | O_C C) P(τ | S_C C) Π_k P(ΔL(f_k) | S_C C)
 
 with normal distributions whose μ, σ the binaural calibration measured for S = 1 (source at
-C) and S = 0 (source elsewhere); the seed drops the τ-conditioning of the ILDs, so do we.
+C) and S = 0 (source elsewhere); Pinho et al. drop the τ-conditioning of the ILDs, so do we.
 P(S = 1 | O = 0) = 0 and P(S = 1 | O = 1) = p_s (``p_source``, default 0.5): so
 
     P(Z | O = 0) = P(Z | S = 0),   P(Z | O = 1) = p_s P(Z | S = 1) + (1 − p_s) P(Z | S = 0).
 
-The seed's IASM slide takes p_s = 1; a p_s below 1 means a silent occupied cell (a wall seen
+Pinho et al.'s IASM takes p_s = 1; a p_s below 1 means a silent occupied cell (a wall seen
 by the cameras) is not freed by the audio. The inverse model (IASM) is the filter's estimation
 step, P(O | Z C) ∝ P(O | C) P(Z | O C): this module returns the two log-likelihoods.
 
 Calibration cells → BVM cells
 -----------------------------
 The table (:class:`impep.calibration.binaural_table.BinauralTable`) is first expanded to the
-whole circle of azimuths by its symmetries. Then, for every BVM (θ, φ) column, the normal
-parameters (μ and σ of τ and of every ΔL channel, for S = 0 and S = 1, at every calibration
-distance) are interpolated linearly in angle from the calibration cells around the column's
-centre: periodically in azimuth, in elevation between the calibrated elevations and held at
-the nearest one beyond them (the PTU's tilt range limits the calibration, seed 000). This
-happens once, when the model is built. Per call log P(Z | O = 0) and log P(Z | O = 1) are
+whole circle of azimuths by its symmetries. Each calibration cell sits where its source
+really was in the head (the table's ``cell_azimuth``, ``cell_elevation``: the plan's pan and
+tilt put it at interaural-polar coordinates, off the plan's azimuth and elevation except on
+the horizontal plane). For every BVM (θ, φ) column and calibration distance, the continuous
+cell indices whose interpolated true direction is the column's centre are found (Newton's
+method on the bilinear map of the cells' directions, periodic in azimuth, held at the
+calibrated elevations' edge beyond them: the PTU's tilt range limits the calibration), and
+the normal parameters (μ and σ of τ and of every ΔL channel, for S = 0 and S = 1) are
+interpolated bilinearly there. This happens once, when the model is built. Per call log P(Z | O = 0) and log P(Z | O = 1) are
 evaluated per column and calibration distance, then interpolated linearly in log-distance
 onto the BVM distance cells' centres (held at the nearest calibration distance outside their
 range). Interpolating the log-likelihoods rather than the parameters along distance keeps
-the work per call to the columns × calibration distances (the seed's plan has N_d = 2), not
+the work per call to the columns × calibration distances (the default plan has N_d = 2), not
 the cells × cues: the ≤ 3 ms budget at 324,000 cells.
 
 ``weight`` tempers the whole likelihood (an exponent, default 1); cues that are NaN are left
@@ -180,7 +185,7 @@ class AuditoryModel:
     weight : float
         Exponent tempering the likelihood (> 0).
     use_ild : bool
-        False: ITD only (seed 000's left-hand result).
+        False: ITD only (Pinho et al.'s ITD-only result).
     """
 
     grid: Grid

@@ -233,7 +233,7 @@ MIN_STD = (25e-6, 1.0)
 
 def build_table(journal: Journal, plan: SweepPlan, samplerate: float, rig,
                 min_std: tuple[float, float] = MIN_STD) -> BinauralTable:
-    """The statistics of seed 000 from the journal (S = 1: the cell's measurements; S = 0:
+    """The statistics of Pinho et al. (CogSys 2008) from the journal (S = 1: the cell's measurements; S = 0:
     every other cell's), deviations floored at ``min_std``."""
     from impep.audition import binaural_cues
 

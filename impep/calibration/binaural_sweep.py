@@ -1,6 +1,6 @@
 """The binaural sweep: turn the head, play, record, extract cues, commit — 10,800 times.
 
-A sweep that long must survive anything (DESIGN §6):
+A sweep that long must survive anything:
 
 - every measurement is committed to the :class:`~impep.calibration.journal.Journal` before the
   next one starts, so SIGKILL loses at most the one in flight and ``--resume`` continues at the
@@ -41,7 +41,7 @@ from .cue_worker import CueWorker
 from .journal import Journal, Record, decode_raw, encode_raw, from_pcm, to_pcm
 
 #: seconds reserved in the schedule for the move to a new cell (the longest move of a PTU-46
-#: across the seed's plan from anywhere takes under 2.5 s at its default speed)
+#: across the default plan from anywhere takes under 2.5 s at its default speed)
 MOVE_ALLOWANCE = 4.0
 
 

@@ -45,7 +45,7 @@ atan2(x, z) and elevation atan2(y, √(x² + z²)) in {E} of the cell's mean sou
 (from the PTU's reported angles); a table without them (written before they were kept) reads
 as if they were the plan's angles.
 
-``quadrant`` is true when the plan covers one quadrant only (the seed's 0°–90° azimuths, the
+``quadrant`` is true when the plan covers one quadrant only (Pinho et al.'s 0°–90° azimuths, the
 left side, θ ≥ 0); :meth:`BinauralTable.expand_symmetry` then builds the whole sphere's table:
 
 - front-back symmetry (cones of confusion): the cues at θ are those at π − θ;

@@ -176,7 +176,7 @@ def test_an_echo_from_elsewhere_does_not_pull_tau_far():
 
 
 def test_a_one_second_calibration_recording_gives_its_cues_the_same_every_call():
-    """The binaural sweep's case (issue 5): a 1 s block in one call, five 200 ms instants,
+    """The binaural sweep's case: a 1 s block in one call, five 200 ms instants,
     through the in-place instant layout; a reused unit after reset gives the same bits."""
     from impep.audition import BinauralUnit
 
