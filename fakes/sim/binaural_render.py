@@ -600,10 +600,11 @@ class BinauralRenderer:
         out += em.gain * self._convolve_hops(em, pairs, starts, n0, n, hop=H)
 
     def _tail_of(self, em: _Emitter, t: float) -> "_Tail":
-        """The late tail of ``em`` (made once per emitter name and position): it does not
+        """The late tail of ``em`` (made once per emitter name and distance): it does not
         depend on the head's pose (a diffuse field looks the same from every direction)."""
         p = em.position(t)
-        key = (em.name, tuple(np.round(p * 1e2).astype(np.int64).tolist()))
+        # the tail's start follows the source's distance; a moving source's, in 0.5 m steps
+        key = (em.name, round(float(np.linalg.norm(p)) * 2.0))
         tail = self._tails.get(key)
         if tail is None:
             seed = [self._room_seed, zlib.crc32(em.name.encode())]     # stable across runs

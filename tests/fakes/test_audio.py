@@ -311,7 +311,9 @@ def test_a_turning_head_is_rendered_smoothly_and_the_same_however_it_is_read():
     r2 = BinauralRenderer(turning(), FS, noise_spl=None)
     parts = np.concatenate([r2.render(i, min(1000, FS - i)) for i in range(0, FS, 1000)])
     np.testing.assert_allclose(parts, whole, atol=1e-12)
-    cues = CueStream(FS).push(whole, 0.0)
+    axis = w.head.pan_axis                   # told the head turns: no integration across it
+    cues = CueStream(FS, motion=lambda t0, t1: axis.moving(t0) or axis.moving(t1)).push(
+        whole, 0.0)
     taus = np.array([c.tau for c in cues])
     assert np.all(np.diff(taus) >= -2e-6)                # the source drifts to the right
     assert abs(taus[0]) < 3e-6 and taus[-1] > 250e-6
