@@ -290,3 +290,26 @@ def test_a_recording_whose_cues_were_not_in_is_completed_on_resume(tmp_path):
     db = sqlite3.connect(tmp_path / "journal.sqlite")
     tau = db.execute("SELECT tau FROM measurements WHERE idx = ?", (m.index,)).fetchone()[0]
     assert tau is not None and abs(tau) < 1e-4
+
+
+def test_the_fake_calibration_runs_in_the_scenarios_room_and_checks_at_one_and_two_metres(
+        tmp_path):
+    from impep.calibration.binaural import CalibrationUsageError, FakeRig
+
+    rig = small_rig()                      # devices.scenario: two_speakers, a lab room
+    dev = FakeRig(rig)
+    try:
+        assert dev.room is not None and dev.audio.renderer.room is dev.room
+        with pytest.raises(CalibrationUsageError, match="outside the room"):
+            dev.place_source(6.0)          # through the front wall, 5 m ahead
+    finally:
+        dev.close()
+    outcome = run_binaural(rig, fake=True, out=tmp_path, localisation_sources=4)
+    loc = outcome.localisation
+    assert [p["distance_m"] for p in loc["per_distance"]] == [1.0, 2.0]
+    assert all(p["n"] == 2 for p in loc["per_distance"])
+    assert "| 1 m |" in loc["markdown"] and "elevation MAE" in loc["markdown"]
+    table = BinauralTable.load(tmp_path / "binaural_table.npz")
+    # the true directions came from the PTU's reported angles, off the plan's above it
+    assert np.all(np.abs(table.cell_azimuth - table.azimuths[None, :, None]) < math.radians(8))
+    assert not np.allclose(table.cell_elevation, table.elevations[None, None, :])
