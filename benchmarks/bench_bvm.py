@@ -252,7 +252,7 @@ def main() -> None:
     t_step = filter_case(seed_grid, 27, 0.012, "filter step N=10, Δθ=1°, Δφ=2°", numpy_too=True)
     filter_case(seed_grid, 27, None, "  same without the fused P(O=1)", marginals=False)
 
-    # exploration (issue 8 item 1: ≤ 5 ms at 324,000 cells): what the live loop does (the
+    # exploration (goal: ≤ 5 ms at 324,000 cells): what the live loop does (the
     # step's last pass finds the frontier terms, Explorer.attach) against the whole map's
     # entropy in the step, and against a separate pass over the state
     from impep.bvm.exploration import Explorer

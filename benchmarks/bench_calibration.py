@@ -1,7 +1,7 @@
 """Binaural calibration: the seed's 10,800-measurement sweep on the simulated head, timed.
 
-Issue 5, item 6: ``impep-calibrate binaural --fake`` must run the seed's plan (2 distances ×
-45 azimuths × 6 elevations × 20 repetitions, seed 000 "Binaural System Calibration") in at
+The goal: ``impep-calibrate binaural --fake`` runs the full plan (2 distances ×
+45 azimuths × 6 elevations × 20 repetitions, Pinho et al., CogSys 2008) in at
 most 3 minutes of wall time on two cores: ≥ 60 measurements/s, ≤ ~16 ms per measurement.
 
 This runs :func:`impep.calibration.binaural.run_binaural` exactly as the CLI does (``RigConfig()``

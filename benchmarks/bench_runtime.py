@@ -7,7 +7,7 @@
    runs egomotion, cyclopean depth, the vision and auditory sensor models, the filter step and
    the exploration, at the seed's map size (10 × 360 × 90 cells × 27 motions), side by side in
    the same run with 640×480 (the Guppy's) and 320×240 images, and with 9 motions. The seed's
-   GPU ran the whole loop at 6–10 Hz (seed 002 §6); the goal here is ≥ 30 Hz for the pipeline.
+   GPU ran the whole loop at 6–10 Hz (Ferreira et al. 2011, sec. 6); the goal here is ≥ 30 Hz.
 2. The live loop on the simulated rig in real time (``--speed 1``) at 10 Hz, fakes included:
    the achieved rate, the step jitter and the per-stage times.
 Prints Markdown tables.

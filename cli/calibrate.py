@@ -4,7 +4,7 @@
 
 Each subcommand is registered in :data:`SUBCOMMANDS` by a function that adds its subparser
 and returns the body to run (``add_stereo`` below); adding a tool is adding one such function.
-Exit codes (DESIGN §8): 0 done, 1 failed at run time (nothing usable collected: no file is
+Exit codes (docs/design.md): 0 done, 1 failed at run time (nothing usable collected: no file is
 written), 2 bad usage or bad configuration.
 """
 
@@ -29,7 +29,7 @@ def add_stereo(sub: argparse._SubParsersAction) -> Body:
         "stereo", help="calibrate the stereo pair and measure sigma_min",
         description="Collect views of the chessboard, calibrate both cameras and the pair "
                     "(OpenCV), rectify, report the RMS reprojection error per view, measure "
-                    "sigma_min (the smallest depth error, seed 000) and write DIR/stereo.yaml "
+                    "sigma_min (the smallest depth error of the rig) and write DIR/stereo.yaml "
                     "(OpenCV FileStorage) and DIR/left.yaml, DIR/right.yaml (ROS camera_info).")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--fake", action="store_true",

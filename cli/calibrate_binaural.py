@@ -1,4 +1,4 @@
-"""``impep-calibrate binaural``: the 10,800-measurement sweep (seed 000), resumable.
+"""``impep-calibrate binaural``: the 10,800-measurement sweep (Pinho et al. 2008), resumable.
 
     impep-calibrate binaural --fake --out DIR [--report]
     impep-calibrate binaural --config RIG.toml --out DIR [--session N] [--resume] [--keep-raw]

@@ -1,6 +1,6 @@
 """What every impep command shares: exit codes, one-line errors, ``-v``, Ctrl-C.
 
-Exit codes (DESIGN §8): 0 success, 1 failure at run time, 2 bad usage or bad configuration.
+Exit codes (docs/design.md): 0 success, 1 failure at run time, 2 bad usage or bad configuration.
 An error prints one line on stderr saying what to fix; ``-v`` adds the traceback.
 """
 

@@ -65,7 +65,7 @@ __all__ = ["FakeAudio", "open_fake_audio", "BinauralRenderer", "SourceSignal", "
 
 log = logging.getLogger("impep.fakes.audio")
 
-SUPPORTED_RATES = (44100.0, 48000.0)   # the FA-66's rates used by IMPEP (issue 4)
+SUPPORTED_RATES = (44100.0, 48000.0)   # the FA-66 rates the IMPEP rig uses
 
 
 class FakeAudio(AudioDevice):

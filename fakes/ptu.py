@@ -1,7 +1,7 @@
 """The pan-tilt unit's side of the Directed Perception ASCII protocol, moving the world's head.
 
-Modelled on the PTU-D46-17 as ``shared/protocols/ptu.md`` describes it: resolution
-185.1428″ per position (half-step), position limits PN −3090 / PX 3090 / TN −907 / TX 604,
+Modelled on the PTU-D46-17 as its user's manual (Directed Perception, v2.14) describes it:
+resolution 185.1428″ per position (half-step), limits PN −3090 / PX 3090 / TN −907 / TX 604,
 speed bound PU 2902 positions/s, lower speed bound 31 positions/s, echo on and verbose
 feedback at power-up, a start-up banner ending in ``Initializing...``, ``! Illegal Command
 Entered`` for what it does not know, refusals in the unit's words for targets and speeds out
@@ -69,8 +69,8 @@ class PtuFaults:
 class PtuEmulator(Emulator):
     """The unit. Construct with the world whose head it moves."""
 
-    #: not lowered: the loop's gaze command waits for the unit's answer (a real PTU answers
-    #: within a few ms; at nice 10 on a busy machine the emulator took up to 75 ms)
+    #: not lowered: the loop's gaze command waits for the unit's answer, which a real PTU gives
+    #: within a few ms and a lowered emulator on a busy machine would not
     nice = 0
 
     def __init__(self, world: World, model: PtuModel | None = None, seed: int = 0) -> None:

@@ -11,8 +11,7 @@ import os as _os
 __version__ = "0.1.0"
 
 # numba's parallel kernels run on OpenMP (its "omp" threading layer) whose workers, by default,
-# spin for a while after each kernel waiting for the next one. On two cores that spinning took
-# ~10 ms of CPU per live-loop step away from the depth thread and the devices (bench_runtime).
-# Passive workers sleep at once. A value the user has set is kept; libgomp reads it when the
+# spin for a while after each kernel waiting for the next one, taking CPU from the depth thread
+# and the devices (benchmarks/bench_runtime.py). Passive workers sleep at once. A value the user has set is kept; libgomp reads it when the
 # first parallel kernel loads it, after this import.
 _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")

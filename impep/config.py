@@ -128,7 +128,7 @@ class AudioConfig:
 
 @dataclass(frozen=True)
 class BvmConfig:
-    """The log-spherical grid and its filter (DESIGN §5; seed 002 Fig. 16 defaults)."""
+    """The log-spherical grid and its filter (docs/design.md; Ferreira et al. 2011 Fig. 16)."""
     n: int = _f(10, check=(lambda v: isinstance(v, int) and v >= 1, "an integer >= 1"))
     rho_min: float = _f(1.0, check=_positive(), key="rho_min_m")
     rho_max: float = _f(2.5, check=_positive(), key="rho_max_m")
@@ -164,7 +164,7 @@ class StereoCalibrationConfig:
 
 @dataclass(frozen=True)
 class BinauralCalibrationConfig:
-    """The sweep's plan (seed 000, "Binaural System Calibration": 2 × 45 × 6 × 20)."""
+    """The sweep's plan (Pinho et al., CogSys 2008: 2 × 45 × 6 × 20)."""
     distances: list = _f([0.32, 3.2], key="distances_m",
                          check=(lambda v: isinstance(v, list) and len(v) >= 1
                                 and all(isinstance(x, (int, float)) and x > 0 for x in v),

@@ -1,6 +1,6 @@
 """Frames of the IMPEP head, rotations and spherical coordinates.
 
-Frames (seed 000, "Platform description"; all right-handed, metres):
+Frames (Ferreira et al., CogSys 2008, "Platform description"; all right-handed, metres):
 
 =======  ====================================================================================
 {PT}     the pan-tilt base, fixed to the robot: X left, Y up, Z forward (the neck's heading).
@@ -46,7 +46,7 @@ def rot_z(a: float) -> np.ndarray:
 
 
 def rotation_ypr(yaw: float, pitch: float, roll: float) -> np.ndarray:
-    """R(y, p, r) of seed 002 §4.1.2 (eq. 2, Θ ← Θ·R(δy, δp, δr)), in the IMU frame {I}.
+    """R(y, p, r) of Ferreira et al. 2011, sec. 4.1.2 (eq. 2, Θ ← Θ·R(δy, δp, δr)), in {I}.
 
     Yaw about z (up), pitch about y (left), roll about x (forward), composed intrinsically:
     R = R_z(y) · R_y(p) · R_x(r). The seed's text gives the matrix only as a figure that did not

@@ -94,9 +94,8 @@ def ln1p_run(x, mant):
         x[f] = _ln_of_bits(bits[f], mf[f])
 
 
-# atan in float32 without a library call, so that the reprojection loop vectorises (two
-# scalar libm atan2 calls a pixel made the stereo reprojection 2.2 ms at the matcher's
-# 320 × 240; 0.15 ms so): the argument reduced to [−tan π/8, tan π/8] by
+# atan in float32 without a library call, so that the reprojection loop vectorises (scalar
+# libm atan2 calls keep it scalar): the argument reduced to [−tan π/8, tan π/8] by
 # atan x = π/2 + atan(−1/x) and atan x = π/4 + atan((x − 1)/(x + 1)), then an odd
 # degree-9 polynomial. The reduction and the
 # coefficients are those of the Cephes library's atanf (S. L. Moshier); max error 2.4e-7 rad

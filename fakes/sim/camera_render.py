@@ -14,9 +14,8 @@ noise is Gaussian (DN) from ``world.rng("cameras")``; images are mono8, like the
 Two backends give the same images: ``numba`` (default) casts both views in one compiled,
 parallel, GIL-free pass (:mod:`fakes.sim.raycast_kernels`: per-tile culling, nearest hit, texture
 and shading per pixel), ``numpy`` is the vectorised reference it is tested against. The
-pixel rays are undistorted once; only the pose turns them per frame. A 640×480 pair takes
-~35 ms on two loaded cores against ~1.2 s for the reference
-(``benchmarks/bench_vision.py --renderer-only``).
+pixel rays are undistorted once; only the pose turns them per frame. The compiled pass is
+many times faster than the reference (``benchmarks/bench_vision.py --renderer-only``).
 
 The renderer also returns the truth of every pixel (the hit point in the camera frame, hence
 depth and range; NaN where the ray escapes), which the depth tests compare against.
@@ -353,8 +352,8 @@ class StereoRenderer:
         Sensor noise, DN, Gaussian and white. A bank of ``NOISE_BANK`` standard normal draws
         is made once (from ``world.rng("cameras")`` unless ``rng`` is given) and each view
         takes a window of it at a random offset: independent from pixel to pixel within a
-        frame and for one pixel from frame to frame, without 600,000 draws per frame (7 ms,
-        a third of a render).
+        frame and for one pixel from frame to frame, without 600,000 draws per frame (which
+        would be a large part of a render).
     background : float
         Reflectance of whatever no object covers (a distant, uniform grey).
     backend : "numba" (default) or "numpy"

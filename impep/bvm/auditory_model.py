@@ -1,5 +1,5 @@
-"""The auditory sensor model of the BVM (seed 000, "Audition/Binaural Sensor Model", DASM and
-IASM; seed 002 §4.1.1 and §5.2; Pinho et al.; DESIGN §5).
+"""The auditory sensor model of the BVM (Ferreira et al., CogSys 2008, "Audition/Binaural Sensor
+Model", DASM and IASM; Pinho et al., CogSys 2008; Ferreira et al. 2011).
 
 Cues Z = [τ, ΔL(f_1) … ΔL(f_M)] (duck-typed like :class:`impep.audition.BinauralCues`:
 ``.tau`` in s, ``.ild`` in dB of shape (M,), ``.active``). A sound source at cell C, S_C, is a
@@ -24,7 +24,7 @@ whole circle of azimuths by its symmetries. Then, for every BVM (θ, φ) column,
 parameters (μ and σ of τ and of every ΔL channel, for S = 0 and S = 1, at every calibration
 distance) are interpolated linearly in angle from the calibration cells around the column's
 centre: periodically in azimuth, in elevation between the calibrated elevations and held at
-the nearest one beyond them (the PTU's tilt range limits the calibration, seed 000). This
+the nearest one beyond them (the PTU's tilt range limits the calibration, Pinho et al. 2008). This
 happens once, when the model is built. Per call log P(Z | O = 0) and log P(Z | O = 1) are
 evaluated per column and calibration distance, then interpolated linearly in log-distance
 onto the BVM distance cells' centres (held at the nearest calibration distance outside their
@@ -96,7 +96,7 @@ class AuditoryModel:
     weight : float
         Exponent tempering the likelihood (> 0).
     use_ild : bool
-        False: ITD only (seed 000's left-hand result).
+        False: ITD only (the ITD-only result of Pinho et al. 2008).
     """
 
     grid: Grid
@@ -137,8 +137,8 @@ class AuditoryModel:
         # C order, as the kernel reshapes its lognorm (sd keeps the swapped axes' strides)
         self._logsig = np.ascontiguousarray(np.log(sd), np.float32)
         # the kernel's layout (D, S, Q, nT, nP): the cue channels outermost, so that each one is
-        # a contiguous pass over a run of columns (SIMD; channel-innermost, the 17 channels of
-        # a column were a short reduction each: 2.5 vs 1.4 ms a call on one thread)
+        # a contiguous pass over a run of columns (SIMD; channel-innermost, a column's channels
+        # would be a short reduction each)
         self._mu = np.ascontiguousarray(np.moveaxis(mu, -1, 2), np.float32)
         self._inv = np.ascontiguousarray(np.moveaxis(1.0 / sd, -1, 2), np.float32)
         # distance mapping: BVM distance centres → (d0, d1, weight of d1), linear in log ρ

@@ -1,5 +1,5 @@
-"""Entropy-based active exploration (seed 002 §4.1.1, eq. 1; seed 000 "Entropy-Based Active
-Exploration").
+"""Entropy-based active exploration (Ferreira, Pinho and Dias, "Active exploration using Bayesian
+models for multimodal perception", ICIAR 2008, eq. 1; Ferreira et al. 2011, sec. 4.1.1).
 
 Per cell the joint entropy of occupancy and local motion,
 H(C) = −Σ_{o, v} P(o, v | z, c) log P(o, v | z, c). On each line of sight (θ, φ) the frontier
@@ -12,7 +12,7 @@ occupied has none. The exploration utility is
 
 with ∇H from backward differences along ρ, θ, φ in index units, and the gaze goes to the
 argmax of U within the PTU's limits. :class:`GazeChooser` adds the damping a real head needs:
-a minimum fixation time (seed 002 cites fixations of a few hundred ms), hysteresis (a new
+a minimum fixation time (Ferreira et al. 2011 cite fixations of a few hundred ms), hysteresis (a new
 site must beat the current one's utility by a margin), a dead zone (a site already within
 a few degrees of the gaze is being looked at), and inhibition of return: directions fixated
 in the last seconds have their utility lowered (a Gaussian of ``ior_width`` around each past
@@ -21,7 +21,7 @@ vision keeps uncertain, do not hold the gaze forever while another site (a voice
 the side) waits. The seed does not describe this term; it is our addition, and
 ``ior_strength=0`` turns it off.
 
-Sound captures the gaze (seed 002, Fig. 16: "sound coming from the speaker on the right
+Sound captures the gaze (Ferreira et al. 2011, Fig. 16: "sound coming from the speaker on the right
 triggers an estimate for occupancy from the binaural sensor model, and a consecutive
 exploratory gaze shift"). In the map alone the auditory evidence is a soft blob whose entropy
 gradient is far weaker than the silhouette edges stereo carves, so the entropy term by itself
@@ -207,8 +207,8 @@ class GazeChooser:
 
     def _gaze_terms(self, t: float, pan: float, tilt: float) -> tuple[np.ndarray, np.ndarray]:
         """(reachable, inhibition), each (n_theta, n_phi), in one pass
-        (:func:`impep.bvm.explore_kernels.gaze_terms`; the numpy version took 2.7 ms a step
-        with four fixations, and its matrix products woke OpenBLAS's spinning threads)."""
+        (:func:`impep.bvm.explore_kernels.gaze_terms`: numpy's matrix products here would wake
+        OpenBLAS's spinning threads every step)."""
         from impep.bvm import explore_kernels
         self.fixations = [(tf, g) for tf, g in self.fixations if t - tf < 3 * self.ior_time]
         fix = self.fixations if self.ior_strength > 0 else []

@@ -2,7 +2,7 @@
 
 Tay, Mekhnacha, Chen, Yguel and Laugier, "An efficient formulation of the Bayesian
 occupation filter for target tracking in dynamic environments", IJAV 2008, as adapted to the
-BVM in seed 002 §4.1.1 (DESIGN §5). Per cell c the state is the joint P(O_c, V_c) over
+BVM by Ferreira et al. 2011 (sec. 4.1.1). Per cell c the state is the joint P(O_c, V_c) over
 occupancy O ∈ {0, 1} and a finite set of local motions V (index displacements (dk, di, dj)
 per step along (ρ, θ, φ)). One step, with antecedent a = c − v:
 
@@ -17,7 +17,7 @@ per step along (ρ, θ, φ)). One step, with antecedent a = c − v:
 
 Outputs: P(O_c = 1) = Σ_v β(1, v) and the motion distribution Σ_o β(o, v).
 
-Egomotion (rotation only, seed 002 §4.1.1) is an index shift of θ and φ with the sub-cell
+Egomotion (rotation only, as in Ferreira et al. 2011) is an index shift of θ and φ with the sub-cell
 remainder kept for the next shift. On a full turn of azimuth a θ shift is a relabelling of the
 rows: the buffer holds grid row g in row (g + rot) mod n_θ, a pan only changes ``rot``, and
 the kernels index the observations and outputs through it (no data moves; reading
@@ -26,8 +26,8 @@ fill with the prior) and θ shifts of a partial turn move the data.
 
 The step's last pass also sums, per cell, P(O = 1) while the new values are in cache
 (``marginals=True``, the default; the exploration needs it every step), and with
-``fused_entropy=True`` the joint entropy −Σ_{o,v} P ln P as well. The entropy costs a third of
-the step (one logarithm per state value: 8 of 24 ms on one core at the seed's size), and the
+``fused_entropy=True`` the joint entropy −Σ_{o,v} P ln P as well. The entropy is a large share of
+the step (one logarithm per state value; ``benchmarks/bench_bvm.py`` gives it), and the
 exploration only needs it around each line of sight's frontier: with ``frontier_threshold``
 set (:meth:`impep.bvm.exploration.Explorer.attach`) the last pass finds the frontier and sums
 the entropy of only the distance runs its gradient reads (:meth:`frontier_terms`; the whole
@@ -52,7 +52,7 @@ FLOOR = 1e-30
 CHUNKS_PER_THREAD = 4
 #: the frontier terms sum the entropy of the distance runs their differences read; past this
 #: fraction of all runs (frontiers at every distance: a cluttered or noisy map) the whole
-#: map's entropy, fused in the last pass, is cheaper (bench_bvm: +6.8 vs +5.1 ms a step on
+#: map's entropy, fused in the last pass, is cheaper (benchmarks/bench_bvm.py compares both on
 #: random evidence), so the step sums that instead and tries again RECHECK_STEPS later
 FRONTIER_SWITCH = 0.7
 RECHECK_STEPS = 10
@@ -362,7 +362,7 @@ class OccupancyFilter:
 
         For a head rotation use :meth:`rotate_head` (a head turning left by α sees the world
         move right: ``shift(-α)``). Rotation about the gaze axis (roll) is not an index shift
-        and is not modelled (seed 002 restricts egomotion to θ and φ shifts).
+        and is not modelled (Ferreira et al. 2011 restrict egomotion to θ and φ shifts).
         """
         g = self.grid
         for name, v in (("dtheta", dtheta), ("dphi", dphi)):

@@ -27,7 +27,7 @@ _INF = np.float32(np.inf)
 
 
 # --------------------------------------------------------------------------------------------
-# Bayesian occupancy filter (Tay et al. 2008; seed 002 §4.1.1)
+# Bayesian occupancy filter (Tay et al. 2008; Ferreira et al. 2011, sec. 4.1.1)
 
 @njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot):
@@ -373,8 +373,7 @@ def _touch(row):
     """The sum of one float per 64-byte cache line of the contiguous float32 ``row``: one
     sequential sweep that brings the next state row from memory into cache at the full
     streaming rate, before the step reads it as 54 separate motion slices (each a short run
-    the hardware prefetcher starts over on). 3–6 % off the step at the seed's size, measured
-    against the same kernel without it, alternating calls (2026-12-12)."""
+    the hardware prefetcher starts over on; ``benchmarks/bench_bvm.py`` times the step)."""
     t = np.float32(0.0)
     for f in range(0, row.size, 16):
         t += row[f]
@@ -568,7 +567,3 @@ def motion_marginal(src, out, occupied_only, rot):
                     tot += x
                 for v in range(V):
                     out[k, g, j, v] /= tot
-
-
-# --------------------------------------------------------------------------------------------
-# Vision sensor model (seed 000 "Soft Evidence", seed 001 §3, after Yguel et al. 2007)

@@ -1,6 +1,6 @@
 """The egocentric log-spherical grid of the Bayesian Volumetric Map.
 
-Seed 002 §4.1.1 and DESIGN §5: the domain ]log_b ρmin, log_b ρmax] × ]θmin, θmax] ×
+Ferreira et al. 2011, sec. 4.1.1: the domain ]log_b ρmin, log_b ρmax] × ]θmin, θmax] ×
 ]φmin, φmax] in the egocentric frame {E} (X left, Y up, Z forward; azimuth θ = atan2(x, z)
 positive to the left, elevation φ positive up, see :mod:`impep.geometry`).
 
@@ -10,7 +10,7 @@ space z = log_b(ρ / ρmin) the distance cell k (0-based array index) is ]k, k +
 ]θmin + i Δθ, θmin + (i + 1) Δθ], elevation cell j is ]φmin + j Δφ, φmin + (j + 1) Δφ].
 
 Array axes everywhere in :mod:`impep.bvm`: ``(k, i, j)`` = (distance, azimuth, elevation), so
-``Grid.shape == (n, n_theta, n_phi)``. The seed's configuration (002, Fig. 16) is the default of
+``Grid.shape == (n, n_theta, n_phi)``. The paper's configuration (its Fig. 16) is the default of
 :class:`impep.config.BvmConfig`: N = 10, ρ ∈ ]1, 2.5] m, Δθ = 1°, Δφ = 2°, 324,000 cells.
 """
 
@@ -144,7 +144,7 @@ class Grid:
 
     def far_corners(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rho, theta, phi) arrays of ``shape``: each cell's index point, its far corner
-        (log_b ρmax, θmax, φmax) of the cell (seed 002 §4.1.1)."""
+        (log_b ρmax, θmax, φmax) of the cell (Ferreira et al. 2011, sec. 4.1.1)."""
         r, t, p = np.meshgrid(self.rho_edges()[1:], self.theta_edges()[1:],
                               self.phi_edges()[1:], indexing="ij")
         return r, t, p

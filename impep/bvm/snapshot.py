@@ -1,4 +1,4 @@
-"""Map snapshots (``--out DIR``) and pictures like seed 002's Fig. 16.
+"""Map snapshots (``--out DIR``) and pictures like Fig. 16 of Ferreira et al. 2011.
 
 Snapshot format (``map_*.npz``, ``numpy.savez``, no pickles; version 1):
 

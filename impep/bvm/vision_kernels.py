@@ -214,7 +214,3 @@ def vision_finish(acc, wsum, out0, out1, e0, pixels_per_reading, readings_per_fr
                     s1 += acc[ch, col, 1, k]
                 out0[k, i, j] = kappa * math.log((base + s0) / W)
                 out1[k, i, j] = kappa * math.log((base + s1) / W)
-
-
-# --------------------------------------------------------------------------------------------
-# Auditory sensor model (seed 000 DASM / IASM)

@@ -1,8 +1,9 @@
 """The stereovision sensor model of the BVM: every pixel is a 1-D range sensor.
 
-Seed 000 ("Soft Evidence: Elementary Sensor Model", "Vision Sensor Model (Adapted from Yguel
-et al.)"), seed 001 §3 and DESIGN §5; Yguel, Aycard and Laugier, "Efficient GPU-based
-construction of occupancy grids using several laser range-finders", IJAV 2007.
+Ferreira et al., CogSys 2008 ("Soft Evidence: Elementary Sensor Model", "Vision Sensor Model");
+Ferreira, Pinho and Dias, "Bayesian sensor model for egocentric stereovision", 2008, sec. 3;
+Yguel, Aycard and Laugier, "Efficient GPU-based construction of occupancy grids using several
+laser range-finders", IROS 2006.
 
 Input: a cyclopean depth map (duck-typed, like :class:`impep.vision.CyclopeanDepth`) with
 arrays ``theta``, ``phi`` (rad), ``rho``, ``sigma_rho`` (m) and ``confidence`` λ ∈ [0, 1] of

@@ -1,6 +1,6 @@
 """Where the sweep's cues are extracted while the next stimulus plays: a thread, or a process.
 
-A measurement's cues (cochlea, FFTs, selection: ~10 ms for 1 s of audio) overlap the next
+A measurement's cues (cochlea, FFTs, selection) overlap the next
 measurement's playback and journal commit. On a thread the two share the GIL: the cue
 extraction's Python glue and the fake rig's renderer, SQLite and the PTU link wait for each
 other between their GIL-free calls. A worker *process* has its own interpreter, so on two

@@ -92,8 +92,8 @@ def from_pcm(pcm: np.ndarray) -> np.ndarray:
 def encode_raw(recording: np.ndarray, level: int = 1) -> bytes:
     """zlib stream of the int16 PCM of a (n, 2) float recording (or of :func:`to_pcm`'s
     output). ``level`` 0 stores it uncompressed inside the stream (what the sweep does with a
-    recording it drops once its cues are in: compressing 1 s of noise-like audio takes ~5 ms
-    and saves a fifth of it); the stream reads back the same way whatever the level."""
+    recording it drops once its cues are in: noise-like audio compresses little, so the
+    time is not worth it); the stream reads back the same way whatever the level."""
     pcm = recording if recording.dtype == np.dtype("<i2") else to_pcm(recording)
     return zlib.compress(pcm.tobytes(), level)
 

@@ -1,4 +1,4 @@
-"""Stereo calibration (seed 000, "Stereovision Calibration"; DESIGN §6).
+"""Stereo calibration (Ferreira et al., CogSys 2008, "Stereovision Calibration"; docs/design.md).
 
 Views of a chessboard are collected (live: :func:`collect_live_views` takes a view when the
 board is seen well in both cameras and adds coverage; the fake: a scripted set of poses),
@@ -469,8 +469,8 @@ def calibrate(views: Sequence[View], board: Chessboard, image_size: tuple[int, i
 
 def measure_sigma_min(cal: StereoCalibration, views: Sequence[View],
                       poses: Sequence[tuple[np.ndarray, np.ndarray]]) -> None:
-    """σmin from the target at known geometry (seed 000: "σmin, the smallest error in depth
-    yielded by the stereovision system").
+    """σmin from the target at known geometry (Ferreira et al. 2008: "σmin, the smallest error in
+    depth yielded by the stereovision system").
 
     Each corner's disparity in the rectified pair (δ = u_l − u_r − doff, from the detected
     corners) is compared with the disparity its known position gives (δ* = f b / z*, z* the

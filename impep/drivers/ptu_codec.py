@@ -1,8 +1,9 @@
 """Directed Perception PTU ASCII protocol: a pure codec (text in, messages out; no I/O).
 
-Facts from ``shared/protocols/ptu.md`` (after the PTU-D46 user's manual v2.14 and public
-drivers): a command is ``<cmd><param><delim>`` with a space as delimiter; the unit answers
-``*`` (done), ``* <result>`` (a query's answer) or ``! <message>`` (refused). With echo on
+Facts from the Directed Perception PTU-D46 user's manual (v2.14; newer units' CR LF after the
+PTU-D300 manual and the E-series command reference): a command is ``<cmd><param><delim>`` with
+a space as delimiter; the unit answers ``*`` (done), ``* <result>`` (a query's answer) or
+``! <message>`` (refused). With echo on
 (the power-up default) the unit first repeats the command on the same line (``PP * 22``).
 Limit hits arrive unprompted as ``!P`` / ``!T``. The D46 ends lines with CR, newer units with
 CR LF: :class:`LineSplitter` splits on either and drops empty lines.

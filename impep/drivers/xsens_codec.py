@@ -33,7 +33,7 @@ class XsensCodecError(ValueError):
 
 
 # --------------------------------------------------------------------------------------------
-# Message ids (MT0101P §"Message list"; replies are id + 1)
+# Message ids (MT0101P, "Message list"; replies are id + 1)
 
 
 class MID:

@@ -1,8 +1,8 @@
 """Devices served by another machine over Zenoh: ``zenoh://HOST[:PORT]/KIND``.
 
-The head of seed 002 (§4.2, Fig. 8) ran on two PCs; here the machine the devices are plugged
-into runs ``impep-run --serve`` (:mod:`impep.net.host`) and every other machine opens them as
-one more backend behind the usual interfaces::
+The head of Ferreira et al. 2011 (sec. 4.2, Fig. 8) ran on two PCs; here the machine the devices
+are plugged into runs ``impep-run --serve`` (:mod:`impep.net.host`) and every other machine opens
+them as one more backend behind the usual interfaces::
 
     open_pantilt("zenoh://127.0.0.1:7447/ptu")       # a PanTilt
     open_imu("zenoh://lab-head:7447/imu")             # an InertialSensor

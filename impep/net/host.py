@@ -2,8 +2,8 @@
 
 The machine the devices are plugged into opens them with their usual drivers and serves
 them; other machines open ``zenoh://HOST/KIND`` (:mod:`impep.net.client`). This
-is the two-PC split of seed 002 (§4.2, Fig. 8: one PC for sensing and the BVM, one for the
-head's motors, over Carmen IPC), on Zenoh instead of Carmen.
+is the two-PC split of Ferreira et al. 2011 (sec. 4.2, Fig. 8: one PC for sensing and the BVM, one
+for the head's motors, over Carmen IPC), on Zenoh instead of Carmen.
 
 Keys under ``PREFIX`` (default ``impep``; wire format in :mod:`impep.net.wire`):
 

@@ -89,7 +89,7 @@ def test_a_source_is_found_on_its_cone_with_front_back_confusion(th_deg, ph_deg)
     candidates = (th_deg, math.copysign(180, th_deg) - th_deg)       # θ or its mirror 180° − θ
     assert min(abs(th_best - c) for c in candidates) <= 2.0
     assert np.sign(th_best) == np.sign(th_deg)                         # left-right is resolved
-    # the mirror column is (almost) as likely: the front-back confusion of seed 000
+    # the mirror column is (almost) as likely: the front-back confusion (Pinho et al. 2008)
     mirror = int(GRID.theta_index((math.copysign(180, th_deg) - th_deg) * DEG))
     front = int(GRID.theta_index(th_deg * DEG))
     assert abs(col[mirror].max() - col[front].max()) < 0.25 * abs(col[front].max()) + 1.0
@@ -113,7 +113,7 @@ def test_nan_ilds_are_left_out_and_itd_only_works():
     b1, b0 = m(nan)
     assert np.allclose(a1, b1, atol=1e-4) and np.allclose(a0, b0, atol=1e-4)
     full1, full0 = m(c)
-    # the ILDs sharpen the estimate (seed 000: "adding ILDs ... improving inference")
+    # the ILDs sharpen the estimate (Pinho et al. 2008: "adding ILDs ... improving inference")
     def plausible_columns(r):
         col = r.max(axis=0)
         return int(np.sum(col > col.max() - 3.0))

@@ -1,4 +1,4 @@
-"""Entropy-based exploration: entropy, frontier, utility and the gaze choice (seed 002 eq. 1)."""
+"""Entropy-based exploration: entropy, frontier, utility and the gaze choice (ICIAR 2008 eq. 1)."""
 
 import math
 

@@ -19,7 +19,7 @@ def small_grid(wrap=True):
 
 
 def reference_step(state, ll1, ll0, motions, eps, mix, prior, wrap):
-    """DESIGN §5 written out with loops: state (n, nT, nP, 2, V) → new state."""
+    """docs/design.md's filter step written out with loops: state (n, nT, nP, 2, V) → new state."""
     n, nt, npf, _, nv = state.shape
     out = np.empty_like(state, dtype=float)
     T = np.array([[1 - eps, eps], [eps, 1 - eps]])            # T[o, o'] = P(o | o')

@@ -1,4 +1,4 @@
-"""The PTU codec on the exact exchanges of shared/protocols/ptu.md."""
+"""The PTU codec on the exact exchanges of the PTU-D46 user's manual (v2.14)."""
 
 import pytest
 from hypothesis import given

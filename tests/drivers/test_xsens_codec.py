@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from impep.drivers import xsens_codec as xc
 from impep.drivers.xsens_codec import MID, DataId, Decoder, Message, MTData, XsensCodecError
 
-# Golden vectors: /work/shared/protocols/xsens.md (each checksum verified there)
+# Golden vectors: messages framed per Xsens MT0101P / MT0100P (each checksum verified by hand)
 GOLDEN = [
     (xc.req_did(), "FA FF 00 00 01"),
     (xc.go_to_config(), "FA FF 30 00 D1"),

@@ -19,9 +19,8 @@ def pool_cues(active: list):
 
 #: the most one step of audition may raise a cell's log-odds (nats). With the default ceiling
 #: (0.45) a cell's own odds would stop at 0.5, but the prediction mixes in its neighbours
-#: (local motion), which lifts a voiced region further: measured on the single_speaker scene,
-#: audio-only cells peaked at 0.685 with (0.45, 0.2) and at 0.744 with (0.5, 0.3), both
-#: below the 0.75 report threshold; (0.6, 0.5) reached 0.76
+#: (local motion), which lifts a voiced region further; with (ceiling, step) = (0.45, 0.2)
+#: audio-only cells stay below the 0.75 report threshold on the single_speaker scene
 AUDIO_STEP_LOGODDS = 0.2
 
 
@@ -30,11 +29,11 @@ def auditory_salience(log_odds: np.ndarray, grid, phi_range: tuple[float, float]
     """Per line of sight, how strongly the cues just heard point there: the best log-odds
     along the ray, above its median over the map, scaled to [0, 1]; None when flat.
 
-    Binaural cues cannot tell front from back (the table is built symmetric, seed 000): the
-    map keeps both images, but for the gaze the back image is folded onto the front one
+    Binaural cues cannot tell front from back (the table is built symmetric, Pinho et al.
+    2008): the map keeps both images, but for the gaze the back image is folded onto the front one
     (θ ↔ π − θ), which the cameras can then check. Beyond a metre binaural cues fix the
-    azimuth well and the elevation poorly (seed 000: cones of confusion), so the salience of an
-    azimuth is its best support over the calibrated elevations, spread over elevation with a
+    azimuth well and the elevation poorly (Pinho et al. 2008: cones of confusion), so the salience
+    of an azimuth is its best support over the calibrated elevations, spread over elevation with a
     horizon prior (Gaussian, σ = ``horizon_sigma``): the gaze takes the voice's azimuth and
     lets vision find its height.
     """

@@ -1,7 +1,8 @@
 """Stereo depth and the vision sensor model on their own thread, one step ahead of the map.
 
-The seed's BVM consumed depth maps from a separate stereo module (seed 002 §4.2: a GPU matcher
-producing left and right disparity maps), so matching and the map update ran side by side.
+The paper's BVM took depth maps from a separate stereo module (Ferreira et al. 2011, sec. 4.2:
+a GPU matcher producing left and right disparity maps), so matching and the map update ran side
+by side.
 :class:`DepthWorker` does the same on the CPU: at step k the loop hands it frame k (with the
 head's pose then) and takes the vision evidence of frame k − 1, computed while the map absorbed
 step k − 1: the cyclopean depth map, its lines of sight put in the map's frame of that step

@@ -1,14 +1,14 @@
 """The live loop (``impep-run``): devices → perception → BVM → exploration → gaze → PTU.
 
 One reader thread per streaming device keeps its newest output (the stereo frame, the binaural
-cues since the last step, the inertial estimate). The loop runs regular time steps (seed 002
-§6): step k is due at t0 + k·Δt (a step up to ``rig.runtime.late_start`` of a period late
-still takes its slot, a later one the next it can make: :mod:`.slots`); it waits for a
+cues since the last step, the inertial estimate). The loop runs regular time steps (Ferreira
+et al. 2011, sec. 6): step k is due at t0 + k·Δt (a step up to ``rig.runtime.late_start`` of a
+period late still takes its slot, a later one the next it can make: :mod:`.slots`); it waits for a
 stereo frame newer than the last one it used (so steps stay evenly spaced and never reuse a
 frame), then
 
 1. egomotion: the head's rotation since the last step, from the PTU's encoders (the index
-   shift of seed 002 §4.1.1); the inertial estimate is logged beside it;
+   shift of Ferreira et al. 2011, sec. 4.1.1); the inertial estimate is logged beside it;
 2. vision: the frame goes to the depth thread (:mod:`.depth_worker`, ``rig.runtime.
    depth_thread``), which hands back the previous frame's cyclopean depth and vision-model
    log-likelihoods, moved by the cells the map turned since (one step of latency; in real
@@ -553,7 +553,7 @@ class Runtime:
 
     def write_snapshot(self, t: float, final: bool = False) -> None:
         """The map now to ``map_<t>s.npz`` (a few ms); its picture is drawn at the end of
-        the run (:meth:`draw_pictures`: matplotlib takes ~150 ms a picture, more than a
+        the run (:meth:`draw_pictures`: a matplotlib picture takes longer than a
         step), except the final one, drawn now."""
         from impep.bvm.snapshot import save_picture, save_snapshot
 

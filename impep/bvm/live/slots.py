@@ -1,7 +1,7 @@
 """The live loop's step grid in real time: which slot the next step takes.
 
-Steps stay on the grid t0 + k·Δt (seed 002 §6: evenly spaced time steps). When a step (or the
-machine) overruns, the next step is late. A step that can still start within
+Steps stay on the grid t0 + k·Δt (Ferreira et al. 2011, sec. 6: evenly spaced time steps). When a
+step (or the machine) overruns, the next step is late. A step that can still start within
 ``late_start`` of a period after its slot's time runs at once, late, and the grid goes on
 from it; a slot whose time is further in the past than that is skipped (counted as a late
 slot), and the step takes the first slot it can still start in time for. With

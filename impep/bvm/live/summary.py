@@ -5,7 +5,7 @@
 from dataclasses import dataclass, field
 
 #: a step that starts more than this after its slot's time counts as a late start (the
-#: summary's ``late_starts``; the frame poll alone makes steps ~1 ms late)
+#: summary's ``late_starts``; well above the small lateness of the frame poll itself)
 LATE_START_NOTICE_MS = 10.0
 
 @dataclass

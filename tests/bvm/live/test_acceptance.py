@@ -1,4 +1,4 @@
-"""Acceptance of the live loop (issue 8) on the simulated rig, seeded, in simulated time.
+"""Acceptance of the live loop (gaze, objects) on the simulated rig, seeded, in simulated time.
 
 - two_speakers (the seed's Fig. 16): within 20 s the head turns to each speaker, each speaker
   is found (cells above P(O=1) > 0.75 within 5° azimuth and one distance cell of its near

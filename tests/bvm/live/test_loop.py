@@ -1,5 +1,5 @@
 """The live loop on the simulated rig: outputs, clean stops, device failures, and the
-acceptance runs of issue 8 (seeded, simulated time as fast as the machine allows)."""
+acceptance runs (gaze, objects found; seeded, simulated time as fast as the machine allows)."""
 
 import json
 import math
