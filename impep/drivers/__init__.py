@@ -4,12 +4,27 @@
     >>> with open_pantilt("fake://") as ptu:        # or "/dev/ttyUSB0", "socket://host:4000"
     ...     ptu.move_to(0.2, 0.0)
 
-Modules: :mod:`.errors` (the error hierarchy), :mod:`.samples` (what devices deliver),
-:mod:`.interfaces` (the ABCs), :mod:`.registry` (the kinds, their backends, ``open_*``),
-:mod:`.rig_devices` (a rig file's sections as driver options); one module per protocol:
-:mod:`.ptu_codec` + :mod:`.ptu` (Directed Perception ASCII), :mod:`.xsens_codec` +
-:mod:`.xsens` (Xsens MT binary), :mod:`.portaudio` (binaural audio), :mod:`.stereo` (the
-camera pair's backends). Backends are imported when a device is opened, never here.
+Contents
+--------
+:mod:`.errors`        the error hierarchy (``DeviceError`` and its kinds)
+:mod:`.samples`       what devices deliver (frames, samples, blocks, states)
+:mod:`.interfaces`    the ABCs: ``PanTilt``, ``InertialSensor``, ``AudioDevice``, ``StereoCamera``
+:mod:`.registry`      the kinds, their backends, ``open_*``
+:mod:`.rig_devices`   a rig file's sections as driver options
+:mod:`.ptu_codec`     Directed Perception ASCII protocol, pure codec [1]
+:mod:`.ptu`           the PTU driver
+:mod:`.xsens_codec`   Xsens MT binary protocol, pure codec [2], [3]
+:mod:`.xsens`         the Xsens MTi driver
+:mod:`.portaudio`     binaural audio through PortAudio (tested with the Edirol FA-66)
+:mod:`.stereo`        the camera pair's backends (pairing, libdc1394, OpenCV, replay)
+
+Backends are imported when a device is opened, never here.
+
+References
+----------
+[1] Directed Perception, "Pan-Tilt Unit (Model PTU-D46) User's Manual", v2.14.
+[2] Xsens Technologies, "MT Low-Level Communication Protocol Documentation", doc. MT0101P.
+[3] Xsens Technologies, "MTi and MTx User Manual and Technical Documentation", doc. MT0100P.
 """
 
 from .errors import (DeviceClosed, DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout,
