@@ -1,4 +1,4 @@
-"""Binaural calibration: the seed's 10,800-measurement sweep on the simulated head, timed.
+"""Binaural calibration: the 10,800-measurement sweep of Pinho et al. on the simulated head, timed.
 
 The goal: ``impep-calibrate binaural --fake`` runs the full plan (2 distances ×
 45 azimuths × 6 elevations × 20 repetitions, Pinho et al., CogSys 2008) in at

@@ -5,8 +5,8 @@
 
 1. Pipeline alone (devices excluded): frames and cue vectors are rendered first; then each step
    runs egomotion, cyclopean depth, the vision and auditory sensor models, the filter step and
-   the exploration, at the seed's map size (10 × 360 × 90 cells × 27 motions), side by side in
-   the same run with 640×480 (the Guppy's) and 320×240 images, and with 9 motions. The seed's
+   the exploration, at the paper's map size (10 × 360 × 90 cells × 27 motions), side by side in
+   the same run with 640×480 (the Guppy's) and 320×240 images, and with 9 motions. The paper's
    GPU ran the whole loop at 6–10 Hz (Ferreira et al. 2011, sec. 6); the goal here is ≥ 30 Hz.
 2. The live loop on the simulated rig in real time (``--speed 1``) at 10 Hz, fakes included:
    the achieved rate, the step jitter and the per-stage times.
@@ -235,7 +235,7 @@ def live(scenario: str, seconds: float) -> dict:
 
 
 def reference_step_ms(repeats: int = 7) -> float:
-    """The host's speed now: the median wall time of one filter step at the seed's map size on
+    """The host's speed now: the median wall time of one filter step at the paper's map size on
     a prior map with no evidence (all cores). The same code on the same data each time, so
     it moves only with the machine (this project's host has slow phases in which it takes
     well over its usual time); printed at the start and the end of a run, so that runs on
@@ -286,7 +286,7 @@ def main(argv=None) -> int:
     }
     if not args.pipelined_only:
         rows = {name: pipeline(args.scenario, args.steps, rig) for name, rig in variants.items()}
-        print("## Perception pipeline alone, seed's map size (324,000 cells × 27 motions)\n")
+        print("## Perception pipeline alone, the paper's map size (324,000 cells × 27 motions)\n")
         print("| stage | " + " | ".join(f"{m}: mean ms | p95 ms" for m in rows) + " |")
         print("|---|" + "---|---|" * len(rows))
         for stage in ("egomotion", "stereo", "vision_model", "auditory_model", "filter",
@@ -297,7 +297,7 @@ def main(argv=None) -> int:
             print(f"| {stage} | " + " | ".join(cells) + " |")
         print("| rate (1 / mean total) | " + " | ".join(
             f"{1e3 / np.mean(t['total']):.1f} Hz | " for t in rows.values()) + "")
-        print("\nGoal ≥ 30 Hz at the seed's map size; the seed's GPU loop ran at 6–10 Hz.")
+        print("\nGoal ≥ 30 Hz at the paper's map size; its GPU loop ran at 6–10 Hz.")
     pvariants = dict(variants)
     pvariants["640x480, 27 motions, cores not split"] = replace(
         base, runtime=replace(base.runtime, split_cores="never"))

@@ -22,7 +22,7 @@ def add_binaural(sub: argparse._SubParsersAction) -> Body:
     p = sub.add_parser(
         "binaural", help="run the binaural sweep and fit the cue table",
         description="Turn the head through the plan (binaural_calibration of the rig file; "
-                    "default the seed's 2 x 45 x 6 x 20 = 10,800 measurements), play the 1 s "
+                    "default Pinho et al.'s 2 x 45 x 6 x 20 = 10,800 measurements), play the 1 s "
                     "noise stimulus and record both microphones at each position, journal "
                     "every measurement, and fit DIR/binaural_table.npz (mean and deviation of "
                     "ITD and ILDs for S=1 and S=0).")
@@ -42,7 +42,7 @@ def add_binaural(sub: argparse._SubParsersAction) -> Body:
     p.add_argument("--seed", type=int, default=0, help="seed of the stimuli (and the fake)")
     p.add_argument("--plan", choices=["seed", "quick"], default=None,
                    help="with --fake: 'quick' is a 2 x 4 x 2 x 3 plan for a first try "
-                        "(default: the rig file's plan, the seed's)")
+                        "(default: the rig file's plan, Pinho et al.'s)")
     add_verbose(p)
     return run
 

@@ -1,6 +1,6 @@
 """The Xsens MTi's side of the wire, on a pseudo-terminal, measuring the simulated world.
 
-Two models: ``"legacy"`` — an MTi of the seed's era (MT0100P: SetOutputMode/Settings/Period,
+Two models: ``"legacy"`` — an MTi of the paper's era (MT0100P: SetOutputMode/Settings/Period,
 MTData 0x32, 3-byte firmware revision, Error 0x04 for the newer SetOutputConfiguration) — and
 ``"mtdata2"`` — a newer unit (MTi 100 series: SetOutputConfiguration, MTData2 0x36, 11-byte
 firmware revision, Error 0x04 for the legacy output messages).
@@ -9,7 +9,7 @@ What it measures (:class:`ImuModel`), in the sensor frame {I} of the head
 (:mod:`impep.geometry`: x forward, y left, z up when upright):
 
 - gyro = ω of the head in {I} + bias + white noise;
-- accelerometer = specific force Θᵀ(a − g) (the seed's F = Θ⁻¹(G − A) with the sign a MEMS
+- accelerometer = specific force Θᵀ(a − g) (the paper's F = Θ⁻¹(G − A) with the sign a MEMS
   accelerometer reports: +g up at rest) + noise; a includes the lever arm of the IMU;
 - magnetometer = the earth field (unit norm, dip 45°, north along {W}'s forward Z) in {I};
 - orientation = the unit's own estimate, here the true Θ in the unit's global frame

@@ -49,7 +49,7 @@ def rotation_ypr(yaw: float, pitch: float, roll: float) -> np.ndarray:
     """R(y, p, r) of Ferreira et al. 2011, sec. 4.1.2 (eq. 2, Θ ← Θ·R(δy, δp, δr)), in {I}.
 
     Yaw about z (up), pitch about y (left), roll about x (forward), composed intrinsically:
-    R = R_z(y) · R_y(p) · R_x(r). The seed's text gives the matrix only as a figure that did not
+    R = R_z(y) · R_y(p) · R_x(r). The paper's text gives the matrix only as a figure that did not
     survive; this is the Z-Y-X (aerospace) convention that its yaw/pitch/roll naming implies.
     For small angles R ≈ I + [ω×]·δt with ω = (δr, δp, δy)/δt in (x, y, z).
     """

@@ -8,12 +8,12 @@ special case of occupancy (S_C = 1 implies O_C = 1). The direct auditory sensor 
     P(Z | O_C C) = Σ_S P(S_C | O_C C) P(τ | S_C C) Π_k P(ΔL(f_k) | S_C C)
 
 with normal distributions whose μ, σ the binaural calibration measured for S = 1 (source at
-C) and S = 0 (source elsewhere); the seed drops the τ-conditioning of the ILDs, so do we.
+C) and S = 0 (source elsewhere); the papers drop the τ-conditioning of the ILDs, so do we.
 P(S = 1 | O = 0) = 0 and P(S = 1 | O = 1) = p_s (``p_source``, default 0.5): so
 
     P(Z | O = 0) = P(Z | S = 0),   P(Z | O = 1) = p_s P(Z | S = 1) + (1 − p_s) P(Z | S = 0).
 
-The seed's IASM slide takes p_s = 1; a p_s below 1 means a silent occupied cell (a wall seen
+Ferreira et al.'s IASM takes p_s = 1; a p_s below 1 means a silent occupied cell (a wall seen
 by the cameras) is not freed by the audio. The inverse model (IASM) is the filter's estimation
 step, P(O | Z C) ∝ P(O | C) P(Z | O C): this module returns the two log-likelihoods.
 
@@ -29,7 +29,7 @@ happens once, when the model is built. Per call log P(Z | O = 0) and log P(Z | O
 evaluated per column and calibration distance, then interpolated linearly in log-distance
 onto the BVM distance cells' centres (held at the nearest calibration distance outside their
 range). Interpolating the log-likelihoods rather than the parameters along distance keeps
-the work per call to the columns × calibration distances (the seed's plan has N_d = 2), not
+the work per call to the columns × calibration distances (Pinho et al.'s plan has N_d = 2), not
 the cells × cues: the ≤ 3 ms budget at 324,000 cells.
 
 ``weight`` tempers the whole likelihood (an exponent, default 1); cues that are NaN are left

@@ -3,7 +3,7 @@
 They read the filter's buffer in its internal layout ``buf[i, v, o, k, j]`` (azimuth row,
 rotated by ``rot``; motion, occupancy, distance, elevation; see :mod:`impep.bvm.kernels`).
 
-The joint entropy needs one logarithm per (cell, o, v): 17.5 million at the seed's 324,000
+The joint entropy needs one logarithm per (cell, o, v): 17.5 million at the paper's 324,000
 cells × 54 states; it is computed from the float's bits (:func:`impep.bvm.kernels.
 neg_plogp_add`). The live loop's filter step finds the exploration's terms itself in its last
 pass, summing only the entropy runs the frontier's gradient reads

@@ -61,7 +61,7 @@ RECHECK_STEPS = 10
 def motion_set(spec: int | np.ndarray | list = 27) -> np.ndarray:
     """The local motions as a (V, 3) int64 array of (dk, di, dj) cells per step.
 
-    ``27``: {−1, 0, 1}³ (the seed's); ``9``: dk = 0, (di, dj) ∈ {−1, 0, 1}² (angular motion at
+    ``27``: {−1, 0, 1}³ (the paper's); ``9``: dk = 0, (di, dj) ∈ {−1, 0, 1}² (angular motion at
     constant distance); ``7``: rest and one cell along each axis; ``1``: rest only (a static
     occupancy filter); or an explicit (V, 3) integer array (distinct rows).
     """

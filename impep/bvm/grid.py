@@ -5,7 +5,7 @@ Ferreira et al. 2011, sec. 4.1.1: the domain ]log_b ρmin, log_b ρmax] × ]θmi
 positive to the left, elevation φ positive up, see :mod:`impep.geometry`).
 
 Distance edges ρ_k = ρmin · b^k, k = 0..N, with b = (ρmax / ρmin)^(1/N); in log-distance index
-space z = log_b(ρ / ρmin) the distance cell k (0-based array index) is ]k, k + 1] — the seed's
+space z = log_b(ρ / ρmin) the distance cell k (0-based array index) is ]k, k + 1] — the paper's
 1-based cell k + 1, indexed by its far corner ρ_{k+1}. Angles likewise: azimuth cell i is
 ]θmin + i Δθ, θmin + (i + 1) Δθ], elevation cell j is ]φmin + j Δφ, φmin + (j + 1) Δφ].
 

@@ -18,7 +18,7 @@ stereo calibration through the depth map).
 *Elementary model* P_j(Z), the reading when the first reflecting surface lies in cell j: the
 surface is anywhere in the cell (uniform in log-distance) and the reading adds N(0, σ) noise,
 so its density is G_j(z) = ∫_{j−1}^{j} N(t; z, σ) dt = Φ((j − z)/σ) − Φ((j − 1 − z)/σ) (the
-Gaussian of the seed, integrated over the cell). "No detection" (ρ̂ > ρmax, z > N) has mass
+Gaussian of the papers, integrated over the cell). "No detection" (ρ̂ > ρmax, z > N) has mass
 G_j(ND) = ∫_{j−1}^{j} Φ((t − N)/σ) dt = σ [ψ((j − N)/σ) − ψ((j − 1 − N)/σ)], ψ(x) = xΦ(x) + φ(x).
 Cell N + 1 is the virtual cell just beyond the grid ("nothing in the grid"). A small outlier
 share η (``outlier``) of readings is uniform over [0, N] ∪ {ND} (density and mass 1/(N + 1)):
@@ -38,7 +38,7 @@ ratio < 1, the cell of the reading > 1.
 
 **Many pixels in one column.** At 640 × 480 with f ≈ 700 px one 1° × 2° column holds about
 300 pixels whose errors are strongly correlated (same surface, overlapping matching windows);
-the seed summed their log-likelihoods, which trusts one frame like 300 independent ones. Here
+the 2011 paper summed their log-likelihoods, which trusts one frame like 300 independent ones. Here
 the column's pixels are pooled as a *mixture* (linear opinion pool): the column's reading is
 one of its pixels, drawn with weight λ,
 
@@ -175,7 +175,7 @@ class VisionModel:
         return occ, free
 
     def posterior(self, z: float | None, sigma: float) -> np.ndarray:
-        """P(O_c = 1 | Z) along one ray (c = 1..N) from the prior u: the seed's inference
+        """P(O_c = 1 | Z) along one ray (c = 1..N) from the prior u: the papers' inference
         figure."""
         occ, free = self.ray_likelihoods(z, sigma)
         u = self.prior

@@ -1,4 +1,4 @@
-"""The vision sensor model: closed form on a ray, the seed's simulation, column pooling,
+"""The vision sensor model: closed form on a ray, the papers' simulation, column pooling,
 ignored pixels, a whole frame through the filter."""
 
 import itertools

@@ -45,9 +45,9 @@ def test_the_seeds_plan():
     # serpentine: the next elevation starts where the last one ended
     per_el = 45 * 20
     assert ms[per_el - 1].azimuth_index == ms[per_el].azimuth_index == 44
-    # 1 s stimulus + 1 s pause: about 3 h per distance, as the seed says
+    # 1 s stimulus + 1 s pause: about 3 h per distance, as Pinho et al. say
     assert plan.estimated_seconds(plan.session_size()) / 3600 == pytest.approx(3.0, rel=0.05)
-    # the PTU-46's tilt range holds the seed's elevations: nothing unreachable
+    # the PTU-46's tilt range holds Pinho et al.'s elevations: nothing unreachable
     assert plan.unreachable(((-2.77, 2.77), (-0.81, 0.54))) == []
 
 

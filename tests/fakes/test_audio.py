@@ -248,7 +248,7 @@ def test_fake_refuses_rates_the_fa66_setup_does_not_use_and_bad_speakers():
         dev.speaker_position = [0.0, 1.0]
     with pytest.raises(ValueError, match="inside the head"):
         dev.speaker_position = dev.world.head.pose("E").t
-    dev.speaker_position = [0.0, 0.0, 0.32]        # the seed's near calibration distance
+    dev.speaker_position = [0.0, 0.0, 0.32]        # Pinho et al.'s near calibration distance
     np.testing.assert_array_equal(dev.speaker_position, [0.0, 0.0, 0.32])
 
 

@@ -1,6 +1,6 @@
 """Acceptance of the live loop (gaze, objects) on the simulated rig, seeded, in simulated time.
 
-- two_speakers (the seed's Fig. 16): within 20 s the head turns to each speaker, each speaker
+- two_speakers (the BVM paper's Fig. 16): within 20 s the head turns to each speaker, each speaker
   is found (cells above P(O=1) > 0.75 within 5° azimuth and one distance cell of its near
   surface, checked after every step), confident cells appear only where objects are, and the
   summary lists both speakers;
@@ -56,7 +56,7 @@ class SceneProbe:
     (P(O=1) > 0.75) are, against the scene's truth.
 
     A cell is "where something is" when its centre, in the neck frame, lies inside an object
-    grown by MARGIN (a cell of the seed's grid is 3–5 cm wide and 10–15 cm deep at 1.5 m).
+    grown by MARGIN (a cell of the paper's grid is 3–5 cm wide and 10–15 cm deep at 1.5 m).
     A speaker is found when confident cells lie within 5° of its azimuth and within one
     distance cell of its near surface (seen from the map's origin)."""
 
