@@ -5,17 +5,8 @@ them; other machines open ``zenoh://HOST/KIND`` (:mod:`impep.net.client`). This
 is the two-PC split of seed 002 (§4.2, Fig. 8: one PC for sensing and the BVM, one for the
 head's motors, over Carmen IPC), on Zenoh instead of Carmen.
 
-Keys under ``PREFIX`` (default ``impep``; wire format in :mod:`impep.net.wire`):
-
-=========================  ===========  ==================================================
-key                        Zenoh        what
-=========================  ===========  ==================================================
-``PREFIX/host/alive``      publication  the host's heartbeat (4 Hz): devices, failures
-``PREFIX/KIND/cmd``        queryable    commands (info; PTU moves, halts, queries, speed;
-                                        audio playrec), answered in order by one thread
-``PREFIX/KIND/stream``     publication  stereo frames, IMU samples, audio blocks, PTU state
-``PREFIX/ptu/heartbeat``   subscriber   the controlling side's heartbeat
-=========================  ===========  ==================================================
+Keys under ``PREFIX`` (default ``impep``): :mod:`impep.net.keys`; wire format:
+:mod:`impep.net.wire`.
 
 Safety (the host's own, whatever a client sends):
 

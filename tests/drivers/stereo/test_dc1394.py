@@ -5,22 +5,9 @@ import time
 import numpy as np
 import pytest
 
-from impep.drivers import DeviceNotFound, DeviceRefused, DeviceTimeout, open_stereo
+from impep.drivers import DeviceNotFound, DeviceRefused, open_stereo
 from impep.drivers.stereo import libdc1394
 from impep.drivers.stereo.dc1394 import open_dc1394
-from impep.drivers.stereo.pairing import (FrameSource, RawFrame)
-
-
-class ListSource(FrameSource):
-    def __init__(self, name, times):
-        self.name = name
-        self.frames = [RawFrame(t, np.full((4, 6), k, np.uint8), k) for k, t in
-                       enumerate(times)]
-
-    def next(self, timeout):
-        if not self.frames:
-            raise DeviceTimeout(f"no more {self.name} frames", device="stereo", port=self.name)
-        return self.frames.pop(0)
 
 
 def test_missing_libdc1394_is_a_clear_error(monkeypatch):
