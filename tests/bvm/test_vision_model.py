@@ -62,7 +62,7 @@ def test_occlusion_formula_by_enumerating_every_configuration():
 
 
 def test_seed_000_simulation_cell_14_of_40():
-    """CogSys 2008 simulation (Ferreira et al.): N = 40, ρ 1000–11000 mm, cell C = 14, both states."""
+    """The simulation of Ferreira et al., CogSys 2008: N = 40, ρ 1–11 m, cell 14, both states."""
     g = Grid(40, 1.0, 11.0, 1 * DEG, 2 * DEG)
     m = VisionModel(g, prior=0.1, outlier=0.01)
     sigma, c = 0.5, 14                                   # σ in log-index cells; 1-based cell
