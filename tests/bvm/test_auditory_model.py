@@ -113,7 +113,7 @@ def test_nan_ilds_are_left_out_and_itd_only_works():
     b1, b0 = m(nan)
     assert np.allclose(a1, b1, atol=1e-4) and np.allclose(a0, b0, atol=1e-4)
     full1, full0 = m(c)
-    # the ILDs sharpen the estimate (as in Pinho et al. 2008)
+    # the ILDs sharpen the estimate (Pinho et al. 2008: "adding ILDs ... improving inference")
     def plausible_columns(r):
         col = r.max(axis=0)
         return int(np.sum(col > col.max() - 3.0))
