@@ -16,7 +16,8 @@ microphones where HeadGeometry puts them), broadband noise 2 m away, 50 ms buffe
    predicted from the sphere formula per gammatone channel.
 
 Speed (item 5): one 50 ms stereo buffer at 44.1 kHz through the cochlea and the cues, median
-of many runs on one core, against the 40 Hz binaural rate of Ferreira, Lobo & Dias (J. Real-Time Image Processing 2011); the cochlea
+of many runs on one core, against the 40 Hz binaural rate of Ferreira, Lobo & Dias (J.
+Real-Time Image Processing 2011); the cochlea
 alone side by side with scipy's ``sosfilt`` per channel and with scipy's FIR gammatone
 (``scipy.signal.gammatone(ftype="fir")``, applied with ``oaconvolve``).
 

@@ -214,11 +214,6 @@ class BinauralUnit:
         self._last_e = None
         self._acc = None
 
-    def forget_integration(self) -> None:
-        """Drop the integrated cross-spectra (the head moved: they belong to another
-        direction); the next buffer starts a new integration."""
-        self._acc = None
-
     # -- per buffer length: FFT sizes, bin frequencies, bin → channel
     def _plan(self, n: int) -> "_Plan":
         plan = self._plans.get(n)
@@ -263,10 +258,9 @@ class BinauralUnit:
         # cochlea (M, 2, J, nsub): the J cue instants, each zero-padded to its FFT size by
         # the filterbank itself; energies and cross-correlations
         J, sub = plan.instants, plan.sub
-        pad = J * sub - n
         # the channels' instants are stored and transformed in float32 (the filters run in
         # float64): half the FFT time, and energies and correlations of ~9,000 samples keep
-        # ~6 significant digits, 1e-4 dB on an ILD; the ITD's GCC-PHAT stays in float64
+        # ~6 significant digits, 1e-4 dB on an ILD; the ITD's frames stay in float64
         if self.threads > 1 and J > 1 and sub >= self.samplerate / 10:
             ys, ccs = self._instants_overlapped(x, plan)
         else:

@@ -22,20 +22,20 @@ step, P(O | Z C) ∝ P(O | C) P(Z | O C): this module returns the two log-likeli
 Calibration cells → BVM cells
 -----------------------------
 The table (:class:`impep.calibration.binaural_table.BinauralTable`) is first expanded to the
-whole circle of azimuths by its symmetries. Each calibration cell sits where its source
-really was in the head (the table's ``cell_azimuth``, ``cell_elevation``: the plan's pan and
-tilt put it at interaural-polar coordinates, off the plan's azimuth and elevation except on
-the horizontal plane). For every BVM (θ, φ) column and calibration distance, the continuous
-cell indices whose interpolated true direction is the column's centre are found (Newton's
-method on the bilinear map of the cells' directions, periodic in azimuth, held at the
-calibrated elevations' edge beyond them: the PTU's tilt range limits the calibration), and
-the normal parameters (μ and σ of τ and of every ΔL channel, for S = 0 and S = 1) are
-interpolated bilinearly there. This happens once, when the model is built. Per call
-log P(Z | O = 0) and log P(Z | O = 1) are evaluated per column and calibration distance, then
-interpolated linearly in log-distance onto the BVM distance cells' centres (held at the
-nearest calibration distance outside their range). Interpolating the log-likelihoods rather than the parameters along distance keeps
-the work per call to the columns × calibration distances (the default plan has N_d = 2), not
-the cells × cues: the ≤ 3 ms budget at 324,000 cells.
+whole circle of azimuths by its symmetries. Each calibration cell sits where its source really
+was in the head (the table's ``cell_azimuth``, ``cell_elevation``: the plan's pan and tilt put
+it at interaural-polar coordinates, off the plan's azimuth and elevation except on the
+horizontal plane). For every BVM (θ, φ) column and calibration distance, the continuous cell
+indices whose interpolated true direction is the column's centre are found (Newton's method on
+the bilinear map of the cells' directions, periodic in azimuth, held at the calibrated
+elevations' edge beyond them: the PTU's tilt range limits the calibration), and the normal
+parameters (μ and σ of τ and of every ΔL channel, for S = 0 and S = 1) are interpolated
+bilinearly there. This happens once, when the model is built. Per call log P(Z | O = 0) and log
+P(Z | O = 1) are evaluated per column and calibration distance, then interpolated linearly in
+log-distance onto the BVM distance cells' centres (held at the nearest calibration distance
+outside their range). Interpolating the log-likelihoods rather than the parameters along
+distance keeps the work per call to the columns × calibration distances (the default plan has
+N_d = 2), not the cells × cues: the ≤ 3 ms budget at 324,000 cells.
 
 ``weight`` tempers the whole likelihood (an exponent, default 1); cues that are NaN are left
 out of the product; an inactive cue set (``.active`` False: no source segmented) gives no

@@ -233,8 +233,9 @@ MIN_STD = (25e-6, 1.0)
 
 def build_table(journal: Journal, plan: SweepPlan, samplerate: float, rig,
                 min_std: tuple[float, float] = MIN_STD) -> BinauralTable:
-    """The statistics of Pinho et al. (CogSys 2008) from the journal (S = 1: the cell's measurements; S = 0:
-    every other cell's), deviations floored at ``min_std``."""
+    """The statistics of Pinho et al. (CogSys 2008) from the journal (S = 1: the cell's
+    measurements; S = 0: every other cell's), deviations floored at ``min_std``; each cell's
+    true source direction from the journaled PTU angles."""
     from impep.audition import binaural_cues
 
     probe = binaural_cues(np.zeros((int(0.05 * samplerate), 2)), samplerate)

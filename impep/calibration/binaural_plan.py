@@ -1,4 +1,5 @@
-"""The binaural calibration plan of Pinho, Ferreira, Bessière & Dias, "A Bayesian binaural system for 3D sound-source localisation" (CogSys 2008).
+"""The binaural calibration plan of Pinho, Ferreira, Bessière & Dias, "A Bayesian binaural
+system for 3D sound-source localisation" (CogSys 2008).
 
 A broadband noise source stands at a fixed distance straight in front of the pan-tilt base;
 the PTU turns the head so that the source lies at each plan position relative to the head
@@ -8,9 +9,9 @@ session each, the source moved by hand in between) × 45 azimuths (0°, 2°, …
 elevations (−25°, −15°, …, 25°: [−(N_φ−1)Δφ/2 … (N_φ−1)Δφ/2]) × N_m = 20 repetitions
 = 10,800 measurements, 1 s of stimulus and 1 s of pause each: 3 h per distance.
 
-Head angles. As in their calibration, azimuth is performed by the pan motor and elevation by the tilt
-motor: for a plan position (θ, φ) the head goes to pan = −θ, tilt = −φ (the head turns away so
-the source appears at +θ, +φ). With the pan-then-tilt neck this places the source at lateral
+Head angles. As in their calibration, azimuth is performed by the pan motor and elevation by
+the tilt motor: for a plan position (θ, φ) the head goes to pan = −θ, tilt = −φ (the head
+turns away so the source appears at +θ, +φ). With the pan-then-tilt neck this places the source at lateral
 angle θ (from the median plane) and polar angle φ (about the interaural axis) in the head's
 frame — the interaural-polar coordinates in which binaural cues are naturally organised (a
 cone of confusion is a constant lateral angle). For each measurement the journal also stores
