@@ -321,16 +321,16 @@ def free_field_pair(rt60: float, az_deg: float, dist: float, signal: np.ndarray,
     return free_field_pair(rt60, az_deg, dist, signal, mics_w, src_w)
 
 
-def room_table(quick: bool) -> None:
+def room_table(quick: bool, az_step: float = 10.0, n_buf: int = 12) -> None:
     """The issue's table: worst azimuth's median ITD error per condition, every estimator on
     the same buffers."""
     unit = BinauralUnit(FS)
-    azs = [0.0, 40.0, -80.0, 80.0] if quick else [float(a) for a in range(-80, 81, 10)]
+    azs = ([0.0, 40.0, -80.0, 80.0] if quick else
+           [float(a) for a in np.arange(-80.0, 80.01, az_step)])
     rts = [0.0, 0.6, 1.0] if quick else [0.0, 0.3, 0.6, 1.0]
     dists = [2.0] if quick else [1.0, 2.0]
     snrs = [20.0, 5.0]
     signals = ["noise", "speech"]
-    n_buf = 12
     probe = BinauralRenderer(world_at(0.0, 1.0), FS, noise_spl=None)
     head = probe.world.head
     mics_e = probe.head.mics                                 # (2, 3) in {E}
@@ -553,8 +553,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer buffers and repetitions")
     ap.add_argument("--room-only", action="store_true", help="only the reverberant-room table")
+    ap.add_argument("--az-step", type=float, default=10.0,
+                    help="the room table's azimuth step (deg; default 10)")
+    ap.add_argument("--buffers", type=int, default=12,
+                    help="50 ms buffers per condition of the room table (default 12)")
     args = ap.parse_args()
-    room_table(args.quick)
+    room_table(args.quick, args.az_step, args.buffers)
     if args.room_only:
         return
     accuracy(n_buf=6 if args.quick else 21)
