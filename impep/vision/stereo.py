@@ -86,6 +86,7 @@ class StereoRig:
     height: int
     doff: float = 0.0
     sigma_min: float = 0.0
+    sigma_min_range_m: float = 0.0
     min_depth: float = 0.9
     max_depth: float = 4.5
     scale: float = 0.5
@@ -93,6 +94,7 @@ class StereoRig:
     min_confidence: float = 0.05
     refine: bool = True
     lr_check: str = "sgbm"
+    matcher: str = "c2f"
     K1: np.ndarray | None = field(default=None, repr=False)
     D1: np.ndarray | None = field(default=None, repr=False)
     R1: np.ndarray | None = field(default=None, repr=False)
@@ -118,7 +120,9 @@ class StereoRig:
                   (0 <= self.min_confidence < 1,
                    f"min_confidence must be in [0, 1[, got {self.min_confidence}"),
                   (self.lr_check in ("maps", "sgbm"),
-                   f"lr_check must be 'maps' or 'sgbm', got {self.lr_check!r}")]
+                   f"lr_check must be 'maps' or 'sgbm', got {self.lr_check!r}"),
+                  (self.matcher in ("c2f", "coarse"),
+                   f"matcher must be 'c2f' or 'coarse', got {self.matcher!r}")]
         for ok, msg in checks:
             if not ok:
                 raise ValueError(msg)
@@ -166,7 +170,8 @@ class StereoRig:
             values = dict(focal_px=P1[0, 0], baseline_m=abs(P2[0, 3] / P2[0, 0]),
                           cx=P1[0, 2], cy=P1[1, 2], width=int(num("image_width")),
                           height=int(num("image_height")), doff=P2[0, 2] - P1[0, 2],
-                          sigma_min=num("sigma_min_m", 0.0), K1=mat("K1"), D1=mat("D1"),
+                          sigma_min=num("sigma_min_m", 0.0),
+                          sigma_min_range_m=num("sigma_min_range_m", 0.0), K1=mat("K1"), D1=mat("D1"),
                           R1=mat("R1"), P1=P1, K2=mat("K2"), D2=mat("D2"), R2=mat("R2"),
                           P2=P2, source=str(p))
         finally:
@@ -177,6 +182,16 @@ class StereoRig:
     def with_settings(self, **kw: Any) -> "StereoRig":
         """A copy with other pipeline settings (``scale``, ``min_depth`` …)."""
         return replace(self, _cache={}, **kw)
+
+    @property
+    def sigma_disparity_px(self) -> float:
+        """The disparity error (px) that σmin stands for, at ``sigma_min_range_m``."""
+        return self.sigma_min * self.focal_px * self.baseline_m / self.sigma_range_m ** 2
+
+    @property
+    def sigma_range_m(self) -> float:
+        """The distance (m) at which σmin holds (the calibration's, else ``min_depth``)."""
+        return self.sigma_min_range_m if self.sigma_min_range_m > 0 else self.min_depth
 
     # -- geometry
     @property
@@ -283,6 +298,8 @@ class Disparity:
     confidence: np.ndarray
     lr_error: np.ndarray
     scale: float = 1.0
+    features: Any = field(default=None, repr=False)
+    range_law: bool = False
 
 
 #: λ's scales: left-right residual (px at the matcher's scale) and the residual beyond
@@ -598,6 +615,13 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
                          max(rig.min_confidence, 1e-6), rig.doff, rig.cx, rig.cy,
                          rig.focal_px, rig.baseline_m, rig.sigma_min, theta, phi, rho, sigma,
                          d, lam)
+    if disp.range_law:
+        # the disparity error σfloor/λ is a depth error growing as ρ²: σρ = σfloor ρ²/(f b λ)
+        from impep.vision.coarse_to_fine import SIGMA_FLOOR_PX
+        g = rho * np.float32(math.sqrt(SIGMA_FLOOR_PX / (rig.focal_px * rig.baseline_m)))
+        g *= g
+        sigma *= np.float32(1.0 / rig.sigma_min)
+        sigma *= g
     bad = ~np.isfinite(rho)
     if disp.scale != 1 and full_resolution:
         # bilinear among the valid neighbours (normalised interpolation): a full-resolution
@@ -633,6 +657,13 @@ def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig, *,
     """
     timings: dict[str, float] = {}
     tick = time.perf_counter()
+    if rig.matcher == "c2f" and rig.scale != 1:
+        disp = coarse_to_fine_disparity(left, right, rig, timings)
+        if not full_resolution:
+            disp = _to_matcher_grid(disp, rig)
+        out = depth_from_disparity(disp, rig, timings, full_resolution=full_resolution)
+        timings["total_ms"] = (time.perf_counter() - tick) * 1e3
+        return out
     small_l, small_r = rig.rectify_for_matching(left, right)
     timings["rectify_ms"] = (time.perf_counter() - tick) * 1e3
     disp = compute_disparity(small_l, small_r, rig, timings, full_resolution=False,
@@ -640,3 +671,56 @@ def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig, *,
     out = depth_from_disparity(disp, rig, timings, full_resolution=full_resolution)
     timings["total_ms"] = (time.perf_counter() - tick) * 1e3
     return out
+
+
+def _to_matcher_grid(disp: Disparity, rig: StereoRig) -> Disparity:
+    """A full-resolution disparity and λ area-averaged over their valid pixels to the
+    matcher's grid (a cell keeps a disparity when half its pixels have one)."""
+    import cv2
+    size = rig.matcher_size
+    valid = np.isfinite(disp.disparity)
+    m = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_AREA)
+    dz = cv2.resize(np.where(valid, disp.disparity, np.float32(0.0)), size,
+                    interpolation=cv2.INTER_AREA)
+    lz = cv2.resize(np.where(valid, disp.confidence, np.float32(0.0)), size,
+                    interpolation=cv2.INTER_AREA)
+    keep = m >= 0.5
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.where(keep, dz / m, np.float32(np.nan)).astype(np.float32)
+        lam = np.where(keep, lz / m, np.float32(0.0)).astype(np.float32)
+    return Disparity(d, lam, np.zeros_like(d), float(rig.scale), range_law=True)
+
+
+def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig,
+                             timings: dict[str, float] | None = None) -> Disparity:
+    """A raw pair (mono8 or BGR, (H, W[, 3])) → the full-resolution disparity and λ by
+    :mod:`impep.vision.coarse_to_fine`: SGM on the pair averaged to ``rig.scale``, a
+    census band search and smoothing at full resolution, and the predicted error's λ."""
+    import cv2
+    from impep.vision import coarse_to_fine as c2f
+    t0 = time.perf_counter()
+    _check_pair(left, right, rig)
+    L, R = rig.rectify(_mono8(left), _mono8(right))
+    size = rig.matcher_size
+    Ls = cv2.resize(L, size, interpolation=cv2.INTER_AREA)
+    Rs = cv2.resize(R, size, interpolation=cv2.INTER_AREA)
+    t1 = time.perf_counter()
+    m_left, _, lo = _matchers(rig.with_settings(lr_check="sgbm")) if rig.lr_check != "sgbm" \
+        else _matchers(rig)
+    pad = m_left.getNumDisparities()
+    raw = m_left.compute(cv2.copyMakeBorder(Ls, 0, 0, pad, 0, cv2.BORDER_REPLICATE),
+                         cv2.copyMakeBorder(Rs, 0, 0, pad, 0, cv2.BORDER_REPLICATE))[:, pad:]
+    coarse = np.empty(raw.shape, np.float32)
+    _kernels().valid_disparity(np.ascontiguousarray(raw), lo, lo + pad - 1, coarse)
+    t2 = time.perf_counter()
+    fm = c2f.fine_match(L, R, coarse, rig.scale)
+    t3 = time.perf_counter()
+    lam = c2f.confidence(fm)
+    d = np.where(lam >= np.float32(rig.min_confidence), fm.disparity,
+                 np.float32(np.nan)).astype(np.float32)
+    if timings is not None:
+        timings["rectify_ms"] = (t1 - t0) * 1e3
+        timings["match_ms"] = (t2 - t1) * 1e3
+        timings["refine_ms"] = (t3 - t2) * 1e3
+        timings["confidence_ms"] = (time.perf_counter() - t3) * 1e3
+    return Disparity(d, lam, fm.spread, 1.0, features=fm, range_law=True)

@@ -202,3 +202,170 @@ def reproject(disparity, confidence, u, v, min_conf, doff, cx, cy, f, baseline, 
             sigma[i, j] = s_ / lam if ok else nan
             disp_out[i, j] = d if ok else nan
             lam_out[i, j] = lam if ok else zero
+
+
+# --------------------------------------------------------------------------------------------
+# Coarse-to-fine: census transform, banded census costs, winner and sub-pixel fit
+
+
+@njit(cache=True, nogil=True)
+def census5(padded, out):
+    """5 × 5 census transform (Zabih & Woodfill 1994): bit k of out[i, j] (uint32) is set
+    when the k-th neighbour (row-major, centre skipped) is darker than the centre.
+    ``padded`` is the image with 2 px of replicated border on every side, out (H, W). A
+    cost on the order of the grey levels, not their values, is unchanged by any monotonic
+    change of brightness (gain, exposure, gamma)."""
+    h, w = out.shape
+    for i in range(h):
+        for j in range(w):
+            c = padded[i + 2, j + 2]
+            code = np.uint32(0)
+            for di in range(5):
+                for dj in range(5):
+                    if di != 2 or dj != 2:
+                        code = (code << np.uint32(1)) | np.uint32(padded[i + di, j + dj] < c)
+            out[i, j] = code
+
+
+@njit(inline="always")
+def _popcount32(x):
+    x = x - ((x >> np.uint32(1)) & np.uint32(0x55555555))
+    x = (x & np.uint32(0x33333333)) + ((x >> np.uint32(2)) & np.uint32(0x33333333))
+    x = (x + (x >> np.uint32(4))) & np.uint32(0x0F0F0F0F)
+    # numba widens the product: keep its low 32 bits' top byte
+    return ((x * np.uint32(0x01010101)) >> np.uint32(24)) & np.uint32(0xFF)
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
+def band_costs(cl, cr, d0, costs, base):
+    """Census Hamming costs in a band around a disparity guess: with D = round(d0[i, j]),
+    costs[k, i, j] = popcount(cl[i, j] ^ cr[i, j − D − k + R]) for k = 0..2R (R =
+    (costs.shape[0] − 1) / 2); base[i, j] = D (int32). Where d0 is NaN, or the right pixel
+    falls outside the image, the cost is that of unrelated patches (12 of 24 bits), so that
+    the window sums around such pixels are not pulled either way."""
+    n, h, w = costs.shape
+    rad = (n - 1) // 2
+    far = np.int32(-(1 << 20))
+    for i in range(h):
+        for j in range(w):
+            d = d0[i, j]
+            base[i, j] = np.int32(math.floor(d + 0.5)) if math.isfinite(d) else far
+    # one slice at a time: contiguous writes
+    for k in range(n):
+        for i in range(h):
+            for j in range(w):
+                jr = j - base[i, j] - k + rad
+                if 0 <= jr < w:
+                    costs[k, i, j] = np.float32(_popcount32(cl[i, j] ^ cr[i, jr]))
+                else:
+                    costs[k, i, j] = np.float32(12.0)
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
+def valid_and_zeroed(d, m, dz):
+    """m = 1 where d is finite (else 0), dz = d (0 where NaN)."""
+    h, w = d.shape
+    for i in range(h):
+        for j in range(w):
+            x = d[i, j]
+            ok = math.isfinite(x)
+            m[i, j] = np.float32(1.0) if ok else np.float32(0.0)
+            dz[i, j] = x if ok else np.float32(0.0)
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
+def smooth_select(d, sum_d, sum_m, tolerance, out, dev):
+    """out = the window mean sum_d / sum_m where within ``tolerance`` of d, else d;
+    dev = |mean − d| (NaN where d is NaN)."""
+    h, w = d.shape
+    for i in range(h):
+        for j in range(w):
+            x = d[i, j]
+            mean = sum_d[i, j] / max(sum_m[i, j], np.float32(1e-6))
+            e = abs(mean - x)
+            dev[i, j] = e
+            out[i, j] = mean if e < tolerance else x
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
+def band_select(agg, base, d0, out, cmin, curv, unique):
+    """Winner of the banded window costs ``agg`` (2R + 1, H, W) (mean Hamming distance per
+    pixel of the window) and its sub-pixel offset by the symmetric V fit (equiangular
+    line fit, Shimizu & Okutomi 2005: less pixel locking than a parabola for absolute-
+    difference-like costs). out = base + k* − R + offset (px), NaN where d0 is NaN or the
+    winner is on the band's edge (a surface outside the band: the coarse match was wrong).
+    cmin = the winning cost (bits), curv = the mean rise to its two neighbours (bits),
+    unique = the lowest cost at least two steps from the winner minus cmin (bits)."""
+    n, h, w = agg.shape
+    rad = (n - 1) // 2
+    nan = np.float32(np.nan)
+    for i in range(h):
+        for j in range(w):
+            if not math.isfinite(d0[i, j]):
+                out[i, j] = nan
+                cmin[i, j] = nan
+                curv[i, j] = nan
+                unique[i, j] = nan
+                continue
+            kb = 0
+            cb = agg[0, i, j]
+            for k in range(1, n):
+                c = agg[k, i, j]
+                if c < cb:
+                    cb = c
+                    kb = k
+            c2 = np.float32(1e9)
+            for k in range(n):
+                if abs(k - kb) >= 2 and agg[k, i, j] < c2:
+                    c2 = agg[k, i, j]
+            cmin[i, j] = cb
+            unique[i, j] = c2 - cb
+            if kb == 0 or kb == n - 1:
+                out[i, j] = nan
+                curv[i, j] = np.float32(0.0)
+                continue
+            cm = agg[kb - 1, i, j]
+            cp = agg[kb + 1, i, j]
+            slope = max(cm, cp) - cb
+            off = np.float32(0.0)
+            if slope > np.float32(1e-6):
+                off = np.float32(0.5) * (cm - cp) / slope
+            curv[i, j] = np.float32(0.5) * (cm + cp) - cb
+            out[i, j] = np.float32(base[i, j] + kb - rad) + off
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
+def lk_products(lf, rw, gw, disparity, p_gr, p_gg, p_rr):
+    """The Gauss-Newton step's window-sum inputs with the residual's: p_gr = g·r,
+    p_gg = g², p_rr = r² (r = lf − rw, g the warped right gradient), 0 where the disparity
+    is NaN."""
+    h, w = lf.shape
+    for i in range(h):
+        for j in range(w):
+            if math.isfinite(disparity[i, j]):
+                g = gw[i, j]
+                r = lf[i, j] - rw[i, j]
+                p_gr[i, j] = g * r
+                p_gg[i, j] = g * g
+                p_rr[i, j] = r * r
+            else:
+                p_gr[i, j] = 0.0
+                p_gg[i, j] = 0.0
+                p_rr[i, j] = 0.0
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
+def sigma_model(d, cost, curv, spread, uniq, b, out):
+    """out = exp(b0 + b1 ln(cost + ½) + b2 ln(curv + 0.1) + b3 ln(spread + 0.02)
+    + b4 ln(uniq + 0.1)) (px), NaN where d is NaN (see coarse_to_fine.SIGMA_MODEL)."""
+    h, w = d.shape
+    for i in range(h):
+        for j in range(w):
+            if math.isfinite(d[i, j]):
+                a = (b[0] + b[1] * math.log(cost[i, j] + np.float32(0.5))
+                     + b[2] * math.log(max(curv[i, j], np.float32(0.0)) + np.float32(0.1))
+                     + b[3] * math.log(spread[i, j] + np.float32(0.02))
+                     + b[4] * math.log(max(uniq[i, j], np.float32(0.0)) + np.float32(0.1)))
+                out[i, j] = math.exp(a)
+            else:
+                out[i, j] = np.nan

@@ -1,0 +1,221 @@
+"""Coarse-to-fine matching: SGM at half resolution, census band search and Gauss-Newton
+refinement at full resolution, and a confidence that predicts each pixel's disparity error.
+
+The semi-global matcher (Hirschmüller, "Stereo processing by semiglobal matching and mutual
+information", IEEE TPAMI 2008; OpenCV's StereoSGBM) runs on the pair halved by pixel
+averaging, a quarter of the pixels and half the disparities. Its map, doubled and spread to
+the full grid, is a guess within a pixel or two; at full resolution each pixel then searches
+a narrow band around it with a census cost (Zabih & Woodfill, "Non-parametric local
+transforms for computing visual correspondence", ECCV 1994), which only compares the order
+of grey levels and so is blind to two cameras' different gain, exposure and gamma. The
+winner's sub-pixel position comes from a V fit of the costs, then one Gauss-Newton step on
+the zero-mean images along the epipolar line (Lucas & Kanade 1981) removes what is left of
+the fit's pull towards whole pixels.
+
+The confidence follows the measures compared by Hu & Mordohai ("A quantitative evaluation
+of confidence measures for stereo vision", IEEE TPAMI 2012): the left-right check (SGM's
+own), the matching cost's curvature and its uniqueness within the band (peak ratio), the
+census cost of the winner, and the Gauss-Newton step's own error estimate, the residual
+variance over the gradient energy of the window. They are combined into a predicted
+disparity error σ̂δ (px) whose scale was fitted on the fake's truth; λ = σδ,min / σ̂δ.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: half-width of the full-resolution band searched around the doubled coarse disparity (px)
+BAND_RADIUS = 2
+#: box over which the census costs are summed (px, odd)
+CENSUS_WINDOW = 5
+#: Gauss-Newton window (px, odd)
+LK_WINDOW = 9
+#: the smoothing of the fine map: window (px, odd) and the largest change it may make (px)
+SMOOTH_WINDOW = 5
+SMOOTH_TOLERANCE_PX = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class FineMatch:
+    """The full-resolution match and the features of its confidence, all (H, W) float32.
+
+    disparity (px, NaN where none); cost: the winner's census cost (mean bits of 24 per
+    window pixel); curvature: the mean rise of the cost to its two neighbours (bits);
+    uniqueness: the lowest cost two or more steps away minus the winner's (bits);
+    spread: |local mean − own| of the disparity (px), see :func:`smooth_disparity`.
+    """
+
+    disparity: np.ndarray
+    cost: np.ndarray
+    curvature: np.ndarray
+    uniqueness: np.ndarray
+    spread: np.ndarray
+
+
+def _zero_mean(img: np.ndarray, k: int) -> np.ndarray:
+    import cv2
+    f = img.astype(np.float32)
+    f -= cv2.blur(f, (k, k))
+    return f
+
+
+def band_match(left: np.ndarray, right: np.ndarray, guess: np.ndarray,
+               radius: int = BAND_RADIUS, window: int = CENSUS_WINDOW
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Census matching of a rectified pair in a band around a disparity guess.
+
+    Parameters
+    ----------
+    left, right : (H, W) uint8
+        The rectified pair at full resolution.
+    guess : (H, W) float32
+        Disparity guess (px), NaN where there is none.
+    radius : int
+        The band: disparities round(guess) − radius … round(guess) + radius (px).
+    window : int
+        Odd side of the box (px) over which the 5 × 5 census costs are summed.
+
+    Returns
+    -------
+    disparity, cost, curvature, uniqueness : (H, W) float32
+        See :class:`FineMatch` (px, bits, bits, bits); NaN where the guess is NaN or the
+        winner is on the band's edge.
+    """
+    import cv2
+    from impep.vision import stereo_kernels as K
+    h, w = left.shape
+    cl, cr = np.empty((h, w), np.uint32), np.empty((h, w), np.uint32)
+    K.census5(cv2.copyMakeBorder(left, 2, 2, 2, 2, cv2.BORDER_REPLICATE), cl)
+    K.census5(cv2.copyMakeBorder(right, 2, 2, 2, 2, cv2.BORDER_REPLICATE), cr)
+    n = 2 * radius + 1
+    costs = np.empty((n, h, w), np.float32)
+    base = np.empty((h, w), np.int32)
+    g = np.ascontiguousarray(guess, np.float32)
+    K.band_costs(cl, cr, g, costs, base)
+    for k in range(n):
+        cv2.blur(costs[k], (window, window), dst=costs[k])
+    out, cmin, curv, uniq = (np.empty((h, w), np.float32) for _ in range(4))
+    K.band_select(costs, base, g, out, cmin, curv, uniq)
+    return out, cmin, curv, uniq
+
+
+def gauss_newton_step(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
+                      window: int = LK_WINDOW
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One Gauss-Newton step of the window's brightness constancy along the epipolar line
+    (Lucas & Kanade, "An iterative image registration technique with an application to
+    stereo vision", IJCAI 1981), on images minus their local mean.
+
+    Parameters
+    ----------
+    left, right : (H, W) uint8
+        The rectified pair.
+    disparity : (H, W) float32
+        The current disparity (px), NaN kept.
+    window : int
+        Odd side of the window (px).
+
+    Returns
+    -------
+    disparity : (H, W) float32
+        The refined disparity (px; the step clipped to ±0.5 px).
+    sigma : (H, W) float32
+        The step's standard error (px): √(s² / Σg²), s² the residual variance left by the
+        linear fit and Σg² the window's gradient energy.
+    texture : (H, W) float32
+        The window's mean squared gradient Σg² / n (DN²).
+    """
+    import cv2
+    from impep.vision import stereo_kernels as K
+    d_in = np.asarray(disparity, np.float32)
+    h, w = d_in.shape
+    lf, rf = _zero_mean(left, window + 2), _zero_mean(right, window + 2)
+    gx = cv2.Sobel(rf, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    d = np.empty((h, w), np.float32)
+    K.zero_nan(d_in, d)
+    cols = np.broadcast_to(np.arange(w, dtype=np.float32)[None, :], (h, w))
+    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
+    x = cols - d
+    # bicubic: a bilinear warp smooths the image by a fractional shift, pulling the step
+    # towards whole pixels
+    rw = cv2.remap(rf, x, rows, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    gw = cv2.remap(gx, x, rows, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    p_gr, p_gg, p_rr = (np.empty((h, w), np.float32) for _ in range(3))
+    K.lk_products(lf, rw, gw, d_in, p_gr, p_gg, p_rr)
+    box = (window, window)
+    s_gr = cv2.boxFilter(p_gr, -1, box, normalize=False)
+    s_gg = cv2.boxFilter(p_gg, -1, box, normalize=False)
+    s_rr = cv2.boxFilter(p_rr, -1, box, normalize=False)
+    K.refine_update(d, s_gr, s_gg, d)
+    out = np.empty((h, w), np.float32)
+    K.masked(d, d_in, out)
+    npx = np.float32(window * window)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ssr = np.maximum(s_rr - s_gr * s_gr / np.maximum(s_gg, 1e-6), 0.0)
+        sigma = np.sqrt(ssr / (npx - 1) / np.maximum(s_gg, 1e-6))
+    return out, sigma.astype(np.float32), (s_gg / npx).astype(np.float32)
+
+
+def smooth_disparity(disparity: np.ndarray, window: int = SMOOTH_WINDOW,
+                     tolerance: float = SMOOTH_TOLERANCE_PX) -> tuple[np.ndarray, np.ndarray]:
+    """The mean of the valid disparities in a window, kept where it is within ``tolerance``
+    (px) of the pixel's own: a window match's error is mostly independent from pixel to
+    pixel on a smooth surface (the role of SGM's path costs), while across a depth edge the
+    mean departs from both sides and the pixel keeps its own value.
+
+    Returns the smoothed map (H, W) float32 px (NaN kept) and the departure
+    |mean − own| (px), a measure of the local disparity's spread.
+    """
+    import cv2
+    from impep.vision import stereo_kernels as K
+    d = np.ascontiguousarray(disparity, np.float32)
+    m, dz = np.empty_like(d), np.empty_like(d)
+    K.valid_and_zeroed(d, m, dz)
+    box = (window, window)
+    out, dev = np.empty_like(d), np.empty_like(d)
+    K.smooth_select(d, cv2.blur(dz, box), cv2.blur(m, box), np.float32(tolerance), out, dev)
+    return out, dev
+
+
+def fine_match(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float
+               ) -> FineMatch:
+    """The coarse map (matcher's grid, px at its scale, NaN where none) → the
+    full-resolution match of the rectified pair ``left``, ``right`` (H, W) uint8."""
+    import cv2
+    h, w = left.shape
+    guess = cv2.resize(np.asarray(coarse, np.float32) / np.float32(scale), (w, h),
+                       interpolation=cv2.INTER_NEAREST)
+    d, cost, curv, uniq = band_match(left, right, guess)
+    d, dev = smooth_disparity(d)
+    return FineMatch(d, cost, curv, uniq, dev)
+
+
+#: the predicted disparity error's log-linear model, log σ̂δ = b0 + b1 log(cost + 0.5) +
+#: b2 log(curvature + 0.1) + b3 log(spread + 0.02) + b4 log(uniqueness + 0.1), fitted by
+#: least squares to the log disparity errors on the fake's test scene and scaled so that
+#: the median error is 0.6745 σ̂δ (a Gaussian's)
+SIGMA_MODEL = (-2.553, 1.419, -0.194, 0.225, -0.502)
+#: λ = 1 at this predicted disparity error (px): the best the model predicts on textured
+#: surfaces, so that λ still orders the best pixels
+SIGMA_FLOOR_PX = 0.05
+
+
+def predicted_sigma(fm: FineMatch) -> np.ndarray:
+    """σ̂δ (px) per pixel (H, W) float32 from the match's features (see
+    :data:`SIGMA_MODEL`); NaN where there is no disparity."""
+    from impep.vision import stereo_kernels as K
+    out = np.empty(fm.disparity.shape, np.float32)
+    K.sigma_model(fm.disparity, fm.cost, fm.curvature, fm.spread, fm.uniqueness,
+                  np.asarray(SIGMA_MODEL, np.float32), out)
+    return out
+
+
+def confidence(fm: FineMatch, sigma_floor_px: float = SIGMA_FLOOR_PX) -> np.ndarray:
+    """λ = min(1, σfloor / σ̂δ) per pixel (H, W) float32, 0 where there is no disparity."""
+    s = predicted_sigma(fm)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = np.float32(sigma_floor_px) / s
+    return np.where(np.isfinite(lam), np.minimum(lam, np.float32(1.0)),
+                    np.float32(0.0)).astype(np.float32)
