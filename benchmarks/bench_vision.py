@@ -135,18 +135,140 @@ def timed(fn, runs: int) -> tuple[float, float, float, dict]:
     return statistics.median(totals), min(totals), statistics.median(cpus), med
 
 
+MOTO = dict(f=994.978, cx=311.193, cy=254.877, doffs=31.086, baseline=0.193001)
+
+
+def motorcycle() -> tuple[np.ndarray, np.ndarray, np.ndarray, StereoRig]:
+    """Middlebury 2014 Motorcycle at quarter resolution (Scharstein et al., GCPR 2014):
+    (left, right) mono8 with the right shifted by the whole pixels of doffs so that the
+    principal points coincide (the rig's doff keeps the rest), the true disparity of the
+    shifted pair (px, NaN unknown) and the rig."""
+    import cv2
+    from skimage.data import stereo_motorcycle
+    l, r, gt = stereo_motorcycle()
+    L, R = cv2.cvtColor(l, cv2.COLOR_RGB2GRAY), cv2.cvtColor(r, cv2.COLOR_RGB2GRAY)
+    s = int(MOTO["doffs"])
+    R = np.ascontiguousarray(np.concatenate([R[:, s:], np.repeat(R[:, -1:], s, 1)], 1))
+    h, w = L.shape
+    rig = StereoRig.from_rectified(MOTO["f"], MOTO["baseline"], MOTO["cx"], MOTO["cy"], w, h,
+                                   doff=MOTO["doffs"] - s, min_depth=1.8, max_depth=30.0)
+    gt = np.where(np.isfinite(gt), gt + s, np.nan).astype(np.float32)
+    return L, R, gt, rig
+
+
+def differing(right: np.ndarray, seed: int = 5) -> np.ndarray:
+    """The right image as a second, different camera gives it (30 % darker, gamma 1.2,
+    blur σ 1 px, noise σ 2 DN)."""
+    from impep.fakes.camera_response import DIFFERING_RIGHT, apply_response
+    return apply_response(right, DIFFERING_RIGHT, np.random.default_rng(seed))
+
+
+def sgbm_depth(left, right, rig: StereoRig, scale: float = 1.0):
+    """OpenCV SGBM 3-way, block 5, 128 disparities at full resolution (64 at half)."""
+    import cv2
+    num = 128 if scale == 1 else 64
+    sg = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num, blockSize=5, P1=200,
+                               P2=800, disp12MaxDiff=1, uniquenessRatio=10,
+                               speckleWindowSize=0, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    if scale != 1:
+        size = rig.matcher_size
+        left = cv2.resize(left, size, interpolation=cv2.INTER_AREA)
+        right = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
+    d = sg.compute(left, right).astype(np.float32) / 16.0
+    d[d < 1] = np.nan
+    if scale != 1:
+        d = cv2.resize(d, (rig.width, rig.height), interpolation=cv2.INTER_NEAREST) / scale
+    return depth_from_disparity(Disparity(d, np.isfinite(d).astype(np.float32),
+                                          np.zeros_like(d)), rig)
+
+
+def _rank(lam: np.ndarray, rel: np.ndarray) -> float:
+    m = np.median(lam)
+    top, bottom = rel[lam > m], rel[lam <= m]
+    if len(top) == 0 or len(bottom) == 0 or lam.min() == lam.max():
+        return float("nan")
+    return float(np.median(top) / np.median(bottom))
+
+
+def real_table(runs: int) -> None:
+    """Motorcycle and the fake's test scene, same and differing cameras, every matcher."""
+    from impep.vision.stereo import cyclopean_points
+    L, R, gt, rig_m = motorcycle()
+    h, w = L.shape
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    X, Y, Z = cyclopean_points(u, v, gt, rig_m)
+    rho_m = np.sqrt(X * X + Y * Y + Z * Z)
+    scenes = [("Motorcycle", L, R, rig_m, rho_m, np.isfinite(rho_m))]
+    ideal = rig_cameras(CameraConfig(), (0, 0, 0, 0, 0), ((0, 0), (0, 0)))
+    ren = StereoRenderer(depth_world(), cameras=ideal)
+    rig_f = StereoRig.from_rectified(700, 0.3, ideal[0].K[0, 2], ideal[0].K[1, 2], 640, 480)
+    pair = ren.render(0.0)
+    rho_f, which = truth_on_rectified_grid(ren, rig_f)
+    region_f = (np.isfinite(rho_f) & (rho_f >= 1.0) & (rho_f <= 2.5) & (which >= 0)
+                & (which != 4))
+    scenes.append(("fake test scene", pair.left.image, pair.right.image, rig_f, rho_f,
+                   region_f))
+    matchers = (("impep c2f (default)", lambda a, b, r: cyclopean_depth(a, b, r)),
+                ("impep coarse (previous default)",
+                 lambda a, b, r: cyclopean_depth(a, b, r.with_settings(matcher="coarse"))),
+                ("SGBM full-res", sgbm_depth),
+                ("SGBM half-res", lambda a, b, r: sgbm_depth(a, b, r, 0.5)),
+                ("StereoBM half-res", stereobm_depth))
+    print("\n### Real and fake pairs: distance from the cyclopean point\n")
+    print("ms per 640×480 pair: the median wall time of the pair scaled by 640·480 / its "
+          f"pixels ({runs} runs, same run for all; load {os.getloadavg()[0]:.2f})\n")
+    print("| scene | cameras | matcher | coverage | median error | > 5 % | λ-ranking "
+          "(top/bottom median) | ms per 640×480 |")
+    print("|---|---|---|---:|---:|---:|---:|---:|")
+    curves = []
+    for scene, a, b, rig, rho_t, region in scenes:
+        for cams, bb in (("same", b), ("differing", differing(b))):
+            for name, fn in matchers:
+                r = rig.with_settings()
+                d = fn(a, bb, r)
+                ok = region & d.valid
+                rel = np.abs(d.rho[ok] - rho_t[ok]) / rho_t[ok]
+                med, _, _, _ = timed(lambda: fn(a, bb, r), runs)
+                ms = med * 640 * 480 / (a.shape[0] * a.shape[1])
+                print(f"| {scene} | {cams} | {name} | {ok.sum() / region.sum():.1%} | "
+                      f"{100 * np.median(rel):.2f} % | {(rel > 0.05).mean():.1%} | "
+                      f"{_rank(d.confidence[ok], rel):.2f} | {ms:.1f} |")
+                if name.startswith("impep c2f"):
+                    curves.append((scene, cams, d.confidence[ok], d.sigma_rho[ok],
+                                   np.abs(d.rho[ok] - rho_t[ok])))
+    print("\n### Calibration of σρ = σmin/λ (impep c2f): per λ decile (1 = highest λ), "
+          "the median predicted σρ against the observed error's robust σ "
+          "(1.4826 × median |ρ̂ − ρ|)\n")
+    print("| scene | cameras | decile | λ range | predicted σρ (mm) | observed σ (mm) | "
+          "ratio |")
+    print("|---|---|---:|---|---:|---:|---:|")
+    for scene, cams, lam, sig, err in curves:
+        order = np.argsort(-lam, kind="stable")
+        n = len(order)
+        for q in range(10):
+            sel = order[q * n // 10:(q + 1) * n // 10]
+            p, o = np.median(sig[sel]) * 1e3, 1.4826 * np.median(err[sel]) * 1e3
+            print(f"| {scene} | {cams} | {q + 1} | {lam[sel].min():.2f}–{lam[sel].max():.2f} "
+                  f"| {p:.2f} | {o:.2f} | {o / p:.2f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer timing runs")
     ap.add_argument("--runs", type=int, default=None, help="timing runs (default 20)")
     ap.add_argument("--speed-only", action="store_true",
                     help="only the speed table (the simulated cameras' true rig)")
+    ap.add_argument("--real-only", action="store_true",
+                    help="only the Motorcycle / fake table and the calibration curves")
     ap.add_argument("--renderer-only", action="store_true",
                     help="only the simulated cameras' render time, numpy against numba")
     args = ap.parse_args()
     runs = args.runs or (5 if args.quick else 20)
     if args.renderer_only:
         renderer_speed(runs)
+        return
+    if args.real_only:
+        real_table(runs)
         return
     if args.speed_only:
         renderer = StereoRenderer(World.from_scenario("lab"))
@@ -178,8 +300,11 @@ def main() -> None:
     for scene_name, cams, renderer, rig, plain in cases:
         pair = renderer.render(0.0)
         rho_true, which = truth_on_rectified_grid(renderer, rig)
-        maps = rig.with_settings(lr_check="maps")
-        for name, fn in (("SGBM, internal LR check (impep default)", cyclopean_depth),
+        maps = rig.with_settings(lr_check="maps", matcher="coarse")
+        coarse = rig.with_settings(matcher="coarse")
+        for name, fn in (("c2f (impep default)", cyclopean_depth),
+                         ("SGBM, internal LR check (coarse)",
+                          lambda a, b, _r: cyclopean_depth(a, b, coarse)),
                          ("SGBM + LR maps", lambda a, b, _r: cyclopean_depth(a, b, maps)),
                          ("StereoBM (peer)", stereobm_depth)):
             d = fn(pair.left.image, pair.right.image, rig)
@@ -187,7 +312,7 @@ def main() -> None:
             print(f"| {scene_name} | {cams} | {name} | {ok.sum() / region.sum():.1%} | "
                   f"{100 * np.median(rel):.2f} % | {100 * np.percentile(rel, 90):.2f} % | "
                   f"{(rel > 0.05).mean():.2%} |")
-            if name.startswith("SGBM"):
+            if not name.startswith("StereoBM"):
                 curves.append((scene_name, cams, name.split(" (")[0], d.confidence[ok], rel))
 
     print("\n### Confidence λ ranks the errors (pixels in quartiles of λ)\n")
@@ -204,6 +329,7 @@ def main() -> None:
                   f"{lam[sel].min():.2f}–{lam[sel].max():.2f} | {100 * rel[sel].mean():.2f} % "
                   f"| {100 * np.median(rel[sel]):.2f} % | {(rel[sel] > 0.05).mean():.2%} |")
 
+    real_table(runs)
     _, _, renderer, _, _ = cases[3]          # the lab, raw images, calibrated rig
     speed(renderer, rig_cal, runs)
     renderer_speed(runs)
@@ -238,8 +364,11 @@ def speed(renderer: StereoRenderer, rig_cal: StereoRig, runs: int) -> None:
           f"medians; seed: 15 Hz = 66.7 ms; target 25 ms)\n")
     pair = renderer.render(0.0)
     rows = []
-    for label, rig in (("SGBM internal LR check, half-res matching (default)", rig_cal),
-                       ("SGBM + LR maps, half-res", rig_cal.with_settings(lr_check="maps")),
+    for label, rig in (("impep c2f: SGBM half-res + census band full-res (default)", rig_cal),
+                       ("SGBM internal LR check, half-res (previous default)",
+                        rig_cal.with_settings(matcher="coarse")),
+                       ("SGBM + LR maps, half-res", rig_cal.with_settings(lr_check="maps",
+                                                                          matcher="coarse")),
                        ("SGBM + LR maps, full-res matching", rig_cal.with_settings(
                            scale=1.0, lr_check="maps"))):
         total, best, cpu, st = timed(

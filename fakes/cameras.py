@@ -436,7 +436,7 @@ class StereoRenderer:
                  distortion: Sequence[float] = DEFAULT_DISTORTION, noise_sigma: float = 1.5,
                  background: float = 0.25, rng: np.random.Generator | None = None,
                  cameras: tuple[PinholeCamera, PinholeCamera] | None = None,
-                 backend: str = "numba") -> None:
+                 backend: str = "numba", responses=None) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.backend = backend
@@ -451,6 +451,10 @@ class StereoRenderer:
         self.noise_sigma = float(noise_sigma)
         self.background = float(background)
         self.rng = rng if rng is not None else world.rng("cameras")
+        #: per-camera imaging differences (fakes.camera_response), each with its generator
+        self.responses = tuple(responses) if responses is not None else (None, None)
+        self._response_rngs = tuple(np.random.default_rng([int(world.seed) & 0xFFFFFFFF, 0xCA,
+                                                           k]) for k in range(2))
         self._bank: np.ndarray | None = None
         #: per-pixel unit rays (H·W, 3) in each camera's frame: they depend only on the
         #: intrinsics and the distortion, so they are undistorted once, here
@@ -693,6 +697,11 @@ class StereoRenderer:
         else:
             left, right = (self._view(0, T1, t, noise, board),
                            self._view(1, T2, t, noise, board))
+        if any(r is not None for r in self.responses):
+            from .camera_response import apply_response
+            left, right = (RenderedView(apply_response(v.image, r, g), v.points, v.object)
+                           if r is not None else v for v, r, g in
+                           zip((left, right), self.responses, self._response_rngs))
         return RenderedPair(t, left, right, T1, T2)
 
 
