@@ -8,15 +8,15 @@ the full grid, is a guess within a pixel or two; at full resolution each pixel t
 a narrow band around it with a census cost (Zabih & Woodfill, "Non-parametric local
 transforms for computing visual correspondence", ECCV 1994), which only compares the order
 of grey levels and so is blind to two cameras' different gain, exposure and gamma. The
-winner's sub-pixel position comes from a V fit of the costs, then one Gauss-Newton step on
-the zero-mean images along the epipolar line (Lucas & Kanade 1981) removes what is left of
-the fit's pull towards whole pixels.
+winner's sub-pixel position comes from a V fit of the costs, and the map is then averaged
+over a small window where that changes it by less than a pixel (smooth surfaces, not across
+depth edges). A Gauss-Newton step (:func:`gauss_newton_step`) is kept as a tool: on the
+Middlebury pair it made the result worse, the two cameras' radiometry differing.
 
 The confidence follows the measures compared by Hu & Mordohai ("A quantitative evaluation
 of confidence measures for stereo vision", IEEE TPAMI 2012): the left-right check (SGM's
 own), the matching cost's curvature and its uniqueness within the band (peak ratio), the
-census cost of the winner, and the Gauss-Newton step's own error estimate, the residual
-variance over the gradient energy of the window. They are combined into a predicted
+census cost of the winner, and the local spread of the disparity. They are combined into a predicted
 disparity error σ̂δ (px) whose scale was fitted on the fake's truth; λ = σδ,min / σ̂δ.
 """
 
