@@ -208,9 +208,9 @@ def real_table(runs: int) -> None:
                 & (which != 4))
     scenes.append(("fake test scene", pair.left.image, pair.right.image, rig_f, rho_f,
                    region_f))
-    matchers = (("impep c2f (default)", lambda a, b, r: cyclopean_depth(a, b, r)),
-                ("impep coarse (previous default)",
-                 lambda a, b, r: cyclopean_depth(a, b, r.with_settings(matcher="coarse"))),
+    matchers = (("impep c2f (opt-in)",
+                 lambda a, b, r: cyclopean_depth(a, b, r.with_settings(matcher="c2f"))),
+                ("impep coarse (default)", lambda a, b, r: cyclopean_depth(a, b, r)),
                 ("SGBM full-res", sgbm_depth),
                 ("SGBM half-res", lambda a, b, r: sgbm_depth(a, b, r, 0.5)),
                 ("StereoBM half-res", stereobm_depth))
@@ -302,7 +302,8 @@ def main() -> None:
         rho_true, which = truth_on_rectified_grid(renderer, rig)
         maps = rig.with_settings(lr_check="maps", matcher="coarse")
         coarse = rig.with_settings(matcher="coarse")
-        for name, fn in (("c2f (impep default)", cyclopean_depth),
+        c2f = rig.with_settings(matcher="c2f")
+        for name, fn in (("c2f (opt-in)", lambda a, b, _r: cyclopean_depth(a, b, c2f)),
                          ("SGBM, internal LR check (coarse)",
                           lambda a, b, _r: cyclopean_depth(a, b, coarse)),
                          ("SGBM + LR maps", lambda a, b, _r: cyclopean_depth(a, b, maps)),
@@ -364,8 +365,9 @@ def speed(renderer: StereoRenderer, rig_cal: StereoRig, runs: int) -> None:
           f"medians; seed: 15 Hz = 66.7 ms; target 25 ms)\n")
     pair = renderer.render(0.0)
     rows = []
-    for label, rig in (("impep c2f: SGBM half-res + census band full-res (default)", rig_cal),
-                       ("SGBM internal LR check, half-res (previous default)",
+    for label, rig in (("impep c2f: SGBM half-res + census band full-res",
+                        rig_cal.with_settings(matcher="c2f")),
+                       ("SGBM internal LR check, half-res (default)",
                         rig_cal.with_settings(matcher="coarse")),
                        ("SGBM + LR maps, half-res", rig_cal.with_settings(lr_check="maps",
                                                                           matcher="coarse")),

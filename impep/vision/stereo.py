@@ -94,7 +94,7 @@ class StereoRig:
     min_confidence: float = 0.05
     refine: bool = True
     lr_check: str = "sgbm"
-    matcher: str = "c2f"
+    matcher: str = "coarse"
     K1: np.ndarray | None = field(default=None, repr=False)
     D1: np.ndarray | None = field(default=None, repr=False)
     R1: np.ndarray | None = field(default=None, repr=False)
