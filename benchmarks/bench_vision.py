@@ -1,6 +1,6 @@
 """Vision: accuracy of the cyclopean depth on the fake, its confidence curve, and its speed.
 
-Accuracy (issue 6, item 5), on :mod:`impep.fakes.cameras` (ray-cast, textured, noisy):
+Accuracy (issue 6, item 5), on :mod:`impep.fakes.sim.camera_render` (ray-cast, textured, noisy):
 median depth error between 1 and 2.5 m on textured surfaces against the renderer's truth,
 for (a) an ideal rectified pair and (b) the raw, distorted pair rectified with a calibration
 made by :mod:`impep.calibration.stereo` from scripted board views — the whole chain. Peer:
@@ -15,7 +15,7 @@ against the seed's CPU stereo unit at 15 Hz (002 §6); the matcher at half (the 
 full resolution, side by side with StereoBM in the same harness.
 
 Renderer (issue 8, item 6: the fakes must keep real time too): one pair of the simulated
-cameras (:class:`impep.fakes.cameras.StereoRenderer.render`, the default ``impep-run --fake``
+cameras (:class:`impep.fakes.sim.camera_render.StereoRenderer.render`, the default ``impep-run --fake``
 scene) at 640×480 and 320×240, the numpy reference against the numba backend, same run.
 
 Run: ``python benchmarks/bench_vision.py`` (``--quick`` for fewer runs; ``--renderer-only``
@@ -33,9 +33,8 @@ import time
 import numpy as np
 
 from impep.calibration.stereo import Chessboard, calibrate, detect_view
-from impep.fakes.cameras import (StereoRenderer, calibration_poses, render_calibration_views,
-                                 rig_cameras)
-from impep.fakes.world import Scenario, SceneObject, World, load_scenario
+from impep.fakes.sim.camera_render import (StereoRenderer, calibration_poses, render_calibration_views, rig_cameras)
+from impep.fakes.sim.world import Scenario, SceneObject, World, load_scenario
 from impep.config import CameraConfig
 from impep.geometry import spherical_to_cartesian
 from impep.vision import StereoRig, cyclopean_depth
@@ -159,7 +158,7 @@ def motorcycle() -> tuple[np.ndarray, np.ndarray, np.ndarray, StereoRig]:
 def differing(right: np.ndarray, seed: int = 5) -> np.ndarray:
     """The right image as a second, different camera gives it (30 % darker, gamma 1.2,
     blur σ 1 px, noise σ 2 DN)."""
-    from impep.fakes.camera_response import DIFFERING_RIGHT, apply_response
+    from impep.fakes.sim.camera_response import DIFFERING_RIGHT, apply_response
     return apply_response(right, DIFFERING_RIGHT, np.random.default_rng(seed))
 
 

@@ -4,7 +4,7 @@ textures."""
 import numpy as np
 import pytest
 
-from impep.fakes.camera_response import DIFFERING_RIGHT, CameraResponse, apply_response
+from impep.fakes.sim.camera_response import DIFFERING_RIGHT, CameraResponse, apply_response
 from impep.vision import coarse_to_fine as C
 
 
