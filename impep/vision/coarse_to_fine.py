@@ -61,6 +61,17 @@ def _zero_mean(img: np.ndarray, k: int) -> np.ndarray:
     return f
 
 
+def match_histogram(src: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``src`` (H, W) uint8 through the grey-level map that gives it ``ref``'s histogram
+    (ref any shape, uint8): each level goes to the lowest reference level whose cumulative
+    frequency reaches its own. Undoes a global monotonic difference of the two cameras
+    (gain, exposure, gamma) so that an intensity cost (SGBM's) sees alike images."""
+    hs = np.cumsum(np.bincount(src.ravel(), minlength=256)) / src.size
+    hr = np.cumsum(np.bincount(ref.ravel(), minlength=256)) / ref.size
+    lut = np.minimum(np.searchsorted(hr, hs - 1e-12), 255).astype(np.uint8)
+    return lut[src]
+
+
 def band_match(left: np.ndarray, right: np.ndarray, guess: np.ndarray,
                radius: int = BAND_RADIUS, window: int = CENSUS_WINDOW
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -197,9 +208,9 @@ def fine_match(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: f
 #: least squares to the log disparity errors on the fake's test scene and scaled so that
 #: the median error is 0.6745 σ̂δ (a Gaussian's)
 SIGMA_MODEL = (-2.553, 1.419, -0.194, 0.225, -0.502)
-#: λ = 1 at this predicted disparity error (px): the best the model predicts on textured
-#: surfaces, so that λ still orders the best pixels
-SIGMA_FLOOR_PX = 0.05
+#: pixels whose predicted disparity error exceeds this (px) get no depth: a match that far
+#: off is more often a wrong surface than a noisy estimate of the right one
+MAX_SIGMA_PX = 2.5
 
 
 def predicted_sigma(fm: FineMatch) -> np.ndarray:
@@ -212,10 +223,12 @@ def predicted_sigma(fm: FineMatch) -> np.ndarray:
     return out
 
 
-def confidence(fm: FineMatch, sigma_floor_px: float = SIGMA_FLOOR_PX) -> np.ndarray:
-    """λ = min(1, σfloor / σ̂δ) per pixel (H, W) float32, 0 where there is no disparity."""
-    s = predicted_sigma(fm)
+def confidence(sigma_px: np.ndarray, sigma_ref_px: float) -> np.ndarray:
+    """The disparity's own λ = min(1, σref / σ̂δ) per pixel (H, W) float32, 0 where σ̂δ is
+    NaN: σref the rig's disparity error at its reference range
+    (:attr:`impep.vision.StereoRig.sigma_disparity_px`). The depth's λ adds the range
+    (:func:`impep.vision.stereo.depth_from_disparity`)."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        lam = np.float32(sigma_floor_px) / s
+        lam = np.float32(sigma_ref_px) / np.asarray(sigma_px, np.float32)
     return np.where(np.isfinite(lam), np.minimum(lam, np.float32(1.0)),
                     np.float32(0.0)).astype(np.float32)

@@ -51,6 +51,9 @@ import numpy as np
 #: disparity error (px) assumed for a rig built with :meth:`StereoRig.from_rectified`, whose
 #: σmin was not measured: about what SGBM's sub-pixel fit achieves on a textured surface.
 ASSUMED_SIGMA_DISPARITY_PX = 0.25
+#: the same for the coarse-to-fine matcher: the predicted error of its best pixels
+#: (:data:`impep.vision.coarse_to_fine.SIGMA_MODEL`), so that λ = 1 stays the rig's best
+ASSUMED_SIGMA_DISPARITY_C2F_PX = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,6 +107,8 @@ class StereoRig:
     R2: np.ndarray | None = field(default=None, repr=False)
     P2: np.ndarray | None = field(default=None, repr=False)
     source: str = ""
+    #: True when σmin was not measured but assumed (see ASSUMED_SIGMA_DISPARITY_PX)
+    sigma_assumed: bool = field(default=False, repr=False)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -127,8 +132,11 @@ class StereoRig:
             if not ok:
                 raise ValueError(msg)
         if self.sigma_min == 0:
-            object.__setattr__(self, "sigma_min", self.min_depth ** 2
-                               * ASSUMED_SIGMA_DISPARITY_PX / (self.focal_px * self.baseline_m))
+            assumed = (ASSUMED_SIGMA_DISPARITY_C2F_PX if self.matcher == "c2f"
+                       else ASSUMED_SIGMA_DISPARITY_PX)
+            object.__setattr__(self, "sigma_min", self.min_depth ** 2 * assumed
+                               / (self.focal_px * self.baseline_m))
+            object.__setattr__(self, "sigma_assumed", True)
 
     # -- construction
     @classmethod
@@ -180,7 +188,12 @@ class StereoRig:
         return cls(**values)
 
     def with_settings(self, **kw: Any) -> "StereoRig":
-        """A copy with other pipeline settings (``scale``, ``min_depth`` …)."""
+        """A copy with other pipeline settings (``scale``, ``min_depth`` …). A σmin that was
+        assumed, not measured, is assumed again for another ``matcher``."""
+        if "sigma_min" in kw:
+            kw["sigma_assumed"] = False
+        elif self.sigma_assumed and kw.get("matcher", self.matcher) != self.matcher:
+            kw["sigma_min"] = 0.0
         return replace(self, _cache={}, **kw)
 
     @property
@@ -299,7 +312,7 @@ class Disparity:
     lr_error: np.ndarray
     scale: float = 1.0
     features: Any = field(default=None, repr=False)
-    range_law: bool = False
+    sigma_px: np.ndarray | None = field(default=None, repr=False)
 
 
 #: λ's scales: left-right residual (px at the matcher's scale) and the residual beyond
@@ -610,18 +623,16 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
     v = (np.arange(h, dtype=np.float32)[:, None] + np.float32(0.5)) * k - np.float32(0.5)
     # the same geometry as cyclopean_points, in one pass (stereo_kernels.reproject)
     theta, phi, rho, sigma, d, lam = (np.empty((h, w), np.float32) for _ in range(6))
+    by_sigma = disp.sigma_px is not None
+    # a predicted disparity error has screened the pixels already (coarse_to_fine.MAX_SIGMA_PX)
+    min_conf = 1e-6 if by_sigma else max(rig.min_confidence, 1e-6)
     _kernels().reproject(np.asarray(disp.disparity, np.float32),
                          np.asarray(disp.confidence, np.float32), u[0], v[:, 0],
-                         max(rig.min_confidence, 1e-6), rig.doff, rig.cx, rig.cy,
-                         rig.focal_px, rig.baseline_m, rig.sigma_min, theta, phi, rho, sigma,
-                         d, lam)
-    if disp.range_law:
-        # the disparity error σfloor/λ is a depth error growing as ρ²: σρ = σfloor ρ²/(f b λ)
-        from impep.vision.coarse_to_fine import SIGMA_FLOOR_PX
-        g = rho * np.float32(math.sqrt(SIGMA_FLOOR_PX / (rig.focal_px * rig.baseline_m)))
-        g *= g
-        sigma *= np.float32(1.0 / rig.sigma_min)
-        sigma *= g
+                         min_conf, rig.doff, rig.cx, rig.cy, rig.focal_px, rig.baseline_m,
+                         rig.sigma_min,
+                         np.asarray(disp.sigma_px if by_sigma else np.zeros((1, 1)),
+                                    np.float32), by_sigma, rig.sigma_range_m, theta, phi,
+                         rho, sigma, d, lam)
     bad = ~np.isfinite(rho)
     if disp.scale != 1 and full_resolution:
         # bilinear among the valid neighbours (normalised interpolation): a full-resolution
@@ -684,11 +695,14 @@ def _to_matcher_grid(disp: Disparity, rig: StereoRig) -> Disparity:
                     interpolation=cv2.INTER_AREA)
     lz = cv2.resize(np.where(valid, disp.confidence, np.float32(0.0)), size,
                     interpolation=cv2.INTER_AREA)
+    sz = cv2.resize(np.where(valid, disp.sigma_px, np.float32(0.0)), size,
+                    interpolation=cv2.INTER_AREA)
     keep = m >= 0.5
     with np.errstate(invalid="ignore", divide="ignore"):
         d = np.where(keep, dz / m, np.float32(np.nan)).astype(np.float32)
         lam = np.where(keep, lz / m, np.float32(0.0)).astype(np.float32)
-    return Disparity(d, lam, np.zeros_like(d), float(rig.scale), range_law=True)
+        sig = np.where(keep, sz / m, np.float32(np.nan)).astype(np.float32)
+    return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig)
 
 
 def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig,
@@ -703,7 +717,7 @@ def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig
     L, R = rig.rectify(_mono8(left), _mono8(right))
     size = rig.matcher_size
     Ls = cv2.resize(L, size, interpolation=cv2.INTER_AREA)
-    Rs = cv2.resize(R, size, interpolation=cv2.INTER_AREA)
+    Rs = c2f.match_histogram(cv2.resize(R, size, interpolation=cv2.INTER_AREA), Ls)
     t1 = time.perf_counter()
     m_left, _, lo = _matchers(rig.with_settings(lr_check="sgbm")) if rig.lr_check != "sgbm" \
         else _matchers(rig)
@@ -715,12 +729,14 @@ def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig
     t2 = time.perf_counter()
     fm = c2f.fine_match(L, R, coarse, rig.scale)
     t3 = time.perf_counter()
-    lam = c2f.confidence(fm)
-    d = np.where(lam >= np.float32(rig.min_confidence), fm.disparity,
+    sig = c2f.predicted_sigma(fm)
+    d = np.where(sig <= np.float32(c2f.MAX_SIGMA_PX), fm.disparity,
                  np.float32(np.nan)).astype(np.float32)
+    sig = np.where(np.isfinite(d), sig, np.float32(np.nan)).astype(np.float32)
+    lam = c2f.confidence(sig, rig.sigma_disparity_px)
     if timings is not None:
         timings["rectify_ms"] = (t1 - t0) * 1e3
         timings["match_ms"] = (t2 - t1) * 1e3
         timings["refine_ms"] = (t3 - t2) * 1e3
         timings["confidence_ms"] = (time.perf_counter() - t3) * 1e3
-    return Disparity(d, lam, fm.spread, 1.0, features=fm, range_law=True)
+    return Disparity(d, lam, fm.spread, 1.0, features=fm, sigma_px=sig)

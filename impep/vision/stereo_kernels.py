@@ -167,7 +167,8 @@ def confidence_combine(disparity, lr_error, use_lr, mean, mean_sq, n_w, sum_d, s
 
 @njit(error_model="numpy", cache=True, nogil=True)
 def reproject(disparity, confidence, u, v, min_conf, doff, cx, cy, f, baseline, sigma_min,
-              theta, phi, rho, sigma, disp_out, lam_out):
+              sigma_disp, use_sigma_disp, range_ref, theta, phi, rho, sigma, disp_out,
+              lam_out):
     """The cyclopean reprojection per pixel (see :func:`impep.vision.stereo.
     depth_from_disparity`): pixel (u[j], v[i]) (full-resolution px) with disparity δ' and
     confidence λ ≥ ``min_conf`` → θ = atan2(−x, f), φ = atan2(−y, √(x² + f²)),
@@ -183,6 +184,8 @@ def reproject(disparity, confidence, u, v, min_conf, doff, cx, cy, f, baseline, 
     cx_, cy_ = np.float32(cx), np.float32(cy)
     f_, b_, s_ = np.float32(f), np.float32(baseline), np.float32(sigma_min)
     ff = f_ * f_
+    rel_min = s_ / np.float32(range_ref)
+    rel = np.float32(0.0)
     for i in range(h):
         y = v[i] - cy_
         yy = y * y
@@ -194,12 +197,16 @@ def reproject(disparity, confidence, u, v, min_conf, doff, cx, cy, f, baseline, 
             x = u[j] - cx_ - np.float32(0.5) * delta
             hxz = math.sqrt(x * x + ff)
             r = math.sqrt(hxz * hxz + yy) * (b_ / delta)
+            if use_sigma_disp:
+                rel = max(sigma_disp[i, j] / delta, rel_min)
+                lam = rel_min / rel
+                ok = ok & (rel < inf)
             th = atan2_pos(-x, f_)
             ph = atan2_pos(-y, hxz)
             theta[i, j] = th if ok else nan
             phi[i, j] = ph if ok else nan
             rho[i, j] = r if ok else nan
-            sigma[i, j] = s_ / lam if ok else nan
+            sigma[i, j] = (rel * r if use_sigma_disp else s_ / lam) if ok else nan
             disp_out[i, j] = d if ok else nan
             lam_out[i, j] = lam if ok else zero
 

@@ -40,8 +40,9 @@ def test_atan2_pos_matches_atan2_across_the_reduction_boundaries(atan_grid):
     assert np.all(np.sign(out) == np.sign(exact))
 
 
-def _reference(d, lam, u, v, min_conf, doff, cx, cy, f, b, smin):
-    """The docstring's formulas in float64, invalid pixels NaN (λ 0)."""
+def _reference(d, lam, u, v, min_conf, doff, cx, cy, f, b, smin, sig_d=None, rho_ref=1.0):
+    """The docstring's formulas in float64, invalid pixels NaN (λ 0); with ``sig_d`` the
+    predicted disparity error's relative depth error, floored at σmin/ρref, gives λ and σρ."""
     d64 = d.astype(np.float64)
     delta = d64 + doff
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -53,6 +54,10 @@ def _reference(d, lam, u, v, min_conf, doff, cx, cy, f, b, smin):
         th = np.arctan2(-x, f)
         ph = np.arctan2(-y, hxz)
         sig = smin / lam
+        if sig_d is not None:
+            rel = np.maximum(sig_d / delta, smin / rho_ref)
+            lam = (smin / rho_ref) / rel
+            sig = rel * rho
     nan = np.nan
     return (np.where(ok, th, nan), np.where(ok, ph, nan), np.where(ok, rho, nan),
             np.where(ok, sig, nan), np.where(ok, d64, nan), np.where(ok, lam, 0.0))
@@ -70,8 +75,33 @@ def test_reproject_matches_the_float64_formulas_and_marks_invalid_pixels():
     v = np.linspace(-300, 800, h).astype(np.float32)
     params = (0.05, 0.0, 300.0, 240.0, 350.0, 0.22, 0.004)
     out = [np.empty((h, w), np.float32) for _ in range(6)]
-    K.reproject(d, lam, u, v, *params, *out)
+    K.reproject(d, lam, u, v, *params, np.zeros((1, 1), np.float32), False, 1.0, *out)
     ref = _reference(d, lam, u, v, *params)
+    _compare(out, ref)
+
+
+def test_reproject_from_a_predicted_disparity_error_keeps_sigma_min_over_lambda_at_rho_ref():
+    rng = np.random.default_rng(5)
+    h, w = 40, 50
+    d = rng.uniform(5.0, 120.0, (h, w)).astype(np.float32)
+    d[rng.random((h, w)) < 0.2] = np.nan
+    lam = np.ones((h, w), np.float32)
+    sig_d = rng.uniform(0.01, 2.0, (h, w)).astype(np.float32)
+    u = np.linspace(0, 640, w).astype(np.float32)
+    v = np.linspace(0, 480, h).astype(np.float32)
+    params = (1e-6, 1.5, 320.0, 240.0, 700.0, 0.3, 0.001)
+    out = [np.empty((h, w), np.float32) for _ in range(6)]
+    K.reproject(d, lam, u, v, *params, sig_d, True, 0.9, *out)
+    ref = _reference(d, lam, u, v, *params, sig_d=sig_d.astype(np.float64), rho_ref=0.9)
+    _compare(out, ref)
+    rho, sigma, conf = out[2], out[3], out[5]
+    fin = np.isfinite(rho)
+    assert np.all((conf[fin] > 0) & (conf[fin] <= 1))
+    # σρ = σmin/λ scaled by ρ/ρref: the relative error's floor is the rig's at ρref
+    np.testing.assert_allclose(sigma[fin], 0.001 / conf[fin] * rho[fin] / 0.9, rtol=1e-5)
+
+
+def _compare(out, ref):
     for name, got, want in zip(("theta", "phi", "rho", "sigma", "disparity", "lambda"),
                                out, ref):
         assert np.array_equal(np.isnan(got), np.isnan(want)), name
