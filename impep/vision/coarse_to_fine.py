@@ -22,6 +22,7 @@ disparity error σ̂δ (px) whose scale was fitted on the fake's truth; λ = σ�
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,12 +102,12 @@ def band_match(left: np.ndarray, right: np.ndarray, guess: np.ndarray,
     K.census5(cv2.copyMakeBorder(left, 2, 2, 2, 2, cv2.BORDER_REPLICATE), cl)
     K.census5(cv2.copyMakeBorder(right, 2, 2, 2, 2, cv2.BORDER_REPLICATE), cr)
     n = 2 * radius + 1
-    costs = np.empty((n, h, w), np.float32)
+    costs = np.empty((h, w, n), np.float32)
     base = np.empty((h, w), np.int32)
     g = np.ascontiguousarray(guess, np.float32)
     K.band_costs(cl, cr, g, costs, base)
-    for k in range(n):
-        cv2.blur(costs[k], (window, window), dst=costs[k])
+    # one multi-channel box filter: OpenCV sums the band's 2R + 1 costs pixel by pixel
+    cv2.blur(costs, (window, window), dst=costs)
     out, cmin, curv, uniq = (np.empty((h, w), np.float32) for _ in range(4))
     K.band_select(costs, base, g, out, cmin, curv, uniq)
     return out, cmin, curv, uniq
@@ -213,22 +214,51 @@ SIGMA_MODEL = (-2.553, 1.419, -0.194, 0.225, -0.502)
 MAX_SIGMA_PX = 2.5
 
 
-def predicted_sigma(fm: FineMatch) -> np.ndarray:
-    """σ̂δ (px) per pixel (H, W) float32 from the match's features (see
-    :data:`SIGMA_MODEL`); NaN where there is no disparity."""
+def predicted_sigma(fm: FineMatch, sigma_ref_px: float, max_sigma_px: float = MAX_SIGMA_PX
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The predicted disparity error σ̂δ (px) per pixel from the match's features (see
+    :data:`SIGMA_MODEL`) and what it keeps.
+
+    Parameters
+    ----------
+    fm : FineMatch
+    sigma_ref_px : float
+        The rig's disparity error at its reference range (px,
+        :attr:`impep.vision.StereoRig.sigma_disparity_px`): λ = 1 there.
+    max_sigma_px : float
+        Pixels predicted worse than this (px) get no disparity.
+
+    Returns
+    -------
+    disparity, sigma, confidence : (H, W) float32
+        The disparity (px) and σ̂δ (px), NaN where none or σ̂δ > ``max_sigma_px``; the
+        disparity's own λ = min(1, σref / σ̂δ), 0 there (the depth's λ adds the range,
+        :func:`impep.vision.stereo.depth_from_disparity`).
+    """
     from impep.vision import stereo_kernels as K
-    out = np.empty(fm.disparity.shape, np.float32)
-    K.sigma_model(fm.disparity, fm.cost, fm.curvature, fm.spread, fm.uniqueness,
-                  np.asarray(SIGMA_MODEL, np.float32), out)
-    return out
+    d, sig, lam = (np.empty(fm.disparity.shape, np.float32) for _ in range(3))
+    t_bits, t_spread = _sigma_tables()
+    K.sigma_model(fm.disparity, fm.cost, fm.curvature, fm.spread, fm.uniqueness, t_bits,
+                  np.float32(1.0 / _BITS_STEP), t_spread, np.float32(1.0 / _SPREAD_STEP),
+                  np.float32(math.exp(SIGMA_MODEL[0])), np.float32(max_sigma_px),
+                  np.float32(sigma_ref_px), d, sig, lam)
+    return d, sig, lam
 
 
-def confidence(sigma_px: np.ndarray, sigma_ref_px: float) -> np.ndarray:
-    """The disparity's own λ = min(1, σref / σ̂δ) per pixel (H, W) float32, 0 where σ̂δ is
-    NaN: σref the rig's disparity error at its reference range
-    (:attr:`impep.vision.StereoRig.sigma_disparity_px`). The depth's λ adds the range
-    (:func:`impep.vision.stereo.depth_from_disparity`)."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        lam = np.float32(sigma_ref_px) / np.asarray(sigma_px, np.float32)
-    return np.where(np.isfinite(lam), np.minimum(lam, np.float32(1.0)),
-                    np.float32(0.0)).astype(np.float32)
+#: the tables' steps: the census features are window means of whole bits (multiples of
+#: 1/25 for a 5 × 5 window, the curvature of 1/50), the spread is continuous (px)
+_BITS_STEP = 1.0 / (2 * CENSUS_WINDOW ** 2)
+_SPREAD_STEP = 1.0 / 1024
+_TABLES: list = []
+
+
+def _sigma_tables() -> tuple[np.ndarray, np.ndarray]:
+    """The model's factors tabulated: (3, N) float32 over 0…24 bits for the cost, the
+    curvature and the uniqueness, and (M,) over 0…8 px for the spread."""
+    if not _TABLES:
+        b = SIGMA_MODEL
+        bits = np.arange(0.0, 24.0 + _BITS_STEP / 2, _BITS_STEP)
+        px = np.arange(0.0, 8.0 + _SPREAD_STEP / 2, _SPREAD_STEP)
+        t_bits = np.stack([(bits + 0.5) ** b[1], (bits + 0.1) ** b[2], (bits + 0.1) ** b[4]])
+        _TABLES.extend([t_bits.astype(np.float32), ((px + 0.02) ** b[3]).astype(np.float32)])
+    return _TABLES[0], _TABLES[1]

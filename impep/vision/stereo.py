@@ -729,11 +729,7 @@ def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig
     t2 = time.perf_counter()
     fm = c2f.fine_match(L, R, coarse, rig.scale)
     t3 = time.perf_counter()
-    sig = c2f.predicted_sigma(fm)
-    d = np.where(sig <= np.float32(c2f.MAX_SIGMA_PX), fm.disparity,
-                 np.float32(np.nan)).astype(np.float32)
-    sig = np.where(np.isfinite(d), sig, np.float32(np.nan)).astype(np.float32)
-    lam = c2f.confidence(sig, rig.sigma_disparity_px)
+    d, sig, lam = c2f.predicted_sigma(fm, rig.sigma_disparity_px)
     if timings is not None:
         timings["rectify_ms"] = (t1 - t0) * 1e3
         timings["match_ms"] = (t2 - t1) * 1e3

@@ -4,8 +4,9 @@ The window sums (box filters), the Sobel derivative and the warps stay with Open
 them fastest; these fuse the element-wise steps between them, which numpy did as one pass
 (and one temporary array) per operation: a dozen ``np.where``/``np.exp`` passes over the
 matcher's image cost more than all the window sums together (bench_vision). Each kernel
-is one pass over (H, W) float32 arrays, serial (77,000 pixels at the matcher's scale: a
-parallel region would cost more than it saves) and without fast-math (NaN is data here).
+is one pass over (H, W) float32 arrays without fast-math (NaN is data here); those the
+coarse-to-fine matcher runs at full resolution, and the reprojection, split their rows over
+the threads (prange).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from impep.kernel_math import atan2_pos, exp_neg_run  # noqa: F401  (also K.atan2_pos)
 
@@ -165,7 +166,7 @@ def confidence_combine(disparity, lr_error, use_lr, mean, mean_sq, n_w, sum_d, s
             out[i, j] *= arg[i, j]
 
 
-@njit(error_model="numpy", cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
 def reproject(disparity, confidence, u, v, min_conf, doff, cx, cy, f, baseline, sigma_min,
               sigma_disp, use_sigma_disp, range_ref, theta, phi, rho, sigma, disp_out,
               lam_out):
@@ -185,13 +186,13 @@ def reproject(disparity, confidence, u, v, min_conf, doff, cx, cy, f, baseline, 
     f_, b_, s_ = np.float32(f), np.float32(baseline), np.float32(sigma_min)
     ff = f_ * f_
     rel_min = s_ / np.float32(range_ref)
-    rel = np.float32(0.0)
-    for i in range(h):
+    for i in prange(h):
         y = v[i] - cy_
         yy = y * y
         for j in range(w):
             d = disparity[i, j]
             lam = confidence[i, j]
+            rel = np.float32(0.0)
             delta = d + do
             ok = (abs(d) < inf) & (lam >= mc) & (delta > zero)     # False for NaN too
             x = u[j] - cx_ - np.float32(0.5) * delta
@@ -215,7 +216,7 @@ def reproject(disparity, confidence, u, v, min_conf, doff, cx, cy, f, baseline, 
 # Coarse-to-fine: census transform, banded census costs, winner and sub-pixel fit
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, parallel=True)
 def census5(padded, out):
     """5 × 5 census transform (Zabih & Woodfill 1994): bit k of out[i, j] (uint32) is set
     when the k-th neighbour (row-major, centre skipped) is darker than the centre.
@@ -223,7 +224,7 @@ def census5(padded, out):
     cost on the order of the grey levels, not their values, is unchanged by any monotonic
     change of brightness (gain, exposure, gamma)."""
     h, w = out.shape
-    for i in range(h):
+    for i in prange(h):
         for j in range(w):
             c = padded[i + 2, j + 2]
             code = np.uint32(0)
@@ -243,36 +244,36 @@ def _popcount32(x):
     return ((x * np.uint32(0x01010101)) >> np.uint32(24)) & np.uint32(0xFF)
 
 
-@njit(error_model="numpy", cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
 def band_costs(cl, cr, d0, costs, base):
     """Census Hamming costs in a band around a disparity guess: with D = round(d0[i, j]),
-    costs[k, i, j] = popcount(cl[i, j] ^ cr[i, j − D − k + R]) for k = 0..2R (R =
-    (costs.shape[0] − 1) / 2); base[i, j] = D (int32). Where d0 is NaN, or the right pixel
+    costs[i, j, k] = popcount(cl[i, j] ^ cr[i, j − D − k + R]) for k = 0..2R (R =
+    (costs.shape[2] − 1) / 2); base[i, j] = D (int32). Where d0 is NaN, or the right pixel
     falls outside the image, the cost is that of unrelated patches (12 of 24 bits), so that
-    the window sums around such pixels are not pulled either way."""
-    n, h, w = costs.shape
+    the window sums around such pixels are not pulled either way. Pixel-major (H, W, 2R + 1)
+    so that the winner's search reads one run per pixel."""
+    h, w, n = costs.shape
     rad = (n - 1) // 2
     far = np.int32(-(1 << 20))
-    for i in range(h):
+    for i in prange(h):
         for j in range(w):
             d = d0[i, j]
-            base[i, j] = np.int32(math.floor(d + 0.5)) if math.isfinite(d) else far
-    # one slice at a time: contiguous writes
-    for k in range(n):
-        for i in range(h):
-            for j in range(w):
-                jr = j - base[i, j] - k + rad
+            b = np.int32(math.floor(d + 0.5)) if math.isfinite(d) else far
+            base[i, j] = b
+            c = cl[i, j]
+            for k in range(n):
+                jr = j - b - k + rad
                 if 0 <= jr < w:
-                    costs[k, i, j] = np.float32(_popcount32(cl[i, j] ^ cr[i, jr]))
+                    costs[i, j, k] = np.float32(_popcount32(c ^ cr[i, jr]))
                 else:
-                    costs[k, i, j] = np.float32(12.0)
+                    costs[i, j, k] = np.float32(12.0)
 
 
-@njit(error_model="numpy", cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
 def valid_and_zeroed(d, m, dz):
     """m = 1 where d is finite (else 0), dz = d (0 where NaN)."""
     h, w = d.shape
-    for i in range(h):
+    for i in prange(h):
         for j in range(w):
             x = d[i, j]
             ok = math.isfinite(x)
@@ -280,12 +281,12 @@ def valid_and_zeroed(d, m, dz):
             dz[i, j] = x if ok else np.float32(0.0)
 
 
-@njit(error_model="numpy", cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
 def smooth_select(d, sum_d, sum_m, tolerance, out, dev):
     """out = the window mean sum_d / sum_m where within ``tolerance`` of d, else d;
     dev = |mean − d| (NaN where d is NaN)."""
     h, w = d.shape
-    for i in range(h):
+    for i in prange(h):
         for j in range(w):
             x = d[i, j]
             mean = sum_d[i, j] / max(sum_m[i, j], np.float32(1e-6))
@@ -294,19 +295,19 @@ def smooth_select(d, sum_d, sum_m, tolerance, out, dev):
             out[i, j] = mean if e < tolerance else x
 
 
-@njit(error_model="numpy", cache=True, nogil=True)
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
 def band_select(agg, base, d0, out, cmin, curv, unique):
-    """Winner of the banded window costs ``agg`` (2R + 1, H, W) (mean Hamming distance per
+    """Winner of the banded window costs ``agg`` (H, W, 2R + 1) (mean Hamming distance per
     pixel of the window) and its sub-pixel offset by the symmetric V fit (equiangular
     line fit, Shimizu & Okutomi 2005: less pixel locking than a parabola for absolute-
     difference-like costs). out = base + k* − R + offset (px), NaN where d0 is NaN or the
     winner is on the band's edge (a surface outside the band: the coarse match was wrong).
     cmin = the winning cost (bits), curv = the mean rise to its two neighbours (bits),
     unique = the lowest cost at least two steps from the winner minus cmin (bits)."""
-    n, h, w = agg.shape
+    h, w, n = agg.shape
     rad = (n - 1) // 2
     nan = np.float32(np.nan)
-    for i in range(h):
+    for i in prange(h):
         for j in range(w):
             if not math.isfinite(d0[i, j]):
                 out[i, j] = nan
@@ -315,24 +316,24 @@ def band_select(agg, base, d0, out, cmin, curv, unique):
                 unique[i, j] = nan
                 continue
             kb = 0
-            cb = agg[0, i, j]
+            cb = agg[i, j, 0]
             for k in range(1, n):
-                c = agg[k, i, j]
+                c = agg[i, j, k]
                 if c < cb:
                     cb = c
                     kb = k
             c2 = np.float32(1e9)
             for k in range(n):
-                if abs(k - kb) >= 2 and agg[k, i, j] < c2:
-                    c2 = agg[k, i, j]
+                if abs(k - kb) >= 2 and agg[i, j, k] < c2:
+                    c2 = agg[i, j, k]
             cmin[i, j] = cb
             unique[i, j] = c2 - cb
             if kb == 0 or kb == n - 1:
                 out[i, j] = nan
                 curv[i, j] = np.float32(0.0)
                 continue
-            cm = agg[kb - 1, i, j]
-            cp = agg[kb + 1, i, j]
+            cm = agg[i, j, kb - 1]
+            cp = agg[i, j, kb + 1]
             slope = max(cm, cp) - cb
             off = np.float32(0.0)
             if slope > np.float32(1e-6):
@@ -361,18 +362,32 @@ def lk_products(lf, rw, gw, disparity, p_gr, p_gg, p_rr):
                 p_rr[i, j] = 0.0
 
 
-@njit(error_model="numpy", cache=True, nogil=True)
-def sigma_model(d, cost, curv, spread, uniq, b, out):
-    """out = exp(b0 + b1 ln(cost + ½) + b2 ln(curv + 0.1) + b3 ln(spread + 0.02)
-    + b4 ln(uniq + 0.1)) (px), NaN where d is NaN (see coarse_to_fine.SIGMA_MODEL)."""
+@njit(inline="always")
+def _lut(table, x, inv_step):
+    """table[round(x / step)], the index clamped to the table (x ≥ 0 expected)."""
+    k = int(x * inv_step + np.float32(0.5))
+    return table[min(max(k, 0), table.shape[0] - 1)]
+
+
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
+def sigma_model(d, cost, curv, spread, uniq, t_bits, inv_bits, t_spread, inv_spread, scale,
+                max_sigma, sigma_ref, d_out, out, lam):
+    """out = σ̂δ = scale · t_bits[0](cost) · t_bits[1](curv) · t_spread(spread) ·
+    t_bits[2](uniq) (px), each factor a table of the log-linear model's powers
+    (coarse_to_fine.SIGMA_MODEL) read at the nearest step (1 / ``inv_bits`` bits, 1 /
+    ``inv_spread`` px): no logarithm per pixel. d_out = d and the disparity's
+    λ = min(1, sigma_ref / σ̂δ); NaN (λ 0) where d is NaN or σ̂δ > max_sigma."""
     h, w = d.shape
-    for i in range(h):
+    nan = np.float32(np.nan)
+    one = np.float32(1.0)
+    for i in prange(h):
         for j in range(w):
-            if math.isfinite(d[i, j]):
-                a = (b[0] + b[1] * math.log(cost[i, j] + np.float32(0.5))
-                     + b[2] * math.log(max(curv[i, j], np.float32(0.0)) + np.float32(0.1))
-                     + b[3] * math.log(spread[i, j] + np.float32(0.02))
-                     + b[4] * math.log(max(uniq[i, j], np.float32(0.0)) + np.float32(0.1)))
-                out[i, j] = math.exp(a)
-            else:
-                out[i, j] = np.nan
+            x = d[i, j]
+            s = (scale * _lut(t_bits[0], cost[i, j], inv_bits)
+                 * _lut(t_bits[1], curv[i, j], inv_bits)
+                 * _lut(t_spread, spread[i, j], inv_spread)
+                 * _lut(t_bits[2], uniq[i, j], inv_bits))
+            ok = math.isfinite(x) & (s <= max_sigma)
+            out[i, j] = s if ok else nan
+            d_out[i, j] = x if ok else nan
+            lam[i, j] = min(one, sigma_ref / s) if ok else np.float32(0.0)
