@@ -37,6 +37,7 @@ from impep.calibration.stereo import Chessboard
 from impep.config import CameraConfig
 from impep.geometry import Transform
 
+from .camera_response import CameraResponse
 from .textures import TEXTURES, Texture
 from .world import SceneObject, World
 
@@ -362,13 +363,20 @@ class StereoRenderer:
         (:mod:`fakes.sim.raycast_kernels`), ~30× faster; ``numpy``: the vectorised reference
         (:func:`intersect`, :class:`Texture`). Both give the same images (up to a rounding
         flip of one DN in rare pixels) with the same noise draws, and the same truth.
+    responses : (left, right) of :class:`fakes.sim.camera_response.CameraResponse` or None
+        How each camera's image differs from the ideal one (gain, gamma, vignetting,
+        defocus, noise, vertical misalignment), applied after the ray casting with a
+        generator seeded from the world's seed; default: the scenario's ``[cameras.left]``
+        and ``[cameras.right]``.
     """
 
     def __init__(self, world: World, config: CameraConfig | None = None, *,
                  distortion: Sequence[float] = DEFAULT_DISTORTION, noise_sigma: float = 1.5,
                  background: float = 0.25, rng: np.random.Generator | None = None,
                  cameras: tuple[PinholeCamera, PinholeCamera] | None = None,
-                 backend: str = "numba", responses=None) -> None:
+                 backend: str = "numba",
+                 responses: tuple[CameraResponse | None, CameraResponse | None] | None = None
+                 ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.backend = backend
@@ -383,8 +391,10 @@ class StereoRenderer:
         self.noise_sigma = float(noise_sigma)
         self.background = float(background)
         self.rng = rng if rng is not None else world.rng("cameras")
-        #: per-camera imaging differences (fakes.sim.camera_response), each with its generator
-        self.responses = tuple(responses) if responses is not None else (None, None)
+        #: per-camera imaging differences (fakes.sim.camera_response), each with its
+        #: generator: the scenario's ``[cameras.left]``/``[cameras.right]`` unless given
+        self.responses = (tuple(responses) if responses is not None
+                          else tuple(getattr(world.scenario, "cameras", (None, None))))
         self._response_rngs = tuple(np.random.default_rng([int(world.seed) & 0xFFFFFFFF, 0xCA,
                                                            k]) for k in range(2))
         self._bank: np.ndarray | None = None
@@ -424,13 +434,18 @@ class StereoRenderer:
         g = self.world.head.geometry
         T_C2_C1 = g.e_from_c2().inverse() @ g.e_from_c1()
         (c1, c2), size = self.cameras, (self.config.width, self.config.height)
+        # an image moved down by s px is the same camera with its principal point s px lower
+        K1, K2 = c1.K.copy(), c2.K.copy()
+        for K, r in zip((K1, K2), self.responses):
+            if r is not None:
+                K[1, 2] += r.shift_y_px
         R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(
-            c1.K, c1.dist, c2.K, c2.dist, size, T_C2_C1.R.copy(), T_C2_C1.t.reshape(3, 1),
+            K1, c1.dist, K2, c2.dist, size, T_C2_C1.R.copy(), T_C2_C1.t.reshape(3, 1),
             flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
         return StereoRig(focal_px=float(P1[0, 0]), baseline_m=abs(float(P2[0, 3] / P2[0, 0])),
                          cx=float(P1[0, 2]), cy=float(P1[1, 2]), width=size[0], height=size[1],
-                         doff=float(P2[0, 2] - P1[0, 2]), K1=c1.K, D1=c1.dist, R1=R1, P1=P1,
-                         K2=c2.K, D2=c2.dist, R2=R2, P2=P2, source="fake cameras", **kw)
+                         doff=float(P2[0, 2] - P1[0, 2]), K1=K1, D1=c1.dist, R1=R1, P1=P1,
+                         K2=K2, D2=c2.dist, R2=R2, P2=P2, source="fake cameras", **kw)
 
     # -- the calibration target
     def place_target(self, board: Chessboard,

@@ -222,6 +222,9 @@ class Scenario:
     objects: tuple[SceneObject, ...]
     sources: tuple[SoundSource, ...]
     source_path: str = ""
+    #: the left and right cameras' imaging differences (``[cameras.left]``,
+    #: ``[cameras.right]``; :class:`fakes.sim.camera_response.CameraResponse`, None neutral)
+    cameras: tuple = (None, None)
 
 
 class Scene:
@@ -338,6 +341,49 @@ _SHAPES = {"box", "sphere", "cylinder", "plane"}
 _SIGNALS = {"speech", "noise", "tone", "silence"}
 
 
+def _camera_responses(origin: str, doc: dict[str, Any]) -> tuple:
+    """``[cameras.left]`` and ``[cameras.right]``: each a table of
+    :class:`fakes.sim.camera_response.CameraResponse`'s fields (numbers); None where absent."""
+    from dataclasses import fields
+
+    from .camera_response import CameraResponse
+    table = doc.get("cameras", {})
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{origin}: cameras must be a table ([cameras.left], "
+                            f"[cameras.right])")
+    for side in table:
+        if side not in ("left", "right"):
+            raise ScenarioError(f"{origin}: cameras.{side}: unknown camera; cameras are left "
+                                f"and right")
+    keys = [f.name for f in fields(CameraResponse)]
+    out = []
+    for side in ("left", "right"):
+        t = table.get(side)
+        if t is None:
+            out.append(None)
+            continue
+        if not isinstance(t, dict):
+            raise ScenarioError(f"{origin}: cameras.{side} must be a table of "
+                                f"{', '.join(keys)}")
+        values = {}
+        for k, v in t.items():
+            if k not in keys:
+                raise ScenarioError(f"{origin}: cameras.{side}.{k}: unknown key; keys are "
+                                    f"{', '.join(keys)}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ScenarioError(f"{origin}: cameras.{side}.{k} must be a finite number, "
+                                    f"got {v!r}")
+            values[k] = float(v)
+        try:
+            out.append(CameraResponse(**values))
+        except ValueError:
+            given = ", ".join(f"{k} = {v:g}" for k, v in values.items())
+            raise ScenarioError(f"{origin}: cameras.{side}: out of range ({given}); need "
+                                f"gain > 0, gamma > 0, 0 <= vignetting < 1, blur_px >= 0, "
+                                f"noise_dn >= 0") from None
+    return tuple(out)
+
+
 def load_scenario(name_or_path: str) -> Scenario:
     """Read a scenario by shipped name (``two_speakers``) or path to a ``.toml`` file."""
     text, origin = _scenario_text(name_or_path)
@@ -388,4 +434,5 @@ def load_scenario(name_or_path: str) -> Scenario:
         "description", ""), duration=float(head.get("duration", 30.0)), seed=seed,
         pan0=math.radians(float(head.get("pan", 0.0))),
         tilt0=math.radians(float(head.get("tilt", 0.0))),
-        objects=tuple(objects), sources=tuple(sources), source_path=origin)
+        objects=tuple(objects), sources=tuple(sources), source_path=origin,
+        cameras=_camera_responses(origin, doc))

@@ -395,8 +395,10 @@ class StereoCalibration:
         return StereoRig(focal_px=float(P1[0, 0]), baseline_m=abs(float(P2[0, 3] / P2[0, 0])),
                          cx=float(P1[0, 2]), cy=float(P1[1, 2]), width=int(self.image_size[0]),
                          height=int(self.image_size[1]), doff=float(P2[0, 2] - P1[0, 2]),
-                         sigma_min=float(self.sigma_min_m), K1=self.K1, D1=self.D1, R1=self.R1,
-                         P1=P1, K2=self.K2, D2=self.D2, R2=self.R2, P2=P2, **kw)
+                         sigma_min=float(self.sigma_min_m),
+                         sigma_min_range_m=float(self.sigma_min_range_m), K1=self.K1,
+                         D1=self.D1, R1=self.R1, P1=P1, K2=self.K2, D2=self.D2, R2=self.R2,
+                         P2=P2, **kw)
 
 
 def calibrate(views: Sequence[View], board: Chessboard, image_size: tuple[int, int], *,

@@ -196,3 +196,65 @@ def test_images_of_another_size_than_the_rig_says_are_refused(fake_calibration):
     with pytest.raises(CalibrationError, match="deliver 640x480 images but the calibration is "
                                                "for 800x600"):
         calibrate(views, BOARD, (800, 600))
+
+
+def test_the_calibrated_rig_keeps_the_range_its_sigma_min_holds_at(fake_calibration):
+    _, _, cal = fake_calibration
+    rig = cal.rig()
+    assert rig.sigma_min_range_m == cal.sigma_min_range_m == 1.0
+    assert rig.sigma_disparity_px == pytest.approx(cal.sigma_disparity_px)
+
+
+def test_impep_calibrate_stereo_removes_the_fake_cameras_differences(tmp_path, capsys,
+                                                                       monkeypatch):
+    """Cameras that differ (the right one darker, another gamma, out of focus, noisier and
+    1.5 px lower; the left one vignetted): the calibration still recovers the renderer's
+    focal length and baseline within 0.5 %, and its rectification removes the vertical
+    misalignment."""
+    import dataclasses
+
+    import cv2
+
+    import impep.fakes.sim.world as world_mod
+    from impep.cli.calibrate import main
+    from impep.fakes.sim.camera_response import CameraResponse
+
+    shift = 1.5
+    cameras = (CameraResponse(vignetting=0.15),
+               CameraResponse(gain=0.8, gamma=1.1, blur_px=0.7, noise_dn=1.0,
+                              shift_y_px=shift))
+    plain = world_mod.load_scenario
+
+    def differing(name):
+        return dataclasses.replace(plain(name), cameras=cameras)
+    monkeypatch.setattr(world_mod, "load_scenario", differing)
+    out = tmp_path / "cal"
+    assert main(["stereo", "--fake", "--out", str(out), "--views", "8"]) == 0
+    line = next(l for l in capsys.readouterr().out.splitlines() if l.startswith("renderer:"))
+    errors = [float(tok.strip("(%),")) for tok in line.split() if tok.startswith("(")]
+    assert len(errors) == 2 and all(abs(e) < 0.5 for e in errors)
+    rig = StereoRig.load(out / "stereo.yaml")
+    renderer = StereoRenderer(World(differing("empty"), seed=0))
+    naive = StereoRenderer(World(plain("empty"), seed=0)).true_rig()     # blind to the shift
+    poses = calibration_poses(renderer, BOARD, 3, seed=4)
+    views = [detect_view(pair.left.image, pair.right.image, BOARD, k, T)
+             for k, pair, T in render_calibration_views(renderer, BOARD, poses)]
+    assert all(v is not None for v in views)
+
+    def row_offsets(r):
+        """Rectified left row − right row of every corner (px)."""
+        out = []
+        for view in views:
+            ul = cv2.undistortPoints(view.left.reshape(-1, 1, 2), r.K1, r.D1, R=r.R1,
+                                     P=r.P1).reshape(-1, 2)
+            ur = cv2.undistortPoints(view.right.reshape(-1, 1, 2), r.K2, r.D2, R=r.R2,
+                                     P=r.P2).reshape(-1, 2)
+            out.append(ul[:, 1] - ur[:, 1])
+        return np.concatenate(out)
+    # the right image's 1.5 px drop is there for a rig that does not know of it …
+    assert abs(np.median(row_offsets(naive)) + shift) < 0.2
+    # … and the calibration removes it: a corner falls on the same row in both images
+    rows = row_offsets(rig)
+    assert abs(np.median(rows)) < 0.1 and np.percentile(np.abs(rows), 95) < 0.3
+    # the renderer's own rig knows the shift too
+    assert abs(np.median(row_offsets(renderer.true_rig()))) < 0.1

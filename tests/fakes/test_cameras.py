@@ -293,3 +293,52 @@ def test_numba_matches_the_reference_from_inside_a_room_box():
     np.testing.assert_array_equal(a.left.object, b.left.object)
     np.testing.assert_allclose(a.left.points, b.left.points, atol=1e-9)
     assert np.abs(a.left.image.astype(int) - b.left.image).max() <= 1
+
+
+def _scenario_file(tmp_path, cameras: str):
+    p = tmp_path / "cams.toml"
+    p.write_text('[scenario]\nname = "cams"\nseed = 3\n\n[[object]]\nname = "wall"\n'
+                 'shape = "plane"\nposition = [0.0, 0.0, 3.0]\nsize = [20.0, 20.0, 0.01]\n\n'
+                 + cameras)
+    return p
+
+
+def test_scenario_cameras_differ_as_the_file_says_and_reproducibly(tmp_path):
+    from impep.fakes.sim.camera_response import CameraResponse
+    from impep.fakes.sim.world import load_scenario
+    path = _scenario_file(tmp_path, "[cameras.right]\ngain = 0.7\ngamma = 1.2\nblur_px = 1.0\n"
+                                    "noise_dn = 2.0\nshift_y_px = 0.5\n\n[cameras.left]\n"
+                                    "vignetting = 0.2\n")
+    sc = load_scenario(str(path))
+    assert sc.cameras == (CameraResponse(vignetting=0.2),
+                          CameraResponse(gain=0.7, gamma=1.2, blur_px=1.0, noise_dn=2.0,
+                                         shift_y_px=0.5))
+    assert load_scenario("lab").cameras == (None, None)
+    pairs = [StereoRenderer(World(sc), SMALL).render(0.0) for _ in range(2)]
+    plain = StereoRenderer(World(load_scenario(str(_scenario_file(tmp_path, "")))),
+                           SMALL).render(0.0)
+    assert np.array_equal(pairs[0].right.image, pairs[1].right.image)     # seeded
+    assert pairs[0].right.image.mean() < 0.75 * plain.right.image.mean()
+    # the left camera's vignetting darkens its corners, not its centre
+    l, p = pairs[0].left.image.astype(float), plain.left.image.astype(float)
+    assert abs(l[50:70, 70:90].mean() - p[50:70, 70:90].mean()) < 1.5
+    assert l[:15, :20].mean() < 0.9 * p[:15, :20].mean()
+
+
+@pytest.mark.parametrize("table, words", [
+    ("[cameras.right]\ngian = 0.7\n", ["cameras.right.gian", "unknown key", "gain"]),
+    ("[cameras.middle]\ngain = 1.0\n", ["cameras.middle", "left and right"]),
+    ("[cameras.left]\ngain = -1.0\n", ["cameras.left", "gain > 0"]),
+    ("[cameras.left]\nblur_px = \"soft\"\n", ["cameras.left.blur_px", "finite number"]),
+    ("cameras = 3\n", ["cameras must be a table"]),
+])
+def test_a_bad_camera_table_is_one_error_naming_the_file_and_key(tmp_path, table, words):
+    from impep.fakes.sim.world import ScenarioError, load_scenario
+    path = _scenario_file(tmp_path, "") if table.startswith("cameras =") else \
+        _scenario_file(tmp_path, table)
+    if table.startswith("cameras ="):
+        path.write_text(table + path.read_text())
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(str(path))
+    msg = str(exc.value)
+    assert str(path) in msg and all(w in msg for w in words), msg
