@@ -1,25 +1,31 @@
 """Vision: accuracy of the cyclopean depth on the fake, its confidence curve, and its speed.
 
-Accuracy (issue 6, item 5), on :mod:`impep.fakes.sim.camera_render` (ray-cast, textured, noisy):
-median depth error between 1 and 2.5 m on textured surfaces against the renderer's truth,
-for (a) an ideal rectified pair and (b) the raw, distorted pair rectified with a calibration
-made by :mod:`impep.calibration.stereo` from scripted board views — the whole chain. Peer:
-OpenCV's StereoBM (block matching) in the same harness (same rectification, range, padding
-and edge rejection; no left-right check, λ = 1).
+Accuracy (issue 6, item 5), on :mod:`impep.fakes.sim.camera_render` (ray-cast, textured,
+noisy): median depth error between 1 and 2.5 m on textured surfaces against the renderer's
+truth, for (a) an ideal rectified pair and (b) the raw, distorted pair rectified with a
+calibration made by :mod:`impep.calibration.stereo` from scripted board views — the whole
+chain. Peer: OpenCV's StereoBM (block matching) in the same harness (same rectification,
+range, padding and edge rejection; no left-right check, λ = 1).
 
 Confidence: pixels ranked by λ, split in quartiles: mean and median relative error, and the
 fraction of gross errors (> 5 %) in each.
 
+Real and fake pairs (issue 22): Middlebury 2014 Motorcycle at quarter resolution and the
+fake's test scene, with the same cameras and with a right camera that differs (30 % darker,
+gamma 1.2, blur σ 1 px, noise σ 2 DN): every matcher's coverage, median and > 5 % distance
+error, λ-ranking and time in one run; then the calibration of σρ per λ decile.
+
 Speed (item 6): one 640×480 pair → the cyclopean depth map, by stage, median of runs,
-against the seed's CPU stereo unit at 15 Hz (002 §6); the matcher at half (the default) and
-full resolution, side by side with StereoBM in the same harness.
+against 15 Hz, the IMPEP CPU stereo unit's rate (Ferreira, Lobo and Dias 2011); the matcher
+at half (the default) and full resolution, side by side with StereoBM in the same harness.
 
 Renderer (issue 8, item 6: the fakes must keep real time too): one pair of the simulated
-cameras (:class:`impep.fakes.sim.camera_render.StereoRenderer.render`, the default ``impep-run --fake``
-scene) at 640×480 and 320×240, the numpy reference against the numba backend, same run.
+cameras (:class:`impep.fakes.sim.camera_render.StereoRenderer.render`, the default
+``impep-run --fake`` scene) at 640×480 and 320×240, the numpy reference against the numba
+backend, same run.
 
-Run: ``python benchmarks/bench_vision.py`` (``--quick`` for fewer runs; ``--renderer-only``
-for the renderer table alone). Prints Markdown.
+Run: ``python benchmarks/bench_vision.py`` (``--quick`` for fewer runs; ``--real-only`` for
+the real and fake pairs alone, ``--renderer-only`` for the renderer table). Prints Markdown.
 """
 
 from __future__ import annotations
@@ -33,7 +39,8 @@ import time
 import numpy as np
 
 from impep.calibration.stereo import Chessboard, calibrate, detect_view
-from impep.fakes.sim.camera_render import (StereoRenderer, calibration_poses, render_calibration_views, rig_cameras)
+from impep.fakes.sim.camera_render import (StereoRenderer, calibration_poses,
+                                           render_calibration_views, rig_cameras)
 from impep.fakes.sim.world import Scenario, SceneObject, World, load_scenario
 from impep.config import CameraConfig
 from impep.geometry import spherical_to_cartesian
@@ -45,6 +52,14 @@ def _obj(name, shape, az, el, dist, size, texture="noise", scale=0.02, seed=1):
     p = spherical_to_cartesian(dist, math.radians(az), math.radians(el))
     return SceneObject(name, shape, p, np.array(size, float), texture=texture,
                        texture_scale=scale, seed=seed)
+
+
+#: the depth pipeline's default matcher, for the tables' labels
+DEFAULT_MATCHER = StereoRig.__dataclass_fields__["matcher"].default
+
+
+def _label(matcher: str) -> str:
+    return "(default)" if matcher == DEFAULT_MATCHER else "(opt-in)"
 
 
 def depth_world() -> World:
@@ -207,9 +222,10 @@ def real_table(runs: int) -> None:
                 & (which != 4))
     scenes.append(("fake test scene", pair.left.image, pair.right.image, rig_f, rho_f,
                    region_f))
-    matchers = (("impep c2f (opt-in)",
+    matchers = ((f"impep c2f {_label('c2f')}",
                  lambda a, b, r: cyclopean_depth(a, b, r.with_settings(matcher="c2f"))),
-                ("impep coarse (default)", lambda a, b, r: cyclopean_depth(a, b, r)),
+                (f"impep coarse {_label('coarse')}",
+                 lambda a, b, r: cyclopean_depth(a, b, r.with_settings(matcher="coarse"))),
                 ("SGBM full-res", sgbm_depth),
                 ("SGBM half-res", lambda a, b, r: sgbm_depth(a, b, r, 0.5)),
                 ("StereoBM half-res", stereobm_depth))
@@ -235,7 +251,8 @@ def real_table(runs: int) -> None:
                 if name.startswith("impep c2f"):
                     curves.append((scene, cams, d.confidence[ok], d.sigma_rho[ok],
                                    np.abs(d.rho[ok] - rho_t[ok])))
-    print("\n### Calibration of σρ = σmin/λ (impep c2f): per λ decile (1 = highest λ), "
+    print("\n### Calibration of σρ (impep c2f: predicted per pixel, σρ = σmin/λ at σmin's "
+          "range): per λ decile (1 = highest λ), "
           "the median predicted σρ against the observed error's robust σ "
           "(1.4826 × median |ρ̂ − ρ|)\n")
     print("| scene | cameras | decile | λ range | predicted σρ (mm) | observed σ (mm) | "
@@ -302,8 +319,8 @@ def main() -> None:
         maps = rig.with_settings(lr_check="maps", matcher="coarse")
         coarse = rig.with_settings(matcher="coarse")
         c2f = rig.with_settings(matcher="c2f")
-        for name, fn in (("c2f (opt-in)", lambda a, b, _r: cyclopean_depth(a, b, c2f)),
-                         ("SGBM, internal LR check (coarse)",
+        for name, fn in ((f"c2f {_label('c2f')}", lambda a, b, _r: cyclopean_depth(a, b, c2f)),
+                         (f"SGBM, internal LR check (coarse) {_label('coarse')}",
                           lambda a, b, _r: cyclopean_depth(a, b, coarse)),
                          ("SGBM + LR maps", lambda a, b, _r: cyclopean_depth(a, b, maps)),
                          ("StereoBM (peer)", stereobm_depth)):
@@ -361,12 +378,12 @@ def renderer_speed(runs: int, scenario: str = "two_speakers") -> None:
 
 def speed(renderer: StereoRenderer, rig_cal: StereoRig, runs: int) -> None:
     print(f"\n### Speed: one 640×480 pair → cyclopean depth map ({runs} runs; stages: "
-          f"medians; seed: 15 Hz = 66.7 ms; target 25 ms)\n")
+          f"medians; 15 Hz = 66.7 ms; target 25 ms)\n")
     pair = renderer.render(0.0)
     rows = []
-    for label, rig in (("impep c2f: SGBM half-res + census band full-res",
+    for label, rig in ((f"impep c2f: SGBM half-res + census band full-res {_label('c2f')}",
                         rig_cal.with_settings(matcher="c2f")),
-                       ("SGBM internal LR check, half-res (default)",
+                       (f"SGBM internal LR check, half-res {_label('coarse')}",
                         rig_cal.with_settings(matcher="coarse")),
                        ("SGBM + LR maps, half-res", rig_cal.with_settings(lr_check="maps",
                                                                           matcher="coarse")),

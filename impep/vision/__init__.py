@@ -1,8 +1,9 @@
 """Stereovision: rectification, disparity with confidence, and the cyclopean depth map.
 
 ``cyclopean_depth(left, right, rig)`` turns a stereo pair into per-pixel lines of sight
-(θ, φ) in the egocentric frame {E}, distances ρ̂ and their σρ = σmin/λ (seed 000,
-"Egocentric Depth Mapping Using Stereovision"), the input of the BVM's vision sensor model.
+(θ, φ) in the egocentric frame {E}, distances ρ̂ and their σρ (Ferreira, Lobo and Dias,
+"Bayesian real-time perception algorithms on GPU", J. Real-Time Image Processing 2011), the
+input of the BVM's vision sensor model.
 Importing this package does not import cv2 (the functions do, when called).
 """
 

@@ -1,23 +1,26 @@
-"""Coarse-to-fine matching: SGM at half resolution, census band search and Gauss-Newton
-refinement at full resolution, and a confidence that predicts each pixel's disparity error.
+"""Coarse-to-fine matching: SGM at half resolution, a census band search at full resolution,
+and a confidence that predicts each pixel's disparity error.
 
 The semi-global matcher (Hirschmüller, "Stereo processing by semiglobal matching and mutual
 information", IEEE TPAMI 2008; OpenCV's StereoSGBM) runs on the pair halved by pixel
-averaging, a quarter of the pixels and half the disparities. Its map, doubled and spread to
-the full grid, is a guess within a pixel or two; at full resolution each pixel then searches
-a narrow band around it with a census cost (Zabih & Woodfill, "Non-parametric local
-transforms for computing visual correspondence", ECCV 1994), which only compares the order
-of grey levels and so is blind to two cameras' different gain, exposure and gamma. The
-winner's sub-pixel position comes from a V fit of the costs, and the map is then averaged
-over a small window where that changes it by less than a pixel (smooth surfaces, not across
-depth edges). A Gauss-Newton step (:func:`gauss_newton_step`) is kept as a tool: on the
-Middlebury pair it made the result worse, the two cameras' radiometry differing.
+averaging, a quarter of the pixels and half the disparities, after the right image has been
+given the left one's grey-level histogram (:func:`match_histogram`): SGBM's cost compares
+intensities, and two cameras with their own gain, exposure and gamma would otherwise leave
+it without a match on much of the image. Its map, doubled and spread to the full grid, is a
+guess within a pixel or two; at full resolution each pixel then searches a narrow band
+around it with a census cost (Zabih & Woodfill, "Non-parametric local transforms for
+computing visual correspondence", ECCV 1994), which only compares the order of grey levels
+and so is blind to any monotonic difference of the two cameras. The winner's sub-pixel
+position comes from a V fit of the costs, and the map is then averaged over a small window
+where that changes it by less than a pixel (smooth surfaces, not across depth edges).
 
 The confidence follows the measures compared by Hu & Mordohai ("A quantitative evaluation
-of confidence measures for stereo vision", IEEE TPAMI 2012): the left-right check (SGM's
-own), the matching cost's curvature and its uniqueness within the band (peak ratio), the
-census cost of the winner, and the local spread of the disparity. They are combined into a predicted
-disparity error σ̂δ (px) whose scale was fitted on the fake's truth; λ = σδ,min / σ̂δ.
+of confidence measures for stereo vision", IEEE TPAMI 2012): the census cost of the winner,
+the cost's curvature and its uniqueness within the band (the peak ratio's numerator), and
+the local spread of the disparity. They are combined into a predicted disparity error σ̂δ
+(px) whose scale was fitted on the fake's truth; pixels predicted beyond
+:data:`MAX_SIGMA_PX` get no depth. The depth map's λ and σρ follow from σ̂δ and the range
+(:func:`impep.vision.stereo.depth_from_disparity`).
 """
 
 from __future__ import annotations
@@ -31,8 +34,6 @@ import numpy as np
 BAND_RADIUS = 2
 #: box over which the census costs are summed (px, odd)
 CENSUS_WINDOW = 5
-#: Gauss-Newton window (px, odd)
-LK_WINDOW = 9
 #: the smoothing of the fine map: window (px, odd) and the largest change it may make (px)
 SMOOTH_WINDOW = 5
 SMOOTH_TOLERANCE_PX = 1.0
@@ -53,13 +54,6 @@ class FineMatch:
     curvature: np.ndarray
     uniqueness: np.ndarray
     spread: np.ndarray
-
-
-def _zero_mean(img: np.ndarray, k: int) -> np.ndarray:
-    import cv2
-    f = img.astype(np.float32)
-    f -= cv2.blur(f, (k, k))
-    return f
 
 
 def match_histogram(src: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -111,63 +105,6 @@ def band_match(left: np.ndarray, right: np.ndarray, guess: np.ndarray,
     out, cmin, curv, uniq = (np.empty((h, w), np.float32) for _ in range(4))
     K.band_select(costs, base, g, out, cmin, curv, uniq)
     return out, cmin, curv, uniq
-
-
-def gauss_newton_step(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
-                      window: int = LK_WINDOW
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One Gauss-Newton step of the window's brightness constancy along the epipolar line
-    (Lucas & Kanade, "An iterative image registration technique with an application to
-    stereo vision", IJCAI 1981), on images minus their local mean.
-
-    Parameters
-    ----------
-    left, right : (H, W) uint8
-        The rectified pair.
-    disparity : (H, W) float32
-        The current disparity (px), NaN kept.
-    window : int
-        Odd side of the window (px).
-
-    Returns
-    -------
-    disparity : (H, W) float32
-        The refined disparity (px; the step clipped to ±0.5 px).
-    sigma : (H, W) float32
-        The step's standard error (px): √(s² / Σg²), s² the residual variance left by the
-        linear fit and Σg² the window's gradient energy.
-    texture : (H, W) float32
-        The window's mean squared gradient Σg² / n (DN²).
-    """
-    import cv2
-    from impep.vision import stereo_kernels as K
-    d_in = np.asarray(disparity, np.float32)
-    h, w = d_in.shape
-    lf, rf = _zero_mean(left, window + 2), _zero_mean(right, window + 2)
-    gx = cv2.Sobel(rf, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-    d = np.empty((h, w), np.float32)
-    K.zero_nan(d_in, d)
-    cols = np.broadcast_to(np.arange(w, dtype=np.float32)[None, :], (h, w))
-    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w))
-    x = cols - d
-    # bicubic: a bilinear warp smooths the image by a fractional shift, pulling the step
-    # towards whole pixels
-    rw = cv2.remap(rf, x, rows, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-    gw = cv2.remap(gx, x, rows, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-    p_gr, p_gg, p_rr = (np.empty((h, w), np.float32) for _ in range(3))
-    K.lk_products(lf, rw, gw, d_in, p_gr, p_gg, p_rr)
-    box = (window, window)
-    s_gr = cv2.boxFilter(p_gr, -1, box, normalize=False)
-    s_gg = cv2.boxFilter(p_gg, -1, box, normalize=False)
-    s_rr = cv2.boxFilter(p_rr, -1, box, normalize=False)
-    K.refine_update(d, s_gr, s_gg, d)
-    out = np.empty((h, w), np.float32)
-    K.masked(d, d_in, out)
-    npx = np.float32(window * window)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ssr = np.maximum(s_rr - s_gr * s_gr / np.maximum(s_gg, 1e-6), 0.0)
-        sigma = np.sqrt(ssr / (npx - 1) / np.maximum(s_gg, 1e-6))
-    return out, sigma.astype(np.float32), (s_gg / npx).astype(np.float32)
 
 
 def smooth_disparity(disparity: np.ndarray, window: int = SMOOTH_WINDOW,

@@ -1,8 +1,9 @@
 """Stereo depth on the cyclopean view: rectification, disparity, confidence, (θ, φ, ρ̂, σρ).
 
-The IMPEP stereovision unit (seed 000, "Egocentric Depth Mapping Using Stereovision"; seed
-001 §3; seed 002 §4.2) yields a disparity map with a confidence λ ∈ [0, 1] per pixel and
-refers it to the cyclopean view, the egocentric frame {E} midway between the cameras:
+The IMPEP stereovision unit (Ferreira, Lobo and Dias, "Bayesian real-time perception
+algorithms on GPU", J. Real-Time Image Processing 2011) yields a disparity map with a
+confidence λ ∈ [0, 1] per pixel and refers it to the cyclopean view, the egocentric frame {E}
+midway between the cameras:
 
     [1 0 0   0] [u_l − δ/2]   [WX]
     [0 1 0   0] [v_l      ] = [WY]        (u, v relative to the principal point)
@@ -10,7 +11,7 @@ refers it to the cyclopean view, the egocentric frame {E} midway between the cam
     [0 0 1/b 0] [1        ]   [W ]
 
 so X = b (u_l − c_x − δ/2)/δ, Y = b (v_l − c_y)/δ, Z = f b/δ in the rectified camera's axes
-(x right, y down, z forward) with the origin at the cyclopean point. Seed 000 then writes
+(x right, y down, z forward) with the origin at the cyclopean point. The IMPEP papers write
 θ = 2 arctan(X / 2f), φ = 2 arctan(Y / 2f) with X, Y the cyclopean image coordinates (px),
 which agrees with the pinhole's arctan(X / f) to first order; here the exact angles of the
 reprojected point are used, in impep's {E} convention (:mod:`impep.geometry`: X left, Y up,
@@ -19,12 +20,15 @@ Z forward), i.e.
     X_E = −X, Y_E = −Y, Z_E = Z,   θ = atan2(X_E, Z_E) (positive left),
     φ = atan2(Y_E, √(X_E² + Z_E²)) (positive up),   ρ̂ = √(X² + Y² + Z²),
 
-and σρ = σmin / λ (seed 000, eq. (2) of "Stereovision Calibration"). {E} is taken to be the
+and σρ = σmin / λ, σmin the rig's smallest depth error, as the vision sensor model of
+Yguel, Aycard and Laugier (2006) takes it (the coarse-to-fine matcher predicts σρ per pixel
+instead, :func:`depth_from_disparity`). {E} is taken to be the
 rectified left camera's frame moved to the cyclopean point (the rectification rotation R1 of
 a well-built head is a fraction of a degree).
 
-Disparity: OpenCV's StereoSGBM (Hirschmüller 2008) on the left image, checked left-right (as
-the seed's GPU matcher did, 002 §4.2) either by SGBM itself on its cost volume (the default)
+Disparity: OpenCV's StereoSGBM (Hirschmüller, "Stereo processing by semiglobal matching and
+mutual information", IEEE TPAMI 2008) on the left image, checked left-right (as the IMPEP GPU
+matcher did, Ferreira, Lobo and Dias 2011) either by SGBM itself on its cost volume (the default)
 or by matching the right image too (``cv2.ximgproc.createRightMatcher``) and comparing the
 two maps (``StereoRig.lr_check = "maps"``); the disparities are refined against
 SGBM's pixel locking (:func:`refine_subpixel`); the left-right residual, the matching
@@ -67,7 +71,7 @@ class StereoRig:
     Raw cameras (all None when the images come rectified): K1, D1, R1, P1 for the left and
     K2, D2, R2, P2 for the right camera, as ``cv2.stereoRectify`` gives them.
 
-    Sensor model: ``sigma_min`` (m), the smallest depth error of the rig (seed 000), measured
+    Sensor model: ``sigma_min`` (m), the smallest depth error of the rig, measured
     by ``impep-calibrate stereo``. Pipeline: depths searched in [``min_depth``,
     ``max_depth``] (m); ``scale`` the matcher's image scale (0.5 or 1); ``block_size`` the
     SGBM window (odd px); ``min_confidence`` below which a pixel gets no depth; ``refine`` the
@@ -179,7 +183,8 @@ class StereoRig:
                           cx=P1[0, 2], cy=P1[1, 2], width=int(num("image_width")),
                           height=int(num("image_height")), doff=P2[0, 2] - P1[0, 2],
                           sigma_min=num("sigma_min_m", 0.0),
-                          sigma_min_range_m=num("sigma_min_range_m", 0.0), K1=mat("K1"), D1=mat("D1"),
+                          sigma_min_range_m=num("sigma_min_range_m", 0.0), K1=mat("K1"),
+                          D1=mat("D1"),
                           R1=mat("R1"), P1=P1, K2=mat("K2"), D2=mat("D2"), R2=mat("R2"),
                           P2=P2, source=str(p))
         finally:
@@ -393,7 +398,8 @@ def confidence(lr_error: np.ndarray | None, image: np.ndarray, disparity: np.nda
                residual: np.ndarray | None = None) -> np.ndarray:
     """λ ∈ [0, 1] per pixel: the product of four factors, each in [0, 1].
 
-    * left-right consistency (seed 002 §4.2): exp(−e² / 2σ²), e the residual between the
+    * left-right consistency (Hu & Mordohai, "A quantitative evaluation of confidence
+      measures for stereo vision", IEEE TPAMI 2012): exp(−e² / 2σ²), e the residual between the
       left map and the right map read at the matched pixel (σ = ``LR_SIGMA_PX``); 1 when
       ``lr_error`` is None (SGBM's own check, pass or fail, already refused the rest);
     * matching residual: exp(−r / r0), r from :func:`match_residual` (r0 =
@@ -563,7 +569,7 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
 
 @dataclass(frozen=True, eq=False)
 class CyclopeanDepth:
-    """Per-pixel lines of sight and depths on the cyclopean view (DESIGN §8).
+    """Per-pixel lines of sight and depths on the cyclopean view.
 
     All arrays (H, W) on the rectified left image's pixel grid; NaN where there is no depth:
     theta, phi (rad) the direction in {E} (θ positive left, φ positive up); rho (m) the
@@ -593,7 +599,7 @@ class CyclopeanDepth:
 
 def cyclopean_points(u: np.ndarray, v: np.ndarray, disparity: np.ndarray, rig: StereoRig
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The seed's reprojection: (X, Y, Z) in {E} (m) of rectified-left pixels (u, v) with
+    """The cyclopean reprojection: (X, Y, Z) in {E} (m) of rectified-left pixels (u, v) with
     disparity δ (px, full resolution). Any broadcastable shapes."""
     delta = np.asarray(disparity, np.float32) + np.float32(rig.doff)
     b = np.float32(rig.baseline_m)

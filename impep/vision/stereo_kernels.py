@@ -342,26 +342,6 @@ def band_select(agg, base, d0, out, cmin, curv, unique):
             out[i, j] = np.float32(base[i, j] + kb - rad) + off
 
 
-@njit(error_model="numpy", cache=True, nogil=True)
-def lk_products(lf, rw, gw, disparity, p_gr, p_gg, p_rr):
-    """The Gauss-Newton step's window-sum inputs with the residual's: p_gr = g·r,
-    p_gg = g², p_rr = r² (r = lf − rw, g the warped right gradient), 0 where the disparity
-    is NaN."""
-    h, w = lf.shape
-    for i in range(h):
-        for j in range(w):
-            if math.isfinite(disparity[i, j]):
-                g = gw[i, j]
-                r = lf[i, j] - rw[i, j]
-                p_gr[i, j] = g * r
-                p_gg[i, j] = g * g
-                p_rr[i, j] = r * r
-            else:
-                p_gr[i, j] = 0.0
-                p_gg[i, j] = 0.0
-                p_rr[i, j] = 0.0
-
-
 @njit(inline="always")
 def _lut(table, x, inv_step):
     """table[round(x / step)], the index clamped to the table (x ≥ 0 expected)."""

@@ -66,3 +66,73 @@ def test_camera_response_is_seeded_and_neutral_by_default():
     assert np.array_equal(a, b) and a.mean() < 0.8 * img.mean()
     with pytest.raises(ValueError):
         apply_response(img, CameraResponse(noise_dn=1.0))
+
+
+def test_histogram_matching_undoes_a_gain_and_gamma():
+    img = np.clip(_texture(seed=5), 0, 255).astype(np.uint8)
+    dark = apply_response(img, CameraResponse(gain=0.7, gamma=1.2))
+    back = C.match_histogram(dark, img)
+    assert np.abs(dark.astype(float) - img).mean() > 20
+    assert np.abs(back.astype(float) - img).mean() < 1.5
+
+
+def _c2f_rig(renderer):
+    from impep.vision import StereoRig
+    cam = renderer.cameras[0]
+    return StereoRig.from_rectified(cam.focal_px, renderer.baseline, cam.K[0, 2], cam.K[1, 2],
+                                    cam.width, cam.height, matcher="c2f")
+
+
+def _errors(rectified_scene, right=None):
+    """c2f on the rendered test scene: the textured pixels between 1 and 2.5 m, the share
+    of them with a depth, and per pixel with one |ρ̂ − ρ| (m), ρ (m), λ and σρ (m)."""
+    from impep.vision import cyclopean_depth
+    renderer, pair, truth = rectified_scene
+    rig = _c2f_rig(renderer)
+    d = cyclopean_depth(pair.left.image, pair.right.image if right is None else right, rig)
+    rho = truth["rho"]
+    region = (np.isfinite(rho) & (rho >= 1.0) & (rho <= 2.5) & (truth["object"] >= 0)
+              & (truth["object"] != truth["plain"]))
+    ok = region & d.valid
+    return (ok.sum() / region.sum(), np.abs(d.rho[ok] - rho[ok]), rho[ok], d.confidence[ok],
+            d.sigma_rho[ok], d, rig)
+
+
+def _rank(lam, rel):
+    m = np.median(lam)
+    return np.median(rel[lam > m]) / np.median(rel[lam <= m])
+
+
+def test_c2f_depth_is_accurate_and_lambda_ranks_its_errors(rectified_scene):
+    coverage, err, rho, lam, sig, d, rig = _errors(rectified_scene)
+    rel = err / rho
+    assert coverage > 0.75 and np.median(rel) < 0.002
+    assert _rank(lam, rel) <= 0.6                        # the issue's goal
+    # σρ = σmin/λ at the range σmin holds at; elsewhere the relative error's floor scales
+    v = d.valid
+    np.testing.assert_allclose(d.sigma_rho[v] * d.confidence[v] / d.rho[v],
+                               rig.sigma_min / rig.sigma_range_m, rtol=1e-5)
+    assert np.all((d.confidence[v] > 0) & (d.confidence[v] <= 1))
+
+
+def test_c2f_calibration_curve_rises_monotonically_on_the_fake(rectified_scene):
+    """Per λ decile (highest λ first), the observed error's robust σ (1.4826 × median
+    |ρ̂ − ρ|) rises from decile to decile, and the predicted σρ stays within a factor of 2
+    of it."""
+    _, err, _, lam, sig, _, _ = _errors(rectified_scene)
+    order = np.argsort(-lam, kind="stable")
+    deciles = np.array_split(order, 10)
+    observed = np.array([1.4826 * np.median(err[q]) for q in deciles])
+    predicted = np.array([np.median(sig[q]) for q in deciles])
+    assert np.all(np.diff(observed) > 0), observed
+    assert np.all((observed / predicted > 0.5) & (observed / predicted < 2.0)), \
+        observed / predicted
+
+
+def test_c2f_with_cameras_that_differ(rectified_scene):
+    """The right camera 30 % darker, gamma 1.2, blur σ 1 px, noise σ 2 DN: the issue's
+    coverage ≥ 65 % and median error ≤ 1.5 %."""
+    _, pair, _ = rectified_scene
+    right = apply_response(pair.right.image, DIFFERING_RIGHT, np.random.default_rng(1))
+    coverage, err, rho, *_ = _errors(rectified_scene, right)
+    assert coverage >= 0.65 and np.median(err / rho) <= 0.015

@@ -1,4 +1,4 @@
-"""Cyclopean depth: the seed's geometry on known points, and depth on rendered scenes."""
+"""Cyclopean depth: the cyclopean geometry on known points, and depth on rendered scenes."""
 
 import math
 import subprocess
