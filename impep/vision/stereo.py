@@ -79,7 +79,12 @@ class StereoRig:
     left-right consistency: ``"sgbm"`` (the default) uses SGBM's own check on its cost
     volume (pass or fail only), ``"maps"`` matches the right image too and compares the two
     maps (a residual in px for λ, at 1.4× the CPU time; the vision benchmark found the two
-    equally accurate, with λ ranking the errors alike).
+    equally accurate, with λ ranking the errors alike); ``matcher`` ``"coarse"`` (SGBM at
+    ``scale``, refined and interpolated) or ``"c2f"`` (SGBM at ``scale``, then a census band
+    search at full resolution, :mod:`impep.vision.coarse_to_fine`; its λ and σρ come from a
+    predicted disparity error and ``min_confidence`` does not apply). ``sigma_assumed``:
+    σmin was not given but assumed (``ASSUMED_SIGMA_DISPARITY_PX``, or
+    ``ASSUMED_SIGMA_DISPARITY_C2F_PX`` for c2f, at ``min_depth``).
 
     A rig caches its rectification maps and matchers (built on first use): use one rig per
     thread (``with_settings()`` makes a fresh copy).
@@ -310,7 +315,10 @@ class Disparity:
     NaN where none; confidence (h, w) float32 λ ∈ [0, 1] (0 where no disparity);
     lr_error (h, w) float32 px, the left-right residual at the matcher's scale. (h, w) is
     the full image (H, W) unless ``scale`` < 1: then the matcher's grid, whose pixel i sits
-    at full-resolution coordinate (i + ½)/scale − ½."""
+    at full-resolution coordinate (i + ½)/scale − ½. The coarse-to-fine matcher adds
+    ``features`` (its :class:`impep.vision.coarse_to_fine.FineMatch`) and ``sigma_px``
+    (h, w) float32, the predicted disparity error (px), from which the depth's λ and σρ
+    come (:func:`depth_from_disparity`)."""
 
     disparity: np.ndarray
     confidence: np.ndarray
@@ -621,6 +629,11 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
     to the full image: the same numbers as reprojecting the interpolated disparity, to
     first order, for a quarter of the work. ``full_resolution=False`` keeps them on the
     matcher's grid.
+
+    σρ = σmin/λ, unless the map carries a predicted disparity error ``disp.sigma_px``
+    (σ̂δ, px): then the pixel's relative depth error σ̂δ/δ, floored at the rig's σmin/ρref
+    (ρref = :attr:`StereoRig.sigma_range_m`), gives λ = (σmin/ρref) / (σ̂δ/δ) and
+    σρ = ρ σ̂δ/δ, so that σρ = σmin/λ still holds at ρref.
     """
     tick = time.perf_counter()
     h, w = disp.disparity.shape
