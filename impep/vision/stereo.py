@@ -708,6 +708,11 @@ def _to_matcher_grid(disp: Disparity, rig: StereoRig) -> Disparity:
     matcher's grid (a cell keeps a disparity when half its pixels have one)."""
     import cv2
     size = rig.matcher_size
+    h, w = disp.disparity.shape
+    if rig.scale == 0.5 and size == (w // 2, h // 2):
+        d, lam, sig = (np.empty((size[1], size[0]), np.float32) for _ in range(3))
+        _kernels().halve_valid(disp.disparity, disp.confidence, disp.sigma_px, d, lam, sig)
+        return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig)
     valid = np.isfinite(disp.disparity)
     m = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_AREA)
     dz = cv2.resize(np.where(valid, disp.disparity, np.float32(0.0)), size,

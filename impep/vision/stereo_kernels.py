@@ -371,3 +371,35 @@ def sigma_model(d, cost, curv, spread, uniq, t_bits, inv_bits, t_spread, inv_spr
             out[i, j] = s if ok else nan
             d_out[i, j] = x if ok else nan
             lam[i, j] = min(one, sigma_ref / s) if ok else np.float32(0.0)
+
+
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
+def halve_valid(d, lam, sig, d_out, lam_out, sig_out):
+    """The means over each 2 × 2 block's valid pixels (d finite) of d, λ and σ: (H, W) →
+    (H // 2, W // 2); a block keeps them when at least two of its four pixels are valid
+    (NaN, λ 0 otherwise)."""
+    h, w = d_out.shape
+    nan = np.float32(np.nan)
+    for i in prange(h):
+        for j in range(w):
+            n = 0
+            sd = np.float32(0.0)
+            sl = np.float32(0.0)
+            ss = np.float32(0.0)
+            for di in range(2):
+                for dj in range(2):
+                    x = d[2 * i + di, 2 * j + dj]
+                    if math.isfinite(x):
+                        n += 1
+                        sd += x
+                        sl += lam[2 * i + di, 2 * j + dj]
+                        ss += sig[2 * i + di, 2 * j + dj]
+            if n >= 2:
+                inv = np.float32(1.0) / np.float32(n)
+                d_out[i, j] = sd * inv
+                lam_out[i, j] = sl * inv
+                sig_out[i, j] = ss * inv
+            else:
+                d_out[i, j] = nan
+                lam_out[i, j] = np.float32(0.0)
+                sig_out[i, j] = nan
