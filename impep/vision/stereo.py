@@ -57,7 +57,7 @@ import numpy as np
 ASSUMED_SIGMA_DISPARITY_PX = 0.25
 #: the same for the coarse-to-fine matcher: the predicted error of its best pixels
 #: (:data:`impep.vision.coarse_to_fine.SIGMA_MODEL`), so that λ = 1 stays the rig's best
-ASSUMED_SIGMA_DISPARITY_C2F_PX = 0.1
+ASSUMED_SIGMA_DISPARITY_C2F_PX = 0.05
 
 
 @dataclass(frozen=True, eq=False)

@@ -313,7 +313,9 @@ def test_scenario_cameras_differ_as_the_file_says_and_reproducibly(tmp_path):
     assert sc.cameras == (CameraResponse(vignetting=0.2),
                           CameraResponse(gain=0.7, gamma=1.2, blur_px=1.0, noise_dn=2.0,
                                          shift_y_px=0.5))
-    assert load_scenario("lab").cameras == (None, None)
+    assert load_scenario("empty").cameras == (None, None)        # the calibration's
+    left, right = load_scenario("lab").cameras                     # mildly different
+    assert left.vignetting > 0 and 0.8 < right.gain < 1 and right.shift_y_px == 0
     pairs = [StereoRenderer(World(sc), SMALL).render(0.0) for _ in range(2)]
     plain = StereoRenderer(World(load_scenario(str(_scenario_file(tmp_path, "")))),
                            SMALL).render(0.0)
