@@ -1,8 +1,9 @@
 """Stereo depth on the cyclopean view: rectification, disparity, confidence, (θ, φ, ρ̂, σρ).
 
-The IMPEP stereovision unit (seed 000, "Egocentric Depth Mapping Using Stereovision"; seed
-001 §3; seed 002 §4.2) yields a disparity map with a confidence λ ∈ [0, 1] per pixel and
-refers it to the cyclopean view, the egocentric frame {E} midway between the cameras:
+The IMPEP stereovision unit (Ferreira, Lobo and Dias, "Bayesian real-time perception
+algorithms on GPU", J. Real-Time Image Processing 2011) yields a disparity map with a
+confidence λ ∈ [0, 1] per pixel and refers it to the cyclopean view, the egocentric frame {E}
+midway between the cameras:
 
     [1 0 0   0] [u_l − δ/2]   [WX]
     [0 1 0   0] [v_l      ] = [WY]        (u, v relative to the principal point)
@@ -10,7 +11,7 @@ refers it to the cyclopean view, the egocentric frame {E} midway between the cam
     [0 0 1/b 0] [1        ]   [W ]
 
 so X = b (u_l − c_x − δ/2)/δ, Y = b (v_l − c_y)/δ, Z = f b/δ in the rectified camera's axes
-(x right, y down, z forward) with the origin at the cyclopean point. Seed 000 then writes
+(x right, y down, z forward) with the origin at the cyclopean point. The IMPEP papers write
 θ = 2 arctan(X / 2f), φ = 2 arctan(Y / 2f) with X, Y the cyclopean image coordinates (px),
 which agrees with the pinhole's arctan(X / f) to first order; here the exact angles of the
 reprojected point are used, in impep's {E} convention (:mod:`impep.geometry`: X left, Y up,
@@ -19,12 +20,15 @@ Z forward), i.e.
     X_E = −X, Y_E = −Y, Z_E = Z,   θ = atan2(X_E, Z_E) (positive left),
     φ = atan2(Y_E, √(X_E² + Z_E²)) (positive up),   ρ̂ = √(X² + Y² + Z²),
 
-and σρ = σmin / λ (seed 000, eq. (2) of "Stereovision Calibration"). {E} is taken to be the
+and σρ = σmin / λ, σmin the rig's smallest depth error, as the vision sensor model of
+Yguel, Aycard and Laugier (2006) takes it (the coarse-to-fine matcher predicts σρ per pixel
+instead, :func:`depth_from_disparity`). {E} is taken to be the
 rectified left camera's frame moved to the cyclopean point (the rectification rotation R1 of
 a well-built head is a fraction of a degree).
 
-Disparity: OpenCV's StereoSGBM (Hirschmüller 2008) on the left image, checked left-right (as
-the seed's GPU matcher did, 002 §4.2) either by SGBM itself on its cost volume (the default)
+Disparity: OpenCV's StereoSGBM (Hirschmüller, "Stereo processing by semiglobal matching and
+mutual information", IEEE TPAMI 2008) on the left image, checked left-right (as the IMPEP GPU
+matcher did, Ferreira, Lobo and Dias 2011) either by SGBM itself on its cost volume (the default)
 or by matching the right image too (``cv2.ximgproc.createRightMatcher``) and comparing the
 two maps (``StereoRig.lr_check = "maps"``); the disparities are refined against
 SGBM's pixel locking (:func:`refine_subpixel`); the left-right residual, the matching
@@ -51,6 +55,9 @@ import numpy as np
 #: disparity error (px) assumed for a rig built with :meth:`StereoRig.from_rectified`, whose
 #: σmin was not measured: about what SGBM's sub-pixel fit achieves on a textured surface.
 ASSUMED_SIGMA_DISPARITY_PX = 0.25
+#: the same for the coarse-to-fine matcher: the predicted error of its best pixels
+#: (:data:`impep.vision.coarse_to_fine.SIGMA_MODEL`), so that λ = 1 stays the rig's best
+ASSUMED_SIGMA_DISPARITY_C2F_PX = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,7 +71,7 @@ class StereoRig:
     Raw cameras (all None when the images come rectified): K1, D1, R1, P1 for the left and
     K2, D2, R2, P2 for the right camera, as ``cv2.stereoRectify`` gives them.
 
-    Sensor model: ``sigma_min`` (m), the smallest depth error of the rig (seed 000), measured
+    Sensor model: ``sigma_min`` (m), the smallest depth error of the rig, measured
     by ``impep-calibrate stereo``. Pipeline: depths searched in [``min_depth``,
     ``max_depth``] (m); ``scale`` the matcher's image scale (0.5 or 1); ``block_size`` the
     SGBM window (odd px); ``min_confidence`` below which a pixel gets no depth; ``refine`` the
@@ -72,7 +79,12 @@ class StereoRig:
     left-right consistency: ``"sgbm"`` (the default) uses SGBM's own check on its cost
     volume (pass or fail only), ``"maps"`` matches the right image too and compares the two
     maps (a residual in px for λ, at 1.4× the CPU time; the vision benchmark found the two
-    equally accurate, with λ ranking the errors alike).
+    equally accurate, with λ ranking the errors alike); ``matcher`` ``"coarse"`` (SGBM at
+    ``scale``, refined and interpolated) or ``"c2f"`` (SGBM at ``scale``, then a census band
+    search at full resolution, :mod:`impep.vision.coarse_to_fine`; its λ and σρ come from a
+    predicted disparity error and ``min_confidence`` does not apply). ``sigma_assumed``:
+    σmin was not given but assumed (``ASSUMED_SIGMA_DISPARITY_PX``, or
+    ``ASSUMED_SIGMA_DISPARITY_C2F_PX`` for c2f, at ``min_depth``).
 
     A rig caches its rectification maps and matchers (built on first use): use one rig per
     thread (``with_settings()`` makes a fresh copy).
@@ -86,6 +98,7 @@ class StereoRig:
     height: int
     doff: float = 0.0
     sigma_min: float = 0.0
+    sigma_min_range_m: float = 0.0
     min_depth: float = 0.9
     max_depth: float = 4.5
     scale: float = 0.5
@@ -93,6 +106,7 @@ class StereoRig:
     min_confidence: float = 0.05
     refine: bool = True
     lr_check: str = "sgbm"
+    matcher: str = "coarse"
     K1: np.ndarray | None = field(default=None, repr=False)
     D1: np.ndarray | None = field(default=None, repr=False)
     R1: np.ndarray | None = field(default=None, repr=False)
@@ -102,6 +116,8 @@ class StereoRig:
     R2: np.ndarray | None = field(default=None, repr=False)
     P2: np.ndarray | None = field(default=None, repr=False)
     source: str = ""
+    #: True when σmin was not measured but assumed (see ASSUMED_SIGMA_DISPARITY_PX)
+    sigma_assumed: bool = field(default=False, repr=False)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -118,13 +134,18 @@ class StereoRig:
                   (0 <= self.min_confidence < 1,
                    f"min_confidence must be in [0, 1[, got {self.min_confidence}"),
                   (self.lr_check in ("maps", "sgbm"),
-                   f"lr_check must be 'maps' or 'sgbm', got {self.lr_check!r}")]
+                   f"lr_check must be 'maps' or 'sgbm', got {self.lr_check!r}"),
+                  (self.matcher in ("c2f", "coarse"),
+                   f"matcher must be 'c2f' or 'coarse', got {self.matcher!r}")]
         for ok, msg in checks:
             if not ok:
                 raise ValueError(msg)
         if self.sigma_min == 0:
-            object.__setattr__(self, "sigma_min", self.min_depth ** 2
-                               * ASSUMED_SIGMA_DISPARITY_PX / (self.focal_px * self.baseline_m))
+            assumed = (ASSUMED_SIGMA_DISPARITY_C2F_PX if self.matcher == "c2f"
+                       else ASSUMED_SIGMA_DISPARITY_PX)
+            object.__setattr__(self, "sigma_min", self.min_depth ** 2 * assumed
+                               / (self.focal_px * self.baseline_m))
+            object.__setattr__(self, "sigma_assumed", True)
 
     # -- construction
     @classmethod
@@ -166,7 +187,9 @@ class StereoRig:
             values = dict(focal_px=P1[0, 0], baseline_m=abs(P2[0, 3] / P2[0, 0]),
                           cx=P1[0, 2], cy=P1[1, 2], width=int(num("image_width")),
                           height=int(num("image_height")), doff=P2[0, 2] - P1[0, 2],
-                          sigma_min=num("sigma_min_m", 0.0), K1=mat("K1"), D1=mat("D1"),
+                          sigma_min=num("sigma_min_m", 0.0),
+                          sigma_min_range_m=num("sigma_min_range_m", 0.0), K1=mat("K1"),
+                          D1=mat("D1"),
                           R1=mat("R1"), P1=P1, K2=mat("K2"), D2=mat("D2"), R2=mat("R2"),
                           P2=P2, source=str(p))
         finally:
@@ -175,8 +198,23 @@ class StereoRig:
         return cls(**values)
 
     def with_settings(self, **kw: Any) -> "StereoRig":
-        """A copy with other pipeline settings (``scale``, ``min_depth`` …)."""
+        """A copy with other pipeline settings (``scale``, ``min_depth`` …). A σmin that was
+        assumed, not measured, is assumed again for another ``matcher``."""
+        if "sigma_min" in kw:
+            kw["sigma_assumed"] = False
+        elif self.sigma_assumed and kw.get("matcher", self.matcher) != self.matcher:
+            kw["sigma_min"] = 0.0
         return replace(self, _cache={}, **kw)
+
+    @property
+    def sigma_disparity_px(self) -> float:
+        """The disparity error (px) that σmin stands for, at ``sigma_min_range_m``."""
+        return self.sigma_min * self.focal_px * self.baseline_m / self.sigma_range_m ** 2
+
+    @property
+    def sigma_range_m(self) -> float:
+        """The distance (m) at which σmin holds (the calibration's, else ``min_depth``)."""
+        return self.sigma_min_range_m if self.sigma_min_range_m > 0 else self.min_depth
 
     # -- geometry
     @property
@@ -277,12 +315,17 @@ class Disparity:
     NaN where none; confidence (h, w) float32 λ ∈ [0, 1] (0 where no disparity);
     lr_error (h, w) float32 px, the left-right residual at the matcher's scale. (h, w) is
     the full image (H, W) unless ``scale`` < 1: then the matcher's grid, whose pixel i sits
-    at full-resolution coordinate (i + ½)/scale − ½."""
+    at full-resolution coordinate (i + ½)/scale − ½. The coarse-to-fine matcher adds
+    ``features`` (its :class:`impep.vision.coarse_to_fine.FineMatch`) and ``sigma_px``
+    (h, w) float32, the predicted disparity error (px), from which the depth's λ and σρ
+    come (:func:`depth_from_disparity`)."""
 
     disparity: np.ndarray
     confidence: np.ndarray
     lr_error: np.ndarray
     scale: float = 1.0
+    features: Any = field(default=None, repr=False)
+    sigma_px: np.ndarray | None = field(default=None, repr=False)
 
 
 #: λ's scales: left-right residual (px at the matcher's scale) and the residual beyond
@@ -363,7 +406,8 @@ def confidence(lr_error: np.ndarray | None, image: np.ndarray, disparity: np.nda
                residual: np.ndarray | None = None) -> np.ndarray:
     """λ ∈ [0, 1] per pixel: the product of four factors, each in [0, 1].
 
-    * left-right consistency (seed 002 §4.2): exp(−e² / 2σ²), e the residual between the
+    * left-right consistency (Hu & Mordohai, "A quantitative evaluation of confidence
+      measures for stereo vision", IEEE TPAMI 2012): exp(−e² / 2σ²), e the residual between the
       left map and the right map read at the matched pixel (σ = ``LR_SIGMA_PX``); 1 when
       ``lr_error`` is None (SGBM's own check, pass or fail, already refused the rest);
     * matching residual: exp(−r / r0), r from :func:`match_residual` (r0 =
@@ -533,7 +577,7 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
 
 @dataclass(frozen=True, eq=False)
 class CyclopeanDepth:
-    """Per-pixel lines of sight and depths on the cyclopean view (DESIGN §8).
+    """Per-pixel lines of sight and depths on the cyclopean view.
 
     All arrays (H, W) on the rectified left image's pixel grid; NaN where there is no depth:
     theta, phi (rad) the direction in {E} (θ positive left, φ positive up); rho (m) the
@@ -563,7 +607,7 @@ class CyclopeanDepth:
 
 def cyclopean_points(u: np.ndarray, v: np.ndarray, disparity: np.ndarray, rig: StereoRig
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The seed's reprojection: (X, Y, Z) in {E} (m) of rectified-left pixels (u, v) with
+    """The cyclopean reprojection: (X, Y, Z) in {E} (m) of rectified-left pixels (u, v) with
     disparity δ (px, full resolution). Any broadcastable shapes."""
     delta = np.asarray(disparity, np.float32) + np.float32(rig.doff)
     b = np.float32(rig.baseline_m)
@@ -585,6 +629,11 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
     to the full image: the same numbers as reprojecting the interpolated disparity, to
     first order, for a quarter of the work. ``full_resolution=False`` keeps them on the
     matcher's grid.
+
+    σρ = σmin/λ, unless the map carries a predicted disparity error ``disp.sigma_px``
+    (σ̂δ, px): then the pixel's relative depth error σ̂δ/δ, floored at the rig's σmin/ρref
+    (ρref = :attr:`StereoRig.sigma_range_m`), gives λ = (σmin/ρref) / (σ̂δ/δ) and
+    σρ = ρ σ̂δ/δ, so that σρ = σmin/λ still holds at ρref.
     """
     tick = time.perf_counter()
     h, w = disp.disparity.shape
@@ -593,11 +642,16 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
     v = (np.arange(h, dtype=np.float32)[:, None] + np.float32(0.5)) * k - np.float32(0.5)
     # the same geometry as cyclopean_points, in one pass (stereo_kernels.reproject)
     theta, phi, rho, sigma, d, lam = (np.empty((h, w), np.float32) for _ in range(6))
+    by_sigma = disp.sigma_px is not None
+    # a predicted disparity error has screened the pixels already (coarse_to_fine.MAX_SIGMA_PX)
+    min_conf = 1e-6 if by_sigma else max(rig.min_confidence, 1e-6)
     _kernels().reproject(np.asarray(disp.disparity, np.float32),
                          np.asarray(disp.confidence, np.float32), u[0], v[:, 0],
-                         max(rig.min_confidence, 1e-6), rig.doff, rig.cx, rig.cy,
-                         rig.focal_px, rig.baseline_m, rig.sigma_min, theta, phi, rho, sigma,
-                         d, lam)
+                         min_conf, rig.doff, rig.cx, rig.cy, rig.focal_px, rig.baseline_m,
+                         rig.sigma_min,
+                         np.asarray(disp.sigma_px if by_sigma else np.zeros((1, 1)),
+                                    np.float32), by_sigma, rig.sigma_range_m, theta, phi,
+                         rho, sigma, d, lam)
     bad = ~np.isfinite(rho)
     if disp.scale != 1 and full_resolution:
         # bilinear among the valid neighbours (normalised interpolation): a full-resolution
@@ -633,6 +687,13 @@ def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig, *,
     """
     timings: dict[str, float] = {}
     tick = time.perf_counter()
+    if rig.matcher == "c2f" and rig.scale != 1:
+        disp = coarse_to_fine_disparity(left, right, rig, timings)
+        if not full_resolution:
+            disp = _to_matcher_grid(disp, rig)
+        out = depth_from_disparity(disp, rig, timings, full_resolution=full_resolution)
+        timings["total_ms"] = (time.perf_counter() - tick) * 1e3
+        return out
     small_l, small_r = rig.rectify_for_matching(left, right)
     timings["rectify_ms"] = (time.perf_counter() - tick) * 1e3
     disp = compute_disparity(small_l, small_r, rig, timings, full_resolution=False,
@@ -640,3 +701,62 @@ def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig, *,
     out = depth_from_disparity(disp, rig, timings, full_resolution=full_resolution)
     timings["total_ms"] = (time.perf_counter() - tick) * 1e3
     return out
+
+
+def _to_matcher_grid(disp: Disparity, rig: StereoRig) -> Disparity:
+    """A full-resolution disparity and λ area-averaged over their valid pixels to the
+    matcher's grid (a cell keeps a disparity when half its pixels have one)."""
+    import cv2
+    size = rig.matcher_size
+    h, w = disp.disparity.shape
+    if rig.scale == 0.5 and size == (w // 2, h // 2):
+        d, lam, sig = (np.empty((size[1], size[0]), np.float32) for _ in range(3))
+        _kernels().halve_valid(disp.disparity, disp.confidence, disp.sigma_px, d, lam, sig)
+        return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig)
+    valid = np.isfinite(disp.disparity)
+    m = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_AREA)
+    dz = cv2.resize(np.where(valid, disp.disparity, np.float32(0.0)), size,
+                    interpolation=cv2.INTER_AREA)
+    lz = cv2.resize(np.where(valid, disp.confidence, np.float32(0.0)), size,
+                    interpolation=cv2.INTER_AREA)
+    sz = cv2.resize(np.where(valid, disp.sigma_px, np.float32(0.0)), size,
+                    interpolation=cv2.INTER_AREA)
+    keep = m >= 0.5
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.where(keep, dz / m, np.float32(np.nan)).astype(np.float32)
+        lam = np.where(keep, lz / m, np.float32(0.0)).astype(np.float32)
+        sig = np.where(keep, sz / m, np.float32(np.nan)).astype(np.float32)
+    return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig)
+
+
+def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig,
+                             timings: dict[str, float] | None = None) -> Disparity:
+    """A raw pair (mono8 or BGR, (H, W[, 3])) → the full-resolution disparity and λ by
+    :mod:`impep.vision.coarse_to_fine`: SGM on the pair averaged to ``rig.scale``, a
+    census band search and smoothing at full resolution, and the predicted error's λ."""
+    import cv2
+    from impep.vision import coarse_to_fine as c2f
+    t0 = time.perf_counter()
+    _check_pair(left, right, rig)
+    L, R = rig.rectify(_mono8(left), _mono8(right))
+    size = rig.matcher_size
+    Ls = cv2.resize(L, size, interpolation=cv2.INTER_AREA)
+    Rs = c2f.match_histogram(cv2.resize(R, size, interpolation=cv2.INTER_AREA), Ls)
+    t1 = time.perf_counter()
+    m_left, _, lo = _matchers(rig.with_settings(lr_check="sgbm")) if rig.lr_check != "sgbm" \
+        else _matchers(rig)
+    pad = m_left.getNumDisparities()
+    raw = m_left.compute(cv2.copyMakeBorder(Ls, 0, 0, pad, 0, cv2.BORDER_REPLICATE),
+                         cv2.copyMakeBorder(Rs, 0, 0, pad, 0, cv2.BORDER_REPLICATE))[:, pad:]
+    coarse = np.empty(raw.shape, np.float32)
+    _kernels().valid_disparity(np.ascontiguousarray(raw), lo, lo + pad - 1, coarse)
+    t2 = time.perf_counter()
+    fm = c2f.fine_match(L, R, coarse, rig.scale)
+    t3 = time.perf_counter()
+    d, sig, lam = c2f.predicted_sigma(fm, rig.sigma_disparity_px)
+    if timings is not None:
+        timings["rectify_ms"] = (t1 - t0) * 1e3
+        timings["match_ms"] = (t2 - t1) * 1e3
+        timings["refine_ms"] = (t3 - t2) * 1e3
+        timings["confidence_ms"] = (time.perf_counter() - t3) * 1e3
+    return Disparity(d, lam, fm.spread, 1.0, features=fm, sigma_px=sig)
