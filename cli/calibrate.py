@@ -42,7 +42,7 @@ def add_stereo(sub: argparse._SubParsersAction) -> Body:
     p.add_argument("--timeout", type=float, default=300.0, metavar="S",
                    help="live: give up after S seconds (default 300)")
     p.add_argument("--seed", type=int, default=0, help="fake: seed of the pose script")
-    add_verbose(p)
+    add_verbose(p, sub=True)
     return run_stereo
 
 
@@ -97,9 +97,8 @@ def run_stereo(args: argparse.Namespace) -> int:
         raise UsageError(f"--views {n_views}: need at least 3 views")
     if not args.timeout > 0:
         raise UsageError(f"--timeout {args.timeout}: give a number of seconds > 0")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a directory")
+    from .common import check_out_dir
+    out = check_out_dir(args.out)
     board = Chessboard(sc.board_cols, sc.board_rows, sc.square)
     truth = None
     try:
@@ -134,6 +133,7 @@ SUBCOMMANDS: dict[str, Callable[[argparse._SubParsersAction], Body]] = {
 
 def build_parser() -> tuple[Parser, dict[str, Body]]:
     parser = Parser(prog="impep-calibrate", description="Calibrate the IMPEP rig.")
+    add_verbose(parser)      # before or after the subcommand
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
                                 parser_class=Parser)
     bodies = {name: add(sub) for name, add in SUBCOMMANDS.items()}

@@ -39,11 +39,13 @@ def add_binaural(sub: argparse._SubParsersAction) -> Body:
     p.add_argument("--report", action="store_true", help="draw PNG plots into DIR/report")
     p.add_argument("--keep-raw", action="store_true",
                    help="journal the recordings too (about 150 kB per measurement)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the stimuli (and the fake)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of the stimuli (and the fake); default 0 (a resumed sweep keeps "
+                        "the seed it started with)")
     p.add_argument("--plan", choices=["seed", "quick"], default=None,
                    help="with --fake: 'quick' is a 2 x 4 x 2 x 3 plan for a first try "
                         "(default: the rig file's plan, the seed's)")
-    add_verbose(p)
+    add_verbose(p, sub=True)
     return run
 
 
@@ -57,18 +59,32 @@ def _quick(rig):
 
 def run(args: argparse.Namespace) -> int:
     from impep.calibration.binaural import CalibrationUsageError, run_binaural
-    from impep.calibration.journal import JournalError
+    from impep.calibration.journal import JournalError, JournalFull
     from impep.config import RigConfig, load_rig
 
+    from .common import check_out_dir
+    if args.resume:
+        # a resumed sweep continues with the stimuli's seed it started with (the plan and
+        # the rig are checked against the journal's): a seed given is refused, not ignored
+        if args.seed is not None:
+            raise UsageError("--seed cannot change a sweep being resumed (it continues with "
+                             "the seed it started with): drop --seed, or start a new sweep "
+                             "in another --out")
+    seed = 0 if args.seed is None else args.seed
     rig = RigConfig() if args.fake else load_rig(args.config)
     if args.plan == "quick":
         if not args.fake:
             raise UsageError("--plan quick applies to --fake; set the plan in the rig file")
         rig = _quick(rig)
     sessions = None if not args.session else [s - 1 for s in args.session]
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a directory")
+    out = check_out_dir(args.out)
+    journal = out / "journal.sqlite"
+    if args.resume and not journal.is_file():
+        raise UsageError(f"--resume: no journal in {out} ({journal.name}); run without "
+                         f"--resume to start a sweep")
+    if not args.resume and journal.exists():
+        raise UsageError(f"{journal} already exists: continue it with --resume, or choose "
+                         f"another --out")
     from impep.drivers.registry import scheme_of
     simulated = args.fake or scheme_of(rig.devices.ptu) == scheme_of(rig.devices.audio) == "fake"
     live_sessions = len(rig.binaural_calibration.distances) if sessions is None else len(sessions)
@@ -97,7 +113,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         outcome = run_binaural(rig, fake=args.fake, out=out, resume=args.resume,
                                sessions=sessions, keep_raw=args.keep_raw, report=args.report,
-                               seed=args.seed, stop=stop, ask=None if simulated else ask)
+                               seed=seed, stop=stop, ask=None if simulated else ask)
+    except JournalFull as exc:      # at run time: what was journaled is kept
+        raise RunFailure(str(exc)) from None
     except JournalError as exc:
         raise UsageError(str(exc)) from None
     except CalibrationUsageError as exc:

@@ -1,9 +1,16 @@
 """``impep-run``: the rig's live tool.
 
     impep-run --fake [--scenario NAME] [--duration S] [--out DIR]   the live loop, simulated
+    impep-run --fake --config RIG.toml ...            the simulated rig with a rig file's grid,
+                                                      rates and calibration (devices ignored)
     impep-run --config RIG.toml [--duration S] [--out DIR]          the live loop on a head
     impep-run --check --fake | --config RIG.toml                    say what each device is
     impep-run --example-config > rig.toml                           the documented rig file
+    impep-run --build-kernels                         compile the loop's kernels (once)
+
+Every option and file is checked before a device opens or a kernel is built: ``--out`` and
+``--record`` must be writable with space free, the rig file, the scenario and the
+calibration files the rig names must load.
 """
 
 from __future__ import annotations
@@ -19,9 +26,13 @@ PROG = "impep-run"
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog=PROG, description="Run the IMPEP head: the BVM live loop with "
                                       "entropy-based active exploration, or a device check.")
-    src = p.add_mutually_exclusive_group()
-    src.add_argument("--fake", action="store_true", help="use the simulated rig")
-    src.add_argument("--config", metavar="RIG.toml", help="rig file naming the devices")
+    p.add_argument("--fake", action="store_true",
+                   help="use the simulated rig (with --config: the file's grid, rates and "
+                        "calibration, its devices not opened)")
+    p.add_argument("--config", metavar="RIG.toml", help="rig file naming the devices")
+    p.add_argument("--build-kernels", action="store_true",
+                   help="compile the live loop's kernels into numba's cache and exit (the "
+                        "first run does it otherwise; a few minutes, once)")
     p.add_argument("--scenario", metavar="NAME",
                    help="scenario of the simulated rig (with --fake); default from the rig file")
     p.add_argument("--check", action="store_true",
@@ -61,16 +72,39 @@ def _describe(info: dict[str, Any]) -> str:
     return ", ".join(f"{k} {v}" for k, v in info.items())
 
 
+def _world(rig, scenario: str | None, **kw):
+    """The simulated world of ``rig`` (``scenario`` or the rig's); a bad scenario is a
+    usage error naming it."""
+    from impep.fakes.sim.world import ScenarioError, World
+    try:
+        return World.for_rig(rig, scenario, **kw)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def check(rig, fake: bool, scenario: str | None, out: Callable[[str], None]) -> int:
-    """Open, describe and close each device. Returns the exit code."""
+    """Load the calibration files the rig names; open, describe and close each device.
+    Returns the exit code."""
     import impep.drivers as drivers
+    from impep.bvm.live.rig import RigError, load_calibration
     from impep.drivers.rig_devices import device_url, open_from_rig
 
+    try:
+        stereo_rig, table = load_calibration(rig, fake=fake)
+    except RigError as exc:
+        raise UsageError(str(exc)) from None
+    if stereo_rig is not None:
+        out(f"{'stereo calibration':9s} ok       {rig.cameras.calibration}: focal "
+            f"{stereo_rig.focal_px:.1f} px, baseline {stereo_rig.baseline_m * 1000:.1f} mm, "
+            f"{stereo_rig.width}x{stereo_rig.height}")
+    if table is not None:
+        out(f"{'binaural table':9s} ok       {rig.audio.calibration or 'the fake head table'}: "
+            f"{len(table.azimuths)} azimuths x {len(table.elevations)} elevations x "
+            f"{len(table.centre_freqs)} channels")
     urls = {kind: "fake://" if fake else device_url(rig, kind) for kind in drivers.KINDS}
     world = None
     if any(drivers.scheme_of(u) == "fake" for u in urls.values()):
-        from impep.fakes.sim.world import World
-        world = World.for_rig(rig, scenario)      # one world for every fake: one rig
+        world = _world(rig, scenario)      # one world for every fake: one rig
     failures = 0
     for kind, spec in drivers.KINDS.items():
         url = urls[kind]
@@ -98,6 +132,12 @@ def body(args: argparse.Namespace) -> int:
         from impep.config import example_rig_text
         sys.stdout.write(example_rig_text())
         return EXIT_OK
+    if args.build_kernels:
+        from impep.kernels_build import build, cache_dir
+        say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
+        say(f"{PROG}: building the compiled kernels into {cache_dir()}")
+        say(f"{PROG}: kernels built in {build(say):.0f} s")
+        return EXIT_OK
     rig = _load(args)
     if args.serve:
         from .serve import serve
@@ -105,6 +145,8 @@ def body(args: argparse.Namespace) -> int:
     if args.scenario and not args.fake:
         raise UsageError("--scenario applies to the simulated rig: add --fake")
     if args.check:
+        if not args.fake and not args.config:
+            raise UsageError("give --fake (the simulated rig) or --config RIG.toml to check")
         return check(rig, args.fake, args.scenario, print)
     if not args.fake and not args.config:
         raise UsageError("give --fake (the simulated rig) or --config RIG.toml")
@@ -134,7 +176,24 @@ def live(rig, args: argparse.Namespace) -> int:
         raise UsageError(f"--duration {args.duration}: give a number of seconds > 0")
     if args.rate is not None and not 0 < args.rate <= 100:
         raise UsageError(f"--rate {args.rate}: give a rate in ]0, 100] Hz")
+    if not args.snapshot_every > 0:
+        raise UsageError(f"--snapshot-every {args.snapshot_every}: give a number of seconds "
+                         f"> 0")
     speed = _speed(args.speed) if args.fake else 1.0
+    # everything a run writes, and reads, is checked before anything starts
+    from .common import check_out_dir, check_out_file
+    out = check_out_dir(args.out) if args.out else None
+    if args.record:
+        check_out_file(args.record, "--record")
+    if args.fake:
+        _world(rig, args.scenario)
+    from impep.bvm.live.rig import load_calibration
+    try:
+        load_calibration(rig, fake=args.fake)
+    except RigError as exc:
+        raise UsageError(str(exc)) from None
+    from impep.kernels_build import ensure_built
+    ensure_built(lambda line: print(line, file=sys.stderr, flush=True), PROG)
     record = None
     if args.record:
         from impep.bvm.live.recording import RecordingUnavailable, RerunRecording
@@ -154,7 +213,6 @@ def live(rig, args: argparse.Namespace) -> int:
         scenario = opened.world.scenario.name
         if duration is None:
             duration = opened.world.scenario.duration
-    out = Path(args.out) if args.out else None
     runtime = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
                       imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
                       out=out, status=lambda line: print(line, file=sys.stderr, flush=True),

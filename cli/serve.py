@@ -103,8 +103,8 @@ def open_devices(rig, kinds: list[str], fake: bool, scenario: str | None) -> dic
                          "to the local ports)")
     world = None
     if any(drivers.scheme_of(u) == "fake" for u in urls.values()):
-        from impep.fakes.sim.world import World
-        world = World.for_rig(rig, scenario)
+        from .run import _world
+        world = _world(rig, scenario)
     opened: dict[str, Any] = {}
     try:
         for kind in drivers.KINDS:

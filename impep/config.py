@@ -315,8 +315,13 @@ def load_rig(path: str | Path) -> RigConfig:
     except FileNotFoundError:
         raise ConfigError(f"{origin}: no such rig file (see rig.example.toml: "
                           f"impep-run --example-config)") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{origin}: is a directory; give the rig file (TOML)") from None
     except OSError as exc:
         raise ConfigError(f"{origin}: cannot read the rig file: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{origin}: not a rig file (binary, not UTF-8 TOML text); see "
+                          f"impep-run --example-config") from None
     return parse_rig(text, origin)
 
 

@@ -41,28 +41,50 @@ class SimClock(Clock):
     pace their output with :meth:`wait_until`, which blocks until someone else has advanced
     time. An emulator serving a blocking request of the controller (the PTU answering ``A``
     when its move ends) acts on the controller's behalf and advances time itself.
+
+    A clock made ``held`` stands at ``start`` until :meth:`release`: the world, its devices
+    and their streams can be set up (and the kernels loaded) without scripted time passing;
+    the live loop releases it when it starts. Until then a follower's wait waits (bounded
+    by its wall timeout) and a controller's sleep waits for the release.
     """
 
-    def __init__(self, rate: float = math.inf, start: float = 0.0) -> None:
+    def __init__(self, rate: float = math.inf, start: float = 0.0, held: bool = False) -> None:
         if not (rate > 0):
             raise ValueError(f"clock rate must be > 0 (inf for as fast as possible), got {rate}")
         self.rate = float(rate)
         self._t = float(start)
         self._wall0 = time.monotonic()
         self._cond = threading.Condition()
+        self._released = threading.Event()
+        if not held:
+            self._released.set()
 
     @property
     def fast(self) -> bool:
         return math.isinf(self.rate)
 
+    @property
+    def held(self) -> bool:
+        return not self._released.is_set()
+
+    def release(self) -> None:
+        """Start time (a no-op when it runs already): real time runs from ``start`` now."""
+        with self._cond:
+            if not self._released.is_set():
+                self._wall0 = time.monotonic()
+                self._released.set()
+                self._cond.notify_all()
+
     def now(self) -> float:
-        if self.fast:
+        if self.fast or not self._released.is_set():
             return self._t
         return self._t + (time.monotonic() - self._wall0) * self.rate
 
     def sleep(self, dt: float) -> None:
         if dt <= 0:
             return
+        if not self._released.is_set():
+            self._released.wait()
         if self.fast:
             with self._cond:
                 self._t += dt
@@ -80,6 +102,12 @@ class SimClock(Clock):
             super().advance_to(t)
 
     def wait_until(self, t: float, wall_timeout: float | None = None) -> bool:
+        if not self._released.is_set() and t > self._t:
+            t_wall = time.monotonic()
+            if not self._released.wait(wall_timeout):
+                return False
+            if wall_timeout is not None:
+                wall_timeout = max(0.0, wall_timeout - (time.monotonic() - t_wall))
         if not self.fast:
             return super().wait_until(t, wall_timeout)
         deadline = None if wall_timeout is None else time.monotonic() + wall_timeout
@@ -92,7 +120,8 @@ class SimClock(Clock):
         return True
 
     def __repr__(self) -> str:
-        return f"SimClock(rate={self.rate}, now={self.now():.6f})"
+        return (f"SimClock(rate={self.rate}, now={self.now():.6f}"
+                f"{', held' if self.held else ''})")
 
 
 # --------------------------------------------------------------------------------------------
@@ -264,8 +293,11 @@ class World:
 
     @classmethod
     def from_scenario(cls, name_or_path: str, *, rate: float = math.inf,
-                      seed: int | None = None, geometry: HeadGeometry | None = None) -> "World":
-        return cls(load_scenario(name_or_path), clock=SimClock(rate), seed=seed,
+                      seed: int | None = None, geometry: HeadGeometry | None = None,
+                      held: bool = False) -> "World":
+        """The world of a scenario; ``held``: its clock stands until released (the live
+        loop releases it when it starts)."""
+        return cls(load_scenario(name_or_path), clock=SimClock(rate, held=held), seed=seed,
                    geometry=geometry)
 
     @classmethod
@@ -300,7 +332,15 @@ def _scenario_text(name_or_path: str) -> tuple[str, str]:
     if path.suffix == ".toml" or path.exists():
         if not path.exists():
             raise ScenarioError(f"{path}: no such scenario file")
-        return path.read_text(), str(path)
+        if path.is_dir():
+            raise ScenarioError(f"{path}: is a directory; give a scenario .toml file")
+        try:
+            return path.read_text(), str(path)
+        except OSError as exc:
+            raise ScenarioError(f"{path}: cannot read the scenario ({exc.strerror})") from None
+        except UnicodeDecodeError:
+            raise ScenarioError(f"{path}: not a scenario (binary, not UTF-8 TOML text)"
+                                ) from None
     res = resources.files("impep.fakes") / "scenarios" / f"{name_or_path}.toml"
     if not res.is_file():
         raise ScenarioError(f"unknown scenario {name_or_path!r}; shipped scenarios: "
@@ -322,70 +362,136 @@ def _position(where: str, d: dict[str, Any]) -> np.ndarray:
     """``position = [x, y, z]`` (m, {W}) or ``azimuth``/``elevation`` (deg) + ``distance`` (m)."""
     if "position" in d:
         return _vec(f"{where}.position", d["position"])
-    try:
-        az, el, dist = (float(d["azimuth"]), float(d.get("elevation", 0.0)),
-                        float(d["distance"]))
-    except KeyError as exc:
+    missing = [k for k in ("azimuth", "distance") if k not in d]
+    if missing:
         raise ScenarioError(f"{where}: give position = [x, y, z] or azimuth, elevation and "
-                            f"distance (missing {exc.args[0]})") from None
+                            f"distance (missing {missing[0]})")
+    az, el, dist = (_num(where, d, "azimuth", 0.0), _num(where, d, "elevation", 0.0),
+                    _num(where, d, "distance", 1.0))
     if dist <= 0:
         raise ScenarioError(f"{where}.distance must be > 0 m, got {dist}")
     p = spherical_to_cartesian(dist, math.radians(az), math.radians(el))
-    return p + _vec(f"{where}.height", [0.0, float(d.get("height", 0.0)), 0.0])
+    return p + np.array([0.0, _num(where, d, "height", 0.0), 0.0])
 
 
 _SHAPES = {"box", "sphere", "cylinder", "plane"}
 _SIGNALS = {"speech", "noise", "tone", "silence"}
+#: the keys each table of a scenario file may hold (a typo is an error, not a default)
+_KEYS = {
+    "scenario": {"name", "description", "duration", "seed", "pan", "tilt"},
+    "object": {"name", "shape", "position", "azimuth", "elevation", "distance", "height",
+               "size", "velocity", "normal", "texture", "texture_scale", "albedo", "seed"},
+    "source": {"name", "signal", "position", "azimuth", "elevation", "distance", "height",
+               "level_db", "active", "attached_to", "offset", "frequency", "seed"},
+}
+
+
+def _keys(where: str, table: Any, kind: str) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where} must be a table ([{kind}] or [[{kind}]]), got "
+                            f"{table!r}")
+    unknown = sorted(set(table) - _KEYS[kind])
+    if unknown:
+        raise ScenarioError(f"{where}: unknown key {unknown[0]!r}; keys of [{kind}] are "
+                            f"{', '.join(sorted(_KEYS[kind]))}")
+    return table
+
+
+def _num(where: str, d: dict[str, Any], key: str, default: float) -> float:
+    v = d.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ScenarioError(f"{where}.{key} = {v!r} must be a finite number")
+    return float(v)
+
+
+def _int(where: str, d: dict[str, Any], key: str, default: int) -> int:
+    v = d.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ScenarioError(f"{where}.{key} = {v!r} must be an integer")
+    return v
+
+
+def _str(where: str, d: dict[str, Any], key: str, default: str | None) -> str | None:
+    v = d.get(key, default)
+    if v is not None and not isinstance(v, str):
+        raise ScenarioError(f"{where}.{key} = {v!r} must be a string")
+    return v
+
+
+def _tables(origin: str, doc: dict[str, Any], kind: str) -> list[dict[str, Any]]:
+    v = doc.get(kind, [])
+    if not isinstance(v, list):
+        raise ScenarioError(f"{origin}: {kind} must be an array of tables ([[{kind}]])")
+    return [_keys(f"{origin}: {kind}[{i}]", t, kind) for i, t in enumerate(v)]
 
 
 def load_scenario(name_or_path: str) -> Scenario:
-    """Read a scenario by shipped name (``two_speakers``) or path to a ``.toml`` file."""
+    """Read a scenario by shipped name (``two_speakers``) or path to a ``.toml`` file.
+    :class:`ScenarioError` naming the file and the key when it cannot be used."""
     text, origin = _scenario_text(name_or_path)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{origin}: not valid TOML: {exc}") from None
-    head = doc.get("scenario", {})
-    seed = int(head.get("seed", 0))
+    unknown = sorted(set(doc) - set(_KEYS))
+    if unknown:
+        raise ScenarioError(f"{origin}: unknown table [{unknown[0]}]; a scenario has "
+                            f"[scenario], [[object]] and [[source]]")
+    top = f"{origin}: scenario"
+    head = _keys(top, doc.get("scenario", {}), "scenario")
+    seed = _int(top, head, "seed", 0)
+    duration = _num(top, head, "duration", 30.0)
+    if not duration > 0:
+        raise ScenarioError(f"{top}.duration = {duration:g} must be > 0 s")
     objects = []
-    for i, o in enumerate(doc.get("object", [])):
+    for i, o in enumerate(_tables(origin, doc, "object")):
         where = f"{origin}: object[{i}]"
-        shape = o.get("shape", "box")
+        shape = _str(where, o, "shape", "box")
         if shape not in _SHAPES:
             raise ScenarioError(f"{where}.shape = {shape!r}; allowed: {', '.join(sorted(_SHAPES))}")
         size = _vec(f"{where}.size", o.get("size", [0.5, 0.5, 0.5]))
         if np.any(size <= 0):
             raise ScenarioError(f"{where}.size must be > 0 m in every axis, got {size.tolist()}")
         objects.append(SceneObject(
-            name=o.get("name", f"object{i}"), shape=shape, position=_position(where, o),
-            size=size, velocity=_vec(f"{where}.velocity", o.get("velocity", [0, 0, 0])),
+            name=_str(where, o, "name", f"object{i}"), shape=shape,
+            position=_position(where, o), size=size,
+            velocity=_vec(f"{where}.velocity", o.get("velocity", [0, 0, 0])),
             normal=_vec(f"{where}.normal", o.get("normal", [0, 0, -1])),
-            texture=o.get("texture", "noise"), texture_scale=float(o.get("texture_scale", 0.02)),
-            albedo=float(o.get("albedo", 0.6)), seed=int(o.get("seed", seed * 1000 + i))))
+            texture=_str(where, o, "texture", "noise"),
+            texture_scale=_num(where, o, "texture_scale", 0.02),
+            albedo=_num(where, o, "albedo", 0.6), seed=_int(where, o, "seed", seed * 1000 + i)))
     names = {o.name for o in objects}
     sources = []
-    for i, s in enumerate(doc.get("source", [])):
+    for i, s in enumerate(_tables(origin, doc, "source")):
         where = f"{origin}: source[{i}]"
-        signal = s.get("signal", "speech")
+        signal = _str(where, s, "signal", "speech")
         if signal not in _SIGNALS:
             raise ScenarioError(f"{where}.signal = {signal!r}; allowed: "
                                 f"{', '.join(sorted(_SIGNALS))}")
-        attached = s.get("attached_to")
+        attached = _str(where, s, "attached_to", None)
         if attached is not None and attached not in names:
             raise ScenarioError(f"{where}.attached_to = {attached!r} names no object; objects: "
                                 f"{', '.join(sorted(names)) or 'none'}")
         pos = np.zeros(3) if attached else _position(where, s)
-        active = tuple((float(a), float(b)) for a, b in s.get("active", []))
+        spans = s.get("active", [])
+        if not isinstance(spans, list) or not all(
+                isinstance(x, list) and len(x) == 2 and all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in x)
+                for x in spans):
+            raise ScenarioError(f"{where}.active = {spans!r} must be a list of [start, end] "
+                                f"pairs of seconds")
+        active = tuple((float(a), float(b)) for a, b in spans)
         if any(b <= a for a, b in active):
             raise ScenarioError(f"{where}.active: each interval must be [start, end] with "
                                 f"end > start, got {s.get('active')}")
         sources.append(SoundSource(
-            name=s.get("name", f"source{i}"), position=pos, signal=signal,
-            level_db=float(s.get("level_db", 65.0)), active=active, attached_to=attached,
+            name=_str(where, s, "name", f"source{i}"), position=pos, signal=signal,
+            level_db=_num(where, s, "level_db", 65.0), active=active, attached_to=attached,
             offset=_vec(f"{where}.offset", s.get("offset", [0, 0, 0])),
-            frequency=float(s.get("frequency", 1000.0)), seed=int(s.get("seed", seed * 1000 + i))))
-    return Scenario(name=head.get("name", Path(origin).stem), description=head.get(
-        "description", ""), duration=float(head.get("duration", 30.0)), seed=seed,
-        pan0=math.radians(float(head.get("pan", 0.0))),
-        tilt0=math.radians(float(head.get("tilt", 0.0))),
-        objects=tuple(objects), sources=tuple(sources), source_path=origin)
+            frequency=_num(where, s, "frequency", 1000.0),
+            seed=_int(where, s, "seed", seed * 1000 + i)))
+    return Scenario(name=_str(top, head, "name", Path(origin).stem),
+                    description=_str(top, head, "description", ""), duration=duration,
+                    seed=seed, pan0=math.radians(_num(top, head, "pan", 0.0)),
+                    tilt0=math.radians(_num(top, head, "tilt", 0.0)),
+                    objects=tuple(objects), sources=tuple(sources), source_path=origin)

@@ -18,9 +18,12 @@ occupancy        (n, nθ, nφ) float16  P(O = 1) per cell, egocentric ({E} at ti
 
 from __future__ import annotations
 
+import errno
 import json
 import math
+import os
 from pathlib import Path
+from typing import Any, Callable, IO
 
 import numpy as np
 
@@ -30,28 +33,95 @@ FORMAT = "impep-bvm-snapshot"
 VERSION = 1
 
 
+class OutputError(OSError):
+    """A result that could not be written; the message is the one line to show (a full disk
+    says so and what to do)."""
+
+    @classmethod
+    def of(cls, exc: OSError, path: Path | str) -> "OutputError":
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            return cls(exc.errno, f"no space left on {path}: free space or choose another "
+                                  f"--out")
+        return cls(exc.errno, f"cannot write {path}: {exc.strerror or exc}")
+
+    def __str__(self) -> str:
+        return str(self.strerror)
+
+
+def write_atomic(path: Path, write: Callable[[IO[bytes]], None]) -> Path:
+    """``write(file)`` to a temporary file beside ``path``, then rename it over ``path``: a
+    reader, a kill or a full disk sees the old file or the new one, never half of one. A
+    failed write leaves no temporary file and raises :class:`OutputError`."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    try:
+        with open(tmp, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise OutputError.of(exc, path) from None
+    return path
+
+
+def write_json(path: Path, doc: Any) -> Path:
+    """``doc`` as indented JSON to ``path``, atomically (:func:`write_atomic`)."""
+    data = json.dumps(doc, indent=2).encode()
+    return write_atomic(path, lambda fh: fh.write(data))
+
+
 def save_snapshot(path: Path, occ: np.ndarray, grid, t: float, pan: float, tilt: float,
                   gaze_tilt: float | None = None) -> Path:
+    """Write a snapshot (the module's format) atomically; ``t`` in seconds since the run's
+    start."""
     g = {k: float(getattr(grid, k)) for k in ("rho_min", "rho_max", "dtheta", "dphi",
                                                 "theta_min", "theta_max", "phi_min", "phi_max")}
     g["n"] = int(grid.n)
     head = {"format": FORMAT, "version": VERSION, "t": float(t), "pan": float(pan),
             "tilt": float(tilt), "gaze_tilt": float(tilt if gaze_tilt is None else gaze_tilt),
             "grid": g}
-    tmp = Path(str(path) + ".part")
-    with open(tmp, "wb") as fh:
-        np.savez_compressed(fh, header=np.array(json.dumps(head)),
-                            occupancy=occ.astype(np.float16))
-    tmp.replace(path)
-    return path
+    occ16 = occ.astype(np.float16)
+    return write_atomic(path, lambda fh: np.savez_compressed(
+        fh, header=np.array(json.dumps(head)), occupancy=occ16))
+
+
+class SnapshotError(ValueError):
+    """A snapshot file that cannot be read; the message names it and says why."""
 
 
 def load_snapshot(path: Path) -> tuple[dict, np.ndarray]:
-    with np.load(path, allow_pickle=False) as z:
-        head = json.loads(str(z["header"]))
-        if head.get("format") != FORMAT:
-            raise ValueError(f"{path}: not an impep BVM snapshot")
-        return head, z["occupancy"].astype(np.float32)
+    """(header, occupancy (n, nθ, nφ) float32) of a snapshot; :class:`SnapshotError` naming
+    the file when it is not one (missing, truncated, another file, another format)."""
+    import zipfile
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if not hasattr(z, "files") or not {"header", "occupancy"} <= set(z.files):
+                raise SnapshotError(f"{path}: not an impep BVM snapshot (an .npz with header "
+                                    f"and occupancy)")
+            head = json.loads(str(z["header"]))
+            occ = z["occupancy"].astype(np.float32)
+    except SnapshotError:
+        raise
+    except FileNotFoundError:
+        raise SnapshotError(f"{path}: no such snapshot") from None
+    except OSError as exc:
+        raise SnapshotError(f"{path}: cannot read the snapshot: {exc.strerror or exc}") from None
+    except (ValueError, EOFError, KeyError, zipfile.BadZipFile, AttributeError) as exc:
+        raise SnapshotError(f"{path}: not a readable impep BVM snapshot (truncated or another "
+                            f"file: {type(exc).__name__})") from None
+    if not isinstance(head, dict) or head.get("format") != FORMAT:
+        raise SnapshotError(f"{path}: not an impep BVM snapshot (header format "
+                            f"{head.get('format') if isinstance(head, dict) else head!r})")
+    if head.get("version") != VERSION or occ.ndim != 3:
+        raise SnapshotError(f"{path}: snapshot version {head.get('version')} with a "
+                            f"{occ.ndim}-d map; this impep reads version {VERSION}, 3-d")
+    return head, occ
 
 
 def save_picture(path: Path, occ: np.ndarray, grid, threshold: float, pan: float,
@@ -91,6 +161,7 @@ def save_picture(path: Path, occ: np.ndarray, grid, threshold: float, pan: float
     fig.suptitle(f"BVM cells with P(O=1) > {threshold:g}  {title}  gaze pan "
                  f"{math.degrees(pan):.1f}°, tilt {math.degrees(gaze_tilt):.1f}°")
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    try:
+        return write_atomic(path, lambda fh: fig.savefig(fh, dpi=80, format="png"))
+    finally:
+        plt.close(fig)

@@ -123,7 +123,9 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
             raise CalibrationUsageError(f"session {s + 1} does not exist: the plan has "
                                         f"{len(plan.distances)} distance(s)")
     out.mkdir(parents=True, exist_ok=True)
-    journal = Journal(out / "journal.sqlite", plan, _rig_identity(rig, fake), create=not resume)
+    journal = Journal(out / "journal.sqlite", plan, _rig_identity(rig, fake), create=not resume,
+                      seed=seed)
+    seed = journal.seed if journal.seed is not None else seed   # a resumed sweep keeps its own
     devices = None
     outcome = BinauralOutcome(False, 0, plan.size)
     try:

@@ -38,7 +38,8 @@ from impep.geometry import HeadGeometry
 
 from .binaural_plan import Measurement, SweepPlan, source_in_head, stimulus
 from .cue_worker import CueWorker
-from .journal import Journal, Record, decode_raw, encode_raw, from_pcm, to_pcm
+from .journal import (Journal, JournalError, JournalFull, Record, decode_raw, encode_raw,
+                      from_pcm, to_pcm)
 
 #: seconds reserved in the schedule for the move to a new cell (the longest move of a PTU-46
 #: across the seed's plan from anywhere takes under 2.5 s at its default speed)
@@ -66,6 +67,9 @@ class Progress:
     warnings as they happen, a summary. On a terminal the bar redraws in place; otherwise a
     line is written every ``every_s`` seconds."""
 
+    #: the measured rate is over the measurements of the last WINDOW_S seconds
+    WINDOW_S = 60.0
+
     def __init__(self, plan: SweepPlan, total: int, done: int, stream: TextIO | None = None,
                  every_s: float = 10.0) -> None:
         self.plan = plan
@@ -78,19 +82,42 @@ class Progress:
         self.t0 = time.monotonic()
         self._last = -math.inf
         self._line = ""
+        # (wall time, measurements done) of recent updates: the rate is measured between
+        # measurements, never from the start (opening the devices, loading the kernels and
+        # the first measurement's pipeline are not the sweep's pace)
+        self._marks: deque[tuple[float, int]] = deque()
+
+    #: the rate is said once this many measurements, or MIN_SPAN_S seconds, are measured
+    #: (fewer could be one burst of the cue workers' results)
+    MIN_COUNT = 8
+    MIN_SPAN_S = 5.0
+
+    def rate(self) -> float | None:
+        """Measurements per wall second over the recent ones; None until enough are in."""
+        if len(self._marks) < 2:
+            return None
+        (t0, n0), (t1, n1) = self._marks[0], self._marks[-1]
+        if t1 <= t0 or (n1 - n0 < self.MIN_COUNT and t1 - t0 < self.MIN_SPAN_S):
+            return None
+        return (n1 - n0) / (t1 - t0)
 
     def _eta(self) -> str:
-        rate = (self.done - self.done0) / max(time.monotonic() - self.t0, 1e-9)
+        rate = self.rate()
         left = self.total - self.done
-        wall = left / rate if rate > 0 else math.inf
         unit = self.plan.estimated_seconds(left)
-        return f"{rate:6.1f} meas/s  ETA {_hms(wall)} (at the unit's pace {_hms(unit)})"
+        if rate is None:
+            return f"  rate: measuring  ETA {_hms(unit)} at the unit's pace"
+        return f"{rate:6.1f} meas/s  ETA {_hms(left / rate)} (at the unit's pace {_hms(unit)})"
 
     def update(self, m: Measurement, tau: float) -> None:
         self.done += 1
         now = time.monotonic()
-        if not self.tty and now - self._last < self.every_s and self.done < self.total:
-            return
+        self._marks.append((now, self.done))
+        while len(self._marks) > 2 and now - self._marks[0][0] > self.WINDOW_S:
+            self._marks.popleft()
+        if not self.tty and self.done < self.total and (
+                now - self._last < self.every_s or self.rate() is None):
+            return       # a line in a log says a measured rate, or waits for one
         self._last = now
         frac = self.done / max(self.total, 1)
         bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
@@ -230,21 +257,24 @@ class BinauralSweep:
     def _commit(self, record: Record) -> None:
         try:
             self.journal.commit(record)
-        except sqlite3.OperationalError as exc:
+        except (sqlite3.OperationalError, JournalError) as exc:
             self._raise_journal(exc)
 
     def _raise_journal(self, exc: Exception) -> None:
-        full = "full" in str(exc).lower()
-        raise SweepStopped(("the disk is full" if full else f"the journal cannot be written "
-                            f"({exc})") + f": {self.journal.count()} measurements are kept in "
-                           f"{self.journal.path}; free space and run again with --resume"
-                           ) from None
+        if isinstance(exc, JournalFull):   # says so, with what is kept
+            raise SweepStopped(str(exc)) from None
+        raise SweepStopped(f"the journal cannot be written ({exc}): {self.journal.count()} "
+                           f"measurements are kept in {self.journal.path}; run again with "
+                           f"--resume") from None
 
     def _complete(self, m: Measurement, c, result: SweepResult) -> bool:
         """Journal the cues of a recorded measurement; False when nobody heard the stimulus
         (the measurement is discarded, to be measured again)."""
         if not c.active:
-            self.journal.discard(m.index)
+            try:
+                self.journal.discard(m.index)
+            except JournalError as exc:
+                self._raise_journal(exc)
             self._warn(result, f"the microphones did not hear the stimulus at measurement "
                                f"{m.index}: it will be measured again")
             result.retries += 1
@@ -254,7 +284,7 @@ class BinauralSweep:
             # lost to a kill, it is extracted again from the recording on resume)
             self.journal.complete(m.index, float(c.tau), np.asarray(c.ild, float),
                                   np.asarray(c.coherence, float), self.keep_raw, defer=True)
-        except sqlite3.OperationalError as exc:
+        except (sqlite3.OperationalError, JournalError) as exc:
             self._raise_journal(exc)
         result.measured += 1
         result.total_done += 1
@@ -359,9 +389,10 @@ class BinauralSweep:
             worker.close()
             try:
                 self.journal.flush()
-            except sqlite3.OperationalError as exc:
+            except (sqlite3.OperationalError, JournalError) as exc:
                 if result.stopped is None:
-                    result.stopped = f"the journal could not be written: {exc}"
+                    result.stopped = str(exc) if isinstance(exc, JournalFull) else \
+                        f"the journal could not be written: {exc}"
             result.wall_s = time.monotonic() - t0_wall
             result.clock_s = self.clock.now() - t0_clock
         return result

@@ -273,7 +273,22 @@ class BinauralTable:
     @classmethod
     def load(cls, path: str | Path) -> "BinauralTable":
         """Read a table written by :meth:`save`; :class:`BinauralTableError` if it is not one."""
+        import zipfile
+
         p = Path(path)
+        try:
+            with open(p, "rb") as fh:
+                magic = fh.read(4)
+        except FileNotFoundError:
+            raise BinauralTableError(f"{p}: no such binaural table (run impep-calibrate "
+                                     f"binaural, or set audio.calibration)") from None
+        except OSError as exc:
+            raise BinauralTableError(f"{p}: cannot read the binaural table "
+                                     f"({exc.strerror or exc})") from None
+        if magic != b"PK\x03\x04":
+            raise BinauralTableError(f"{p}: not a readable binaural table (not an .npz "
+                                     f"file; impep-calibrate binaural writes "
+                                     f"binaural_table.npz)")
         try:
             with np.load(p, allow_pickle=False) as z:
                 if "header" not in z:
@@ -284,10 +299,14 @@ class BinauralTable:
         except FileNotFoundError:
             raise BinauralTableError(f"{p}: no such binaural table (run impep-calibrate "
                                      f"binaural, or set audio.calibration)") from None
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
             if isinstance(exc, BinauralTableError):
                 raise
-            raise BinauralTableError(f"{p}: not a readable .npz binaural table ({exc})") from None
+            raise BinauralTableError(f"{p}: not a readable .npz binaural table (truncated or "
+                                     f"damaged: {type(exc).__name__}); write it again with "
+                                     f"impep-calibrate binaural") from None
+        if not isinstance(head, dict):
+            raise BinauralTableError(f"{p}: not an impep binaural table (bad header)")
         if head.get("format") != FORMAT:
             raise BinauralTableError(f"{p}: format {head.get('format')!r} is not {FORMAT!r}")
         if head.get("version") != VERSION:
@@ -298,5 +317,5 @@ class BinauralTable:
         try:
             return cls(**arrays, quadrant=bool(head.get("quadrant", True)),
                        meta=dict(head.get("meta", {})))
-        except BinauralTableError as exc:
+        except (BinauralTableError, ValueError, TypeError) as exc:
             raise BinauralTableError(f"{p}: {exc}") from None

@@ -29,7 +29,9 @@ Schema (version 1)::
 
 from __future__ import annotations
 
+import errno
 import json
+import shutil
 import sqlite3
 import time
 import zlib
@@ -58,6 +60,30 @@ CREATE TABLE IF NOT EXISTS events(t_wall REAL, level TEXT, message TEXT);
 
 class JournalError(Exception):
     """A journal that cannot be used; the message says why and what to do."""
+
+
+class JournalFull(JournalError):
+    """The journal's disk is full: what was committed before is kept."""
+
+
+def _disk_full(exc: BaseException, path: Path) -> bool:
+    """``exc`` (from SQLite or the OS) means no space is left where ``path`` lives."""
+    if isinstance(exc, OSError):
+        return exc.errno in (errno.ENOSPC, errno.EDQUOT)
+    code = getattr(exc, "sqlite_errorcode", None)
+    if code == sqlite3.SQLITE_FULL or "disk is full" in str(exc):
+        return True
+    # a failed write of the WAL can surface as an I/O error: the free space decides
+    if code is not None and code & 0xFF == sqlite3.SQLITE_IOERR:
+        try:
+            return shutil.disk_usage(path.parent).free < (1 << 20)
+        except OSError:
+            return False
+    return False
+
+
+def no_space_message(path: Path, kept: str = "") -> str:
+    return f"no space left on {path}: free space or choose another --out{kept}"
 
 
 @dataclass(frozen=True)
@@ -105,9 +131,11 @@ def decode_raw(blob: bytes) -> np.ndarray:
 class Journal:
     """Open (``create=True``: new) a journal file for a plan and a rig description."""
 
-    def __init__(self, path: str | Path, plan: SweepPlan, rig: dict, *, create: bool) -> None:
+    def __init__(self, path: str | Path, plan: SweepPlan, rig: dict, *, create: bool,
+                 seed: int | None = None) -> None:
         self.path = Path(path)
         self.plan = plan
+        self.seed = seed       # the stimuli's seed; a resumed journal's own (meta "seed")
         if create and self.path.exists():
             raise JournalError(f"{self.path} already exists: continue it with --resume, or "
                                f"choose another --out")
@@ -122,14 +150,22 @@ class Journal:
             self.db.execute("PRAGMA journal_mode=WAL")
             self.db.execute("PRAGMA synchronous=FULL")
             self.db.executescript(_SCHEMA)
-        except sqlite3.DatabaseError as exc:
+        except (sqlite3.DatabaseError, OSError) as exc:
+            if _disk_full(exc, self.path):
+                raise JournalFull(no_space_message(self.path)) from None
             raise JournalError(f"{self.path} is not a usable journal ({exc}); it may be "
                                f"truncated or another file: move it aside and start again, "
                                f"or restore it from a backup") from None
         if create:
-            self._write_meta(rig)
+            try:
+                self._write_meta(rig)
+            except sqlite3.Error as exc:
+                raise self._failure(exc) from None
         else:
             self._check_meta(rig)
+            stored = self.meta().get("seed")
+            if stored is not None:
+                self.seed = int(stored)
 
     # ------------------------------------------------------------------ header checks
     def _check_header(self) -> None:
@@ -144,6 +180,8 @@ class Journal:
                 "plan": json.dumps(self.plan.as_dict(), sort_keys=True),
                 "plan_fingerprint": self.plan.fingerprint(),
                 "rig": json.dumps(rig, sort_keys=True), "created": time.strftime("%FT%T%z")}
+        if self.seed is not None:
+            rows["seed"] = str(int(self.seed))
         with self.db:
             self.db.execute("BEGIN")
             self.db.executemany("INSERT INTO meta VALUES (?, ?)", rows.items())
@@ -190,15 +228,35 @@ class Journal:
         """The deferred completions and ``statements`` in one transaction (on disk when it
         returns: synchronous=FULL)."""
         todo = self._deferred + statements
-        self.db.execute("BEGIN IMMEDIATE")
         try:
+            self.db.execute("BEGIN IMMEDIATE")
             for sql, args in todo:
                 self.db.execute(sql, args)
             self.db.execute("COMMIT")
-        except BaseException:
-            self.db.execute("ROLLBACK")
+        except BaseException as exc:
+            # SQLite rolls back by itself on a full disk: a second rollback would fail and
+            # hide the cause
+            if self.db.in_transaction:
+                try:
+                    self.db.execute("ROLLBACK")
+                except sqlite3.Error:
+                    pass
+            if isinstance(exc, sqlite3.Error):
+                raise self._failure(exc) from None
             raise
         self._deferred = []
+
+    def _failure(self, exc: sqlite3.Error) -> JournalError:
+        """The one-line error for a failed write (a full disk said as such)."""
+        if _disk_full(exc, self.path):
+            try:
+                n = self.count()
+            except sqlite3.Error:
+                n = None
+            kept = "" if n is None else (f"; the {n} measurements journaled so far are kept "
+                                         f"(continue with --resume)")
+            return JournalFull(no_space_message(self.path, kept))
+        return JournalError(f"{self.path}: cannot write the journal ({exc})")
 
     def complete(self, index: int, tau: float, ild: np.ndarray, coherence: np.ndarray,
                  keep_raw: bool, defer: bool = False) -> None:
@@ -281,7 +339,7 @@ class Journal:
     def close(self) -> None:
         try:
             self.flush()
-        except sqlite3.Error:
+        except (sqlite3.Error, JournalError):
             pass
         try:
             self.db.close()

@@ -53,6 +53,10 @@ import numpy as np
 ASSUMED_SIGMA_DISPARITY_PX = 0.25
 
 
+class CalibrationFileError(ValueError):
+    """A stereo calibration file that cannot be used; the message names it and says why."""
+
+
 @dataclass(frozen=True, eq=False)
 class StereoRig:
     """A calibrated, rectified stereo pair and the settings of its depth pipeline.
@@ -143,23 +147,53 @@ class StereoRig:
         if p.is_dir():
             p = p / "stereo.yaml"
         if not p.is_file():
-            raise FileNotFoundError(f"{p}: no stereo calibration there (write one with "
-                                    f"impep-calibrate stereo --out DIR)")
-        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+            raise CalibrationFileError(f"{p}: no stereo calibration there (write one with "
+                                       f"impep-calibrate stereo --out DIR)")
+        try:
+            head = p.read_bytes()[:4096]
+        except OSError as exc:
+            raise CalibrationFileError(f"{p}: cannot read the stereo calibration "
+                                       f"({exc.strerror})") from None
+        if not head.lstrip().startswith(b"%YAML") or b"\0" in head:
+            raise CalibrationFileError(f"{p}: not a stereo calibration (an OpenCV YAML file "
+                                       f"starting with %YAML, as impep-calibrate stereo "
+                                       f"writes)")
+        try:   # OpenCV raises cv2.error, or SystemError from its binding, on a bad file
+            fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+            opened = fs.isOpened()
+        except (cv2.error, SystemError) as exc:
+            why = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            raise CalibrationFileError(f"{p}: not a readable OpenCV YAML file ({why[:120]})"
+                                       ) from None
+        if not opened:
+            raise CalibrationFileError(f"{p}: OpenCV cannot open it as a stereo calibration")
+        shapes = {"K1": (3, 3), "K2": (3, 3), "R1": (3, 3), "R2": (3, 3), "P1": (3, 4),
+                  "P2": (3, 4)}
         try:
             def mat(name: str) -> np.ndarray:
-                m = fs.getNode(name).mat()
+                node = fs.getNode(name)
+                m = None if node.empty() or not node.isMap() else node.mat()
                 if m is None:
-                    raise ValueError(f"{p}: the calibration has no {name}; write it again "
-                                     f"with impep-calibrate stereo")
-                return np.asarray(m, float)
+                    raise CalibrationFileError(f"{p}: the calibration has no matrix {name}; "
+                                               f"write it again with impep-calibrate stereo")
+                m = np.asarray(m, float)
+                want = shapes.get(name)
+                if (want is not None and m.shape != want) or not np.all(np.isfinite(m)) \
+                        or (want is None and m.size not in (4, 5, 8, 12, 14)):
+                    raise CalibrationFileError(
+                        f"{p}: {name} is a {'x'.join(map(str, m.shape))} matrix"
+                        + (f"; expected {want[0]}x{want[1]} finite numbers" if want else
+                           "; expected 4, 5, 8, 12 or 14 distortion coefficients"))
+                return m
 
             def num(name: str, default: float | None = None) -> float:
                 node = fs.getNode(name)
                 if node.empty():
                     if default is None:
-                        raise ValueError(f"{p}: the calibration has no {name}")
+                        raise CalibrationFileError(f"{p}: the calibration has no {name}")
                     return default
+                if not node.isReal() and not node.isInt():
+                    raise CalibrationFileError(f"{p}: {name} must be a number")
                 return float(node.real())
 
             P1, P2 = mat("P1"), mat("P2")
@@ -169,10 +203,21 @@ class StereoRig:
                           sigma_min=num("sigma_min_m", 0.0), K1=mat("K1"), D1=mat("D1"),
                           R1=mat("R1"), P1=P1, K2=mat("K2"), D2=mat("D2"), R2=mat("R2"),
                           P2=P2, source=str(p))
+        except (cv2.error, SystemError) as exc:
+            why = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+            raise CalibrationFileError(f"{p}: not a readable stereo calibration "
+                                       f"({why[:120]})") from None
         finally:
             fs.release()
+        if not (values["width"] > 0 and values["height"] > 0 and values["focal_px"] > 0
+                and values["baseline_m"] > 0):
+            raise CalibrationFileError(f"{p}: image_width, image_height, the focal length and "
+                                       f"the baseline must be > 0")
         values.update(kw)
-        return cls(**values)
+        try:
+            return cls(**values)
+        except ValueError as exc:
+            raise CalibrationFileError(f"{p}: {exc}") from None
 
     def with_settings(self, **kw: Any) -> "StereoRig":
         """A copy with other pipeline settings (``scale``, ``min_depth`` …)."""

@@ -53,6 +53,7 @@ from .objects import FoundObject, ObjectTrack, find_objects
 from .readers import CueBuffer, InertialState, LatestFrame, Reader
 from .slots import next_slot
 from .summary import LATE_START_NOTICE_MS, RunSummary
+from ..snapshot import OutputError, write_json
 
 log = logging.getLogger("impep.bvm.live")
 
@@ -155,6 +156,9 @@ class Runtime:
         self._threads: tuple[int | None, int | None] = (None, None)   # (loop, depth): run()
         self._depth_shift = 0           # θ cells the map turned since the depth job's step
         self._slot_due: float | None = None   # real time: the clock time of this step's slot
+        self._t0 = self.clock.now()     # the run's start (its outputs' time base): run()
+        self._wall0 = time.monotonic()
+        self._out_broken = False        # a write to ``out`` failed: nothing more is tried
 
     # ------------------------------------------------------------------ readers
     def _start_readers(self) -> None:
@@ -301,7 +305,7 @@ class Runtime:
         if target is None:
             return
         self.ptu.move_to(target[0], target[1], wait=False)
-        self.summary.gaze.append([round(t, 3), round(math.degrees(target[0]), 2),
+        self.summary.gaze.append([round(t - self._t0, 3), round(math.degrees(target[0]), 2),
                                   round(math.degrees(target[1]), 2)])
 
     # ------------------------------------------------------------------ the loop
@@ -363,6 +367,11 @@ class Runtime:
         self._entropy = float("nan")
         self._occupancy = None
         self._heard = 0
+        if self.out is not None:
+            try:
+                self.out.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise OutputError.of(exc, self.out) from None
         self.warm_up()
         from .depth_worker import ParallelThreads, thread_counts
         self._threads = thread_counts(self.rig.runtime.split_cores, throughput_bound=self.fast) \
@@ -378,16 +387,23 @@ class Runtime:
 
     def _run(self, duration: float | None) -> RunSummary:
         s = self.summary
-        self._start_readers()
-        if not self.fast:
-            self._await_first_frame()
         # what the set-up made (modules, kernels, devices, the map) leaves the cyclic
         # collector's reach before the clock starts: no full collection inside a step
         gc.collect()
         gc.freeze()
+        # a simulated world stood still while the rig opened and the kernels loaded: its
+        # scripted time starts with the loop
+        release = getattr(self.clock, "release", None)
+        if release is not None:
+            release()
+        self._start_readers()
+        if not self.fast:
+            self._await_first_frame()
         t_start = self.clock.now()
+        self._t0 = t_start
         wall0 = time.monotonic()
         pace = _Pace(t_start)
+        self._pace, self._wall0 = pace, wall0
         try:
             while not self.stop_event.is_set():
                 t_due = self._next_slot(pace)
@@ -413,6 +429,10 @@ class Runtime:
         except DeviceError as exc:
             s.stopped = f"device failed: {exc}"
             s.failed = True
+        except OutputError as exc:
+            s.stopped = str(exc)
+            s.failed = True
+            self._out_broken = True
         except KeyboardInterrupt:
             s.stopped = "interrupted"
         finally:
@@ -467,7 +487,12 @@ class Runtime:
             self.track_objects(now - pace.t_start)
             pace.last_objects = now
         if self.out is not None and now - pace.last_snapshot >= self.snapshot_every:
+            # the map and the summary so far, each replaced atomically: a kill or a full
+            # disk later keeps both as they were now
             self.write_snapshot(now)
+            self._fill_summary(pace.step_times, pace.start_lateness)
+            write_json(self.out / "summary.json",
+                       dict(self.summary.__dict__, stopped="running: the run so far"))
             pace.last_snapshot = now
         if self.status and time.monotonic() - pace.last_status >= 1.0:
             pace.last_status = time.monotonic()
@@ -511,19 +536,11 @@ class Runtime:
                 f"H {self._entropy:.3f}  heard {self._heard}")
 
     # ------------------------------------------------------------------ ending
-    def _finish(self, t_start: float, wall0: float, step_times: list[float],
-                start_lateness: list[float]) -> None:
+    def _fill_summary(self, step_times: list[float], start_lateness: list[float]) -> None:
+        """The summary's figures of the run until now."""
         s = self.summary
-        for r in self.readers:
-            r.stop()
-        if self.depth_worker is not None:
-            self.depth_worker.close()
-        try:
-            self.ptu.halt()
-        except DeviceError as exc:
-            log.warning("could not halt the PTU: %s", exc)
-        s.duration_s = round(self.clock.now() - t_start, 3)
-        s.wall_s = round(time.monotonic() - wall0, 3)
+        s.duration_s = round(self.clock.now() - self._t0, 3)
+        s.wall_s = round(time.monotonic() - self._wall0, 3)
         if len(step_times) > 1:
             d = np.diff(step_times)
             s.rate_hz = round(float(len(d) / (step_times[-1] - step_times[0])), 3)
@@ -539,6 +556,21 @@ class Runtime:
         s.stage_ms = {n: {"mean": round(float(np.mean(v)), 3),
                           "p95": round(float(np.percentile(v, 95)), 3)}
                       for n, v in self._stage.items() if v}
+        s.objects = [dict(tr.__dict__) for tr in sorted(self.tracks,
+                                                        key=lambda tr: tr.first_seen_s)]
+
+    def _finish(self, t_start: float, wall0: float, step_times: list[float],
+                start_lateness: list[float]) -> None:
+        s = self.summary
+        for r in self.readers:
+            r.stop()
+        if self.depth_worker is not None:
+            self.depth_worker.close()
+        try:
+            self.ptu.halt()
+        except DeviceError as exc:
+            log.warning("could not halt the PTU: %s", exc)
+        self._fill_summary(step_times, start_lateness)
         self._entropy = self.mean_entropy()
         s.mean_entropy = round(float(self._entropy), 5) if math.isfinite(self._entropy) else 0.0
         now = self.track_objects(self.clock.now() - t_start)
@@ -546,10 +578,13 @@ class Runtime:
         s.objects = [tr.__dict__ for tr in sorted(self.tracks, key=lambda tr: tr.first_seen_s)]
         for r in self.readers:
             r.join(timeout=2.0)
-        if self.out is not None:
-            self.write_snapshot(self.clock.now(), final=True)
-            (self.out / "summary.json").write_text(json.dumps(s.__dict__, indent=2))
-            self.draw_pictures()
+        if self.out is not None and not self._out_broken:
+            try:
+                self.write_snapshot(self.clock.now(), final=True)
+                write_json(self.out / "summary.json", s.__dict__)
+                self.draw_pictures()
+            except OutputError as exc:   # what was written before stays
+                s.stopped, s.failed = str(exc), True
 
     def write_snapshot(self, t: float, final: bool = False) -> None:
         """The map now to ``map_<t>s.npz`` (a few ms); its picture is drawn at the end of
@@ -557,8 +592,8 @@ class Runtime:
         step), except the final one, drawn now."""
         from impep.bvm.snapshot import save_picture, save_snapshot
 
-        self.out.mkdir(parents=True, exist_ok=True)
-        name = "map_final" if final else f"map_{t:08.2f}s"
+        t = t - self._t0          # every output: seconds since the run's start
+        name = "map_final" if final else f"map_{t:07.2f}s"
         occ = self.filter.occupancy()
         path = save_snapshot(self.out / f"{name}.npz", occ, self.grid, t, self._pan, 0.0,
                              gaze_tilt=self._tilt)

@@ -45,39 +45,78 @@ def fake_cue_table_path() -> Path:
     return Path(str(resources.files("impep.fakes") / "data" / "binaural_table_fake.npz"))
 
 
+def load_calibration(rig, *, fake: bool):
+    """(stereo rig or None, binaural table or None) from the calibration files ``rig``
+    names (the fake's own table when ``fake`` and none is named); :class:`RigError` naming
+    the key and the file when one cannot be used. Opens no device."""
+    from impep.calibration.binaural_table import BinauralTable, BinauralTableError
+    from impep.vision.stereo import CalibrationFileError, StereoRig
+
+    stereo_rig = table = None
+    if rig.cameras.calibration:
+        try:
+            stereo_rig = StereoRig.load(rig.cameras.calibration)
+        except CalibrationFileError as exc:
+            raise RigError(f"{rig.source}: cameras.calibration: {exc}") from None
+    path = Path(rig.audio.calibration) if rig.audio.calibration else \
+        (fake_cue_table_path() if fake else None)
+    if path is not None:
+        try:
+            table = BinauralTable.load(path)
+        except BinauralTableError as exc:
+            raise RigError(f"{rig.source}: audio.calibration: {exc}" if rig.audio.calibration
+                           else str(exc)) from None
+    return stereo_rig, table
+
+
 def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
              seed: int | None = None) -> OpenRig:
     """Open the devices of ``rig`` (or the simulated rig). ``rate``: the simulated clock's
-    speed (1 real time, ``math.inf`` as fast as possible)."""
-    from impep.calibration.binaural_table import BinauralTable, BinauralTableError
+    speed (1 real time, ``math.inf`` as fast as possible).
+
+    The calibration files are read first (a bad one is refused before any device opens).
+    With ``fake`` the rig file's devices are not opened (the simulated rig's are; a note
+    says so), and its grid, rates, head geometry and calibration files are used. A simulated
+    world in real time is returned held: its clock starts when the live loop releases it."""
+    import math
+
     from impep.drivers import NotSupported, scheme_of
     from impep.drivers.rig_devices import open_from_rig
 
-    opened = OpenRig(ptu=None, stereo=None)
+    if not fake and any(scheme_of(u) == "fake" for u in (rig.devices.ptu, rig.devices.stereo)):
+        raise RigError(f"{rig.source}: devices.ptu/devices.stereo are fake://: run the "
+                       f"simulated rig with --fake (one simulated world; the file's grid, "
+                       f"rates and calibration are used), or set them to real ports")
+    stereo_rig, table = load_calibration(rig, fake=fake)
+    opened = OpenRig(ptu=None, stereo=None, stereo_rig=stereo_rig, cue_table=table)
     try:
         if fake:
-            from impep.fakes.sim.world import World
-            world = World.from_scenario(scenario or rig.devices.scenario, rate=rate,
-                                        geometry=rig.head_geometry(), seed=seed)
+            from impep.fakes.sim.world import ScenarioError, World
+            real = {k: getattr(rig.devices, k) for k in ("ptu", "stereo", "audio", "imu")
+                    if scheme_of(getattr(rig.devices, k)) != "fake"}
+            if real:
+                opened.notes.append(
+                    f"--fake: the simulated rig's devices are used; {rig.source}'s "
+                    + ", ".join(f"devices.{k} = {v!r}" for k, v in real.items())
+                    + " not opened")
+            try:
+                world = World.from_scenario(scenario or rig.devices.scenario, rate=rate,
+                                            geometry=rig.head_geometry(), seed=seed,
+                                            held=not math.isinf(rate))
+            except ScenarioError as exc:
+                raise RigError(str(exc)) from None
             opened.world = world
             # the loop drives the simulated clock, not the cameras
             extra = {"stereo": {"advance_clock": False}}
             for kind in ("ptu", "stereo", "audio", "imu"):
                 setattr(opened, kind, open_from_rig(rig, kind, url="fake://", world=world,
                                                     **extra.get(kind, {})))
-            opened.stereo_rig = opened.stereo.true_rig()
-            table_path = Path(rig.audio.calibration) if rig.audio.calibration else \
-                fake_cue_table_path()
+            if opened.stereo_rig is None:
+                opened.stereo_rig = opened.stereo.true_rig()
         else:
-            if any(scheme_of(u) == "fake" for u in (rig.devices.ptu, rig.devices.stereo)):
-                raise RigError(f"{rig.source}: the live loop on fake devices is --fake (one "
-                               f"simulated world); set devices.* to real ports for a real run")
             for kind in ("ptu", "stereo", "audio", "imu"):
                 setattr(opened, kind, open_from_rig(rig, kind))
-            if rig.cameras.calibration:
-                from impep.vision import StereoRig
-                opened.stereo_rig = StereoRig.load(rig.cameras.calibration)
-            else:
+            if opened.stereo_rig is None:
                 try:   # a served simulated pair knows its own rig; real cameras do not
                     opened.stereo_rig = opened.stereo.true_rig()
                 except NotSupported:
@@ -86,16 +125,9 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
                                    f"wrote") from None
                 opened.notes.append("cameras.calibration is empty: using the simulated "
                                     "cameras' own rig")
-            table_path = Path(rig.audio.calibration) if rig.audio.calibration else None
-            if table_path is None:
+            if opened.cue_table is None:
                 opened.notes.append("no binaural table (audio.calibration): audition off")
-        if table_path is not None:
-            try:
-                opened.cue_table = BinauralTable.load(table_path)
-            except BinauralTableError as exc:
-                raise RigError(str(exc)) from None
         return opened
     except BaseException:
         opened.close()
         raise
-
