@@ -172,29 +172,117 @@ def exercise(rig=None) -> None:
     from impep.bvm.live import Runtime, open_rig
     from impep.config import RigConfig
 
+    import tempfile
+
     rig = rig or RigConfig()
     opened = open_rig(rig, fake=True, scenario="two_speakers", rate=math.inf)
     try:
-        rt = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
-                     imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
-                     scenario="two_speakers")
-        rt.run(0.5)
+        with tempfile.TemporaryDirectory(prefix="impep-kernels-") as out:
+            # with status lines, objects and snapshots: every path a run takes
+            rt = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
+                         imu=opened.imu, stereo_rig=opened.stereo_rig,
+                         cue_table=opened.cue_table, scenario="two_speakers",
+                         out=Path(out), status=lambda line: None, snapshot_every=1.0)
+            rt.run(2.0)
     finally:
         opened.close()
 
 
-def build(say: Callable[[str], None] = print, rig=None) -> float:
+def exercise_sensors(rig=None) -> None:
+    """The kernels :func:`exercise` calls after the map's, called directly in the opposite
+    order: the simulators' renderers, the inertial filter, the cochlea, the auditory model,
+    the depth pipeline and the vision model. A second process runs this while the first
+    compiles the map's filter (the longest single kernel), so on two cores the build takes
+    about the filter's time; whatever it has not cached yet when the first process gets
+    there, the first compiles itself (a cache is never wrong, only missed)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from impep.audition import CueStream
+    from impep.bvm import AuditoryModel, Grid, VisionModel
+    from impep.bvm.live import open_rig
+    from impep.config import RigConfig
+    from impep.inertial import VestibularFilter
+    from impep.vision.stereo import StereoRig, cyclopean_depth
+
+    rig = rig or RigConfig()
+    opened = open_rig(rig, fake=True, scenario="two_speakers", rate=math.inf)
+    try:
+        clock = opened.world.clock
+        clock.advance_to(0.5)
+        frame = opened.stereo.grab(2.0)
+        frame.left                                            # rendered on first read
+        block = opened.audio.read_block(int(rig.audio.block), 2.0)
+        imu = [opened.imu.read(2.0) for _ in range(3)]
+        filt = VestibularFilter(n_particles=rig.inertial.n_particles, seed=rig.inertial.seed)
+        filt.initialise(np.asarray(imu[0].acc, float))
+        for s in imu[1:]:
+            filt.update(np.asarray(s.gyr, float), np.asarray(s.acc, float), 0.01)
+        CueStream(opened.audio.samplerate).push(block.data, block.t)
+        grid = Grid.from_config(rig.bvm)
+        table = opened.cue_table
+        if table is not None:
+            audition = AuditoryModel(grid, table)
+            m = len(table.centre_freqs)
+            audition.loglik(SimpleNamespace(tau=0.0, ild=np.zeros(m), active=True))
+            z = np.zeros(grid.shape, np.float32)
+            audition.add_capped(z.copy(), z.copy(), z, z, z, 0.5, 0.2)
+        r = opened.stereo_rig
+        small = StereoRig.from_rectified(r.focal_px / 8, r.baseline_m, 40.0, 30.0, 80, 60,
+                                         lr_check=r.lr_check, refine=r.refine)
+        flat = np.full((60, 80), 128, np.uint8)
+        VisionModel(grid, prior=rig.bvm.prior_occupancy).loglik(
+            cyclopean_depth(flat, flat, small, full_resolution=False))
+    finally:
+        opened.close()
+
+
+def _helper(say: Callable[[str], None]):
+    """Start :func:`exercise_sensors` in a second process when there is a second core;
+    its progress lines go to ``say``. Returns a function that waits for it."""
+    import subprocess
+
+    if (os.cpu_count() or 1) < 2:
+        return lambda: None
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "impep.kernels_build", "--sensors"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    except OSError:
+        return lambda: None
+
+    def forward() -> None:
+        for line in proc.stderr:
+            if line.strip():
+                say("  (second process)" + line.rstrip()[1:])
+    t = threading.Thread(target=forward, daemon=True, name="kernel-build-helper")
+    t.start()
+
+    def wait() -> None:
+        try:
+            proc.wait(timeout=600)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        t.join(1.0)
+    return wait
+
+
+def build(say: Callable[[str], None] = print, rig=None, parallel: bool = True) -> float:
     """Compile (or load) every kernel a live run uses and stamp the cache. Returns the
-    seconds it took."""
+    seconds it took. ``parallel``: a second process compiles the sensors' kernels
+    meanwhile (:func:`exercise_sensors`)."""
     progress = _Progress(say)
     stop = _listen(progress)
     beat_stop = threading.Event()
     beat = threading.Thread(target=progress.heartbeat, args=(beat_stop,), daemon=True,
                             name="kernel-build-progress")
     beat.start()
+    wait_helper = _helper(say) if parallel else (lambda: None)
     try:
         exercise(rig)
     finally:
+        wait_helper()
         beat_stop.set()
         beat.join(1.0)
         if stop is not None:
@@ -233,7 +321,19 @@ def main(argv: list[str] | None = None) -> int:
                                             "cache (once per machine and source version).")
     p.add_argument("--check", action="store_true",
                    help="only say which kernels are not built (exit 1 if any)")
+    p.add_argument("--sensors", action="store_true",
+                   help="only the sensors' and simulators' kernels (the build's second "
+                        "process)")
     args = p.parse_args(argv)
+    if args.sensors:
+        progress = _Progress(lambda line: print(line, file=sys.stderr, flush=True))
+        stop = _listen(progress)
+        try:
+            exercise_sensors()
+        finally:
+            if stop is not None:
+                stop()
+        return 0
     if args.check:
         todo = missing()
         print("no build stamped yet" if todo is None else "\n".join(todo) if todo else

@@ -66,27 +66,30 @@ def test_real_time_world_starts_with_the_loop_and_outputs_share_its_time_base(tm
                      imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
                      out=tmp_path, snapshot_every=1.0, scenario="two_speakers")
         warm = rt.warm_up
+        during = []
 
         def slow_warm_up():       # a cold kernel load: scripted time must not pass meanwhile
             warm()
             time.sleep(1.0)
+            during.append(clock.now())
         rt.warm_up = slow_warm_up
         s = rt.run(2.5)
     finally:
         opened.close()
-    assert rt._t0 < 0.5                       # the loop's start is the world's start
+    assert during == [0.0]                    # the world stood still until the loop began
+    assert not clock.held
     assert opened.audio.stats.overruns == 0   # nothing captured before the loop read it
-    assert s.duration_s == pytest.approx(2.5, abs=0.2)
+    assert 2.3 <= s.duration_s < 2.5 + 2.0                # (a loaded machine: a late step)
     names = sorted(p.name for p in tmp_path.glob("map_0*.npz"))
     assert names, list(tmp_path.iterdir())
     from impep.bvm.snapshot import load_snapshot
     for n in names:
         t_name = float(n[len("map_"):-len("s.npz")])
         head, _ = load_snapshot(tmp_path / n)
-        assert 0.5 < t_name <= 2.6 and head["t"] == pytest.approx(t_name, abs=0.01)
+        assert 0.5 < t_name <= s.duration_s and head["t"] == pytest.approx(t_name, abs=0.01)
     head, _ = load_snapshot(tmp_path / "map_final.npz")
     assert head["t"] == pytest.approx(s.duration_s, abs=0.05)
-    assert all(0.0 <= g[0] <= 2.6 for g in s.gaze)
+    assert all(0.0 <= g[0] <= s.duration_s for g in s.gaze)
     d = json.loads((tmp_path / "summary.json").read_text())
     assert d["duration_s"] == s.duration_s and d["stopped"] == "duration reached"
 

@@ -325,10 +325,17 @@ class Runtime:
                             motion_mix=self.filter.motion_mix, prior=self.filter.prior,
                             frontier_threshold=self.filter.frontier_threshold)
         z = np.zeros(tiny.shape, np.float32)
+        from impep.bvm.exploration import Explorer
+        explorer = Explorer(tiny)
+        explorer.attach(f)
         f.step(z, z)
         f.marginals()
-        from impep.bvm.exploration import Explorer
-        Explorer(tiny).evaluate(f, full_entropy=False)
+        explorer.evaluate(f, full_entropy=False)
+        f.rotate_head(math.radians(50.0), 0.0)    # the occupancy of a turned map
+        f.occupancy()
+        f.fused_entropy = True                    # a status line's step
+        f.step(z, z)
+        explorer.evaluate(f, full_entropy=False)
         if self.audition is not None:
             m = len(self.audition.table.centre_freqs)
             self.audition.loglik(SimpleNamespace(tau=0.0, ild=np.zeros(m), active=True))
