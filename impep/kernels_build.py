@@ -36,9 +36,10 @@ KERNEL_MODULES = (
     "impep.fakes.sim.sphere_kernels",
 )
 STAMP = "impep-kernels.json"
-#: CPU seconds a cold build takes (measured with ``python -m impep.kernels_build`` after
-#: deleting the caches; the wall time grows with the machine's load)
-COLD_BUILD_CPU_S = 120
+#: CPU seconds a cold build takes, both processes together (measured with ``impep-run
+#: --build-kernels`` after deleting the caches: 189 s, the longer process ~110 s; the wall
+#: time grows with the machine's load)
+COLD_BUILD_CPU_S = 190
 STAMP_VERSION = 1
 
 
@@ -210,10 +211,12 @@ def exercise_sensors(rig=None) -> None:
     opened = open_rig(rig, fake=True, scenario="two_speakers", rate=math.inf)
     try:
         clock = opened.world.clock
-        clock.advance_to(0.5)
+        clock.advance_to(1.0)
         frame = opened.stereo.grab(2.0)
         frame.left                                            # rendered on first read
-        block = opened.audio.read_block(int(rig.audio.block), 2.0)
+        # (more than one of the cue stream's 50 ms buffers: the cochlea runs on each)
+        block = opened.audio.read_block(max(int(rig.audio.block),
+                                            int(0.2 * opened.audio.samplerate)), 2.0)
         imu = [opened.imu.read(2.0) for _ in range(3)]
         filt = VestibularFilter(n_particles=rig.inertial.n_particles, seed=rig.inertial.seed)
         filt.initialise(np.asarray(imu[0].acc, float))
@@ -310,7 +313,8 @@ def ensure_built(say: Callable[[str], None], prog: str = "impep") -> None:
         f"{len(todo)} compiled kernel{'s' * (len(todo) > 1)} whose source or numba changed"
     say(f"{prog}: building {what} before the run starts (once: numba caches them beside "
         f"the package, {cache_dir().parent.parent}; a cold build takes about "
-        f"{COLD_BUILD_CPU_S // 60} CPU-minutes; 'impep-run --build-kernels' does it ahead)")
+        f"{round(COLD_BUILD_CPU_S / 60)} CPU-minutes in two processes, about 2 minutes on an "
+        f"idle two-core machine; 'impep-run --build-kernels' does it ahead)")
     seconds = build(say)
     say(f"{prog}: kernels built in {seconds:.0f} s; starting the run")
 
