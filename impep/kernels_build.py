@@ -36,9 +36,8 @@ KERNEL_MODULES = (
     "impep.fakes.sim.sphere_kernels",
 )
 STAMP = "impep-kernels.json"
-#: CPU seconds a cold build takes, both processes together (measured with ``impep-run
-#: --build-kernels`` after deleting the caches: 189 s, the longer process ~110 s; the wall
-#: time grows with the machine's load)
+#: CPU seconds of a cold build, both processes (``impep-run --build-kernels`` on an empty
+#: cache), for the announcement
 COLD_BUILD_CPU_S = 190
 STAMP_VERSION = 1
 

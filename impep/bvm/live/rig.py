@@ -83,10 +83,12 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
     from impep.drivers import NotSupported, scheme_of
     from impep.drivers.rig_devices import open_from_rig
 
-    if not fake and any(scheme_of(u) == "fake" for u in (rig.devices.ptu, rig.devices.stereo)):
-        raise RigError(f"{rig.source}: devices.ptu/devices.stereo are fake://: run the "
-                       f"simulated rig with --fake (one simulated world; the file's grid, "
-                       f"rates and calibration are used), or set them to real ports")
+    fakes = [k for k in ("ptu", "stereo") if scheme_of(getattr(rig.devices, k)) == "fake"]
+    if not fake and fakes:
+        raise RigError(f"{rig.source}: {' and '.join('devices.' + k for k in fakes)} "
+                       f"{'is' if len(fakes) == 1 else 'are'} fake://: run the simulated rig "
+                       f"with --fake (one simulated world; the file's grid, rates and "
+                       f"calibration are used), or set real ports")
     stereo_rig, table = load_calibration(rig, fake=fake)
     opened = OpenRig(ptu=None, stereo=None, stereo_rig=stereo_rig, cue_table=table)
     try:
