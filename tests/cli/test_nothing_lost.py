@@ -126,8 +126,9 @@ def test_the_sweep_on_a_really_full_disk_says_so_and_keeps_its_journal(tmp_path)
         assert "no space left on" in last and "journal.sqlite" in last, last
         assert "Traceback" not in r.stderr and "unexpected" not in r.stderr
         import sqlite3
-        n = sqlite3.connect(out / "journal.sqlite").execute(
-            "SELECT COUNT(*) FROM measurements").fetchone()[0]
+        db = sqlite3.connect(out / "journal.sqlite")
+        n = db.execute("SELECT COUNT(*) FROM measurements").fetchone()[0]
+        db.close()                        # (an open file keeps the tmpfs busy)
         assert n > 10 and f"the {n} measurements journaled so far are kept" in last, last
     finally:
         subprocess.run(["umount", str(mnt)], capture_output=True)

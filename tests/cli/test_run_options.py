@@ -27,7 +27,7 @@ def test_fake_with_a_rig_file_uses_its_grid_and_says_which_devices_it_ignores():
     try:
         assert any("my-rig.toml" in n and "devices.ptu = '/dev/ttyUSB0'" in n
                    and "devices.imu" in n and "not opened" in n for n in opened.notes)
-        assert opened.ptu.port.startswith("fake")
+        assert opened.ptu.fake is not None          # the emulator behind a pty, not the port
         assert opened.stereo_rig.width == 320
     finally:
         opened.close()

@@ -543,10 +543,12 @@ class Runtime:
                 f"H {self._entropy:.3f}  heard {self._heard}")
 
     # ------------------------------------------------------------------ ending
-    def _fill_summary(self, step_times: list[float], start_lateness: list[float]) -> None:
-        """The summary's figures of the run until now."""
+    def _fill_summary(self, step_times: list[float], start_lateness: list[float],
+                      now: float | None = None) -> None:
+        """The summary's figures of the run until ``now`` (clock time; default now)."""
         s = self.summary
-        s.duration_s = round(self.clock.now() - self._t0, 3)
+        now = self.clock.now() if now is None else now
+        s.duration_s = round(now - self._t0, 3)
         s.wall_s = round(time.monotonic() - self._wall0, 3)
         if len(step_times) > 1:
             d = np.diff(step_times)
@@ -577,17 +579,18 @@ class Runtime:
             self.ptu.halt()
         except DeviceError as exc:
             log.warning("could not halt the PTU: %s", exc)
-        self._fill_summary(step_times, start_lateness)
+        t_end = self.clock.now()         # the summary's, the objects' and the final map's
+        self._fill_summary(step_times, start_lateness, t_end)
         self._entropy = self.mean_entropy()
         s.mean_entropy = round(float(self._entropy), 5) if math.isfinite(self._entropy) else 0.0
-        now = self.track_objects(self.clock.now() - t_start)
+        now = self.track_objects(t_end - t_start)
         s.objects_now = [o.__dict__ for o in now]
         s.objects = [tr.__dict__ for tr in sorted(self.tracks, key=lambda tr: tr.first_seen_s)]
         for r in self.readers:
             r.join(timeout=2.0)
         if self.out is not None and not self._out_broken:
             try:
-                self.write_snapshot(self.clock.now(), final=True)
+                self.write_snapshot(t_end, final=True)
                 write_json(self.out / "summary.json", s.__dict__)
                 self.draw_pictures()
             except OutputError as exc:   # what was written before stays
