@@ -34,8 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="write map snapshots, pictures and "
                    "summary.json here")
     p.add_argument("--speed", default="1", metavar="X",
-                   help="with --fake: simulated seconds per wall second, or 'max' to run as "
-                        "fast as the machine allows (default 1: real time)")
+                   help="with --fake or a replayed bag (devices bag://DIR): simulated seconds "
+                        "per wall second, or 'max' to run as fast as the machine allows "
+                        "(default 1: real time)")
     p.add_argument("--rate", type=float, metavar="HZ",
                    help="loop rate (default runtime.rate_hz of the rig, 10 Hz)")
     p.add_argument("--snapshot-every", type=float, default=5.0, metavar="S",
@@ -43,6 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="RUN.rrd",
                    help="write a Rerun recording (needs the rerun-sdk extra: pip install "
                         "'impep[viz]')")
+    p.add_argument("--bag", metavar="DIR",
+                   help="record every device stream as a ROS 2 bag (rosbag2, MCAP) in DIR, "
+                        "with DIR/replay.toml to replay it (needs the bag extra: pip install "
+                        "'impep[bag]'; see docs/recording.md)")
     from .serve import add_serve_arguments
     add_serve_arguments(p)
     add_verbose(p)
@@ -134,7 +139,9 @@ def live(rig, args: argparse.Namespace) -> int:
         raise UsageError(f"--duration {args.duration}: give a number of seconds > 0")
     if args.rate is not None and not 0 < args.rate <= 100:
         raise UsageError(f"--rate {args.rate}: give a rate in ]0, 100] Hz")
-    speed = _speed(args.speed) if args.fake else 1.0
+    from impep.drivers.bag import replays
+    replay = not args.fake and replays(rig)
+    speed = _speed(args.speed) if args.fake or replay else 1.0
     record = None
     if args.record:
         from impep.bvm.live.recording import RecordingUnavailable, RerunRecording
@@ -142,9 +149,10 @@ def live(rig, args: argparse.Namespace) -> int:
             record = RerunRecording(args.record)
         except RecordingUnavailable as exc:
             raise UsageError(str(exc)) from None
+    from impep.drivers.bag import BagError
     try:
         opened = open_rig(rig, fake=args.fake, scenario=args.scenario, rate=speed)
-    except RigError as exc:
+    except (RigError, BagError) as exc:
         raise UsageError(str(exc)) from None
     for note in opened.notes:
         print(f"{PROG}: {note}", file=sys.stderr)
@@ -154,12 +162,18 @@ def live(rig, args: argparse.Namespace) -> int:
         scenario = opened.world.scenario.name
         if duration is None:
             duration = opened.world.scenario.duration
+    elif replay:
+        scenario, recorded = opened.stereo.recorded_run()
+        duration = recorded if duration is None else duration
     out = Path(args.out) if args.out else None
-    runtime = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
+    bag, ptu = None, opened.ptu
+    if args.bag:
+        bag, ptu = _open_bag(args.bag, rig, opened, scenario, duration)
+    runtime = Runtime(rig, ptu=ptu, stereo=opened.stereo, audio=opened.audio,
                       imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
                       out=out, status=lambda line: print(line, file=sys.stderr, flush=True),
                       snapshot_every=args.snapshot_every, record=record, scenario=scenario,
-                      rate_hz=args.rate)
+                      rate_hz=args.rate, tap=None if bag is None else bag.tap)
 
     def on_signal(signum, frame):
         runtime.stop_event.set()
@@ -170,6 +184,8 @@ def live(rig, args: argparse.Namespace) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        if bag is not None:
+            _close_bag(bag)
         opened.close()
         if record is not None:
             record.close()
@@ -191,6 +207,35 @@ def live(rig, args: argparse.Namespace) -> int:
         print(f"{PROG}: {summary.stopped}", file=sys.stderr)
         return EXIT_FAILURE
     return EXIT_OK
+
+
+def _open_bag(path: str, rig, opened, scenario, duration):
+    """The bag recorder for ``--bag`` and the PTU that reports to it."""
+    from impep.bvm import Grid
+    from impep.bvm.live.bag_recording import BagRecorder, BagUnavailable, TappedPanTilt
+    from impep.bvm.live.rig import fake_cue_table_path
+
+    table = rig.audio.calibration or (str(fake_cue_table_path()) if opened.world is not None
+                                      else None)
+    try:
+        bag = BagRecorder(path, clock=opened.ptu.clock, rig=rig, stereo_rig=opened.stereo_rig,
+                          devices={"ptu": opened.ptu, "stereo": opened.stereo,
+                                   "audio": opened.audio, "imu": opened.imu},
+                          grid=Grid.from_config(rig.bvm), threshold=rig.bvm.threshold,
+                          cue_table=table if opened.cue_table is not None else None,
+                          scenario=scenario, duration=duration)
+    except BagUnavailable as exc:
+        opened.close()
+        raise UsageError(str(exc)) from None
+    return bag, TappedPanTilt(opened.ptu, bag.tap)
+
+
+def _close_bag(bag) -> None:
+    c = bag.close()
+    lost = sum(c.dropped.values()) + sum(c.failed.values())
+    print(f"{PROG}: bag {bag.path}: {sum(c.written.values())} items written"
+          + (f", {lost} lost ({dict(c.dropped + c.failed)})" if lost else "")
+          + f"; replay: impep-run --config {bag.path}/replay.toml", file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

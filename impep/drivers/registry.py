@@ -34,26 +34,31 @@ KINDS: Mapping[str, DeviceKind] = MappingProxyType({k.name: k for k in (
     DeviceKind("ptu", "pan-tilt", PanTilt, MappingProxyType({
         "": "impep.drivers.ptu:PtuDriver",
         "fake": "impep.fakes.ptu:open_fake_pantilt",
-        "zenoh": "impep.net.client:open_remote_pantilt"}),
-        "/dev/ttyUSB0, socket://host:4000, zenoh://host/ptu or fake://"),
+        "zenoh": "impep.net.client:open_remote_pantilt",
+        "bag": "impep.drivers.bag:open_bag_pantilt"}),
+        "/dev/ttyUSB0, socket://host:4000, zenoh://host/ptu, bag://DIR or fake://"),
     DeviceKind("imu", "inertial", InertialSensor, MappingProxyType({
         "": "impep.drivers.xsens:XsensDriver",
         "fake": "impep.fakes.xsens:open_fake_imu",
-        "zenoh": "impep.net.client:open_remote_imu"}),
-        "/dev/ttyUSB1, any pyserial URL, zenoh://host/imu or fake://"),
+        "zenoh": "impep.net.client:open_remote_imu",
+        "bag": "impep.drivers.bag:open_bag_imu"}),
+        "/dev/ttyUSB1, any pyserial URL, zenoh://host/imu, bag://DIR or fake://"),
     DeviceKind("audio", "audio", AudioDevice, MappingProxyType({
         "": "impep.drivers.portaudio:PortAudioBinaural",
         "sounddevice": "impep.drivers.portaudio:PortAudioBinaural",
         "fake": "impep.fakes.audio:open_fake_audio",
-        "zenoh": "impep.net.client:open_remote_audio"}),
-        "a PortAudio device name (FA-66), zenoh://host/audio or fake://"),
+        "zenoh": "impep.net.client:open_remote_audio",
+        "bag": "impep.drivers.bag:open_bag_audio"}),
+        "a PortAudio device name (FA-66), zenoh://host/audio, bag://DIR or fake://"),
     DeviceKind("stereo", "stereo", StereoCamera, MappingProxyType({
         "dc1394": "impep.drivers.stereo.dc1394:open_dc1394",
         "opencv": "impep.drivers.stereo.opencv:open_opencv",
         "replay": "impep.drivers.stereo.replay:open_replay",
         "fake": "impep.fakes.cameras:open_fake_stereo",
-        "zenoh": "impep.net.client:open_remote_stereo"}),
-        "dc1394://GUID,GUID, opencv://INDEX, replay://DIR, zenoh://host/stereo or fake://"),
+        "zenoh": "impep.net.client:open_remote_stereo",
+        "bag": "impep.drivers.bag:open_bag_stereo"}),
+        "dc1394://GUID,GUID, opencv://INDEX, replay://DIR, zenoh://host/stereo, bag://DIR "
+        "or fake://"),
 )})
 
 #: schemes that are pyserial URLs, passed through to ``serial.serial_for_url`` unchanged

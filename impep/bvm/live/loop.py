@@ -111,7 +111,8 @@ class Runtime:
     def __init__(self, rig, *, ptu, stereo, audio=None, imu=None, stereo_rig, cue_table=None,
                  out: Path | None = None, status: Callable[[str], None] | None = None,
                  snapshot_every: float = 5.0, record=None, scenario: str | None = None,
-                 rate_hz: float | None = None) -> None:
+                 rate_hz: float | None = None,
+                 tap: Callable[[str, object], None] | None = None) -> None:
         from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
         from impep.bvm.exploration import Explorer, GazeChooser
 
@@ -141,6 +142,7 @@ class Runtime:
         self.snapshot_every = snapshot_every
         self._undrawn: list[Path] = []  # snapshots whose pictures are drawn at the end
         self.record = record
+        self.tap = tap            # the bag recording: (stream kind, item), never blocking
         self.scenario = scenario
         self.stop_event = threading.Event()
         self.readers: list[Reader] = []
@@ -166,19 +168,24 @@ class Runtime:
             self.depth_worker = DepthWorker(self.stereo_rig, vision=vision,
                                             threads=self._threads[1])
         timeout = max(0.5, 3 * self.dt)
+        tap = (lambda kind: None) if self.tap is None else \
+            (lambda kind: lambda item: self.tap(kind, item))
         self.readers.append(Reader("stereo", lambda: self.stereo.grab(timeout),
-                                   self.frames.put))
+                                   self.frames.put, tap("stereo")))
         if self.audio is not None:
             from impep.audition import CueStream
             self.cues = CueBuffer(CueStream(self.audio.samplerate))
+            self.cues.tap = tap("cues")
             block = int(self.rig.audio.block)
             self.readers.append(Reader("audio", lambda: self.audio.read_block(block, timeout),
-                                       self.cues.put))
+                                       self.cues.put, tap("audio")))
         if self.imu is not None:
             from impep.inertial import VestibularFilter
             self.inertial = InertialState(VestibularFilter(
                 n_particles=self.rig.inertial.n_particles, seed=self.rig.inertial.seed))
-            self.readers.append(Reader("imu", lambda: self.imu.read(timeout), self.inertial.put))
+            self.inertial.tap = tap("attitude")
+            self.readers.append(Reader("imu", lambda: self.imu.read(timeout), self.inertial.put,
+                                       tap("imu")))
         for r in self.readers:
             r.start()
 
@@ -211,6 +218,8 @@ class Runtime:
         t0 = self._timed("exploration", t0)
         self._command_gaze(t, target)                                     # 6
         self._timed("gaze", t0)
+        if self.tap is not None:
+            self.tap("map", (t, self.filter.occupancy(), pan))
         if self.record is not None:   # the map's frame: panned, not tilted
             self.record.log_step(t, frame, self.filter, target, pan, 0.0)
 

@@ -15,13 +15,16 @@ from impep.drivers.errors import DeviceTimeout
 class Reader(threading.Thread):
     """Calls ``fetch()`` in a loop and hands each result to ``consume``; remembers the first
     device error so the loop can stop with it. ``watermark`` is the device time up to which
-    data has been consumed."""
+    data has been consumed. ``tap`` (optional) sees each item as it arrives (the bag
+    recording: it must not block)."""
 
-    def __init__(self, name: str, fetch: Callable[[], Any], consume: Callable[[Any], float]):
+    def __init__(self, name: str, fetch: Callable[[], Any], consume: Callable[[Any], float],
+                 tap: Callable[[Any], None] | None = None):
         super().__init__(name=f"reader-{name}", daemon=True)
         self.device = name
         self.fetch = fetch
         self.consume = consume
+        self.tap = tap
         self.error: Exception | None = None
         self.watermark = -math.inf
         self.count = 0
@@ -41,6 +44,8 @@ class Reader(threading.Thread):
                 with self._cond:
                     self._cond.notify_all()
                 return
+            if self.tap is not None:
+                self.tap(item)
             t = self.consume(item)
             with self._cond:
                 self.watermark = max(self.watermark, t)
@@ -87,10 +92,13 @@ class CueBuffer:
     def __init__(self, stream) -> None:
         self.stream = stream
         self.items: list = []
+        self.tap: Callable[[list], None] | None = None    # sees each block's cue vectors
         self._lock = threading.Lock()
 
     def put(self, block) -> float:
         cues = self.stream.push(block.data, block.t)
+        if self.tap is not None and cues:
+            self.tap(cues)
         with self._lock:
             self.items.extend(cues)
         return float(block.t + len(block.data) / block.samplerate)
@@ -108,6 +116,7 @@ class InertialState:
         self.filt = filt
         self.estimate = None
         self._last_t: float | None = None
+        self.tap: Callable[[tuple], None] | None = None   # sees (t, estimate) per sample
         self._lock = threading.Lock()
 
     def put(self, s) -> float:
@@ -119,5 +128,7 @@ class InertialState:
             else:
                 self.estimate = self.filt.update(np.asarray(s.gyr, float),
                                                  np.asarray(s.acc, float), dt)
+        if self.tap is not None and self.estimate is not None:
+            self.tap((s.t_device if s.t_device is not None else s.t, self.estimate))
         self._last_t = s.t_device if s.t_device is not None else s.t
         return float(s.t_device if s.t_device is not None else s.t)

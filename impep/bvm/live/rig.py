@@ -48,7 +48,7 @@ def fake_cue_table_path() -> Path:
 def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
              seed: int | None = None) -> OpenRig:
     """Open the devices of ``rig`` (or the simulated rig). ``rate``: the simulated clock's
-    speed (1 real time, ``math.inf`` as fast as possible)."""
+    speed (1 real time, ``math.inf`` as fast as possible), also a replayed bag's."""
     from impep.calibration.binaural_table import BinauralTable, BinauralTableError
     from impep.drivers import NotSupported, scheme_of
     from impep.drivers.rig_devices import open_from_rig
@@ -72,8 +72,10 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
             if any(scheme_of(u) == "fake" for u in (rig.devices.ptu, rig.devices.stereo)):
                 raise RigError(f"{rig.source}: the live loop on fake devices is --fake (one "
                                f"simulated world); set devices.* to real ports for a real run")
+            from impep.drivers.bag import replay_options
+            replay = replay_options(rig, rate)      # bag:// devices share one clock
             for kind in ("ptu", "stereo", "audio", "imu"):
-                setattr(opened, kind, open_from_rig(rig, kind))
+                setattr(opened, kind, open_from_rig(rig, kind, **replay.get(kind, {})))
             if rig.cameras.calibration:
                 from impep.vision import StereoRig
                 opened.stereo_rig = StereoRig.load(rig.cameras.calibration)
