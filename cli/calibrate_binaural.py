@@ -39,12 +39,37 @@ def add_binaural(sub: argparse._SubParsersAction) -> Body:
     p.add_argument("--report", action="store_true", help="draw PNG plots into DIR/report")
     p.add_argument("--keep-raw", action="store_true",
                    help="journal the recordings too (about 150 kB per measurement)")
+    p.add_argument("--bag", metavar="DIR",
+                   help="also write the sweep as a ROS 2 bag in DIR: the PTU's pose and both "
+                        "microphones' recording of each measurement (implies --keep-raw; "
+                        "needs the bag extra: pip install 'impep[bag]')")
     p.add_argument("--seed", type=int, default=0, help="seed of the stimuli (and the fake)")
     p.add_argument("--plan", choices=["seed", "quick"], default=None,
                    help="with --fake: 'quick' is a 2 x 4 x 2 x 3 plan for a first try "
                         "(default: the rig file's plan, the seed's)")
     add_verbose(p)
     return run
+
+
+def _check_bag(path: str) -> None:
+    """--bag DIR: refused before the sweep when it cannot be written."""
+    import importlib.util
+    if importlib.util.find_spec("mcap_ros2") is None:
+        raise UsageError("--bag needs mcap and mcap-ros2-support: pip install 'impep[bag]'")
+    p = Path(path)
+    if p.exists() and (not p.is_dir() or (p / "metadata.yaml").exists()):
+        raise UsageError(f"--bag {p}: a bag or a file is there already; give a new directory")
+
+
+def _write_bag(journal: Path, path: str, samplerate: float) -> None:
+    from impep.bvm.live.bag_recording import BagUnavailable, sweep_to_bag
+    try:
+        c = sweep_to_bag(journal, path, samplerate)
+    except BagUnavailable as exc:
+        print(f"impep-calibrate: {exc}", file=sys.stderr)
+        return
+    print(f"wrote the bag {path}: {c.written['ptu']} poses, {c.written['audio']} recordings",
+          file=sys.stderr)
 
 
 def _quick(rig):
@@ -93,11 +118,14 @@ def run(args: argparse.Namespace) -> int:
         else:
             raise KeyboardInterrupt
 
+    if args.bag:
+        _check_bag(args.bag)
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         outcome = run_binaural(rig, fake=args.fake, out=out, resume=args.resume,
-                               sessions=sessions, keep_raw=args.keep_raw, report=args.report,
-                               seed=args.seed, stop=stop, ask=None if simulated else ask)
+                               sessions=sessions, keep_raw=args.keep_raw or bool(args.bag),
+                               report=args.report, seed=args.seed, stop=stop,
+                               ask=None if simulated else ask)
     except JournalError as exc:
         raise UsageError(str(exc)) from None
     except CalibrationUsageError as exc:
@@ -105,6 +133,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        if args.bag and (out / "journal.sqlite").is_file():   # what was measured, kept
+            _write_bag(out / "journal.sqlite", args.bag, rig.audio.samplerate)
     if outcome.table:
         print(f"wrote {outcome.table}")
         if outcome.localisation:

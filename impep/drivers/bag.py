@@ -50,6 +50,9 @@ NEEDS = {"stereo": {"/impep/left/image_raw": "sensor_msgs/msg/Image",
          "audio": {"/impep/audio": "impep_msgs/msg/AudioBlock"},
          "ptu": {"/impep/ptu": "sensor_msgs/msg/JointState"}}
 COMMAND_TOPIC = "/impep/ptu/command"
+#: a command within this of the recorded one is the same (rad): the recording holds the
+#: target the unit was sent, rounded to its encoder steps (PTU-46: 185.1429 arc s = 0.9 mrad)
+STEP_TOLERANCE = 1e-3
 META_RECORD = "impep"
 
 
@@ -685,7 +688,7 @@ class BagPanTilt(PanTilt):
     def _move_to(self, pan: float, tilt: float) -> tuple[float, float]:
         self.commands += 1
         rec = self._commands.get(ns(self.clock.now()))
-        if rec is None or abs(rec[0] - pan) > 1e-9 or abs(rec[1] - tilt) > 1e-9:
+        if rec is None or max(abs(rec[0] - pan), abs(rec[1] - tilt)) > STEP_TOLERANCE:
             self.diverged += 1
             if self.diverged == 1:
                 log.warning("replay: a gaze command differs from the recording's; the "

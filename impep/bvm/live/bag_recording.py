@@ -421,16 +421,17 @@ class BagRecorder:
         self._thread.start()
 
     # ------------------------------------------------------------------ from any thread
-    def tap(self, kind: str, item: Any) -> None:
+    def tap(self, kind: str, item: Any, wait: bool = False) -> None:
         """Hand one item of stream ``kind`` to the writer (never blocks): ``stereo``
         (StereoFrame), ``imu`` (ImuSample), ``audio`` (AudioBlock), ``cues`` (a list of
         BinauralCues), ``attitude`` ((t, InertialEstimate)), ``ptu`` and ``ptu_command``
-        ((t, pan, tilt) rad), ``map`` ((t, occupancy (n, nθ, nφ), pan))."""
+        ((t, pan, tilt) rad), ``map`` ((t, occupancy (n, nθ, nφ), pan)). ``wait``: block
+        while the queue is full instead of dropping (never from the loop's threads)."""
         if self._closed:
             return
         self.counts.tapped[kind] += 1
-        try:
-            self._queue.put_nowait((kind, float(self.clock.now()), item))
+        try:    # ``wait``: an offline writer (a journal converted) may block instead
+            self._queue.put((kind, float(self.clock.now()), item), block=wait)
         except queue.Full:
             self.counts.dropped[kind] += 1
 
@@ -591,19 +592,15 @@ class BagRecorder:
         t0 = self._t_first or 0
         dur = (self._t_last - t0) if self._t_last is not None else 0
         total = sum(self._topic_counts.values())
-        qos_static = ("\"- history: 1\\n  depth: 1\\n  reliability: 1\\n  durability: 1\\n"
-                      "  deadline:\\n    sec: 2147483647\\n    nsec: 4294967295\\n"
-                      "  lifespan:\\n    sec: 2147483647\\n    nsec: 4294967295\\n"
-                      "  liveliness: 1\\n  liveliness_lease_duration:\\n    sec: 2147483647"
-                      "\\n    nsec: 4294967295\\n  avoid_ros_namespace_conventions: false\"")
         lines = ["rosbag2_bagfile_information:", "  version: 5", "  storage_identifier: mcap",
                  "  duration:", f"    nanoseconds: {dur}", "  starting_time:",
                  f"    nanoseconds_since_epoch: {t0}", f"  message_count: {total}",
                  "  topics_with_message_count:"]
-        for kind, (topic, ros) in TOPICS.items():
+        # no QoS profiles: the MCAP channels carry none, and a reader matches the two
+        for topic, ros in TOPICS.values():
             lines += ["    - topic_metadata:", f"        name: {topic}", f"        type: {ros}",
                       "        serialization_format: cdr",
-                      f"        offered_qos_profiles: {qos_static if kind == 'tf_static' else chr(34) * 2}",
+                      "        offered_qos_profiles: \"\"",
                       f"      message_count: {self._topic_counts[topic]}"]
         lines += ["  compression_format: \"\"", "  compression_mode: \"\"",
                   "  relative_file_paths:", f"    - {BAG_FILE}", "  files:",
@@ -660,3 +657,42 @@ class TappedPanTilt:
     def __getattr__(self, name: str) -> Any:
         return getattr(self._ptu, name)
 
+
+
+class _SetClock:
+    """The time a converted journal's items arrive at: set by the converter."""
+
+    rate = float("inf")
+
+    def __init__(self, t: float = 0.0) -> None:
+        self.t = t
+
+    def now(self) -> float:
+        return self.t
+
+
+def sweep_to_bag(journal: str | Path, path: str | Path, samplerate: float) -> BagCounts:
+    """The binaural sweep's journal as a bag: per measurement, in the order measured, the
+    PTU's pose (/impep/ptu) and the recording of both microphones (/impep/audio, as the
+    journal keeps it: 16-bit PCM), logged at the measurement's clock time (``t_clock``).
+    Measurements journaled without their recording (no ``--keep-raw``) give the pose only."""
+    import sqlite3
+
+    from impep.calibration.journal import decode_raw
+    from impep.drivers.samples import AudioBlock
+
+    db = sqlite3.connect(f"file:{Path(journal)}?mode=ro", uri=True)
+    try:
+        rows = db.execute("SELECT t_clock, pan, tilt, raw FROM measurements "
+                          "ORDER BY t_clock, idx").fetchall()
+    finally:
+        db.close()
+    clock = _SetClock(rows[0][0] if rows else 0.0)
+    rec = BagRecorder(path, clock=clock, queue_size=64)
+    for t, pan, tilt, raw in rows:
+        clock.t = float(t)
+        rec.tap("ptu", (t, pan, tilt), wait=True)
+        if raw is not None:
+            rec.tap("audio", AudioBlock(float(t), decode_raw(raw), float(samplerate)),
+                    wait=True)
+    return rec.close()
