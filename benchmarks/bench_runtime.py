@@ -10,6 +10,9 @@
    GPU ran the whole loop at 6–10 Hz (seed 002 §6); the goal here is ≥ 30 Hz for the pipeline.
 2. The live loop on the simulated rig in real time (``--speed 1``) at 10 Hz, fakes included:
    the achieved rate, the step jitter and the per-stage times.
+3. ``--bag S``: the ROS 2 bag recording's cost, paired runs of S s with and without
+   ``--bag`` (interleaved, ``--bag-repeats`` pairs) in real time and as fast as possible, what
+   the bag holds of the streams, and the fast bag replayed as fast as possible (``bag://``).
 Prints Markdown tables.
 """
 
@@ -234,6 +237,112 @@ def live(scenario: str, seconds: float) -> dict:
             "step_wall_ms": wall, "step_own_ms": own, "dt_ms": rt.dt * 1e3}
 
 
+def bag_run(scenario: str, seconds: float, bag: str | None, speed: float) -> dict:
+    """One ``impep-run --fake`` run as the CLI makes it (with ``--bag`` when ``bag`` is a
+    directory): its summary, the CPU time of the process during it, the bag's counts."""
+    from impep.bvm.live import Runtime, open_rig
+    from impep.cli.run import _open_bag
+    from impep.config import RigConfig
+
+    rig = RigConfig()
+    opened = open_rig(rig, fake=True, scenario=scenario, rate=speed)
+    recorder, ptu = (None, opened.ptu) if bag is None else \
+        _open_bag(bag, rig, opened, scenario, seconds)
+    spans = []
+    try:
+        rt = Runtime(rig, ptu=ptu, stereo=opened.stereo, audio=opened.audio, imu=opened.imu,
+                     stereo_rig=opened.stereo_rig, cue_table=opened.cue_table, out=None,
+                     scenario=scenario, tap=None if recorder is None else recorder.tap)
+        step = rt.step
+
+        def timed_step(*a, **k):
+            t0 = time.monotonic()
+            step(*a, **k)
+            spans.append(time.monotonic() - t0)
+        rt.step = timed_step
+        cpu0 = _process_cpu_s()
+        s = rt.run(seconds)
+        cpu = _process_cpu_s() - cpu0
+        fps = opened.stereo.fps
+    finally:
+        counts = recorder.close() if recorder is not None else None
+        opened.close()
+    return {"summary": s, "cpu_s": cpu, "step_ms": np.array(spans) * 1e3, "counts": counts,
+            "fps": fps}
+
+
+def bag_replay(bag: str) -> dict:
+    """The bag replayed as fast as possible through the rig file it holds."""
+    from impep.bvm.live import Runtime, open_rig
+    from impep.config import load_rig
+
+    rig = load_rig(f"{bag}/replay.toml")
+    opened = open_rig(rig, fake=False, rate=math.inf)
+    try:
+        _, duration = opened.stereo.recorded_run()
+        rt = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
+                     imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
+                     out=None)
+        s = rt.run(duration)
+    finally:
+        opened.close()
+    return {"summary": s}
+
+
+def bag_pairs(scenario: str, seconds: float, repeats: int) -> None:
+    """Print the recording's cost (paired runs) and the replay's speed."""
+    import shutil
+    import tempfile
+
+    tmp = tempfile.mkdtemp(prefix="bench_bag_")
+    rows = []
+    try:
+        for speed, label in ((1.0, "real time"), (math.inf, "as fast as possible")):
+            for k in range(repeats):
+                for with_bag in (False, True):      # interleaved: the host's phases fall alike
+                    path = f"{tmp}/{label[:4]}{k}" if with_bag else None
+                    r = bag_run(scenario, seconds, path, speed)
+                    rows.append((label, with_bag, r, path))
+        print(f"\n## ROS 2 bag recording (impep-run --fake --bag), {seconds:g} s runs, "
+              f"{repeats} interleaved pairs per pace\n")
+        print("| pace | --bag | steps | map updates | late slots | step mean / p95 ms | wall s "
+              "| CPU s | frames in the bag / exposed | IMU written / read | audio blocks "
+              "written / read | dropped |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for label, with_bag, r, _ in rows:
+            s, c = r["summary"], r["counts"]
+            exposed = int(s.duration_s * r["fps"]) + 1
+            bag_cols = ("–", "–", "–", "–") if c is None else (
+                f"{c.written['stereo']} / {exposed} ({100 * c.written['stereo'] / exposed:.0f} %)",
+                f"{c.written['imu']} / {c.tapped['imu']}",
+                f"{c.written['audio']} / {c.tapped['audio']}",
+                str(sum(c.dropped.values()) + sum(c.failed.values())))
+            m, p = _stats(r["step_ms"])
+            print(f"| {label} | {'yes' if with_bag else 'no'} | {s.steps} | {s.filter_steps} | "
+                  f"{s.late_slots} | {m} / {p} | {s.wall_s:.1f} | {r['cpu_s']:.1f} | "
+                  + " | ".join(bag_cols) + " |")
+        print("\n| pace | step mean, with / without --bag (median of pairs) | wall, with / "
+              "without | CPU, with / without |\n|---|---|---|---|")
+        for label in ("real time", "as fast as possible"):
+            pairs = [(a[2], b[2]) for a, b in zip(rows[0::2], rows[1::2]) if a[0] == label]
+            step = np.median([b["step_ms"].mean() / a["step_ms"].mean() for a, b in pairs])
+            wall = np.median([b["summary"].wall_s / a["summary"].wall_s for a, b in pairs])
+            cpu = np.median([b["cpu_s"] / a["cpu_s"] for a, b in pairs])
+            print(f"| {label} | {step:.3f} | {wall:.3f} | {cpu:.3f} |")
+        print("\nGoal: at least 90 % of the frames, every IMU sample and audio block, the loop "
+              "slowed by at most 10 % (the real-time step ratio; as fast as possible the wall "
+              "ratio also carries the simulator rendering the frames the loop skips).\n")
+        fast = [r for r in rows if r[0] == "as fast as possible" and r[1]]
+        print("| replay (bag://, --speed max) | steps | recorded s | wall s | × real time |\n"
+              "|---|---|---|---|---|")
+        for _, _, _, path in fast:
+            rr = bag_replay(path)["summary"]
+            print(f"| {path.rsplit('/', 1)[-1]} | {rr.steps} | {rr.duration_s:.1f} | "
+                  f"{rr.wall_s:.1f} | {rr.duration_s / rr.wall_s:.2f} |")
+        print("\nGoal: a replay as fast as possible at least 3× real time on two cores.")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def reference_step_ms(repeats: int = 7) -> float:
     """The host's speed now: the median wall time of one filter step at the seed's map size on
     a prior map with no evidence (all cores). The same code on the same data each time, so
@@ -270,7 +379,15 @@ def main(argv=None) -> int:
     ap.add_argument("--pipelined-only", action="store_true",
                     help="only the pipelined runs of the default rig (--repeats of them; the "
                          "host's speed drifts, so many runs give the distribution)")
+    ap.add_argument("--bag", type=float, default=0.0, metavar="S",
+                    help="paired runs of S s with and without --bag, and their replay (0: "
+                         "skip; the issue's goal is stated for 30)")
+    ap.add_argument("--bag-repeats", type=int, default=2, metavar="N")
+    ap.add_argument("--bag-only", action="store_true", help="only the --bag pairs")
     args = ap.parse_args(argv)
+    if args.bag_only:
+        bag_pairs(args.scenario, args.bag or 30.0, args.bag_repeats)
+        return 0
     print(f"# live loop benchmark (load average {os.getloadavg()[0]:.2f}, "
           f"{os.cpu_count()} cores; the host's speed: reference filter step "
           f"{reference_step_ms():.1f} ms at the start)\n")
@@ -371,6 +488,8 @@ def main(argv=None) -> int:
         print("\n| stage | mean ms | p95 ms |\n|---|---|---|")
         for name, v in r["stage_ms"].items():
             print(f"| {name} | {v['mean']:.1f} | {v['p95']:.1f} |")
+    if args.bag > 0:
+        bag_pairs(args.scenario, args.bag, args.bag_repeats)
     print(f"\nThe host's speed at the end: reference filter step {reference_step_ms():.1f} ms "
           f"(see reference_step_ms).")
     return 0

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import queue
 import shutil
 import threading
@@ -404,7 +405,8 @@ class BagRecorder:
         if cue_table:
             table_copy = self.path / "cue_table.npz"
             shutil.copyfile(cue_table, table_copy)
-        meta = {"format": FORMAT, "clock_start": self.t_start, "clock_rate": clock.rate,
+        meta = {"format": FORMAT, "clock_start": self.t_start,
+                "clock_rate": None if math.isinf(clock.rate) else clock.rate,
                 "scenario": scenario, "duration": duration,
                 "stereo_rig": stereo_rig_dict(stereo_rig),
                 "devices": _device_facts(devices or {}), "threshold": self.threshold,

@@ -189,13 +189,34 @@ def _run(argv, capsys):
 TIMING = {"wall_s", "stage_ms", "start_lateness_ms", "late_starts"}
 
 
+def _loop(rig, opened, bag=None, duration=None, scenario=None):
+    """Run the loop as impep-run does (with --bag when ``bag``); the runtime after it."""
+    from impep.bvm.live import Runtime
+    from impep.cli.run import _close_bag, _open_bag
+    recorder, ptu = (None, opened.ptu) if bag is None else \
+        _open_bag(str(bag), rig, opened, scenario, duration)
+    try:
+        rt = Runtime(rig, ptu=ptu, stereo=opened.stereo, audio=opened.audio, imu=opened.imu,
+                     stereo_rig=opened.stereo_rig, cue_table=opened.cue_table, out=None,
+                     scenario=scenario, tap=None if recorder is None else recorder.tap)
+        rt.run(duration)
+    finally:
+        if recorder is not None:
+            _close_bag(recorder)
+        opened.close()
+    return rt
+
+
 @pytest.mark.slow
-def test_fake_run_recorded_then_replayed_as_fast_as_possible_gives_the_same_map(
-        tmp_path, capsys):
-    bag, out1, out2 = tmp_path / "bag", tmp_path / "rec", tmp_path / "play"
-    code, cap = _run(["--fake", "--speed", "max", "--duration", "2", "--out", str(out1),
-                      "--bag", str(bag)], capsys)
-    assert code == 0, cap.err
+def test_fake_run_recorded_then_replayed_as_fast_as_possible_gives_the_same_map(tmp_path):
+    import math as _m
+
+    from impep.bvm.live import open_rig
+    from impep.config import RigConfig, load_rig
+    bag = tmp_path / "bag"
+    rig = RigConfig()
+    opened = open_rig(rig, fake=True, rate=_m.inf)
+    first = _loop(rig, opened, bag, duration=2.0, scenario=opened.world.scenario.name)
     rec = BagRecording(bag)
     assert not rec.truncated
     end = json.loads(next(iter(_metadata(bag, "impep.end"))))
@@ -208,16 +229,38 @@ def test_fake_run_recorded_then_replayed_as_fast_as_possible_gives_the_same_map(
     got, _ = read_back(bag)                     # the independent reader sees all of it
     assert len(got["/impep/imu"]) == end["written"]["imu"]
     assert len(got["/impep/left/image_raw"]) == frames
+
+    replay = load_rig(bag / "replay.toml")
+    opened = open_rig(replay, fake=False, rate=_m.inf)
+    scenario, duration = opened.stereo.recorded_run()
+    assert duration == 2.0
+    again = _loop(replay, opened, duration=duration, scenario=scenario)
+    # the float32 map and the whole filter state, bit for bit
+    a, b = first.filter.occupancy(), again.filter.occupancy()
+    assert a.dtype == np.float32
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(first.filter.marginals()[0], again.filter.marginals()[0])
+    s1, s2 = first.summary.__dict__, again.summary.__dict__
+    assert {k: v for k, v in s1.items() if k not in TIMING} == \
+        {k: v for k, v in s2.items() if k not in TIMING}
+    assert s1["steps"] == 20 and s1["gaze"]
+    assert again.ptu.info()["diverged_commands"] == 0
+
+
+@pytest.mark.slow
+def test_impep_run_records_and_replays(tmp_path, capsys):
+    bag, out1, out2 = tmp_path / "bag", tmp_path / "rec", tmp_path / "play"
+    code, cap = _run(["--fake", "--speed", "max", "--duration", "1", "--out", str(out1),
+                      "--bag", str(bag)], capsys)
+    assert code == 0 and "replay.toml" in cap.err, cap.err
     code, cap = _run(["--config", str(bag / "replay.toml"), "--speed", "max", "--out",
                       str(out2)], capsys)
     assert code == 0, cap.err
     a, b = np.load(out1 / "map_final.npz"), np.load(out2 / "map_final.npz")
-    assert a["occupancy"].dtype == np.float32
-    np.testing.assert_array_equal(a["occupancy"], b["occupancy"])     # bit for bit
-    s1, s2 = (json.loads((o / "summary.json").read_text()) for o in (out1, out2))
-    assert {k: v for k, v in s1.items() if k not in TIMING} == \
-        {k: v for k, v in s2.items() if k not in TIMING}
-    assert s1["steps"] == 20
+    np.testing.assert_array_equal(a["occupancy"], b["occupancy"])
+    code, cap = _run(["--config", str(bag / "replay.toml"), "--speed", "max", "--duration",
+                      "3"], capsys)
+    assert code == 1 and "the recording ends at" in cap.err
 
 
 def _metadata(bag, name):
