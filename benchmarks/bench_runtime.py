@@ -297,6 +297,7 @@ def bag_pairs(scenario: str, seconds: float, repeats: int) -> None:
     tmp = tempfile.mkdtemp(prefix="bench_bag_")
     rows = []
     try:
+        bag_run(scenario, 0.5, None, math.inf)     # kernels loaded before the first pair
         for speed, label in ((1.0, "real time"), (math.inf, "as fast as possible")):
             for k in range(repeats):
                 for with_bag in (False, True):      # interleaved: the host's phases fall alike
@@ -308,11 +309,14 @@ def bag_pairs(scenario: str, seconds: float, repeats: int) -> None:
         print("| pace | --bag | steps | map updates | late slots | step mean / p95 ms | wall s "
               "| CPU s | frames in the bag / exposed | IMU written / read | audio blocks "
               "written / read | dropped |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
-        for label, with_bag, r, _ in rows:
+        for label, with_bag, r, path in rows:
             s, c = r["summary"], r["counts"]
-            exposed = int(s.duration_s * r["fps"]) + 1
+            if c is not None:   # the frames exposed while the cameras were read
+                from impep.drivers.bag import BagRecording
+                t = np.asarray(BagRecording(path).topics["/impep/left/image_raw"].times)
+                exposed = int(round((t[-1] - t[0]) * 1e-9 * r["fps"])) + 1
             bag_cols = ("–", "–", "–", "–") if c is None else (
-                f"{c.written['stereo']} / {exposed} ({100 * c.written['stereo'] / exposed:.0f} %)",
+                f"{len(t)} / {exposed} ({100 * len(t) / exposed:.0f} %)",
                 f"{c.written['imu']} / {c.tapped['imu']}",
                 f"{c.written['audio']} / {c.tapped['audio']}",
                 str(sum(c.dropped.values()) + sum(c.failed.values())))
@@ -332,13 +336,17 @@ def bag_pairs(scenario: str, seconds: float, repeats: int) -> None:
               "slowed by at most 10 % (the real-time step ratio; as fast as possible the wall "
               "ratio also carries the simulator rendering the frames the loop skips).\n")
         fast = [r for r in rows if r[0] == "as fast as possible" and r[1]]
-        print("| replay (bag://, --speed max) | steps | recorded s | wall s | × real time |\n"
-              "|---|---|---|---|---|")
-        for _, _, _, path in fast:
+        print(f"The host's speed now: reference filter step {reference_step_ms(5):.1f} ms "
+              f"(load average {os.getloadavg()[0]:.1f}).\n")
+        print("| replay (bag://, --speed max) | steps | recorded s | wall s | × real time | "
+              "wall of the fake run it recorded / of the replay |\n|---|---|---|---|---|---|")
+        for _, _, r, path in fast:
             rr = bag_replay(path)["summary"]
             print(f"| {path.rsplit('/', 1)[-1]} | {rr.steps} | {rr.duration_s:.1f} | "
-                  f"{rr.wall_s:.1f} | {rr.duration_s / rr.wall_s:.2f} |")
-        print("\nGoal: a replay as fast as possible at least 3× real time on two cores.")
+                  f"{rr.wall_s:.1f} | {rr.duration_s / rr.wall_s:.2f} | "
+                  f"{r['summary'].wall_s / rr.wall_s:.2f} |")
+        print("\nGoal: a replay as fast as possible at least 3× real time on two cores (the "
+              "replay renders nothing: its speed is the map's pipeline's).")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

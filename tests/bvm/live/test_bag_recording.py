@@ -344,3 +344,55 @@ def test_sigkill_keeps_the_bag_up_to_its_last_complete_chunk(tmp_path):
     decoded = sum(1 for _ in rec.messages({"/impep/left/image_raw", "/impep/imu"}))
     assert decoded == n_img + len(rec.topics["/impep/imu"].times)
     assert (bag / "metadata.yaml").is_file() and (bag / "replay.toml").is_file()
+
+
+@pytest.mark.slow
+def test_binaural_sweep_records_each_measurements_pose_and_audio(tmp_path, capsys):
+    import sqlite3
+
+    from impep.calibration.journal import decode_raw
+    from impep.cli.calibrate import main
+    bag = tmp_path / "sweep"
+    code = main(["binaural", "--fake", "--plan", "quick", "--out", str(tmp_path / "cal"),
+                 "--bag", str(bag)])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    got, _ = read_back(bag)
+    db = sqlite3.connect(tmp_path / "cal" / "journal.sqlite")
+    rows = db.execute("SELECT t_clock, pan, tilt, raw FROM measurements ORDER BY t_clock, idx"
+                      ).fetchall()
+    assert len(rows) == 2 * 4 * 2 * 3
+    assert [list(m.position) for _, m in got["/impep/ptu"]] == [[r[1], r[2]] for r in rows]
+    assert len(got["/impep/audio"]) == len(rows)
+    t, m = got["/impep/audio"][5]
+    assert t == round(rows[5][0] * 1e9)
+    np.testing.assert_array_equal(np.frombuffer(bytes(m.data), "<f4").reshape(-1, 2),
+                                  decode_raw(rows[5][3]))
+
+
+@pytest.mark.slow
+def test_ctrl_c_closes_the_bag(tmp_path):
+    bag = tmp_path / "stopped"
+    proc = subprocess.Popen([sys.executable, "-m", "impep.cli.run", "--fake", "--duration",
+                             "120", "--bag", str(bag)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 240
+        f = bag / BAG_FILE
+        while time.monotonic() < deadline and proc.poll() is None:
+            if f.exists() and f.stat().st_size > 4 << 20:
+                break
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(30)
+    assert proc.returncode == 0, err.decode()[-2000:]
+    assert b"stopped on request" in out
+    rec = BagRecording(bag)
+    assert not rec.truncated and not rec.notes
+    yaml = (bag / "metadata.yaml").read_text()
+    n = len(rec.topics["/impep/imu"].times)
+    assert n > 0 and f"message_count: {n}" in yaml
