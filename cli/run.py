@@ -130,6 +130,7 @@ def _speed(text: str) -> float:
 
 
 def live(rig, args: argparse.Namespace) -> int:
+    import math
     import signal
     from pathlib import Path
 
@@ -162,9 +163,10 @@ def live(rig, args: argparse.Namespace) -> int:
         scenario = opened.world.scenario.name
         if duration is None:
             duration = opened.world.scenario.duration
-    elif replay:
+    elif replay:    # as fast as possible the recorded run's steps; paced, to the end
         scenario, recorded = opened.stereo.recorded_run()
-        duration = recorded if duration is None else duration
+        if duration is None and math.isinf(speed):
+            duration = recorded
     out = Path(args.out) if args.out else None
     bag, ptu = None, opened.ptu
     if args.bag:

@@ -60,6 +60,13 @@ class BagError(DeviceNotFound):
     """A bag directory that cannot be replayed; the message says what to fix."""
 
 
+class EndOfRecording(DeviceNotFound):
+    """The replayed recording has nothing more: the clock passed its end. A loop ends its
+    run on it as on reaching its duration (``end_of_input``)."""
+
+    end_of_input = True
+
+
 def ns(t: float) -> int:
     return int(round(float(t) * 1e9))
 
@@ -102,7 +109,7 @@ class ReplayClock(Clock):
             raise ValueError(f"clock rate must be > 0 (inf: as fast as possible), got {rate}")
         self.rate = float(rate)
         self._t = float(start)
-        self._wall0 = time.monotonic()
+        self._wall0: float | None = None   # paced: time runs from the first read or wait
         self._cond = threading.Condition()
         self._followers: list[_Follower] = []
         self.catch_up_s = float(catch_up_s)
@@ -112,16 +119,27 @@ class ReplayClock(Clock):
         return math.isinf(self.rate)
 
     def now(self) -> float:
-        if self.fast:
+        if self.fast or self._wall0 is None:
             return self._t
         return self._t + (time.monotonic() - self._wall0) * self.rate
 
+    def _run(self) -> None:
+        """At the recording's pace, start the time running (once): opening the devices and
+        loading the loop's kernels must not use up the recording."""
+        if self._wall0 is None:
+            self._wall0 = time.monotonic()
+
     def sleep(self, dt: float) -> None:
         if dt > 0:
-            self.advance_to(self.now() + dt) if self.fast else time.sleep(dt / self.rate)
+            if self.fast:
+                self.advance_to(self.now() + dt)
+            else:
+                self._run()
+                time.sleep(dt / self.rate)
 
     def advance_to(self, t: float) -> None:
         if not self.fast:
+            self._run()
             super().advance_to(t)
             return
         deadline = time.monotonic() + self.catch_up_s
@@ -159,6 +177,7 @@ class ReplayClock(Clock):
         """A follower's wait for its next item, recorded at ``t``: until the clock reads
         ``t`` (False after ``wall_timeout`` wall seconds)."""
         if not self.fast:
+            self._run()
             f.waiting_for = t
             ok = self.wait_until(t, wall_timeout)
             f.waiting_for = -math.inf
@@ -420,10 +439,8 @@ class _Stream:
         if self.ended:
             end = self.session.recording.end
             if self.clock.now() > end:
-                raise self._device.error(
-                    DeviceNotFound, f"the recording ends at t = {end:.3f} s",
-                    f"replay it with --duration of at most "
-                    f"{end - self.session.recording.start:.1f} s")
+                raise self._device.error(EndOfRecording,
+                                         f"the recording ended at t = {end:.3f} s")
             time.sleep(min(timeout, 0.02))
             raise self._device.error(DeviceTimeout, "no more data in the recording yet")
         t, item = self._next
@@ -605,8 +622,7 @@ class BagAudio(AudioDevice):
             self.session.clock.release(f)
             end = self.session.recording.end
             if self.clock.now() > end:
-                raise self.error(DeviceNotFound, f"the recording ends at t = {end:.3f} s",
-                                 "replay it with a shorter --duration")
+                raise self.error(EndOfRecording, f"the recording ended at t = {end:.3f} s")
             time.sleep(min(timeout, 0.02))
             raise self.error(DeviceTimeout, "no more audio in the recording yet")
         t0 = self._t0

@@ -94,7 +94,7 @@ def test_audio_reblocks_the_recorded_stream(bag):
     np.testing.assert_array_equal(np.concatenate([b.data for b in got]),
                                   whole[:len(got) * 1000])
     assert got[3].t == pytest.approx(3000 / FS, abs=1e-9)
-    with pytest.raises(DeviceError, match="recording ends"):
+    with pytest.raises(DeviceError, match="recording ended"):
         mic.read_block(len(whole), 0.1)
     with pytest.raises(DeviceError, match="cannot play"):
         mic.playrec(np.zeros(10))

@@ -420,8 +420,11 @@ class Runtime:
                 s.steps += 1
                 self._between_steps(now, pace)
         except DeviceError as exc:
-            s.stopped = f"device failed: {exc}"
-            s.failed = True
+            if getattr(exc, "end_of_input", False):     # a replayed recording ran out
+                s.stopped = exc.message
+            else:
+                s.stopped = f"device failed: {exc}"
+                s.failed = True
         except KeyboardInterrupt:
             s.stopped = "interrupted"
         finally:

@@ -260,7 +260,7 @@ def test_impep_run_records_and_replays(tmp_path, capsys):
     np.testing.assert_array_equal(a["occupancy"], b["occupancy"])
     code, cap = _run(["--config", str(bag / "replay.toml"), "--speed", "max", "--duration",
                       "3"], capsys)
-    assert code == 1 and "the recording ends at" in cap.err
+    assert code == 0 and "the recording ended at t = 1.000 s" in cap.out, cap.err
 
 
 def _metadata(bag, name):
