@@ -358,15 +358,19 @@ class BagRecorder:
         limits and rates a replay needs.
     grid, threshold : the map's grid and the occupancy threshold of /impep/map/occupied.
     cue_table : path of the binaural cue table the run uses (copied beside the bag).
-    queue_size : items waiting for the writer before taps are dropped.
+    queue_size, frame_queue : items (frames) waiting for the writers before taps are dropped.
+        Frames have a queue and a writer thread of their own (a simulated frame is rendered
+        when first read, by the writer if the loop skipped it), so that a backlog of frames
+        never holds up nor pushes out the samples, blocks and steps.
     chunk_size : bytes per MCAP chunk; flush_s: a chunk is finished at least this often (s).
     """
 
     def __init__(self, path: str | Path, *, clock, rig=None, stereo_rig=None,
                  devices: dict | None = None, grid=None, threshold: float = 0.75,
                  cue_table: str | None = None, scenario: str | None = None,
-                 duration: float | None = None, queue_size: int = 1024,
-                 chunk_size: int = 1 << 20, flush_s: float = 1.0) -> None:
+                 duration: float | None = None, queue_size: int = 4096,
+                 frame_queue: int = 64, chunk_size: int = 1 << 20,
+                 flush_s: float = 1.0) -> None:
         try:
             from mcap.writer import CompressionType
             from mcap_ros2.writer import Writer
@@ -416,11 +420,16 @@ class BagRecorder:
         if rig is not None:
             (self.path / "replay.toml").write_text(replay_rig_text(
                 rig, self.path, str(table_copy.resolve()) if table_copy else None))
-        self._queue: queue.Queue = queue.Queue(maxsize=int(queue_size))
+        self._lock = threading.Lock()          # one MCAP writer, two writer threads
+        self._write_static(self.t_start)
+        self._queues = {"frames": queue.Queue(maxsize=int(frame_queue)),
+                        "items": queue.Queue(maxsize=int(queue_size))}
         self._closed = False
-        self._static_done = False
-        self._thread = threading.Thread(target=self._run, name="bag-writer", daemon=True)
-        self._thread.start()
+        self._abandon = threading.Event()      # close() ran out of time: count, do not write
+        self._threads = [threading.Thread(target=self._run, args=(q,), name=f"bag-{name}",
+                                          daemon=True) for name, q in self._queues.items()]
+        for th in self._threads:
+            th.start()
 
     # ------------------------------------------------------------------ from any thread
     def tap(self, kind: str, item: Any, wait: bool = False) -> None:
@@ -433,23 +442,29 @@ class BagRecorder:
             return
         self.counts.tapped[kind] += 1
         try:    # ``wait``: an offline writer (a journal converted) may block instead
-            self._queue.put((kind, float(self.clock.now()), item), block=wait)
+            self._queues["frames" if kind == "stereo" else "items"].put(
+                (kind, float(self.clock.now()), item), block=wait)
         except queue.Full:
             self.counts.dropped[kind] += 1
 
     # ------------------------------------------------------------------ the writer thread
-    def _run(self) -> None:
+    def _run(self, q: queue.Queue) -> None:
         last_flush = time.monotonic()
         pending = False
         while True:
             try:
-                entry = self._queue.get(timeout=0.2)
+                entry = q.get(timeout=0.2)
             except queue.Empty:
+                if self._abandon.is_set():
+                    break
                 entry = None
             if entry is not None:
                 if entry[0] == "__end__":
                     break
                 kind, t_arrival, item = entry
+                if self._abandon.is_set():
+                    self.counts.dropped[kind] += 1
+                    continue
                 try:
                     self._write(kind, t_arrival, item)
                     self.counts.written[kind] += 1
@@ -466,20 +481,21 @@ class BagRecorder:
         # mcap's Writer.flush finishes the chunk being filled and writes it out
         inner = getattr(self._writer, "_writer", None)
         if inner is not None and hasattr(inner, "flush"):
-            inner.flush()
+            with self._lock:
+                inner.flush()
 
     def _put(self, kind: str, msg: dict, t_log: float) -> None:
         topic, ros = TOPICS[kind]
         n = max(0, ns(t_log))
-        self._writer.write_message(topic, self._schemas[ros], msg, log_time=n, publish_time=n,
-                                   sequence=self._topic_counts[topic])
-        self._topic_counts[topic] += 1
-        self._t_first = n if self._t_first is None else min(self._t_first, n)
-        self._t_last = n if self._t_last is None else max(self._t_last, n)
+        with self._lock:
+            self._writer.write_message(topic, self._schemas[ros], msg, log_time=n,
+                                       publish_time=n, sequence=self._topic_counts[topic])
+            self._topic_counts[topic] += 1
+            self._t_first = n if self._t_first is None else min(self._t_first, n)
+            self._t_last = n if self._t_last is None else max(self._t_last, n)
 
     def _write(self, kind: str, t_arrival: float, item: Any) -> None:
-        if not self._static_done:
-            self._write_static(self.t_start)
+        # each message is made (a simulated frame rendered) before the writer's lock
         if kind == "stereo":
             t = float(item.t)
             for side, img in (("left", item.left), ("right", item.right)):
@@ -552,7 +568,6 @@ class BagRecorder:
         self._put("tf", {"transforms": tfs}, t)
 
     def _write_static(self, t: float) -> None:
-        self._static_done = True
         g = self._geometry
         tfs = [_transform(t, FRAMES["base"], FRAMES["PT"], Transform(R_BASE_PT, np.zeros(3)))]
         for name, T in (("C1", g.e_from_c1()), ("C2", g.e_from_c2()), ("M1", g.e_from_m1()),
@@ -567,18 +582,27 @@ class BagRecorder:
             return self.counts
         self._closed = True
         deadline = time.monotonic() + timeout
-        while True:     # the end marker after every queued item, never blocking for ever
-            try:
-                self._queue.put(("__end__", 0.0, None), timeout=0.5)
-                break
-            except queue.Full:
-                if time.monotonic() > deadline:
+        for q in self._queues.values():   # the end marker after every queued item
+            while True:
+                try:
+                    q.put(("__end__", 0.0, None), timeout=0.5)
                     break
-        self._thread.join(max(0.0, deadline - time.monotonic()))
-        if self._thread.is_alive():
-            log.warning("bag: the writer did not finish in %g s; the file is left as a "
-                        "recording cut short", timeout)
-            return self.counts
+                except queue.Full:
+                    if time.monotonic() > deadline:
+                        break
+        for th in self._threads:
+            th.join(max(0.0, deadline - time.monotonic()))
+        if any(th.is_alive() for th in self._threads):
+            # the backlog is counted as dropped and the file still finished properly
+            log.warning("bag: the writers did not catch up in %g s; what is still queued is "
+                        "dropped (counted)", timeout)
+            self._abandon.set()
+            for th in self._threads:
+                th.join(10.0)
+            if any(th.is_alive() for th in self._threads):
+                log.warning("bag: a writer is stuck; the file is left as a recording cut "
+                            "short")
+                return self.counts
         c = self.counts
         self._writer.add_metadata(END_RECORD, {"json": json.dumps({
             "tapped": dict(c.tapped), "written": dict(c.written), "dropped": dict(c.dropped),
