@@ -45,8 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="write map snapshots, pictures and "
                    "summary.json here")
     p.add_argument("--speed", default="1", metavar="X",
-                   help="with --fake: simulated seconds per wall second, or 'max' to run as "
-                        "fast as the machine allows (default 1: real time)")
+                   help="with --fake or a replayed bag (devices bag://DIR): simulated seconds "
+                        "per wall second, or 'max' to run as fast as the machine allows "
+                        "(default 1: real time)")
     p.add_argument("--rate", type=float, metavar="HZ",
                    help="loop rate (default runtime.rate_hz of the rig, 10 Hz)")
     p.add_argument("--snapshot-every", type=float, default=5.0, metavar="S",
@@ -54,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="RUN.rrd",
                    help="write a Rerun recording (needs the rerun-sdk extra: pip install "
                         "'impep[viz]')")
+    p.add_argument("--bag", metavar="DIR",
+                   help="record every device stream as a ROS 2 bag (rosbag2, MCAP) in DIR, "
+                        "with DIR/replay.toml to replay it (needs the bag extra: pip install "
+                        "'impep[bag]'; see docs/recording.md)")
     from .serve import add_serve_arguments
     add_serve_arguments(p)
     add_verbose(p)
@@ -167,8 +172,8 @@ def _speed(text: str) -> float:
 
 
 def live(rig, args: argparse.Namespace) -> int:
+    import math
     import signal
-    from pathlib import Path
 
     from impep.bvm.live import RigError, Runtime, open_rig
 
@@ -179,7 +184,9 @@ def live(rig, args: argparse.Namespace) -> int:
     if not args.snapshot_every > 0:
         raise UsageError(f"--snapshot-every {args.snapshot_every}: give a number of seconds "
                          f"> 0")
-    speed = _speed(args.speed) if args.fake else 1.0
+    from impep.drivers.bag import replays
+    replay = not args.fake and replays(rig)
+    speed = _speed(args.speed) if args.fake or replay else 1.0
     # everything a run writes, and reads, is checked before anything starts
     from .common import check_out_dir, check_out_file
     out = check_out_dir(args.out) if args.out else None
@@ -201,9 +208,10 @@ def live(rig, args: argparse.Namespace) -> int:
             record = RerunRecording(args.record)
         except RecordingUnavailable as exc:
             raise UsageError(str(exc)) from None
+    from impep.drivers.bag import BagError
     try:
         opened = open_rig(rig, fake=args.fake, scenario=args.scenario, rate=speed)
-    except RigError as exc:
+    except (RigError, BagError) as exc:
         raise UsageError(str(exc)) from None
     for note in opened.notes:
         print(f"{PROG}: {note}", file=sys.stderr)
@@ -213,11 +221,18 @@ def live(rig, args: argparse.Namespace) -> int:
         scenario = opened.world.scenario.name
         if duration is None:
             duration = opened.world.scenario.duration
-    runtime = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
+    elif replay:    # as fast as possible the recorded run's steps; paced, to the end
+        scenario, recorded = opened.stereo.recorded_run()
+        if duration is None and math.isinf(speed):
+            duration = recorded
+    bag, ptu = None, opened.ptu
+    if args.bag:
+        bag, ptu = _open_bag(args.bag, rig, opened, scenario, duration)
+    runtime = Runtime(rig, ptu=ptu, stereo=opened.stereo, audio=opened.audio,
                       imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
                       out=out, status=lambda line: print(line, file=sys.stderr, flush=True),
                       snapshot_every=args.snapshot_every, record=record, scenario=scenario,
-                      rate_hz=args.rate)
+                      rate_hz=args.rate, tap=None if bag is None else bag.tap)
 
     def on_signal(signum, frame):
         runtime.stop_event.set()
@@ -228,6 +243,8 @@ def live(rig, args: argparse.Namespace) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        if bag is not None:
+            _close_bag(bag)
         opened.close()
         if record is not None:
             record.close()
@@ -249,6 +266,35 @@ def live(rig, args: argparse.Namespace) -> int:
         print(f"{PROG}: {summary.stopped}", file=sys.stderr)
         return EXIT_FAILURE
     return EXIT_OK
+
+
+def _open_bag(path: str, rig, opened, scenario, duration):
+    """The bag recorder for ``--bag`` and the PTU that reports to it."""
+    from impep.bvm import Grid
+    from impep.bvm.live.bag_recording import BagRecorder, BagUnavailable, TappedPanTilt
+    from impep.bvm.live.rig import fake_cue_table_path
+
+    table = rig.audio.calibration or (str(fake_cue_table_path()) if opened.world is not None
+                                      else None)
+    try:
+        bag = BagRecorder(path, clock=opened.ptu.clock, rig=rig, stereo_rig=opened.stereo_rig,
+                          devices={"ptu": opened.ptu, "stereo": opened.stereo,
+                                   "audio": opened.audio, "imu": opened.imu},
+                          grid=Grid.from_config(rig.bvm), threshold=rig.bvm.threshold,
+                          cue_table=table if opened.cue_table is not None else None,
+                          scenario=scenario, duration=duration)
+    except BagUnavailable as exc:
+        opened.close()
+        raise UsageError(str(exc)) from None
+    return bag, TappedPanTilt(opened.ptu, bag.tap)
+
+
+def _close_bag(bag) -> None:
+    c = bag.close()
+    lost = sum(c.dropped.values()) + sum(c.failed.values())
+    print(f"{PROG}: bag {bag.path}: {sum(c.written.values())} items written"
+          + (f", {lost} lost ({dict(c.dropped + c.failed)})" if lost else "")
+          + f"; replay: impep-run --config {bag.path}/replay.toml", file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -72,7 +72,7 @@ def load_calibration(rig, *, fake: bool):
 def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
              seed: int | None = None) -> OpenRig:
     """Open the devices of ``rig`` (or the simulated rig). ``rate``: the simulated clock's
-    speed (1 real time, ``math.inf`` as fast as possible).
+    speed (1 real time, ``math.inf`` as fast as possible), also a replayed bag's.
 
     The calibration files are read first (a bad one is refused before any device opens).
     With ``fake`` the rig file's devices are not opened (the simulated rig's are; a note
@@ -116,8 +116,10 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
             if opened.stereo_rig is None:
                 opened.stereo_rig = opened.stereo.true_rig()
         else:
+            from impep.drivers.bag import replay_options
+            replay = replay_options(rig, rate)      # bag:// devices share one clock
             for kind in ("ptu", "stereo", "audio", "imu"):
-                setattr(opened, kind, open_from_rig(rig, kind))
+                setattr(opened, kind, open_from_rig(rig, kind, **replay.get(kind, {})))
             if opened.stereo_rig is None:
                 try:   # a served simulated pair knows its own rig; real cameras do not
                     opened.stereo_rig = opened.stereo.true_rig()
