@@ -30,6 +30,10 @@ class Clock(ABC):
         On a simulated clock running as fast as possible this *advances* time.
         """
 
+    def begin(self) -> None:
+        """Let a clock that stands until its user is ready run; a clock that always runs
+        ignores it (the live loop calls it once its set-up is done)."""
+
     def advance_to(self, t: float) -> None:
         """Sleep until the clock reads ``t`` (no-op if it already does)."""
         dt = t - self.now()

@@ -67,6 +67,9 @@ class SimClock(Clock):
     def held(self) -> bool:
         return not self._released.is_set()
 
+    def begin(self) -> None:
+        self.release()
+
     def release(self) -> None:
         """Start time (a no-op when it runs already): real time runs from ``start`` now."""
         with self._cond:

@@ -408,9 +408,7 @@ class Runtime:
         gc.freeze()
         # a simulated world stood still while the rig opened and the kernels loaded: its
         # scripted time starts with the loop
-        release = getattr(self.clock, "release", None)
-        if release is not None:
-            release()
+        self.clock.begin()
         self._start_readers()
         if not self.fast:
             self._await_first_frame()
