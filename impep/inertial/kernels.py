@@ -18,7 +18,12 @@ from numba import njit
 # parameter vector layout (see particle.FilterParams.vector)
 (P_SIGMA_OMEGA, P_GYRO_DENSITY, P_SIGMA_F2, P_DT_REF, P_G, P_RESAMPLE, P_GAP,
  P_GAP_WALK, P_BURST_P, P_SIGMA_F2_BURST, P_BIAS_TAU, P_BIAS_GATE, P_BIAS_LIMIT,
- P_BIAS_SPREAD, P_REST_GYR, P_REST_ACC, P_REST_MIN, P_REST_TAU, P_REST_WINDOW) = range(19)
+ P_BIAS_SPREAD, P_REST_GYR, P_REST_ACC, P_REST_MIN, P_REST_TAU, P_REST_WINDOW,
+ P_GRAV_TAU, P_GRAV_VAR, P_GRAV_STAGES) = range(22)
+N_PAR = 22
+# gravity low-pass state layout: two first-order stages (sensor frame) and a started flag
+(G_L1, G_L2, G_INIT) = (0, 3, 6)
+GRAV_STATE_SIZE = 7
 
 # rest-detector state layout (see particle.VestibularFilter._rest)
 (R_LPG, R_LPA, R_T, R_CAND_T, R_CAND, R_INIT, R_SEEN) = (0, 3, 6, 7, 8, 11, 12)
@@ -84,6 +89,60 @@ def _rest_step(gx, gy, gz, ax, ay, az, dt, par, rest, bias):
 
 
 @njit(error_model="numpy", cache=True, nogil=True)
+def _rotate_back(v, o, rx, ry, rz):
+    """v[o:o+3] ← R(r)ᵀ v[o:o+3], R(r) the rotation by the rotation vector r (rad)."""
+    ang = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if ang < 1e-12:
+        return
+    kx = rx / ang
+    ky = ry / ang
+    kz = rz / ang
+    c = math.cos(ang)
+    sn = math.sin(ang)
+    x = v[o]
+    y = v[o + 1]
+    z = v[o + 2]
+    d = (kx * x + ky * y + kz * z) * (1.0 - c)
+    # Rodrigues with −r: v c − (k × v) s + k (k·v)(1 − c)
+    v[o] = x * c - (ky * z - kz * y) * sn + kx * d
+    v[o + 1] = y * c - (kz * x - kx * z) * sn + ky * d
+    v[o + 2] = z * c - (kx * y - ky * x) * sn + kz * d
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
+def _gravity_step(bx, by, bz, ax, ay, az, dt, par, grav):
+    """The specific force low-passed in an inertial frame, kept in the sensor frame.
+
+    The low-pass state turns with the sensor (rotated back by the debiased gyro's step), so
+    it averages the specific force as seen from a non-rotating frame (the inertial-frame
+    low-pass of VQF, Laidig & Seel, Information Fusion 90:187-204, 2023, §3.2): over a
+    window much longer than a head movement, the linear acceleration averages to the change
+    of velocity over the window, small for a head that stays in place, and gravity remains.
+    """
+    if grav[G_INIT] == 0.0 or dt > par[P_GAP]:
+        # first sample, or after a gap (the turn across it is unknown): start afresh
+        for o in (G_L1, G_L2):
+            grav[o] = ax
+            grav[o + 1] = ay
+            grav[o + 2] = az
+        grav[G_INIT] = 1.0
+        return
+    rx = bx * dt
+    ry = by * dt
+    rz = bz * dt
+    k = 1.0 - math.exp(-dt / par[P_GRAV_TAU])
+    _rotate_back(grav, G_L1, rx, ry, rz)
+    grav[G_L1] += (ax - grav[G_L1]) * k
+    grav[G_L1 + 1] += (ay - grav[G_L1 + 1]) * k
+    grav[G_L1 + 2] += (az - grav[G_L1 + 2]) * k
+    if par[P_GRAV_STAGES] > 1.5:
+        _rotate_back(grav, G_L2, rx, ry, rz)
+        grav[G_L2] += (grav[G_L1] - grav[G_L2]) * k
+        grav[G_L2 + 1] += (grav[G_L1 + 1] - grav[G_L2 + 1]) * k
+        grav[G_L2 + 2] += (grav[G_L1 + 2] - grav[G_L2 + 2]) * k
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
 def _systematic(w, total, u0, idx):
     """Systematic resampling (Kitagawa 1996): one uniform, N evenly spaced pointers over the
     cumulative weights ``w`` (unnormalised, summing to ``total``)."""
@@ -103,7 +162,7 @@ def _systematic(w, total, u0, idx):
 @njit(error_model="numpy", cache=True, nogil=True)
 def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
               out_q, out_om, out_spread, out_ess, scratch_q, scratch_om, idx, bias, qprev,
-              rest):
+              rest, grav):
     """Advance the particles over ``gyr``/``acc`` (m, 3) with time steps ``dts`` (m,) s.
 
     normals (m, N, 3) standard normal draws, uniforms (m,) in [0, 1). Writes the weighted
@@ -161,6 +220,14 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         gx = bx * kgain
         gy = by * kgain
         gz = bz * kgain
+        use_grav = par[P_GRAV_TAU] > 0.0
+        if use_grav:
+            _gravity_step(bx, by, bz, acc[j, 0], acc[j, 1], acc[j, 2], dt, par, grav)
+            o = G_L2 if par[P_GRAV_STAGES] > 1.5 else G_L1
+            lx = grav[o]
+            ly = grav[o + 1]
+            lz = grav[o + 2]
+            inv_vg = 1.0 / (2.0 * par[P_GRAV_VAR])
         lmax = -1e300
         for i in range(n):
             wx = gx + s * normals[j, i, 0]
@@ -219,6 +286,11 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
                     ll = l2 + math.log1p(math.exp(l1 - l2))
             else:
                 ll = -e2 / (2.0 * v1)
+            if use_grav:
+                hx = lx + fx
+                hy = ly + fy
+                hz = lz + fz
+                ll -= (hx * hx + hy * hy + hz * hz) * inv_vg
             lw = logw[i] + temper * ll
             logw[i] = lw
             if lw > lmax:
@@ -366,8 +438,8 @@ def warm_up() -> None:
     args = (q, np.zeros((n, 3)), np.zeros(n), np.zeros((m, 3)), np.tile([0, 0, 9.8], (m, 1)),
             np.full(m, 0.01), np.zeros((m, n, 3), dtype=np.float32), np.full(m, 0.5),
             np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1, 0.1, 9.0, 10.0, 0.3, 0.1,
-                      0.03, 0.03, 0.5, 1.5, 0.5, 10.0]), np.zeros((m, 4)),
+                      0.03, 0.03, 0.5, 1.5, 0.5, 10.0, 3.0, 0.01, 2.0]), np.zeros((m, 4)),
             np.zeros((m, 3)), np.zeros(m), np.zeros(m), np.zeros((n, 4)), np.zeros((n, 3)),
             np.zeros(n, dtype=np.int64), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),
-            np.zeros(REST_STATE_SIZE))
+            np.zeros(REST_STATE_SIZE), np.zeros(GRAV_STATE_SIZE))
     run_chunk(*args)

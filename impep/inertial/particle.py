@@ -104,6 +104,9 @@ class FilterParams:
     rest_min: float = 1.5
     rest_tau: float = 0.5
     rest_window: float = 10.0
+    grav_tau: float = 0.0
+    sigma_grav: float = 0.1
+    grav_stages: int = 2
 
     def __post_init__(self) -> None:
         for name in ("sigma_omega", "gyro_density", "sigma_a", "sigma_upsilon", "dt_ref",
@@ -136,7 +139,8 @@ class FilterParams:
                          self.resample_below, self.max_dt, self.gap_walk, self.burst_p,
                          self.sigma_a_burst ** 2 + self.sigma_upsilon ** 2, self.bias_tau,
                          self.bias_gate, self.bias_limit, BIAS_SPREAD_GATE, self.rest_gyr,
-                         self.rest_acc, self.rest_min, self.rest_tau, self.rest_window],
+                         self.rest_acc, self.rest_min, self.rest_tau, self.rest_window,
+                         self.grav_tau, self.sigma_grav ** 2, self.grav_stages],
                         dtype=float)
 
 
@@ -242,6 +246,7 @@ class VestibularFilter:
         self._qprev = np.array([1.0, 0.0, 0.0, 0.0])
         #: rest detector state (see kernels._rest_step)
         self._rest = np.zeros(kernels.REST_STATE_SIZE)
+        self._grav = np.zeros(kernels.GRAV_STATE_SIZE)
         self._pool = np.zeros((0, n, 3), dtype=np.float32)
         self._pool_u = np.zeros(0)
         self._pool_pos = self.chunk
@@ -259,6 +264,7 @@ class VestibularFilter:
         self.om[:] = 0.0
         self.logw[:] = 0.0
         self._rest[:] = 0.0
+        self._grav[:] = 0.0
         self.initialised = True
         self._last_acc = np.asarray(acc, dtype=float)
         self.last = self._estimate(q0, np.zeros(3), self.params.init_spread, 1.0, None)
@@ -348,7 +354,7 @@ class VestibularFilter:
                 self.q, self.om, self.logw, gyr[s:e], acc[s:e], dts[s:e], self._pool[a:b],
                 self._pool_u[a:b], self._par, out_q[s:e], out_om[s:e], out_sp[s:e],
                 out_ess[s:e], self._sq, self._som, self._idx, self.bias, self._qprev,
-                self._rest)
+                self._rest, self._grav)
             self._pool_pos = b
             s = e
         self.updates += m
