@@ -19,11 +19,12 @@ from numba import njit
 (P_SIGMA_OMEGA, P_GYRO_DENSITY, P_SIGMA_F2, P_DT_REF, P_G, P_RESAMPLE, P_GAP,
  P_GAP_WALK, P_BURST_P, P_SIGMA_F2_BURST, P_BIAS_TAU, P_BIAS_GATE, P_BIAS_LIMIT,
  P_BIAS_SPREAD, P_REST_GYR, P_REST_ACC, P_REST_MIN, P_REST_TAU, P_REST_WINDOW,
- P_GRAV_TAU, P_GRAV_VAR, P_GRAV_STAGES) = range(22)
-N_PAR = 22
+ P_GRAV_TAU, P_GRAV_VAR, P_GRAV_STAGES, P_ADAPT_GAIN, P_ADAPT_TAU,
+ P_BIAS_ACC_GATE) = range(25)
+N_PAR = 25
 # gravity low-pass state layout: two first-order stages (sensor frame) and a started flag
-(G_L1, G_L2, G_INIT) = (0, 3, 6)
-GRAV_STATE_SIZE = 7
+(G_L1, G_L2, G_INIT, G_AVAR) = (0, 3, 6, 7)
+GRAV_STATE_SIZE = 8
 
 # rest-detector state layout (see particle.VestibularFilter._rest)
 (R_LPG, R_LPA, R_T, R_CAND_T, R_CAND, R_INIT, R_SEEN) = (0, 3, 6, 7, 8, 11, 12)
@@ -221,6 +222,7 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         gy = by * kgain
         gz = bz * kgain
         use_grav = par[P_GRAV_TAU] > 0.0
+        quiet = True
         if use_grav:
             _gravity_step(bx, by, bz, acc[j, 0], acc[j, 1], acc[j, 2], dt, par, grav)
             o = G_L2 if par[P_GRAV_STAGES] > 1.5 else G_L1
@@ -228,6 +230,15 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
             ly = grav[o + 1]
             lz = grav[o + 2]
             inv_vg = 1.0 / (2.0 * par[P_GRAV_VAR])
+            # the accelerometer reads about the gravity estimate: no linear acceleration now
+            d2 = (acc[j, 0] - lx) ** 2 + (acc[j, 1] - ly) ** 2 + (acc[j, 2] - lz) ** 2
+            quiet = d2 < par[P_BIAS_ACC_GATE] ** 2
+            if par[P_ADAPT_GAIN] > 0.0:
+                # the prior's scale of A learnt from the data: the recent mean square of the
+                # specific force about the gravity estimate (motion widens it, rest narrows it)
+                ka = 1.0 - math.exp(-dt / par[P_ADAPT_TAU])
+                grav[G_AVAR] += (d2 / 3.0 - grav[G_AVAR]) * ka
+                v1 = max(v1, par[P_ADAPT_GAIN] * grav[G_AVAR])
         lmax = -1e300
         for i in range(n):
             wx = gx + s * normals[j, i, 0]
@@ -375,7 +386,7 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         # turns (at speed the cloud's lag dominates), once the tilt is known, and only its
         # horizontal part (the heading's is unobservable: just the jitter of the mean).
         tau = par[P_BIAS_TAU]
-        if (tau > 0.0 and not at_rest and dts[j] <= par[P_GAP]
+        if (tau > 0.0 and not at_rest and quiet and dts[j] <= par[P_GAP]
                 and out_spread[j] < par[P_BIAS_SPREAD]
                 and math.sqrt(bx * bx + by * by + bz * bz) < par[P_BIAS_GATE]):
             pw = qprev[0]
@@ -438,7 +449,7 @@ def warm_up() -> None:
     args = (q, np.zeros((n, 3)), np.zeros(n), np.zeros((m, 3)), np.tile([0, 0, 9.8], (m, 1)),
             np.full(m, 0.01), np.zeros((m, n, 3), dtype=np.float32), np.full(m, 0.5),
             np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1, 0.1, 9.0, 10.0, 0.3, 0.1,
-                      0.03, 0.03, 0.5, 1.5, 0.5, 10.0, 3.0, 0.01, 2.0]), np.zeros((m, 4)),
+                      0.03, 0.03, 0.5, 1.5, 0.5, 10.0, 3.0, 0.01, 2.0, 1.0, 2.0, 1.0]), np.zeros((m, 4)),
             np.zeros((m, 3)), np.zeros(m), np.zeros(m), np.zeros((n, 4)), np.zeros((n, 3)),
             np.zeros(n, dtype=np.int64), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),
             np.zeros(REST_STATE_SIZE), np.zeros(GRAV_STATE_SIZE))

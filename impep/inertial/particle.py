@@ -85,8 +85,8 @@ class FilterParams:
     """
 
     sigma_omega: float = 10.0
-    gyro_density: float = 0.005
-    sigma_a: float = 1.0
+    gyro_density: float = 0.002
+    sigma_a: float = 0.3
     sigma_upsilon: float = 0.1
     dt_ref: float = 0.01
     resample_below: float = 0.5
@@ -94,7 +94,7 @@ class FilterParams:
     gap_walk: float = 0.3
     init_spread: float = math.radians(15.0)
     g: float = G_STD
-    bias_tau: float = 0.0
+    bias_tau: float = 10.0
     burst_p: float = 0.0
     sigma_a_burst: float = 4.0
     bias_limit: float = math.radians(5.0)
@@ -104,9 +104,12 @@ class FilterParams:
     rest_min: float = 1.5
     rest_tau: float = 0.5
     rest_window: float = 10.0
-    grav_tau: float = 0.0
+    grav_tau: float = 1.2
     sigma_grav: float = 0.1
     grav_stages: int = 2
+    adapt_gain: float = 0.5
+    adapt_tau: float = 1.0
+    bias_acc_gate: float = math.inf
 
     def __post_init__(self) -> None:
         for name in ("sigma_omega", "gyro_density", "sigma_a", "sigma_upsilon", "dt_ref",
@@ -140,7 +143,8 @@ class FilterParams:
                          self.sigma_a_burst ** 2 + self.sigma_upsilon ** 2, self.bias_tau,
                          self.bias_gate, self.bias_limit, BIAS_SPREAD_GATE, self.rest_gyr,
                          self.rest_acc, self.rest_min, self.rest_tau, self.rest_window,
-                         self.grav_tau, self.sigma_grav ** 2, self.grav_stages],
+                         self.grav_tau, self.sigma_grav ** 2, self.grav_stages,
+                         self.adapt_gain, self.adapt_tau, min(self.bias_acc_gate, 1e150)],
                         dtype=float)
 
 
