@@ -23,8 +23,8 @@ from numba import njit
  P_BIAS_ACC_GATE) = range(25)
 N_PAR = 25
 # gravity low-pass state layout: two first-order stages (sensor frame) and a started flag
-(G_L1, G_L2, G_INIT, G_AVAR) = (0, 3, 6, 7)
-GRAV_STATE_SIZE = 8
+(G_L1, G_L2, G_INIT, G_AVAR, G_AGE) = (0, 3, 6, 7, 8)
+GRAV_STATE_SIZE = 9
 
 # rest-detector state layout (see particle.VestibularFilter._rest)
 (R_LPG, R_LPA, R_T, R_CAND_T, R_CAND, R_INIT, R_SEEN) = (0, 3, 6, 7, 8, 11, 12)
@@ -127,7 +127,9 @@ def _gravity_step(bx, by, bz, ax, ay, az, dt, par, grav):
             grav[o + 1] = ay
             grav[o + 2] = az
         grav[G_INIT] = 1.0
+        grav[G_AGE] = 0.0
         return
+    grav[G_AGE] += dt
     rx = bx * dt
     ry = by * dt
     rz = bz * dt
@@ -201,7 +203,8 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
             # a gap: the gyro sample covers its own period only, the rotation over the rest
             # is unknown: the attitude random-walks by gap_walk (rad/√s) over the missing time
             s = math.sqrt(s * s + par[P_GAP_WALK] ** 2 * (dt - par[P_GAP]) / (dt * dt))
-        temper = dt / par[P_DT_REF]
+        # across a gap the evidence is one sample's, not the missing time's
+        temper = min(dt, par[P_GAP]) / par[P_DT_REF]
         v1 = par[P_SIGMA_F2]
         v2 = par[P_SIGMA_F2_BURST]
         pb = par[P_BURST_P]
@@ -229,7 +232,8 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
             lx = grav[o]
             ly = grav[o + 1]
             lz = grav[o + 2]
-            inv_vg = 1.0 / (2.0 * par[P_GRAV_VAR])
+            # a low-pass just (re)started holds few samples: trusted as it fills
+            inv_vg = min(1.0, grav[G_AGE] / (2.0 * par[P_GRAV_TAU])) / (2.0 * par[P_GRAV_VAR])
             # the accelerometer reads about the gravity estimate: no linear acceleration now
             d2 = (acc[j, 0] - lx) ** 2 + (acc[j, 1] - ly) ** 2 + (acc[j, 2] - lz) ** 2
             quiet = d2 < par[P_BIAS_ACC_GATE] ** 2

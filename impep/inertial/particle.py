@@ -92,7 +92,7 @@ class FilterParams:
     resample_below: float = 0.5
     max_dt: float = 0.05
     gap_walk: float = 0.3
-    init_spread: float = math.radians(15.0)
+    init_spread: float = math.radians(5.0)
     g: float = G_STD
     bias_tau: float = 10.0
     burst_p: float = 0.0
