@@ -91,6 +91,7 @@ class FilterParams:
     dt_ref: float = 0.01
     resample_below: float = 0.5
     max_dt: float = 0.05
+    max_gap: float = 1.0
     gap_walk: float = 0.3
     init_spread: float = math.radians(5.0)
     g: float = G_STD
@@ -126,6 +127,9 @@ class FilterParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(self.max_gap) and self.max_gap >= self.max_dt):
+            raise ValueError(f"FilterParams.max_gap must be a finite number >= max_dt "
+                             f"({self.max_dt!r} s), got {self.max_gap!r}")
         if not (math.isfinite(self.rest_window) and self.rest_window >= 0):
             raise ValueError(f"FilterParams.rest_window must be a finite number >= 0, got "
                              f"{self.rest_window!r}")
@@ -241,6 +245,8 @@ class VestibularFilter:
         self.initialised = False
         self.last: InertialEstimate | None = None
         self.gaps = 0
+        #: gaps longer than FilterParams.max_gap: the filter re-levelled from the accelerometer
+        self.resets = 0
         self.resamplings = 0
         self.updates = 0
         self._t_last: float | None = None
@@ -290,12 +296,20 @@ class VestibularFilter:
             dt = 0.0 if self._t_last is None else t - self._t_last
         if t is not None:
             self._t_last = t
+        if not (np.all(np.isfinite(gyr)) and np.all(np.isfinite(acc))):
+            raise ValueError(f"gyr {gyr[0].tolist()} / acc {acc[0].tolist()} hold NaN or inf; "
+                             f"drop or interpolate that sample first")
         if not self.initialised:
             self.initialise(acc[0])
             return self.last  # type: ignore[return-value]
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"time step must be > 0 s, got {dt!r} (repeated or reversed time "
                              f"stamp?)")
+        if dt > self.params.max_gap:
+            self._reset(acc[0])
+            self.last = self._estimate(self.last.quat, np.zeros(3),  # type: ignore[union-attr]
+                                       self.params.init_spread, 1.0, t, acc[0])
+            return self.last
         q, om, spread, ess = self._run(gyr, acc, np.array([float(dt)]))
         self.last = self._estimate(q[0], om[0], float(spread[0]), float(ess[0]), t, acc[0])
         return self.last
@@ -326,12 +340,33 @@ class VestibularFilter:
             start = 1
         if np.any(dts[start:] <= 0) or np.any(~np.isfinite(dts[start:])):
             raise ValueError("time steps must be finite and > 0 s")
-        if start < m:
-            q, om, sp, ess = self._run(gyr[start:], acc[start:], dts[start:])
-            out_q[start:], out_om[start:], out_sp[start:] = q, om, sp
-            self.last = self._estimate(q[-1], om[-1], float(sp[-1]), float(ess[-1]), None,
-                                       acc[-1])
+        # a gap longer than max_gap cannot be bridged: the filter re-levels on its sample
+        cuts = sorted({start, m} | {int(k) for k in np.flatnonzero(dts > self.params.max_gap)
+                                    if k >= start})
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            if a > start or (a == start and a < m and dts[a] > self.params.max_gap):
+                self._reset(acc[a])
+                out_q[a] = self.last.quat  # type: ignore[union-attr]
+                out_sp[a] = self.params.init_spread
+                a += 1
+            if a < b:
+                q, om, sp, ess = self._run(gyr[a:b], acc[a:b], dts[a:b])
+                out_q[a:b], out_om[a:b], out_sp[a:b] = q, om, sp
+                self.last = self._estimate(q[-1], om[-1], float(sp[-1]), float(ess[-1]), None,
+                                           acc[b - 1])
         return out_q, out_om, out_sp
+
+    def _reset(self, acc: np.ndarray) -> None:
+        """Re-level after a gap too long to bridge: roll and pitch from this accelerometer
+        sample, the heading kept from the last estimate; the gyro bias learnt is kept."""
+        R_last = self.last.matrix if self.last is not None else np.eye(3)
+        yaw = math.atan2(R_last[1, 0], R_last[0, 0])
+        c, s = math.cos(yaw), math.sin(yaw)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        bias = self.bias.copy()
+        self.initialise(acc, attitude=Rz @ level_attitude(acc))
+        self.bias[:] = bias
+        self.resets += 1
 
     def _run(self, gyr, acc, dts):
         m = len(gyr)

@@ -1,4 +1,5 @@
-"""The vestibular particle filter (seed 002 §4.1.2) on synthetic motion with known truth."""
+"""The vestibular particle filter (after Laurens & Droulez, "Bayesian processing of vestibular
+information", Biological Cybernetics 2007) on synthetic motion with known truth."""
 
 from __future__ import annotations
 
@@ -79,7 +80,7 @@ def test_update_per_sample_equals_process():
     np.testing.assert_allclose(q1, q2, atol=1e-12)
 
 
-def test_step_follows_the_seeds_rotation_update_convention():
+def test_step_follows_the_rotation_update_convention():
     # noiseless gyro and no initial spread: Θ ← Θ · R(δy, δp, δr), R = rotation_ypr
     p = FilterParams(gyro_density=1e-9, init_spread=0.0)
     f = VestibularFilter(n_particles=4, seed=0, params=p)
@@ -110,12 +111,14 @@ def test_wrong_start_recovers_from_gravity():
     rng = np.random.default_rng(7)
     q_true, gyr, acc, _ = simulate([0, 0, 0.3], np.eye(3), 1000, 100.0, rng)
     # a confident (2°) but wrong (12°) start: gravity must drag the cloud over
+    # the bias feedback off: it would take the recovery's corrections for a gyro bias
     f = VestibularFilter(n_particles=1024, seed=0,
-                         params=FilterParams(init_spread=math.radians(2.0)))
+                         params=FilterParams(init_spread=math.radians(2.0), bias_tau=0.0))
     f.initialise(acc[0], attitude=rotation_ypr(0.0, math.radians(12), 0.0))
+    start = np.degrees(inclination_error(f.attitude, q_true[0]))
     q, _, _ = f.process(gyr, acc, 0.01)
     err = np.degrees(inclination_error(q, q_true))
-    assert err[0] > 8 and err[-100:].max() < 1.0
+    assert start > 11 and err[-100:].max() < 1.0
 
 
 def test_linear_acceleration_is_attributed_to_A():
@@ -127,6 +130,29 @@ def test_linear_acceleration_is_attributed_to_A():
     # a forward push: A points along world x, gravity stays vertical
     assert est.linear_acc[0] > 0.5 and abs(est.linear_acc[2]) < 0.2
     assert est.inclination < math.radians(1)
+
+
+#: the model this one replaced: white-noise A (σA 1 m/s²) and the instantaneous accelerometer
+#: only, gyro density 0.005, no bias feedback, no gravity low-pass, no adaptive scale of A
+PREVIOUS = FilterParams(gyro_density=0.005, sigma_a=1.0, bias_tau=0.0, grav_tau=0.0,
+                        adapt_gain=0.0, init_spread=math.radians(15.0))
+
+
+def test_sustained_linear_acceleration_tilts_less_than_the_previous_model():
+    # a still, level head pushed forward at 2 m/s² for 2 s (seeded noise): a filter that
+    # takes the specific force for gravity would tilt by atan(2/g) = 11.5°
+    rng = np.random.default_rng(12)
+    n = 600
+    gyr = rng.normal(0.0, 0.003, (n, 3))
+    acc = np.tile([0.0, 0.0, G], (n, 1)) + rng.normal(0.0, 0.02, (n, 3))
+    acc[200:400, 0] += 2.0
+    q_true = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    tilt = {}
+    for name, p in (("previous", PREVIOUS), ("now", FilterParams())):
+        q, _, _ = VestibularFilter(n_particles=1024, seed=0, params=p).process(gyr, acc, 0.01)
+        tilt[name] = np.degrees(inclination_error(q, q_true))[200:400].max()
+    # 3°, about a quarter of the 11.5°: the previous model exceeds it, this one stays under
+    assert tilt["previous"] > 3.0 > tilt["now"]
 
 
 def test_bad_input_is_refused_clearly():
@@ -146,6 +172,40 @@ def test_bad_input_is_refused_clearly():
         FilterParams(gyro_density=-1.0)
     with pytest.raises(ValueError, match="rate_hz"):
         track(np.zeros((2, 3)), np.zeros((2, 3)), 0.0)
+    # a non-finite sample online, a step <= 0 in a batch: a ValueError saying what to fix
+    with pytest.raises(ValueError, match="NaN or inf"):
+        f.update(np.array([0.0, np.inf, 0.0]), np.array([0, 0, G]), 0.01)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        f.update(np.zeros(3), np.array([0, np.nan, G]), 0.01)
+    with pytest.raises(ValueError, match="> 0 s"):
+        f.process(np.zeros((3, 3)), np.tile([0, 0, G], (3, 1)), np.array([0.01, 0.0, 0.01]))
+    with pytest.raises(ValueError, match="time step"):
+        f.update(np.zeros(3), np.array([0, 0, G]), -0.01)
+    with pytest.raises(ValueError, match="max_gap"):
+        FilterParams(max_gap=0.01)
+
+
+def test_a_gap_too_long_to_bridge_is_a_counted_reset_never_nan():
+    # the unit is tilted by 20° during a 5 s gap (longer than max_gap): the filter re-levels
+    # on the first sample after it, counts the reset and keeps the gyro bias it learnt
+    rng = np.random.default_rng(13)
+    R1 = rotation_ypr(0.0, math.radians(20), 0.0)
+    q0, gyr0, acc0, _ = simulate([0, 0, 0], np.eye(3), 300, 100.0, rng, bias=[0.01, 0, 0])
+    q1, gyr1, acc1, _ = simulate([0, 0, 0], R1, 100, 100.0, rng, bias=[0.01, 0, 0])
+    gyr = np.vstack([gyr0, gyr1])
+    acc = np.vstack([acc0, acc1])
+    dts = np.full(400, 0.01)
+    dts[300] = 5.0
+    for online in (False, True):
+        f = VestibularFilter(n_particles=512, seed=0)
+        if online:
+            q = np.array([f.update(g, a, d).quat for g, a, d in zip(gyr, acc, dts)])
+        else:
+            q, _, _ = f.process(gyr, acc, dts)
+        assert np.all(np.isfinite(q)) and f.resets == 1 and f.gaps == 0
+        assert np.degrees(inclination_error(q[300], q1[0])) < 2.0
+        assert np.degrees(inclination_error(q[-50:], q1[-50:])).max() < 1.0
+        assert abs(f.bias[0] - 0.01) < 0.003
 
 
 def test_estimate_matrix_matches_quaternion():
@@ -206,8 +266,10 @@ def test_burst_prior_on_A_trusts_gravity_less_during_a_push():
     q_true = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
     errs = []
     for p in (0.0, 0.2):
+        # the burst prior alone: no gravity low-pass, no adaptive scale of A
         f = VestibularFilter(n_particles=512, seed=0,
-                             params=FilterParams(burst_p=p, sigma_a=0.5, sigma_a_burst=4.0))
+                             params=FilterParams(burst_p=p, sigma_a=0.5, sigma_a_burst=4.0,
+                                                 grav_tau=0.0, adapt_gain=0.0))
         errs.append(np.degrees(inclination_error(f.process(gyr, acc, 0.01)[0], q_true)).max())
     assert errs[1] < 0.7 * errs[0]
     with pytest.raises(ValueError, match="burst_p"):
