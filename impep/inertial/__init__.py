@@ -1,5 +1,6 @@
-"""impep.inertial: the vestibular particle filter of seed 002 §4.1.2 (attitude from gyro and
-accelerometer). numba is imported only when a filter is built."""
+"""impep.inertial: the vestibular particle filter (attitude from gyro and accelerometer, after
+Laurens & Droulez, "Bayesian processing of vestibular information", Biological Cybernetics
+2007). numba is imported only when a filter is built."""
 
 from .metrics import heading_error, inclination_error, rms_deg
 from .particle import FilterParams, InertialEstimate, VestibularFilter, level_attitude, track

@@ -2,7 +2,7 @@
 
 One call advances the particle set over a chunk of samples; random numbers come in as arrays
 drawn by the filter's own ``numpy.random.Generator`` (so every run is seeded and owned by its
-filter object, as the seed's own RNG + Box-Muller was, 002 §4.1.2, Fig. 6).
+filter object).
 
 Layout: ``q`` (N, 4) particle attitudes Θ as unit quaternions w, x, y, z (sensor → world),
 ``om`` (N, 3) particle angular velocities Ω (rad/s, sensor frame), ``logw`` (N,) log weights.
@@ -119,6 +119,10 @@ def _gravity_step(bx, by, bz, ax, ay, az, dt, par, grav):
     low-pass of VQF, Laidig & Seel, Information Fusion 90:187-204, 2023, §3.2): over a
     window much longer than a head movement, the linear acceleration averages to the change
     of velocity over the window, small for a head that stays in place, and gravity remains.
+    grav (GRAV_STATE_SIZE,): the stages' vectors (m/s², sensor frame), a started flag, the
+    mean square of the specific force about the estimate (adaptive noise, set by the caller)
+    and the time since the (re)start (s). bx, by, bz: debiased gyro (rad/s); ax, ay, az:
+    accelerometer (m/s²); dt: step (s).
     """
     if grav[G_INIT] == 0.0 or dt > par[P_GAP]:
         # first sample, or after a gap (the turn across it is unknown): start afresh
@@ -174,17 +178,25 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
     and the
     effective sample size fraction out_ess (m,). Returns the number of resamplings.
 
-    Per sample and particle (002 §4.1.2 after Laurens & Droulez 2007):
+    Per sample and particle (after Laurens & Droulez, "Bayesian processing of vestibular
+    information", Biological Cybernetics 2007):
     - Ω ~ P(Ω | Φ) ∝ N(Ω; 0, σΩ) N(Φ; Ω, σΦ): prior × gyro model, sampled exactly (both
       Gaussian: the optimal proposal, so the gyro's marginal likelihood is the same for every
       particle and cancels from the weights); σΦ = gyro_density / √dt.
     - Θ ← Θ · R(Ω dt): R evaluated as the exponential of the rotation vector (δr, δp, δy),
-      which equals the seed's R(δy, δp, δr) to first order and is exact for a constant rate.
+      which equals R(δy, δp, δr) to first order and is exact for a constant rate.
     - weight × P(Υ | Θ) = N(Υ; Θ⁻¹G, σA² + σΥ²), the accelerometer model with the Gaussian
       prior on A integrated out (F = Θ⁻¹(G − A) is Gaussian around Θ⁻¹G); with burst_p > 0
       the prior on A is a two-Gaussian mixture (still most of the time, σA; short bursts,
-      σA_burst), so the likelihood is the same mixture; tempered by dt/dt_ref so the trust
-      put in gravity per second does not depend on the sample rate.
+      σA_burst), so the likelihood is the same mixture; σA² is widened to adapt_gain × the
+      recent mean square of the specific force about the gravity estimate L (adaptive noise).
+    - weight × N(L; g·(third row of Θ), σ_grav²): L, the specific force low-passed in an
+      inertial frame (:func:`_gravity_step`), is gravity plus the slow part of A, which the
+      prior keeps small; trusted as the low-pass fills after a (re)start.
+    - both tempered by dt/dt_ref (a gap's by max_dt/dt_ref) so the trust put in gravity per
+      second does not depend on the sample rate.
+    - the rest detector, the gravity low-pass and the bias feedback run once per sample on
+      the mean, so their cost does not grow with N.
     """
     n = q.shape[0]
     m = gyr.shape[0]
@@ -384,7 +396,7 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         out_om[j, 1] = oy
         out_om[j, 2] = oz
         out_spread[j] = math.sqrt(spread2)
-        # gyro-bias integral feedback (an extension of the seed's model, like the integral
+        # gyro-bias integral feedback (an extension of the model, like the integral
         # term of Mahony et al. 2008): the mean turns by what the (corrected) gyro says plus
         # the correction gravity imposes; a lasting correction is a bias. Learnt only on slow
         # turns (at speed the cloud's lag dominates), once the tilt is known, and only its
@@ -420,7 +432,7 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         qprev[1] = mx
         qprev[2] = my
         qprev[3] = mz
-        # resample: a new set drawn from the old with probability w (002 §4.1.2)
+        # resample: a new set drawn from the old with probability w
         if ess < par[P_RESAMPLE]:
             _systematic(wbuf, wsum, uniforms[j], idx)
             for i in range(n):

@@ -1,30 +1,51 @@
-"""The vestibular particle filter of seed 002 §4.1.2 (after Laurens & Droulez 2007).
+"""The vestibular particle filter: attitude from gyro and accelerometer.
+
+After Laurens & Droulez, "Bayesian processing of vestibular information", Biological
+Cybernetics 96:389-404, 2007, as the IMPEP system uses it (Ferreira, Lobo, Bessière,
+Castelo-Branco, Dias, "A Bayesian framework for active artificial perception", IEEE Trans.
+Cybernetics 43(2), 2013).
 
 State per particle ξ = (Θ, Ω, A, F): attitude Θ (sensor → world, a rotation), angular
 velocity Ω (rad/s, sensor frame), geocentric linear acceleration A and the gravito-inertial
-acceleration F = Θ⁻¹(G − A) (m/s², 002 eq. 3). Priors Ω ~ N(0, σΩ), A ~ N(0, σA) (head motions
-with low rotation rates and short accelerations are the likely ones); sensor models
-Φ = Ω + η_Φ (gyro) and Υ = F + η_Υ (accelerometer); dynamics Θ ← Θ · R(δy, δp, δr) (002 eq. 2).
+acceleration F = Θ⁻¹(G − A) (m/s²). Priors favour low rotation rates and low accelerations:
+Ω ~ N(0, σΩ); A = A_fast + A_slow with A_slow, A's average over a few seconds, held near
+zero (a head that moves stays near where it is: the average of A over a window is the change
+of velocity over it divided by its length) and A_fast of a scale learnt from the data.
+Sensor models Φ = Ω + η_Φ (gyro) and Υ = F + η_Υ (accelerometer); dynamics
+Θ ← Θ · R(δy, δp, δr).
 
-Conventions. The world frame has z up; G = (0, 0, −g) as in the seed, so F points *down* at
-rest, while a MEMS accelerometer reports the specific force, which points *up* at rest: the
-filter feeds the model Υ = −acc. Yaw about the vertical is unobservable without a magnetometer:
-it starts at 0 and follows the gyro. Initial roll and pitch come from the first accelerometer
-sample, "with the sensor at rest using the gravity acceleration" (002 §4.2).
+Conventions. The world frame has z up; G = (0, 0, −g), so F points *down* at rest, while a
+MEMS accelerometer reports the specific force, which points *up* at rest: the filter feeds the
+model Υ = −acc. Yaw about the vertical is unobservable without a magnetometer: it starts at 0
+and follows the gyro. Initial roll and pitch come from the first accelerometer sample (the
+unit is assumed at rest when the filter starts).
 
-Inference (002 §4.1.2, Fig. 6): N particles; per sample every particle draws Ω from the prior
-combined with the gyro model (both Gaussian, so this is exact and the gyro's marginal
-likelihood cancels from the weights), rotates, and is weighted by the accelerometer model with
-A integrated out; systematic resampling when the effective sample size falls below a fraction
-of N (the seed resampled at every step: ``resample_below=1.0`` does that).
+Inference: N particles; per sample every particle draws Ω from the prior combined with the
+gyro model (both Gaussian, so this is exact and the gyro's marginal likelihood cancels from
+the weights), rotates, and is weighted by two accelerometer terms, A integrated out of each:
+- the sample itself, N(Υ; Θ⁻¹G, σ_fast²): σ_fast² = σA² + σΥ², widened to adapt_gain times
+  the recent mean square of the specific force about the gravity estimate (adaptive noise:
+  translations widen it, rest narrows it);
+- the gravity estimate: the specific force low-passed in an inertial frame (the low-pass
+  state turns with the debiased gyro, as VQF does: Laidig & Seel, "VQF: Highly accurate IMU
+  orientation estimation with bias estimation and magnetic disturbance rejection",
+  Information Fusion 90:187-204, 2023), N(L; Θ⁻¹(−G), σ_grav²): gravity plus A_slow.
+Systematic resampling when the effective sample size falls below a fraction of N.
 
-Gyro bias (an extension: the seed's state has none). The gyro is used less a bias estimate,
-learnt while the unit is at rest (rest detection after VQF, Laidig & Seel 2023): at rest the
-true rate is zero, so the gyro's mean over the rest is its bias on all three axes, including
-the one about the vertical that gravity cannot reveal. An integral feedback from the
-gravity corrections during slow turns (``FilterParams.bias_tau``) is there for sessions that
-never rest, off by default. Both run inside the kernel, per step; :attr:`VestibularFilter.bias`
+Gyro bias. The gyro is used less a bias estimate, learnt while the unit is at rest (rest
+detection after VQF): at rest the true rate is zero, so the gyro's mean over the rest is its
+bias on all three axes, including the one about the vertical that gravity cannot reveal; and
+while moving, an integral feedback from the corrections gravity imposes on the mean during
+slow turns (``FilterParams.bias_tau``, like the integral term of Mahony, Hamel, Pflimlin,
+"Nonlinear complementary filters on the special orthogonal group", IEEE Trans. Automatic
+Control 53(5), 2008). Both run inside the kernel, per step; :attr:`VestibularFilter.bias`
 holds the estimate and :attr:`VestibularFilter.at_rest` says whether the unit is held still.
+
+Bad input. Non-finite samples and steps ≤ 0 s raise ValueError (say which sample to drop). A
+step longer than max_dt is a gap the cloud bridges by an attitude random walk (counted in
+:attr:`VestibularFilter.gaps`); one longer than max_gap cannot be bridged: the filter
+re-levels from that sample's accelerometer, keeping its heading and gyro bias (counted in
+:attr:`VestibularFilter.resets`). No input makes the attitude NaN.
 The kernel releases the GIL (numba ``nogil``), so reader threads can filter beside the main loop.
 """
 
@@ -50,38 +71,43 @@ class FilterParams:
     gyro_density: gyro noise density (rad/s/√Hz); σΦ = gyro_density/√dt for a sample of
         period dt. It also carries the unmodelled gyro bias drift, so it is larger than a
         data sheet's figure.
-    sigma_a: prior std of the linear acceleration A per component (m/s²).
+    sigma_a: prior std of the fast linear acceleration A per component (m/s²), the floor of
+        its adaptive scale.
     sigma_upsilon: accelerometer noise std σΥ (m/s²).
-    dt_ref: the period (s) at which sigma_a and sigma_upsilon hold; the accelerometer evidence
-        is tempered by dt/dt_ref so the filter trusts gravity as much per second at any rate.
-    resample_below: resample when ESS/N falls below this (1.0 = every step, as the seed).
+    dt_ref: the period (s) at which sigma_a, sigma_upsilon and sigma_grav hold; the
+        accelerometer evidence is tempered by dt/dt_ref so the filter trusts gravity as much
+        per second at any rate (across a gap, as one sample of max_dt).
+    resample_below: resample when ESS/N falls below this (1.0 = every step).
     max_dt: a step longer than this (s) is a gap; gap_walk (rad/√s) is the attitude random
         walk over the missing time.
+    max_gap: a step longer than this (s) is not bridged: the filter re-levels (a reset).
     init_spread: std of the initial attitude cloud about the gravity-levelled start (rad).
     g: gravity magnitude (m/s²).
     bias_tau: time constant (s) of the gyro-bias integral feedback while moving, 0 to switch
-        it off (the seed's model has no bias state; this extension takes a turn-on bias off
-        the gyro during slow turns). Off by default: with the rest detector below it made no
-        difference on the BROAD trials (within the filter-seed spread) and was harmful on the
-        fake head, where its slow-turn gate picks the ends of each sweep, when the angular
-        acceleration times the IMU's lever arm about the neck is largest and the accelerometer
-        is furthest from gravity. Use it for sessions that never rest.
+        it off. It learns only on slow turns (bias_gate), once the tilt is known (spread
+        below 2°), and only the bias's horizontal part.
     bias_limit: largest bias magnitude per axis it may estimate (rad/s).
     bias_gate: the feedback learns only while the gyro reads less than this (rad/s).
-    rest_gyr, rest_acc, rest_min, rest_tau: rest detection (VQF, Laidig & Seel, Information
-        Fusion 90:187-204, 2023: thresholds 2°/s and 0.5 m/s² on the deviation of gyro and
-        accelerometer from their low-pass of time constant rest_tau s, held for rest_min s).
-        At rest the gyro reads its bias on all three axes, so the bias is set to its mean
-        over the rest (the seed initialises "with the sensor at rest", 002 §4.2).
+    bias_acc_gate: the feedback learns only while the accelerometer is within this (m/s²) of
+        the gravity estimate (inf: always).
+    rest_gyr, rest_acc, rest_min, rest_tau: rest detection (after VQF: thresholds on the
+        deviation of gyro and accelerometer from their low-pass of time constant rest_tau s,
+        held for rest_min s). At rest the gyro reads its bias on all three axes, so the bias
+        is set to its mean over the rest.
     rest_window: the rest mean forgets beyond this many seconds; 0 switches it off.
-    burst_p, sigma_a_burst: the prior on A as a mixture, N(0, σA) with probability
-        1 − burst_p and N(0, σA_burst) with burst_p — the seed's "limiting periods of
-        sustained acceleration" with short bursts allowed; burst_p = 0 is the seed's
-        single Gaussian.
+    burst_p, sigma_a_burst: the prior on A_fast as a mixture, N(0, σA) with probability
+        1 − burst_p and N(0, σA_burst) with burst_p (short bursts of acceleration allowed);
+        burst_p = 0 is a single Gaussian.
+    grav_tau: time constant (s) of each stage of the inertial-frame low-pass of the specific
+        force (the gravity estimate); 0 switches that term off.
+    grav_stages: 1 or 2 first-order stages (2 attenuates head movements more for the lag).
+    sigma_grav: std (m/s², at dt_ref) of the gravity estimate about gravity: A_slow's scale.
+    adapt_gain, adapt_tau: the fast term's variance is at least adapt_gain × the mean square
+        per axis of the specific force about the gravity estimate, low-passed over adapt_tau
+        s (adapt_gain 0 switches it off).
 
-    The defaults were chosen on the benchmark (benchmarks/bench_inertial.py): BROAD trials 02
-    and 07 and the emulated MTi on the fake head (several world and filter seeds), one setting
-    for all three.
+    The defaults were chosen on the benchmark (benchmarks/bench_inertial.py): the BROAD trials
+    and the emulated MTi on the fake head, one setting for all.
     """
 
     sigma_omega: float = 10.0
@@ -114,12 +140,12 @@ class FilterParams:
 
     def __post_init__(self) -> None:
         for name in ("sigma_omega", "gyro_density", "sigma_a", "sigma_upsilon", "dt_ref",
-                     "max_dt", "g"):
+                     "max_dt", "g", "sigma_grav", "adapt_tau"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number > 0, got {v!r}")
         for name in ("gap_walk", "init_spread", "bias_tau", "bias_limit", "sigma_a_burst",
-                     "bias_gate"):
+                     "bias_gate", "grav_tau", "adapt_gain"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number >= 0, got {v!r}")
@@ -127,6 +153,11 @@ class FilterParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number > 0, got {v!r}")
+        if self.grav_stages not in (1, 2):
+            raise ValueError(f"FilterParams.grav_stages must be 1 or 2, got {self.grav_stages!r}")
+        if not self.bias_acc_gate > 0:
+            raise ValueError(f"FilterParams.bias_acc_gate must be > 0 (inf: no gate), got "
+                             f"{self.bias_acc_gate!r}")
         if not (math.isfinite(self.max_gap) and self.max_gap >= self.max_dt):
             raise ValueError(f"FilterParams.max_gap must be a finite number >= max_dt "
                              f"({self.max_dt!r} s), got {self.max_gap!r}")
@@ -208,7 +239,7 @@ class VestibularFilter:
     Parameters
     ----------
     n_particles : int
-        Particles (3,072 as in the seed, 002 §6).
+        Particles (3,072 as in the IMPEP system).
     seed : int
         Seed of the filter's own random generator: equal seeds give equal estimates.
     params : FilterParams
