@@ -1,21 +1,29 @@
-"""Inertial attitude: the vestibular particle filter against the ``ahrs`` package's filters.
+"""Inertial attitude: the vestibular particle filter against VQF, Madgwick and an EKF.
 
-Accuracy: inclination RMSE (BROAD's definition, ../shared/data/broad/README.md) with gyro and
-accelerometer only,
-- on the two BROAD trials (real IMU, optical ground truth), over their ``movement`` samples;
+Accuracy: inclination RMSE with gyro and accelerometer only (6D), BROAD's definition
+(Laidig, Caruso, Cereatti, Seel, "BROAD - A Benchmark for Robust Inertial Orientation
+Estimation", Data 6(7):72, 2021): 2·arccos(√(w² + z²)) of q ⊗ q_ref⁻¹, RMS over the
+``movement`` samples,
+- on every BROAD trial (``*.mat``: real IMU, optical ground truth) found in a BROAD dataset
+  directory (``--broad DIR`` or the ``IMPEP_BROAD`` environment variable; without one the
+  BROAD rows are skipped with a line saying so);
 - on the fake head under PTU sweeps: the emulated MTi read through the real driver on a pty,
   the head panning and tilting on a simulated clock this script drives.
-Speed: updates per second of each filter over the same data, in the same process.
+The particle filter is run with several filter seeds per data set (mean ± sd), so that a gain
+is not a lucky seed; the peers are deterministic.
 
-Peers (ahrs 0.4): Madgwick at its default gain and at the best gain of a small sweep (so the
-peer is not handicapped by a default), and the quaternion EKF with its default NED
-reference (the ENU reference of ahrs 0.4 flips the accelerometer model on this data).
+Peers: VQF 6D online (``vqf.VQF``, defaults) and offline (``vqf.offlineVQF``, forward-backward,
+not causal: a bound, not a rival for a live filter) (Laidig & Seel, "VQF: Highly accurate IMU
+orientation estimation with bias estimation and magnetic disturbance rejection", Information
+Fusion 90:187-204, 2023); ahrs Madgwick at its default gain and at the best gain of a small
+sweep per data set (so the peer is not handicapped by a default); the ahrs quaternion EKF with
+its default NED reference (the ENU reference of ahrs 0.4 flips the accelerometer model on this
+data).
 
-The fake head is run several times (world seeds 11, 12, … with their own IMU biases and
-noise; filter seed 0, 1, …) and every filter's RMSE is given as mean ± sd over the runs, so no
-single lucky seed decides it.
+Speed: updates per second of each filter in batch over all the data above and online (one call
+per sample), in the same process.
 
-Run: ``python benchmarks/bench_inertial.py`` (``--particles N``, ``--broad DIR``,
+Run: ``python benchmarks/bench_inertial.py`` (``--particles N``, ``--seeds K``, ``--broad DIR``,
 ``--head-runs K``, ``--quick``). Prints one Markdown table.
 """
 
@@ -34,15 +42,13 @@ import numpy as np
 from impep.geometry import quat_from_matrix
 from impep.inertial import FilterParams, VestibularFilter, inclination_error, rms_deg
 
-BROAD_DIR = Path(os.environ.get("IMPEP_BROAD", Path(__file__).resolve().parents[2] /
-                                "shared" / "data" / "broad"))
-TRIALS = ("02_undisturbed_slow_rotation_B", "07_undisturbed_fast_rotation_B")
+#: where a BROAD dataset directory is looked for when neither --broad nor IMPEP_BROAD is given
+DEFAULT_BROAD = Path(__file__).resolve().parents[2] / "shared" / "data" / "broad"
 REST_S = 2.0
 MADGWICK_GAINS = (0.005, 0.01, 0.02, 0.033, 0.05, 0.1)
-
-
-#: the defaults before the rest detector (for --ablation)
-PREVIOUS_PARAMS = FilterParams(rest_window=0.0, bias_tau=15.0)
+METHODS = (("pf", "impep particle filter"), ("vqf", "VQF 6D online"),
+           ("vqf_offline", "VQF 6D offline (not causal)"), ("madgwick", "Madgwick, default gain"),
+           ("madgwick_best", "Madgwick, best gain"), ("ekf", "EKF (ahrs)"))
 
 
 def run_pf(gyr, acc, rate, n_particles, seed=0, params=None):
@@ -50,6 +56,17 @@ def run_pf(gyr, acc, rate, n_particles, seed=0, params=None):
                          params=params if params is not None else FilterParams())
     t = time.perf_counter()
     q, _, _ = f.process(gyr, acc, 1.0 / rate)
+    return q, time.perf_counter() - t
+
+
+def run_vqf(gyr, acc, rate, offline=False):
+    from vqf import VQF, offlineVQF
+
+    g = np.ascontiguousarray(gyr, dtype=float)
+    a = np.ascontiguousarray(acc, dtype=float)
+    t = time.perf_counter()
+    q = (offlineVQF(g, a, None, 1.0 / rate) if offline
+         else VQF(1.0 / rate).updateBatch(g, a))["quat6D"]
     return q, time.perf_counter() - t
 
 
@@ -72,75 +89,71 @@ def run_ekf(gyr, acc, rate):
 
 @dataclass
 class Scores:
-    """Per filter: RMSE (°) of each run of a data set; batch samples and seconds (speed)."""
+    """Per method: RMSE (°) of each run of a data set; batch samples and seconds (speed)."""
 
     err: dict = field(default_factory=dict)
     samples: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
 
-    def add(self, name, e, n, el):
+    def add(self, name, e, n=0, el=0.0):
         self.err.setdefault(name, []).append(e)
         self.samples[name] = self.samples.get(name, 0) + n
         self.seconds[name] = self.seconds.get(name, 0.0) + el
 
 
-def initial_rest_bias(gyr, mask):
-    """Mean gyro (3,) rad/s over the samples before the first scored one (the protocol's
-    initial rest), zero if there are none: what the peers are given in the debiased columns."""
-    first = int(np.argmax(mask)) if np.any(mask) else 0
-    return gyr[:first].mean(axis=0) if first > 0 else np.zeros(3)
-
-
-def evaluate(runs, n_particles, scores: Scores, speed: Scores, ablation: bool = False):
-    """Score every filter on the runs [(gyr, acc, q_ref, mask, rate, pf_seed)] of one data set.
-
-    Madgwick is swept over MADGWICK_GAINS and its best gain is the one with the lowest mean
-    RMSE over the runs (one setting per data set, as the particle filter has one for all).
-    The particle filter learns its gyro bias at rest; the peers (ahrs has no bias state) are
-    also run on the gyro less its initial-rest mean, to show what that part is worth."""
+def evaluate(runs, n_particles, seeds, speed: Scores) -> tuple[Scores, float]:
+    """Score every method on the runs [(gyr, acc, q_ref, mask, rate, first_seed)] of one data
+    set. The particle filter runs ``seeds`` filter seeds per run (first_seed, first_seed + 1,
+    …). Madgwick's best gain is the one of MADGWICK_GAINS with the lowest mean RMSE over the
+    runs (one setting per data set)."""
+    sc = Scores()
     sweep = {g: [] for g in MADGWICK_GAINS}
-    debiased = []
-    for gyr, acc, q_ref, mask, rate, pf_seed in runs:
+    for gyr, acc, q_ref, mask, rate, seed0 in runs:
         n = len(gyr)
 
         def err(q):
             return rms_deg(inclination_error(q, q_ref), mask)
 
-        q, el = run_pf(gyr, acc, rate, n_particles, pf_seed)
-        scores.add("pf", err(q), n, el)
-        speed.add("pf", 0.0, n, el)
-        if ablation:
-            scores.add("pf_before", err(run_pf(gyr, acc, rate, n_particles, pf_seed,
-                                               PREVIOUS_PARAMS)[0]), n, 0.0)
+        for s in range(seeds):
+            q, el = run_pf(gyr, acc, rate, n_particles, seed0 + s)
+            sc.add("pf", err(q))
+            speed.add("pf", 0.0, n, el)
+        for name, off in (("vqf", False), ("vqf_offline", True)):
+            q, el = run_vqf(gyr, acc, rate, off)
+            sc.add(name, err(q))
+            speed.add(name, 0.0, n, el)
         q, el = run_madgwick(gyr, acc, rate)
-        scores.add("madgwick", err(q), n, el)
+        sc.add("madgwick", err(q))
         speed.add("madgwick", 0.0, n, el)
         for g in MADGWICK_GAINS:
             sweep[g].append(err(run_madgwick(gyr, acc, rate, g)[0]))
         q, el = run_ekf(gyr, acc, rate)
-        scores.add("ekf", err(q), n, el)
+        sc.add("ekf", err(q))
         speed.add("ekf", 0.0, n, el)
-        g0 = gyr - initial_rest_bias(gyr, mask)
-        scores.add("ekf_debiased", err(run_ekf(g0, acc, rate)[0]), n, 0.0)
-        debiased.append((g0, acc, rate, err))
     best = min(sweep, key=lambda g: float(np.mean(sweep[g])))
-    scores.err["madgwick_best"] = sweep[best]
-    scores.err["madgwick_debiased"] = [e(run_madgwick(g0, a, r, best)[0])
-                                       for g0, a, r, e in debiased]
-    return best
+    sc.err["madgwick_best"] = sweep[best]
+    return sc, best
+
+
+def broad_dir(arg: Path | None) -> Path:
+    if arg is not None:
+        return arg
+    env = os.environ.get("IMPEP_BROAD")
+    return Path(env) if env else DEFAULT_BROAD
 
 
 def broad(dir_: Path, quick: bool):
+    """Every BROAD trial (``*.mat``) in ``dir_``, sorted by name."""
     import scipy.io as sio
 
-    for trial in TRIALS:
-        path = dir_ / f"{trial}.mat"
-        if not path.exists():
-            print(f"(skipped {trial}: {path} not found; set IMPEP_BROAD)", file=sys.stderr)
-            continue
+    files = sorted(dir_.glob("*.mat")) if dir_.is_dir() else []
+    if not files:
+        print(f"(BROAD skipped: no *.mat trials in {dir_}; give a BROAD dataset directory "
+              f"with --broad DIR or IMPEP_BROAD)", file=sys.stderr)
+    for path in files:
         d = sio.loadmat(path)
         n = 8000 if quick else len(d["imu_gyr"])
-        yield (f"BROAD {trial}", d["imu_gyr"][:n].astype(float), d["imu_acc"][:n].astype(float),
+        yield (path.stem, d["imu_gyr"][:n].astype(float), d["imu_acc"][:n].astype(float),
                d["opt_quat"][:n], d["movement"][:n, 0].astype(bool),
                float(d["sampling_rate"][0, 0]))
 
@@ -190,9 +203,11 @@ def fake_head_sweeps(duration: float, seed: int = 11):
 
 
 def speed_online(n_particles: int, n: int = 2000) -> dict:
-    """updates/s of one call per sample (the online use): the particle filter's update()
-    (one kernel call each), ahrs Madgwick.updateIMU and EKF.update, on the same samples."""
+    """updates/s of one call per sample (the online use), on the same samples: the particle
+    filter's update() (one kernel call each), VQF.update, ahrs Madgwick.updateIMU and
+    EKF.update."""
     from ahrs.filters import EKF, Madgwick
+    from vqf import VQF
 
     rng = np.random.default_rng(0)
     gyr = rng.normal(0, 0.1, (n, 3))
@@ -204,6 +219,12 @@ def speed_online(n_particles: int, n: int = 2000) -> dict:
     for k in range(1, n):
         f.update(gyr[k], acc[k], 0.01)
     out["pf"] = (n - 1) / (time.perf_counter() - t)
+    v = VQF(0.01)
+    t = time.perf_counter()
+    for k in range(1, n):
+        v.update(gyr[k], acc[k])
+        v.getQuat6D()
+    out["vqf"] = (n - 1) / (time.perf_counter() - t)
     for name, filt, step in (("madgwick", Madgwick(frequency=100.0), "updateIMU"),
                              ("ekf", EKF(frequency=100.0), "update")):
         q = np.array([1.0, 0.0, 0.0, 0.0])
@@ -217,6 +238,8 @@ def speed_online(n_particles: int, n: int = 2000) -> dict:
 
 def _cell(errs) -> str:
     e = np.asarray(errs, dtype=float)
+    if len(e) == 0:
+        return "–"
     if not np.all(np.isfinite(e)):
         return "– (no scored samples)"
     if len(e) == 1:
@@ -227,79 +250,69 @@ def _cell(errs) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--particles", type=int, default=3072)
-    ap.add_argument("--broad", type=Path, default=BROAD_DIR)
+    ap.add_argument("--seeds", type=int, default=5,
+                    help="particle-filter seeds per BROAD trial (0, 1, …), default 5")
+    ap.add_argument("--broad", type=Path, default=None,
+                    help="a BROAD dataset directory (*.mat trials); default: $IMPEP_BROAD, "
+                         "else a shared data directory beside the checkout")
     ap.add_argument("--head-runs", type=int, default=5,
                     help="fake-head runs (world seed 11+k, filter seed k), default 5")
     ap.add_argument("--quick", action="store_true", help="first 8000 BROAD samples, 20 s head")
-    ap.add_argument("--ablation", action="store_true",
-                    help="add a column: the particle filter with the previous defaults (no rest "
-                         "detector, bias feedback 15 s), same runs and seeds")
     args = ap.parse_args(argv)
-    try:
-        import ahrs  # noqa: F401
-    except ImportError:
-        print("bench_inertial: the peers need the 'ahrs' package (pip install ahrs)",
-              file=sys.stderr)
-        return 2
-    if args.head_runs < 1:
-        ap.error("--head-runs must be >= 1")
+    for mod, pkg in (("ahrs", "ahrs"), ("vqf", "vqf")):
+        try:
+            __import__(mod)
+        except ImportError:
+            print(f"bench_inertial: the peers need the '{pkg}' package (pip install "
+                  f"'impep[bench]')", file=sys.stderr)
+            return 2
+    if args.head_runs < 1 or args.seeds < 1:
+        ap.error("--head-runs and --seeds must be >= 1")
     t0 = time.perf_counter()
     # compile / load the kernel before anything is timed
     VestibularFilter(n_particles=8, seed=0).process(np.zeros((3, 3)),
                                                     np.tile([0.0, 0.0, 9.8], (3, 1)), 0.01)
     speed = Scores()
-    rows = []
-    for name, gyr, acc, q_ref, mask, rate in broad(args.broad, args.quick):
-        sc = Scores()
-        best = evaluate([(gyr, acc, q_ref, mask, rate, 0)], args.particles, sc, speed,
-                        args.ablation)
-        rows.append((f"{name} ({len(gyr):,} samples at {rate:.0f} Hz)", sc, best))
+    cols = []
+    for name, gyr, acc, q_ref, mask, rate in broad(broad_dir(args.broad), args.quick):
+        sc, best = evaluate([(gyr, acc, q_ref, mask, rate, 0)], args.particles, args.seeds,
+                            speed)
+        cols.append((f"BROAD {name}", f"{len(gyr):,} at {rate:.0f} Hz; PF {args.seeds} seeds",
+                     sc, best))
     runs = []
     for k in range(args.head_runs):
         _, gyr, acc, q_ref, mask, rate = fake_head_sweeps(20.0 if args.quick else 60.0, 11 + k)
         runs.append((gyr, acc, q_ref, mask, rate, k))
-    sc = Scores()
-    best = evaluate(runs, args.particles, sc, speed, args.ablation)
-    n_head = len(runs[0][0])
-    rows.append((f"fake head, PTU sweeps, emulated MTi via the driver ({args.head_runs} runs "
-                 f"× {n_head:,} samples at {runs[0][4]:.0f} Hz; mean ± sd)", sc, best))
+    sc, best = evaluate(runs, args.particles, 1, speed)
+    cols.append(("fake head, PTU sweeps", f"{args.head_runs} runs × {len(runs[0][0]):,} at "
+                 f"{runs[0][4]:.0f} Hz, emulated MTi via the driver", sc, best))
     online = speed_online(args.particles)
 
-    print("## Inertial attitude: inclination RMSE (°, gyro + accelerometer only) and speed\n")
-    cols = [("pf", f"particle filter ({args.particles:,} particles, impep)")]
-    if args.ablation:
-        cols.append(("pf_before", "particle filter, previous defaults (no rest detector)"))
-    cols += [("madgwick", "Madgwick, default gain (ahrs)"),
-             ("madgwick_best", "Madgwick, best gain (ahrs)"), ("ekf", "EKF (ahrs)"),
-             ("madgwick_debiased", "Madgwick, best gain, gyro less initial-rest mean"),
-             ("ekf_debiased", "EKF, gyro less initial-rest mean")]
-    print("| data set | " + " | ".join(c for _, c in cols) + " |")
-    print("|---|" + "---:|" * len(cols))
-    for label, sc, best in rows:
-        cells = [_cell(sc.err[k]) + (f" (gain {best})" if k.startswith("madgwick_") else "")
-                 for k, _ in cols]
-        print(f"| {label} | " + " | ".join(cells) + " |")
-    ups = {k: speed.samples[k] / speed.seconds[k] for k in ("pf", "madgwick", "ekf")}
-    n_all = speed.samples["pf"]
-    pad = " | –" * 2              # the debiased columns: the same filters
-
-    def sp(d, k):
-        return f"{d[k]:,.0f} ({1e3 / d[k]:.4f})"
-
-    abl = " | –" if args.ablation else ""
-    print(f"| speed, batch over the {n_all:,} samples above: updates/s (ms/update) | "
-          f"{sp(ups, 'pf')}{abl} | {sp(ups, 'madgwick')} | – | {sp(ups, 'ekf')}{pad} |")
-    print(f"| speed, online (one call per sample): updates/s (ms/update) | "
-          f"{sp(online, 'pf')}{abl} | {sp(online, 'madgwick')} | – | {sp(online, 'ekf')}{pad} |")
-    pf_head, best_head = rows[-1][1].err["pf"], rows[-1][1].err
-    peer_best = np.minimum.reduce([np.asarray(best_head[k]) for k in
-                                   ("madgwick", "madgwick_best", "ekf", "madgwick_debiased",
-                                    "ekf_debiased")])
-    print(f"\nFake-head runs, particle filter: {', '.join(f'{e:.3f}' for e in pf_head)}; best "
-          f"peer per run: {', '.join(f'{e:.3f}' for e in peer_best)} (particle filter at or "
-          f"below it in {int(np.sum(np.asarray(pf_head) <= peer_best))}/{len(pf_head)}). "
-          f"Speed goal ≥ 2,000 updates/s online. Load average "
-          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; {time.perf_counter() - t0:.0f} s.")
+    print(f"## Inertial attitude (6D): inclination RMSE (°) and speed; particle filter "
+          f"{args.particles:,} particles\n")
+    print("| method | " + " | ".join(c[0] for c in cols)
+          + " | batch updates/s | online updates/s |")
+    print("|---|" + "---:|" * (len(cols) + 2))
+    print("| (samples) | " + " | ".join(c[1] for c in cols) + " | | |")
+    ups = {k: speed.samples[k] / speed.seconds[k] for k in speed.samples}
+    for key, label in METHODS:
+        cells = []
+        for _, _, sc, best in cols:
+            cell = _cell(sc.err.get(key, []))
+            cells.append(cell + (f" (gain {best})" if key == "madgwick_best" else ""))
+        b = f"{ups[key]:,.0f}" if key in ups else "–"
+        o = f"{online[key]:,.0f}" if key in online else "–"
+        print(f"| {label} | " + " | ".join(cells) + f" | {b} | {o} |")
+    marks = []
+    for _, _, sc, _ in cols:
+        pf, v = float(np.mean(sc.err["pf"])), float(np.mean(sc.err["vqf"]))
+        marks.append(f"{'yes' if pf <= v else 'NO'} ({pf - v:+.3f})")
+    print("| PF mean ≤ VQF online? (difference) | " + " | ".join(marks) + " | | |")
+    n_beat = sum(m.startswith("yes") for m in marks[:-1])
+    print(f"\nGoals: PF mean ≤ VQF online 6D on every BROAD trial ({n_beat}/{len(cols) - 1} "
+          f"here); fake head ≤ 0.23°; ≥ 2,000 updates/s online with 3,072 particles on one "
+          f"core. Load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; "
+          f"{time.perf_counter() - t0:.0f} s.")
     return 0
 
 
