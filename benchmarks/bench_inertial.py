@@ -279,6 +279,8 @@ def main(argv=None) -> int:
                             speed)
         cols.append((f"BROAD {name}", f"{len(gyr):,} at {rate:.0f} Hz; PF {args.seeds} seeds",
                      sc, best))
+        print(f"(done {name}: PF {np.mean(sc.err['pf']):.3f}, VQF online "
+              f"{sc.err['vqf'][0]:.3f}; {time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     runs = []
     for k in range(args.head_runs):
         _, gyr, acc, q_ref, mask, rate = fake_head_sweeps(20.0 if args.quick else 60.0, 11 + k)

@@ -273,6 +273,8 @@ class VestibularFilter:
         self._som = np.zeros((n, 3))
         self._idx = np.zeros(n, dtype=np.int64)
         self._par = self.params.vector(n)
+        # the kernel reads the vector by position: a mismatch is a programming error
+        assert len(self._par) == kernels.N_PAR
         self.initialised = False
         self.last: InertialEstimate | None = None
         self.gaps = 0
