@@ -20,29 +20,9 @@ Contents
 This module imports none of them, so ``import impep`` stays light. The design, in the
 repository's own words: ``docs/design.md``; the live loop's timing: ``docs/live-loop.md``.
 
-The system is the one of [1]; its models are those of [2]–[5], after [6]–[8].
-
-References
-----------
-[1] J. F. Ferreira, J. Lobo, J. Dias, "Bayesian real-time perception algorithms on GPU —
-    Real-time implementation of Bayesian models for multimodal perception using CUDA",
-    Journal of Real-Time Image Processing 6(3), 2011.
-[2] J. F. Ferreira, C. Pinho, J. Dias, "Bayesian sensor model for egocentric stereovision",
-    ISR – University of Coimbra, 2008.
-[3] J. F. Ferreira, P. Bessière, K. Mekhnacha, J. Lobo, J. Dias, C. Laugier, "Bayesian models
-    for multimodal perception of 3D structure and motion", International Conference on
-    Cognitive Systems (CogSys), Karlsruhe, 2008.
-[4] C. Pinho, J. F. Ferreira, P. Bessière, J. Dias, "A Bayesian binaural system for 3D
-    sound-source localisation", International Conference on Cognitive Systems (CogSys), 2008.
-[5] J. F. Ferreira, C. Pinho, J. Dias, "Active exploration using Bayesian models for
-    multimodal perception", ICIAR 2008, LNCS 5112, pp. 369–378.
-[6] C. Tay, K. Mekhnacha, C. Chen, M. Yguel, C. Laugier, "An efficient formulation of the
-    Bayesian occupation filter for target tracking in dynamic environments", International
-    Journal of Autonomous Vehicles, 2008.
-[7] M. Yguel, O. Aycard, C. Laugier, "Efficient GPU-based construction of occupancy grids
-    using several laser range-finders", IEEE/RSJ IROS, 2006.
-[8] J. Laurens, J. Droulez, "Bayesian processing of vestibular information", Biological
-    Cybernetics 96, 2007.
+The system is the one of Ferreira, Lobo and Dias, "Bayesian real-time perception algorithms
+on GPU", Journal of Real-Time Image Processing 6(3), 2011; each package's docstring lists the
+papers its models follow, and ``docs/design.md`` all of them.
 """
 
 import os as _os
