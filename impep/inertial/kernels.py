@@ -2,7 +2,7 @@
 
 One call advances the particle set over a chunk of samples; random numbers come in as arrays
 drawn by the filter's own ``numpy.random.Generator`` (so every run is seeded and owned by its
-filter object, as the seed's own RNG + Box-Muller was, 002 §4.1.2, Fig. 6).
+filter object).
 
 Layout: ``q`` (N, 4) particle attitudes Θ as unit quaternions w, x, y, z (sensor → world),
 ``om`` (N, 3) particle angular velocities Ω (rad/s, sensor frame), ``logw`` (N,) log weights.
@@ -18,7 +18,13 @@ from numba import njit
 # parameter vector layout (see particle.FilterParams.vector)
 (P_SIGMA_OMEGA, P_GYRO_DENSITY, P_SIGMA_F2, P_DT_REF, P_G, P_RESAMPLE, P_GAP,
  P_GAP_WALK, P_BURST_P, P_SIGMA_F2_BURST, P_BIAS_TAU, P_BIAS_GATE, P_BIAS_LIMIT,
- P_BIAS_SPREAD, P_REST_GYR, P_REST_ACC, P_REST_MIN, P_REST_TAU, P_REST_WINDOW) = range(19)
+ P_BIAS_SPREAD, P_REST_GYR, P_REST_ACC, P_REST_MIN, P_REST_TAU, P_REST_WINDOW,
+ P_GRAV_TAU, P_GRAV_VAR, P_GRAV_STAGES, P_ADAPT_GAIN, P_ADAPT_TAU,
+ P_BIAS_ACC_GATE) = range(25)
+N_PAR = 25
+# gravity low-pass state layout: two first-order stages (sensor frame) and a started flag
+(G_L1, G_L2, G_INIT, G_AVAR, G_AGE) = (0, 3, 6, 7, 8)
+GRAV_STATE_SIZE = 9
 
 # rest-detector state layout (see particle.VestibularFilter._rest)
 (R_LPG, R_LPA, R_T, R_CAND_T, R_CAND, R_INIT, R_SEEN) = (0, 3, 6, 7, 8, 11, 12)
@@ -84,6 +90,66 @@ def _rest_step(gx, gy, gz, ax, ay, az, dt, par, rest, bias):
 
 
 @njit(error_model="numpy", cache=True, nogil=True)
+def _rotate_back(v, o, rx, ry, rz):
+    """v[o:o+3] ← R(r)ᵀ v[o:o+3], R(r) the rotation by the rotation vector r (rad)."""
+    ang = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if ang < 1e-12:
+        return
+    kx = rx / ang
+    ky = ry / ang
+    kz = rz / ang
+    c = math.cos(ang)
+    sn = math.sin(ang)
+    x = v[o]
+    y = v[o + 1]
+    z = v[o + 2]
+    d = (kx * x + ky * y + kz * z) * (1.0 - c)
+    # Rodrigues with −r: v c − (k × v) s + k (k·v)(1 − c)
+    v[o] = x * c - (ky * z - kz * y) * sn + kx * d
+    v[o + 1] = y * c - (kz * x - kx * z) * sn + ky * d
+    v[o + 2] = z * c - (kx * y - ky * x) * sn + kz * d
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
+def _gravity_step(bx, by, bz, ax, ay, az, dt, par, grav):
+    """The specific force low-passed in an inertial frame, kept in the sensor frame.
+
+    The low-pass state turns with the sensor (rotated back by the debiased gyro's step), so
+    it averages the specific force as seen from a non-rotating frame (the inertial-frame
+    low-pass of VQF, Laidig & Seel, Information Fusion 90:187-204, 2023, §3.2): over a
+    window much longer than a head movement, the linear acceleration averages to the change
+    of velocity over the window, small for a head that stays in place, and gravity remains.
+    grav (GRAV_STATE_SIZE,): the stages' vectors (m/s², sensor frame), a started flag, the
+    mean square of the specific force about the estimate (adaptive noise, set by the caller)
+    and the time since the (re)start (s). bx, by, bz: debiased gyro (rad/s); ax, ay, az:
+    accelerometer (m/s²); dt: step (s).
+    """
+    if grav[G_INIT] == 0.0 or dt > par[P_GAP]:
+        # first sample, or after a gap (the turn across it is unknown): start afresh
+        for o in (G_L1, G_L2):
+            grav[o] = ax
+            grav[o + 1] = ay
+            grav[o + 2] = az
+        grav[G_INIT] = 1.0
+        grav[G_AGE] = 0.0
+        return
+    grav[G_AGE] += dt
+    rx = bx * dt
+    ry = by * dt
+    rz = bz * dt
+    k = 1.0 - math.exp(-dt / par[P_GRAV_TAU])
+    _rotate_back(grav, G_L1, rx, ry, rz)
+    grav[G_L1] += (ax - grav[G_L1]) * k
+    grav[G_L1 + 1] += (ay - grav[G_L1 + 1]) * k
+    grav[G_L1 + 2] += (az - grav[G_L1 + 2]) * k
+    if par[P_GRAV_STAGES] > 1.5:
+        _rotate_back(grav, G_L2, rx, ry, rz)
+        grav[G_L2] += (grav[G_L1] - grav[G_L2]) * k
+        grav[G_L2 + 1] += (grav[G_L1 + 1] - grav[G_L2 + 1]) * k
+        grav[G_L2 + 2] += (grav[G_L1 + 2] - grav[G_L2 + 2]) * k
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
 def _systematic(w, total, u0, idx):
     """Systematic resampling (Kitagawa 1996): one uniform, N evenly spaced pointers over the
     cumulative weights ``w`` (unnormalised, summing to ``total``)."""
@@ -103,7 +169,7 @@ def _systematic(w, total, u0, idx):
 @njit(error_model="numpy", cache=True, nogil=True)
 def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
               out_q, out_om, out_spread, out_ess, scratch_q, scratch_om, idx, bias, qprev,
-              rest):
+              rest, grav):
     """Advance the particles over ``gyr``/``acc`` (m, 3) with time steps ``dts`` (m,) s.
 
     normals (m, N, 3) standard normal draws, uniforms (m,) in [0, 1). Writes the weighted
@@ -112,17 +178,25 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
     and the
     effective sample size fraction out_ess (m,). Returns the number of resamplings.
 
-    Per sample and particle (002 §4.1.2 after Laurens & Droulez 2007):
+    Per sample and particle (after Laurens & Droulez, "Bayesian processing of vestibular
+    information", Biological Cybernetics 2007):
     - Ω ~ P(Ω | Φ) ∝ N(Ω; 0, σΩ) N(Φ; Ω, σΦ): prior × gyro model, sampled exactly (both
       Gaussian: the optimal proposal, so the gyro's marginal likelihood is the same for every
       particle and cancels from the weights); σΦ = gyro_density / √dt.
     - Θ ← Θ · R(Ω dt): R evaluated as the exponential of the rotation vector (δr, δp, δy),
-      which equals the seed's R(δy, δp, δr) to first order and is exact for a constant rate.
+      which equals R(δy, δp, δr) to first order and is exact for a constant rate.
     - weight × P(Υ | Θ) = N(Υ; Θ⁻¹G, σA² + σΥ²), the accelerometer model with the Gaussian
       prior on A integrated out (F = Θ⁻¹(G − A) is Gaussian around Θ⁻¹G); with burst_p > 0
       the prior on A is a two-Gaussian mixture (still most of the time, σA; short bursts,
-      σA_burst), so the likelihood is the same mixture; tempered by dt/dt_ref so the trust
-      put in gravity per second does not depend on the sample rate.
+      σA_burst), so the likelihood is the same mixture; σA² is widened to adapt_gain × the
+      recent mean square of the specific force about the gravity estimate L (adaptive noise).
+    - weight × N(L; g·(third row of Θ), σ_grav²): L, the specific force low-passed in an
+      inertial frame (:func:`_gravity_step`), is gravity plus the slow part of A, which the
+      prior keeps small; trusted as the low-pass fills after a (re)start.
+    - both tempered by dt/dt_ref (a gap's by max_dt/dt_ref) so the trust put in gravity per
+      second does not depend on the sample rate.
+    - the rest detector, the gravity low-pass and the bias feedback run once per sample on
+      the mean, so their cost does not grow with N.
     """
     n = q.shape[0]
     m = gyr.shape[0]
@@ -141,7 +215,8 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
             # a gap: the gyro sample covers its own period only, the rotation over the rest
             # is unknown: the attitude random-walks by gap_walk (rad/√s) over the missing time
             s = math.sqrt(s * s + par[P_GAP_WALK] ** 2 * (dt - par[P_GAP]) / (dt * dt))
-        temper = dt / par[P_DT_REF]
+        # across a gap the evidence is one sample's, not the missing time's
+        temper = min(dt, par[P_GAP]) / par[P_DT_REF]
         v1 = par[P_SIGMA_F2]
         v2 = par[P_SIGMA_F2_BURST]
         pb = par[P_BURST_P]
@@ -161,6 +236,25 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         gx = bx * kgain
         gy = by * kgain
         gz = bz * kgain
+        use_grav = par[P_GRAV_TAU] > 0.0
+        quiet = True
+        if use_grav:
+            _gravity_step(bx, by, bz, acc[j, 0], acc[j, 1], acc[j, 2], dt, par, grav)
+            o = G_L2 if par[P_GRAV_STAGES] > 1.5 else G_L1
+            lx = grav[o]
+            ly = grav[o + 1]
+            lz = grav[o + 2]
+            # a low-pass just (re)started holds few samples: trusted as it fills
+            inv_vg = min(1.0, grav[G_AGE] / (2.0 * par[P_GRAV_TAU])) / (2.0 * par[P_GRAV_VAR])
+            # the accelerometer reads about the gravity estimate: no linear acceleration now
+            d2 = (acc[j, 0] - lx) ** 2 + (acc[j, 1] - ly) ** 2 + (acc[j, 2] - lz) ** 2
+            quiet = d2 < par[P_BIAS_ACC_GATE] ** 2
+            if par[P_ADAPT_GAIN] > 0.0:
+                # the prior's scale of A learnt from the data: the recent mean square of the
+                # specific force about the gravity estimate (motion widens it, rest narrows it)
+                ka = 1.0 - math.exp(-dt / par[P_ADAPT_TAU])
+                grav[G_AVAR] += (d2 / 3.0 - grav[G_AVAR]) * ka
+                v1 = max(v1, par[P_ADAPT_GAIN] * grav[G_AVAR])
         lmax = -1e300
         for i in range(n):
             wx = gx + s * normals[j, i, 0]
@@ -219,6 +313,11 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
                     ll = l2 + math.log1p(math.exp(l1 - l2))
             else:
                 ll = -e2 / (2.0 * v1)
+            if use_grav:
+                hx = lx + fx
+                hy = ly + fy
+                hz = lz + fz
+                ll -= (hx * hx + hy * hy + hz * hz) * inv_vg
             lw = logw[i] + temper * ll
             logw[i] = lw
             if lw > lmax:
@@ -297,13 +396,13 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         out_om[j, 1] = oy
         out_om[j, 2] = oz
         out_spread[j] = math.sqrt(spread2)
-        # gyro-bias integral feedback (an extension of the seed's model, like the integral
+        # gyro-bias integral feedback (an extension of the model, like the integral
         # term of Mahony et al. 2008): the mean turns by what the (corrected) gyro says plus
         # the correction gravity imposes; a lasting correction is a bias. Learnt only on slow
         # turns (at speed the cloud's lag dominates), once the tilt is known, and only its
         # horizontal part (the heading's is unobservable: just the jitter of the mean).
         tau = par[P_BIAS_TAU]
-        if (tau > 0.0 and not at_rest and dts[j] <= par[P_GAP]
+        if (tau > 0.0 and not at_rest and quiet and dts[j] <= par[P_GAP]
                 and out_spread[j] < par[P_BIAS_SPREAD]
                 and math.sqrt(bx * bx + by * by + bz * bz) < par[P_BIAS_GATE]):
             pw = qprev[0]
@@ -333,7 +432,7 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         qprev[1] = mx
         qprev[2] = my
         qprev[3] = mz
-        # resample: a new set drawn from the old with probability w (002 §4.1.2)
+        # resample: a new set drawn from the old with probability w
         if ess < par[P_RESAMPLE]:
             _systematic(wbuf, wsum, uniforms[j], idx)
             for i in range(n):
@@ -366,8 +465,9 @@ def warm_up() -> None:
     args = (q, np.zeros((n, 3)), np.zeros(n), np.zeros((m, 3)), np.tile([0, 0, 9.8], (m, 1)),
             np.full(m, 0.01), np.zeros((m, n, 3), dtype=np.float32), np.full(m, 0.5),
             np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1, 0.1, 9.0, 10.0, 0.3, 0.1,
-                      0.03, 0.03, 0.5, 1.5, 0.5, 10.0]), np.zeros((m, 4)),
+                      0.03, 0.03, 0.5, 1.5, 0.5, 10.0, 3.0, 0.01, 2.0, 1.0, 2.0, 1.0]),
+            np.zeros((m, 4)),
             np.zeros((m, 3)), np.zeros(m), np.zeros(m), np.zeros((n, 4)), np.zeros((n, 3)),
             np.zeros(n, dtype=np.int64), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),
-            np.zeros(REST_STATE_SIZE))
+            np.zeros(REST_STATE_SIZE), np.zeros(GRAV_STATE_SIZE))
     run_chunk(*args)

@@ -1,0 +1,201 @@
+"""Coarse-to-fine matching: SGM at half resolution, a census band search at full resolution,
+and a confidence that predicts each pixel's disparity error.
+
+The semi-global matcher (Hirschmüller, "Stereo processing by semiglobal matching and mutual
+information", IEEE TPAMI 2008; OpenCV's StereoSGBM) runs on the pair halved by pixel
+averaging, a quarter of the pixels and half the disparities, after the right image has been
+given the left one's grey-level histogram (:func:`match_histogram`): SGBM's cost compares
+intensities, and two cameras with their own gain, exposure and gamma would otherwise leave
+it without a match on much of the image. Its map, doubled and spread to the full grid, is a
+guess within a pixel or two; at full resolution each pixel then searches a narrow band
+around it with a census cost (Zabih & Woodfill, "Non-parametric local transforms for
+computing visual correspondence", ECCV 1994), which only compares the order of grey levels
+and so is blind to any monotonic difference of the two cameras. The winner's sub-pixel
+position comes from a V fit of the costs, and the map is then averaged over a small window
+where that changes it by less than a pixel (smooth surfaces, not across depth edges).
+
+The confidence follows the measures compared by Hu & Mordohai ("A quantitative evaluation
+of confidence measures for stereo vision", IEEE TPAMI 2012): the census cost of the winner,
+the cost's curvature and its uniqueness within the band (the peak ratio's numerator), and
+the local spread of the disparity. They are combined into a predicted disparity error σ̂δ
+(px) whose scale was fitted on the fake's truth; pixels predicted beyond
+:data:`MAX_SIGMA_PX` get no depth. The depth map's λ and σρ follow from σ̂δ and the range
+(:func:`impep.vision.stereo.depth_from_disparity`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: half-width of the full-resolution band searched around the doubled coarse disparity (px)
+BAND_RADIUS = 2
+#: box over which the census costs are summed (px, odd)
+CENSUS_WINDOW = 5
+#: the smoothing of the fine map: window (px, odd) and the largest change it may make (px)
+SMOOTH_WINDOW = 5
+SMOOTH_TOLERANCE_PX = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class FineMatch:
+    """The full-resolution match and the features of its confidence, all (H, W) float32.
+
+    disparity (px, NaN where none); cost: the winner's census cost (mean bits of 24 per
+    window pixel); curvature: the mean rise of the cost to its two neighbours (bits);
+    uniqueness: the lowest cost two or more steps away minus the winner's (bits);
+    spread: |local mean − own| of the disparity (px), see :func:`smooth_disparity`.
+    """
+
+    disparity: np.ndarray
+    cost: np.ndarray
+    curvature: np.ndarray
+    uniqueness: np.ndarray
+    spread: np.ndarray
+
+
+def match_histogram(src: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``src`` (H, W) uint8 through the grey-level map that gives it ``ref``'s histogram
+    (ref any shape, uint8): each level goes to the lowest reference level whose cumulative
+    frequency reaches its own. Undoes a global monotonic difference of the two cameras
+    (gain, exposure, gamma) so that an intensity cost (SGBM's) sees alike images."""
+    hs = np.cumsum(np.bincount(src.ravel(), minlength=256)) / src.size
+    hr = np.cumsum(np.bincount(ref.ravel(), minlength=256)) / ref.size
+    lut = np.minimum(np.searchsorted(hr, hs - 1e-12), 255).astype(np.uint8)
+    return lut[src]
+
+
+def band_match(left: np.ndarray, right: np.ndarray, guess: np.ndarray,
+               radius: int = BAND_RADIUS, window: int = CENSUS_WINDOW
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Census matching of a rectified pair in a band around a disparity guess.
+
+    Parameters
+    ----------
+    left, right : (H, W) uint8
+        The rectified pair at full resolution.
+    guess : (H, W) float32
+        Disparity guess (px), NaN where there is none.
+    radius : int
+        The band: disparities round(guess) − radius … round(guess) + radius (px).
+    window : int
+        Odd side of the box (px) over which the 5 × 5 census costs are summed.
+
+    Returns
+    -------
+    disparity, cost, curvature, uniqueness : (H, W) float32
+        See :class:`FineMatch` (px, bits, bits, bits); NaN where the guess is NaN or the
+        winner is on the band's edge.
+    """
+    import cv2
+    from impep.vision import stereo_kernels as K
+    h, w = left.shape
+    cl, cr = np.empty((h, w), np.uint32), np.empty((h, w), np.uint32)
+    K.census5(cv2.copyMakeBorder(left, 2, 2, 2, 2, cv2.BORDER_REPLICATE), cl)
+    K.census5(cv2.copyMakeBorder(right, 2, 2, 2, 2, cv2.BORDER_REPLICATE), cr)
+    n = 2 * radius + 1
+    costs = np.empty((h, w, n), np.float32)
+    base = np.empty((h, w), np.int32)
+    g = np.ascontiguousarray(guess, np.float32)
+    K.band_costs(cl, cr, g, costs, base)
+    # one multi-channel box filter: OpenCV sums the band's 2R + 1 costs pixel by pixel
+    cv2.blur(costs, (window, window), dst=costs)
+    out, cmin, curv, uniq = (np.empty((h, w), np.float32) for _ in range(4))
+    K.band_select(costs, base, g, out, cmin, curv, uniq)
+    return out, cmin, curv, uniq
+
+
+def smooth_disparity(disparity: np.ndarray, window: int = SMOOTH_WINDOW,
+                     tolerance: float = SMOOTH_TOLERANCE_PX) -> tuple[np.ndarray, np.ndarray]:
+    """The mean of the valid disparities in a window, kept where it is within ``tolerance``
+    (px) of the pixel's own: a window match's error is mostly independent from pixel to
+    pixel on a smooth surface (the role of SGM's path costs), while across a depth edge the
+    mean departs from both sides and the pixel keeps its own value.
+
+    Returns the smoothed map (H, W) float32 px (NaN kept) and the departure
+    |mean − own| (px), a measure of the local disparity's spread.
+    """
+    import cv2
+    from impep.vision import stereo_kernels as K
+    d = np.ascontiguousarray(disparity, np.float32)
+    m, dz = np.empty_like(d), np.empty_like(d)
+    K.valid_and_zeroed(d, m, dz)
+    box = (window, window)
+    out, dev = np.empty_like(d), np.empty_like(d)
+    K.smooth_select(d, cv2.blur(dz, box), cv2.blur(m, box), np.float32(tolerance), out, dev)
+    return out, dev
+
+
+def fine_match(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float
+               ) -> FineMatch:
+    """The coarse map (matcher's grid, px at its scale, NaN where none) → the
+    full-resolution match of the rectified pair ``left``, ``right`` (H, W) uint8."""
+    import cv2
+    h, w = left.shape
+    guess = cv2.resize(np.asarray(coarse, np.float32) / np.float32(scale), (w, h),
+                       interpolation=cv2.INTER_NEAREST)
+    d, cost, curv, uniq = band_match(left, right, guess)
+    d, dev = smooth_disparity(d)
+    return FineMatch(d, cost, curv, uniq, dev)
+
+
+#: the predicted disparity error's log-linear model, log σ̂δ = b0 + b1 log(cost + 0.5) +
+#: b2 log(curvature + 0.1) + b3 log(spread + 0.02) + b4 log(uniqueness + 0.1), fitted by
+#: least squares to the log disparity errors on the fake's test scene and scaled so that
+#: the median error is 0.6745 σ̂δ (a Gaussian's)
+SIGMA_MODEL = (-2.553, 1.419, -0.194, 0.225, -0.502)
+#: pixels whose predicted disparity error exceeds this (px) get no depth: a match that far
+#: off is more often a wrong surface than a noisy estimate of the right one
+MAX_SIGMA_PX = 2.5
+
+
+def predicted_sigma(fm: FineMatch, sigma_ref_px: float, max_sigma_px: float = MAX_SIGMA_PX
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The predicted disparity error σ̂δ (px) per pixel from the match's features (see
+    :data:`SIGMA_MODEL`) and what it keeps.
+
+    Parameters
+    ----------
+    fm : FineMatch
+    sigma_ref_px : float
+        The rig's disparity error at its reference range (px,
+        :attr:`impep.vision.StereoRig.sigma_disparity_px`): λ = 1 there.
+    max_sigma_px : float
+        Pixels predicted worse than this (px) get no disparity.
+
+    Returns
+    -------
+    disparity, sigma, confidence : (H, W) float32
+        The disparity (px) and σ̂δ (px), NaN where none or σ̂δ > ``max_sigma_px``; the
+        disparity's own λ = min(1, σref / σ̂δ), 0 there (the depth's λ adds the range,
+        :func:`impep.vision.stereo.depth_from_disparity`).
+    """
+    from impep.vision import stereo_kernels as K
+    d, sig, lam = (np.empty(fm.disparity.shape, np.float32) for _ in range(3))
+    t_bits, t_spread = _sigma_tables()
+    K.sigma_model(fm.disparity, fm.cost, fm.curvature, fm.spread, fm.uniqueness, t_bits,
+                  np.float32(1.0 / _BITS_STEP), t_spread, np.float32(1.0 / _SPREAD_STEP),
+                  np.float32(math.exp(SIGMA_MODEL[0])), np.float32(max_sigma_px),
+                  np.float32(sigma_ref_px), d, sig, lam)
+    return d, sig, lam
+
+
+#: the tables' steps: the census features are window means of whole bits (multiples of
+#: 1/25 for a 5 × 5 window, the curvature of 1/50), the spread is continuous (px)
+_BITS_STEP = 1.0 / (2 * CENSUS_WINDOW ** 2)
+_SPREAD_STEP = 1.0 / 1024
+_TABLES: list = []
+
+
+def _sigma_tables() -> tuple[np.ndarray, np.ndarray]:
+    """The model's factors tabulated: (3, N) float32 over 0…24 bits for the cost, the
+    curvature and the uniqueness, and (M,) over 0…8 px for the spread."""
+    if not _TABLES:
+        b = SIGMA_MODEL
+        bits = np.arange(0.0, 24.0 + _BITS_STEP / 2, _BITS_STEP)
+        px = np.arange(0.0, 8.0 + _SPREAD_STEP / 2, _SPREAD_STEP)
+        t_bits = np.stack([(bits + 0.5) ** b[1], (bits + 0.1) ** b[2], (bits + 0.1) ** b[4]])
+        _TABLES.extend([t_bits.astype(np.float32), ((px + 0.02) ** b[3]).astype(np.float32)])
+    return _TABLES[0], _TABLES[1]

@@ -1,0 +1,138 @@
+"""The census band search and the camera response against known shifts on synthetic
+textures."""
+
+import numpy as np
+import pytest
+
+from impep.fakes.sim.camera_response import DIFFERING_RIGHT, CameraResponse, apply_response
+from impep.vision import coarse_to_fine as C
+
+
+def _texture(h=200, w=320, seed=0):
+    import cv2
+    rng = np.random.default_rng(seed)
+    base = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 1.5)
+    return (base - base.mean()) * 4 + 128
+
+
+def _shifted(img, s):
+    import cv2
+    h, w = img.shape
+    x = np.arange(w, dtype=np.float32)[None, :] + np.float32(s) + np.zeros((h, 1), np.float32)
+    y = np.arange(h, dtype=np.float32)[:, None] + np.zeros((1, w), np.float32)
+    return cv2.remap(img, x, y, cv2.INTER_CUBIC)
+
+
+@pytest.mark.parametrize("true", [12.0, 12.3, 12.5, 12.8])
+def test_band_match_finds_a_known_shift_from_a_guess_most_of_a_pixel_off(true):
+    base = _texture()
+    left = np.clip(base, 0, 255).astype(np.uint8)
+    right = np.clip(_shifted(base, true), 0, 255).astype(np.uint8)
+    guess = np.full(left.shape, true + 0.8, np.float32)
+    d, cost, curv, uniq = C.band_match(left, right, guess)
+    inner = np.s_[10:-10, 30:-30]
+    assert np.nanmedian(np.abs(d[inner] - true)) < 0.06
+    assert np.mean(np.isfinite(d[inner])) > 0.95
+    assert np.nanmedian(curv[inner]) > 0 and np.nanmedian(uniq[inner]) > 0
+
+
+def test_census_cost_is_blind_to_gain_and_gamma():
+    base = _texture(seed=1)
+    left = np.clip(base, 0, 255).astype(np.uint8)
+    right = np.clip(_shifted(base, 9.4), 0, 255).astype(np.uint8)
+    dark = apply_response(right, CameraResponse(gain=0.7, gamma=1.2))
+    guess = np.full(left.shape, 9.0, np.float32)
+    d_same, *_ = C.band_match(left, right, guess)
+    d_dark, *_ = C.band_match(left, dark, guess)
+    inner = np.s_[10:-10, 30:-30]
+    assert abs(np.nanmedian(d_dark[inner]) - 9.4) < 0.08
+    assert abs(np.nanmedian(d_dark[inner]) - np.nanmedian(d_same[inner])) < 0.05
+
+
+def test_smoothing_keeps_a_depth_edge():
+    d = np.full((40, 40), 10.0, np.float32)
+    d[:, 20:] = 20.0
+    d += np.random.default_rng(2).normal(0, 0.2, d.shape).astype(np.float32)
+    out, dev = C.smooth_disparity(d)
+    assert np.all(np.abs(out[:, :19] - 10) < 1) and np.all(np.abs(out[:, 21:] - 20) < 1)
+    assert np.std(out[5:-5, 3:17] - 10) < 0.5 * np.std(d[5:-5, 3:17] - 10)
+
+
+def test_camera_response_is_seeded_and_neutral_by_default():
+    img = np.clip(_texture(seed=3), 0, 255).astype(np.uint8)
+    assert apply_response(img, CameraResponse()) is img
+    a = apply_response(img, DIFFERING_RIGHT, np.random.default_rng(4))
+    b = apply_response(img, DIFFERING_RIGHT, np.random.default_rng(4))
+    assert np.array_equal(a, b) and a.mean() < 0.8 * img.mean()
+    with pytest.raises(ValueError):
+        apply_response(img, CameraResponse(noise_dn=1.0))
+
+
+def test_histogram_matching_undoes_a_gain_and_gamma():
+    img = np.clip(_texture(seed=5), 0, 255).astype(np.uint8)
+    dark = apply_response(img, CameraResponse(gain=0.7, gamma=1.2))
+    back = C.match_histogram(dark, img)
+    assert np.abs(dark.astype(float) - img).mean() > 20
+    assert np.abs(back.astype(float) - img).mean() < 1.5
+
+
+def _c2f_rig(renderer):
+    from impep.vision import StereoRig
+    cam = renderer.cameras[0]
+    return StereoRig.from_rectified(cam.focal_px, renderer.baseline, cam.K[0, 2], cam.K[1, 2],
+                                    cam.width, cam.height, matcher="c2f")
+
+
+def _errors(rectified_scene, right=None):
+    """c2f on the rendered test scene: the textured pixels between 1 and 2.5 m, the share
+    of them with a depth, and per pixel with one |ρ̂ − ρ| (m), ρ (m), λ and σρ (m)."""
+    from impep.vision import cyclopean_depth
+    renderer, pair, truth = rectified_scene
+    rig = _c2f_rig(renderer)
+    d = cyclopean_depth(pair.left.image, pair.right.image if right is None else right, rig)
+    rho = truth["rho"]
+    region = (np.isfinite(rho) & (rho >= 1.0) & (rho <= 2.5) & (truth["object"] >= 0)
+              & (truth["object"] != truth["plain"]))
+    ok = region & d.valid
+    return (ok.sum() / region.sum(), np.abs(d.rho[ok] - rho[ok]), rho[ok], d.confidence[ok],
+            d.sigma_rho[ok], d, rig)
+
+
+def _rank(lam, rel):
+    m = np.median(lam)
+    return np.median(rel[lam > m]) / np.median(rel[lam <= m])
+
+
+def test_c2f_depth_is_accurate_and_lambda_ranks_its_errors(rectified_scene):
+    coverage, err, rho, lam, sig, d, rig = _errors(rectified_scene)
+    rel = err / rho
+    assert coverage > 0.75 and np.median(rel) < 0.002
+    assert _rank(lam, rel) <= 0.6                        # the issue's goal
+    # σρ = σmin/λ at the range σmin holds at; elsewhere the relative error's floor scales
+    v = d.valid
+    np.testing.assert_allclose(d.sigma_rho[v] * d.confidence[v] / d.rho[v],
+                               rig.sigma_min / rig.sigma_range_m, rtol=1e-5)
+    assert np.all((d.confidence[v] > 0) & (d.confidence[v] <= 1))
+
+
+def test_c2f_calibration_curve_rises_monotonically_on_the_fake(rectified_scene):
+    """Per λ decile (highest λ first), the observed error's robust σ (1.4826 × median
+    |ρ̂ − ρ|) rises from decile to decile, and the predicted σρ stays within a factor of 2
+    of it."""
+    _, err, _, lam, sig, _, _ = _errors(rectified_scene)
+    order = np.argsort(-lam, kind="stable")
+    deciles = np.array_split(order, 10)
+    observed = np.array([1.4826 * np.median(err[q]) for q in deciles])
+    predicted = np.array([np.median(sig[q]) for q in deciles])
+    assert np.all(np.diff(observed) > 0), observed
+    assert np.all((observed / predicted > 0.5) & (observed / predicted < 2.0)), \
+        observed / predicted
+
+
+def test_c2f_with_cameras_that_differ(rectified_scene):
+    """The right camera 30 % darker, gamma 1.2, blur σ 1 px, noise σ 2 DN: the issue's
+    coverage ≥ 65 % and median error ≤ 1.5 %."""
+    _, pair, _ = rectified_scene
+    right = apply_response(pair.right.image, DIFFERING_RIGHT, np.random.default_rng(1))
+    coverage, err, rho, *_ = _errors(rectified_scene, right)
+    assert coverage >= 0.65 and np.median(err / rho) <= 0.015
