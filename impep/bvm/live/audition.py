@@ -55,3 +55,50 @@ def auditory_salience(log_odds: np.ndarray, grid, phi_range: tuple[float, float]
         return None
     s = np.clip(per_azimuth / top, 0.0, 1.0)
     return s[:, None] * np.exp(-0.5 * (ph[None, :] / horizon_sigma) ** 2)
+
+
+class HeadMotion:
+    """When the head moved, from the PTU's pose at each step and the gaze commands sent: the
+    cue integration asks it so that buffers heard while the head turned are not pooled with
+    the ones heard before (:class:`impep.audition.CueStream`'s ``motion``).
+
+    Called from two threads (the loop records, the audio reader asks); times are the PTU's
+    clock, which the devices share.
+    """
+
+    #: a pose change smaller than this between two steps is encoder noise, not a move (rad)
+    STILL = math.radians(0.05)
+
+    def __init__(self, history: int = 512) -> None:
+        import threading
+        from collections import deque
+
+        self._lock = threading.Lock()
+        self._moves: deque[tuple[float, float]] = deque(maxlen=history)
+        self._last: tuple[float, float, float] | None = None
+        self._commanded: float | None = None    # a command whose move has not been seen to end
+
+    def commanded(self, t: float) -> None:
+        """A gaze command was sent at ``t``: the head moves from then until a still step."""
+        with self._lock:
+            if self._commanded is None:
+                self._commanded = t
+
+    def pose(self, t: float, pan: float, tilt: float) -> None:
+        """The PTU's measured pose at step time ``t``."""
+        with self._lock:
+            if self._last is not None:
+                t0, p0, q0 = self._last
+                if abs(pan - p0) > self.STILL or abs(tilt - q0) > self.STILL:
+                    self._moves.append((t0, t))
+                elif self._commanded is not None and t0 > self._commanded:
+                    self._moves.append((self._commanded, t0))
+                    self._commanded = None
+            self._last = (t, pan, tilt)
+
+    def __call__(self, t0: float, t1: float) -> bool:
+        """Whether the head moved at any time in [t0, t1]."""
+        with self._lock:
+            if self._commanded is not None and t1 >= self._commanded:
+                return True
+            return any(a <= t1 and b >= t0 for a, b in self._moves)

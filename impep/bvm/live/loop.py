@@ -46,7 +46,7 @@ import numpy as np
 
 from impep.drivers.errors import DeviceError, DeviceTimeout
 
-from .audition import AUDIO_STEP_LOGODDS, auditory_salience, pool_cues
+from .audition import AUDIO_STEP_LOGODDS, HeadMotion, auditory_salience, pool_cues
 from .depth_worker import untilt
 from .objects import FoundObject, ObjectTrack, find_objects
 from .readers import CueBuffer, InertialState, LatestFrame, Reader
@@ -148,6 +148,7 @@ class Runtime:
         self.readers: list[Reader] = []
         self.frames = LatestFrame()
         self.cues = None
+        self.head_motion = HeadMotion()     # gaze shifts, for the cue integration
         self.inertial = None
         self.summary = RunSummary(scenario=scenario)
         self._stage: dict[str, list[float]] = defaultdict(list)
@@ -177,7 +178,7 @@ class Runtime:
                                    self.frames.put, tap("stereo")))
         if self.audio is not None:
             from impep.audition import CueStream
-            self.cues = CueBuffer(CueStream(self.audio.samplerate))
+            self.cues = CueBuffer(CueStream(self.audio.samplerate, motion=self.head_motion))
             self.cues.tap = tap("cues")
             block = int(self.rig.audio.block)
             self.readers.append(Reader("audio", lambda: self.audio.read_block(block, timeout),
@@ -205,6 +206,7 @@ class Runtime:
         """One step at clock time ``t`` on ``frame`` with the head at (pan, tilt): the six
         stages of the module's docstring."""
         t0 = time.perf_counter()
+        self.head_motion.pose(t, pan, tilt)
         si = self._egomotion(pan, tilt)                                   # 1
         t0 = self._timed("egomotion", t0)
         evidence, t0 = self._vision_evidence(frame, pan, tilt, si, t0)    # 2
@@ -312,6 +314,7 @@ class Runtime:
         """Send the gaze to the PTU without waiting for the move."""
         if target is None:
             return
+        self.head_motion.commanded(t)
         self.ptu.move_to(target[0], target[1], wait=False)
         self.summary.gaze.append([round(t - self._t0, 3), round(math.degrees(target[0]), 2),
                                   round(math.degrees(target[1]), 2)])
