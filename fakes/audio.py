@@ -40,6 +40,10 @@ in ``stats.overruns`` / ``stats.dropped`` and logged. Samples beyond ±1 are cli
 counted in ``stats.extra["clipped"]``. ``playrec`` plays the stimulus on the calibration
 loudspeaker at ``speaker_position`` ({W}, settable) and advances the clock by its duration
 (``playrec`` is the controller's blocking call); the stimulus is heard on the stream too.
+Fault: the stream is lost (:meth:`FakeAudio.lose_stream`, or windows in
+:attr:`FakeAudio.stream_lost`, on the world's clock) as when the FA-66 is unplugged: reads
+raise :class:`DeviceLost`; once it is back a reopen starts a new stream, whose first frame is
+the next one captured (what fell in the outage was never captured).
 """
 
 from __future__ import annotations
@@ -50,8 +54,8 @@ from typing import Any
 
 import numpy as np
 
-from impep.drivers.errors import DeviceTimeout
-from impep.drivers.interfaces import AudioDevice
+from impep.drivers.errors import DeviceLost, DeviceNotFound, DeviceTimeout
+from impep.drivers.interfaces import AudioDevice, Recovery
 from impep.drivers.samples import AudioBlock
 
 from .sim.binaural_render import P_REF, BinauralRenderer
@@ -95,8 +99,13 @@ class FakeAudio(AudioDevice):
                  speaker_position: np.ndarray | None = None, speaker_spl: float = 94.0,
                  buffer_s: float = 2.0, advance_clock: bool = False, port: str = "fake://",
                  timeout: float = 2.0, block: int = 2048, channels_in: tuple = (0, 1),
+                 max_outage: float | None = None, max_retry: float | None = None,
                  **render_opts: Any) -> None:
-        super().__init__(port=port, clock=world.clock, timeout=timeout)
+        super().__init__(port=port, clock=world.clock, timeout=timeout,
+                         recovery=Recovery.from_options(max_outage, max_retry))
+        #: (t_out, t_back) windows on the world's clock while the stream is lost
+        self.stream_lost: list[tuple[float, float]] = []
+        self.reopens = 0
         # the real driver's options, checked the same way (the fake has no callback blocks)
         if int(block) <= 0:
             raise ValueError(f"block must be a positive number of frames, got {block!r}")
@@ -159,8 +168,32 @@ class FakeAudio(AudioDevice):
             log.warning("fake audio: %d samples clipped at full scale", clipped)
         return np.clip(data, -1.0, 1.0).astype(np.float32)
 
+    # -- the stream-lost fault (the module's notes)
+    def lose_stream(self, duration: float, at: float | None = None) -> None:
+        """Lose the stream at world time ``at`` (now by default) for ``duration`` s."""
+        t0 = self.clock.now() if at is None else float(at)
+        self.stream_lost.append((t0, t0 + float(duration)))
+        self.stream_lost.sort()
+
+    def _lost_at(self, t: float) -> bool:
+        return any(a <= t < b for a, b in self.stream_lost)
+
+    def _stream_error(self) -> DeviceLost:
+        return self.error(DeviceLost, "the audio stream stopped (the device went away)",
+                          cause="the audio stream stopped")
+
+    def _reopen(self) -> None:
+        now = self.clock.now()
+        if self._lost_at(now):
+            raise self.error(DeviceNotFound, "no such audio device (still unplugged)")
+        self.stream_lost = [w for w in self.stream_lost if w[1] > now]
+        self._next = int(math.ceil(now * self._fs - 1e-9))
+        self.reopens += 1
+
     def _read_block(self, n_frames: int, timeout: float) -> AudioBlock:
         fs = self._fs
+        if self._lost_at(self.clock.now()):
+            raise self._stream_error()
         t_end = (self._next + n_frames) / fs
         if self.advance_clock and getattr(self.clock, "fast", False):
             self.clock.advance_to(t_end)
@@ -168,6 +201,8 @@ class FakeAudio(AudioDevice):
             raise self.error(DeviceTimeout, f"no {n_frames} frames within {timeout:g} s",
                              "on a simulated clock running as fast as possible, a controller "
                              "must advance time (or open with advance_clock=True)")
+        if any(a < t_end and self._next / fs < b for a, b in self.stream_lost):
+            raise self._stream_error()            # the stream stopped inside this block
         oldest = int(math.floor(self.clock.now() * fs)) - self.buffer_frames
         if self._next < oldest:
             lost = oldest - self._next

@@ -13,6 +13,11 @@ clock: it waits with ``wait_until``. When the clock runs as fast as possible (ra
 a grab is a blocking request of the controller, so (as the PTU emulator does for its
 blocking moves, see :class:`fakes.sim.world.SimClock`) it advances the clock to the frame's time
 itself; pass ``advance_clock=False`` to make it wait for another controller instead.
+
+Fault: the pair drops off the bus (:meth:`FakeStereo.drop_off_bus`, or windows in
+:attr:`FakeStereo.off_bus`, on the world's clock): grabs raise :class:`DeviceLost` as a camera
+that left the IEEE 1394 bus does; once it is back, a reopen sets the mode again and the
+cameras stream from their next exposure (the frames exposed meanwhile never existed).
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ import threading
 import numpy as np
 
 from impep.config import CameraConfig
-from impep.drivers import DeviceTimeout, StereoCamera, StereoFrame
+from impep.drivers import DeviceLost, DeviceNotFound, DeviceTimeout, StereoCamera, StereoFrame
+from impep.drivers.interfaces import Recovery
 
 from .sim.camera_render import Exposure, RenderedPair, StereoRenderer
 from .sim.world import World
@@ -79,10 +85,16 @@ class FakeStereo(StereoCamera):
     def __init__(self, world: World, config: CameraConfig | None = None, *,
                  fps: float | None = None, advance_clock: bool | None = None,
                  drop_rate: float = 0.0, port: str = "fake://", timeout: float = 2.0,
-                 buffers: int = 4, pair_tolerance: float = 0.005, **render_opts) -> None:
+                 buffers: int = 4, pair_tolerance: float = 0.005,
+                 max_outage: float | None = None, max_retry: float | None = None,
+                 **render_opts) -> None:
         self.config = config or CameraConfig()
         super().__init__(port=port, clock=world.clock, timeout=timeout,
-                         fps=fps if fps is not None else self.config.fps)
+                         fps=fps if fps is not None else self.config.fps,
+                         recovery=Recovery.from_options(max_outage, max_retry))
+        #: (t_out, t_back) windows on the world's clock while the pair is off the bus
+        self.off_bus: list[tuple[float, float]] = []
+        self.reopens = 0
         self.world = world
         if not pair_tolerance > 0:
             raise ValueError(f"pair_tolerance must be > 0 s, got {pair_tolerance!r}")
@@ -110,8 +122,30 @@ class FakeStereo(StereoCamera):
         """The truth of the last frame grabbed (rendering it if nobody has read it yet)."""
         return None if self._last is None else self._last.pair
 
+    # -- the bus fault (the module's notes)
+    def drop_off_bus(self, duration: float, at: float | None = None) -> None:
+        """Leave the bus at world time ``at`` (now by default) for ``duration`` s."""
+        t0 = self.clock.now() if at is None else float(at)
+        self.off_bus.append((t0, t0 + float(duration)))
+        self.off_bus.sort()
+
+    def _off_bus(self, t: float) -> bool:
+        return any(a <= t < b for a, b in self.off_bus)
+
+    def _reopen(self) -> None:
+        now = self.clock.now()
+        if self._off_bus(now):
+            raise self.error(DeviceNotFound, "the cameras are not on the bus")
+        self.off_bus = [w for w in self.off_bus if w[1] > now]
+        # the mode set again; the DMA ring starts empty: the next exposure is the first frame
+        self._next = math.floor(now * self.fps + 1e-9) + 1
+        self.reopens += 1
+
     def _grab(self, timeout: float) -> StereoFrame:
         now = self.clock.now()
+        if self._off_bus(now):
+            raise self.error(DeviceLost, "the cameras left the bus",
+                             cause="the cameras left the bus")
         # frames 0 … exposed have been taken; the ring still holds the newest `buffers`
         exposed = math.floor(now * self.fps + 1e-9)
         due = max(self._next, exposed - self.buffers + 1)
@@ -129,6 +163,9 @@ class FakeStereo(StereoCamera):
                                             f"{self.clock.now():.3f} s)",
                              "the simulated clock is not advancing: drive it, or let the "
                              "camera advance it (advance_clock=True)")
+        if self._off_bus(t_k):
+            raise self.error(DeviceLost, "the cameras left the bus",
+                             cause="the cameras left the bus")
         frame = RenderedOnRead(t_k, due, self.renderer, self.renderer.expose(t_k))
         self._last = frame
         self._next = due + 1

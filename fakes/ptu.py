@@ -16,7 +16,11 @@ the emulator advances the clock to that moment itself (the controller is blocked
 
 Faults, switched on by a test through :attr:`PtuEmulator.faults` (wire) and the attributes of
 :class:`PtuFaults` (protocol): garbage bytes, dropped bytes, split writes, a dropped reply, a
-late reply, a unit still initialising, unsolicited limit hits, a disconnect.
+late reply, a unit still initialising, unsolicited limit hits, a disconnect; an unplug of
+the serial cable (:meth:`~impep.fakes.serial_link.Link.unplug`: the unit keeps its own power
+and state, the port vanishes); a power cycle (:meth:`PtuEmulator.power_cycle`: silent while
+off, then the banner and ``Initializing...`` again, settings back to their power-up values,
+commands ignored while the axes home to 0); unsolicited text (:meth:`PtuEmulator.say`).
 """
 
 from __future__ import annotations
@@ -63,6 +67,7 @@ class PtuFaults:
     late_by: float = 0.5
     initialising_for: float = 0.0    # wall s after connect during which commands are ignored
     limit_hit_after: float | None = None  # wall s after connect: send an unprompted "!P"
+    power_init_s: float = 0.3        # wall s a power-up's initialisation ignores commands
     fired: list[str] = field(default_factory=list)
 
 
@@ -88,7 +93,47 @@ class PtuEmulator(Emulator):
         self.commands_seen: list[str] = []
         self._backlog: list[str] = []
         self._events: list[tuple[float, str]] = []    # (sim time, unsolicited line)
+        self.powered = True
+        self._power_on_at: float | None = None          # wall time a power cycle ends
+        self.power_cycles = 0
+        self._init_until = -math.inf
         self._power_up()
+
+    def plan_clock(self):
+        return self.world.clock
+
+    # ------------------------------------------------------------------ power
+    def power_cycle(self, off_for: float = 0.5) -> None:
+        """Cut the unit's power for ``off_for`` wall s: silent meanwhile (its axes stop),
+        then the start-up banner, ``Initializing...``, the power-up settings, and the axes
+        homing to 0 while commands are ignored (``proto.power_init_s``)."""
+        self.powered = False
+        self.power_cycles += 1
+        self._power_on_at = time.monotonic() + max(0.0, off_for)
+        now = self._now()
+        for k in (0, 1):
+            self._axis(k).halt(now)
+        self._outq.clear()
+        self._await_until = None
+        self._backlog.clear()
+        self.proto.fired.append(f"power cycle {off_for:g} s")
+
+    def _power_on(self) -> None:
+        self.powered = True
+        self._power_on_at = None
+        self._power_up()
+        self._inbuf = ""
+        self._connected_at = time.monotonic()
+        self._init_until = time.monotonic() + self.proto.power_init_s
+        now = self._now()
+        for k in (0, 1):
+            self._axis(k).move(now, 0.0)      # the power-up reset ends at the home position
+        self._emit(self.model.banner, immediate=True)
+
+    def say(self, text: str) -> None:
+        """Print an unsolicited line (what a unit's firmware or a noisy line may send)."""
+        self.proto.fired.append(f"said {text!r}")
+        self._outq.append((time.monotonic(), text + self.model.line_end))
 
     # ------------------------------------------------------------------ state
     def _power_up(self) -> None:
@@ -147,7 +192,11 @@ class PtuEmulator(Emulator):
         self._outq.append((time.monotonic(), text + self.model.line_end))
 
     def on_bytes(self, data: bytes) -> None:
-        initialising = time.monotonic() - self._connected_at < self.proto.initialising_for
+        if not self.powered:
+            return
+        now = time.monotonic()
+        initialising = (now - self._connected_at < self.proto.initialising_for
+                        or now < self._init_until)
         for ch in data.decode("ascii", errors="replace"):
             if ch in " \r\n":
                 token, self._inbuf = self._inbuf, ""
@@ -158,6 +207,10 @@ class PtuEmulator(Emulator):
 
     def on_tick(self) -> None:
         now_wall = time.monotonic()
+        if not self.powered:
+            if self._power_on_at is not None and now_wall >= self._power_on_at:
+                self._power_on()
+            return
         p = self.proto
         if p.limit_hit_after is not None and now_wall - self._connected_at >= p.limit_hit_after:
             p.limit_hit_after = None

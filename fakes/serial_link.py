@@ -7,7 +7,12 @@ exactly as it would open ``/dev/ttyUSB0``. :class:`TcpLink` serves it on a local
 ``socket://127.0.0.1:PORT`` (network PTUs speak on TCP 4000).
 
 Faults common to every serial device live here, switched on by the test: garbage bytes
-injected, bytes dropped, replies split into pieces, a disconnect (the link closes its end).
+injected, bytes dropped, replies split into pieces, a disconnect (the link closes its end),
+and an unplug: :meth:`Link.unplug` / :meth:`Link.replug` (or a plan of outages on a clock,
+:meth:`Link.plan_outages`). Unplugged, the port vanishes as a USB-serial adapter's does: the
+pty is closed (the driver's open port fails with EIO) and its stable path — a symlink, as
+udev's ``/dev/serial/by-id/…`` — is removed until the replug makes a new pty behind it; a TCP
+unit closes its connection and stops listening, and listens again on the same port.
 """
 
 from __future__ import annotations
@@ -15,7 +20,9 @@ from __future__ import annotations
 import errno
 import os
 import select
+import shutil
 import socket
+import tempfile
 import termios
 import threading
 import time
@@ -74,6 +81,16 @@ class Emulator:
     def on_tick(self) -> None:
         """Called every ``tick_interval`` wall seconds from the link's thread."""
 
+    def on_unplug(self) -> None:
+        """The cable was pulled (the unit keeps its power unless it is powered over it)."""
+
+    def on_replug(self) -> None:
+        """The cable is back."""
+
+    def plan_clock(self):
+        """The clock a plan of outages is timed on (an emulator with a world: its clock)."""
+        return None
+
 
 class Link:
     """Runs an emulator on a thread, moving bytes between it and a file descriptor."""
@@ -87,6 +104,60 @@ class Link:
         self._wlock = threading.Lock()
         self.bytes_in = 0
         self.bytes_out = 0
+        self.plugged = True
+        self.unplugs = 0
+        self._plan: list[tuple[float, float]] = []   # (t_out, t_back) on the plan's clock
+        self._plan_clock = None
+        self._plug_lock = threading.RLock()
+
+    # -- unplug and replug (the module's notes)
+    def unplug(self) -> None:
+        """Pull the cable: the port vanishes."""
+        with self._plug_lock:
+            if not self.plugged:
+                return
+            self.plugged = False
+            self.unplugs += 1
+            with self._wlock:
+                self._pull()
+        self.emulator.on_unplug()
+
+    def replug(self) -> None:
+        """Plug the cable back: the port appears again at the same path or address."""
+        with self._plug_lock:
+            if self.plugged or self._stop.is_set():
+                return
+            self._plug()
+            self.plugged = True
+        self.emulator.on_replug()
+
+    def plan_outages(self, outages, clock=None) -> None:
+        """Unplug at each ``t_out`` and replug at ``t_back`` (pairs, s on ``clock``: by
+        default the emulator's :meth:`Emulator.plan_clock`, else wall time), checked on the
+        link's thread, so a simulated clock running as fast as possible sees them on time."""
+        self._plan_clock = clock if clock is not None else self.emulator.plan_clock()
+        self._plan = sorted((float(a), float(b)) for a, b in outages)
+
+    def _plan_now(self) -> float:
+        c = self._plan_clock
+        return c.now() if c is not None else time.monotonic()
+
+    def _apply_plan(self) -> None:
+        if not self._plan:
+            return
+        now = self._plan_now()
+        t_out, t_back = self._plan[0]
+        if now >= t_back:
+            self._plan.pop(0)
+            self.replug()
+        elif now >= t_out:
+            self.unplug()
+
+    def _pull(self) -> None:  # pragma: no cover - each transport has its own
+        raise NotImplementedError
+
+    def _plug(self) -> None:  # pragma: no cover
+        raise NotImplementedError
 
     # -- subclass plumbing
     def _read_fd(self) -> int | None:
@@ -136,7 +207,8 @@ class Link:
         lower_priority(self.emulator.nice)
         connected = False
         while not self._stop.is_set():
-            fd = self._read_fd()
+            self._apply_plan()
+            fd = self._read_fd() if self.plugged else None
             if fd is None:
                 time.sleep(self.emulator.tick_interval)
                 continue
@@ -194,12 +266,35 @@ class PtyLink(Link):
 
     def __init__(self, emulator: Emulator) -> None:
         super().__init__(emulator)
+        self._dir = tempfile.mkdtemp(prefix="impep-serial-")
+        #: the stable path the driver opens (a symlink to the current pty, like udev's
+        #: /dev/serial/by-id links): it vanishes on unplug and returns on replug
+        self.path = os.path.join(self._dir, "ttyFAKE0")
+        self._slave: int | None = None
+        self._plug()
+
+    def _plug(self) -> None:
         master, slave = os.openpty()
         tty.setraw(slave)   # no echo, no line discipline: bytes pass as on a real UART
+        os.set_blocking(master, False)
         self._fd = master
         self._slave = slave  # kept open so the pty survives the driver reopening it
-        self.path = os.ttyname(slave)
-        os.set_blocking(master, False)
+        self.tty = os.ttyname(slave)
+        os.symlink(self.tty, self.path + ".new")
+        os.replace(self.path + ".new", self.path)
+
+    def _pull(self) -> None:
+        try:
+            os.unlink(self.path)
+        except OSError:
+            pass
+        Link._close_fds(self)
+        if self._slave is not None:
+            try:
+                os.close(self._slave)
+            except OSError:
+                pass
+            self._slave = None
 
     def _on_lost(self) -> bool:
         # a pty master sees EIO while no process holds the slave; we hold it, so keep going
@@ -207,13 +302,9 @@ class PtyLink(Link):
         return not self._stop.is_set()
 
     def _close_fds(self) -> None:
-        super()._close_fds()
-        if self._slave is not None:
-            try:
-                os.close(self._slave)
-            except OSError:
-                pass
-            self._slave = None
+        with self._wlock:
+            self._pull()
+        shutil.rmtree(self._dir, ignore_errors=True)
 
     @property
     def url(self) -> str:
@@ -240,13 +331,31 @@ class TcpLink(Link):
 
     def __init__(self, emulator: Emulator, port: int = 0) -> None:
         super().__init__(emulator)
-        self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._server.bind(("127.0.0.1", port))
-        self._server.listen(1)
-        self._server.settimeout(0.05)
-        self.port = self._server.getsockname()[1]
+        self.port = port
         self._conn: socket.socket | None = None
+        self._server: socket.socket | None = None
+        self._plug()
+
+    def _plug(self) -> None:
+        server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        server.bind(("127.0.0.1", self.port))
+        server.listen(1)
+        server.settimeout(0.05)
+        self.port = server.getsockname()[1]
+        self._server = server
+
+    def _pull(self) -> None:
+        conn, self._conn = self._conn, None
+        server, self._server = self._server, None
+        if conn is not None:
+            try:
+                conn.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            conn.close()
+        if server is not None:
+            server.close()
 
     @property
     def url(self) -> str:
@@ -254,25 +363,27 @@ class TcpLink(Link):
 
     def _read_fd(self) -> int | None:
         if self._conn is None:
+            server = self._server
+            if server is None:
+                return None
             try:
-                conn, _ = self._server.accept()
+                conn, _ = server.accept()
             except (socket.timeout, OSError):
                 return None
             conn.setblocking(False)
             self._conn = conn
-        return self._conn.fileno()
+        conn = self._conn
+        return None if conn is None else conn.fileno()
 
     def _on_lost(self) -> bool:
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
+        conn, self._conn = self._conn, None
+        if conn is not None:
+            conn.close()
         return not self._stop.is_set()
 
     def _close_fds(self) -> None:
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
-        self._server.close()
+        with self._wlock:
+            self._pull()
 
 
 def start_link(emulator: Emulator, transport: str, device: str) -> PtyLink | TcpLink:

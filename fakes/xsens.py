@@ -30,7 +30,10 @@ The WakeUp window (500 ms) and late acks are wall-clock behaviour of the serial 
 Faults (:class:`XsensFaults`, on top of the wire faults of :class:`WireFaults`): corrupted
 checksums, frames lost (sample-counter gaps), acks sent late behind data frames, GoToConfig
 ignored while streaming, streaming before configuration, power-up with WakeUp, a disconnect
-(``faults.disconnected``).
+(``faults.disconnected``), and an unplug of its USB cable (:meth:`Link.unplug
+<impep.fakes.serial_link.Link.unplug>`): the unit is powered over it, so it is off while
+unplugged and restarts on the replug (WakeUp; unacknowledged, it starts measuring with its
+stored configuration — it comes back already streaming).
 """
 
 from __future__ import annotations
@@ -212,6 +215,18 @@ class XsensEmulator(Emulator):
         super().send(data)
 
     # -- life cycle ---------------------------------------------------------------------
+    def plan_clock(self):
+        return self.world.clock
+
+    def on_unplug(self) -> None:
+        with self._lock:             # powered over the cable: off until it returns
+            self.state = "off"
+            self._power_at = None
+            self._delayed.clear()
+
+    def on_replug(self) -> None:
+        self.power_cycle(delay=0.05)  # the USB-serial bridge enumerates, then the unit wakes
+
     def on_connect(self) -> None:
         with self._lock:
             if self.state == "off":

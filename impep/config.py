@@ -74,6 +74,12 @@ class DevicesConfig:
     stereo: str = _f("fake://", check=_url(),
                      doc="dc1394://GUID, opencv://INDEX, replay://DIR or fake://")
     scenario: str = _f("two_speakers", doc="scenario of the simulated rig")
+    max_outage: float = _f(60.0, check=_positive(), key="max_outage_s",
+                           doc="seconds a device may be away (unplugged, restarting) while "
+                               "its driver keeps reconnecting; then it gives up")
+    retry_max: float = _f(0.5, check=(lambda v: 0 < v <= 10, "]0, 10] s"), key="retry_max_s",
+                          doc="the longest back-off between reconnection attempts: a device "
+                              "is found again within about this of its port returning")
 
 
 @dataclass(frozen=True)
@@ -205,6 +211,9 @@ class RuntimeConfig:
                                "time a step may wait for the depth thread's evidence, as a "
                                "fraction of the step period; after that the step's frame is "
                                "left out and the map only turns with the head")
+    ptu_outage: float = _f(10.0, check=_positive(), key="ptu_outage_s",
+                           doc="seconds the live loop waits, the head still, for a PTU that "
+                               "went away (no gaze command meanwhile) before it stops")
 
 
 @dataclass(frozen=True)

@@ -12,15 +12,16 @@ Modules: :mod:`.errors` (the error hierarchy), :mod:`.samples` (what devices del
 camera pair's backends). Backends are imported when a device is opened, never here.
 """
 
-from .errors import (DeviceClosed, DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout,
-                     LimitError, NotSupported, ProtocolError)
-from .interfaces import AudioDevice, Device, InertialSensor, PanTilt, StereoCamera
+from .errors import (DeviceClosed, DeviceError, DeviceGone, DeviceLost, DeviceNotFound,
+                     DeviceRefused, DeviceTimeout, LimitError, MoveInterrupted, NotSupported,
+                     ProtocolError)
+from .interfaces import AudioDevice, Device, InertialSensor, PanTilt, Recovery, StereoCamera
 from .registry import (KINDS, SERIAL_SCHEMES, backend_present, open_audio, open_device,
                        open_imu, open_pantilt, open_stereo, scheme_of)
 from .samples import AudioBlock, ImuSample, PanTiltState, StereoFrame, StreamStats
 
 __all__ = ["AudioBlock", "AudioDevice", "Device", "DeviceClosed", "DeviceError",
-           "DeviceNotFound", "DeviceRefused", "DeviceTimeout", "ImuSample", "InertialSensor",
+           "DeviceGone", "DeviceLost", "MoveInterrupted", "Recovery", "DeviceNotFound", "DeviceRefused", "DeviceTimeout", "ImuSample", "InertialSensor",
            "KINDS", "LimitError", "NotSupported", "PanTilt", "PanTiltState", "ProtocolError",
            "SERIAL_SCHEMES", "StereoCamera", "StereoFrame", "StreamStats", "backend_present",
            "open_audio", "open_device", "open_imu", "open_pantilt", "open_stereo",

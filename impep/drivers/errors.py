@@ -5,10 +5,13 @@
     Exception
      ├── DeviceError                 a device failed (device, port, hint)
      │    ├── DeviceNotFound         nothing there: no port, no device, backend missing
+     │    │    └── DeviceLost        it was there and went away; the driver is reconnecting
+     │    │         └── DeviceGone   away longer than the driver's ``max_outage``: given up
      │    ├── DeviceTimeout          no answer in time
      │    ├── ProtocolError          an answer, but not in the device's protocol
      │    ├── DeviceRefused          the unit said no (``reply``: its own words)
      │    ├── DeviceClosed           used after ``close()``
+     │    ├── MoveInterrupted        a move ended short of its target (a halt from elsewhere)
      │    └── NotSupported           an optional capability this device does not have
      └── ValueError
           └── LimitError             a command outside the unit's limits, never sent
@@ -40,6 +43,32 @@ class DeviceError(Exception):
 
 class DeviceNotFound(DeviceError):
     """Nothing there: no such port, no such device, backend library missing."""
+
+
+class DeviceLost(DeviceNotFound):
+    """The device went away while in use (port vanished, unit restarted, camera off the bus).
+
+    The driver is reconnecting with a bounded back-off: a later call succeeds once the device
+    is back. ``since`` is the monotonic time the loss was seen, ``away_s`` how long it has
+    been away, ``cause`` what the backend saw.
+    """
+
+    def __init__(self, message: str, *, since: float = 0.0, away_s: float = 0.0,
+                 cause: str = "", **kw: Any) -> None:
+        self.since = since
+        self.away_s = away_s
+        self.cause = cause
+        super().__init__(message, **kw)
+
+
+class DeviceGone(DeviceLost):
+    """Away for longer than the driver's ``max_outage``: it stopped trying (close and
+    open it again, or raise ``max_outage``)."""
+
+
+class MoveInterrupted(DeviceError):
+    """A blocking move ended short of its target: something else halted the head (another
+    client's watchdog, a halt from another client, the unit restarting)."""
 
 
 class DeviceTimeout(DeviceError):

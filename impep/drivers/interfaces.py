@@ -3,21 +3,92 @@
 After python-can's bus: each interface's *public* methods do the closed-state check, argument
 and limit checks, default timeouts and logging, then call one *private* hook (``_move_to``,
 ``_read`` …) that a backend implements. Units inside: seconds, metres, radians, m/s², rad/s.
+
+Recovery, done once here for every backend: a hook that finds its device gone (the port
+vanished, the unit restarted, the camera left the bus, the stream stopped) raises
+:class:`DeviceLost`. The public method then marks the device lost (logged once), and every
+later call tries the backend's ``_reopen()`` — which opens the port again and re-runs the
+device's start-up — at most once per back-off interval (doubling from
+:attr:`Recovery.first_retry` to :attr:`Recovery.max_retry`). A call with a timeout (a read, a
+grab, a wait) keeps trying within its timeout, one without (a move command, a position
+query) tries once if an attempt is due and otherwise raises :class:`DeviceLost` at once, so
+the caller decides what to do meanwhile. Once the device has been away longer than
+:attr:`Recovery.max_outage`, calls raise :class:`DeviceGone` and no more attempts are made.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import threading
+import time
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
 import numpy as np
 
 from impep.clock import Clock, WallClock
 
-from .errors import DeviceClosed, DeviceError, LimitError, NotSupported
+from .errors import DeviceClosed, DeviceError, DeviceGone, DeviceLost, LimitError, NotSupported
 from .samples import AudioBlock, ImuSample, PanTiltState, StereoFrame, StreamStats
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """How a driver comes back after its device went away (the module's notes).
+
+    max_outage : s the device may be away before the driver gives up (inf: never).
+    first_retry : s before the first reconnection attempt; each failed attempt doubles it …
+    max_retry : … up to this (s), which bounds how long after its port returns a device
+        waits to be found again.
+    """
+
+    max_outage: float = 30.0
+    first_retry: float = 0.05
+    max_retry: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.max_outage > 0:
+            raise ValueError(f"max_outage must be > 0 s (inf: never give up), got "
+                             f"{self.max_outage!r}")
+        if not (0 < self.first_retry <= self.max_retry and math.isfinite(self.max_retry)):
+            raise ValueError(f"retry back-off must satisfy 0 < first_retry <= max_retry "
+                             f"(finite, s), got {self.first_retry!r}, {self.max_retry!r}")
+
+    def delay(self, attempts: int) -> float:
+        """Seconds to wait after ``attempts`` failed attempts."""
+        return min(self.max_retry, self.first_retry * 2.0 ** min(attempts, 30))
+
+    @classmethod
+    def from_options(cls, max_outage: float | None = None,
+                     max_retry: float | None = None) -> "Recovery":
+        """The policy from the flat driver options ``max_outage`` and ``max_retry`` (None:
+        the default of each)."""
+        d = cls()
+        mr = d.max_retry if max_retry is None else float(max_retry)
+        return cls(max_outage=d.max_outage if max_outage is None else float(max_outage),
+                   first_retry=min(d.first_retry, mr), max_retry=mr)
+
+
+@dataclass
+class Outage:
+    """One time a device was away: when (monotonic s and the device's clock), why, how many
+    reconnection attempts, and when it came back (None while away)."""
+
+    since: float
+    t_lost: float
+    cause: str
+    attempts: int = 0
+    next_try: float = 0.0
+    last_error: str = ""
+    back: float | None = None
+    t_back: float | None = None
+    gone: bool = False
+
+    @property
+    def away_s(self) -> float:
+        return (time.monotonic() if self.back is None else self.back) - self.since
 
 
 class Device(ABC):
@@ -26,13 +97,128 @@ class Device(ABC):
     kind: str = "device"
 
     def __init__(self, *, port: str, clock: Clock | None = None,
-                 timeout: float = 2.0) -> None:
+                 timeout: float = 2.0, recovery: Recovery | None = None) -> None:
         self.port = port
         self.clock: Clock = clock if clock is not None else WallClock()
         self.timeout = float(timeout)
         self._closed = False
         self._close_hooks: list[Callable[[], None]] = []
         self.log = logging.getLogger(f"impep.drivers.{self.kind}")
+        #: the reconnection policy (None: a loss is final, DeviceGone at once)
+        self.recovery: Recovery | None = Recovery() if recovery is None else recovery
+        #: the current outage (None while the device is there) and every one so far
+        self.outage: Outage | None = None
+        self.outages: list[Outage] = []
+        self._recover_lock = threading.Lock()
+
+    def set_recovery(self, recovery: Recovery | None) -> None:
+        """Replace the reconnection policy (None: no reconnection)."""
+        self.recovery = recovery
+
+    # -- recovery (the module's notes)
+    @property
+    def lost(self) -> bool:
+        """True while the device is away (a call may bring it back)."""
+        return self.outage is not None
+
+    def _reopen(self) -> None:
+        """Open the device again and re-run its start-up; raise if it is not back yet.
+        A backend that can come back implements it."""
+        raise self.error(DeviceGone, "this backend cannot reconnect", "close and open it again")
+
+    def _guard(self, hook: Callable[..., Any], *args: Any, wait: float = 0.0) -> Any:
+        """``hook(*args)`` under the recovery policy; ``wait``: s to keep trying to bring a
+        lost device back before raising."""
+        self._check_open()
+        for _ in range(2):     # once more when it came back within ``wait``
+            if self.outage is not None:
+                self._recover(wait)
+            try:
+                return hook(*args)
+            except DeviceLost as exc:
+                if self._closed:
+                    raise
+                self._lose(exc)
+        raise self._lost_error(self.outage)
+
+    def _lose(self, exc: DeviceLost) -> None:
+        with self._recover_lock:
+            if self.outage is not None:
+                return
+            cause = exc.cause or exc.message
+            now = time.monotonic()
+            delay = self.recovery.first_retry if self.recovery is not None else 0.0
+            self.outage = Outage(since=now, t_lost=self.clock.now(), cause=cause,
+                                 next_try=now + delay)
+            self.outages.append(self.outage)
+        if self.recovery is None:
+            self.outage.gone = True
+            self.log.error("%s on %s lost: %s (no reconnection)", self.kind, self.port, cause)
+        else:
+            self.log.warning("%s on %s lost: %s; reconnecting (every %g s at most, for up "
+                             "to %g s)", self.kind, self.port, cause, self.recovery.max_retry,
+                             self.recovery.max_outage)
+
+    def _lost_error(self, o: Outage) -> DeviceLost:
+        cls = DeviceGone if o.gone else DeviceLost
+        last = f"; last attempt: {o.last_error}" if o.last_error else ""
+        msg = (f"away for {o.away_s:.2f} s ({o.cause}), "
+               + ("given up" if o.gone else f"reconnecting, {o.attempts} attempt(s)") + last)
+        hint = ("close and open it again, or raise max_outage" if o.gone else
+                "it is back as soon as its port or device returns")
+        return cls(msg, device=self.kind, port=self.port, hint=hint, since=o.since,
+                   away_s=o.away_s, cause=o.cause)
+
+    def _recover(self, wait: float) -> None:
+        """Bring a lost device back (attempts on the back-off schedule) within ``wait``
+        s, or raise :class:`DeviceLost` (:class:`DeviceGone` once given up)."""
+        deadline = time.monotonic() + max(0.0, wait)
+        while True:
+            o = self.outage
+            if o is None:
+                return
+            if o.gone or self.recovery is None:
+                o.gone = True
+                raise self._lost_error(o)
+            now = time.monotonic()
+            if now >= o.next_try and self._recover_lock.acquire(timeout=max(0.0, deadline - now)):
+                try:
+                    if self.outage is not o:      # another thread brought it back meanwhile
+                        continue
+                    self._attempt(o)
+                finally:
+                    self._recover_lock.release()
+                if self.outage is None:
+                    return
+                if o.gone:
+                    raise self._lost_error(o)
+            now = time.monotonic()
+            if now >= deadline or self._closed:
+                raise self._lost_error(o)
+            time.sleep(max(0.001, min(o.next_try, deadline) - now))
+
+    def _attempt(self, o: Outage) -> None:
+        """One reconnection attempt (lock held)."""
+        if self._closed:
+            return
+        try:
+            self._reopen()
+        except Exception as exc:  # not back yet: whatever the backend saw, try again later
+            o.attempts += 1
+            o.last_error = str(exc)
+            now = time.monotonic()
+            o.next_try = now + self.recovery.delay(o.attempts)
+            if now - o.since > self.recovery.max_outage:
+                o.gone = True
+                self.log.error("%s on %s gone: away for %.1f s (more than max_outage %g s), "
+                               "%d attempts, last: %s", self.kind, self.port, now - o.since,
+                               self.recovery.max_outage, o.attempts, exc)
+            return
+        o.back = time.monotonic()
+        o.t_back = self.clock.now()
+        self.outage = None
+        self.log.warning("%s on %s back after %.2f s (%d failed attempt(s))", self.kind,
+                         self.port, o.back - o.since, o.attempts)
 
     def add_close_hook(self, hook: Callable[[], None]) -> None:
         """Run ``hook`` after this device closes (a fake stops its emulator this way)."""
@@ -142,34 +328,30 @@ class PanTilt(Device):
         clamp = self.clamp if clamp is None else clamp
         pan, tilt = self.check_target(float(pan), float(tilt), clamp)
         self.log.debug("move_to pan=%.5f tilt=%.5f wait=%s", pan, tilt, wait)
-        sent = self._move_to(pan, tilt)
+        sent = self._guard(self._move_to, pan, tilt)
         if wait:
             self.wait(timeout)
         return sent
 
     def wait(self, timeout: float | None = None) -> None:
         """Block until the commanded moves are done (DeviceTimeout after ``timeout``)."""
-        self._check_open()
-        self._wait(None if timeout is None else self._timeout(timeout))
+        t = None if timeout is None else self._timeout(timeout)
+        self._guard(self._wait, t, wait=self.timeout if t is None else t)
 
     def position(self) -> tuple[float, float]:
         """(pan, tilt) in radians, measured by the unit."""
-        self._check_open()
-        return self._position()
+        return self._guard(self._position)
 
     def state(self) -> PanTiltState:
-        self._check_open()
-        pan, tilt = self._position()
-        return PanTiltState(self.clock.now(), pan, tilt, self._is_moving())
+        pan, tilt = self._guard(self._position)
+        return PanTiltState(self.clock.now(), pan, tilt, self._guard(self._is_moving))
 
     def is_moving(self) -> bool:
-        self._check_open()
-        return self._is_moving()
+        return self._guard(self._is_moving)
 
     def halt(self) -> None:
         """Stop both axes now."""
-        self._check_open()
-        self._halt()
+        self._guard(self._halt)
 
     def set_speed(self, pan_speed: float, tilt_speed: float) -> None:
         """Set the slew speed of each axis (rad/s), refused outside the unit's bounds."""
@@ -180,7 +362,7 @@ class PanTilt(Device):
                 raise LimitError(
                     f"{name} speed {math.degrees(v):.2f}°/s is outside the unit's bounds "
                     f"[{math.degrees(lo):.2f}, {math.degrees(hi):.2f}]°/s")
-        self._set_speed(pan_speed, tilt_speed)
+        self._guard(self._set_speed, pan_speed, tilt_speed)
 
     @abstractmethod
     def _move_to(self, pan: float, tilt: float) -> tuple[float, float]: ...
@@ -221,8 +403,8 @@ class InertialSensor(Device):
 
     def read(self, timeout: float | None = None) -> ImuSample:
         """The next sample; :class:`DeviceTimeout` if none arrives within ``timeout`` s."""
-        self._check_open()
-        sample = self._read(self._timeout(timeout))
+        t = self._timeout(timeout)
+        sample = self._guard(self._read, t, wait=t)
         self.stats.samples += 1
         return sample
 
@@ -264,7 +446,8 @@ class AudioDevice(Device):
         n = int(n_frames)
         if n <= 0:
             raise ValueError(f"n_frames must be a positive number of frames, got {n_frames!r}")
-        return self._read_block(n, self._timeout(timeout))
+        t = self._timeout(timeout)
+        return self._guard(self._read_block, n, t, wait=t)
 
     def playrec(self, signal: np.ndarray, timeout: float | None = None) -> np.ndarray:
         """Play ``signal`` (n,) or (n, 1|2) float on the output, record both inputs for the
@@ -280,7 +463,7 @@ class AudioDevice(Device):
         if not np.all(np.isfinite(sig)):
             raise ValueError("signal holds NaN or inf")
         limit = self._timeout(timeout) + self.clock.wall_seconds(len(sig) / self.samplerate)
-        return self._playrec(sig, limit)
+        return self._guard(self._playrec, sig, limit)
 
     @abstractmethod
     def _samplerate(self) -> float: ...
@@ -321,8 +504,8 @@ class StereoCamera(Device):
 
     def grab(self, timeout: float | None = None) -> StereoFrame:
         """The next left/right pair; :class:`DeviceTimeout` if none within ``timeout`` s."""
-        self._check_open()
-        frame = self._grab(self._timeout(timeout))
+        t = self._timeout(timeout)
+        frame = self._guard(self._grab, t, wait=t)
         self.stats.samples += 1
         return frame
 

@@ -26,7 +26,9 @@ URL: a fragment of the PortAudio device name (``FA-66``, case-insensitive), opti
 Errors: PortAudio or sounddevice missing → :class:`DeviceNotFound` (what to install); no device
 of that name → :class:`DeviceNotFound` listing the devices there are; a sample rate or channel
 count the device refuses → :class:`DeviceRefused` with PortAudio's words; no frames in time →
-:class:`DeviceTimeout`.
+:class:`DeviceTimeout`; the stream stopping (the device unplugged, the JACK server gone) →
+:class:`DeviceLost`, and the recovery policy of :mod:`impep.drivers.interfaces` finds the
+device again and starts a new stream with the same settings (``_reopen``).
 """
 
 from __future__ import annotations
@@ -42,8 +44,8 @@ import numpy as np
 
 from impep.clock import Clock
 
-from .errors import DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout
-from .interfaces import AudioDevice
+from .errors import DeviceError, DeviceLost, DeviceNotFound, DeviceRefused, DeviceTimeout
+from .interfaces import AudioDevice, Recovery
 from .samples import AudioBlock
 
 DEFAULT_NAME = "FA-66"
@@ -162,9 +164,11 @@ class PortAudioBinaural(AudioDevice):
                  samplerate: float = 44100, block: int = 2048,
                  channels_in: Sequence[int] = (0, 1), channels_out: Sequence[int] = (0,),
                  buffer_s: float = 10.0, timeout: float = 2.0, loop_latency: int | None = None,
-                 rescan: bool = False) -> None:
+                 rescan: bool = False, max_outage: float | None = None,
+                 max_retry: float | None = None) -> None:
         name = device_name_of(url)
-        super().__init__(port=name, clock=clock, timeout=timeout)
+        super().__init__(port=name, clock=clock, timeout=timeout,
+                         recovery=Recovery.from_options(max_outage, max_retry))
         samplerate = float(samplerate)
         if not (samplerate > 0 and math.isfinite(samplerate)):
             raise ValueError(f"samplerate must be a positive number of Hz, got {samplerate!r}")
@@ -224,21 +228,49 @@ class PortAudioBinaural(AudioDevice):
         self._t0: float | None = None           # smoothed capture time of frame 0
         self._late: list[float] = []            # consecutive late stamps (see JUMP_S)
 
-        kw = dict(device=self.device_index, samplerate=samplerate, blocksize=self.block,
+        self._n_in = n_in
+        self._rescan_on_reopen = True
+        self._open_stream()
+        self.log.info("opened %s (%s) at %g Hz, block %d", self.device_name, self.hostapi,
+                      samplerate, self.block)
+
+    def _open_stream(self) -> None:
+        sd = self._sd
+        kw = dict(device=self.device_index, samplerate=self._fs, blocksize=self.block,
                   dtype="float32", callback=self._callback, latency="low")
         try:
-            if n_out:
-                self._stream = sd.Stream(channels=(n_in, n_out), **kw)
+            if self._n_out:
+                self._stream = sd.Stream(channels=(self._n_in, self._n_out), **kw)
             else:
                 kw["callback"] = self._in_callback
-                self._stream = sd.InputStream(channels=n_in, **kw)
+                self._stream = sd.InputStream(channels=self._n_in, **kw)
             self._stream.start()
         except Exception as exc:
             raise self.error(DeviceRefused, f"cannot open a stream on {self.device_name}: "
                              f"{exc}", "is the device in use by another program?",
                              reply=str(exc)) from exc
-        self.log.info("opened %s (%s) at %g Hz, block %d", self.device_name, self.hostapi,
-                      samplerate, self.block)
+
+    def _reopen(self) -> None:
+        """Find the device again (PortAudio's list re-read) and start a new stream with the
+        same rate, channels and block; capture resumes from the new stream's first frame."""
+        old = getattr(self, "_stream", None)
+        if old is not None:
+            try:
+                old.abort()
+                old.close()
+            except Exception:
+                pass
+            self._stream = None
+        name = self.port
+        self.device_index, dev = find_device(self._sd, name, self._n_in, rescan=True)
+        self.device_name = dev["name"]
+        with self._cond:
+            self._read_pos = self._written      # the frames of the outage never existed
+            self._stamps.clear()
+            self._t0 = None
+            self._late.clear()
+            self._play.clear()
+        self._open_stream()
 
     # -- PortAudio callbacks (the audio thread: no logging, no allocation beyond copies)
     def _in_callback(self, indata, frames, time_info, status) -> None:
@@ -329,9 +361,10 @@ class PortAudioBinaural(AudioDevice):
         while self._written < upto:
             if self._closed:
                 raise self.error(DeviceError, "closed while waiting for frames")
-            if not self._stream.active:
-                raise self.error(DeviceError, "the PortAudio stream stopped",
-                                 "was the device unplugged or the JACK server stopped?")
+            if self._stream is None or not self._stream.active:
+                raise self.error(DeviceLost, "the PortAudio stream stopped",
+                                 "was the device unplugged or the JACK server stopped?",
+                                 cause="the audio stream stopped")
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise self.error(DeviceTimeout, f"waited {timeout:g} s for audio, "

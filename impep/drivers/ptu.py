@@ -15,6 +15,13 @@ not fit the command (a bare ``*`` when a query's result is due, a result when a 
 due) is a stale answer of an earlier command and is skipped; after a timeout the driver
 resynchronises — drains, then sends ``V`` and reads until the firmware string it recorded at
 open comes back — so one lost reply never shifts every later answer by one.
+
+Coming back (the recovery policy of :mod:`impep.drivers.interfaces`): the port failing (a
+USB-serial adapter unplugged, a network unit's socket closed), the unit printing its start-up
+banner unasked (it was power-cycled: its settings are back to their power-up values), or the
+unit not answering even the resynchronisation's ``V`` raise :class:`DeviceLost`; ``_reopen``
+opens the port again and re-runs the whole start-up above (echo, feedback, limits, immediate
+mode, every query, the configured speed).
 """
 
 from __future__ import annotations
@@ -26,8 +33,8 @@ from typing import Any
 
 from impep.clock import Clock
 
-from .errors import DeviceNotFound, DeviceRefused, DeviceTimeout, ProtocolError
-from .interfaces import PanTilt
+from .errors import DeviceLost, DeviceNotFound, DeviceRefused, DeviceTimeout, ProtocolError
+from .interfaces import PanTilt, Recovery
 from .ptu_codec import LineSplitter, Reply, encode, is_query, parse_line
 
 ARCSEC = math.pi / (180.0 * 3600.0)
@@ -55,13 +62,21 @@ class PtuDriver(PanTilt):
     speed : slew speed to set at open (rad/s), or None to keep the unit's.
     clamp : targets beyond the limits clamped (True) or refused (False) by default.
     startup_timeout : seconds to keep trying while a unit still initialising does not answer.
+    max_outage, max_retry : the recovery policy (:class:`~impep.drivers.interfaces.Recovery`):
+        seconds away before giving up, and the longest back-off between reconnection attempts.
     """
+
+    #: the start-up's wait for a unit still initialising, on each reconnection attempt (the
+    #: back-off repeats the attempts)
+    REOPEN_STARTUP_S = 1.0
 
     def __init__(self, url: str, *, clock: Clock | None = None, baudrate: int = 9600,
                  timeout: float = 2.0, pan_sign: int = 1, tilt_sign: int = 1,
                  speed: float | None = None, clamp: bool = True, startup_timeout: float = 10.0,
+                 max_outage: float | None = None, max_retry: float | None = None,
                  **serial_opts: Any) -> None:
-        super().__init__(port=url, clock=clock, timeout=timeout)
+        super().__init__(port=url, clock=clock, timeout=timeout,
+                         recovery=Recovery.from_options(max_outage, max_retry))
         self.clamp = bool(clamp)
         if pan_sign not in (1, -1) or tilt_sign not in (1, -1):
             raise ValueError("pan_sign and tilt_sign must be 1 or -1")
@@ -75,6 +90,9 @@ class PtuDriver(PanTilt):
         self.retries = 0
         self.firmware = ""
         self._expected_done = -math.inf
+        self._baudrate, self._serial_opts = baudrate, dict(serial_opts)
+        self._speed_opt = speed
+        self.restarts = 0            # power cycles seen (the banner printed unasked)
         self._ser = self._open_port(url, baudrate, serial_opts)
         try:
             self._startup(startup_timeout)
@@ -84,6 +102,25 @@ class PtuDriver(PanTilt):
             self._ser.close()
             self._closed = True
             raise
+
+    def _reopen(self) -> None:
+        """Open the port again and re-run the start-up (the module's notes)."""
+        with self._lock:
+            try:
+                self._ser.close()
+            except Exception:
+                pass
+            self._lines.clear()
+            self._pending.clear()
+            self._ser = self._open_port(self.port, self._baudrate, self._serial_opts)
+            try:
+                self._startup(self.REOPEN_STARTUP_S)
+                if self._speed_opt is not None:
+                    self._set_speed(self._speed_opt, self._speed_opt)
+            except BaseException:
+                self._ser.close()
+                raise
+            self._expected_done = -math.inf
 
     # ------------------------------------------------------------------ port
     def _open_port(self, url: str, baudrate: int, opts: dict[str, Any]):
@@ -103,9 +140,11 @@ class PtuDriver(PanTilt):
         try:
             n = self._ser.in_waiting
             return self._ser.read(n if n > 0 else 1)
-        except (serial.SerialException, OSError) as exc:
-            raise self.error(DeviceNotFound, f"the port failed: {exc}",
-                             "the unit was unplugged or powered off") from None
+        except (serial.SerialException, OSError, AttributeError, TypeError) as exc:
+            # (a port closed under a reader: pyserial's fd is None)
+            raise self.error(DeviceLost, f"the port failed: {exc}",
+                             "the unit was unplugged or powered off",
+                             cause=f"the port failed: {exc}") from None
 
     def _write(self, data: bytes) -> None:
         import serial
@@ -113,9 +152,10 @@ class PtuDriver(PanTilt):
         try:
             self._ser.write(data)
             self._ser.flush()
-        except (serial.SerialException, OSError) as exc:
-            raise self.error(DeviceNotFound, f"cannot write to the port: {exc}",
-                             "the unit was unplugged or powered off") from None
+        except (serial.SerialException, OSError, AttributeError, TypeError) as exc:
+            raise self.error(DeviceLost, f"cannot write to the port: {exc}",
+                             "the unit was unplugged or powered off",
+                             cause=f"cannot write to the port: {exc}") from None
 
     def _next_line(self, deadline: float) -> str | None:
         """The next complete line, or None at the (wall-time) deadline."""
@@ -170,8 +210,8 @@ class PtuDriver(PanTilt):
             try:
                 return self._exchange(cmd, value, timeout)
             except DeviceTimeout:
-                if resync:
-                    self._resync()
+                if resync and not self._resync():
+                    raise self._silent(cmd) from None
                 if not retry:
                     raise
                 self.retries += 1
@@ -180,8 +220,13 @@ class PtuDriver(PanTilt):
                 try:
                     return self._exchange(cmd, value, timeout)
                 except DeviceTimeout:
-                    self._resync()
+                    if not self._resync():
+                        raise self._silent(cmd) from None
                     raise
+
+    def _silent(self, cmd: str) -> DeviceLost:
+        return self.error(DeviceLost, f"the unit stopped answering (no reply to {cmd}, nor to "
+                          f"V)", "check its power and cable", cause="the unit stopped answering")
 
     def _exchange(self, cmd: str, value: int | None, timeout: float | None) -> Reply:
         data = encode(cmd, value)
@@ -197,6 +242,11 @@ class PtuDriver(PanTilt):
                                  "power-up answers late")
             parsed = parse_line(line, sent)
             if parsed is None:
+                if self.firmware and "initializ" in line.lower():
+                    self.restarts += 1
+                    raise self.error(DeviceLost, f"the unit restarted (it printed {line!r})",
+                                     "its power was cut: the start-up runs again",
+                                     cause="the unit restarted (power cycle)")
                 self.log.debug("ignored line %r", line)
                 continue
             if isinstance(parsed, tuple):
@@ -213,21 +263,27 @@ class PtuDriver(PanTilt):
                 continue
             return parsed
 
-    def _resync(self) -> None:
-        """Get back in step: drain, then ask for the firmware string and read up to it."""
+    def _resync(self) -> bool:
+        """Get back in step: drain, then ask for the firmware string and read up to it.
+        False when the unit did not answer at all (True before the firmware is known)."""
         self.resyncs += 1
-        self._drain(quiet=0.15, limit=1.0)
+        drained = self._drain(quiet=0.15, limit=1.0)
+        if self.firmware and any("initializ" in line.lower() for line in drained):
+            self.restarts += 1
+            raise self.error(DeviceLost, "the unit restarted (it printed its start-up banner)",
+                             "its power was cut: the start-up runs again",
+                             cause="the unit restarted (power cycle)")
         if not self.firmware:
-            return
+            return True
         self._write(encode("V"))
         deadline = time.monotonic() + self.timeout
         while True:
             line = self._next_line(deadline)
             if line is None:
-                return
+                return False
             parsed = parse_line(line, "V")
             if isinstance(parsed, Reply) and parsed.ok and parsed.text == self.firmware:
-                return
+                return True
 
     def query_int(self, cmd: str) -> int:
         try:
@@ -243,6 +299,7 @@ class PtuDriver(PanTilt):
 
     # ------------------------------------------------------------------ start-up
     def _startup(self, startup_timeout: float) -> None:
+        self.firmware = ""           # (a banner during the start-up is expected, not a restart)
         banner = self._drain(quiet=0.3, limit=min(3.0, startup_timeout))
         if banner:
             self.log.debug("start-up text: %r", banner)

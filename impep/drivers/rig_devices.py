@@ -16,6 +16,8 @@ rig key                     driver option
 ``audio.*``                 ``samplerate``, ``block``, ``channels_in``
 ``cameras.fps``             ``fps``; ``cameras.pair_tolerance``: ``pair_tolerance``
 ``cameras.width/height``    ``width``, ``height`` (OpenCV), ``mode`` (IIDC), ``config`` (fake)
+``devices.max_outage_s``    ``max_outage`` (every kind: s away before the driver gives up)
+``devices.retry_max_s``     ``max_retry`` (every kind: the longest reconnection back-off, s)
 ==========================  ===================================================================
 
 Keys read elsewhere: ``cameras.calibration`` and ``audio.calibration`` (the live loop loads
@@ -49,20 +51,21 @@ def device_options(rig, kind: str, url: str | None = None) -> dict[str, Any]:
     ``url`` (default: the rig's own URL for ``kind``) selects."""
     url = device_url(rig, kind) if url is None else url
     scheme = scheme_of(url)
+    recovery = {"max_outage": rig.devices.max_outage, "max_retry": rig.devices.retry_max}
     if kind == "ptu":
         p = rig.ptu
         return {"baudrate": p.baudrate, "timeout": p.timeout, "pan_sign": p.pan_sign,
-                "tilt_sign": p.tilt_sign, "speed": p.speed, "clamp": p.clamp}
+                "tilt_sign": p.tilt_sign, "speed": p.speed, "clamp": p.clamp, **recovery}
     if kind == "imu":
         i = rig.imu
         return {"baudrate": i.baudrate, "stopbits": i.stopbits, "rate_hz": i.rate_hz,
-                "timeout": i.timeout}
+                "timeout": i.timeout, **recovery}
     if kind == "audio":
         a = rig.audio
         return {"samplerate": a.samplerate, "block": a.block,
-                "channels_in": tuple(a.channels_in)}
+                "channels_in": tuple(a.channels_in), **recovery}
     c = rig.cameras
-    opts: dict[str, Any] = {"fps": c.fps, "pair_tolerance": c.pair_tolerance}
+    opts: dict[str, Any] = {"fps": c.fps, "pair_tolerance": c.pair_tolerance, **recovery}
     if scheme == "fake":
         opts["config"] = c                  # the renderer takes size, lens and rate from it
     elif scheme == "opencv":

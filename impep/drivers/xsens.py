@@ -19,6 +19,12 @@ Start-up, after the MTi/MTx user manual (MT0100P) and the MT low-level protocol 
    gaps and wraps counted in ``stats``.
 
 An Error message from the unit raises :class:`DeviceRefused` with the meaning of its code.
+
+Coming back (the recovery policy of :mod:`impep.drivers.interfaces`): the port failing (the
+USB cable pulled: an MTi powered over it restarts when it returns and, unacknowledged, starts
+measuring by itself) raises :class:`DeviceLost`; ``_reopen`` opens the port again and runs
+steps 2–5 above at the rate found at open, so a unit that comes back already streaming is
+taken into config state, configured again and measuring as before.
 """
 
 from __future__ import annotations
@@ -33,8 +39,9 @@ import numpy as np
 
 from impep.clock import Clock
 from impep.drivers import xsens_codec as xc
-from .errors import DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout, ProtocolError
-from .interfaces import InertialSensor
+from .errors import (DeviceError, DeviceLost, DeviceNotFound, DeviceRefused, DeviceTimeout,
+                     ProtocolError)
+from .interfaces import InertialSensor, Recovery
 from .samples import ImuSample
 from impep.drivers.xsens_codec import MID, DataId, OutputMode, OutputSettings
 
@@ -64,12 +71,17 @@ class XsensDriver(InertialSensor):
         Default read timeout and the budget of each handshake step (wall seconds).
     mode : str
         "auto", "legacy" or "mtdata2".
+    max_outage, max_retry : float, optional
+        The recovery policy (:class:`~impep.drivers.interfaces.Recovery`): seconds away
+        before giving up, the longest back-off between reconnection attempts.
     """
 
     def __init__(self, url: str, *, clock: Clock | None = None, baudrate: int = 0,
                  stopbits: int = 1, rate_hz: float = 100.0, timeout: float = 1.0,
-                 mode: str = "auto") -> None:
-        super().__init__(port=url, clock=clock, timeout=timeout)
+                 mode: str = "auto", max_outage: float | None = None,
+                 max_retry: float | None = None) -> None:
+        super().__init__(port=url, clock=clock, timeout=timeout,
+                         recovery=Recovery.from_options(max_outage, max_retry))
         if mode not in ("auto", "legacy", "mtdata2"):
             raise ValueError(f"mode must be 'auto', 'legacy' or 'mtdata2', got {mode!r}")
         if baudrate != 0 and baudrate not in xc.BAUD_TO_CODE:
@@ -100,28 +112,49 @@ class XsensDriver(InertialSensor):
         import serial   # pyserial, imported with the driver
 
         self._serial_mod = serial
-        try:
-            self._ser = serial.serial_for_url(
-                url, baudrate=baudrate or BAUD_SCAN[0],
-                stopbits=serial.STOPBITS_TWO if stopbits == 2 else serial.STOPBITS_ONE,
-                timeout=0.02, write_timeout=max(1.0, timeout))
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise self.error(DeviceNotFound, f"cannot open the port: {exc}",
-                             "check the path, the cable and the permissions (dialout group)"
-                             ) from exc
+        self._ser = self._open_port()
         try:
             self._connect()
         except BaseException:
             self._close_port()
             raise
 
+    def _open_port(self):
+        serial = self._serial_mod
+        try:
+            return serial.serial_for_url(
+                self.port, baudrate=self.baudrate or BAUD_SCAN[0],
+                stopbits=serial.STOPBITS_TWO if self.stopbits == 2 else serial.STOPBITS_ONE,
+                timeout=0.02, write_timeout=max(1.0, self.timeout))
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise self.error(DeviceNotFound, f"cannot open the port: {exc}",
+                             "check the path, the cable and the permissions (dialout group)"
+                             ) from exc
+
+    def _reopen(self) -> None:
+        """Open the port again and re-run the start-up (the module's notes)."""
+        try:
+            self._ser.close()
+        except Exception:
+            pass
+        self._decoder.reset()
+        self._queue.clear()
+        self._ser = self._open_port()
+        try:
+            self._connect()
+        except BaseException:
+            self._close_port()
+            raise
+        self.stats.extra["reconnects"] = self.stats.extra.get("reconnects", 0) + 1
+
     # ---------------------------------------------------------------------------- wire
     def _write(self, frame: bytes) -> None:
         try:
             self._ser.write(frame)
-        except (self._serial_mod.SerialException, OSError) as exc:
-            raise self.error(DeviceNotFound, f"writing to the port failed: {exc}",
-                             "is the unit still connected?") from exc
+        except (self._serial_mod.SerialException, OSError, AttributeError, TypeError) as exc:
+            raise self.error(DeviceLost, f"writing to the port failed: {exc}",
+                             "is the unit still connected?",
+                             cause=f"writing to the port failed: {exc}") from exc
 
     def _pump(self, wait: float) -> None:
         """Read what arrives within about ``wait`` s (at most 20 ms) into the queue."""
@@ -132,9 +165,10 @@ class XsensDriver(InertialSensor):
             data = ser.read(n if n > 0 else 1)
             if data and ser.in_waiting:
                 data += ser.read(ser.in_waiting)
-        except (self._serial_mod.SerialException, OSError) as exc:
-            raise self.error(DeviceNotFound, f"reading the port failed: {exc}",
-                             "is the unit still connected?") from exc
+        except (self._serial_mod.SerialException, OSError, AttributeError, TypeError) as exc:
+            raise self.error(DeviceLost, f"reading the port failed: {exc}",
+                             "is the unit still connected?",
+                             cause=f"reading the port failed: {exc}") from exc
         now = time.monotonic()
         if data:
             self._last_rx = now

@@ -22,9 +22,16 @@ The remote PTU sends a heartbeat (4 per host watchdog timeout) so that the host 
 head when this side dies or the network goes. The times in samples are the capturing
 machine's; ``clock`` is this machine's wall clock.
 
-Errors: no host answering → :class:`DeviceNotFound`; the host's heartbeat stopping → every
-read and command raises :class:`DeviceNotFound` saying so; a command not answered in time →
-:class:`DeviceTimeout`; limits refused by the host → :class:`LimitError`.
+Errors: no host answering → :class:`DeviceNotFound`; the host's heartbeat stopping, or the
+host saying its device is away (its driver reconnecting) → :class:`DeviceLost`, and the
+recovery policy of :mod:`impep.drivers.interfaces` opens the link again (same client id, so
+the host still knows this PTU client) and asks the host for the device's info again
+(``_reopen``) until the host and its device are back; the host reporting the device failed
+for good → :class:`DeviceNotFound`; a command not answered in time → :class:`DeviceTimeout`;
+limits refused by the host → :class:`LimitError`; a PTU controlled by another client →
+:class:`DeviceRefused`; a blocking move cut short by a halt that did not come from this
+client (the host's watchdog, another client) or ending short of its target →
+:class:`MoveInterrupted`, never a silent return.
 """
 
 from __future__ import annotations
@@ -44,9 +51,11 @@ from urllib.parse import parse_qs, urlparse
 import numpy as np
 
 from impep.net import wire
-from impep.drivers.errors import (DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout,
-                                  LimitError, NotSupported, ProtocolError)
-from impep.drivers.interfaces import AudioDevice, InertialSensor, PanTilt, StereoCamera
+from impep.drivers.errors import (DeviceError, DeviceGone, DeviceLost, DeviceNotFound,
+                                  DeviceRefused, DeviceTimeout, LimitError, MoveInterrupted,
+                                  NotSupported, ProtocolError)
+from impep.drivers.interfaces import (AudioDevice, InertialSensor, PanTilt, Recovery,
+                                      StereoCamera)
 from impep.drivers.samples import AudioBlock, ImuSample, StereoFrame
 
 from .keys import DEFAULT_PORT, DEFAULT_PREFIX, alive_key, keys
@@ -125,18 +134,23 @@ def parse_url(url: str, kind: str) -> RemoteAddress:
 
 
 class RemoteError(Exception):
-    """Raised inside the link; converted to the device's own errors by the caller."""
+    """Raised inside the link; converted to the device's own errors by the caller.
+    ``lost``: the host or its device is away for now (it may come back)."""
+
+    def __init__(self, message: str, lost: bool = True) -> None:
+        self.lost = lost
+        super().__init__(message)
 
 
 class Link:
     """A Zenoh session to the host serving one device: commands, a stream, the host's
     heartbeat."""
 
-    def __init__(self, addr: RemoteAddress, timeout: float) -> None:
+    def __init__(self, addr: RemoteAddress, timeout: float, client: str | None = None) -> None:
         self.addr = addr
         self.port = f"zenoh://{addr.host}:{addr.port}/{addr.kind}"
         self.keys = keys(addr.prefix, addr.kind)
-        self.client = uuid.uuid4().hex[:12]
+        self.client = client or uuid.uuid4().hex[:12]
         self._seq = itertools.count()
         self._alive_t = -math.inf          # local monotonic time of the host's last heartbeat
         self._alive: dict[str, Any] = {}
@@ -177,7 +191,10 @@ class Link:
                               f"heartbeat for {age:.1f} s): it stopped, or the network is down")
         failed = (fields.get("failed") or {}).get(self.addr.kind)
         if failed:
-            raise RemoteError(f"failed on the device host: {failed}")
+            raise RemoteError(f"failed on the device host: {failed}", lost=False)
+        lost = (fields.get("lost") or {}).get(self.addr.kind)
+        if lost:
+            raise RemoteError(f"away on the device host (its driver is reconnecting): {lost}")
 
     def _ping(self, timeout: float = 0.3) -> bool:
         """Ask the host directly before declaring it gone: a heartbeat may be late only
@@ -291,7 +308,10 @@ class StreamQueue:
 
 _ERRORS: dict[str, type[DeviceError]] = {"DeviceTimeout": DeviceTimeout,
                                          "DeviceNotFound": DeviceNotFound,
+                                         "DeviceLost": DeviceLost,
+                                         "DeviceGone": DeviceNotFound,   # final on the host
                                          "DeviceRefused": DeviceRefused,
+                                         "MoveInterrupted": MoveInterrupted,
                                          "ProtocolError": ProtocolError}
 
 
@@ -308,7 +328,10 @@ class _Remote:
             addr = parse_url(url, self.kind)
         except ValueError as exc:
             raise ValueError(str(exc)) from None
+        self.set_recovery(Recovery.from_options(opts.pop("max_outage", None),  # type: ignore
+                                                opts.pop("max_retry", None)))
         self.address = addr
+        self._opts = dict(opts)
         self._link = Link(addr, self.timeout)
         try:
             self._info = self._call("info", timeout=max(self.timeout, 0.5), connecting=True)
@@ -316,6 +339,21 @@ class _Remote:
             self._link.close()
             raise
         self._check_options(opts)
+
+    def _reopen(self) -> None:
+        """A new link to the host (the same client id) and the device's info asked again."""
+        old = self._link
+        link = Link(self.address, self.timeout, client=old.client)
+        self._link = link
+        try:
+            old.close()
+            # short: an attempt holds its caller (a reader, the loop) while the host is away
+            info = self._call("info", timeout=min(self.timeout, 0.5), connecting=True)
+            link.check_host()
+        except RemoteError as exc:
+            raise self.error(DeviceNotFound, str(exc)) from None
+        self._info = info
+        self._check_options(dict(self._opts))
 
     def _check_options(self, opts: dict[str, Any]) -> None:
         """The rig's driver options (baud rates, …) belong to the host's rig file; options
@@ -327,8 +365,7 @@ class _Remote:
         try:
             reply = self._link.request(op, t, arrays, **args)
         except RemoteError as exc:
-            raise self.error(DeviceNotFound, str(exc),
-                             "is impep-run --serve still running there?") from None
+            raise self._remote_error(exc) from None
         except TimeoutError:
             if connecting:
                 raise self.error(DeviceNotFound, f"no device host serving {self.kind} at "
@@ -350,15 +387,23 @@ class _Remote:
             raise LimitError(f"refused by the device host: {text}")
         if err == "ValueError":
             raise ValueError(f"refused by the device host: {text}")
-        raise self.error(_ERRORS.get(err, DeviceError), f"on the device host: {text}")
+        cls = _ERRORS.get(err, DeviceError)
+        if cls is DeviceLost:
+            raise self.error(DeviceLost, f"on the device host: {text}", cause=text)
+        raise self.error(cls, f"on the device host: {text}")
+
+    def _remote_error(self, exc: RemoteError) -> DeviceError:
+        if exc.lost:
+            return self.error(DeviceLost, str(exc), "is impep-run --serve still running there?",
+                              cause=str(exc))
+        return self.error(DeviceNotFound, str(exc), "is impep-run --serve still running there?")
 
     def _stream_read(self, queue: StreamQueue, timeout: float) -> Any:
         def check() -> None:
             try:
                 self._link.check_host()
             except RemoteError as exc:
-                raise self.error(DeviceNotFound, str(exc),
-                                 "is impep-run --serve still running there?") from None
+                raise self._remote_error(exc) from None
         try:
             item = queue.pop(timeout, check)
         except TimeoutError:
@@ -395,14 +440,13 @@ class RemotePanTilt(_Remote, PanTilt):
         self._hb.start()
 
     def _beat(self) -> None:
-        key = self._link.keys["heartbeat"]
         while not self._hb_stop.is_set():
+            link = self._link
             try:
-                self._link.put(key, wire.encode(wire.Message(
-                    "heartbeat", {"client": self._link.client, "t": time.monotonic()})))
-            except Exception as exc:  # a closed session: stop beating
-                log.debug("heartbeat stopped: %s", exc)
-                return
+                link.put(link.keys["heartbeat"], wire.encode(wire.Message(
+                    "heartbeat", {"client": link.client, "t": time.monotonic()})))
+            except Exception as exc:  # a link being replaced: beat on the next one
+                log.debug("heartbeat not sent: %s", exc)
             self._hb_stop.wait(self.heartbeat_period)
 
     @property
@@ -415,15 +459,45 @@ class RemotePanTilt(_Remote, PanTilt):
 
     def _move_to(self, pan: float, tilt: float) -> tuple[float, float]:
         sent = self._call("move_to", pan=pan, tilt=tilt)
-        return float(sent[0]), float(sent[1])
+        target = (float(sent[0]), float(sent[1]))
+        self._last_move = (target, int(sent[2]) if len(sent) > 2 else 0)
+        return target
+
+    def _tolerance(self) -> float:
+        """How far from its target (rad) a finished move may stop: a few of the unit's
+        steps (what the host reports), else 0.2°."""
+        res = self._info.get("info", {}).get("resolution_arcsec")
+        if res:
+            return 3.0 * math.radians(max(float(r) for r in res) / 3600.0)
+        return math.radians(0.2)
 
     def _wait(self, timeout: float | None) -> None:
         limit = 30.0 if timeout is None else timeout
         end = time.monotonic() + limit
-        while self._call("is_moving"):
+        target, epoch = getattr(self, "_last_move", (None, 0))
+        while True:
+            st = self._call("move_status", since=epoch)
+            if st["interrupted"]:
+                pan, tilt = st["position"]
+                raise self.error(MoveInterrupted, f"the move was cut short at pan "
+                                 f"{math.degrees(pan):.2f}°, tilt {math.degrees(tilt):.2f}°: "
+                                 f"{'; '.join(st['interrupted'])}",
+                                 "the head is not where it was sent: command it again")
+            if not st["moving"]:
+                break
             if time.monotonic() > end:
                 raise self.error(DeviceTimeout, f"move not done within {limit:g} s")
             time.sleep(0.02)
+        if target is not None:
+            pan, tilt = st["position"]
+            off = max(abs(pan - target[0]), abs(tilt - target[1]))
+            if off > self._tolerance():
+                raise self.error(MoveInterrupted, f"the head stopped at pan "
+                                 f"{math.degrees(pan):.2f}°, tilt {math.degrees(tilt):.2f}°, "
+                                 f"{math.degrees(off):.2f}° short of the target (pan "
+                                 f"{math.degrees(target[0]):.2f}°, tilt "
+                                 f"{math.degrees(target[1]):.2f}°)",
+                                 "something else stopped it: command it again")
 
     def _position(self) -> tuple[float, float]:
         p = self._call("position")

@@ -19,10 +19,17 @@ key                        Zenoh        what
 
 Safety (the host's own, whatever a client sends):
 
-* **watchdog**: once a client has moved the PTU or set its speed, its silence (no heartbeat,
-  no command) for longer than ``heartbeat_timeout`` halts both axes (counted in
-  ``watchdog_halts`` of the PTU state); each such client is watched on its own, another
-  one still beating does not cover for it; a client that closes cleanly says ``release``.
+* **one controller at a time**: the first client to move the PTU or set its speed controls
+  it; until it closes (``release``) or falls silent, another client's moves and speed
+  settings are refused with :class:`DeviceRefused` naming the controller (every client may
+  read: position, state, info; any client may halt).
+* **watchdog**: the controller's silence (no heartbeat, no command) for longer than
+  ``heartbeat_timeout`` halts both axes (counted in ``watchdog_halts`` of the PTU state) and
+  frees the control.
+* **no silent short move**: every halt that does not come from the controller itself (the
+  watchdog, another client's halt, the unit restarting) is numbered; a client's blocking
+  move asks ``move_status`` and raises :class:`MoveInterrupted` when a halt came after its
+  command, or when the head stopped short of the target.
 * **limits**: moves are passed to the driver with ``clamp=False`` and speeds through
   :meth:`PanTilt.set_speed`, so a target or speed outside the unit's limits is refused with
   :class:`LimitError` and never sent to the unit.
@@ -46,7 +53,8 @@ from typing import Any, Callable
 import numpy as np
 
 from impep.net import wire
-from impep.drivers.errors import DeviceError, DeviceTimeout, LimitError, NotSupported
+from impep.drivers.errors import (DeviceError, DeviceGone, DeviceLost, DeviceRefused,
+                                  DeviceTimeout, LimitError, NotSupported)
 from impep.drivers.interfaces import AudioDevice, InertialSensor, PanTilt, StereoCamera
 from impep.net.client import (DEFAULT_PORT, DEFAULT_PREFIX, alive_key, keys,
                                         open_session, zenoh_config)
@@ -153,6 +161,7 @@ class _Served:
         self.lock = threading.Lock()      # one user of the driver at a time
         self.commands: queue.Queue = queue.Queue()
         self.failed: str | None = None
+        self.lost: str | None = None      # the device is away, its driver reconnecting
         self.threads: list[threading.Thread] = []
         self.info = self._info()
 
@@ -242,12 +251,26 @@ class _Served:
                         msg = wire.from_audio(dev.read_block(block, 0.5))
             except DeviceTimeout:
                 continue
+            except DeviceLost as exc:  # reconnecting: clients hear it through the heartbeat
+                if isinstance(exc, DeviceGone):
+                    self.lost = None
+                    self.failed = str(exc)
+                    self.host.say(f"{self.kind} failed: {exc}")
+                    return
+                if self.lost is None:
+                    self.host.say(f"{self.kind} lost, reconnecting: {exc.cause or exc}")
+                self.lost = exc.cause or str(exc)
+                self.host.stopping.wait(0.02)
+                continue
             except Exception as exc:   # the device failed (or its driver broke): say so
                 if not self.host.stopping.is_set():
                     self.failed = (str(exc) if isinstance(exc, DeviceError) else
                                    f"{self.kind} driver broke: {type(exc).__name__}: {exc}")
                     self.host.say(f"{self.kind} failed: {exc}")
                 return
+            if self.lost is not None:
+                self.host.say(f"{self.kind} back")
+                self.lost = None
             msg.fields["t_pub"] = time.monotonic()   # the host's wall clock at publication
             try:
                 self.publisher.put(wire.encode(msg))
@@ -284,32 +307,56 @@ def _rig_fields(rig) -> dict[str, Any]:
 
 
 class Watchdog:
-    """The PTU's commands and the motor-side safety: limits refused, a silent controller
-    halts the head.
-
-    A client becomes a *controller* when it moves the head or sets its speed; each
-    controller is watched on its own (its heartbeats and commands carry its id), so one
-    client still beating does not cover for another that died mid-move. A clean
-    ``release`` (the client's close) takes it off the list.
-    """
+    """The PTU's commands and the motor-side safety (the module's notes): one controller at a
+    time, limits refused, a silent controller halts the head, every halt numbered so that
+    no client's move ends short without an error."""
 
     def __init__(self, host: "DeviceHost", timeout: float) -> None:
         self.host = host
         self.timeout = float(timeout)
-        self.controllers: dict[str, float] = {}   # client id -> host time of last contact
-        self.halts = 0
+        self.controller: str | None = None    # the client id in control
+        self.last_contact = 0.0               # host time of the controller's last contact
+        self.halts = 0                        # watchdog halts
+        #: halts not made by the controller itself: (number, who/why)
+        self.interruptions: list[tuple[int, str]] = []
         self._lock = threading.Lock()
 
-    def contact(self, client: Any, command: bool) -> None:
-        """A heartbeat (``command=False``) or a motion command from ``client``."""
+    def _interrupt(self, why: str) -> None:
+        self.interruptions.append((len(self.interruptions) + 1, why))
+        del self.interruptions[:-32]          # a client asks about its own move only
+
+    @property
+    def epoch(self) -> int:
+        return self.interruptions[-1][0] if self.interruptions else 0
+
+    def take(self, client: Any) -> None:
+        """``client`` moves the head: it controls it, or is refused if another one does."""
         key = str(client)
         with self._lock:
-            if command or key in self.controllers:
-                self.controllers[key] = time.monotonic()
+            if self.controller not in (None, key):
+                raise DeviceRefused(
+                    f"the PTU is controlled by client {self.controller} (one controller at a "
+                    f"time); this client may read but not move it until that one closes or "
+                    f"is silent for {self.timeout:g} s", device="ptu", port="host",
+                    reply="controlled by another client")
+            self.controller = key
+            self.last_contact = time.monotonic()
+
+    def contact(self, client: Any, command: bool = False) -> None:
+        """A heartbeat or a command from ``client`` (only the controller's count)."""
+        with self._lock:
+            if self.controller == str(client):
+                self.last_contact = time.monotonic()
+
+    @property
+    def controllers(self) -> dict[str, float]:
+        with self._lock:
+            return {} if self.controller is None else {self.controller: self.last_contact}
 
     def release(self, client: Any) -> None:
         with self._lock:
-            self.controllers.pop(str(client), None)
+            if self.controller == str(client):
+                self.controller = None
 
     def on_heartbeat(self, sample) -> None:
         try:
@@ -317,30 +364,41 @@ class Watchdog:
         except wire.WireError as exc:
             log.warning("bad PTU heartbeat: %s", exc)
             return
-        self.contact(m.get("client"), command=False)
+        self.contact(m.get("client"))
 
     def handle(self, served: _Served, msg: wire.Message) -> bytes:
         ptu: PanTilt = served.device
         op = msg.get("op")
+        client = str(msg.get("client"))
         with served.lock:
-            client = msg.get("client")
+            self.contact(client)
             if op == "move_to":
-                self.contact(client, command=True)
+                self.take(client)
                 # clamp=False: beyond the limits is refused here, whatever the client checked
                 sent = ptu.move_to(float(msg.get("pan")), float(msg.get("tilt")), wait=False,
                                    clamp=False)
-                return _reply_ok(list(sent))
+                return _reply_ok([sent[0], sent[1], self.epoch])
             if op == "set_speed":
-                self.contact(client, command=True)
+                self.take(client)
                 ptu.set_speed(float(msg.get("pan_speed")), float(msg.get("tilt_speed")))
                 return _reply_ok()
             if op == "halt":
                 ptu.halt()
+                with self._lock:
+                    if self.controller is not None and self.controller != client:
+                        self._interrupt(f"client {client} halted the PTU")
                 return _reply_ok()
             if op == "position":
                 return _reply_ok(list(ptu.position()))
             if op == "is_moving":
                 return _reply_ok(bool(ptu.is_moving()))
+            if op == "move_status":
+                since = int(msg.get("since", 0))
+                moving = bool(ptu.is_moving())
+                with self._lock:
+                    why = [w for n, w in self.interruptions if n > since]
+                return _reply_ok({"moving": moving, "position": list(ptu.position()),
+                                  "epoch": self.epoch, "interrupted": why})
             if op == "release":
                 self.release(client)
                 return _reply_ok()
@@ -350,13 +408,16 @@ class Watchdog:
         """Publish the PTU's state and halt it if the controller fell silent."""
         ptu: PanTilt = served.device
         now = time.monotonic()
+        silent = None
         with self._lock:
-            silent = {c: now - t for c, t in self.controllers.items() if now - t > self.timeout}
-            for c in silent:
-                del self.controllers[c]
-        age = max(silent.values(), default=0.0)
+            if self.controller is not None and now - self.last_contact > self.timeout:
+                silent, age = self.controller, now - self.last_contact
+                self.controller = None
         with served.lock:
-            if silent:
+            if silent is not None:
+                with self._lock:
+                    self._interrupt(f"the host's watchdog halted the PTU: client {silent} was "
+                                    f"silent for {age:.2f} s (timeout {self.timeout:g} s)")
                 try:
                     ptu.halt()
                     self.halts += 1
@@ -364,7 +425,20 @@ class Watchdog:
                                   f"{self.timeout:g} s): PTU halted")
                 except DeviceError as exc:
                     self.host.say(f"controller silent, and halting the PTU FAILED: {exc}")
-            state = ptu.state()
+            try:
+                state = ptu.state()
+            except DeviceLost as exc:
+                if served.lost is None:
+                    self.host.say(f"ptu lost, reconnecting: {exc.cause or exc}")
+                    with self._lock:
+                        self._interrupt(f"the PTU went away ({exc.cause or exc})")
+                served.lost = exc.cause or str(exc)
+                if isinstance(exc, DeviceGone):
+                    raise
+                return
+        if served.lost is not None:
+            self.host.say("ptu back")
+            served.lost = None
         served.publisher.put(wire.encode(wire.from_ptu_state(state, self.halts)))
 
 
@@ -436,6 +510,7 @@ class DeviceHost:
                     self._alive_pub.put(wire.encode(wire.Message("alive", {
                         "t": now, "seq": seq, "devices": sorted(self.served),
                         "failed": {k: s.failed for k, s in self.served.items() if s.failed},
+                        "lost": {k: s.lost for k, s in self.served.items() if s.lost},
                         "heartbeat_timeout": self.config.heartbeat_timeout})))
                     seq += 1
             except DeviceError as exc:

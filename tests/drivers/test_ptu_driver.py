@@ -8,7 +8,7 @@ import time
 import pytest
 
 from impep.drivers import open_pantilt
-from impep.drivers.errors import DeviceNotFound, DeviceTimeout
+from impep.drivers.errors import DeviceLost, DeviceNotFound, DeviceTimeout
 from impep.fakes.motor import move_duration
 from impep.fakes.ptu import PtuModel
 from impep.fakes.sim.world import SimClock, World
@@ -153,9 +153,11 @@ def test_silent_unit_gives_a_clear_timeout(world):
 
 
 def test_disconnect_mid_run_is_reported(ptu):
+    # silent even to the resynchronisation's V: the unit is gone, the driver reconnects
     ptu.fake.emulator.faults.disconnected = True
-    with pytest.raises(DeviceTimeout, match="no reply"):
+    with pytest.raises(DeviceLost, match="stopped answering"):
         ptu.position()
+    assert ptu.lost
 
 
 def test_unplugged_port_raises_not_found(ptu):

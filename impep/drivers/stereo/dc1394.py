@@ -40,14 +40,18 @@ def _parse_guids(url: str) -> list[int]:
 def open_dc1394(url: str, *, mode: str = "640x480_MONO8", fps: float = 15.0,
                 trigger: bool = False, bayer: str | None = None,
                 pair_tolerance: float = 0.005, buffers: int = 4, clock: Clock | None = None,
-                timeout: float = 2.0, bus: Any = None) -> PairedStereo:
+                timeout: float = 2.0, bus: Any = None, max_outage: float | None = None,
+                max_retry: float | None = None) -> PairedStereo:
     """Open two IIDC cameras through libdc1394 (see the module's table of URLs).
 
     mode: an IIDC format 0–2 mono8 mode (``640x480_MONO8`` for the Guppy); fps: one of the
     IIDC rates (1.875 … 240); trigger: both cameras wait for the external trigger (mode 0);
     bayer: demosaic raw colour frames (RGGB, GBRG, GRBG, BGGR). ``bus`` replaces the
-    libdc1394 bus (tests).
+    libdc1394 bus (tests). A camera that leaves the bus comes back through a reopen with
+    the same cameras, mode, rate and trigger (``max_outage``, ``max_retry``: the policy).
     """
+    again = dict(mode=mode, fps=fps, trigger=trigger, bayer=bayer, pair_tolerance=pair_tolerance,
+                 buffers=buffers, clock=clock, timeout=timeout, bus=None if bus is None else bus)
     if mode not in MONO8_MODES:
         raise ValueError(f"mode {mode!r}: this driver reads 8-bit modes, one of "
                          f"{', '.join(MONO8_MODES)}")
@@ -107,8 +111,11 @@ def open_dc1394(url: str, *, mode: str = "640x480_MONO8", fps: float = 15.0,
         if hasattr(bus, "close"):
             bus.close()
     sources[1]._on_close = close_right_and_bus
+    again["clock"] = clk
     return PairedStereo(sources[0], sources[1], port=url, pair_tolerance=pair_tolerance,
                         bayer=bayer, clock=clk, timeout=timeout,
+                        reopen=lambda: open_dc1394(url, **again), max_outage=max_outage,
+                        max_retry=max_retry,
                         fps=float(fps), details={"backend": "libdc1394", "mode": mode, "fps": float(fps),
                                  "trigger": trigger,
                                  "cameras": [f"{c.guid:016x} {c.model}" for c in cams]})

@@ -6,6 +6,7 @@ from __future__ import annotations
 import glob
 import logging
 import threading
+import time
 from collections import deque
 from typing import Any
 
@@ -19,6 +20,10 @@ log = logging.getLogger("impep.drivers.stereo")
 
 from .pairing import FrameSource, PairedStereo, RawFrame, ThreadedSource
 
+#: s of failing reads after which a video device counts as gone (an unplugged V4L2 device
+#: fails every read at once; a slow one still delivers within a frame period or two)
+LOST_AFTER_S = 1.0
+
 def _video_devices() -> str:
     devs = sorted(glob.glob("/dev/video*"))
     return ", ".join(devs) if devs else "none"
@@ -27,12 +32,15 @@ def _video_devices() -> str:
 def open_opencv(url: str, *, width: int | None = 640, height: int | None = 480,
                 fps: float | None = None, pair_tolerance: float = 0.02,
                 bayer: str | None = None, buffers: int = 4, clock: Clock | None = None,
-                timeout: float = 2.0, api: str = "V4L2") -> PairedStereo:
+                timeout: float = 2.0, api: str = "V4L2", max_outage: float | None = None,
+                max_retry: float | None = None) -> PairedStereo:
     """Open ``opencv://L,R`` (two devices) or ``opencv://N`` (one side-by-side device).
 
     Frames are stamped on arrival (host clock); two USB cameras are not exposed together,
     hence the looser default ``pair_tolerance`` (20 ms). ``api``: the VideoCapture backend
-    (``V4L2``, ``ANY`` …).
+    (``V4L2``, ``ANY`` …). A device that stops delivering for ``LOST_AFTER_S`` is lost; the
+    pair comes back through a reopen with the same size and rate (``max_outage``,
+    ``max_retry``: the policy).
     """
     import cv2
     rest = url.split("://", 1)[1].strip("/")
@@ -64,12 +72,20 @@ def open_opencv(url: str, *, width: int | None = 640, height: int | None = 480,
     clk = clock or WallClock()
 
     def reader(cap, part: int | None):
+        failing = [None]
+
         def capture(stop: threading.Event) -> RawFrame | None:
             ok, img = cap.read()
             t = clk.now()
             if not ok:
+                now = time.monotonic()
+                failing[0] = failing[0] or now
+                if now - failing[0] > LOST_AFTER_S:   # unplugged: reads fail at once, forever
+                    raise DeviceNotFound(f"no frame for {LOST_AFTER_S:g} s", device="stereo",
+                                         port=url)
                 stop.wait(0.05)
                 return None
+            failing[0] = None
             if img.ndim == 3:
                 img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if bayer is None else img[..., 0]
             if part is not None:
@@ -87,8 +103,12 @@ def open_opencv(url: str, *, width: int | None = 640, height: int | None = 480,
         both = _SplitSource(f"video{indices[0]}", reader(caps[0], None), buffers,
                             caps[0].release)
         left, right = both.sides()
+    again = dict(width=width, height=height, fps=fps, pair_tolerance=pair_tolerance,
+                 bayer=bayer, buffers=buffers, clock=clk, timeout=timeout, api=api)
     return PairedStereo(left, right, port=url, pair_tolerance=pair_tolerance, bayer=bayer,
                         clock=clk, timeout=timeout,
+                        reopen=lambda: open_opencv(url, **again), max_outage=max_outage,
+                        max_retry=max_retry,
                         fps=fps, details={"backend": "opencv", "devices": indices})
 
 

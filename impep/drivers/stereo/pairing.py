@@ -6,6 +6,12 @@ pairs left and right frames whose time stamps agree within ``pair_tolerance`` s 
 older frame otherwise. ``stats.dropped`` counts every frame dropped; ``stats.extra`` splits
 them into ``unpaired_left``, ``unpaired_right`` and ``overrun_left``/``overrun_right`` (queue
 full: the consumer was too slow).
+
+Coming back: a camera whose capture stops (it left the IEEE 1394 bus, the USB device went
+away) raises :class:`DeviceLost`; a backend that passes ``reopen`` (a factory opening the
+pair again as it was opened: the same cameras, mode, rate, trigger) lets the pair's
+``_reopen`` replace both sources, so the recovery policy of
+:mod:`impep.drivers.interfaces` brings the pair back with its camera mode set again.
 """
 
 from __future__ import annotations
@@ -21,8 +27,8 @@ import numpy as np
 
 from impep.clock import Clock
 
-from impep.drivers.errors import (DeviceError, DeviceTimeout)
-from impep.drivers.interfaces import StereoCamera
+from impep.drivers.errors import DeviceError, DeviceLost, DeviceTimeout
+from impep.drivers.interfaces import Recovery, StereoCamera
 from impep.drivers.samples import StereoFrame
 
 log = logging.getLogger("impep.drivers.stereo")
@@ -159,12 +165,16 @@ class PairedStereo(StereoCamera):
     def __init__(self, left: FrameSource, right: FrameSource, *, port: str,
                  pair_tolerance: float = 0.005, bayer: str | None = None,
                  clock: Clock | None = None, timeout: float = 2.0,
-                 details: dict[str, Any] | None = None, fps: float | None = None) -> None:
+                 details: dict[str, Any] | None = None, fps: float | None = None,
+                 reopen: Callable[[], "PairedStereo"] | None = None,
+                 max_outage: float | None = None, max_retry: float | None = None) -> None:
         if not pair_tolerance > 0:
             raise ValueError(f"pair_tolerance must be > 0 s, got {pair_tolerance!r}")
         if bayer is not None and bayer.upper() not in _BAYER_CODES:
             raise ValueError(f"bayer pattern {bayer!r}; use one of {', '.join(_BAYER_CODES)}")
-        super().__init__(port=port, clock=clock, timeout=timeout, fps=fps)
+        super().__init__(port=port, clock=clock, timeout=timeout, fps=fps,
+                         recovery=Recovery.from_options(max_outage, max_retry))
+        self._factory = reopen
         self.left, self.right = left, right
         self.pair_tolerance = float(pair_tolerance)
         self.bayer = bayer
@@ -180,7 +190,30 @@ class PairedStereo(StereoCamera):
             self._pending[side] = None
             return frame
         src = self.left if side == 0 else self.right
-        return src.next(max(deadline - time.monotonic(), 0.0))
+        try:
+            return src.next(max(deadline - time.monotonic(), 0.0))
+        except (DeviceTimeout, DeviceLost):
+            raise
+        except DeviceError as exc:   # its capture stopped: the camera went away
+            raise self.error(DeviceLost, f"the {src.name} camera stopped: {exc.message}",
+                             "check its cable and power",
+                             cause=f"the {src.name} camera stopped") from None
+
+    def _reopen(self) -> None:
+        """Open the pair again with the backend's factory (the module's notes)."""
+        if self._factory is None:
+            super()._reopen()
+        new = self._factory()
+        old = (self.left, self.right)
+        self.left, self.right = new.left, new.right
+        self.details = new.details
+        self._pending = [None, None]
+        new._closed = True           # its sources are this pair's now
+        for src in old:
+            try:
+                src.close()
+            except Exception as exc:  # pragma: no cover - the old camera is gone anyway
+                self.log.debug("closing the lost %s: %s", src.name, exc)
 
     def _grab(self, timeout: float) -> StereoFrame:
         deadline = time.monotonic() + timeout

@@ -54,7 +54,8 @@ class ReplaySource(FrameSource):
 
 def open_replay(url: str, *, fps: float = 15.0, pair_tolerance: float = 0.005,
                 bayer: str | None = None, clock: Clock | None = None,
-                timeout: float = 2.0) -> PairedStereo:
+                timeout: float = 2.0, max_outage: float | None = None,
+                max_retry: float | None = None) -> PairedStereo:
     """Open ``replay://DIR``: the pairs recorded there, as fast as they are grabbed.
 
     Time stamps come from DIR/timestamps.csv (``index,t_left,t_right``, s); without it frame
@@ -92,7 +93,8 @@ def open_replay(url: str, *, fps: float = 15.0, pair_tolerance: float = 0.005,
             files.append((t, idx, path))
         sides.append(ReplaySource(f"{side} of {folder}", files))
     return PairedStereo(sides[0], sides[1], port=url, pair_tolerance=pair_tolerance,
-                        bayer=bayer, clock=clock, timeout=timeout,
+                        bayer=bayer, clock=clock, timeout=timeout, max_outage=max_outage,
+                        max_retry=max_retry,
                         fps=fps, details={"backend": "replay", "directory": str(folder),
                                  "pairs": min(len(found["left"]), len(found["right"]))})
 
