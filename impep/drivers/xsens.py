@@ -107,6 +107,9 @@ class XsensDriver(InertialSensor):
         self._last_counter: int | None = None
         self._counter_total = 0
         self._t0_device: float | None = None
+        self._t_first: float | None = None    # clock time of the unit's time 0
+        self._t_shift = 0.0                   # added to the unit's time after a reconnection
+        self._reanchor = False
         self.output_config: list[tuple[int, int]] = []
         self.wakeups = 0
         import serial   # pyserial, imported with the driver
@@ -146,6 +149,7 @@ class XsensDriver(InertialSensor):
             self._close_port()
             raise
         self.stats.extra["reconnects"] = self.stats.extra.get("reconnects", 0) + 1
+        self._reanchor = True
 
     # ---------------------------------------------------------------------------- wire
     def _write(self, frame: bytes) -> None:
@@ -400,11 +404,24 @@ class XsensDriver(InertialSensor):
             t_device = self._counter_total / self._rate
         if d.sample_time is not None:
             t_device = d.sample_time
+        if t_device is not None:
+            t_device = self._device_time(t, t_device)
         quat = d.quat
         if quat is not None:
             quat = quat / np.linalg.norm(quat)
         return ImuSample(t=t, acc=d.acc, gyr=d.gyr, mag=d.mag, quat=quat, counter=d.counter,
                          t_device=t_device)
+
+    def _device_time(self, t: float, raw: float) -> float:
+        """The unit's time, continued across a reconnection: a unit that restarted counts
+        from 0 again, so its time is moved on by what passed on the clock meanwhile (the
+        samples of the outage are a gap, not a rewind)."""
+        if self._t_first is None:
+            self._t_first = t - raw
+        if self._reanchor:
+            self._reanchor = False
+            self._t_shift = (t - self._t_first) - raw
+        return raw + self._t_shift
 
     def _count(self, c: int) -> None:
         last = self._last_counter

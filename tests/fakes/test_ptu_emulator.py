@@ -91,3 +91,112 @@ def test_slaved_mode_waits_for_await(raw):
     assert fake.world.head.pan_axis.target == 0.0      # nothing moves yet
     assert talk("A ", 2.0) == ["*"]
     assert talk("PP ") == ["* Current Pan position is 300"]
+
+
+def test_power_cycle_silent_then_banner_and_power_up_settings(raw):
+    talk, fake = raw
+    assert talk("ED ") == ["*"]
+    assert talk("FT ") == ["*"]
+    fake.emulator.proto.power_init_s = 1.5
+    fake.emulator.power_cycle(off_for=0.3)
+    assert talk("PP ", wait=0.2) == []                # off: nothing answers
+    time.sleep(0.3)
+    banner = talk("", wait=0.4)
+    assert banner[0].startswith("Pan-Tilt Controller") and banner[-1] == "Initializing..."
+    assert talk("PP ", wait=0.2) == []                # initialising: commands ignored
+    time.sleep(fake.emulator.proto.power_init_s)
+    # echo and verbose feedback back on: the power-up settings
+    assert talk("PP ") == ["PP * Current Pan position is 0"]
+    assert fake.emulator.power_cycles == 1
+
+
+def test_unsolicited_text_arrives_unasked(raw):
+    talk, fake = raw
+    fake.emulator.say("!T")
+    assert talk("", wait=0.2) == ["!T"]
+
+
+def test_unplug_removes_the_port_and_replug_brings_it_back_at_the_same_path():
+    import os
+
+    fake = FakePtu(World())
+    try:
+        path = fake.url
+        port = serial.serial_for_url(path, timeout=0.05)
+        time.sleep(0.2)
+        port.read(512)                                # the banner
+        fake.link.unplug()
+        assert not os.path.exists(path)               # as /dev/ttyUSB0 vanishes
+        with pytest.raises((serial.SerialException, OSError)):
+            port.write(b"PP ")
+            port.read(16)
+        with pytest.raises((serial.SerialException, OSError)):
+            serial.serial_for_url(path, timeout=0.05)
+        port.close()
+        fake.link.replug()
+        assert os.path.exists(path)
+        port = serial.serial_for_url(path, timeout=0.05)
+        port.write(b"PP ")
+        time.sleep(0.2)
+        # the unit kept its power and its settings (echo on, verbose): no banner again
+        assert b"Current Pan position" in port.read(256)
+        port.close()
+    finally:
+        fake.close()
+
+
+def test_tcp_unplug_closes_the_connection_and_listens_again_on_the_same_port():
+    import socket
+
+    fake = FakePtu(World(), transport="tcp")
+    try:
+        port_no = fake.link.port
+        s = socket.create_connection(("127.0.0.1", port_no), timeout=1)
+        time.sleep(0.1)
+        fake.link.unplug()
+        s.settimeout(1)
+        data = b""
+        try:
+            while True:
+                chunk = s.recv(256)
+                if not chunk:
+                    break
+                data += chunk
+        except OSError:
+            pass
+        s.close()
+        with pytest.raises(OSError):
+            socket.create_connection(("127.0.0.1", port_no), timeout=0.5)
+        fake.link.replug()
+        assert fake.link.port == port_no
+        s = socket.create_connection(("127.0.0.1", port_no), timeout=1)
+        s.sendall(b"V ")
+        s.settimeout(1)
+        time.sleep(0.2)
+        assert b"Pan-Tilt Controller" in s.recv(512)
+        s.close()
+    finally:
+        fake.close()
+
+
+def test_outage_plan_on_the_world_clock():
+    from impep.fakes.sim.world import SimClock
+
+    world = World(clock=SimClock(rate=float("inf")))
+    fake = FakePtu(world)
+    try:
+        fake.link.plan_outages([(1.0, 2.0)])
+        time.sleep(0.1)
+        assert fake.link.plugged
+        world.clock.advance_to(1.5)
+        deadline = time.monotonic() + 2
+        while fake.link.plugged and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not fake.link.plugged
+        world.clock.advance_to(2.0)
+        deadline = time.monotonic() + 2
+        while not fake.link.plugged and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert fake.link.plugged and fake.link.unplugs == 1
+    finally:
+        fake.close()

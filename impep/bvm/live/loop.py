@@ -28,6 +28,11 @@ fake run is reproducible and runs as fast as the machine allows.
 
 A stop request (Ctrl-C), the end of ``duration``, or a device failing ends the loop cleanly:
 the PTU halted, every device closed, the last map written, and the reason in the summary.
+A device that goes away and comes back is a gap, not a failure (:mod:`.readers`): without
+the cameras the steps run on audition alone (neutral visual evidence), without audio or the
+IMU on what is left; without the PTU the steps are held (no gaze command: the head must not
+move blind) until it is back, and the run stops only when it has been away longer than
+``rig.runtime.ptu_outage_s``. The status line names what is away; the summary lists the gaps.
 """
 
 
@@ -45,14 +50,14 @@ from typing import Callable
 
 import numpy as np
 
-from impep.drivers.errors import DeviceError, DeviceTimeout
+from impep.drivers.errors import DeviceError, DeviceLost, DeviceTimeout
 
 from .audition import AUDIO_STEP_LOGODDS, auditory_salience, pool_cues
 from .depth_worker import untilt
 from .objects import FoundObject, ObjectTrack, find_objects
-from .readers import CueBuffer, InertialState, LatestFrame, Reader
+from .readers import NO_FRAME, CueBuffer, InertialState, LatestFrame, PtuGone, PtuWatch, Reader
 from .slots import next_slot
-from .summary import LATE_START_NOTICE_MS, RunSummary
+from .summary import LATE_START_NOTICE_MS, Gaps, RunSummary
 
 log = logging.getLogger("impep.bvm.live")
 
@@ -148,6 +153,8 @@ class Runtime:
         self.cues = None
         self.inertial = None
         self.summary = RunSummary(scenario=scenario)
+        self.gaps = Gaps()
+        self.ptu_watch = PtuWatch(ptu, self.gaps, self.clock, rig.runtime.ptu_outage)
         self._stage: dict[str, list[float]] = defaultdict(list)
         self.tracks: list[ObjectTrack] = []
         self.objects_every = 1.0        # s of clock time between object searches
@@ -166,24 +173,29 @@ class Runtime:
             self.depth_worker = DepthWorker(self.stereo_rig, vision=vision,
                                             threads=self._threads[1])
         timeout = max(0.5, 3 * self.dt)
+        gap = {"gaps": self.gaps, "clock": self.clock}
         self.readers.append(Reader("stereo", lambda: self.stereo.grab(timeout),
-                                   self.frames.put))
+                                   self.frames.put, **gap))
         if self.audio is not None:
             from impep.audition import CueStream
             self.cues = CueBuffer(CueStream(self.audio.samplerate))
             block = int(self.rig.audio.block)
             self.readers.append(Reader("audio", lambda: self.audio.read_block(block, timeout),
-                                       self.cues.put))
+                                       self.cues.put, **gap))
         if self.imu is not None:
             from impep.inertial import VestibularFilter
             self.inertial = InertialState(VestibularFilter(
                 n_particles=self.rig.inertial.n_particles, seed=self.rig.inertial.seed))
-            self.readers.append(Reader("imu", lambda: self.imu.read(timeout), self.inertial.put))
+            self.readers.append(Reader("imu", lambda: self.imu.read(timeout), self.inertial.put,
+                                       **gap))
         for r in self.readers:
             r.start()
 
     def _failed_reader(self) -> Reader | None:
         return next((r for r in self.readers if r.error is not None), None)
+
+    def _stereo_away(self) -> bool:
+        return any(r.device == "stereo" and r.lost for r in self.readers)
 
     # ------------------------------------------------------------------ one step
     def _timed(self, name: str, t0: float) -> float:
@@ -211,7 +223,7 @@ class Runtime:
         t0 = self._timed("exploration", t0)
         self._command_gaze(t, target)                                     # 6
         self._timed("gaze", t0)
-        if self.record is not None:   # the map's frame: panned, not tilted
+        if self.record is not None and frame is not None:   # the map's frame: panned
             self.record.log_step(t, frame, self.filter, target, pan, 0.0)
 
     def _egomotion(self, pan: float, tilt: float) -> int:
@@ -227,7 +239,12 @@ class Runtime:
 
     def _vision_evidence(self, frame, pan: float, tilt: float, si: int, t0: float):
         """The vision model's (log P(Z|O=1), log P(Z|O=0)) for this step, or None when the
-        busy depth thread could not take the frame; and the stage clock."""
+        busy depth thread could not take the frame; and the stage clock. No frame (the
+        cameras away): neutral evidence, the step runs on what else it senses."""
+        if frame is None:
+            self._depth_shift += si          # (a job still with the depth thread moves on)
+            z = np.zeros(self.grid.shape, np.float32)
+            return (z, z.copy()), t0
         if self.depth_worker is None:
             from impep.vision import cyclopean_depth
 
@@ -298,9 +315,13 @@ class Runtime:
 
     def _command_gaze(self, t: float, target: tuple[float, float] | None) -> None:
         """Send the gaze to the PTU without waiting for the move."""
-        if target is None:
+        if target is None or self.ptu_watch.away:
             return
-        self.ptu.move_to(target[0], target[1], wait=False)
+        try:
+            self.ptu.move_to(target[0], target[1], wait=False)
+        except DeviceLost as exc:        # gone since the step read its position: hold
+            self.ptu_watch.lost(exc)
+            return
         self.summary.gaze.append([round(t, 3), round(math.degrees(target[0]), 2),
                                   round(math.degrees(target[1]), 2)])
 
@@ -401,7 +422,12 @@ class Runtime:
                     break
                 pace.start_lateness.append(self.clock.now() - t_due)   # before the PTU answers
                 self._slot_due = None if self.fast else t_due
-                pan, tilt = self.ptu.position()
+                head = self.ptu_watch.pose()
+                if head is None:      # the PTU is away: the step is held, the head still
+                    self._between_steps(self.clock.now(), pace)
+                    continue
+                pan, tilt = head
+                frame = None if frame is NO_FRAME else frame
                 now = self.clock.now()
                 pace.step_times.append(now)
                 # the status line's mean entropy is summed by the step's last pass
@@ -410,6 +436,9 @@ class Runtime:
                 self.step(now, frame, pan, tilt)
                 s.steps += 1
                 self._between_steps(now, pace)
+        except PtuGone as exc:
+            s.stopped = f"device failed: {exc}"
+            s.failed = True
         except DeviceError as exc:
             s.stopped = f"device failed: {exc}"
             s.failed = True
@@ -452,6 +481,8 @@ class Runtime:
                 raise bad.error
             if self.stop_event.is_set():
                 return None
+            if self._stereo_away():
+                return NO_FRAME
             if seq > pace.last_seq:
                 pace.last_seq = seq
                 return frame
@@ -508,7 +539,7 @@ class Runtime:
                                    "auditory_model", "filter", "exploration"))
         return (f"t {elapsed:6.1f} s  step {k:5d}  {rate:5.1f} Hz  ms: {stages}  gaze pan "
                 f"{math.degrees(self._pan):6.1f} tilt {math.degrees(self._tilt):5.1f}  "
-                f"H {self._entropy:.3f}  heard {self._heard}")
+                f"H {self._entropy:.3f}  heard {self._heard}{self.gaps.status()}")
 
     # ------------------------------------------------------------------ ending
     def _finish(self, t_start: float, wall0: float, step_times: list[float],
@@ -529,6 +560,7 @@ class Runtime:
             s.rate_hz = round(float(len(d) / (step_times[-1] - step_times[0])), 3)
             s.jitter_ms = round(float(np.std(d) * 1e3), 3)
         s.filter_steps = s.steps - s.frames_left_out
+        s.gaps = self.gaps.as_list(t_start, self.clock.now())
         if start_lateness:
             late = np.asarray(start_lateness) * 1e3
             # (as fast as possible the loop sets the clock to each slot: every lateness 0)

@@ -1,4 +1,12 @@
 """One reader thread per streaming device, and the newest output each keeps for the loop.
+
+A device that goes away (:class:`~impep.drivers.errors.DeviceLost`: its driver reconnects,
+see :mod:`impep.drivers.interfaces`) is a gap, not a failure: the reader records it in the
+run's :class:`~.summary.Gaps`, keeps calling (each call waits for the device within its
+timeout) and closes the gap with the first item after. A sensor given up
+(:class:`~impep.drivers.errors.DeviceGone`) leaves its gap open to the end of the run and
+its reader stops; only other errors stop the loop. :class:`PtuWatch` does the same for the
+PTU, which has no reader: the loop asks it for the head's position each step.
 """
 
 
@@ -9,7 +17,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from impep.drivers.errors import DeviceTimeout
+from impep.drivers.errors import DeviceGone, DeviceLost, DeviceTimeout
+
+from .summary import Gaps
+
+
+#: what the loop's frame wait returns while the cameras are away (the step runs without them)
+NO_FRAME = object()
 
 
 class Reader(threading.Thread):
@@ -17,16 +31,24 @@ class Reader(threading.Thread):
     device error so the loop can stop with it. ``watermark`` is the device time up to which
     data has been consumed."""
 
-    def __init__(self, name: str, fetch: Callable[[], Any], consume: Callable[[Any], float]):
+    def __init__(self, name: str, fetch: Callable[[], Any], consume: Callable[[Any], float],
+                 gaps: Gaps | None = None, clock=None):
         super().__init__(name=f"reader-{name}", daemon=True)
         self.device = name
         self.fetch = fetch
         self.consume = consume
+        self.gaps = gaps if gaps is not None else Gaps()
+        self.clock = clock
         self.error: Exception | None = None
         self.watermark = -math.inf
         self.count = 0
+        self.lost = False          # the device is away (a gap is open)
+        self.gone = False          # given up: away to the end of the run
         self._halted = threading.Event()
         self._cond = threading.Condition()
+
+    def _now(self) -> float:
+        return self.clock.now() if self.clock is not None else time.monotonic()
 
     def run(self) -> None:
         # (readers keep the loop's priority: lowered, they delivered frames late)
@@ -35,12 +57,27 @@ class Reader(threading.Thread):
                 item = self.fetch()
             except DeviceTimeout:
                 continue            # nothing this time; the loop decides what is too late
+            except DeviceLost as exc:
+                if not self.lost:
+                    self.lost = True
+                    self.gaps.open(self.device, self._now(), exc.cause or exc.message)
+                if isinstance(exc, DeviceGone):
+                    self.gone = True
+                with self._cond:
+                    self._cond.notify_all()
+                if self.gone:
+                    return
+                self._halted.wait(0.005)   # (the call itself waited for the device)
+                continue
             except Exception as exc:  # a device that failed: report it, stop reading
                 if not self._halted.is_set():
                     self.error = exc
                 with self._cond:
                     self._cond.notify_all()
                 return
+            if self.lost:
+                self.lost = False
+                self.gaps.close(self.device, self._now())
             t = self.consume(item)
             with self._cond:
                 self.watermark = max(self.watermark, t)
@@ -51,7 +88,8 @@ class Reader(threading.Thread):
         """Block until data up to device time ``t`` is in (or an error, or the timeout)."""
         end = time.monotonic() + wall_timeout
         with self._cond:
-            while self.watermark < t and self.error is None and not self._halted.is_set():
+            while (self.watermark < t and self.error is None and not self.lost
+                   and not self._halted.is_set()):
                 left = end - time.monotonic()
                 if left <= 0:
                     return False
@@ -60,6 +98,55 @@ class Reader(threading.Thread):
 
     def stop(self) -> None:
         self._halted.set()
+
+
+class PtuGone(Exception):
+    """The PTU has been away longer than the run allows (``runtime.ptu_outage_s``)."""
+
+
+class PtuWatch:
+    """The head's position for each step, through the PTU going away and coming back.
+
+    :meth:`pose` returns (pan, tilt), or None while the PTU is away (the step is held: the
+    head's pose is unknown and the loop must not command it blind); it opens and closes the
+    PTU's gap, and raises :class:`PtuGone` once the PTU has been away longer than
+    ``outage_s`` (s of the run's clock) or its driver gave up.
+    """
+
+    def __init__(self, ptu, gaps: Gaps, clock, outage_s: float) -> None:
+        self.ptu = ptu
+        self.gaps = gaps
+        self.clock = clock
+        self.outage_s = float(outage_s)
+        self.away_since: float | None = None
+
+    @property
+    def away(self) -> bool:
+        return self.away_since is not None
+
+    def lost(self, exc: DeviceLost) -> None:
+        """A PTU call raised ``exc``: open the gap (the loop stops commanding)."""
+        if self.away_since is None:
+            self.away_since = self.clock.now()
+            self.gaps.open("ptu", self.away_since, exc.cause or exc.message)
+        if isinstance(exc, DeviceGone):
+            raise PtuGone(f"the PTU is gone ({exc})") from None
+
+    def pose(self) -> tuple[float, float] | None:
+        try:
+            pan, tilt = self.ptu.position()
+        except DeviceLost as exc:
+            self.lost(exc)
+            away = self.clock.now() - self.away_since
+            if away > self.outage_s:
+                raise PtuGone(f"the PTU has been away for {away:.1f} s, longer than "
+                              f"runtime.ptu_outage_s = {self.outage_s:g} s ({exc.cause or exc})"
+                              ) from None
+            return None
+        if self.away_since is not None:
+            self.away_since = None
+            self.gaps.close("ptu", self.clock.now())
+        return pan, tilt
 
 
 class LatestFrame:
@@ -102,7 +189,11 @@ class CueBuffer:
 
 
 class InertialState:
-    """The vestibular filter fed sample by sample; its latest estimate."""
+    """The vestibular filter fed sample by sample; its latest estimate. After a gap of more
+    than ``GAP_S`` (the unit away) the filter starts again from the gravity it feels: no
+    integration step spans an outage."""
+
+    GAP_S = 0.5
 
     def __init__(self, filt) -> None:
         self.filt = filt
@@ -114,7 +205,7 @@ class InertialState:
         dt = None if self._last_t is None else max(1e-4, s.t_device - self._last_t
                                                    if s.t_device is not None else 0.01)
         with self._lock:
-            if self._last_t is None:
+            if self._last_t is None or (dt is not None and dt > self.GAP_S):
                 self.filt.initialise(np.asarray(s.acc, float))
             else:
                 self.estimate = self.filt.update(np.asarray(s.gyr, float),
