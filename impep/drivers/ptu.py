@@ -33,6 +33,13 @@ from typing import Any
 
 from impep.clock import Clock
 
+try:   # a tty gone under tcdrain raises termios.error, not OSError
+    from termios import error as _TermiosError
+except ImportError:  # pragma: no cover - no termios off POSIX
+    _TermiosError = OSError
+#: what a port that vanished under an open driver raises (pyserial's fd is None once closed)
+_PORT_ERRORS = (OSError, _TermiosError, AttributeError, TypeError)
+
 from .errors import DeviceLost, DeviceNotFound, DeviceRefused, DeviceTimeout, ProtocolError
 from .interfaces import PanTilt, Recovery
 from .ptu_codec import LineSplitter, Reply, encode, is_query, parse_line
@@ -140,7 +147,7 @@ class PtuDriver(PanTilt):
         try:
             n = self._ser.in_waiting
             return self._ser.read(n if n > 0 else 1)
-        except (serial.SerialException, OSError, AttributeError, TypeError) as exc:
+        except (serial.SerialException, *_PORT_ERRORS) as exc:
             # (a port closed under a reader: pyserial's fd is None)
             raise self.error(DeviceLost, f"the port failed: {exc}",
                              "the unit was unplugged or powered off",
@@ -152,7 +159,7 @@ class PtuDriver(PanTilt):
         try:
             self._ser.write(data)
             self._ser.flush()
-        except (serial.SerialException, OSError, AttributeError, TypeError) as exc:
+        except (serial.SerialException, *_PORT_ERRORS) as exc:
             raise self.error(DeviceLost, f"cannot write to the port: {exc}",
                              "the unit was unplugged or powered off",
                              cause=f"cannot write to the port: {exc}") from None

@@ -38,6 +38,13 @@ from typing import Any
 import numpy as np
 
 from impep.clock import Clock
+
+try:   # a tty gone under tcdrain raises termios.error, not OSError
+    from termios import error as _TermiosError
+except ImportError:  # pragma: no cover - no termios off POSIX
+    _TermiosError = OSError
+#: what a port that vanished under an open driver raises (pyserial's fd is None once closed)
+_PORT_ERRORS = (OSError, _TermiosError, AttributeError, TypeError)
 from impep.drivers import xsens_codec as xc
 from .errors import (DeviceError, DeviceLost, DeviceNotFound, DeviceRefused, DeviceTimeout,
                      ProtocolError)
@@ -155,7 +162,7 @@ class XsensDriver(InertialSensor):
     def _write(self, frame: bytes) -> None:
         try:
             self._ser.write(frame)
-        except (self._serial_mod.SerialException, OSError, AttributeError, TypeError) as exc:
+        except (self._serial_mod.SerialException, *_PORT_ERRORS) as exc:
             raise self.error(DeviceLost, f"writing to the port failed: {exc}",
                              "is the unit still connected?",
                              cause=f"writing to the port failed: {exc}") from exc
@@ -169,7 +176,7 @@ class XsensDriver(InertialSensor):
             data = ser.read(n if n > 0 else 1)
             if data and ser.in_waiting:
                 data += ser.read(ser.in_waiting)
-        except (self._serial_mod.SerialException, OSError, AttributeError, TypeError) as exc:
+        except (self._serial_mod.SerialException, *_PORT_ERRORS) as exc:
             raise self.error(DeviceLost, f"reading the port failed: {exc}",
                              "is the unit still connected?",
                              cause=f"reading the port failed: {exc}") from exc
