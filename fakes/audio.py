@@ -184,6 +184,11 @@ class FakeAudio(AudioDevice):
 
     def _reopen(self) -> None:
         now = self.clock.now()
+        if self._lost_at(now) and self.advance_clock and getattr(self.clock, "fast", False):
+            # the reads drive the clock: waiting for the device is time passing
+            now = max(b for a, b in self.stream_lost if a <= now < b)
+            if math.isfinite(now):
+                self.clock.advance_to(now)
         if self._lost_at(now):
             raise self.error(DeviceNotFound, "no such audio device (still unplugged)")
         self.stream_lost = [w for w in self.stream_lost if w[1] > now]

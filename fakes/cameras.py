@@ -134,6 +134,11 @@ class FakeStereo(StereoCamera):
 
     def _reopen(self) -> None:
         now = self.clock.now()
+        if self._off_bus(now) and self.advance_clock and math.isinf(self.clock.rate):
+            # the pair drives the clock: waiting for it to come back is time passing
+            now = max(b for a, b in self.off_bus if a <= now < b)
+            if math.isfinite(now):
+                self.clock.advance_to(now)
         if self._off_bus(now):
             raise self.error(DeviceNotFound, "the cameras are not on the bus")
         self.off_bus = [w for w in self.off_bus if w[1] > now]

@@ -50,14 +50,15 @@ class DeviceLost(DeviceNotFound):
 
     The driver is reconnecting with a bounded back-off: a later call succeeds once the device
     is back. ``since`` is the monotonic time the loss was seen, ``away_s`` how long it has
-    been away, ``cause`` what the backend saw.
+    been away, ``cause`` what the backend saw, ``t_lost`` when on the device's clock.
     """
 
     def __init__(self, message: str, *, since: float = 0.0, away_s: float = 0.0,
-                 cause: str = "", **kw: Any) -> None:
+                 cause: str = "", t_lost: float | None = None, **kw: Any) -> None:
         self.since = since
         self.away_s = away_s
         self.cause = cause
+        self.t_lost = t_lost      # on the device's clock (None: not known yet)
         super().__init__(message, **kw)
 
 

@@ -139,7 +139,7 @@ class Device(ABC):
                 if self._closed:
                     raise
                 self._lose(exc)
-        raise self._lost_error(self.outage)
+        raise self._lost_error(self.outage or self.outages[-1])
 
     def _lose(self, exc: DeviceLost) -> None:
         with self._recover_lock:
@@ -167,7 +167,7 @@ class Device(ABC):
         hint = ("close and open it again, or raise max_outage" if o.gone else
                 "it is back as soon as its port or device returns")
         return cls(msg, device=self.kind, port=self.port, hint=hint, since=o.since,
-                   away_s=o.away_s, cause=o.cause)
+                   away_s=o.away_s, cause=o.cause, t_lost=o.t_lost)
 
     def _recover(self, wait: float) -> None:
         """Bring a lost device back (attempts on the back-off schedule) within ``wait``
@@ -248,9 +248,14 @@ class Device(ABC):
         if self._closed:
             return
         self._closed = True
+        # an attempt to reopen in another thread finishes first: no port opened after close
+        lock = getattr(self, "_recover_lock", None)   # (None: a constructor that failed)
+        locked = lock is not None and lock.acquire(timeout=5.0)
         try:
             self._close()
         finally:
+            if locked:
+                lock.release()
             for hook in self._close_hooks:
                 try:
                     hook()

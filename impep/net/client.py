@@ -340,13 +340,21 @@ class _Remote:
             raise
         self._check_options(opts)
 
+    def _subscribe(self) -> None:
+        """The device's stream into its queue (a streaming device; none for the PTU)."""
+        queue = getattr(self, "_queue", None)
+        if queue is not None:
+            self._link.subscribe(self._link.keys["stream"], queue.push)
+
     def _reopen(self) -> None:
-        """A new link to the host (the same client id) and the device's info asked again."""
+        """A new link to the host (the same client id), the stream subscribed again and the
+        device's info asked again."""
         old = self._link
         link = Link(self.address, self.timeout, client=old.client)
         self._link = link
         try:
             old.close()
+            self._subscribe()
             # short: an attempt holds its caller (a reader, the loop) while the host is away
             info = self._call("info", timeout=min(self.timeout, 0.5), connecting=True)
             link.check_host()
@@ -530,7 +538,7 @@ class RemoteImu(_Remote, InertialSensor):
         InertialSensor.__init__(self, port=url, clock=clock, timeout=timeout)
         self._connect(url, dict(opts, rate_hz=rate_hz))
         self._queue = StreamQueue(wire.to_imu, queue)
-        self._link.subscribe(self._link.keys["stream"], self._queue.push)
+        self._subscribe()
 
     def _check_options(self, opts):
         want, have = opts.get("rate_hz"), float(self._info["rate_hz"])
@@ -556,7 +564,7 @@ class RemoteAudio(_Remote, AudioDevice):
         self._queue = StreamQueue(wire.to_audio, queue)
         self._pending: np.ndarray = np.zeros((0, 2), np.float32)
         self._pending_t = 0.0
-        self._link.subscribe(self._link.keys["stream"], self._queue.push)
+        self._subscribe()
 
     def _check_options(self, opts):
         want, have = opts.get("samplerate"), float(self._info["samplerate"])
@@ -605,7 +613,7 @@ class RemoteStereo(_Remote, StereoCamera):
         self._connect(url, dict(opts, fps=fps))
         self.fps = float(self._info["fps"])
         self._queue = StreamQueue(wire.to_frame, queue)
-        self._link.subscribe(self._link.keys["stream"], self._queue.push)
+        self._subscribe()
 
     def _check_options(self, opts):
         want, have = opts.get("fps"), float(self._info["fps"])

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from impep.drivers import open_pantilt
-from impep.drivers.errors import DeviceRefused, MoveInterrupted
+from impep.drivers.errors import DeviceRefused, DeviceTimeout, MoveInterrupted
 
 from .conftest import child, wait_text
 
@@ -163,3 +163,48 @@ p.close()
             os.kill(proc.pid, signal.SIGCONT)
             proc.kill()
             proc.wait(timeout=5)
+
+
+def test_clients_come_back_when_the_host_restarts(start_host):
+    from impep.drivers import open_imu
+    from impep.drivers.errors import DeviceLost
+
+    host, port = start_host(kinds="ptu,imu")
+    ptu = open_pantilt(url(port), timeout=2.0, max_retry=0.1)
+    imu = open_imu(url(port, "imu"), timeout=2.0, max_retry=0.1)
+    try:
+        ptu.move_to(math.radians(2), 0.0, wait=True, timeout=10)
+        imu.read()
+        host.kill()
+        end = time.monotonic() + 15
+        for call in (ptu.position, lambda: imu.read(timeout=0.5)):
+            while True:
+                try:
+                    call()
+                except DeviceLost as exc:
+                    assert "fell silent" in str(exc) or "did not answer" in str(exc) or \
+                        "away" in str(exc)
+                    break
+                except Exception as exc:   # only a loss while the host is away
+                    raise AssertionError(f"not a loss: {exc!r}") from exc
+                assert time.monotonic() < end, "the host's death was never noticed"
+                time.sleep(0.05)
+        assert ptu.lost
+        start_host(kinds="ptu,imu", port=port)          # back on the same endpoint
+        t0 = time.monotonic()
+        for call in (ptu.position, lambda: imu.read(timeout=0.5)):
+            while True:
+                try:
+                    call()
+                    break
+                except (DeviceLost, DeviceTimeout):   # (back, its first data on the way)
+                    assert time.monotonic() - t0 < 10.0, "never came back"
+                    time.sleep(0.05)
+        assert time.monotonic() - t0 < 2.0 + 1.0      # (the host was already serving)
+        # the PTU client kept its id: it can command the new host's head at once
+        ptu.move_to(math.radians(-2), 0.0, wait=True, timeout=10)
+        assert ptu.position()[0] == pytest.approx(math.radians(-2), abs=math.radians(0.2))
+        assert not ptu.lost and ptu.outages[-1].back is not None
+    finally:
+        ptu.close()
+        imu.close()

@@ -59,8 +59,9 @@ class Reader(threading.Thread):
                 continue            # nothing this time; the loop decides what is too late
             except DeviceLost as exc:
                 if not self.lost:
-                    self.lost = True
-                    self.gaps.open(self.device, self._now(), exc.cause or exc.message)
+                    self.lost = True   # (from when the driver saw it: the call then waited)
+                    t = exc.t_lost if exc.t_lost is not None else self._now()
+                    self.gaps.open(self.device, min(t, self._now()), exc.cause or exc.message)
                 if isinstance(exc, DeviceGone):
                     self.gone = True
                 with self._cond:
@@ -127,7 +128,8 @@ class PtuWatch:
     def lost(self, exc: DeviceLost) -> None:
         """A PTU call raised ``exc``: open the gap (the loop stops commanding)."""
         if self.away_since is None:
-            self.away_since = self.clock.now()
+            now = self.clock.now()
+            self.away_since = min(now, exc.t_lost) if exc.t_lost is not None else now
             self.gaps.open("ptu", self.away_since, exc.cause or exc.message)
         if isinstance(exc, DeviceGone):
             raise PtuGone(f"the PTU is gone ({exc})") from None
