@@ -174,9 +174,15 @@ def live_loop(plan: dict, duration: float, retry: float) -> None:
           "back after the replug (s) |")
     print("|---|---|---|---|---|---|")
     want = sorted((d, a, b) for d, ws in plan.items() for a, b in ws)
-    got = sorted((g["device"], g["start_s"] + t0, g["end_s"] + t0, g["back"]) for g in s.gaps)
+    got = [(g["device"], g["start_s"] + t0, g["end_s"] + t0, g["back"]) for g in s.gaps]
     lags = []
-    for (dev, a, b), (gd, gs, ge, back) in zip(want, got):
+    for dev, a, b in want:
+        mine = [g for g in got if g[0] == dev]
+        if not mine:
+            print(f"| {dev} | {a:.2f} | {b:.2f} | – | – | no gap |")
+            continue
+        _, gs, ge, back = min(mine, key=lambda g: abs(g[1] - a))
+        got.remove((dev, gs, ge, back))
         lag = ge - b if back else math.inf
         lags.append(lag)
         print(f"| {dev} | {a:.2f} | {b:.2f} | {gs:.2f} | {ge:.2f} | "

@@ -175,19 +175,19 @@ class Runtime:
         timeout = max(0.5, 3 * self.dt)
         gap = {"gaps": self.gaps, "clock": self.clock}
         self.readers.append(Reader("stereo", lambda: self.stereo.grab(timeout),
-                                   self.frames.put, **gap))
+                                   self.frames.put, source=self.stereo, **gap))
         if self.audio is not None:
             from impep.audition import CueStream
             self.cues = CueBuffer(CueStream(self.audio.samplerate))
             block = int(self.rig.audio.block)
             self.readers.append(Reader("audio", lambda: self.audio.read_block(block, timeout),
-                                       self.cues.put, **gap))
+                                       self.cues.put, source=self.audio, **gap))
         if self.imu is not None:
             from impep.inertial import VestibularFilter
             self.inertial = InertialState(VestibularFilter(
                 n_particles=self.rig.inertial.n_particles, seed=self.rig.inertial.seed))
             self.readers.append(Reader("imu", lambda: self.imu.read(timeout), self.inertial.put,
-                                       **gap))
+                                       source=self.imu, **gap))
         for r in self.readers:
             r.start()
 

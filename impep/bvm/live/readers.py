@@ -32,7 +32,7 @@ class Reader(threading.Thread):
     data has been consumed."""
 
     def __init__(self, name: str, fetch: Callable[[], Any], consume: Callable[[Any], float],
-                 gaps: Gaps | None = None, clock=None):
+                 gaps: Gaps | None = None, clock=None, source=None):
         super().__init__(name=f"reader-{name}", daemon=True)
         self.device = name
         self.fetch = fetch
@@ -44,6 +44,10 @@ class Reader(threading.Thread):
         self.count = 0
         self.lost = False          # the device is away (a gap is open)
         self.gone = False          # given up: away to the end of the run
+        #: the driver whose outages are the gaps (an outage shorter than a read's timeout
+        #: never reaches the reader as an error: the driver came back within the call)
+        self.source = source
+        self._outages_seen = 0
         self._halted = threading.Event()
         self._cond = threading.Condition()
 
@@ -62,6 +66,7 @@ class Reader(threading.Thread):
                     self.lost = True   # (from when the driver saw it: the call then waited)
                     t = exc.t_lost if exc.t_lost is not None else self._now()
                     self.gaps.open(self.device, min(t, self._now()), exc.cause or exc.message)
+                sync_outages(self.source, self.device, self.gaps, self)
                 if isinstance(exc, DeviceGone):
                     self.gone = True
                 with self._cond:
@@ -76,6 +81,7 @@ class Reader(threading.Thread):
                 with self._cond:
                     self._cond.notify_all()
                 return
+            sync_outages(self.source, self.device, self.gaps, self)
             if self.lost:
                 self.lost = False
                 self.gaps.close(self.device, self._now())
@@ -101,6 +107,20 @@ class Reader(threading.Thread):
         self._halted.set()
 
 
+def sync_outages(dev, name: str, gaps: Gaps, owner) -> None:
+    """Copy the driver's outages not yet seen by ``owner`` (``_outages_seen``) into ``gaps``
+    with the driver's own times (the device's clock)."""
+    outs = getattr(dev, "outages", None)
+    if not outs:
+        return
+    while owner._outages_seen < len(outs):
+        o = outs[owner._outages_seen]
+        gaps.record(name, o.t_lost, o.t_back, o.cause)
+        if o.t_back is None:
+            return                   # still away: looked at again on the next call
+        owner._outages_seen += 1
+
+
 class PtuGone(Exception):
     """The PTU has been away longer than the run allows (``runtime.ptu_outage_s``)."""
 
@@ -120,6 +140,7 @@ class PtuWatch:
         self.clock = clock
         self.outage_s = float(outage_s)
         self.away_since: float | None = None
+        self._outages_seen = 0
 
     @property
     def away(self) -> bool:
@@ -139,12 +160,14 @@ class PtuWatch:
             pan, tilt = self.ptu.position()
         except DeviceLost as exc:
             self.lost(exc)
+            sync_outages(self.ptu, "ptu", self.gaps, self)
             away = self.clock.now() - self.away_since
             if away > self.outage_s:
                 raise PtuGone(f"the PTU has been away for {away:.1f} s, longer than "
                               f"runtime.ptu_outage_s = {self.outage_s:g} s ({exc.cause or exc})"
                               ) from None
             return None
+        sync_outages(self.ptu, "ptu", self.gaps, self)
         if self.away_since is not None:
             self.away_since = None
             self.gaps.close("ptu", self.clock.now())

@@ -62,6 +62,19 @@ class Gaps:
             if not any(g.device == device and g.end is None for g in self._gaps):
                 self._gaps.append(Gap(device, float(t), cause))
 
+    def record(self, device: str, start: float, end: float | None, cause: str) -> None:
+        """An outage as the device's driver saw it (``end`` None: still away): opens, closes
+        or adds the device's gap."""
+        with self._lock:
+            g = next((g for g in self._gaps if g.device == device and g.end is None), None)
+            if g is None:
+                g = Gap(device, float(start), cause)
+                self._gaps.append(g)
+            else:
+                g.start = min(g.start, float(start))
+            if end is not None:
+                g.end = max(float(end), g.start)
+
     def close(self, device: str, t: float) -> None:
         """``device`` is back at time ``t``."""
         with self._lock:

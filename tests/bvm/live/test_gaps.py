@@ -206,3 +206,33 @@ def test_twenty_random_unplugs_in_a_two_minute_run():
     for a, b in plan["ptu"]:
         assert not [g for g in s.gaze if a + 0.2 <= g[0] < b]
     assert not left, f"threads left: {left}"
+
+
+def test_an_outage_shorter_than_a_read_is_a_gap_too():
+    """A driver back within the reader's call never raises: its own outage is the gap."""
+    import time as _time
+
+    from impep.bvm.live.readers import Reader
+    from impep.drivers.interfaces import Outage
+
+    class Dev:
+        outages: list = []
+
+    dev, gaps, items = Dev(), Gaps(), []
+
+    def fetch():
+        _time.sleep(0.002)
+        if len(items) == 3:
+            dev.outages.append(Outage(since=0.0, t_lost=1.0, cause="unplugged", back=0.1,
+                                      t_back=1.4))
+        return len(items)
+
+    r = Reader("imu", fetch, lambda x: (items.append(x), float(x))[1], gaps=gaps,
+               clock=_Clock(), source=dev)
+    r.start()
+    while len(items) < 10:
+        _time.sleep(0.005)
+    r.stop()
+    r.join(2)
+    assert gaps.as_list(0.0, 5.0) == [{"device": "imu", "start_s": 1.0, "end_s": 1.4,
+                                       "duration_s": 0.4, "back": True, "cause": "unplugged"}]
