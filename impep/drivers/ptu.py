@@ -40,7 +40,8 @@ except ImportError:  # pragma: no cover - no termios off POSIX
 #: what a port that vanished under an open driver raises (pyserial's fd is None once closed)
 _PORT_ERRORS = (OSError, _TermiosError, AttributeError, TypeError)
 
-from .errors import DeviceLost, DeviceNotFound, DeviceRefused, DeviceTimeout, ProtocolError
+from .errors import (DeviceLost, DeviceNotFound, DeviceRefused, DeviceTimeout, MoveInterrupted,
+                     ProtocolError)
 from .interfaces import PanTilt, Recovery
 from .ptu_codec import LineSplitter, Reply, encode, is_query, parse_line
 
@@ -100,6 +101,8 @@ class PtuDriver(PanTilt):
         self._baudrate, self._serial_opts = baudrate, dict(serial_opts)
         self._speed_opt = speed
         self.restarts = 0            # power cycles seen (the banner printed unasked)
+        self._reopened = False
+        self._target: list[int] | None = None   # steps of the last move commanded
         self._ser = self._open_port(url, baudrate, serial_opts)
         try:
             self._startup(startup_timeout)
@@ -128,6 +131,7 @@ class PtuDriver(PanTilt):
                 self._ser.close()
                 raise
             self._expected_done = -math.inf
+            self._reopened = True     # a move in flight may not have finished: wait checks
 
     # ------------------------------------------------------------------ port
     def _open_port(self, url: str, baudrate: int, opts: dict[str, Any]):
@@ -390,6 +394,8 @@ class PtuDriver(PanTilt):
                                 self.steps_accel[k]) for k in (0, 1))
             self._expected_done = max(self._expected_done, self.clock.now()) + t_move
             self._last_steps = steps
+            self._target = list(steps)
+            self._reopened = False
         return self._to_rad(0, steps[0]), self._to_rad(1, steps[1])
 
     def _wait(self, timeout: float | None) -> None:
@@ -397,6 +403,16 @@ class PtuDriver(PanTilt):
             remaining = max(0.0, self._expected_done - self.clock.now())
             timeout = self.clock.wall_seconds(remaining) * 1.5 + self.timeout
         self.command("A", timeout=timeout)
+        if self._reopened and self._target is not None:
+            # the unit went away during the move (a power cycle homes it): never report a
+            # move done that the head did not make
+            self._reopened = False
+            at = [self.query_int("PP"), self.query_int("TP")]
+            if any(abs(a - t) > 2 for a, t in zip(at, self._target)):
+                raise self.error(MoveInterrupted, f"the unit went away during the move: the "
+                                 f"head is at pan {math.degrees(self._to_rad(0, at[0])):.2f}°, "
+                                 f"tilt {math.degrees(self._to_rad(1, at[1])):.2f}°, not at the "
+                                 f"target", "command the move again")
 
     def _position(self) -> tuple[float, float]:
         with self._lock:

@@ -296,3 +296,20 @@ def test_no_such_port_at_open_is_not_a_loss():
     with pytest.raises(DeviceNotFound) as exc:
         open_pantilt("/dev/ttyNOPE")
     assert not isinstance(exc.value, DeviceLost)
+
+
+def test_ptu_move_cut_by_a_power_cycle_raises_instead_of_returning():
+    from impep.drivers import MoveInterrupted
+    from impep.fakes.sim.world import SimClock, World
+    world = World(clock=SimClock(rate=1.0))
+    ptu = open_pantilt("fake://", world=world, timeout=0.5, max_retry=0.05,
+                       speed=math.radians(20))
+    try:
+        threading_timer = __import__("threading").Timer(
+            0.5, lambda: ptu.fake.emulator.power_cycle(off_for=0.3))
+        threading_timer.start()
+        with pytest.raises(MoveInterrupted, match="went away during the move"):
+            ptu.move_to(math.radians(40), 0.0, wait=True, timeout=10.0)
+        threading_timer.join()
+    finally:
+        ptu.close()
