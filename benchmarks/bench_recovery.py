@@ -153,19 +153,24 @@ def live_loop(plan: dict, duration: float, retry: float) -> None:
     r = parse_rig(COARSE + f"[devices]\nretry_max_s = {retry}\n", "bench-rig.toml")
     before = set(threading.enumerate())
     opened = open_rig(r, fake=True, scenario="lab", rate=1.0)
-    opened.ptu.fake.link.plan_outages(plan.get("ptu", []))
-    opened.imu.fake.link.plan_outages(plan.get("imu", []))
-    opened.stereo.off_bus.extend(plan.get("stereo", []))
-    opened.audio.stream_lost.extend(plan.get("audio", []))
     rt = Runtime(r, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio, imu=opened.imu,
                  stereo_rig=opened.stereo_rig, cue_table=opened.cue_table, scenario="lab")
     try:
+        rt.warm_up()                     # (run() warms up again, from the cache: fast)
+        w0 = rt.clock.now()              # the plan is from here on the world's clock
+        plan = {k: [(a + w0, b + w0) for a, b in v] for k, v in plan.items()}
+        opened.ptu.fake.link.plan_outages(plan.get("ptu", []))
+        opened.imu.fake.link.plan_outages(plan.get("imu", []))
+        opened.stereo.off_bus.extend(plan.get("stereo", []))
+        opened.audio.stream_lost.extend(plan.get("audio", []))
         s = rt.run(duration)
     finally:
         opened.close()
     left = [t.name for t in threading.enumerate() if t not in before and t.is_alive()]
-    # the run's clock starts at its first step: plans are on the world's clock
-    t0 = s.duration_s and (rt.clock.now() - s.duration_s)
+    # the summary's times are from the run's first step: back onto the plan's times
+    t1 = rt.clock.now() - s.duration_s
+    plan = {k: [(a - w0, b - w0) for a, b in v] for k, v in plan.items()}
+    t0 = t1 - w0
     print(f"## The live loop in real time: {sum(map(len, plan.values()))} unplugs in "
           f"{duration:g} s (retry_max_s = {retry:g})\n")
     print(f"stopped: {s.stopped}; failed: {s.failed}; {s.steps} steps at {s.rate_hz:.2f} Hz; "

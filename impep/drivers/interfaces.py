@@ -205,7 +205,8 @@ class Device(ABC):
             self._reopen()
         except Exception as exc:  # not back yet: whatever the backend saw, try again later
             o.attempts += 1
-            o.last_error = str(exc)
+            # (its own words: the device, port and hint are this error's already)
+            o.last_error = exc.message if isinstance(exc, DeviceError) else str(exc)
             now = time.monotonic()
             o.next_try = now + self.recovery.delay(o.attempts)
             if now - o.since > self.recovery.max_outage:

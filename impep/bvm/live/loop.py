@@ -380,7 +380,8 @@ class Runtime:
             time.sleep(0.005)
 
     def run(self, duration: float | None = None) -> RunSummary:
-        self._pan, self._tilt = self.ptu.position()
+        head = self.ptu_watch.pose()      # (None: away already; the steps wait for it)
+        self._pan, self._tilt = head if head is not None else (0.0, 0.0)
         self._entropy = float("nan")
         self._occupancy = None
         self._heard = 0
