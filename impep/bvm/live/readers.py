@@ -1,9 +1,10 @@
 """One reader thread per streaming device, and the newest output each keeps for the loop.
 
 A device that goes away (:class:`~impep.drivers.errors.DeviceLost`: its driver reconnects,
-see :mod:`impep.drivers.interfaces`) is a gap, not a failure: the reader records it in the
-run's :class:`~.summary.Gaps`, keeps calling (each call waits for the device within its
-timeout) and closes the gap with the first item after. A sensor given up
+see :mod:`impep.drivers.interfaces`) is a gap, not a failure: the reader keeps calling (each
+call waits for the device within its timeout) and copies the driver's own outages, with
+their times on the device's clock, into the run's :class:`~.summary.Gaps` (so an outage the
+driver recovered from within one call is a gap too). A sensor given up
 (:class:`~impep.drivers.errors.DeviceGone`) leaves its gap open to the end of the run and
 its reader stops; only other errors stop the loop. :class:`PtuWatch` does the same for the
 PTU, which has no reader: the loop asks it for the head's position each step.
