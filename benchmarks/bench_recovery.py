@@ -180,6 +180,7 @@ def live_loop(plan: dict, duration: float, retry: float) -> None:
     print("|---|---|---|---|---|---|")
     want = sorted((d, a, b) for d, ws in plan.items() for a, b in ws)
     got = [(g["device"], g["start_s"] + t0, g["end_s"] + t0, g["back"]) for g in s.gaps]
+    n_gaps = len(got)
     lags = []
     for dev, a, b in want:
         mine = [g for g in got if g[0] == dev]
@@ -192,8 +193,8 @@ def live_loop(plan: dict, duration: float, retry: float) -> None:
         lags.append(lag)
         print(f"| {dev} | {a:.2f} | {b:.2f} | {gs:.2f} | {ge:.2f} | "
               f"{lag:.2f}{'' if back else ' (not back)'} |")
-    if len(got) != len(want):
-        print(f"\n{len(got)} gaps for {len(want)} unplugs")
+    if n_gaps != len(want) or got:
+        print(f"\n{n_gaps} gaps for {len(want)} unplugs ({len(got)} matching none)")
     if lags:
         print(f"\nback after the replug: median {statistics.median(lags):.2f} s, max "
               f"{max(lags):.2f} s\n")
