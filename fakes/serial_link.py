@@ -108,7 +108,10 @@ class Link:
         self.unplugs = 0
         self._plan: list[tuple[float, float]] = []   # (t_out, t_back) on the plan's clock
         self._plan_clock = None
+        self._plan_out = False
         self._plug_lock = threading.RLock()
+        #: [t_unplugged, t_replugged or None] of each unplug, on the plan's clock
+        self.history: list[list[float | None]] = []
 
     # -- unplug and replug (the module's notes)
     def unplug(self) -> None:
@@ -118,6 +121,7 @@ class Link:
                 return
             self.plugged = False
             self.unplugs += 1
+            self.history.append([self._plan_now(), None])
             with self._wlock:
                 self._pull()
         self.emulator.on_unplug()
@@ -129,6 +133,8 @@ class Link:
                 return
             self._plug()
             self.plugged = True
+            if self.history:
+                self.history[-1][1] = self._plan_now()
         self.emulator.on_replug()
 
     def plan_outages(self, outages, clock=None) -> None:
@@ -137,6 +143,7 @@ class Link:
         link's thread, so a simulated clock running as fast as possible sees them on time."""
         self._plan_clock = clock if clock is not None else self.emulator.plan_clock()
         self._plan = sorted((float(a), float(b)) for a, b in outages)
+        self._plan_out = False
 
     def _plan_now(self) -> float:
         c = self._plan_clock
@@ -147,11 +154,17 @@ class Link:
             return
         now = self._plan_now()
         t_out, t_back = self._plan[0]
-        if now >= t_back:
-            self._plan.pop(0)
-            self.replug()
-        elif now >= t_out:
+        if now < t_out:
+            return
+        if self.plugged and not self._plan_out:
+            # (a window the clock jumped over while this thread waited is still an unplug,
+            # a late one: the replug comes on a later pass, so the driver sees it)
+            self._plan_out = True
             self.unplug()
+        elif now >= t_back:
+            self._plan.pop(0)
+            self._plan_out = False
+            self.replug()
 
     def _pull(self) -> None:  # pragma: no cover - each transport has its own
         raise NotImplementedError

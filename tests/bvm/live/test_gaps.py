@@ -135,6 +135,7 @@ def _run(plan: dict, duration: float, extra: str = ""):
     opened.stereo.off_bus.extend(plan.get("stereo", []))
     opened.audio.stream_lost.extend(plan.get("audio", []))
     lines: list[str] = []
+    links = {"ptu": opened.ptu.fake.link, "imu": opened.imu.fake.link}
     rt = Runtime(r, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio, imu=opened.imu,
                  stereo_rig=opened.stereo_rig, cue_table=opened.cue_table, scenario="lab",
                  status=lines.append)
@@ -143,12 +144,19 @@ def _run(plan: dict, duration: float, extra: str = ""):
     finally:
         opened.close()
     left = [t for t in threading.enumerate() if t not in before and t.is_alive()]
+    # the serial links' own record: when each port actually vanished and returned (a link
+    # thread starved on a loaded machine applies its plan late, in simulated time)
+    t0 = rt.clock.now() - s.duration_s
+    s.ports = {k: [(a - t0, math.inf if b is None else b - t0) for a, b in link.history]
+               for k, link in links.items()}
     return rt, s, lines, left
 
 
 def _check_gaps(s, plan: dict, late_start: float = 1.5, back_within: float = 2.0) -> None:
     """Every planned outage is one gap of its device: it starts when the port vanished and
-    ends within ``back_within`` s (simulated) of the port returning."""
+    ends within ``back_within`` s (simulated) of the port returning (for a serial device,
+    when its link unplugged and replugged it)."""
+    plan = dict(plan, **{k: v for k, v in s.ports.items() if k in plan})
     want = sorted((d, a, b) for d, ws in plan.items() for a, b in ws)
     got = sorted((g["device"], g["start_s"], g["end_s"], g["back"]) for g in s.gaps)
     assert len(got) == len(want), (got, want)
