@@ -58,6 +58,7 @@ from .objects import FoundObject, ObjectTrack, find_objects
 from .readers import NO_FRAME, CueBuffer, InertialState, LatestFrame, PtuGone, PtuWatch, Reader
 from .slots import next_slot
 from .summary import LATE_START_NOTICE_MS, Gaps, RunSummary
+from ..snapshot import OutputError, write_json
 
 log = logging.getLogger("impep.bvm.live")
 
@@ -162,6 +163,9 @@ class Runtime:
         self._threads: tuple[int | None, int | None] = (None, None)   # (loop, depth): run()
         self._depth_shift = 0           # θ cells the map turned since the depth job's step
         self._slot_due: float | None = None   # real time: the clock time of this step's slot
+        self._t0 = self.clock.now()     # the run's start (its outputs' time base): run()
+        self._wall0 = time.monotonic()
+        self._out_broken = False        # a write to ``out`` failed: nothing more is tried
 
     # ------------------------------------------------------------------ readers
     def _start_readers(self) -> None:
@@ -322,7 +326,7 @@ class Runtime:
         except DeviceLost as exc:        # gone since the step read its position: hold
             self.ptu_watch.lost(exc)
             return
-        self.summary.gaze.append([round(t, 3), round(math.degrees(target[0]), 2),
+        self.summary.gaze.append([round(t - self._t0, 3), round(math.degrees(target[0]), 2),
                                   round(math.degrees(target[1]), 2)])
 
     # ------------------------------------------------------------------ the loop
@@ -342,10 +346,17 @@ class Runtime:
                             motion_mix=self.filter.motion_mix, prior=self.filter.prior,
                             frontier_threshold=self.filter.frontier_threshold)
         z = np.zeros(tiny.shape, np.float32)
+        from impep.bvm.exploration import Explorer
+        explorer = Explorer(tiny)
+        explorer.attach(f)
         f.step(z, z)
         f.marginals()
-        from impep.bvm.exploration import Explorer
-        Explorer(tiny).evaluate(f, full_entropy=False)
+        explorer.evaluate(f, full_entropy=False)
+        f.rotate_head(math.radians(50.0), 0.0)    # the occupancy of a turned map
+        f.occupancy()
+        f.fused_entropy = True                    # a status line's step
+        f.step(z, z)
+        explorer.evaluate(f, full_entropy=False)
         if self.audition is not None:
             m = len(self.audition.table.centre_freqs)
             self.audition.loglik(SimpleNamespace(tau=0.0, ild=np.zeros(m), active=True))
@@ -385,6 +396,11 @@ class Runtime:
         self._entropy = float("nan")
         self._occupancy = None
         self._heard = 0
+        if self.out is not None:
+            try:
+                self.out.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise OutputError.of(exc, self.out) from None
         self.warm_up()
         from .depth_worker import ParallelThreads, thread_counts
         self._threads = thread_counts(self.rig.runtime.split_cores, throughput_bound=self.fast) \
@@ -400,16 +416,23 @@ class Runtime:
 
     def _run(self, duration: float | None) -> RunSummary:
         s = self.summary
-        self._start_readers()
-        if not self.fast:
-            self._await_first_frame()
         # what the set-up made (modules, kernels, devices, the map) leaves the cyclic
         # collector's reach before the clock starts: no full collection inside a step
         gc.collect()
         gc.freeze()
+        # a simulated world stood still while the rig opened and the kernels loaded: its
+        # scripted time starts with the loop
+        release = getattr(self.clock, "release", None)
+        if release is not None:
+            release()
+        self._start_readers()
+        if not self.fast:
+            self._await_first_frame()
         t_start = self.clock.now()
+        self._t0 = t_start
         wall0 = time.monotonic()
         pace = _Pace(t_start)
+        self._pace, self._wall0 = pace, wall0
         try:
             while not self.stop_event.is_set():
                 t_due = self._next_slot(pace)
@@ -443,6 +466,10 @@ class Runtime:
         except DeviceError as exc:
             s.stopped = f"device failed: {exc}"
             s.failed = True
+        except OutputError as exc:
+            s.stopped = str(exc)
+            s.failed = True
+            self._out_broken = True
         except KeyboardInterrupt:
             s.stopped = "interrupted"
         finally:
@@ -499,7 +526,12 @@ class Runtime:
             self.track_objects(now - pace.t_start)
             pace.last_objects = now
         if self.out is not None and now - pace.last_snapshot >= self.snapshot_every:
+            # the map and the summary so far, each replaced atomically: a kill or a full
+            # disk later keeps both as they were now
             self.write_snapshot(now)
+            self._fill_summary(pace.step_times, pace.start_lateness)
+            write_json(self.out / "summary.json",
+                       dict(self.summary.__dict__, stopped="running: the run so far"))
             pace.last_snapshot = now
         if self.status and time.monotonic() - pace.last_status >= 1.0:
             pace.last_status = time.monotonic()
@@ -543,6 +575,32 @@ class Runtime:
                 f"H {self._entropy:.3f}  heard {self._heard}{self.gaps.status()}")
 
     # ------------------------------------------------------------------ ending
+    def _fill_summary(self, step_times: list[float], start_lateness: list[float],
+                      now: float | None = None) -> None:
+        """The summary's figures of the run until ``now`` (clock time; default now)."""
+        s = self.summary
+        now = self.clock.now() if now is None else now
+        s.duration_s = round(now - self._t0, 3)
+        s.wall_s = round(time.monotonic() - self._wall0, 3)
+        if len(step_times) > 1:
+            d = np.diff(step_times)
+            s.rate_hz = round(float(len(d) / (step_times[-1] - step_times[0])), 3)
+            s.jitter_ms = round(float(np.std(d) * 1e3), 3)
+        s.filter_steps = s.steps - s.frames_left_out
+        s.gaps = self.gaps.as_list(self._t0, now)
+        if start_lateness:
+            late = np.asarray(start_lateness) * 1e3
+            # (as fast as possible the loop sets the clock to each slot: every lateness 0)
+            s.late_starts = int(np.count_nonzero(late > LATE_START_NOTICE_MS))
+            s.start_lateness_ms = {"p50": round(float(np.percentile(late, 50)), 3),
+                                   "p95": round(float(np.percentile(late, 95)), 3),
+                                   "max": round(float(late.max()), 3)}
+        s.stage_ms = {n: {"mean": round(float(np.mean(v)), 3),
+                          "p95": round(float(np.percentile(v, 95)), 3)}
+                      for n, v in self._stage.items() if v}
+        s.objects = [dict(tr.__dict__) for tr in sorted(self.tracks,
+                                                        key=lambda tr: tr.first_seen_s)]
+
     def _finish(self, t_start: float, wall0: float, step_times: list[float],
                 start_lateness: list[float]) -> None:
         s = self.summary
@@ -554,35 +612,22 @@ class Runtime:
             self.ptu.halt()
         except DeviceError as exc:
             log.warning("could not halt the PTU: %s", exc)
-        s.duration_s = round(self.clock.now() - t_start, 3)
-        s.wall_s = round(time.monotonic() - wall0, 3)
-        if len(step_times) > 1:
-            d = np.diff(step_times)
-            s.rate_hz = round(float(len(d) / (step_times[-1] - step_times[0])), 3)
-            s.jitter_ms = round(float(np.std(d) * 1e3), 3)
-        s.filter_steps = s.steps - s.frames_left_out
-        s.gaps = self.gaps.as_list(t_start, self.clock.now())
-        if start_lateness:
-            late = np.asarray(start_lateness) * 1e3
-            # (as fast as possible the loop sets the clock to each slot: every lateness 0)
-            s.late_starts = int(np.count_nonzero(late > LATE_START_NOTICE_MS))
-            s.start_lateness_ms = {"p50": round(float(np.percentile(late, 50)), 3),
-                                   "p95": round(float(np.percentile(late, 95)), 3),
-                                   "max": round(float(late.max()), 3)}
-        s.stage_ms = {n: {"mean": round(float(np.mean(v)), 3),
-                          "p95": round(float(np.percentile(v, 95)), 3)}
-                      for n, v in self._stage.items() if v}
+        t_end = self.clock.now()         # the summary's, the objects' and the final map's
+        self._fill_summary(step_times, start_lateness, t_end)
         self._entropy = self.mean_entropy()
         s.mean_entropy = round(float(self._entropy), 5) if math.isfinite(self._entropy) else 0.0
-        now = self.track_objects(self.clock.now() - t_start)
+        now = self.track_objects(t_end - t_start)
         s.objects_now = [o.__dict__ for o in now]
         s.objects = [tr.__dict__ for tr in sorted(self.tracks, key=lambda tr: tr.first_seen_s)]
         for r in self.readers:
             r.join(timeout=2.0)
-        if self.out is not None:
-            self.write_snapshot(self.clock.now(), final=True)
-            (self.out / "summary.json").write_text(json.dumps(s.__dict__, indent=2))
-            self.draw_pictures()
+        if self.out is not None and not self._out_broken:
+            try:
+                self.write_snapshot(t_end, final=True)
+                write_json(self.out / "summary.json", s.__dict__)
+                self.draw_pictures()
+            except OutputError as exc:   # what was written before stays
+                s.stopped, s.failed = str(exc), True
 
     def write_snapshot(self, t: float, final: bool = False) -> None:
         """The map now to ``map_<t>s.npz`` (a few ms); its picture is drawn at the end of
@@ -590,8 +635,8 @@ class Runtime:
         step), except the final one, drawn now."""
         from impep.bvm.snapshot import save_picture, save_snapshot
 
-        self.out.mkdir(parents=True, exist_ok=True)
-        name = "map_final" if final else f"map_{t:08.2f}s"
+        t = t - self._t0          # every output: seconds since the run's start
+        name = "map_final" if final else f"map_{t:07.2f}s"
         occ = self.filter.occupancy()
         path = save_snapshot(self.out / f"{name}.npz", occ, self.grid, t, self._pan, 0.0,
                              gaze_tilt=self._tilt)
