@@ -146,17 +146,22 @@ def _run(plan: dict, duration: float, extra: str = ""):
     left = [t for t in threading.enumerate() if t not in before and t.is_alive()]
     # the serial links' own record: when each port actually vanished and returned (a link
     # thread starved on a loaded machine applies its plan late, in simulated time)
-    t0 = rt.clock.now() - s.duration_s
+    # every time below is from the run's start (the summary's time base)
+    t0 = s.t0 = rt._t0
     s.ports = {k: [(a - t0, math.inf if b is None else b - t0) for a, b in link.history]
                for k, link in links.items()}
     return rt, s, lines, left
+
+
+def _from_start(plan: dict, t0: float) -> dict:
+    return {k: [(a - t0, b - t0) for a, b in v] for k, v in plan.items()}
 
 
 def _check_gaps(s, plan: dict, late_start: float = 1.5, back_within: float = 2.0) -> None:
     """Every planned outage is one gap of its device: it starts when the port vanished and
     ends within ``back_within`` s (simulated) of the port returning (for a serial device,
     when its link unplugged and replugged it)."""
-    plan = dict(plan, **{k: v for k, v in s.ports.items() if k in plan})
+    plan = dict(_from_start(plan, s.t0), **{k: v for k, v in s.ports.items() if k in plan})
     want = sorted((d, a, b) for d, ws in plan.items() for a, b in ws)
     got = sorted((g["device"], g["start_s"], g["end_s"], g["back"]) for g in s.gaps)
     assert len(got) == len(want), (got, want)
@@ -173,8 +178,9 @@ def test_a_two_second_unplug_of_each_device_mid_run():
     assert s.stopped == "duration reached" and not s.failed
     _check_gaps(s, plan)
     # held while the PTU is away: no gaze command, no step; then it resumes
-    assert not [g for g in s.gaze if 3.0 <= g[0] < 5.0]
-    assert [g for g in s.gaze if g[0] >= 5.0]
+    (a, b), = s.ports["ptu"]
+    assert not [g for g in s.gaze if a <= g[0] < b]
+    assert [g for g in s.gaze if g[0] >= b]
     assert s.steps >= 0.8 * (16.0 * 10 - 20)
     # the status line says what the run is without
     text = "\n".join(lines)
@@ -189,7 +195,7 @@ def test_ptu_away_longer_than_allowed_stops_the_run_cleanly():
     assert s.failed and "runtime.ptu_outage_s = 1.5" in s.stopped
     assert 3.0 <= s.duration_s < 10.0
     assert s.gaps[0]["device"] == "ptu" and not s.gaps[0]["back"]
-    assert not [g for g in s.gaze if g[0] >= 2.0]
+    assert not [g for g in s.gaze if g[0] >= s.ports["ptu"][0][0]]
     assert not left
 
 
@@ -211,8 +217,8 @@ def test_twenty_random_unplugs_in_a_two_minute_run():
     rt, s, lines, left = _run(plan, 120.0)
     assert s.stopped == "duration reached" and not s.failed
     _check_gaps(s, plan)
-    for a, b in plan["ptu"]:
-        assert not [g for g in s.gaze if a + 0.2 <= g[0] < b]
+    for a, b in s.ports["ptu"]:
+        assert not [g for g in s.gaze if a <= g[0] < b]
     assert not left, f"threads left: {left}"
 
 
