@@ -28,7 +28,7 @@ References
 """
 
 from .errors import (DeviceClosed, DeviceError, DeviceGone, DeviceLost, DeviceNotFound,
-                     DeviceRefused, DeviceTimeout, LimitError, MoveInterrupted, NotSupported,
+                     DeviceRefused, DeviceSilent, DeviceTimeout, LimitError, MoveInterrupted, NotSupported,
                      ProtocolError)
 from .interfaces import AudioDevice, Device, InertialSensor, PanTilt, Recovery, StereoCamera
 from .registry import (KINDS, SERIAL_SCHEMES, backend_present, open_audio, open_device,
@@ -36,7 +36,7 @@ from .registry import (KINDS, SERIAL_SCHEMES, backend_present, open_audio, open_
 from .samples import AudioBlock, ImuSample, PanTiltState, StereoFrame, StreamStats
 
 __all__ = ["AudioBlock", "AudioDevice", "Device", "DeviceClosed", "DeviceError",
-           "DeviceGone", "DeviceLost", "MoveInterrupted", "Recovery", "DeviceNotFound", "DeviceRefused", "DeviceTimeout", "ImuSample", "InertialSensor",
+           "DeviceGone", "DeviceLost", "DeviceSilent", "MoveInterrupted", "Recovery", "DeviceNotFound", "DeviceRefused", "DeviceTimeout", "ImuSample", "InertialSensor",
            "KINDS", "LimitError", "NotSupported", "PanTilt", "PanTiltState", "ProtocolError",
            "SERIAL_SCHEMES", "StereoCamera", "StereoFrame", "StreamStats", "backend_present",
            "open_audio", "open_device", "open_imu", "open_pantilt", "open_stereo",

@@ -6,7 +6,8 @@
      ├── DeviceError                 a device failed (device, port, hint)
      │    ├── DeviceNotFound         nothing there: no port, no device, backend missing
      │    │    └── DeviceLost        it was there and went away; the driver is reconnecting
-     │    │         └── DeviceGone   away longer than the driver's ``max_outage``: given up
+     │    │         ├── DeviceGone   away longer than the driver's ``max_outage``: given up
+     │    │         └── DeviceSilent the unit stopped answering at all (also a DeviceTimeout)
      │    ├── DeviceTimeout          no answer in time
      │    ├── ProtocolError          an answer, but not in the device's protocol
      │    ├── DeviceRefused          the unit said no (``reply``: its own words)
@@ -67,13 +68,18 @@ class DeviceGone(DeviceLost):
     open it again, or raise ``max_outage``)."""
 
 
+class DeviceTimeout(DeviceError):
+    """The device did not answer in time."""
+
+
+class DeviceSilent(DeviceLost, DeviceTimeout):
+    """The unit stopped answering altogether (not even a resynchronisation): a loss for the
+    recovery policy, and still the timeout it was for a caller that handles timeouts."""
+
+
 class MoveInterrupted(DeviceError):
     """A blocking move ended short of its target: something else halted the head (another
     client's watchdog, a halt from another client, the unit restarting)."""
-
-
-class DeviceTimeout(DeviceError):
-    """The device did not answer in time."""
 
 
 class ProtocolError(DeviceError):

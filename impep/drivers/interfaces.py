@@ -85,6 +85,7 @@ class Outage:
     back: float | None = None
     t_back: float | None = None
     gone: bool = False
+    kind: type = DeviceLost           # what the loss was raised as (the later raises too)
 
     @property
     def away_s(self) -> float:
@@ -149,7 +150,7 @@ class Device(ABC):
             now = time.monotonic()
             delay = self.recovery.first_retry if self.recovery is not None else 0.0
             self.outage = Outage(since=now, t_lost=self.clock.now(), cause=cause,
-                                 next_try=now + delay)
+                                 next_try=now + delay, kind=type(exc))
             self.outages.append(self.outage)
         if self.recovery is None:
             self.outage.gone = True
@@ -160,7 +161,7 @@ class Device(ABC):
                              self.recovery.max_outage)
 
     def _lost_error(self, o: Outage) -> DeviceLost:
-        cls = DeviceGone if o.gone else DeviceLost
+        cls = DeviceGone if o.gone else o.kind
         last = f"; last attempt: {o.last_error}" if o.last_error else ""
         msg = (f"away for {o.away_s:.2f} s ({o.cause}), "
                + ("given up" if o.gone else f"reconnecting, {o.attempts} attempt(s)") + last)

@@ -40,8 +40,8 @@ except ImportError:  # pragma: no cover - no termios off POSIX
 #: what a port that vanished under an open driver raises (pyserial's fd is None once closed)
 _PORT_ERRORS = (OSError, _TermiosError, AttributeError, TypeError)
 
-from .errors import (DeviceLost, DeviceNotFound, DeviceRefused, DeviceTimeout, MoveInterrupted,
-                     ProtocolError)
+from .errors import (DeviceLost, DeviceNotFound, DeviceRefused, DeviceSilent, DeviceTimeout,
+                     MoveInterrupted, ProtocolError)
 from .interfaces import PanTilt, Recovery
 from .ptu_codec import LineSplitter, Reply, encode, is_query, parse_line
 
@@ -235,8 +235,8 @@ class PtuDriver(PanTilt):
                         raise self._silent(cmd) from None
                     raise
 
-    def _silent(self, cmd: str) -> DeviceLost:
-        return self.error(DeviceLost, f"the unit stopped answering (no reply to {cmd}, nor to "
+    def _silent(self, cmd: str) -> DeviceSilent:
+        return self.error(DeviceSilent, f"the unit stopped answering (no reply to {cmd}, nor to "
                           f"V)", "check its power and cable", cause="the unit stopped answering")
 
     def _exchange(self, cmd: str, value: int | None, timeout: float | None) -> Reply:

@@ -52,7 +52,7 @@ import numpy as np
 
 from impep.net import wire
 from impep.drivers.errors import (DeviceError, DeviceGone, DeviceLost, DeviceNotFound,
-                                  DeviceRefused, DeviceTimeout, LimitError, MoveInterrupted,
+                                  DeviceRefused, DeviceSilent, DeviceTimeout, LimitError, MoveInterrupted,
                                   NotSupported, ProtocolError)
 from impep.drivers.interfaces import (AudioDevice, InertialSensor, PanTilt, Recovery,
                                       StereoCamera)
@@ -309,6 +309,7 @@ class StreamQueue:
 _ERRORS: dict[str, type[DeviceError]] = {"DeviceTimeout": DeviceTimeout,
                                          "DeviceNotFound": DeviceNotFound,
                                          "DeviceLost": DeviceLost,
+                                         "DeviceSilent": DeviceSilent,
                                          "DeviceGone": DeviceNotFound,   # final on the host
                                          "DeviceRefused": DeviceRefused,
                                          "MoveInterrupted": MoveInterrupted,
@@ -396,7 +397,7 @@ class _Remote:
         if err == "ValueError":
             raise ValueError(f"refused by the device host: {text}")
         cls = _ERRORS.get(err, DeviceError)
-        if cls is DeviceLost:
+        if issubclass(cls, DeviceLost):
             raise self.error(DeviceLost, f"on the device host: {text}", cause=text)
         raise self.error(cls, f"on the device host: {text}")
 

@@ -240,8 +240,6 @@ class _Served:
                         msg = wire.from_imu(dev.read(0.5))
                     else:
                         msg = wire.from_audio(dev.read_block(block, 0.5))
-            except DeviceTimeout:
-                continue
             except DeviceLost as exc:  # reconnecting: clients hear it through the heartbeat
                 if isinstance(exc, DeviceGone):
                     self.lost = None
@@ -252,6 +250,8 @@ class _Served:
                     self.host.say(f"{self.kind} lost, reconnecting: {exc.cause or exc}")
                 self.lost = exc.cause or str(exc)
                 self.host.stopping.wait(0.02)
+                continue
+            except DeviceTimeout:
                 continue
             except Exception as exc:   # the device failed (or its driver broke): say so
                 if not self.host.stopping.is_set():

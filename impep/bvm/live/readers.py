@@ -60,9 +60,7 @@ class Reader(threading.Thread):
         while not self._halted.is_set():
             try:
                 item = self.fetch()
-            except DeviceTimeout:
-                continue            # nothing this time; the loop decides what is too late
-            except DeviceLost as exc:
+            except DeviceLost as exc:   # (before the timeouts: a silent unit is both)
                 if not self.lost:
                     self.lost = True   # (from when the driver saw it: the call then waited)
                     t = exc.t_lost if exc.t_lost is not None else self._now()
@@ -76,6 +74,8 @@ class Reader(threading.Thread):
                     return
                 self._halted.wait(0.005)   # (the call itself waited for the device)
                 continue
+            except DeviceTimeout:
+                continue            # nothing this time; the loop decides what is too late
             except Exception as exc:  # a device that failed: report it, stop reading
                 if not self._halted.is_set():
                     self.error = exc
