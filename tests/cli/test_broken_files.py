@@ -5,7 +5,6 @@ kernel is built. Plus a fuzz of the loaders: a broken file is always the loader'
 from __future__ import annotations
 
 import errno
-import io
 import zipfile
 from pathlib import Path
 

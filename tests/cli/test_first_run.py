@@ -8,7 +8,6 @@ import math
 import threading
 import time
 
-import numpy as np
 import pytest
 
 from impep.bvm.live import Runtime, open_rig

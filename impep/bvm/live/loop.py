@@ -37,7 +37,6 @@ move blind) until it is back, and the run stops only when it has been away longe
 
 
 import gc
-import json
 import logging
 import math
 import threading
@@ -117,7 +116,8 @@ class Runtime:
     def __init__(self, rig, *, ptu, stereo, audio=None, imu=None, stereo_rig, cue_table=None,
                  out: Path | None = None, status: Callable[[str], None] | None = None,
                  snapshot_every: float = 5.0, record=None, scenario: str | None = None,
-                 rate_hz: float | None = None) -> None:
+                 rate_hz: float | None = None,
+                 tap: Callable[[str, object], None] | None = None) -> None:
         from impep.bvm import AuditoryModel, Grid, OccupancyFilter, VisionModel
         from impep.bvm.exploration import Explorer, GazeChooser
 
@@ -147,6 +147,7 @@ class Runtime:
         self.snapshot_every = snapshot_every
         self._undrawn: list[Path] = []  # snapshots whose pictures are drawn at the end
         self.record = record
+        self.tap = tap            # the bag recording: (stream kind, item), never blocking
         self.scenario = scenario
         self.stop_event = threading.Event()
         self.readers: list[Reader] = []
@@ -177,21 +178,26 @@ class Runtime:
             self.depth_worker = DepthWorker(self.stereo_rig, vision=vision,
                                             threads=self._threads[1])
         timeout = max(0.5, 3 * self.dt)
+        tap = (lambda kind: None) if self.tap is None else \
+            (lambda kind: lambda item: self.tap(kind, item))
         gap = {"gaps": self.gaps, "clock": self.clock}
         self.readers.append(Reader("stereo", lambda: self.stereo.grab(timeout),
-                                   self.frames.put, source=self.stereo, **gap))
+                                   self.frames.put, tap("stereo"), source=self.stereo, **gap))
         if self.audio is not None:
             from impep.audition import CueStream
             self.cues = CueBuffer(CueStream(self.audio.samplerate))
+            self.cues.tap = tap("cues")
             block = int(self.rig.audio.block)
             self.readers.append(Reader("audio", lambda: self.audio.read_block(block, timeout),
-                                       self.cues.put, source=self.audio, **gap))
+                                       self.cues.put, tap("audio"), source=self.audio,
+                                       **gap))
         if self.imu is not None:
             from impep.inertial import VestibularFilter
             self.inertial = InertialState(VestibularFilter(
                 n_particles=self.rig.inertial.n_particles, seed=self.rig.inertial.seed))
+            self.inertial.tap = tap("attitude")
             self.readers.append(Reader("imu", lambda: self.imu.read(timeout), self.inertial.put,
-                                       source=self.imu, **gap))
+                                       tap("imu"), source=self.imu, **gap))
         for r in self.readers:
             r.start()
 
@@ -227,6 +233,8 @@ class Runtime:
         t0 = self._timed("exploration", t0)
         self._command_gaze(t, target)                                     # 6
         self._timed("gaze", t0)
+        if self.tap is not None:
+            self.tap("map", (t, self.filter.occupancy(), pan))
         if self.record is not None and frame is not None:   # the map's frame: panned
             self.record.log_step(t, frame, self.filter, target, pan, 0.0)
 
@@ -422,9 +430,7 @@ class Runtime:
         gc.freeze()
         # a simulated world stood still while the rig opened and the kernels loaded: its
         # scripted time starts with the loop
-        release = getattr(self.clock, "release", None)
-        if release is not None:
-            release()
+        self.clock.begin()
         self._start_readers()
         if not self.fast:
             self._await_first_frame()
@@ -464,8 +470,11 @@ class Runtime:
             s.stopped = f"device failed: {exc}"
             s.failed = True
         except DeviceError as exc:
-            s.stopped = f"device failed: {exc}"
-            s.failed = True
+            if getattr(exc, "end_of_input", False):     # a replayed recording ran out
+                s.stopped = exc.message
+            else:
+                s.stopped = f"device failed: {exc}"
+                s.failed = True
         except OutputError as exc:
             s.stopped = str(exc)
             s.failed = True

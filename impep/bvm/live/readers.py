@@ -30,14 +30,17 @@ NO_FRAME = object()
 class Reader(threading.Thread):
     """Calls ``fetch()`` in a loop and hands each result to ``consume``; remembers the first
     device error so the loop can stop with it. ``watermark`` is the device time up to which
-    data has been consumed."""
+    data has been consumed. ``tap`` (optional) sees each item as it arrives (the bag
+    recording: it must not block)."""
 
     def __init__(self, name: str, fetch: Callable[[], Any], consume: Callable[[Any], float],
-                 gaps: Gaps | None = None, clock=None, source=None):
+                 tap: Callable[[Any], None] | None = None, gaps: Gaps | None = None,
+                 clock=None, source=None):
         super().__init__(name=f"reader-{name}", daemon=True)
         self.device = name
         self.fetch = fetch
         self.consume = consume
+        self.tap = tap
         self.gaps = gaps if gaps is not None else Gaps()
         self.clock = clock
         self.error: Exception | None = None
@@ -86,6 +89,8 @@ class Reader(threading.Thread):
             if self.lost:
                 self.lost = False
                 self.gaps.close(self.device, self._now())
+            if self.tap is not None:
+                self.tap(item)
             t = self.consume(item)
             with self._cond:
                 self.watermark = max(self.watermark, t)
@@ -200,10 +205,13 @@ class CueBuffer:
     def __init__(self, stream) -> None:
         self.stream = stream
         self.items: list = []
+        self.tap: Callable[[list], None] | None = None    # sees each block's cue vectors
         self._lock = threading.Lock()
 
     def put(self, block) -> float:
         cues = self.stream.push(block.data, block.t)
+        if self.tap is not None and cues:
+            self.tap(cues)
         with self._lock:
             self.items.extend(cues)
         return float(block.t + len(block.data) / block.samplerate)
@@ -225,6 +233,7 @@ class InertialState:
         self.filt = filt
         self.estimate = None
         self._last_t: float | None = None
+        self.tap: Callable[[tuple], None] | None = None   # sees (t, estimate) per sample
         self._lock = threading.Lock()
 
     def put(self, s) -> float:
@@ -236,5 +245,7 @@ class InertialState:
             else:
                 self.estimate = self.filt.update(np.asarray(s.gyr, float),
                                                  np.asarray(s.acc, float), dt)
+        if self.tap is not None and self.estimate is not None:
+            self.tap((s.t_device if s.t_device is not None else s.t, self.estimate))
         self._last_t = s.t_device if s.t_device is not None else s.t
         return float(s.t_device if s.t_device is not None else s.t)
