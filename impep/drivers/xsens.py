@@ -19,6 +19,12 @@ Start-up, after the MTi/MTx user manual (MT0100P) and the MT low-level protocol 
    gaps and wraps counted in ``stats``.
 
 An Error message from the unit raises :class:`DeviceRefused` with the meaning of its code.
+
+Coming back (the recovery policy of :mod:`impep.drivers.interfaces`): the port failing (the
+USB cable pulled: an MTi powered over it restarts when it returns and, unacknowledged, starts
+measuring by itself) raises :class:`DeviceLost`; ``_reopen`` opens the port again and runs
+steps 2–5 above at the rate found at open, so a unit that comes back already streaming is
+taken into config state, configured again and measuring as before.
 """
 
 from __future__ import annotations
@@ -32,9 +38,17 @@ from typing import Any
 import numpy as np
 
 from impep.clock import Clock
+
+try:   # a tty gone under tcdrain raises termios.error, not OSError
+    from termios import error as _TermiosError
+except ImportError:  # pragma: no cover - no termios off POSIX
+    _TermiosError = OSError
+#: what a port that vanished under an open driver raises (pyserial's fd is None once closed)
+_PORT_ERRORS = (OSError, _TermiosError, AttributeError, TypeError)
 from impep.drivers import xsens_codec as xc
-from .errors import DeviceError, DeviceNotFound, DeviceRefused, DeviceTimeout, ProtocolError
-from .interfaces import InertialSensor
+from .errors import (DeviceError, DeviceLost, DeviceNotFound, DeviceRefused, DeviceTimeout,
+                     ProtocolError)
+from .interfaces import InertialSensor, Recovery
 from .samples import ImuSample
 from impep.drivers.xsens_codec import MID, DataId, OutputMode, OutputSettings
 
@@ -64,12 +78,17 @@ class XsensDriver(InertialSensor):
         Default read timeout and the budget of each handshake step (wall seconds).
     mode : str
         "auto", "legacy" or "mtdata2".
+    max_outage, max_retry : float, optional
+        The recovery policy (:class:`~impep.drivers.interfaces.Recovery`): seconds away
+        before giving up, the longest back-off between reconnection attempts.
     """
 
     def __init__(self, url: str, *, clock: Clock | None = None, baudrate: int = 0,
                  stopbits: int = 1, rate_hz: float = 100.0, timeout: float = 1.0,
-                 mode: str = "auto") -> None:
-        super().__init__(port=url, clock=clock, timeout=timeout)
+                 mode: str = "auto", max_outage: float | None = None,
+                 max_retry: float | None = None) -> None:
+        super().__init__(port=url, clock=clock, timeout=timeout,
+                         recovery=Recovery.from_options(max_outage, max_retry))
         if mode not in ("auto", "legacy", "mtdata2"):
             raise ValueError(f"mode must be 'auto', 'legacy' or 'mtdata2', got {mode!r}")
         if baudrate != 0 and baudrate not in xc.BAUD_TO_CODE:
@@ -95,33 +114,58 @@ class XsensDriver(InertialSensor):
         self._last_counter: int | None = None
         self._counter_total = 0
         self._t0_device: float | None = None
+        self._t_first: float | None = None    # clock time of the unit's time 0
+        self._t_shift = 0.0                   # added to the unit's time after a reconnection
+        self._reanchor = False
         self.output_config: list[tuple[int, int]] = []
         self.wakeups = 0
         import serial   # pyserial, imported with the driver
 
         self._serial_mod = serial
-        try:
-            self._ser = serial.serial_for_url(
-                url, baudrate=baudrate or BAUD_SCAN[0],
-                stopbits=serial.STOPBITS_TWO if stopbits == 2 else serial.STOPBITS_ONE,
-                timeout=0.02, write_timeout=max(1.0, timeout))
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise self.error(DeviceNotFound, f"cannot open the port: {exc}",
-                             "check the path, the cable and the permissions (dialout group)"
-                             ) from exc
+        self._ser = self._open_port()
         try:
             self._connect()
         except BaseException:
             self._close_port()
             raise
 
+    def _open_port(self):
+        serial = self._serial_mod
+        try:
+            return serial.serial_for_url(
+                self.port, baudrate=self.baudrate or BAUD_SCAN[0],
+                stopbits=serial.STOPBITS_TWO if self.stopbits == 2 else serial.STOPBITS_ONE,
+                timeout=0.02, write_timeout=max(1.0, self.timeout))
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise self.error(DeviceNotFound, f"cannot open the port: {exc}",
+                             "check the path, the cable and the permissions (dialout group)"
+                             ) from exc
+
+    def _reopen(self) -> None:
+        """Open the port again and re-run the start-up (the module's notes)."""
+        try:
+            self._ser.close()
+        except Exception:
+            pass
+        self._decoder.reset()
+        self._queue.clear()
+        self._ser = self._open_port()
+        try:
+            self._connect()
+        except BaseException:
+            self._close_port()
+            raise
+        self.stats.extra["reconnects"] = self.stats.extra.get("reconnects", 0) + 1
+        self._reanchor = True
+
     # ---------------------------------------------------------------------------- wire
     def _write(self, frame: bytes) -> None:
         try:
             self._ser.write(frame)
-        except (self._serial_mod.SerialException, OSError) as exc:
-            raise self.error(DeviceNotFound, f"writing to the port failed: {exc}",
-                             "is the unit still connected?") from exc
+        except (self._serial_mod.SerialException, *_PORT_ERRORS) as exc:
+            raise self.error(DeviceLost, f"writing to the port failed: {exc}",
+                             "is the unit still connected?",
+                             cause=f"writing to the port failed: {exc}") from exc
 
     def _pump(self, wait: float) -> None:
         """Read what arrives within about ``wait`` s (at most 20 ms) into the queue."""
@@ -132,9 +176,10 @@ class XsensDriver(InertialSensor):
             data = ser.read(n if n > 0 else 1)
             if data and ser.in_waiting:
                 data += ser.read(ser.in_waiting)
-        except (self._serial_mod.SerialException, OSError) as exc:
-            raise self.error(DeviceNotFound, f"reading the port failed: {exc}",
-                             "is the unit still connected?") from exc
+        except (self._serial_mod.SerialException, *_PORT_ERRORS) as exc:
+            raise self.error(DeviceLost, f"reading the port failed: {exc}",
+                             "is the unit still connected?",
+                             cause=f"reading the port failed: {exc}") from exc
         now = time.monotonic()
         if data:
             self._last_rx = now
@@ -366,11 +411,24 @@ class XsensDriver(InertialSensor):
             t_device = self._counter_total / self._rate
         if d.sample_time is not None:
             t_device = d.sample_time
+        if t_device is not None:
+            t_device = self._device_time(t, t_device)
         quat = d.quat
         if quat is not None:
             quat = quat / np.linalg.norm(quat)
         return ImuSample(t=t, acc=d.acc, gyr=d.gyr, mag=d.mag, quat=quat, counter=d.counter,
                          t_device=t_device)
+
+    def _device_time(self, t: float, raw: float) -> float:
+        """The unit's time, continued across a reconnection: a unit that restarted counts
+        from 0 again, so its time is moved on by what passed on the clock meanwhile (the
+        samples of the outage are a gap, not a rewind)."""
+        if self._t_first is None:
+            self._t_first = t - raw
+        if self._reanchor:
+            self._reanchor = False
+            self._t_shift = (t - self._t_first) - raw
+        return raw + self._t_shift
 
     def _count(self, c: int) -> None:
         last = self._last_counter
