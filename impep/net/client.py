@@ -51,7 +51,7 @@ from urllib.parse import parse_qs, urlparse
 import numpy as np
 
 from impep.net import wire
-from impep.drivers.errors import (DeviceError, DeviceGone, DeviceLost, DeviceNotFound,
+from impep.drivers.errors import (DeviceError, DeviceLost, DeviceNotFound,
                                   DeviceRefused, DeviceSilent, DeviceTimeout, LimitError, MoveInterrupted,
                                   NotSupported, ProtocolError)
 from impep.drivers.interfaces import (AudioDevice, InertialSensor, PanTilt, Recovery,
