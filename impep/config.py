@@ -126,6 +126,14 @@ class AudioConfig:
     calibration: str = _f("", doc="binaural cue table written by impep-calibrate binaural")
 
 
+def _is_motion_prior(v: Any) -> bool:
+    """Probabilities (finite, >= 0) summing to 1 (the rest motion's > 0: a cross-check)."""
+    return (isinstance(v, list) and len(v) >= 1
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                    and math.isfinite(x) and x >= 0 for x in v)
+            and abs(sum(v) - 1.0) <= 1e-6)
+
+
 @dataclass(frozen=True)
 class BvmConfig:
     """The log-spherical grid and its filter (DESIGN §5; seed 002 Fig. 16 defaults)."""
@@ -139,8 +147,28 @@ class BvmConfig:
     phi_min: float = _f(-math.pi / 2, deg=True, key="phi_min_deg")
     phi_max: float = _f(math.pi / 2, deg=True, key="phi_max_deg")
     motions: int = _f(27, check=(lambda v: v in (1, 7, 9, 27), "1, 7, 9 or 27"))
-    epsilon: float = _f(0.01, check=_prob(), doc="occupancy transition P(o | o') off-diagonal")
-    motion_mix: float = _f(0.01, check=(lambda v: 0 <= v < 1, "in [0, 1["))
+    model: str = _f("memory", check=(lambda v: v in ("memory", "uniform"),
+                                     "memory or uniform"),
+                    doc="memory: free space and static objects stay in their cells and only "
+                        "moving occupancy travels (docs/bvm.md); uniform: every cell's "
+                        "content moves with a uniform motion prior (forgets in about a "
+                        "second)")
+    memory: float = _f(30.0, check=(lambda v: v > 0, "a number of seconds > 0"),
+                       key="memory_s",
+                       doc="memory model: time constant with which a cell with no evidence "
+                           "relaxes towards P(O=1) = 0.5")
+    motion_prior: list = _f([0.9, 0.1], check=(_is_motion_prior, "probabilities >= 0 summing "
+                                                "to 1 with P(rest) > 0: [P(rest), P(moving)], "
+                                                "or one per motion"),
+                            doc="memory model: prior of a new occupancy's motion, [P(rest), "
+                                "P(moving)] (the moving share spread evenly over the motions "
+                                "other than rest), or one probability per motion")
+    epsilon: float = _f(0.01, check=_prob(), doc="uniform model: occupancy transition "
+                                                "P(o | o') off-diagonal per step (the memory "
+                                                "model's follows from memory_s)")
+    motion_mix: float = _f(0.01, check=(lambda v: 0 <= v < 1, "in [0, 1["),
+                           doc="share of a moving cell's motion redrawn from the prior each "
+                               "step")
     prior_occupancy: float = _f(0.1, check=_prob())
     threshold: float = _f(0.75, check=_prob(), doc="P(O=1) above which a cell is reported")
     audio_ceiling: float = _f(0.45, check=_prob(),
@@ -288,6 +316,11 @@ def _section(cls: type, table: Any, origin: str, where: str) -> Any:
 
 def _cross_checks(rig: RigConfig, origin: str) -> None:
     b = rig.bvm
+    from impep.bvm.filter import motion_prior_array, motion_set   # numpy only, no numba
+    try:
+        motion_prior_array(b.motion_prior, motion_set(b.motions))
+    except ValueError as exc:
+        raise ConfigError(f"{origin}: bvm.{exc} (bvm.motions = {b.motions})") from None
     if not b.rho_max > b.rho_min:
         raise ConfigError(f"{origin}: bvm.rho_max_m = {b.rho_max} must be greater than "
                           f"bvm.rho_min_m = {b.rho_min}")

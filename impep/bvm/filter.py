@@ -2,18 +2,46 @@
 
 Tay, Mekhnacha, Chen, Yguel and Laugier, "An efficient formulation of the Bayesian
 occupation filter for target tracking in dynamic environments", IJAV 2008, as adapted to the
-BVM in seed 002 §4.1.1 (DESIGN §5). Per cell c the state is the joint P(O_c, V_c) over
-occupancy O ∈ {0, 1} and a finite set of local motions V (index displacements (dk, di, dj)
-per step along (ρ, θ, φ)). One step, with antecedent a = c − v:
+BVM in seed 002 §4.1.1. Per cell c the state is the joint P(O_c, V_c) over occupancy
+O ∈ {0, 1} and a finite set of local motions V (index displacements (dk, di, dj) per step
+along (ρ, θ, φ)). Two models (``model``; docs/bvm.md states both with their equations):
+
+**memory** (the default): a working memory after the static/dynamic split of Rummelhard,
+Nègre and Laugier, "Conditional Monte Carlo Dense Occupancy Tracker", IEEE ITSC 2015. Free
+space and static occupancy do not move; only moving occupancy is carried by its motion.
+Slot (0, rest) holds P(free) F, (1, rest) P(static) S, (1, v) the occupancy moving by v, D_v;
+the free slots of the other motions hold the floor; a cell with no history is F = 1 − u,
+S = u (the unknown holds no motion). With ε = (1 − e^(−Δt/τ))/(3 − π_rest) (τ =
+``memory_s``, Δt = ``step_s``), the motion prior π (``motion_prior``), the prior occupancy u,
+the moving mass arriving I = Σ_v D_v(c − v) (none from outside the grid) and leaving
+L = Σ_v D_v(c), and the newly occupied mass B = ε F + u L:
+
+- F' = (1 − ε) F + ε (S + I) + (1 − u) L   (what left is replaced by the prior: unknown);
+- S' = (1 − ε) S + (1 − σ(1 − π_rest)) B + m π_rest D;
+- D'_v = (1 − m) [(1 − ε) D_v(c − v) + σ π_v B] + m π_v D, D = Σ_v [(1 − ε) D_v(c − v) +
+  σ π_v B] (m = ``motion_mix``: a moving cell redraws its motion; σ = 1 where the cell has
+  evidence this step, 0 where it is unobserved: there new occupancy is static);
+- estimation as below.
+
+So a cell with no evidence relaxes towards P(O = 1) = 1/2 no faster than e^(−t/τ) (the
+flips, P − 1/2 ← (1 − 2ε)(P − 1/2) a step, and the moving births that may pass through it,
+at most ε(1 − π_rest) a step), an object that moves keeps its learnt motion while
+unobserved, and a cell seen free clears at the rate of its evidence.
+
+**uniform** (today's kernel, kept as the speed reference): every slot moves with its motion,
 
 - prediction   α(o, v) = Σ_o' P(o | o') P(o', v | a),  P(o | o') = [[1 − ε, ε], [ε, 1 − ε]];
   θ wraps around on a full turn, ρ and φ do not: outside the grid the antecedent is the prior
   P(o') / |V|;
 - motion mixing (optional, m = ``motion_mix``) α(o, v) ← (1 − m) α(o, v) + m α(o) / |V|, so a
-  cell's motion can change;
-- estimation   β(o, v) ∝ α(o, v) P(Z | o, c), normalised over (o, v) per cell. Observations
-  enter as log-likelihoods, shifted by their per-cell maximum before exponentiation, so nothing
-  underflows; values are floored at 1e-30 (far above float32 denormals).
+  cell's motion can change.
+
+Both end with the estimation β(o, v) ∝ α(o, v) P(Z | o, c), normalised over (o, v) per cell.
+Observations enter as log-likelihoods, shifted by their per-cell maximum before
+exponentiation, so nothing underflows; values are floored at 1e-30 (far above float32
+denormals). A cell is *unobserved* at a step when both its log-likelihoods are 0 (no sensor
+gave evidence about it: out of view, occluded); it is *seen free* when log P(Z | O = 0) >
+log P(Z | O = 1).
 
 Outputs: P(O_c = 1) = Σ_v β(1, v) and the motion distribution Σ_o β(o, v).
 
@@ -87,6 +115,43 @@ def motion_set(spec: int | np.ndarray | list = 27) -> np.ndarray:
     return a.astype(np.int64)
 
 
+MODELS = ("memory", "uniform")
+
+
+def motion_prior_array(spec, motions: np.ndarray) -> np.ndarray:
+    """The motion prior π over ``motions`` (V, 3) as a (V,) float32 array summing to 1.
+
+    ``spec``: [P(rest), P(moving)], the moving share spread evenly over the V − 1 motions
+    other than (0, 0, 0) (with a single motion π = [1]); or one probability per motion.
+    Probabilities must be finite, ≥ 0, sum to 1, and P(rest) > 0.
+    """
+    a = np.asarray(spec, dtype=float).ravel()
+    V = len(motions)
+    rest = np.flatnonzero((motions == 0).all(axis=1))
+    if a.size == 0 or not np.all(np.isfinite(a)) or np.any(a < 0) or abs(a.sum() - 1) > 1e-6:
+        raise ValueError(f"motion_prior = {spec!r} must be probabilities "
+                         f">= 0 summing to 1: [P(rest), P(moving)] or one per motion ({V})")
+    if a.size == 2 and V != 2:
+        if V == 1:
+            return np.ones(1, np.float32)
+        if len(rest) == 0:
+            raise ValueError("motion_prior = [P(rest), P(moving)] needs the rest motion "
+                             "(0, 0, 0) among the motions")
+        if a[0] <= 0:
+            raise ValueError(f"motion_prior: P(rest) = {a[0]:g} must be > 0 (a static "
+                             f"object must be possible)")
+        pi = np.full(V, a[1] / (V - 1))
+        pi[rest[0]] = a[0]
+        return pi.astype(np.float32)
+    if a.size != V:
+        raise ValueError(f"motion_prior has {a.size} values; give [P(rest), P(moving)] or one "
+                         f"per motion ({V})")
+    if len(rest) and a[rest[0]] <= 0:
+        raise ValueError("motion_prior: P(rest) must be > 0 (a static object must be "
+                         "possible)")
+    return (a / a.sum()).astype(np.float32)
+
+
 def _count_non_finite(*arrays: np.ndarray) -> int:
     """Non-finite values (checked before the in-place step, which must not half-run)."""
     return int(sum(a.size - np.count_nonzero(np.isfinite(a)) for a in arrays))
@@ -135,7 +200,9 @@ class OccupancyFilter:
 
     def __init__(self, grid: Grid, motions: int | np.ndarray = 27, epsilon: float = 0.01,
                  motion_mix: float = 0.01, prior: float = 0.1, marginals: bool = True,
-                 fused_entropy: bool = False, frontier_threshold: float | None = None) -> None:
+                 fused_entropy: bool = False, frontier_threshold: float | None = None,
+                 model: str = "memory", memory_s: float = 30.0, step_s: float = 0.1,
+                 motion_prior: tuple | list | np.ndarray = (0.9, 0.1)) -> None:
         if not isinstance(grid, Grid):
             raise TypeError(f"OccupancyFilter: grid must be an impep.bvm.Grid, got "
                             f"{type(grid).__name__}")
@@ -145,9 +212,30 @@ class OccupancyFilter:
             if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and ok):
                 rng = "]0, 1[" if lo_open else "[0, 1["
                 raise ValueError(f"OccupancyFilter: {name} = {v!r} must be in {rng}")
+        if model not in MODELS:
+            raise ValueError(f"OccupancyFilter: model = {model!r} must be one of "
+                             f"{', '.join(MODELS)}")
+        for name, v in (("memory_s", memory_s), ("step_s", step_s)):
+            if not (isinstance(v, (int, float, np.floating)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"OccupancyFilter: {name} = {v!r} must be a number of "
+                                 f"seconds > 0")
         self.grid = grid
         self.motions = motion_set(motions)
-        self.epsilon = float(epsilon)
+        self.model = model
+        self.memory_s = float(memory_s)
+        self.step_s = float(step_s)
+        self.motion_prior = motion_prior_array(motion_prior, self.motions)
+        rest = np.flatnonzero((self.motions == 0).all(axis=1))
+        if model == "memory" and len(rest) == 0:
+            raise ValueError("OccupancyFilter: the memory model needs the rest motion "
+                             "(0, 0, 0) among the motions")
+        self.rest = int(rest[0]) if len(rest) else -1
+        # memory: P(o | o') flips with ε = (1 − e^(−Δt/τ)) / (2 + 1 − π_rest): the flips
+        # (2ε) and the moving births that leave a cell (at most ε(1 − π_rest)) together
+        # move an unobserved cell towards 1/2 no faster than e^(−t/τ)
+        pr = float(self.motion_prior[self.rest]) if self.rest >= 0 else 1.0
+        self.epsilon = (-math.expm1(-self.step_s / self.memory_s) / (3.0 - pr)
+                        if model == "memory" else float(epsilon))
         self.motion_mix = float(motion_mix)
         self.prior = float(prior)
         n, nt, npf = grid.shape
@@ -177,12 +265,19 @@ class OccupancyFilter:
         self.reset()
 
     @classmethod
-    def from_config(cls, cfg, grid: Grid | None = None) -> "OccupancyFilter":
+    def from_config(cls, cfg, grid: Grid | None = None,
+                    step_s: float | None = None) -> "OccupancyFilter":
         """The filter of an :class:`impep.config.BvmConfig` (the rig file's ``[bvm]``) or of a
-        whole :class:`impep.config.RigConfig`."""
+        whole :class:`impep.config.RigConfig`; ``step_s`` the step period (s; default: the
+        rig's ``runtime.rate_hz`` when given a whole rig, else 0.1 s)."""
+        if step_s is None:
+            rt = getattr(cfg, "runtime", None)
+            step_s = 1.0 / rt.rate_hz if rt is not None else 0.1
         cfg = getattr(cfg, "bvm", cfg)
         return cls(grid if grid is not None else Grid.from_config(cfg), motions=cfg.motions,
-                   epsilon=cfg.epsilon, motion_mix=cfg.motion_mix, prior=cfg.prior_occupancy)
+                   epsilon=cfg.epsilon, motion_mix=cfg.motion_mix, prior=cfg.prior_occupancy,
+                   model=cfg.model, memory_s=cfg.memory, step_s=step_s,
+                   motion_prior=cfg.motion_prior)
 
     # ---------------------------------------------------------------------------- state
     @property
@@ -214,9 +309,26 @@ class OccupancyFilter:
         set with |di| > 1) needed it, the per-thread edge rows."""
         return sum(a.nbytes for a in (self._data, self._spare, self._edge) if a is not None)
 
+    @property
+    def prior_joint(self) -> np.ndarray:
+        """P(o, v) of a cell with no history, (2, V) float32: P(o) / |V| in the uniform
+        model; in the memory model P(free) and P(O = 1) both at rest (the floor elsewhere):
+        the unknown holds no motion, which would otherwise stream through every unobserved
+        cell (and out of a remembered object, replaced by the mostly free prior)."""
+        V = self.n_motions
+        if self.model == "uniform":
+            return (np.array([1 - self.prior, self.prior], np.float32)[:, None]
+                    * np.full(V, 1.0 / V, np.float32)).astype(np.float32)
+        pv = np.full((2, V), FLOOR, np.float32)
+        pv[0, self.rest] = 1.0 - self.prior
+        pv[1, self.rest] = self.prior
+        return pv
+
     def reset(self) -> None:
-        """Every cell back to the prior P(o) / |V|; the egomotion remainder cleared."""
-        _kernels().fill_prior(self._data, self.prior)
+        """Every cell back to the prior (:attr:`prior_joint`); the egomotion remainder
+        cleared."""
+        self._pv = self.prior_joint
+        _kernels().fill_prior(self._data, self._pv)
         self._rot = 0
         self._stale()
         self._remainder = [0.0, 0.0]
@@ -268,7 +380,9 @@ class OccupancyFilter:
                 thr = float(self.frontier_threshold) if stats == 3 else 0.5
                 _, runs = k.bof_step_inplace(self._data, self._edge, *args, stats, self._ent,
                                              self._occ, thr, self._front, self._front_f[0],
-                                             self._front_f[1], self._front_f[2:])
+                                             self._front_f[1], self._front_f[2:],
+                                             self.model == "memory", self._pv[1],
+                                             self.motion_prior, self.rest)
             if stats == 3 and runs > FRONTIER_SWITCH * self.grid.n * self.grid.n_theta:
                 self._whole_entropy_until = self.steps + 1 + RECHECK_STEPS
             self._fresh_occ = stats >= 1
@@ -276,7 +390,11 @@ class OccupancyFilter:
             self._fresh_front = thr if stats == 3 else None
         else:
             spare = self._spare_buffer()
-            k.bof_step(self._data, spare, *args)
+            if self.model == "memory":
+                k.bof_step_memory(self._data, spare, *args, self._pv[1], self.motion_prior,
+                                  self.rest)
+            else:
+                k.bof_step(self._data, spare, *args)
             self._data, self._spare = spare, self._data
             self._stale()
         self.steps += 1
@@ -384,7 +502,7 @@ class OccupancyFilter:
             si = 0
         if si or sj:
             spare = self._spare_buffer()
-            _kernels().shift_state(self._data, spare, si, sj, self.prior, g.wraps_theta)
+            _kernels().shift_state(self._data, spare, si, sj, self._pv, g.wraps_theta)
             self._data, self._spare = spare, self._data
         return cells[0], cells[1]
 
@@ -392,7 +510,7 @@ class OccupancyFilter:
         """Put the buffer's rows back in grid order (rot = 0)."""
         if self._rot:
             spare = self._spare_buffer()
-            _kernels().shift_state(self._data, spare, -self._rot, 0, self.prior, True)
+            _kernels().shift_state(self._data, spare, -self._rot, 0, self._pv, True)
             self._data, self._spare = spare, self._data
             self._rot = 0
 
@@ -403,4 +521,5 @@ class OccupancyFilter:
 
     def __repr__(self) -> str:
         return (f"OccupancyFilter({self.grid!r}, motions={self.n_motions}, "
-                f"epsilon={self.epsilon:g}, motion_mix={self.motion_mix:g}, prior={self.prior:g})")
+                f"model={self.model!r}, epsilon={self.epsilon:g}, "
+                f"motion_mix={self.motion_mix:g}, prior={self.prior:g})")

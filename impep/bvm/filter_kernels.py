@@ -381,9 +381,230 @@ def _touch(row):
     return t
 
 
+# --------------------------------------------------------------------------------------------
+# The memory model: free space and static occupancy stay in their cell, only moving occupancy
+# is carried by its motion (after Rummelhard, Nègre and Laugier, "Conditional Monte Carlo
+# Dense Occupancy Tracker", ITSC 2015). Slot (0, rest) holds P(free), (1, rest) P(static),
+# (1, v ≠ rest) P(moving with v); the slots (0, v ≠ rest) hold the floor. The equations are
+# in :mod:`impep.bvm.filter`.
+
+@njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
+def _memory_factors(ll0, ll1, g, F, S, IN, OUT, K, Q, e, prior1, pr, mix, N, nP, mant):
+    """The memory model's update for grid row g, from the row's old free and static masses
+    ``F``, ``S`` (overwritten with the new ones), the moving mass arriving ``IN`` and leaving
+    ``OUT`` (all N·nP): ``K``, ``Q`` get the factors of the moving slots, new = old·K + π_v·Q.
+    New occupancy draws its motion from π where there is evidence, and is static where there
+    is none (nothing was seen moving there). Non-finite observations count as no evidence;
+    returns how many there were."""
+    M = N * nP
+    nbad = 0
+    for k in range(N):
+        r0 = ll0[k, g]
+        r1 = ll1[k, g]
+        d = K[k * nP:(k + 1) * nP]
+        for j in range(nP):
+            x = r1[j] - r0[j]
+            ok = abs(x) < _INF
+            nbad += 0 if ok else 1
+            d[j] = x if ok else np.float32(0.0)
+    for f in range(M):
+        Q[f] = -abs(K[f])
+    exp_neg_run(Q, mant)
+    one = np.float32(1.0)
+    ke = one - e
+    kp = one - prior1
+    kr = one - pr
+    km = one - mix
+    zero = np.float32(0.0)
+    for f in range(M):
+        x = Q[f]
+        pos = K[f] > 0
+        ob = one if K[f] != 0 else zero         # evidence here: new occupancy may move
+        l0 = x if pos else one
+        l1 = one if pos else x
+        fr = F[f]
+        st = S[f]
+        inn = IN[f]
+        ou = OUT[f]
+        born = e * fr + prior1 * ou            # new occupancy here, before its motion is drawn
+        a0 = ke * fr + e * (st + inn) + kp * ou
+        bm = kr * born * ob                    # of which moving
+        dyn = ke * inn + bm
+        ast = ke * st + born - bm
+        inv = one / (l0 * a0 + l1 * (ast + dyn))
+        F[f] = l0 * a0 * inv
+        S[f] = l1 * (ast + mix * pr * dyn) * inv
+        K[f] = km * ke * l1 * inv
+        Q[f] = l1 * (km * born * ob + mix * dyn) * inv
+    return nbad
+
+
+@njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
+def _shift_run(src, d, dk, dj, rowok, pv, N, nP):
+    """d (N·nP) = the run ``src`` (N·nP) moved by dk distance and dj elevation cells, ``pv``
+    where the antecedent lies outside the grid (or the whole run when ``rowok`` is False)."""
+    M = N * nP
+    klo = max(0, dk)
+    khi = min(N, N + dk)
+    if not rowok or khi <= klo:
+        for f in range(M):
+            d[f] = pv
+        return
+    off = dk * nP + dj
+    lo = max(klo * nP, off)
+    hi = min(khi * nP, M + off)
+    s = src[lo - off:hi - off]
+    t = d[lo:hi]
+    for f in range(hi - lo):
+        t[f] = s[f]
+    for f in range(0, lo):
+        d[f] = pv
+    for f in range(hi, M):
+        d[f] = pv
+    if dj != 0:
+        j0 = max(0, dj)
+        j1 = min(nP, nP + dj)
+        for k in range(klo, khi):
+            for j in range(0, j0):
+                d[k * nP + j] = pv
+            for j in range(j1, nP):
+                d[k * nP + j] = pv
+
+
+@njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
+def _memory_finish(out, rest, pim, K, Q, fl, M):
+    """The moving slots from their predictions and the factors; the free slots v ≠ rest to
+    the floor; the rest slots floored."""
+    V = out.shape[0]
+    for v in range(V):
+        d0 = out[v, 0]
+        d1 = out[v, 1]
+        if v == rest:
+            for f in range(M):
+                d0[f] = max(d0[f], fl)
+            for f in range(M):
+                d1[f] = max(d1[f], fl)
+            continue
+        p = pim[v]
+        for f in range(M):
+            d1[f] = max(d1[f] * K[f] + p * Q[f], fl)
+        for f in range(M):
+            d0[f] = fl
+
+
+@njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
+def _bof_row_memory(g, prev, save, tmp, nxt, okp, okn, out, IN, OUT, K, Q, ll0, ll1, mot, e,
+                    pri1, pim, rest, prior1, mix, fl, N, nP, stats, ent, occ, mant):
+    """Row i of the in-place step in the memory model, written over ``out`` (row i,
+    (V, 2, N·nP)); ``prev``, ``save``, ``tmp``, ``nxt`` as in :func:`_bof_row` (only the
+    moving slots travel, so only their occupied halves are saved). ``pri1`` (V): the prior
+    moving mass P(O = 1)·π_v entering from outside the grid; ``pim`` (V): π_v. Leaves
+    P(O = 1) of the row in ``Q`` when ``stats`` ≥ 1 (the caller's S1)."""
+    V = out.shape[0]
+    M = N * nP
+    for f in range(M):
+        IN[f] = 0.0
+        OUT[f] = 0.0
+    for v in range(V):
+        if v == rest:
+            continue
+        dk = mot[v, 0]
+        di = mot[v, 1]
+        dj = mot[v, 2]
+        old = out[v, 1]
+        for f in range(M):
+            OUT[f] += old[f]
+        if di == 1:
+            save[v, 1] = old            # old row i, slice v: the antecedent of row i + 1
+            src = prev[v, 1]
+            rowok = okp
+        elif di == 0:
+            tmp[1] = old
+            src = tmp[1]
+            rowok = True
+        else:
+            src = nxt[v, 1]
+            rowok = okn
+        d1 = out[v, 1]
+        _shift_run(src, d1, dk, dj, rowok, pri1[v], N, nP)
+        for f in range(M):
+            IN[f] += d1[f]
+    nbad = _memory_factors(ll0, ll1, g, out[rest, 0], out[rest, 1], IN, OUT, K, Q, e, prior1,
+                           pim[rest], mix, N, nP, mant)
+    _memory_finish(out, rest, pim, K, Q, fl, M)
+    if stats > 0:
+        for f in range(M):
+            Q[f] = 0.0
+        for v in range(V):
+            d1 = out[v, 1]
+            for f in range(M):
+                Q[f] += d1[f]
+        for k in range(N):
+            for j in range(nP):
+                occ[k, g, j] = Q[k * nP + j]
+    if stats > 1:
+        for f in range(M):
+            K[f] = 0.0
+        for v in range(V):
+            neg_plogp_add(out[v, 0], K, mant)
+            neg_plogp_add(out[v, 1], K, mant)
+        for k in range(N):
+            for j in range(nP):
+                ent[k, g, j] = K[k * nP + j]
+    return nbad
+
+
+@njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
+def bof_step_memory(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot, pri1, pim,
+                    rest):
+    """The memory model's step, ``src4`` → ``dst4`` (double-buffered: any motion set; the
+    reference of :func:`bof_step_inplace` with ``memory``). Returns the number of non-finite
+    log-likelihoods met (treated as no evidence)."""
+    nT, V, _, N, nP = src4.shape
+    M = N * nP
+    src = src4.reshape(nT, V, 2, M)
+    dst = dst4.reshape(nT, V, 2, M)
+    e = np.float32(eps)
+    fl = np.float32(floor)
+    bad = np.zeros(nT, np.int64)
+    for i in prange(nT):
+        IN = np.zeros(M, np.float32)
+        OUT = np.zeros(M, np.float32)
+        K = np.empty(M, np.float32)
+        Q = np.empty(M, np.float32)
+        mant = np.empty(M, np.int32)
+        out = dst[i]
+        for v in range(V):
+            if v == rest:
+                out[v, 0] = src[i, v, 0]
+                out[v, 1] = src[i, v, 1]
+                continue
+            ii = np.int64(i)
+            ai = ii - mot[v, 1]
+            rowok = True
+            if ai < 0 or ai >= nT:
+                if wrap:
+                    ai = ai % nT
+                else:
+                    rowok = False
+                    ai = ii
+            own = src[i, v, 1]
+            for f in range(M):
+                OUT[f] += own[f]
+            d1 = out[v, 1]
+            _shift_run(src[ai, v, 1], d1, mot[v, 0], mot[v, 2], rowok, pri1[v], N, nP)
+            for f in range(M):
+                IN[f] += d1[f]
+        g = (i - rot) % nT
+        bad[i] = _memory_factors(ll0, ll1, g, out[rest, 0], out[rest, 1], IN, OUT, K, Q, e,
+                                 np.float32(prior1), pim[rest], np.float32(mix), N, nP, mant)
+        _memory_finish(out, rest, pim, K, Q, fl, M)
+    return bad.sum()
+
+
 @njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
 def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot, stats, ent,
-                     occ, thr, frontier, grad, free, part):
+                     occ, thr, frontier, grad, free, part, memory, pri1, pim, rest):
     """The step of :func:`bof_step` done in place (motions with |di| <= 1 only); with
     ``stats`` = 1 it also writes each cell's P(O = 1) into ``occ``, with ``stats`` = 2 its
     joint entropy (nats) into ``ent`` too ((N, nT, nP), grid order; see :func:`_bof_row`);
@@ -392,6 +613,11 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, 
     scratch; see :func:`_frontier_row`), the entropy summed only where those read it.
     Returns (non-finite observations, and NaN state values should there ever be any (the
     read-ahead sums them), distance runs summed for the frontier terms).
+
+    ``memory`` True: the memory model (:func:`_bof_row_memory`; ``pri1`` (V) the prior moving
+    mass entering from outside the grid, ``pim`` (V) the motion prior π, ``rest`` the index
+    of the motion (0, 0, 0)); False: the uniform model of :func:`bof_step` (``pri1``, ``pim``,
+    ``rest`` unused), the kernel the memory model is benchmarked against.
 
     The rows are split into ``edge6.shape[0]`` chunks, one per thread; each thread keeps the
     old slices it still needs in a small scratch (in cache, see :func:`_bof_row`), and the old
@@ -412,6 +638,8 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, 
     keep = np.float32(1.0 - mix)
     share = np.float32(mix / V)
     fl = np.float32(floor)
+    p1f = np.float32(prior1)
+    mixf = np.float32(mix)
     for c in prange(nch):
         a = c * nT // nch
         b = (c + 1) * nT // nch
@@ -444,9 +672,15 @@ def bof_step_inplace(buf4, edge6, ll0, ll1, mot, eps, mix, prior1, wrap, floor, 
                 # the sum is used (a NaN state value would count) so the reads are kept
                 t = _touch(buf[i + 1].reshape(V * 2 * M))
                 nbad += 1 if t != t else 0
-            nbad += _bof_row(i, g, prev, save, tmp, nxt, okp, okn, buf[i], A0, A1,
-                             S0, S1, ll0, ll1, mot, e, pa0, pa1, keep, share, fl, N, nP,
-                             1 if stats == 3 else stats, ent, occ, mant)
+            st = 1 if stats == 3 else stats
+            if memory:
+                nbad += _bof_row_memory(g, prev, save, tmp, nxt, okp, okn, buf[i], A0, A1, S0,
+                                        S1, ll0, ll1, mot, e, pri1, pim, rest, p1f, mixf, fl,
+                                        N, nP, st, ent, occ, mant)
+            else:
+                nbad += _bof_row(i, g, prev, save, tmp, nxt, okp, okn, buf[i], A0, A1,
+                                 S0, S1, ll0, ll1, mot, e, pa0, pa1, keep, share, fl, N, nP,
+                                 st, ent, occ, mant)
             if stats == 3:
                 # the previous row's new values are in cache if this thread made them
                 dt_mode = 0 if not okp else (1 if i > a else 2)
@@ -493,12 +727,10 @@ def _frontier_chunk_starts(buf, nch, wrap, rot, frontier, grad, part):
 
 
 @njit(error_model="numpy", parallel=True, cache=True, nogil=True)
-def shift_state(src, dst, si, sj, prior1, wrap):
+def shift_state(src, dst, si, sj, pv, wrap):
     """``dst`` = ``src`` moved by (si, sj) whole cells in (θ, φ); cells coming from outside
-    the grid get the prior P(o) / V."""
+    the grid get the prior ``pv`` (2, V) (P(o, v) of a cell with no history)."""
     nT, V, _, N, nP = src.shape
-    p1v = np.float32(prior1 / V)
-    p0v = np.float32((1.0 - prior1) / V)
     for i in prange(nT):
         ai = i - si
         ok = True
@@ -508,31 +740,29 @@ def shift_state(src, dst, si, sj, prior1, wrap):
             ok = False
         for v in range(V):
             for o in range(2):
-                pv = p1v if o == 1 else p0v
+                p = pv[o, v]
                 for k in range(N):
                     d = dst[i, v, o, k]
                     if ok:
                         s = src[ai, v, o, k]
                         for j in range(nP):
                             aj = j - sj
-                            d[j] = s[aj] if (aj >= 0 and aj < nP) else pv
+                            d[j] = s[aj] if (aj >= 0 and aj < nP) else p
                     else:
                         for j in range(nP):
-                            d[j] = pv
+                            d[j] = p
 
 
 @njit(error_model="numpy", parallel=True, cache=True, nogil=True)
-def fill_prior(dst, prior1):
-    """Every cell to the prior joint P(o) / V."""
+def fill_prior(dst, pv):
+    """Every cell to the prior joint ``pv`` (2, V)."""
     nT, V, _, N, nP = dst.shape
-    p1v = np.float32(prior1 / V)
-    p0v = np.float32((1.0 - prior1) / V)
     for i in prange(nT):
         for v in range(V):
             for k in range(N):
                 for j in range(nP):
-                    dst[i, v, 0, k, j] = p0v
-                    dst[i, v, 1, k, j] = p1v
+                    dst[i, v, 0, k, j] = pv[0, v]
+                    dst[i, v, 1, k, j] = pv[1, v]
 
 
 @njit(error_model="numpy", parallel=True, fastmath=_FAST, cache=True, nogil=True)
