@@ -10,6 +10,13 @@ array; the in-place filter step touches one state-sized buffer only (the copy to
 on a machine whose last-level cache holds much of it the step can come in under the floor.
 
     python benchmarks/bench_bvm.py [--quick]
+    python benchmarks/bench_bvm.py --memory [--quick] [--no-scenes]   the working memory
+
+``--memory`` prints a table of its own: a static object seen 3 s then unobserved 1, 10 and
+30 s, a cell seen free after occupied, an object moving one azimuth cell per step unobserved
+for a step (the vision model's own ray likelihoods as evidence, the seed's grid), the step's
+speed and memory paired against today's uniform-motion kernel in the same run, and the Fig. 16
+(two_speakers, 30 s) and crossing scenes through ``impep-run --fake --speed max``.
 """
 
 from __future__ import annotations
@@ -187,11 +194,265 @@ def peak_memory(fn) -> int:
 
 
 # ------------------------------------------------------------------------------------------
+# --memory: the working memory's goals (the memory model against today's uniform model)
+
+REPORT = 0.75          # the rig's bvm.threshold
+
+
+class RayScene:
+    """Vision evidence on a grid from the vision model's own ray likelihoods
+    (:meth:`VisionModel.ray_likelihoods`, σ = 0.3 cells): columns of an object see its
+    surface at distance cell ``k`` (z = k + 0.5), the other columns in view see nothing within
+    the grid (free along the whole ray), columns out of view give no evidence (0)."""
+
+    def __init__(self, grid: Grid, view_half_deg=(25.0, 19.0)) -> None:
+        self.g = grid
+        vm = VisionModel(grid)
+        self.free = [np.log(x).astype(np.float32) for x in vm.ray_likelihoods(None, 0.3)]
+        self.surface = {k: [np.log(x).astype(np.float32) for x in
+                            vm.ray_likelihoods(k + 0.5, 0.3)] for k in range(grid.n)}
+        self.view = (np.abs(grid.theta_centres())[:, None] <= view_half_deg[0] * DEG) & \
+            (np.abs(grid.phi_centres())[None, :] <= view_half_deg[1] * DEG)
+
+    def evidence(self, objects=(), in_view=True):
+        """(ll1, ll0): ``objects`` are (k, i0, i1, j0, j1) boxes of columns with a surface at
+        distance cell k; with ``in_view`` False no evidence at all."""
+        g = self.g
+        l1 = np.zeros(g.shape, np.float32)
+        l0 = np.zeros(g.shape, np.float32)
+        if not in_view:
+            return l1, l0
+        l1[:, self.view] = self.free[0][:, None]
+        l0[:, self.view] = self.free[1][:, None]
+        for k, i0, i1, j0, j1 in objects:
+            l1[:, i0:i1, j0:j1] = self.surface[k][0][:, None, None]
+            l0[:, i0:i1, j0:j1] = self.surface[k][1][:, None, None]
+        return l1, l0
+
+
+def memory_goals(grid: Grid, rate_hz: float = 10.0, **kw) -> dict:
+    """The working-memory measurements on ``grid`` for one filter set-up (``kw`` to
+    :class:`OccupancyFilter`): static object seen 3 s then unobserved, a cell seen free
+    after occupied, an object moving one azimuth cell per step unobserved for one step."""
+    dt = 1.0 / rate_hz
+    scene = RayScene(grid)
+    i0 = grid.n_theta // 2 - 5
+    j0 = grid.n_phi // 2 - 5
+    box = (5, i0, i0 + 10, j0, j0 + 10)
+    out = {}
+    f = OccupancyFilter(grid, step_s=dt, **kw)
+    seen = scene.evidence([box])
+    for _ in range(int(round(3.0 / dt))):
+        f.step(*seen)
+    cells = (slice(5, 6), slice(i0, i0 + 10), slice(j0, j0 + 10))
+    out["p_seen"] = float(f.occupancy()[cells].mean())
+    trace = {}
+    for s in range(1, int(round(30.0 / dt)) + 1):
+        f.step()
+        if s in (int(round(1 / dt)), int(round(10 / dt)), int(round(30 / dt))):
+            trace[round(s * dt)] = float(f.occupancy()[cells].mean())
+    out["p_unseen"] = trace
+    # an effective time constant from P − 1/2 after 10 s
+    a0, a10 = out["p_seen"] - 0.5, trace[10] - 0.5
+    # (0 when it fell through ½: it did not relax towards ½, it forgot)
+    out["tau_s"] = 10.0 / math.log(a0 / a10) if 0 < a10 < a0 else (math.inf if a10 > 0 else 0.0)
+    # clearing: the same object, then its columns seen free
+    f.reset()
+    for _ in range(int(round(3.0 / dt))):
+        f.step(*seen)
+    free = scene.evidence([])
+    p = []
+    for _ in range(8):
+        f.step(*free)
+        p.append(float(f.occupancy()[cells].max()))
+    out["clear_steps"] = next((s + 1 for s, x in enumerate(p) if x < 0.25), None)
+    out["clear_trace"] = p
+    # moving: a 3-cell-wide object, one azimuth cell per step, then one step unobserved
+    f.reset()
+    k, w, j = 5, 3, (j0, j0 + 5)
+    i = i0
+    for _ in range(15):
+        f.step(*scene.evidence([(k, i, i + w, j[0], j[1])]))
+        i += 1
+    prof_seen = f.occupancy()[k, :, j[0]:j[1]].mean(axis=1)
+    f.step()
+    prof = f.occupancy()[k, :, j[0]:j[1]].mean(axis=1)
+    th = np.arange(grid.n_theta)
+
+    def centre(pr):
+        sel = pr > 0.5 * pr.max()
+        return float((pr[sel] * th[sel]).sum() / pr[sel].sum())
+    out["move_shift_cells"] = centre(prof) - centre(prof_seen)
+    out["move_peak"] = int(np.argmax(prof)) - int(np.argmax(prof_seen))
+    out["move_p_ahead"] = float(prof[i - 1 + 1])      # the cell the object's front enters
+    return out
+
+
+def memory_main(args) -> None:
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    rows = []
+    seed_grid = Grid(10, 1.0, 2.5, 1 * DEG, 2 * DEG)
+    mem = memory_goals(seed_grid)
+    uni = memory_goals(seed_grid, model="uniform")
+    tau = OccupancyFilter(seed_grid).memory_s
+
+    def yes(ok):
+        return "meets" if ok else "misses"
+
+    p10m, p30m = mem["p_unseen"][10], mem["p_unseen"][30]
+    rows.append(("static object seen 3 s (P(O=1) of its cells)", "> 0.75",
+                 f"{mem['p_seen']:.3f}", f"{uni['p_seen']:.3f}", "", ""))
+    rows.append(("  then unobserved 1 s", "", f"{mem['p_unseen'][1]:.3f}",
+                 f"{uni['p_unseen'][1]:.3f}", "", ""))
+    rows.append(("  then unobserved 10 s", "> 0.75", f"{p10m:.3f}",
+                 f"{uni['p_unseen'][10]:.3f}", yes(p10m > 0.75), ""))
+    rows.append(("  then unobserved 30 s", "> 0.5", f"{p30m:.3f}",
+                 f"{uni['p_unseen'][30]:.3f}", yes(p30m > 0.5), ""))
+    rows.append(("  decay time constant of P − 1/2 over 10 s", f"≥ {tau:g} s (memory_s)",
+                 f"{mem['tau_s']:.1f} s", f"{uni['tau_s']:.2f} s", yes(mem["tau_s"] >= tau),
+                 "P − 1/2 = a·e^(−t/τ) fitted from 0 and 10 s"))
+    rows.append(("cell seen free after occupied: steps to P(O=1) < 0.25", "≤ 5",
+                 str(mem["clear_steps"]), str(uni["clear_steps"]),
+                 yes(mem["clear_steps"] is not None and mem["clear_steps"] <= 5),
+                 "max over the object's cells after each step: "
+                 + ", ".join(f"{x:.3f}" for x in mem["clear_trace"][:5])))
+    rows.append(("moving 1 azimuth cell/step, unobserved 1 step: peak moves (cells)", "1",
+                 f"{mem['move_peak']:+d} (centre {mem['move_shift_cells']:+.2f})",
+                 f"{uni['move_peak']:+d} (centre {uni['move_shift_cells']:+.2f})",
+                 yes(mem["move_peak"] == 1), f"P(O=1) at the cell the front enters "
+                 f"{mem['move_p_ahead']:.2f} (uniform {uni['move_p_ahead']:.2f})"))
+
+    # speed, paired: the new step against today's kernel, alternating in this run
+    reps = 5 if args.quick else 15
+    rng = np.random.default_rng(0)
+    l1 = rng.normal(0, 1, seed_grid.shape).astype(np.float32)
+    l0 = np.zeros(seed_grid.shape, np.float32)
+    fm = OccupancyFilter(seed_grid)
+    fu = OccupancyFilter(seed_grid, model="uniform")
+    fm.step(l1, l0)
+    fu.step(l1, l0)
+    tm, tu = [], []
+    for _ in range(reps):
+        for f, ts in ((fm, tm), (fu, tu)):
+            t = time.perf_counter()
+            f.step(l1, l0)
+            ts.append(time.perf_counter() - t)
+    sb = seed_grid.memory_bytes(27)["state"]
+    peak_m = peak_memory(lambda: (fm.step(l1, l0), fm.occupancy()))
+    peak_u = peak_memory(lambda: (fu.step(l1, l0), fu.occupancy()))
+    ratio = min(tm) / min(tu)
+    rows.append((f"filter step {seed_grid.size:,} cells × 27 (best of {reps}, paired)",
+                 "≤ 1.25× today's", f"{min(tm) * 1e3:.2f} ms", f"{min(tu) * 1e3:.2f} ms",
+                 yes(ratio <= 1.25), f"{ratio:.2f}× (medians {np.median(tm) * 1e3:.2f} vs "
+                 f"{np.median(tu) * 1e3:.2f} ms)"))
+    mm = (fm.nbytes + peak_m) / sb
+    rows.append(("  memory (state, edge rows, peak during a step)", "≤ 2.5× state",
+                 f"{(fm.nbytes + peak_m) / MB:.0f} MB = {mm:.2f}×",
+                 f"{(fu.nbytes + peak_u) / MB:.0f} MB = {(fu.nbytes + peak_u) / sb:.2f}×",
+                 yes(mm <= 2.5), ""))
+    fm = fu = None
+    gc.collect()
+
+    # the simulated scenes through impep-run (as fast as it can; the same loop as real time)
+    if not args.no_scenes:
+        from impep.fakes.sim.world import load_scenario
+        for name, dur in (("two_speakers", 30.0), ("crossing", 12.0)):
+            with tempfile.TemporaryDirectory() as tmp:
+                cmd = [sys.executable, "-m", "impep.cli.run", "--fake", "--scenario", name,
+                       "--duration", str(dur), "--out", tmp, "--speed", "max",
+                       "--snapshot-every", "5"]
+                r = subprocess.run(cmd, capture_output=True, text=True)
+                if r.returncode != 0:
+                    rows.append((f"{name}: impep-run failed", "", r.stderr.strip()[-200:],
+                                 "", "misses", ""))
+                    continue
+                import json
+                s = json.loads((Path(tmp) / "summary.json").read_text())
+                pictures = (Path(tmp) / "map_final.png").exists(), \
+                    (Path(tmp) / "map_strip.png").exists()
+            sc = load_scenario(name)
+            rows.extend(scene_rows(name, dur, sc, s, pictures, yes))
+    head = ("goal", "target", "memory model", "uniform model (today)", "", "note")
+    print("| " + " | ".join(head) + " |")
+    print("|" + "|".join("---" for _ in head) + "|")
+    for r_ in rows:
+        print("| " + " | ".join(str(x) for x in r_) + " |")
+
+
+def scene_truth(sc, obj):
+    """(azimuth deg, near-surface distance m) of a scenario object seen from the map's
+    origin (the eyes' midpoint, 0.1 m above the tilt axis, head at rest)."""
+    from impep.config import RigConfig
+    eye = np.array(RigConfig().head.tilt_axis_to_eyes, float)
+    p = obj.position - eye
+    return math.degrees(math.atan2(p[0], p[2])), float(np.linalg.norm(p)) - 0.5 * obj.size[0]
+
+
+def scene_rows(name, dur, sc, s, pictures, yes):
+    """The goal rows of one scene's summary ``s``."""
+    rows = []
+    objs = s["objects"]
+    listing = "; ".join(f"#{o['id']} az {o['azimuth_deg']:+.1f}° {o['distance_m']:.2f} m "
+                        f"({o['cells']} cells, looks {o['looks']}, heard "
+                        f"{o['heard_nats']:.0f} nats"
+                        + (f", v {o['speed_m_s']:.2f} m/s" if o["velocity_m_s"] else "") + ")"
+                        for o in objs)
+    if name == "two_speakers":
+        ok_all = True
+        notes = []
+        for label in ("objects", "objects_now"):
+            lst = s[label]
+            matched = 0
+            for n in ("speaker_right", "speaker_left"):
+                az, near = scene_truth(sc, sc_object(sc, n))
+                hit = [o for o in lst if abs(o["azimuth_deg"] - az) <= 5.0
+                       and abs(o["distance_m"] - near) <= 0.25]
+                matched += len(hit) == 1
+                notes.append(f"{label} {n} (az {az:+.1f}°, near {near:.2f} m): {len(hit)}")
+            ok = matched == 2 and len(lst) == 2
+            ok_all &= ok
+        rows.append((f"{name} {dur:g} s: objects = exactly the two speakers, each within 5° "
+                     f"and 0.25 m of its near surface, in objects and objects_now",
+                     "2 and 2", f"{len(s['objects'])} and {len(s['objects_now'])}", "",
+                     yes(ok_all), "; ".join(notes) + f". objects: {listing}"))
+        rows.append((f"{name}: map_final.png, map_strip.png written", "both",
+                     f"{pictures[0]}, {pictures[1]}", "", yes(all(pictures)),
+                     f"{s['steps']} steps, {s['filter_steps']} map updates"))
+    else:
+        mover = next(o for o in sc.objects if np.any(np.asarray(o.velocity) != 0))
+        v_true = float(np.linalg.norm(mover.velocity))
+        moving = [o for o in objs if o["velocity_m_s"]]
+        ok = len(objs) == 1 and len(moving) == 1 and \
+            abs(moving[0]["speed_m_s"] - v_true) <= 0.3 * v_true
+        rows.append((f"{name} {dur:g} s: the mover reported once, speed within 30 %",
+                     f"1 object, {v_true:.2f} m/s ± 30 %",
+                     f"{len(objs)} objects, " + (f"{moving[0]['speed_m_s']:.2f} m/s"
+                                                  if moving else "no velocity"),
+                     "", yes(ok), f"objects: {listing}"))
+    return rows
+
+
+def sc_object(sc, name):
+    return next(o for o in sc.objects if o.name == name)
+
+
+# ------------------------------------------------------------------------------------------
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions, no 0.5° N=40")
+    ap.add_argument("--memory", action="store_true",
+                    help="the working memory's goals: the memory model against today's "
+                         "uniform one, and the simulated scenes through impep-run")
+    ap.add_argument("--no-scenes", action="store_true", help="with --memory: skip the scenes")
     args = ap.parse_args()
+    if args.memory:
+        memory_main(args)
+        return
     reps = 4 if args.quick else 15
     rows = []
 

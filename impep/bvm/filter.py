@@ -14,13 +14,14 @@ the free slots of the other motions hold the floor; a cell with no history is F 
 S = u (the unknown holds no motion). With ε = (1 − e^(−Δt/τ))/(3 − π_rest) (τ =
 ``memory_s``, Δt = ``step_s``), the motion prior π (``motion_prior``), the prior occupancy u,
 the moving mass arriving I = Σ_v D_v(c − v) (none from outside the grid) and leaving
-L = Σ_v D_v(c), and the newly occupied mass B = ε F + u L:
+L = Σ_v D_v(c), the newly occupied mass B = ε F + u L, and σ = 1 where the cell has evidence
+this step, 0 where it is unobserved:
 
-- F' = (1 − ε) F + ε (S + I) + (1 − u) L   (what left is replaced by the prior: unknown);
+- F' = (1 − ε) F + ε (S + I) + (1 − u) L   (what left is unknown again: the prior);
 - S' = (1 − ε) S + (1 − σ(1 − π_rest)) B + m π_rest D;
-- D'_v = (1 − m) [(1 − ε) D_v(c − v) + σ π_v B] + m π_v D, D = Σ_v [(1 − ε) D_v(c − v) +
-  σ π_v B] (m = ``motion_mix``: a moving cell redraws its motion; σ = 1 where the cell has
-  evidence this step, 0 where it is unobserved: there new occupancy is static);
+- D'_v = (1 − m) [(1 − ε) D_v(c − v) + σ π_v B] + m π_v D, D = (1 − ε) I + σ(1 − π_rest) B
+  (m = ``motion_mix``: a moving cell redraws its motion; new occupancy of an unobserved cell
+  is static);
 - estimation as below.
 
 So a cell with no evidence relaxes towards P(O = 1) = 1/2 no faster than e^(−t/τ) (the

@@ -54,42 +54,113 @@ def load_snapshot(path: Path) -> tuple[dict, np.ndarray]:
         return head, z["occupancy"].astype(np.float32)
 
 
+def _neck_points(occ: np.ndarray, grid, threshold: float, pan: float, tilt: float):
+    """(points (m, {PT}), P(O = 1)) of the cells above ``threshold``."""
+    mask = occ > threshold
+    pts = grid.to_cartesian()[mask] @ head_rotation(pan, tilt).T
+    return pts, occ[mask]
+
+
+_VIEWS = ((0, 1, "X (left)", "Y (up)", "frontal view"),
+          (0, 2, "X (left)", "Z (forward)", "top view"))
+
+
+def _draw_view(ax, view, pts, p, grid, threshold, gaze, objects=(), labels=True) -> None:
+    """One view (frontal or top) of the cells ``pts`` (opacity growing with P(O = 1)), the
+    gaze arrow and each object's id at its centre."""
+    a, b, la, lb, name = view
+    lim = grid.rho_max * 1.05
+    if len(p):
+        alpha = np.clip((p - threshold) / max(1 - threshold, 1e-6), 0.15, 1.0)
+        ax.scatter(-pts[:, a], pts[:, b], s=4, c=p, cmap="viridis", vmin=threshold,
+                   vmax=1.0, alpha=alpha, linewidths=0)
+    ax.annotate("", xy=(-gaze[a], gaze[b]), xytext=(0, 0),
+                arrowprops=dict(arrowstyle="->", color="tab:blue", lw=2))
+    ax.plot([0], [0], "k^", ms=8)
+    for o in objects:
+        az, el = math.radians(o["azimuth_deg"]), math.radians(o["elevation_deg"])
+        d = o["distance_m"]
+        c = d * np.array([math.sin(az) * math.cos(el), math.sin(el), math.cos(az) * math.cos(el)])
+        ax.annotate(f"#{o['id']}" if "id" in o else "", xy=(-c[a], c[b]), color="tab:red",
+                    fontsize=9, ha="center", va="bottom", xytext=(0, 6),
+                    textcoords="offset points")
+        ax.plot([-c[a]], [c[b]], "+", color="tab:red", ms=8)
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim if b == 1 else -0.2, lim)
+    ax.set_aspect("equal")
+    if labels:
+        ax.set_xlabel(f"{la} (m, drawn mirrored: the head's left on the left)")
+        ax.set_ylabel(f"{lb} (m)")
+    ax.set_title(name)
+    ax.grid(alpha=0.3)
+
+
 def save_picture(path: Path, occ: np.ndarray, grid, threshold: float, pan: float,
-                 tilt: float, title: str = "", gaze_tilt: float | None = None) -> Path:
+                 tilt: float, title: str = "", gaze_tilt: float | None = None,
+                 objects: list[dict] = ()) -> Path:
     """Cells above ``threshold`` projected to a frontal view (X–Y, seen from behind the head,
     so the head's left is on the left) and a top view (X–Z), in the neck frame {PT}, opacity
-    growing with P(O = 1); the gaze drawn as an arrow."""
+    growing with P(O = 1); the gaze drawn as an arrow; ``objects`` (summary entries: id,
+    azimuth_deg, elevation_deg, distance_m) marked at their centres."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    mask = occ > threshold
-    pts_e = grid.to_cartesian()[mask]
-    R = head_rotation(pan, tilt)
-    pts = pts_e @ R.T
-    p = occ[mask]
+    pts, p = _neck_points(occ, grid, threshold, pan, tilt)
     gaze_tilt = tilt if gaze_tilt is None else gaze_tilt
     gaze = head_rotation(pan, gaze_tilt) @ np.array([0.0, 0.0, 1.0]) * grid.rho_max
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
-    lim = grid.rho_max * 1.05
-    alpha = np.clip((p - threshold) / max(1 - threshold, 1e-6), 0.15, 1.0) if len(p) else p
-    for ax, (a, b, la, lb, name) in zip(axes, ((0, 1, "X (left)", "Y (up)", "frontal view"),
-                                               (0, 2, "X (left)", "Z (forward)", "top view"))):
-        if len(p):
-            ax.scatter(-pts[:, a], pts[:, b], s=4, c=p, cmap="viridis", vmin=threshold,
-                       vmax=1.0, alpha=alpha, linewidths=0)
-        ax.annotate("", xy=(-gaze[a], gaze[b]), xytext=(0, 0),
-                    arrowprops=dict(arrowstyle="->", color="tab:blue", lw=2))
-        ax.plot([0], [0], "k^", ms=8)
-        ax.set_xlim(-lim, lim)
-        ax.set_ylim(-lim if b == 1 else -0.2, lim)
-        ax.set_aspect("equal")
-        ax.set_xlabel(f"{la} (m, drawn mirrored: the head's left on the left)")
-        ax.set_ylabel(f"{lb} (m)")
-        ax.set_title(name)
-        ax.grid(alpha=0.3)
-    fig.suptitle(f"BVM cells with P(O=1) > {threshold:g}  {title}  gaze pan "
+    for ax, view in zip(axes, _VIEWS):
+        _draw_view(ax, view, pts, p, grid, threshold, gaze, objects)
+    held = f", {len(objects)} objects" if objects else ""
+    fig.suptitle(f"BVM cells with P(O=1) > {threshold:g}  {title}{held}  gaze pan "
                  f"{math.degrees(pan):.1f}°, tilt {math.degrees(gaze_tilt):.1f}°")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def _snapshot_time(path: Path) -> float:
+    """A snapshot's clock time (s), from its header."""
+    return round(float(load_snapshot(path)[0]["t"]), 2)
+
+
+#: the strip shows at most this many instants
+STRIP_INSTANTS = 6
+
+
+def save_strip(path: Path, snapshots: list[Path], grid, threshold: float,
+               instants: int = STRIP_INSTANTS) -> Path:
+    """Frontal (top row) and top (bottom row) views of the map at up to ``instants`` of the
+    snapshot files ``snapshots`` (evenly spread over them, the last always in), side by side
+    like seed 002's Fig. 16: what the map holds as the run goes on."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not snapshots:
+        raise ValueError("no snapshots to draw a strip from")
+    by_time = {}                 # the final map repeats the last periodic snapshot's time
+    for p in snapshots:
+        by_time[_snapshot_time(p)] = p
+    snapshots = [by_time[t] for t in sorted(by_time)]
+    k = min(instants, len(snapshots))
+    pick = sorted({int(round(x)) for x in np.linspace(0, len(snapshots) - 1, k)})
+    fig, axes = plt.subplots(2, len(pick), figsize=(2.8 * len(pick), 5.6), squeeze=False)
+    for col, idx in enumerate(pick):
+        head, occ = load_snapshot(snapshots[idx])
+        pts, p = _neck_points(occ, grid, threshold, head["pan"], head["tilt"])
+        gaze = head_rotation(head["pan"], head["gaze_tilt"]) @ np.array([0.0, 0.0, 1.0]) \
+            * grid.rho_max
+        for row, view in enumerate(_VIEWS):
+            ax = axes[row, col]
+            _draw_view(ax, view, pts, p, grid, threshold, gaze, labels=False)
+            ax.set_title(f"t = {head['t']:.1f} s, {view[4]}", fontsize=9)
+            ax.tick_params(labelsize=7)
+    fig.suptitle(f"BVM cells with P(O=1) > {threshold:g} over the run (neck frame; "
+                 f"frontal: X left–Y up, top: X left–Z forward, m; the gaze in blue)",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)

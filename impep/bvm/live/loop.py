@@ -49,7 +49,7 @@ from impep.drivers.errors import DeviceError, DeviceTimeout
 
 from .audition import AUDIO_STEP_LOGODDS, auditory_salience, pool_cues
 from .depth_worker import untilt
-from .objects import FoundObject, ObjectTrack, find_objects
+from .objects import ObjectTrack, ObjectTracker
 from .readers import CueBuffer, InertialState, LatestFrame, Reader
 from .slots import next_slot
 from .summary import LATE_START_NOTICE_MS, RunSummary
@@ -123,7 +123,7 @@ class Runtime:
         self.rate_hz = float(rate_hz or rig.runtime.rate_hz)
         self.dt = 1.0 / self.rate_hz
         self.grid = Grid.from_config(rig.bvm)
-        self.filter = OccupancyFilter.from_config(rig.bvm, self.grid)
+        self.filter = OccupancyFilter.from_config(rig.bvm, self.grid, step_s=self.dt)
         self.vision = VisionModel(self.grid, prior=rig.bvm.prior_occupancy)
         self.audition = (AuditoryModel(self.grid, cue_table)
                          if cue_table is not None and audio is not None else None)
@@ -140,6 +140,7 @@ class Runtime:
         self.status = status
         self.snapshot_every = snapshot_every
         self._undrawn: list[Path] = []  # snapshots whose pictures are drawn at the end
+        self._snapshots: list[Path] = []    # every snapshot, for the strip (map_strip.png)
         self.record = record
         self.scenario = scenario
         self.stop_event = threading.Event()
@@ -149,7 +150,10 @@ class Runtime:
         self.inertial = None
         self.summary = RunSummary(scenario=scenario)
         self._stage: dict[str, list[float]] = defaultdict(list)
-        self.tracks: list[ObjectTrack] = []
+        cam = rig.cameras
+        self.objects = ObjectTracker(self.grid, rig.bvm.threshold,
+                                     (math.atan2(cam.width / 2, cam.focal_px),
+                                      math.atan2(cam.height / 2, cam.focal_px)))
         self.objects_every = 1.0        # s of clock time between object searches
         self.depth_worker = None        # started with the readers (rig.runtime.depth_thread)
         self._threads: tuple[int | None, int | None] = (None, None)   # (loop, depth): run()
@@ -283,8 +287,10 @@ class Runtime:
         salience = auditory_salience(np.subtract(s1, s0), self.grid, self._table_phi)
         # a voice alone never confirms a cell (bvm.audio_ceiling), and never moves one by
         # more than AUDIO_STEP_LOGODDS nats a step, so it cannot jump the report threshold
+        before = l1 - l0
         self.audition.add_capped(l1, l0, s1, s0, self._occupancy,
                                  float(self.rig.bvm.audio_ceiling), AUDIO_STEP_LOGODDS)
+        self.objects.hear(l1 - l0 - before, self._pan)      # what each object was heard for
         self._heard += len(active)
         return salience
 
@@ -475,19 +481,15 @@ class Runtime:
             self.status(self.status_line(now - pace.t_start, self.summary.steps,
                                          pace.step_times))
 
-    def track_objects(self, t: float) -> list[FoundObject]:
-        """Find the objects in the map now and merge them into the run's tracks."""
-        found = find_objects(self.filter.occupancy(), self.grid, self.rig.bvm.threshold,
-                             self._pan, 0.0)
-        for o in found:
-            for tr in self.tracks:
-                if tr.matches(o):
-                    tr.update(o, t)
-                    break
-            else:
-                self.tracks.append(ObjectTrack(o.azimuth_deg, o.elevation_deg, o.distance_m,
-                                               o.p_max, o.cells, round(t, 3), round(t, 3)))
-        return found
+    @property
+    def tracks(self) -> list[ObjectTrack]:
+        return self.objects.tracks
+
+    def track_objects(self, t: float) -> list[ObjectTrack]:
+        """Find the objects in the map now and merge them into the run's objects (each
+        physical object once: :class:`.objects.ObjectTracker`); those in the map now."""
+        return self.objects.update(t, self.filter.occupancy(copy=False), self._pan,
+                                   self._tilt)
 
     def stereo_fps(self) -> float:
         return float(self.stereo.fps or self.rig.cameras.fps)
@@ -508,7 +510,8 @@ class Runtime:
                                    "auditory_model", "filter", "exploration"))
         return (f"t {elapsed:6.1f} s  step {k:5d}  {rate:5.1f} Hz  ms: {stages}  gaze pan "
                 f"{math.degrees(self._pan):6.1f} tilt {math.degrees(self._tilt):5.1f}  "
-                f"H {self._entropy:.3f}  heard {self._heard}")
+                f"H {self._entropy:.3f}  heard {self._heard}  objects "
+                f"{sum(tr.present for tr in self.tracks)}")
 
     # ------------------------------------------------------------------ ending
     def _finish(self, t_start: float, wall0: float, step_times: list[float],
@@ -541,15 +544,16 @@ class Runtime:
                       for n, v in self._stage.items() if v}
         self._entropy = self.mean_entropy()
         s.mean_entropy = round(float(self._entropy), 5) if math.isfinite(self._entropy) else 0.0
-        now = self.track_objects(self.clock.now() - t_start)
-        s.objects_now = [o.__dict__ for o in now]
-        s.objects = [tr.__dict__ for tr in sorted(self.tracks, key=lambda tr: tr.first_seen_s)]
+        self.track_objects(self.clock.now() - t_start)
+        s.objects_now = self.objects.report(present_only=True)
+        s.objects = self.objects.report()
         for r in self.readers:
             r.join(timeout=2.0)
         if self.out is not None:
             self.write_snapshot(self.clock.now(), final=True)
             (self.out / "summary.json").write_text(json.dumps(s.__dict__, indent=2))
             self.draw_pictures()
+            self.draw_strip()
 
     def write_snapshot(self, t: float, final: bool = False) -> None:
         """The map now to ``map_<t>s.npz`` (a few ms); its picture is drawn at the end of
@@ -562,9 +566,11 @@ class Runtime:
         occ = self.filter.occupancy()
         path = save_snapshot(self.out / f"{name}.npz", occ, self.grid, t, self._pan, 0.0,
                              gaze_tilt=self._tilt)
+        self._snapshots.append(path)
         if final:
             save_picture(self.out / f"{name}.png", occ, self.grid, self.rig.bvm.threshold,
-                         self._pan, 0.0, title=f"t = {t:.1f} s", gaze_tilt=self._tilt)
+                         self._pan, 0.0, title=f"t = {t:.1f} s", gaze_tilt=self._tilt,
+                         objects=self.objects.report(present_only=True))
         else:
             self._undrawn.append(path)
 
@@ -582,3 +588,14 @@ class Runtime:
             save_picture(path.with_suffix(".png"), occ, self.grid, self.rig.bvm.threshold,
                          head["pan"], head["tilt"], title=f"t = {head['t']:.1f} s",
                          gaze_tilt=head["gaze_tilt"])
+
+    def draw_strip(self) -> None:
+        """``map_strip.png``: frontal and top views of the map at several instants of the
+        run, from the snapshots (like seed 002's Fig. 16)."""
+        from impep.bvm.snapshot import save_strip
+
+        try:
+            save_strip(self.out / "map_strip.png", self._snapshots, self.grid,
+                       self.rig.bvm.threshold)
+        except (OSError, ValueError) as exc:
+            log.warning("could not draw the strip: %s", exc)

@@ -1,4 +1,12 @@
 """What a run reports: its summary (written to ``summary.json``).
+
+``objects`` lists each physical object of the run once, ``objects_now`` those in the final
+map (:meth:`impep.bvm.live.objects.ObjectTracker.report`): id; centre ``azimuth_deg``,
+``elevation_deg`` (neck frame {PT}, degrees, positive left and up), ``distance_m``; ``extent``
+([lo, hi] of each); ``p_max``, ``cells``; ``first_seen_s``, ``last_seen_s`` (in the cameras'
+view), ``last_in_map_s``; ``looks``, ``in_view_s``; ``heard``, ``heard_nats`` (the auditory
+log-odds its cells drew); ``velocity_m_s`` ([x left, y up, z forward]) and ``speed_m_s`` when
+it moves, else null.
 """
 
 
@@ -17,7 +25,7 @@ class RunSummary:
     stage_ms: dict = field(default_factory=dict)
     jitter_ms: float = 0.0
     gaze: list = field(default_factory=list)        # [t, pan_deg, tilt_deg] per gaze shift
-    objects: list = field(default_factory=list)     # every object found during the run
+    objects: list = field(default_factory=list)     # every object of the run, each once
     objects_now: list = field(default_factory=list)  # those in the final map
     mean_entropy: float = 0.0
     stopped: str = "duration reached"
