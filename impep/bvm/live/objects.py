@@ -225,6 +225,9 @@ class ObjectTracker:
         self._next_id = 1
         self._heard = np.zeros(grid.shape, np.float32)   # neck frame, nats
         self._last_t: float | None = None
+        # imported now, before a run's clock starts: the first search would pay for it
+        from scipy import ndimage
+        ndimage.label(np.zeros((3, 3, 3), bool), structure=np.ones((3, 3, 3)))
 
     # ---------------------------------------------------------------------- frames
     def _pan_cells(self, pan: float) -> int:
@@ -250,12 +253,27 @@ class ObjectTracker:
         self._heard += self.to_neck(np.maximum(gain, 0.0).astype(np.float32), pan)
 
     def _grow(self, m: np.ndarray) -> np.ndarray:
-        from scipy import ndimage
-        st = np.zeros((3, 2 * MATCH_GROW + 1, 2 * MATCH_GROW + 1), bool)
-        st[1] = True
-        st[:, MATCH_GROW, MATCH_GROW] = True
-        mode = "wrap" if self.grid.wraps_theta else "constant"
-        return ndimage.maximum_filter(m, footprint=st, mode=mode)
+        """``m`` grown by MATCH_GROW cells in θ and φ (a square) and one in ρ: shifted ORs,
+        a few ms on the seed's grid where a footprint filter took a hundred."""
+        def shifted(a, s, axis, wrap):
+            if wrap:
+                return np.roll(a, s, axis=axis)
+            out = np.zeros_like(a)
+            src = [slice(None)] * 3
+            dst = [slice(None)] * 3
+            src[axis] = slice(0, a.shape[axis] - s) if s > 0 else slice(-s, None)
+            dst[axis] = slice(s, None) if s > 0 else slice(0, a.shape[axis] + s)
+            out[tuple(dst)] = a[tuple(src)]
+            return out
+
+        a = m.copy()
+        for s in range(1, MATCH_GROW + 1):
+            a |= shifted(m, s, 1, self.grid.wraps_theta) | shifted(m, -s, 1,
+                                                                   self.grid.wraps_theta)
+        b = a.copy()
+        for s in range(1, MATCH_GROW + 1):
+            b |= shifted(a, s, 2, False) | shifted(a, -s, 2, False)
+        return b | shifted(m, 1, 0, False) | shifted(m, -1, 0, False)
 
     def _in_view(self, o: FoundObject | ObjectTrack, pan: float, tilt: float) -> bool:
         d_az = abs((math.radians(o.azimuth_deg) - pan + math.pi) % (2 * math.pi) - math.pi)
