@@ -14,7 +14,7 @@ on a machine whose last-level cache holds much of it the step can come in under 
 
 ``--memory`` prints a table of its own: a static object seen 3 s then unobserved 1, 10 and
 30 s, a cell seen free after occupied, an object moving one azimuth cell per step unobserved
-for a step (the vision model's own ray likelihoods as evidence, the seed's grid), the step's
+for a step (the vision model's own ray likelihoods as evidence, the default grid), the step's
 speed and memory paired against today's uniform-motion kernel in the same run, and the Fig. 16
 (two_speakers, 30 s) and crossing scenes through ``impep-run --fake --speed max``.
 """
@@ -513,7 +513,7 @@ def main() -> None:
     t_step = filter_case(seed_grid, 27, 0.012, "filter step N=10, Δθ=1°, Δφ=2°", numpy_too=True)
     filter_case(seed_grid, 27, None, "  same without the fused P(O=1)", marginals=False)
 
-    # exploration (issue 8 item 1: ≤ 5 ms at 324,000 cells): what the live loop does (the
+    # exploration (goal: ≤ 5 ms at 324,000 cells): what the live loop does (the
     # step's last pass finds the frontier terms, Explorer.attach) against the whole map's
     # entropy in the step, and against a separate pass over the state
     from impep.bvm.exploration import Explorer

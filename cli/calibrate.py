@@ -4,7 +4,7 @@
 
 Each subcommand is registered in :data:`SUBCOMMANDS` by a function that adds its subparser
 and returns the body to run (``add_stereo`` below); adding a tool is adding one such function.
-Exit codes (DESIGN §8): 0 done, 1 failed at run time (nothing usable collected: no file is
+Exit codes (docs/design.md): 0 done, 1 failed at run time (nothing usable collected: no file is
 written), 2 bad usage or bad configuration.
 """
 
@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Callable, Sequence
 
 from .calibrate_binaural import add_binaural
@@ -29,7 +28,7 @@ def add_stereo(sub: argparse._SubParsersAction) -> Body:
         "stereo", help="calibrate the stereo pair and measure sigma_min",
         description="Collect views of the chessboard, calibrate both cameras and the pair "
                     "(OpenCV), rectify, report the RMS reprojection error per view, measure "
-                    "sigma_min (the smallest depth error, seed 000) and write DIR/stereo.yaml "
+                    "sigma_min (the smallest depth error of the rig) and write DIR/stereo.yaml "
                     "(OpenCV FileStorage) and DIR/left.yaml, DIR/right.yaml (ROS camera_info).")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--fake", action="store_true",
@@ -42,7 +41,7 @@ def add_stereo(sub: argparse._SubParsersAction) -> Body:
     p.add_argument("--timeout", type=float, default=300.0, metavar="S",
                    help="live: give up after S seconds (default 300)")
     p.add_argument("--seed", type=int, default=0, help="fake: seed of the pose script")
-    add_verbose(p)
+    add_verbose(p, sub=True)
     return run_stereo
 
 
@@ -97,9 +96,8 @@ def run_stereo(args: argparse.Namespace) -> int:
         raise UsageError(f"--views {n_views}: need at least 3 views")
     if not args.timeout > 0:
         raise UsageError(f"--timeout {args.timeout}: give a number of seconds > 0")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a directory")
+    from .common import check_out_dir
+    out = check_out_dir(args.out)
     board = Chessboard(sc.board_cols, sc.board_rows, sc.square)
     truth = None
     try:
@@ -134,6 +132,7 @@ SUBCOMMANDS: dict[str, Callable[[argparse._SubParsersAction], Body]] = {
 
 def build_parser() -> tuple[Parser, dict[str, Body]]:
     parser = Parser(prog="impep-calibrate", description="Calibrate the IMPEP rig.")
+    add_verbose(parser)      # before or after the subcommand
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
                                 parser_class=Parser)
     bodies = {name: add(sub) for name, add in SUBCOMMANDS.items()}

@@ -136,7 +136,7 @@ def _is_motion_prior(v: Any) -> bool:
 
 @dataclass(frozen=True)
 class BvmConfig:
-    """The log-spherical grid and its filter (DESIGN §5; seed 002 Fig. 16 defaults)."""
+    """The log-spherical grid and its filter (docs/design.md; Ferreira et al. 2011 Fig. 16)."""
     n: int = _f(10, check=(lambda v: isinstance(v, int) and v >= 1, "an integer >= 1"))
     rho_min: float = _f(1.0, check=_positive(), key="rho_min_m")
     rho_max: float = _f(2.5, check=_positive(), key="rho_max_m")
@@ -192,7 +192,7 @@ class StereoCalibrationConfig:
 
 @dataclass(frozen=True)
 class BinauralCalibrationConfig:
-    """The sweep's plan (seed 000, "Binaural System Calibration": 2 × 45 × 6 × 20)."""
+    """The sweep's plan (Pinho et al., CogSys 2008: 2 × 45 × 6 × 20)."""
     distances: list = _f([0.32, 3.2], key="distances_m",
                          check=(lambda v: isinstance(v, list) and len(v) >= 1
                                 and all(isinstance(x, (int, float)) and x > 0 for x in v),
@@ -348,8 +348,13 @@ def load_rig(path: str | Path) -> RigConfig:
     except FileNotFoundError:
         raise ConfigError(f"{origin}: no such rig file (see rig.example.toml: "
                           f"impep-run --example-config)") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{origin}: is a directory; give the rig file (TOML)") from None
     except OSError as exc:
         raise ConfigError(f"{origin}: cannot read the rig file: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{origin}: not a rig file (binary, not UTF-8 TOML text); see "
+                          f"impep-run --example-config") from None
     return parse_rig(text, origin)
 
 

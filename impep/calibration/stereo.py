@@ -1,4 +1,4 @@
-"""Stereo calibration (seed 000, "Stereovision Calibration"; DESIGN §6).
+"""Stereo calibration (Ferreira et al., CogSys 2008, "Stereovision Calibration"; docs/design.md).
 
 Views of a chessboard are collected (live: :func:`collect_live_views` takes a view when the
 board is seen well in both cameras and adds coverage; the fake: a scripted set of poses),
@@ -395,8 +395,10 @@ class StereoCalibration:
         return StereoRig(focal_px=float(P1[0, 0]), baseline_m=abs(float(P2[0, 3] / P2[0, 0])),
                          cx=float(P1[0, 2]), cy=float(P1[1, 2]), width=int(self.image_size[0]),
                          height=int(self.image_size[1]), doff=float(P2[0, 2] - P1[0, 2]),
-                         sigma_min=float(self.sigma_min_m), K1=self.K1, D1=self.D1, R1=self.R1,
-                         P1=P1, K2=self.K2, D2=self.D2, R2=self.R2, P2=P2, **kw)
+                         sigma_min=float(self.sigma_min_m),
+                         sigma_min_range_m=float(self.sigma_min_range_m), K1=self.K1,
+                         D1=self.D1, R1=self.R1, P1=P1, K2=self.K2, D2=self.D2, R2=self.R2,
+                         P2=P2, **kw)
 
 
 def calibrate(views: Sequence[View], board: Chessboard, image_size: tuple[int, int], *,
@@ -469,8 +471,8 @@ def calibrate(views: Sequence[View], board: Chessboard, image_size: tuple[int, i
 
 def measure_sigma_min(cal: StereoCalibration, views: Sequence[View],
                       poses: Sequence[tuple[np.ndarray, np.ndarray]]) -> None:
-    """σmin from the target at known geometry (seed 000: "σmin, the smallest error in depth
-    yielded by the stereovision system").
+    """σmin from the target at known geometry (Ferreira et al. 2008: "σmin, the smallest error in
+    depth yielded by the stereovision system").
 
     Each corner's disparity in the rectified pair (δ = u_l − u_r − doff, from the detected
     corners) is compared with the disparity its known position gives (δ* = f b / z*, z* the

@@ -254,7 +254,7 @@ class ObjectTracker:
 
     def _grow(self, m: np.ndarray) -> np.ndarray:
         """``m`` grown by MATCH_GROW cells in θ and φ (a square) and one in ρ: shifted ORs,
-        a few ms on the seed's grid where a footprint filter took a hundred."""
+        a few ms on the default grid where a footprint filter took a hundred."""
         def shifted(a, s, axis, wrap):
             if wrap:
                 return np.roll(a, s, axis=axis)
