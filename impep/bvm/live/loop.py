@@ -579,8 +579,7 @@ class Runtime:
         s.stage_ms = {n: {"mean": round(float(np.mean(v)), 3),
                           "p95": round(float(np.percentile(v, 95)), 3)}
                       for n, v in self._stage.items() if v}
-        s.objects = [dict(tr.__dict__) for tr in sorted(self.tracks,
-                                                        key=lambda tr: tr.first_seen_s)]
+        s.objects = self.objects.report()
 
     def _finish(self, t_start: float, wall0: float, step_times: list[float],
                 start_lateness: list[float]) -> None:
