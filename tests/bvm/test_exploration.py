@@ -128,7 +128,9 @@ def test_gaze_goes_to_the_evidence_within_the_limits(grid):
 
 
 def test_targets_beyond_the_limits_are_never_chosen(grid):
-    f = OccupancyFilter(grid)
+    # the uniform model spreads the object's entropy over the view, so that there is some
+    # utility inside the limits too (the memory model keeps it to the object, out of reach)
+    f = OccupancyFilter(grid, model="uniform")
     l1, l0, _ = evidence(grid, 5, 0.0, -80 * DEG, half=(3, 1))   # far below the tilt range
     for _ in range(2):
         f.step(l1, l0)
