@@ -91,6 +91,7 @@ class _Pace:
     slot: int = 0
     last_seq: int = 0
     last_status: float = -math.inf
+    without: str = ""             # the status line's words for the devices away
     last_snapshot: float = field(default=-math.inf)
     last_objects: float = field(default=-math.inf)
     step_times: list[float] = field(default_factory=list)
@@ -551,8 +552,12 @@ class Runtime:
             write_json(self.out / "summary.json",
                        dict(self.summary.__dict__, stopped="running: the run so far"))
             pace.last_snapshot = now
-        if self.status and time.monotonic() - pace.last_status >= 1.0:
+        # once a second, and at once when a device goes or comes back
+        without = self.gaps.status()
+        if self.status and (time.monotonic() - pace.last_status >= 1.0
+                            or without != pace.without):
             pace.last_status = time.monotonic()
+            pace.without = without
             self._entropy = self.mean_entropy()
             self.status(self.status_line(now - pace.t_start, self.summary.steps,
                                          pace.step_times))
