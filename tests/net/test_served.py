@@ -218,10 +218,16 @@ def test_live_loop_on_served_devices_then_host_dies(start_host, tmp_path):
     # 2. the loop in this process; the host dies under it
     rt, devs = _runtime(port)
     try:
-        timer = threading.Timer(1.5, host.kill)
-        timer.start()
+        def kill_after_a_step():      # the host dies once the loop runs, however slow the host
+            deadline = time.monotonic() + 60.0
+            while rt.summary.steps < 3 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            host.kill()
+
+        killer = threading.Thread(target=kill_after_a_step, daemon=True)
+        killer.start()
         s = rt.run(30.0)
-        timer.join()
+        killer.join(timeout=70.0)
         assert s.steps >= 1
         assert s.failed
         assert "device host" in s.stopped and ("fell silent" in s.stopped
