@@ -1,6 +1,6 @@
 """Vision: accuracy of the cyclopean depth on the fake, its confidence curve, and its speed.
 
-Accuracy (issue 6, item 5), on :mod:`impep.fakes.sim.camera_render` (ray-cast, textured,
+Accuracy of the cyclopean depth on :mod:`impep.fakes.sim.camera_render` (ray-cast, textured,
 noisy): median depth error between 1 and 2.5 m on textured surfaces against the renderer's
 truth, for (a) an ideal rectified pair and (b) the raw, distorted pair rectified with a
 calibration made by :mod:`impep.calibration.stereo` from scripted board views — the whole
@@ -10,7 +10,7 @@ range, padding and edge rejection; no left-right check, λ = 1).
 Confidence: pixels ranked by λ, split in quartiles: mean and median relative error, and the
 fraction of gross errors (> 5 %) in each.
 
-Real and fake pairs (issue 22): Middlebury 2014 Motorcycle at quarter resolution and the
+Real and fake pairs: Middlebury 2014 Motorcycle at quarter resolution and the
 fake's test scene, with the same cameras and with a right camera that differs (30 % darker,
 gamma 1.2, blur σ 1 px, noise σ 2 DN): every matcher's coverage, median and > 5 % distance
 error, λ-ranking and time in one run; then the calibration of σρ per λ decile.
@@ -19,7 +19,7 @@ Speed (item 6): one 640×480 pair → the cyclopean depth map, by stage, median 
 against 15 Hz, the IMPEP CPU stereo unit's rate (Ferreira, Lobo and Dias 2011); the matcher
 at half (the default) and full resolution, side by side with StereoBM in the same harness.
 
-Renderer (issue 8, item 6: the fakes must keep real time too): one pair of the simulated
+Renderer (the fakes must keep real time too): one pair of the simulated
 cameras (:class:`impep.fakes.sim.camera_render.StereoRenderer.render`, the default
 ``impep-run --fake`` scene) at 640×480 and 320×240, the numpy reference against the numba
 backend, same run.
