@@ -71,6 +71,18 @@ def _lerp_weights(x: np.ndarray, xp: np.ndarray, period: float | None):
     return i0, np.minimum(i0 + 1, n - 1), pos - i0
 
 
+def _corners(u: np.ndarray, v: np.ndarray, A: int, E: int):
+    """The table cells around fractional positions (u azimuth wrapping over A cells, v
+    elevation held within E): corner indices (a0, a1, e0, e1) and the fractions (fu, fv)."""
+    a0 = np.floor(u).astype(np.int64) % A
+    a1 = (a0 + 1) % A
+    fu = u - np.floor(u)
+    e0 = np.minimum(np.floor(v).astype(np.int64), max(E - 2, 0))
+    e1 = np.minimum(e0 + 1, E - 1)
+    fv = v - e0 if E > 1 else np.zeros_like(v)
+    return a0, a1, fu, e0, e1, fv
+
+
 def _cell_positions(cell_az: np.ndarray, cell_el: np.ndarray, theta: np.ndarray,
                     phi: np.ndarray, plan_az: np.ndarray, plan_el: np.ndarray,
                     iterations: int = 8) -> tuple[np.ndarray, np.ndarray]:
@@ -91,12 +103,7 @@ def _cell_positions(cell_az: np.ndarray, cell_el: np.ndarray, theta: np.ndarray,
     if E == 1:
         v = np.zeros_like(v)
     for _ in range(iterations):
-        a0 = np.floor(u).astype(np.int64) % A
-        a1 = (a0 + 1) % A
-        fu = u - np.floor(u)
-        e0 = np.minimum(np.floor(v).astype(np.int64), max(E - 2, 0))
-        e1 = np.minimum(e0 + 1, E - 1)
-        fv = v - e0 if E > 1 else np.zeros_like(v)
+        a0, a1, fu, e0, e1, fv = _corners(u, v, A, E)
         # the azimuths unwrapped around the cell's first corner
         base = cell_az[a0, e0]
 
@@ -139,12 +146,7 @@ def _map_cells(a: np.ndarray, t, g: Grid, axes=(2, 3)) -> np.ndarray:
     for d in range(len(t.distances)):
         u, v = _cell_positions(t.cell_azimuth[d], t.cell_elevation[d], th.ravel(), ph.ravel(),
                                t.azimuths, t.elevations)
-        a0 = np.floor(u).astype(np.int64) % A
-        a1 = (a0 + 1) % A
-        fu = u - np.floor(u)
-        e0 = np.minimum(np.floor(v).astype(np.int64), max(E - 2, 0))
-        e1 = np.minimum(e0 + 1, E - 1)
-        fv = v - e0 if E > 1 else np.zeros_like(v)
+        a0, a1, fu, e0, e1, fv = _corners(u, v, A, E)
         ad = a[:, d]                                                   # (S, A, E[, M])
         extra = (None,) * (ad.ndim - 3)
         wu = fu[(slice(None),) + extra]
