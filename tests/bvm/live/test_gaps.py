@@ -157,6 +157,13 @@ def _from_start(plan: dict, t0: float) -> dict:
     return {k: [(a - t0, b - t0) for a, b in v] for k, v in plan.items()}
 
 
+def _gaze_while_away(gaze: list, a: float, b: float) -> list:
+    """The gaze commands sent while the PTU's port was away, [a, b) s. A step at the
+    instant before the unplug may still send (a + 0.01), and so may one at the instant the
+    port returned: the summary rounds its times to the ms, so ``b`` gets that much slack."""
+    return [g for g in gaze if a + 0.01 <= g[0] < b - 0.001]
+
+
 def _check_gaps(s, plan: dict, late_start: float = 1.5, back_within: float = 2.0) -> None:
     """Every planned outage is one gap of its device: it starts when the port vanished and
     ends within ``back_within`` s (simulated) of the port returning (for a serial device,
@@ -179,7 +186,7 @@ def test_a_two_second_unplug_of_each_device_mid_run():
     _check_gaps(s, plan)
     # held while the PTU is away: no gaze command, no step; then it resumes
     (a, b), = s.ports["ptu"]
-    assert not [g for g in s.gaze if a + 0.01 <= g[0] < b]   # (a step at the instant before)
+    assert not _gaze_while_away(s.gaze, a, b)
     assert [g for g in s.gaze if g[0] >= b]
     assert s.steps >= 0.8 * (16.0 * 10 - 20)
     # the status line says what the run is without
@@ -218,7 +225,7 @@ def test_twenty_random_unplugs_in_a_two_minute_run():
     assert s.stopped == "duration reached" and not s.failed
     _check_gaps(s, plan)
     for a, b in s.ports["ptu"]:
-        assert not [g for g in s.gaze if a + 0.01 <= g[0] < b]
+        assert not _gaze_while_away(s.gaze, a, b)
     assert not left, f"threads left: {left}"
 
 
