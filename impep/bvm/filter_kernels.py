@@ -247,25 +247,35 @@ def _bof_row(i, g, prev, save, tmp, nxt, okp, okn, out, A0, A1, S0, S1, ll0, ll1
             d1[f] = max(d1[f] * S1[f] + A1[f], fl)
     if stats > 0:
         # S0, S1 are free now: entropy and occupancy accumulators over the row's cells
+        _row_stats(out, g, N, nP, stats, S1, S0, occ, ent, mant)
+    return nbad
+
+
+@njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
+def _row_stats(out, g, N, nP, stats, acc1, acc0, occ, ent, mant):
+    """The statistics of row ``g`` just updated in ``out`` (V, 2, N·nP): P(O = 1) into
+    ``occ[:, g]`` (through ``acc1``, which keeps it), and when ``stats`` > 1 the joint
+    entropy into ``ent[:, g]`` (through ``acc0``); ``acc1``, ``acc0`` (N·nP) are scratch."""
+    V = out.shape[0]
+    M = N * nP
+    for f in range(M):
+        acc1[f] = 0.0
+    for v in range(V):
+        d1 = out[v, 1]
         for f in range(M):
-            S1[f] = 0.0
-        for v in range(V):
-            d1 = out[v, 1]
-            for f in range(M):
-                S1[f] += d1[f]
-        for k in range(N):
-            for j in range(nP):
-                occ[k, g, j] = S1[k * nP + j]
+            acc1[f] += d1[f]
+    for k in range(N):
+        for j in range(nP):
+            occ[k, g, j] = acc1[k * nP + j]
     if stats > 1:
         for f in range(M):
-            S0[f] = 0.0
+            acc0[f] = 0.0
         for v in range(V):
-            neg_plogp_add(out[v, 0], S0, mant)
-            neg_plogp_add(out[v, 1], S0, mant)
+            neg_plogp_add(out[v, 0], acc0, mant)
+            neg_plogp_add(out[v, 1], acc0, mant)
         for k in range(N):
             for j in range(nP):
-                ent[k, g, j] = S0[k * nP + j]
-    return nbad
+                ent[k, g, j] = acc0[k * nP + j]
 
 
 @njit(error_model="numpy", inline="always", nogil=True)
@@ -532,24 +542,7 @@ def _bof_row_memory(g, prev, save, tmp, nxt, okp, okn, out, IN, OUT, K, Q, ll0, 
                            pim[rest], mix, N, nP, mant)
     _memory_finish(out, rest, pim, K, Q, fl, M)
     if stats > 0:
-        for f in range(M):
-            Q[f] = 0.0
-        for v in range(V):
-            d1 = out[v, 1]
-            for f in range(M):
-                Q[f] += d1[f]
-        for k in range(N):
-            for j in range(nP):
-                occ[k, g, j] = Q[k * nP + j]
-    if stats > 1:
-        for f in range(M):
-            K[f] = 0.0
-        for v in range(V):
-            neg_plogp_add(out[v, 0], K, mant)
-            neg_plogp_add(out[v, 1], K, mant)
-        for k in range(N):
-            for j in range(nP):
-                ent[k, g, j] = K[k * nP + j]
+        _row_stats(out, g, N, nP, stats, Q, K, occ, ent, mant)
     return nbad
 
 
