@@ -13,6 +13,11 @@ and an unplug: :meth:`Link.unplug` / :meth:`Link.replug` (or a plan of outages o
 pty is closed (the driver's open port fails with EIO) and its stable path — a symlink, as
 udev's ``/dev/serial/by-id/…`` — is removed until the replug makes a new pty behind it; a TCP
 unit closes its connection and stops listening, and listens again on the same port.
+
+Limit: a host that stops reading fills the pty's buffer; the emulator waits for it up to
+``Link.overrun_after_s`` (0.5 s of wall time), then drops what it could not write, as a
+UART's receiver overruns (counted in ``Link.overrun_bytes``), so an unread port never holds
+the emulator's thread, nor its ``close()``.
 """
 
 from __future__ import annotations
@@ -104,6 +109,9 @@ class Link:
         self._wlock = threading.Lock()
         self.bytes_in = 0
         self.bytes_out = 0
+        #: bytes lost because the host did not read for ``overrun_after_s`` (s, wall time)
+        self.overrun_bytes = 0
+        self.overrun_after_s = 0.5
         self.plugged = True
         self.unplugs = 0
         self._plan: list[tuple[float, float]] = []   # (t_out, t_back) on the plan's clock
@@ -181,15 +189,24 @@ class Link:
         if fd is None:
             return
         view = memoryview(data)
+        blocked_since = None
         while view:
             try:
                 n = os.write(fd, view)
             except BlockingIOError:
+                # the host's buffer is full: wait for its reader, but a host that stopped
+                # reading loses the bytes, as a UART's receiver overruns (and a close stops it)
+                now = time.monotonic()
+                blocked_since = now if blocked_since is None else blocked_since
+                if self._stop.is_set() or now - blocked_since > self.overrun_after_s:
+                    self.overrun_bytes += len(view)
+                    return
                 time.sleep(0.001)
                 continue
             except OSError:
                 return
             view = view[n:]
+            blocked_since = None
 
     def send(self, data: bytes) -> None:
         f = self.emulator.faults
