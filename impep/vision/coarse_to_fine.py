@@ -21,6 +21,10 @@ the local spread of the disparity. They are combined into a predicted disparity 
 (px) whose scale was fitted on the fake's truth; pixels predicted beyond
 :data:`MAX_SIGMA_PX` get no depth. The depth map's λ and σρ follow from σ̂δ and the range
 (:func:`impep.vision.stereo.depth_from_disparity`).
+
+The band's costs are whole bits (uint8) summed exactly (uint16), one plane per offset; the
+smoothing and the predicted error are one pass; a :class:`Workspace` keeps the
+full-resolution arrays from pair to pair.
 """
 
 from __future__ import annotations
@@ -89,22 +93,57 @@ def band_match(left: np.ndarray, right: np.ndarray, guess: np.ndarray,
         See :class:`FineMatch` (px, bits, bits, bits); NaN where the guess is NaN or the
         winner is on the band's edge.
     """
+    d, cmin, curv, uniq, _ = _band(left, right, guess, 1.0, radius, window, Workspace(False))
+    return d, cmin, curv, uniq
+
+
+class Workspace:
+    """Arrays kept from call to call by one thread's pipeline (``keep`` True), or fresh ones
+    (``keep`` False, for results the caller owns): at full resolution a fresh array is
+    thousands of page faults, which cost the band search more than its arithmetic."""
+
+    def __init__(self, keep: bool = True) -> None:
+        self.keep = keep
+        self._arrays: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], dtype: type) -> np.ndarray:
+        """An uninitialised array of ``shape`` and ``dtype``: the one kept as ``name``."""
+        a = self._arrays.get(name) if self.keep else None
+        if a is None or a.shape != shape or a.dtype != dtype:
+            a = np.empty(shape, dtype)
+            if self.keep:
+                self._arrays[name] = a
+        return a
+
+
+def _band(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
+          radius: int, window: int, work: Workspace) -> tuple[np.ndarray, ...]:
+    """:func:`band_match`'s four maps from the coarse map (its grid, px at ``scale``,
+    spread to the full grid by nearest neighbour), and the smoothing's input (H, W, 2)
+    float32 (the disparity, 0 where none, and 1 where there is one)."""
     import cv2
     from impep.vision import stereo_kernels as K
     h, w = left.shape
-    cl, cr = np.empty((h, w), np.uint32), np.empty((h, w), np.uint32)
-    K.census5(cv2.copyMakeBorder(left, 2, 2, 2, 2, cv2.BORDER_REPLICATE), cl)
-    K.census5(cv2.copyMakeBorder(right, 2, 2, 2, 2, cv2.BORDER_REPLICATE), cr)
+    codes = []
+    for name, img in (("l", left), ("r", right)):
+        padded = cv2.copyMakeBorder(img, 2, 2, 2, 2, cv2.BORDER_REPLICATE,
+                                    dst=work.get("pad" + name, (h + 4, w + 4), np.uint8))
+        codes.append(work.get("census" + name, (h, w), np.uint32))
+        K.census5(padded, codes[-1])
     n = 2 * radius + 1
-    costs = np.empty((h, w, n), np.float32)
-    base = np.empty((h, w), np.int32)
-    g = np.ascontiguousarray(guess, np.float32)
-    K.band_costs(cl, cr, g, costs, base)
-    # one multi-channel box filter: OpenCV sums the band's 2R + 1 costs pixel by pixel
-    cv2.blur(costs, (window, window), dst=costs)
-    out, cmin, curv, uniq = (np.empty((h, w), np.float32) for _ in range(4))
-    K.band_select(costs, base, g, out, cmin, curv, uniq)
-    return out, cmin, curv, uniq
+    costs = work.get("costs", (n, h, w), np.uint8)
+    base = work.get("base", (h, w), np.int32)
+    K.band_costs(codes[0], codes[1], np.ascontiguousarray(coarse, np.float32),
+                 np.float32(1.0 / scale), costs, base)
+    # the window sums, exact in uint16 (at most 24 bits × the window's pixels)
+    agg = work.get("agg", (n, h, w), np.uint16)
+    for k in range(n):
+        cv2.boxFilter(costs[k], cv2.CV_16U, (window, window), dst=agg[k], normalize=False)
+    out, cmin, curv, uniq = (work.get(k, (h, w), np.float32)
+                             for k in ("band", "cost", "curv", "uniq"))
+    dz_m = work.get("dz_m", (h, w, 2), np.float32)
+    K.band_select(agg, base, np.float32(1.0 / window ** 2), out, cmin, curv, uniq, dz_m)
+    return out, cmin, curv, uniq, dz_m
 
 
 def smooth_disparity(disparity: np.ndarray, window: int = SMOOTH_WINDOW,
@@ -128,17 +167,54 @@ def smooth_disparity(disparity: np.ndarray, window: int = SMOOTH_WINDOW,
     return out, dev
 
 
-def fine_match(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float
-               ) -> FineMatch:
-    """The coarse map (matcher's grid, px at its scale, NaN where none) → the
-    full-resolution match of the rectified pair ``left``, ``right`` (H, W) uint8."""
+def fine_match(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
+               sigma_ref_px: float, *, max_sigma_px: float | None = None,
+               work: Workspace | None = None
+               ) -> tuple[FineMatch, np.ndarray, np.ndarray, np.ndarray]:
+    """The full-resolution match of the rectified pair and its predicted error.
+
+    Parameters
+    ----------
+    left, right : (H, W) uint8
+        The rectified pair.
+    coarse : (h, w) float32
+        The coarse map on the matcher's grid (px at its scale, NaN where none).
+    scale : float
+        The matcher's scale (h = scale · H).
+    sigma_ref_px : float
+        The rig's disparity error at its reference range (px,
+        :attr:`impep.vision.StereoRig.sigma_disparity_px`): λ = 1 there.
+    max_sigma_px : float
+        Pixels predicted worse than this (px) get no disparity (default
+        :data:`MAX_SIGMA_PX`).
+    work : Workspace, optional
+        Whose arrays the results then are (valid until its next use); fresh ones without.
+
+    Returns
+    -------
+    match : FineMatch
+        The band search after smoothing and its features.
+    disparity, sigma, confidence : (H, W) float32
+        The disparity (px) and σ̂δ (px) of :data:`SIGMA_MODEL`, NaN where none or
+        refused; the disparity's own λ = min(1, σref / σ̂δ), 0 there (the depth's λ adds
+        the range, :func:`impep.vision.stereo.depth_from_disparity`).
+    """
     import cv2
+    from impep.vision import stereo_kernels as K
+    work = Workspace(False) if work is None else work
     h, w = left.shape
-    guess = cv2.resize(np.asarray(coarse, np.float32) / np.float32(scale), (w, h),
-                       interpolation=cv2.INTER_NEAREST)
-    d, cost, curv, uniq = band_match(left, right, guess)
-    d, dev = smooth_disparity(d)
-    return FineMatch(d, cost, curv, uniq, dev)
+    d, cost, curv, uniq, dz_m = _band(left, right, coarse, scale, BAND_RADIUS, CENSUS_WINDOW,
+                                      work)
+    cv2.blur(dz_m, (SMOOTH_WINDOW, SMOOTH_WINDOW), dst=dz_m)
+    smoothed, dev, d_out, sig, lam = (work.get(k, (h, w), np.float32)
+                                      for k in ("smoothed", "spread", "d", "sigma", "lam"))
+    t_bits, t_spread = _sigma_tables()
+    K.smooth_sigma(d, dz_m, np.float32(SMOOTH_TOLERANCE_PX), cost, curv, uniq, t_bits,
+                   np.float32(1.0 / _BITS_STEP), t_spread, np.float32(1.0 / _SPREAD_STEP),
+                   np.float32(math.exp(SIGMA_MODEL[0])),
+                   np.float32(MAX_SIGMA_PX if max_sigma_px is None else max_sigma_px),
+                   np.float32(sigma_ref_px), smoothed, dev, d_out, sig, lam)
+    return FineMatch(smoothed, cost, curv, uniq, dev), d_out, sig, lam
 
 
 #: the predicted disparity error's log-linear model, log σ̂δ = b0 + b1 log(cost + 0.5) +
@@ -149,37 +225,6 @@ SIGMA_MODEL = (-2.553, 1.419, -0.194, 0.225, -0.502)
 #: pixels whose predicted disparity error exceeds this (px) get no depth: a match that far
 #: off is more often a wrong surface than a noisy estimate of the right one
 MAX_SIGMA_PX = 2.5
-
-
-def predicted_sigma(fm: FineMatch, sigma_ref_px: float, max_sigma_px: float = MAX_SIGMA_PX
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The predicted disparity error σ̂δ (px) per pixel from the match's features (see
-    :data:`SIGMA_MODEL`) and what it keeps.
-
-    Parameters
-    ----------
-    fm : FineMatch
-    sigma_ref_px : float
-        The rig's disparity error at its reference range (px,
-        :attr:`impep.vision.StereoRig.sigma_disparity_px`): λ = 1 there.
-    max_sigma_px : float
-        Pixels predicted worse than this (px) get no disparity.
-
-    Returns
-    -------
-    disparity, sigma, confidence : (H, W) float32
-        The disparity (px) and σ̂δ (px), NaN where none or σ̂δ > ``max_sigma_px``; the
-        disparity's own λ = min(1, σref / σ̂δ), 0 there (the depth's λ adds the range,
-        :func:`impep.vision.stereo.depth_from_disparity`).
-    """
-    from impep.vision import stereo_kernels as K
-    d, sig, lam = (np.empty(fm.disparity.shape, np.float32) for _ in range(3))
-    t_bits, t_spread = _sigma_tables()
-    K.sigma_model(fm.disparity, fm.cost, fm.curvature, fm.spread, fm.uniqueness, t_bits,
-                  np.float32(1.0 / _BITS_STEP), t_spread, np.float32(1.0 / _SPREAD_STEP),
-                  np.float32(math.exp(SIGMA_MODEL[0])), np.float32(max_sigma_px),
-                  np.float32(sigma_ref_px), d, sig, lam)
-    return d, sig, lam
 
 
 #: the tables' steps: the census features are window means of whole bits (multiples of

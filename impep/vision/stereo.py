@@ -280,8 +280,10 @@ class StereoRig:
         num = int(math.ceil((d_hi - lo + 1) / 16.0)) * 16
         return lo, max(num, 16)
 
-    def rectify(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Undistort and rectify a raw pair (mono8 or BGR, (H, W[, 3])) → rectified pair."""
+    def rectify(self, left: np.ndarray, right: np.ndarray, dst: tuple | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Undistort and rectify a raw pair (mono8 or BGR, (H, W[, 3])) → rectified pair
+        (into ``dst``, two arrays of the images' shape and type, when given)."""
         _check_pair(left, right, self)
         if self.rectified:
             return left, right
@@ -293,8 +295,9 @@ class StereoRig:
                     for K, D, R, P in ((self.K1, self.D1, self.R1, self.P1),
                                        (self.K2, self.D2, self.R2, self.P2))]
             self._cache["maps"] = maps
-        return (cv2.remap(left, *maps[0], cv2.INTER_LINEAR),
-                cv2.remap(right, *maps[1], cv2.INTER_LINEAR))
+        dl, dr = dst if dst is not None else (None, None)
+        return (cv2.remap(left, *maps[0], cv2.INTER_LINEAR, dst=dl),
+                cv2.remap(right, *maps[1], cv2.INTER_LINEAR, dst=dr))
 
     @property
     def matcher_size(self) -> tuple[int, int]:
@@ -688,7 +691,7 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
     # the same geometry as cyclopean_points, in one pass (stereo_kernels.reproject)
     theta, phi, rho, sigma, d, lam = (np.empty((h, w), np.float32) for _ in range(6))
     by_sigma = disp.sigma_px is not None
-    # a predicted disparity error has screened the pixels already (coarse_to_fine.MAX_SIGMA_PX)
+    # a predicted disparity error has screened the pixels already (coarse_to_fine.fine_match)
     min_conf = 1e-6 if by_sigma else max(rig.min_confidence, 1e-6)
     _kernels().reproject(np.asarray(disp.disparity, np.float32),
                          np.asarray(disp.confidence, np.float32), u[0], v[:, 0],
@@ -733,9 +736,13 @@ def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig, *,
     timings: dict[str, float] = {}
     tick = time.perf_counter()
     if rig.matcher == "c2f" and rig.scale != 1:
-        disp = coarse_to_fine_disparity(left, right, rig, timings)
+        # the intermediate maps are the rig's own, reused from pair to pair (one rig per
+        # thread); the depth map returned is fresh
+        from impep.vision.coarse_to_fine import Workspace
+        work = rig._cache.setdefault("c2f_work", Workspace())
+        disp = coarse_to_fine_disparity(left, right, rig, timings, work=work)
         if not full_resolution:
-            disp = _to_matcher_grid(disp, rig)
+            disp = _to_matcher_grid(disp, rig, work)
         out = depth_from_disparity(disp, rig, timings, full_resolution=full_resolution)
         timings["total_ms"] = (time.perf_counter() - tick) * 1e3
         return out
@@ -748,14 +755,18 @@ def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig, *,
     return out
 
 
-def _to_matcher_grid(disp: Disparity, rig: StereoRig) -> Disparity:
+def _to_matcher_grid(disp: Disparity, rig: StereoRig, work: Any = None) -> Disparity:
     """A full-resolution disparity and λ area-averaged over their valid pixels to the
-    matcher's grid (a cell keeps a disparity when half its pixels have one)."""
+    matcher's grid (a cell keeps a disparity when half its pixels have one); into the
+    arrays of ``work`` (a :class:`impep.vision.coarse_to_fine.Workspace`) if given."""
     import cv2
     size = rig.matcher_size
     h, w = disp.disparity.shape
     if rig.scale == 0.5 and size == (w // 2, h // 2):
-        d, lam, sig = (np.empty((size[1], size[0]), np.float32) for _ in range(3))
+        shape = (size[1], size[0])
+        d, lam, sig = ((np.empty(shape, np.float32) if work is None
+                        else work.get(k, shape, np.float32))
+                       for k in ("grid_d", "grid_lam", "grid_sigma"))
         _kernels().halve_valid(disp.disparity, disp.confidence, disp.sigma_px, d, lam, sig)
         return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig)
     valid = np.isfinite(disp.disparity)
@@ -775,33 +786,45 @@ def _to_matcher_grid(disp: Disparity, rig: StereoRig) -> Disparity:
 
 
 def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig,
-                             timings: dict[str, float] | None = None) -> Disparity:
+                             timings: dict[str, float] | None = None, *,
+                             work: Any = None) -> Disparity:
     """A raw pair (mono8 or BGR, (H, W[, 3])) → the full-resolution disparity and λ by
     :mod:`impep.vision.coarse_to_fine`: SGM on the pair averaged to ``rig.scale``, a
-    census band search and smoothing at full resolution, and the predicted error's λ."""
+    census band search and smoothing at full resolution, and the predicted error's λ.
+    ``work``: a :class:`impep.vision.coarse_to_fine.Workspace` whose arrays the result's
+    then are (valid until its next use); fresh arrays without one."""
     import cv2
     from impep.vision import coarse_to_fine as c2f
+    work = c2f.Workspace(False) if work is None else work
     t0 = time.perf_counter()
     _check_pair(left, right, rig)
-    L, R = rig.rectify(_mono8(left), _mono8(right))
+    h, w = rig.height, rig.width
+    L, R = rig.rectify(_mono8(left), _mono8(right),
+                       dst=(work.get("rect_l", (h, w), np.uint8),
+                            work.get("rect_r", (h, w), np.uint8)))
     size = rig.matcher_size
-    Ls = cv2.resize(L, size, interpolation=cv2.INTER_AREA)
+    Ls = cv2.resize(L, size, dst=work.get("half_l", (size[1], size[0]), np.uint8),
+                    interpolation=cv2.INTER_AREA)
     Rs = c2f.match_histogram(cv2.resize(R, size, interpolation=cv2.INTER_AREA), Ls)
     t1 = time.perf_counter()
     m_left, _, lo = _matchers(rig.with_settings(lr_check="sgbm")) if rig.lr_check != "sgbm" \
         else _matchers(rig)
     pad = m_left.getNumDisparities()
-    raw = m_left.compute(cv2.copyMakeBorder(Ls, 0, 0, pad, 0, cv2.BORDER_REPLICATE),
-                         cv2.copyMakeBorder(Rs, 0, 0, pad, 0, cv2.BORDER_REPLICATE))[:, pad:]
-    coarse = np.empty(raw.shape, np.float32)
-    _kernels().valid_disparity(np.ascontiguousarray(raw), lo, lo + pad - 1, coarse)
+    shape = (size[1], size[0] + pad)
+    raw = m_left.compute(
+        cv2.copyMakeBorder(Ls, 0, 0, pad, 0, cv2.BORDER_REPLICATE,
+                           dst=work.get("sgm_l", shape, np.uint8)),
+        cv2.copyMakeBorder(Rs, 0, 0, pad, 0, cv2.BORDER_REPLICATE,
+                           dst=work.get("sgm_r", shape, np.uint8)),
+        work.get("sgm_raw", shape, np.int16))[:, pad:]
+    coarse = work.get("coarse", raw.shape, np.float32)
+    _kernels().valid_disparity(raw, lo, lo + pad - 1, coarse)
     t2 = time.perf_counter()
-    fm = c2f.fine_match(L, R, coarse, rig.scale)
-    t3 = time.perf_counter()
-    d, sig, lam = c2f.predicted_sigma(fm, rig.sigma_disparity_px)
+    fm, d, sig, lam = c2f.fine_match(L, R, coarse, rig.scale, rig.sigma_disparity_px,
+                                     work=work)
     if timings is not None:
         timings["rectify_ms"] = (t1 - t0) * 1e3
         timings["match_ms"] = (t2 - t1) * 1e3
-        timings["refine_ms"] = (t3 - t2) * 1e3
-        timings["confidence_ms"] = (time.perf_counter() - t3) * 1e3
+        # the band search, its smoothing and the predicted error (λ) in one pass
+        timings["refine_ms"] = (time.perf_counter() - t2) * 1e3
     return Disparity(d, lam, fm.spread, 1.0, features=fm, sigma_px=sig)

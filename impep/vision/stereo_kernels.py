@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 from numba import njit, prange
+from numba.extending import intrinsic
 
 from impep.kernel_math import atan2_pos, exp_neg_run  # noqa: F401  (also K.atan2_pos)
 
@@ -235,38 +236,39 @@ def census5(padded, out):
             out[i, j] = code
 
 
-@njit(inline="always")
-def _popcount32(x):
-    x = x - ((x >> np.uint32(1)) & np.uint32(0x55555555))
-    x = (x & np.uint32(0x33333333)) + ((x >> np.uint32(2)) & np.uint32(0x33333333))
-    x = (x + (x >> np.uint32(4))) & np.uint32(0x0F0F0F0F)
-    # numba widens the product: keep its low 32 bits' top byte
-    return ((x * np.uint32(0x01010101)) >> np.uint32(24)) & np.uint32(0xFF)
+@intrinsic
+def _ctpop32(typingctx, x):
+    """The population count of a uint32 (LLVM's ctpop: one POPCNT instruction)."""
+    def codegen(context, builder, signature, args):
+        return builder.ctpop(args[0])
+    return x(x), codegen
 
 
 @njit(error_model="numpy", cache=True, nogil=True, parallel=True)
-def band_costs(cl, cr, d0, costs, base):
-    """Census Hamming costs in a band around a disparity guess: with D = round(d0[i, j]),
-    costs[i, j, k] = popcount(cl[i, j] ^ cr[i, j − D − k + R]) for k = 0..2R (R =
-    (costs.shape[2] − 1) / 2); base[i, j] = D (int32). Where d0 is NaN, or the right pixel
-    falls outside the image, the cost is that of unrelated patches (12 of 24 bits), so that
-    the window sums around such pixels are not pulled either way. Pixel-major (H, W, 2R + 1)
-    so that the winner's search reads one run per pixel."""
-    h, w, n = costs.shape
+def band_costs(cl, cr, coarse, inv_scale, costs, base):
+    """Census Hamming costs in a band around the coarse disparity: with D = round(δc /
+    scale) (px), δc the coarse map's value at the pixel (nearest: row i·h_c // H, column
+    j·w_c // W; NaN none), costs[k, i, j] = popcount(cl[i, j] ^ cr[i, j − D − k + R]) for
+    k = 0..2R (R = (costs.shape[0] − 1) / 2), uint8, and base[i, j] = D (int32, below
+    −2¹⁹ where δc is NaN). Where there is no guess, or the right pixel falls outside the
+    image, the cost is that of unrelated patches (12 of 24 bits), so that the window sums
+    around such pixels are not pulled either way. One plane per offset: each row's
+    offsets are found once and the costs made an offset at a time, a loop of the same
+    gather that vectorises, and each plane is one image to OpenCV's box filter."""
+    n, h, w = costs.shape
+    ch, cw = coarse.shape
     rad = (n - 1) // 2
-    far = np.int32(-(1 << 20))
     for i in prange(h):
+        ci = (i * ch) // h
         for j in range(w):
-            d = d0[i, j]
-            b = np.int32(math.floor(d + 0.5)) if math.isfinite(d) else far
-            base[i, j] = b
-            c = cl[i, j]
-            for k in range(n):
-                jr = j - b - k + rad
-                if 0 <= jr < w:
-                    costs[i, j, k] = np.float32(_popcount32(c ^ cr[i, jr]))
-                else:
-                    costs[i, j, k] = np.float32(12.0)
+            d = coarse[ci, (j * cw) // w] * inv_scale
+            base[i, j] = np.int32(math.floor(d + np.float32(0.5))) if math.isfinite(d) \
+                else np.int32(-(1 << 20))
+        for k in range(n):
+            for j in range(w):
+                jr = j - base[i, j] - k + rad
+                p = np.uint8(_ctpop32(cl[i, j] ^ cr[i, min(max(jr, 0), w - 1)]))
+                costs[k, i, j] = p if (jr >= 0) & (jr < w) else np.uint8(12)
 
 
 @njit(error_model="numpy", cache=True, nogil=True, parallel=True)
@@ -295,82 +297,11 @@ def smooth_select(d, sum_d, sum_m, tolerance, out, dev):
             out[i, j] = mean if e < tolerance else x
 
 
-@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
-def band_select(agg, base, d0, out, cmin, curv, unique):
-    """Winner of the banded window costs ``agg`` (H, W, 2R + 1) (mean Hamming distance per
-    pixel of the window) and its sub-pixel offset by the symmetric V fit (equiangular
-    line fit, Shimizu & Okutomi 2005: less pixel locking than a parabola for absolute-
-    difference-like costs). out = base + k* − R + offset (px), NaN where d0 is NaN or the
-    winner is on the band's edge (a surface outside the band: the coarse match was wrong).
-    cmin = the winning cost (bits), curv = the mean rise to its two neighbours (bits),
-    unique = the lowest cost at least two steps from the winner minus cmin (bits)."""
-    h, w, n = agg.shape
-    rad = (n - 1) // 2
-    nan = np.float32(np.nan)
-    for i in prange(h):
-        for j in range(w):
-            if not math.isfinite(d0[i, j]):
-                out[i, j] = nan
-                cmin[i, j] = nan
-                curv[i, j] = nan
-                unique[i, j] = nan
-                continue
-            kb = 0
-            cb = agg[i, j, 0]
-            for k in range(1, n):
-                c = agg[i, j, k]
-                if c < cb:
-                    cb = c
-                    kb = k
-            c2 = np.float32(1e9)
-            for k in range(n):
-                if abs(k - kb) >= 2 and agg[i, j, k] < c2:
-                    c2 = agg[i, j, k]
-            cmin[i, j] = cb
-            unique[i, j] = c2 - cb
-            if kb == 0 or kb == n - 1:
-                out[i, j] = nan
-                curv[i, j] = np.float32(0.0)
-                continue
-            cm = agg[i, j, kb - 1]
-            cp = agg[i, j, kb + 1]
-            slope = max(cm, cp) - cb
-            off = np.float32(0.0)
-            if slope > np.float32(1e-6):
-                off = np.float32(0.5) * (cm - cp) / slope
-            curv[i, j] = np.float32(0.5) * (cm + cp) - cb
-            out[i, j] = np.float32(base[i, j] + kb - rad) + off
-
-
 @njit(inline="always")
 def _lut(table, x, inv_step):
     """table[round(x / step)], the index clamped to the table (x ≥ 0 expected)."""
     k = int(x * inv_step + np.float32(0.5))
     return table[min(max(k, 0), table.shape[0] - 1)]
-
-
-@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
-def sigma_model(d, cost, curv, spread, uniq, t_bits, inv_bits, t_spread, inv_spread, scale,
-                max_sigma, sigma_ref, d_out, out, lam):
-    """out = σ̂δ = scale · t_bits[0](cost) · t_bits[1](curv) · t_spread(spread) ·
-    t_bits[2](uniq) (px), each factor a table of the log-linear model's powers
-    (coarse_to_fine.SIGMA_MODEL) read at the nearest step (1 / ``inv_bits`` bits, 1 /
-    ``inv_spread`` px): no logarithm per pixel. d_out = d and the disparity's
-    λ = min(1, sigma_ref / σ̂δ); NaN (λ 0) where d is NaN or σ̂δ > max_sigma."""
-    h, w = d.shape
-    nan = np.float32(np.nan)
-    one = np.float32(1.0)
-    for i in prange(h):
-        for j in range(w):
-            x = d[i, j]
-            s = (scale * _lut(t_bits[0], cost[i, j], inv_bits)
-                 * _lut(t_bits[1], curv[i, j], inv_bits)
-                 * _lut(t_spread, spread[i, j], inv_spread)
-                 * _lut(t_bits[2], uniq[i, j], inv_bits))
-            ok = math.isfinite(x) & (s <= max_sigma)
-            out[i, j] = s if ok else nan
-            d_out[i, j] = x if ok else nan
-            lam[i, j] = min(one, sigma_ref / s) if ok else np.float32(0.0)
 
 
 @njit(error_model="numpy", cache=True, nogil=True, parallel=True)
@@ -403,3 +334,95 @@ def halve_valid(d, lam, sig, d_out, lam_out, sig_out):
                 d_out[i, j] = nan
                 lam_out[i, j] = np.float32(0.0)
                 sig_out[i, j] = nan
+
+
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
+def band_select(agg, base, inv_area, out, cmin, curv, unique, dz_m):
+    """Winner of the banded window sums ``agg`` (2R + 1, H, W) uint16 (Hamming distances
+    summed over the window, ``inv_area`` = 1 / its pixels) and its sub-pixel offset by the
+    symmetric V fit (equiangular line fit, Shimizu & Okutomi 2005: less pixel locking than
+    a parabola for absolute-difference-like costs). out = base + k* − R + offset (px), NaN
+    where there is no guess (base below −2¹⁹) or the winner is on the band's edge (a
+    surface outside the band: the coarse match was wrong). cmin = the winning cost (mean
+    bits per window pixel), curv = the mean rise to its two neighbours (bits), unique = the
+    lowest cost at least two steps from the winner minus cmin (bits); ties go to the lower
+    offset. dz_m (H, W, 2): out with 0 for NaN, and 1 where out is finite (else 0), the
+    smoothing's window sums' input. Each row runs offset by offset over row buffers, so
+    that every loop is branch-free and vectorises."""
+    n, h, w = agg.shape
+    rad = (n - 1) // 2
+    nan = np.float32(np.nan)
+    zero = np.float32(0.0)
+    for i in prange(h):
+        cb = np.empty(w, np.int32)
+        kb = np.empty(w, np.int32)
+        c2 = np.empty(w, np.int32)
+        cm = np.empty(w, np.int32)
+        cp = np.empty(w, np.int32)
+        for j in range(w):
+            cb[j] = np.int32(agg[0, i, j])
+            kb[j] = 0
+            c2[j] = np.int32(1 << 30)
+            cm[j] = 0
+            cp[j] = 0
+        for k in range(1, n):
+            for j in range(w):
+                c = np.int32(agg[k, i, j])
+                better = c < cb[j]
+                cb[j] = c if better else cb[j]
+                kb[j] = k if better else kb[j]
+        for k in range(n):
+            for j in range(w):
+                c = np.int32(agg[k, i, j])
+                far = (abs(k - kb[j]) >= 2) & (c < c2[j])
+                c2[j] = c if far else c2[j]
+                cm[j] = c if kb[j] == k + 1 else cm[j]
+                cp[j] = c if kb[j] == k - 1 else cp[j]
+        for j in range(w):
+            ok = base[i, j] > np.int32(-(1 << 19))
+            inner = ok & (kb[j] > 0) & (kb[j] < n - 1)
+            b = cb[j]
+            slope = max(cm[j], cp[j]) - b
+            off = np.float32(0.5) * np.float32(cm[j] - cp[j]) / np.float32(max(slope, 1))
+            off = off if slope > 0 else zero
+            x = np.float32(base[i, j] + kb[j] - rad) + off
+            cmin[i, j] = np.float32(b) * inv_area if ok else nan
+            unique[i, j] = np.float32(c2[j] - b) * inv_area if ok else nan
+            curv[i, j] = (np.float32(0.5) * np.float32(cm[j] + cp[j] - 2 * b) * inv_area
+                          if inner else zero) if ok else nan
+            out[i, j] = x if inner else nan
+            dz_m[i, j, 0] = x if inner else zero
+            dz_m[i, j, 1] = np.float32(1.0) if inner else zero
+
+
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
+def smooth_sigma(d, sums, tolerance, cost, curv, uniq, t_bits, inv_bits, t_spread, inv_spread,
+                 scale, max_sigma, sigma_ref, smoothed, dev, d_out, sig, lam):
+    """The smoothing (:func:`smooth_select`) and the predicted error in one pass.
+
+    ``sums`` (H, W, 2): the window sums of the disparity (0 where NaN) and of its validity;
+    smoothed, dev as :func:`smooth_select`. sig = σ̂δ = scale · t_bits[0](cost) ·
+    t_bits[1](curv) · t_spread(dev) · t_bits[2](uniq) (px), each factor a table of the
+    log-linear model's powers (coarse_to_fine.SIGMA_MODEL) read at the nearest step (1 /
+    ``inv_bits`` bits, 1 / ``inv_spread`` px): no logarithm per pixel. d_out = the smoothed
+    disparity and lam = min(1, sigma_ref / σ̂δ), NaN (λ 0) where it is NaN or σ̂δ >
+    ``max_sigma``."""
+    h, w = d.shape
+    nan = np.float32(np.nan)
+    one = np.float32(1.0)
+    for i in prange(h):
+        for j in range(w):
+            x = d[i, j]
+            mean = sums[i, j, 0] / max(sums[i, j, 1], np.float32(1e-6))
+            e = abs(mean - x)
+            y = mean if e < tolerance else x
+            dev[i, j] = e
+            smoothed[i, j] = y
+            s = (scale * _lut(t_bits[0], cost[i, j], inv_bits)
+                 * _lut(t_bits[1], curv[i, j], inv_bits)
+                 * _lut(t_spread, e, inv_spread)
+                 * _lut(t_bits[2], uniq[i, j], inv_bits))
+            ok = math.isfinite(y) & (s <= max_sigma)
+            sig[i, j] = s if ok else nan
+            d_out[i, j] = y if ok else nan
+            lam[i, j] = min(one, sigma_ref / s) if ok else np.float32(0.0)
