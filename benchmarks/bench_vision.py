@@ -379,34 +379,71 @@ def renderer_speed(runs: int, scenario: str = "two_speakers") -> None:
 def speed(renderer: StereoRenderer, rig_cal: StereoRig, runs: int) -> None:
     print(f"\n### Speed: one 640×480 pair → cyclopean depth map ({runs} runs; stages: "
           f"medians; 15 Hz = 66.7 ms; target 25 ms)\n")
+    print("Pipelines run in turn within each round, so that all see the same load; "
+          "\"grid\" rows return the map on the matcher's grid, as the live loop's depth "
+          "thread takes it. refine: c2f's band search, smoothing and predicted error (its "
+          "confidence).\n")
     pair = renderer.render(0.0)
-    rows = []
-    for label, rig in ((f"impep c2f: SGBM half-res + census band full-res {_label('c2f')}",
-                        rig_cal.with_settings(matcher="c2f")),
-                       (f"SGBM internal LR check, half-res {_label('coarse')}",
-                        rig_cal.with_settings(matcher="coarse")),
-                       ("SGBM + LR maps, half-res", rig_cal.with_settings(lr_check="maps",
+    c2f, coarse = rig_cal.with_settings(matcher="c2f"), rig_cal.with_settings(matcher="coarse")
+    cases = [(f"impep c2f: SGBM half-res + census band full-res {_label('c2f')}",
+              lambda: cyclopean_depth(pair.left.image, pair.right.image, c2f)),
+             (f"impep c2f, grid {_label('c2f')}",
+              lambda: cyclopean_depth(pair.left.image, pair.right.image, c2f,
+                                      full_resolution=False)),
+             (f"SGBM internal LR check, half-res (coarse) {_label('coarse')}",
+              lambda: cyclopean_depth(pair.left.image, pair.right.image, coarse)),
+             (f"coarse, grid {_label('coarse')}",
+              lambda: cyclopean_depth(pair.left.image, pair.right.image, coarse,
+                                      full_resolution=False))]
+    for label, rig in (("SGBM + LR maps, half-res", rig_cal.with_settings(lr_check="maps",
                                                                           matcher="coarse")),
                        ("SGBM + LR maps, full-res matching", rig_cal.with_settings(
                            scale=1.0, lr_check="maps"))):
-        total, best, cpu, st = timed(
-            lambda r=rig: cyclopean_depth(pair.left.image, pair.right.image, r), runs)
-        rows.append((label, total, best, cpu, st))
+        cases.append((label, lambda r=rig: cyclopean_depth(pair.left.image, pair.right.image,
+                                                           r)))
     for label, rig in (("StereoBM (peer), half-res", rig_cal.with_settings()),
                        ("StereoBM (peer), full-res", rig_cal.with_settings(scale=1.0))):
-        total, best, cpu, _ = timed(
-            lambda r=rig: stereobm_depth(pair.left.image, pair.right.image, r), runs)
-        rows.append((label, total, best, cpu, {}))
+        cases.append((label, lambda r=rig: stereobm_depth(pair.left.image, pair.right.image,
+                                                          r)))
+    samples = interleaved([fn for _, fn in cases], runs)
     print(f"load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores\n")
-    print("| pipeline | rectify (ms) | match (ms) | confidence (ms) | reproject (ms) | "
-          "total, median (ms) | total, min (ms) | rate at min (Hz) | CPU, median (ms) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for label, total, best, cpu, st in rows:
+    print("| pipeline | rectify (ms) | match (ms) | refine (ms) | confidence (ms) | "
+          "reproject (ms) | total, median (ms) | total, min (ms) | rate at min (Hz) | "
+          "CPU, median (ms) | total / coarse's |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    base = {}
+    for (label, _), (total, best, cpu, st) in zip(cases, samples):
+        key = "grid" if "grid" in label else "full"
+        if "(coarse)" in label or label.startswith("coarse, grid"):
+            base[key] = total
+    for (label, _), (total, best, cpu, st) in zip(cases, samples):
         def c(k):
             return f"{st[k]:.1f}" if k in st else "–"
-        print(f"| {label} | {c('rectify_ms')} | {c('match_ms')} | {c('confidence_ms')} | "
-              f"{c('reproject_ms')} | {total:.1f} | {best:.1f} | {1000 / best:.0f} | "
-              f"{cpu:.1f} |")
+        ref = base["grid" if "grid" in label else "full"]
+        print(f"| {label} | {c('rectify_ms')} | {c('match_ms')} | {c('refine_ms')} | "
+              f"{c('confidence_ms')} | {c('reproject_ms')} | {total:.1f} | {best:.1f} | "
+              f"{1000 / best:.0f} | {cpu:.1f} | {total / ref:.2f} |")
+
+
+def interleaved(fns, runs: int) -> list[tuple[float, float, float, dict]]:
+    """:func:`timed` for several functions at once, each round running all of them in turn:
+    per function (median, minimum) wall time (ms), median CPU time (ms, all threads) and
+    median stage times."""
+    for fn in fns:
+        fn()
+    totals, cpus, stages = ([[] for _ in fns] for _ in range(3))
+    for _ in range(runs):
+        for k, fn in enumerate(fns):
+            c0, t0 = time.process_time(), time.perf_counter()
+            out = fn()
+            totals[k].append((time.perf_counter() - t0) * 1e3)
+            cpus[k].append((time.process_time() - c0) * 1e3)
+            stages[k].append(getattr(out, "timings", {}))
+    out = []
+    for tot, cpu, st in zip(totals, cpus, stages):
+        med = {k: statistics.median(s[k] for s in st) for k in st[0]} if st[0] else {}
+        out.append((statistics.median(tot), min(tot), statistics.median(cpu), med))
+    return out
 
 
 if __name__ == "__main__":

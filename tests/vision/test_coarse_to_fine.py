@@ -136,3 +136,57 @@ def test_c2f_with_cameras_that_differ(rectified_scene):
     right = apply_response(pair.right.image, DIFFERING_RIGHT, np.random.default_rng(1))
     coverage, err, rho, *_ = _errors(rectified_scene, right)
     assert coverage >= 0.65 and np.median(err / rho) <= 0.015
+
+
+def test_c2f_reuses_its_arrays_but_returns_fresh_depth_maps(rectified_scene):
+    """The rig keeps c2f's full-resolution arrays from pair to pair: a second pair must not
+    change the depth map returned for the first, and the same pair gives the same map."""
+    from impep.vision import cyclopean_depth
+    renderer, pair, _ = rectified_scene
+    rig = _c2f_rig(renderer)
+    first = cyclopean_depth(pair.left.image, pair.right.image, rig)
+    kept = first.rho.copy()
+    grid = cyclopean_depth(pair.left.image, pair.right.image, rig, full_resolution=False)
+    kept_grid = grid.rho.copy()
+    shifted = np.ascontiguousarray(np.roll(pair.right.image, 3, axis=1))
+    cyclopean_depth(pair.left.image, shifted, rig)
+    cyclopean_depth(pair.left.image, shifted, rig, full_resolution=False)
+    np.testing.assert_array_equal(first.rho, kept)
+    np.testing.assert_array_equal(grid.rho, kept_grid)
+    again = cyclopean_depth(pair.left.image, pair.right.image, rig)
+    np.testing.assert_array_equal(again.rho, kept)
+
+
+def test_band_kernels_match_a_direct_evaluation():
+    """The plane-per-offset costs and their exact window sums against a direct numpy
+    evaluation of the census band (guess spread from a half-size map)."""
+    import cv2
+    from impep.vision import stereo_kernels as K
+    rng = np.random.default_rng(7)
+    left = np.clip(_texture(60, 80, seed=6), 0, 255).astype(np.uint8)
+    right = np.clip(_shifted(_texture(60, 80, seed=6), 7.3), 0, 255).astype(np.uint8)
+    coarse = (3.6 + rng.normal(0, 0.4, (30, 40))).astype(np.float32)
+    coarse[:5, :5] = np.nan
+    d, cost, curv, uniq, _ = C._band(left, right, coarse, 0.5, 2, 5, C.Workspace(False))
+    h, w = left.shape
+    cl, cr = np.empty((h, w), np.uint32), np.empty((h, w), np.uint32)
+    K.census5(cv2.copyMakeBorder(left, 2, 2, 2, 2, cv2.BORDER_REPLICATE), cl)
+    K.census5(cv2.copyMakeBorder(right, 2, 2, 2, 2, cv2.BORDER_REPLICATE), cr)
+    guess = np.repeat(np.repeat(coarse * 2, 2, 0), 2, 1)
+    base = np.where(np.isfinite(guess), np.floor(np.nan_to_num(guess) + 0.5), -10 ** 6)
+    cols = np.arange(w)[None, :]
+    planes = []
+    for k in range(5):
+        jr = (cols - base - k + 2).astype(np.int64)
+        inside = (jr >= 0) & (jr < w)
+        x = cl ^ np.take_along_axis(cr, np.clip(jr, 0, w - 1), 1)
+        bits = np.unpackbits(x.view(np.uint8).reshape(h, w, 4), axis=2).sum(2)
+        planes.append(np.where(inside, bits, 12).astype(np.float64))
+    agg = np.stack([cv2.boxFilter(p, -1, (5, 5), normalize=False) for p in planes])
+    kb = np.argmin(agg, 0)
+    ok = np.isfinite(guess)
+    np.testing.assert_allclose(cost[ok], np.take_along_axis(agg, kb[None], 0)[0][ok] / 25,
+                               rtol=1e-6)
+    inner = ok & (kb > 0) & (kb < 4)
+    assert np.array_equal(np.isfinite(d), inner)
+    np.testing.assert_array_less(np.abs(d[inner] - (base + kb - 2)[inner]), 0.5 + 1e-6)
