@@ -195,7 +195,8 @@ def fine_match(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: f
     match : FineMatch
         The band search after smoothing and its features.
     disparity, sigma, confidence : (H, W) float32
-        The disparity (px) and σ̂δ (px) of :data:`SIGMA_MODEL`, NaN where none or
+        The disparity (px) and σ̂δ (px) of :data:`SIGMA_MODEL` and
+        :data:`SIGMA_FLOOR_PX`, NaN where none or
         refused; the disparity's own λ = min(1, σref / σ̂δ), 0 there (the depth's λ adds
         the range, :func:`impep.vision.stereo.depth_from_disparity`).
     """
@@ -212,6 +213,7 @@ def fine_match(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: f
     K.smooth_sigma(d, dz_m, np.float32(SMOOTH_TOLERANCE_PX), cost, curv, uniq, t_bits,
                    np.float32(1.0 / _BITS_STEP), t_spread, np.float32(1.0 / _SPREAD_STEP),
                    np.float32(math.exp(SIGMA_MODEL[0])),
+                   np.float32(SIGMA_FLOOR_PX ** 2),
                    np.float32(MAX_SIGMA_PX if max_sigma_px is None else max_sigma_px),
                    np.float32(sigma_ref_px), smoothed, dev, d_out, sig, lam)
     return FineMatch(smoothed, cost, curv, uniq, dev), d_out, sig, lam
@@ -222,6 +224,10 @@ def fine_match(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: f
 #: least squares to the log disparity errors on the fake's test scene and scaled so that
 #: the median error is 0.6745 σ̂δ (a Gaussian's)
 SIGMA_MODEL = (-2.553, 1.419, -0.194, 0.225, -0.502)
+#: the floor of σ̂δ (px), added in quadrature: the sub-pixel fit's own limit, which real
+#: images reach and the model's features do not see (chosen on the fake with differing
+#: cameras for the calibration curve, see the vision benchmark)
+SIGMA_FLOOR_PX = 0.05
 #: pixels whose predicted disparity error exceeds this (px) get no depth: a match that far
 #: off is more often a wrong surface than a noisy estimate of the right one
 MAX_SIGMA_PX = 2.5

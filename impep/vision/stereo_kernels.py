@@ -397,14 +397,14 @@ def band_select(agg, base, inv_area, out, cmin, curv, unique, dz_m):
 
 @njit(error_model="numpy", cache=True, nogil=True, parallel=True)
 def smooth_sigma(d, sums, tolerance, cost, curv, uniq, t_bits, inv_bits, t_spread, inv_spread,
-                 scale, max_sigma, sigma_ref, smoothed, dev, d_out, sig, lam):
+                 scale, floor_sq, max_sigma, sigma_ref, smoothed, dev, d_out, sig, lam):
     """The smoothing (:func:`smooth_select`) and the predicted error in one pass.
 
     ``sums`` (H, W, 2): the window sums of the disparity (0 where NaN) and of its validity;
-    smoothed, dev as :func:`smooth_select`. sig = σ̂δ = scale · t_bits[0](cost) ·
-    t_bits[1](curv) · t_spread(dev) · t_bits[2](uniq) (px), each factor a table of the
-    log-linear model's powers (coarse_to_fine.SIGMA_MODEL) read at the nearest step (1 /
-    ``inv_bits`` bits, 1 / ``inv_spread`` px): no logarithm per pixel. d_out = the smoothed
+    smoothed, dev as :func:`smooth_select`. sig = σ̂δ = √(m² + ``floor_sq``), m = scale ·
+    t_bits[0](cost) · t_bits[1](curv) · t_spread(dev) · t_bits[2](uniq) (px), each factor a
+    table of the log-linear model's powers (coarse_to_fine.SIGMA_MODEL) read at the nearest
+    step (1 / ``inv_bits`` bits, 1 / ``inv_spread`` px): no logarithm per pixel. d_out = the smoothed
     disparity and lam = min(1, sigma_ref / σ̂δ), NaN (λ 0) where it is NaN or σ̂δ >
     ``max_sigma``."""
     h, w = d.shape
@@ -418,10 +418,11 @@ def smooth_sigma(d, sums, tolerance, cost, curv, uniq, t_bits, inv_bits, t_sprea
             y = mean if e < tolerance else x
             dev[i, j] = e
             smoothed[i, j] = y
-            s = (scale * _lut(t_bits[0], cost[i, j], inv_bits)
+            m = (scale * _lut(t_bits[0], cost[i, j], inv_bits)
                  * _lut(t_bits[1], curv[i, j], inv_bits)
                  * _lut(t_spread, e, inv_spread)
                  * _lut(t_bits[2], uniq[i, j], inv_bits))
+            s = math.sqrt(m * m + floor_sq)
             ok = math.isfinite(y) & (s <= max_sigma)
             sig[i, j] = s if ok else nan
             d_out[i, j] = y if ok else nan
