@@ -28,16 +28,17 @@ References
 """
 
 from .errors import (DeviceClosed, DeviceError, DeviceGone, DeviceLost, DeviceNotFound,
-                     DeviceRefused, DeviceSilent, DeviceTimeout, LimitError, MoveInterrupted, NotSupported,
-                     ProtocolError)
+                     DeviceRefused, DeviceSilent, DeviceTimeout, EndOfRecording, LimitError,
+                     MoveInterrupted, NotSupported, ProtocolError)
 from .interfaces import AudioDevice, Device, InertialSensor, PanTilt, Recovery, StereoCamera
 from .registry import (KINDS, SERIAL_SCHEMES, backend_present, open_audio, open_device,
                        open_imu, open_pantilt, open_stereo, scheme_of)
 from .samples import AudioBlock, ImuSample, PanTiltState, StereoFrame, StreamStats
 
-__all__ = ["AudioBlock", "AudioDevice", "Device", "DeviceClosed", "DeviceError",
-           "DeviceGone", "DeviceLost", "DeviceSilent", "MoveInterrupted", "Recovery", "DeviceNotFound", "DeviceRefused", "DeviceTimeout", "ImuSample", "InertialSensor",
-           "KINDS", "LimitError", "NotSupported", "PanTilt", "PanTiltState", "ProtocolError",
-           "SERIAL_SCHEMES", "StereoCamera", "StereoFrame", "StreamStats", "backend_present",
-           "open_audio", "open_device", "open_imu", "open_pantilt", "open_stereo",
-           "scheme_of"]
+__all__ = ["AudioBlock", "AudioDevice", "Device", "DeviceClosed", "DeviceError", "DeviceGone",
+           "DeviceLost", "DeviceNotFound", "DeviceRefused", "DeviceSilent", "DeviceTimeout",
+           "EndOfRecording", "ImuSample", "InertialSensor", "KINDS", "LimitError",
+           "MoveInterrupted", "NotSupported", "PanTilt", "PanTiltState", "ProtocolError",
+           "Recovery", "SERIAL_SCHEMES", "StereoCamera", "StereoFrame", "StreamStats",
+           "backend_present", "open_audio", "open_device", "open_imu", "open_pantilt",
+           "open_stereo", "scheme_of"]

@@ -37,7 +37,7 @@ import numpy as np
 
 from impep.clock import Clock
 
-from .errors import DeviceNotFound, DeviceTimeout, NotSupported
+from .errors import DeviceNotFound, DeviceTimeout, EndOfRecording, NotSupported
 from .interfaces import AudioDevice, InertialSensor, PanTilt, StereoCamera
 from .samples import AudioBlock, ImuSample, StereoFrame
 
@@ -58,13 +58,6 @@ META_RECORD = "impep"
 
 class BagError(DeviceNotFound):
     """A bag directory that cannot be replayed; the message says what to fix."""
-
-
-class EndOfRecording(DeviceNotFound):
-    """The replayed recording has nothing more: the clock passed its end. A loop ends its
-    run on it as on reaching its duration (``end_of_input``)."""
-
-    end_of_input = True
 
 
 def ns(t: float) -> int:

@@ -13,6 +13,7 @@
      │    ├── DeviceRefused          the unit said no (``reply``: its own words)
      │    ├── DeviceClosed           used after ``close()``
      │    ├── MoveInterrupted        a move ended short of its target (a halt from elsewhere)
+     │    ├── EndOfRecording         a replayed device has nothing more (the run ends there)
      │    └── NotSupported           an optional capability this device does not have
      └── ValueError
           └── LimitError             a command outside the unit's limits, never sent
@@ -96,6 +97,11 @@ class DeviceRefused(DeviceError):
 
 class DeviceClosed(DeviceError):
     """The device was used after ``close()``."""
+
+
+class EndOfRecording(DeviceError):
+    """A replayed device has nothing more: the clock passed the recording's end. A loop ends
+    its run on it as on reaching its duration, not as a failure."""
 
 
 class NotSupported(DeviceError):

@@ -51,9 +51,9 @@ from urllib.parse import parse_qs, urlparse
 import numpy as np
 
 from impep.net import wire
-from impep.drivers.errors import (DeviceError, DeviceLost, DeviceNotFound,
-                                  DeviceRefused, DeviceSilent, DeviceTimeout, LimitError, MoveInterrupted,
-                                  NotSupported, ProtocolError)
+from impep.drivers.errors import (DeviceError, DeviceLost, DeviceNotFound, DeviceRefused,
+                                  DeviceSilent, DeviceTimeout, EndOfRecording, LimitError,
+                                  MoveInterrupted, NotSupported, ProtocolError)
 from impep.drivers.interfaces import (AudioDevice, InertialSensor, PanTilt, Recovery,
                                       StereoCamera)
 from impep.drivers.samples import AudioBlock, ImuSample, StereoFrame
@@ -313,6 +313,7 @@ _ERRORS: dict[str, type[DeviceError]] = {"DeviceTimeout": DeviceTimeout,
                                          "DeviceGone": DeviceNotFound,   # final on the host
                                          "DeviceRefused": DeviceRefused,
                                          "MoveInterrupted": MoveInterrupted,
+                                         "EndOfRecording": EndOfRecording,
                                          "ProtocolError": ProtocolError}
 
 

@@ -49,7 +49,7 @@ from typing import Callable
 
 import numpy as np
 
-from impep.drivers.errors import DeviceError, DeviceLost, DeviceTimeout
+from impep.drivers.errors import DeviceError, DeviceLost, DeviceTimeout, EndOfRecording
 
 from .audition import AUDIO_STEP_LOGODDS, HeadMotion, auditory_salience, pool_cues
 from .depth_worker import untilt
@@ -479,12 +479,11 @@ class Runtime:
         except PtuGone as exc:
             s.stopped = f"device failed: {exc}"
             s.failed = True
+        except EndOfRecording as exc:       # a replayed recording ran out
+            s.stopped = exc.message
         except DeviceError as exc:
-            if getattr(exc, "end_of_input", False):     # a replayed recording ran out
-                s.stopped = exc.message
-            else:
-                s.stopped = f"device failed: {exc}"
-                s.failed = True
+            s.stopped = f"device failed: {exc}"
+            s.failed = True
         except OutputError as exc:
             s.stopped = str(exc)
             s.failed = True
