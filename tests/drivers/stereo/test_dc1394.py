@@ -88,10 +88,12 @@ class FakeBus:
 
 
 def test_dc1394_pair_is_configured_triggered_and_paired():
-    t0 = time.time() + 0.02
-    cams = [FakeDcCamera(0xA1, t0, 0.02), FakeDcCamera(0xA2, t0, 0.02, lose=(1,))]
+    # frames 0.2 s apart and a 50 ms pairing tolerance: a loaded host that reads late (the
+    # driver keeps 4 buffers) or is preempted between its two clock reads still pairs right
+    t0 = time.time() + 0.05
+    cams = [FakeDcCamera(0xA1, t0, 0.2), FakeDcCamera(0xA2, t0, 0.2, lose=(1,))]
     bus = FakeBus(cams)
-    cam = open_dc1394("dc1394://", fps=30.0, trigger=True, bus=bus, pair_tolerance=0.002)
+    cam = open_dc1394("dc1394://", fps=30.0, trigger=True, bus=bus, pair_tolerance=0.05)
     try:
         assert all(c.configured == ("640x480_MONO8", 30.0, True, 4) for c in cams)
         frames = [cam.grab(timeout=1.0) for _ in range(3)]
