@@ -89,6 +89,15 @@ class _Follower:
     done: bool = False                # at the end of its stream, or closed
     ignored: bool = False             # never read while the clock advanced: not waited for
 
+    def delivered_until(self, waiting_since: float | None = None) -> float:
+        """Before this time every item was handed out (see Device.delivered_until): the
+        item waited for (or ``waiting_since``, where the wait's item starts earlier)."""
+        if self.done:
+            return math.inf
+        if self.waiting_for == -math.inf:
+            return -math.inf
+        return self.waiting_for if waiting_since is None else waiting_since
+
 
 class ReplayClock(Clock):
     """The replay's time: ``rate`` recorded seconds per wall second, or as fast as possible
@@ -494,6 +503,9 @@ class BagStereo(StereoCamera):
     def _grab(self, timeout: float) -> StereoFrame:
         return self._stream.next(timeout)[1]
 
+    def delivered_until(self) -> float:
+        return self._stream.follower.delivered_until()
+
     def true_rig(self, **kw):
         """The stereo rig the recorded run used (stored in the bag)."""
         d = self.session.recording.meta.get("stereo_rig")
@@ -539,6 +551,9 @@ class BagImu(InertialSensor):
 
     def _read(self, timeout: float) -> ImuSample:
         return self._stream.next(timeout)[1]
+
+    def delivered_until(self) -> float:
+        return self._stream.follower.delivered_until()
 
     def _rate_hz(self) -> float:
         r = self.session.device_facts("imu").get("rate_hz")
@@ -627,6 +642,10 @@ class BagAudio(AudioDevice):
         self._t0 = t0 + n_frames / self._fs
         self.stats.samples += n_frames
         return AudioBlock(t0, data, self._fs)
+
+    def delivered_until(self) -> float:
+        # a block waits for its last frame; its first frame's time is what was handed out
+        return self._clock_follower.delivered_until(self._t0)
 
     def _playrec(self, signal: np.ndarray, timeout: float) -> np.ndarray:
         raise self.error(NotSupported, "a recording cannot play a stimulus",

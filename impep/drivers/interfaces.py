@@ -116,6 +116,12 @@ class Device(ABC):
         """Replace the reconnection policy (None: no reconnection)."""
         self.recovery = recovery
 
+    def delivered_until(self) -> float:
+        """The device time before which every item has been handed out and none will come:
+        a replay knows it while it waits for its next recorded item (+inf after its last);
+        a live device cannot (-inf), since its next item may be stamped earlier."""
+        return -math.inf
+
     # -- recovery (the module's notes)
     @property
     def lost(self) -> bool:

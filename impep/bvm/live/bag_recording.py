@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from impep.geometry import HeadGeometry, Transform, head_rotation, quat_from_matrix
+from impep.sched import DEVICE_NICE, HELPER_NICE, lower_priority
 
 log = logging.getLogger("impep.bvm.live.bag")
 
@@ -449,6 +450,9 @@ class BagRecorder:
 
     # ------------------------------------------------------------------ the writer thread
     def _run(self, q: queue.Queue) -> None:
+        # the writers yield the cores to the loop: they have their queue's slack, and the
+        # frame writer renders the simulated frames the loop skipped (a simulated camera's cost)
+        lower_priority(DEVICE_NICE if q is self._queues["frames"] else HELPER_NICE)
         last_flush = time.monotonic()
         pending = False
         while True:

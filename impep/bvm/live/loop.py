@@ -457,7 +457,7 @@ class Runtime:
                 self.clock.advance_to(t_due)
                 if self.fast:
                     self._await_readers(t_due)
-                frame = self._await_new_frame(pace)       # never a frame used before
+                frame = self._await_new_frame(pace, t_due)   # never a frame used before
                 if frame is None:
                     break
                 pace.start_lateness.append(self.clock.now() - t_due)   # before the PTU answers
@@ -515,9 +515,10 @@ class Runtime:
             r.wait_for(t_due - (2.0 / self.stereo_fps() if r.device == "stereo" else 0.05),
                        wall_timeout=10.0)
 
-    def _await_new_frame(self, pace: "_Pace"):
+    def _await_new_frame(self, pace: "_Pace", t_due: float):
         """A stereo frame the loop has not used yet (None when asked to stop): the step
-        waits for it, so that steps stay evenly spaced and never reuse a frame."""
+        waits for it, so that steps stay evenly spaced and never reuse a frame. A replay
+        whose next frame is recorded after the slot has none for it (NO_FRAME)."""
         limit = max(2.0, 5 * self.dt)
         deadline = time.monotonic() + limit
         while True:
@@ -532,6 +533,9 @@ class Runtime:
             if seq > pace.last_seq:
                 pace.last_seq = seq
                 return frame
+            if (self.fast and self.stereo.delivered_until() > t_due
+                    and seq == self.frames.get()[1]):
+                return NO_FRAME
             if time.monotonic() > deadline:
                 raise DeviceTimeout(f"no stereo frame for {limit:g} s", device="stereo",
                                     port=self.stereo.port,

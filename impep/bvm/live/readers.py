@@ -97,17 +97,24 @@ class Reader(threading.Thread):
                 self.count += 1
                 self._cond.notify_all()
 
+    def caught_up(self, t: float) -> bool:
+        """Everything the device has up to device time ``t`` is in: consumed, or (a replay
+        waiting for a later item) there is nothing more before ``t``."""
+        until = self.source.delivered_until() if self.source is not None else -math.inf
+        return self.watermark >= t or until > t
+
     def wait_for(self, t: float, wall_timeout: float) -> bool:
         """Block until data up to device time ``t`` is in (or an error, or the timeout)."""
         end = time.monotonic() + wall_timeout
         with self._cond:
-            while (self.watermark < t and self.error is None and not self.lost
+            while (not self.caught_up(t) and self.error is None and not self.lost
                    and not self._halted.is_set()):
                 left = end - time.monotonic()
                 if left <= 0:
                     return False
-                self._cond.wait(left)
-        return self.watermark >= t
+                # (a replay's wait for a later item notifies nobody: looked at again soon)
+                self._cond.wait(min(left, 0.005))
+        return self.caught_up(t)
 
     def stop(self) -> None:
         self._halted.set()

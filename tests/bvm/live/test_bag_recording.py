@@ -248,6 +248,39 @@ def test_fake_run_recorded_then_replayed_as_fast_as_possible_gives_the_same_map(
 
 
 @pytest.mark.slow
+def test_a_recording_with_frames_missing_replays_to_its_end_as_fast_as_possible(tmp_path):
+    """Every other pair never reached the bag (a loaded host drops what it cannot write):
+    the replay's steps whose slot has no recorded frame go on without vision, as with the
+    cameras away, instead of waiting for a frame that the clock, standing still, would
+    never bring."""
+    import math as _m
+
+    from impep.bvm.live import Runtime, open_rig
+    from impep.cli.run import _close_bag, _open_bag
+    from impep.config import RigConfig, load_rig
+    bag, rig = tmp_path / "bag", RigConfig()
+    opened = open_rig(rig, fake=True, rate=_m.inf)
+    recorder, ptu = _open_bag(str(bag), rig, opened, opened.world.scenario.name, 2.0)
+
+    def tap(kind, item):
+        if not (kind == "stereo" and item.index % 2):
+            recorder.tap(kind, item)
+    try:
+        Runtime(rig, ptu=ptu, stereo=opened.stereo, audio=opened.audio, imu=opened.imu,
+                stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
+                tap=tap).run(2.0)
+    finally:
+        _close_bag(recorder)
+        opened.close()
+    replay = load_rig(bag / "replay.toml")
+    opened = open_rig(replay, fake=False, rate=_m.inf)
+    again = _loop(replay, opened, duration=2.0)
+    s = again.summary
+    assert s.stopped == "duration reached" and not s.failed, s.stopped
+    assert s.steps == s.filter_steps == 20      # a slot without a frame: no vision in it
+
+
+@pytest.mark.slow
 def test_impep_run_records_and_replays(tmp_path, capsys):
     bag, out1, out2 = tmp_path / "bag", tmp_path / "rec", tmp_path / "play"
     code, cap = _run(["--fake", "--speed", "max", "--duration", "1", "--out", str(out1),
