@@ -46,16 +46,6 @@ def _realtime_world(scenario: str | None = None):
     return World.from_scenario(scenario, rate=1.0) if scenario else World(clock=SimClock(rate=1.0))
 
 
-def _window(dev, attr: str):
-    def unplug() -> None:
-        getattr(dev, attr).append((dev.clock.now(), math.inf))
-
-    def replug() -> None:
-        now = dev.clock.now()
-        setattr(dev, attr, [(a, min(b, now)) for a, b in getattr(dev, attr)])
-    return unplug, replug
-
-
 def _open(kind: str, transport: str, retry: float):
     from impep.config import CameraConfig
     from impep.drivers import open_audio, open_imu, open_pantilt, open_stereo
@@ -68,9 +58,9 @@ def _open(kind: str, transport: str, retry: float):
     if kind == "stereo":
         d = open_stereo("fake://", world=_realtime_world("lab"), max_retry=retry,
                         config=CameraConfig(width=160, height=120, focal_px=175.0))
-        return (d, lambda: d.grab(timeout=0.3), *_window(d, "off_bus"))
+        return (d, lambda: d.grab(timeout=0.3), d.unplug, d.replug)
     d = open_audio("fake://", world=_realtime_world(), max_retry=retry)
-    return (d, lambda: d.read_block(1024, timeout=0.3), *_window(d, "stream_lost"))
+    return (d, lambda: d.read_block(1024, timeout=0.3), d.unplug, d.replug)
 
 
 def back_after_return(reps: int, away: float) -> None:

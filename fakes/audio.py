@@ -44,8 +44,8 @@ in ``stats.overruns`` / ``stats.dropped`` and logged. Samples beyond ±1 are cli
 counted in ``stats.extra["clipped"]``. ``playrec`` plays the stimulus on the calibration
 loudspeaker at ``speaker_position`` ({W}, settable) and advances the clock by its duration
 (``playrec`` is the controller's blocking call); the stimulus is heard on the stream too.
-Fault: the stream is lost (:meth:`FakeAudio.lose_stream`, or windows in
-:attr:`FakeAudio.stream_lost`, on the world's clock) as when the FA-66 is unplugged: reads
+Fault: the stream is lost (:meth:`FakeAudio.lose_stream`, :meth:`FakeAudio.unplug` then
+:meth:`FakeAudio.replug`, or windows in :attr:`FakeAudio.stream_lost`, on the world's clock) as when the FA-66 is unplugged: reads
 raise :class:`DeviceLost`; once it is back a reopen starts a new stream, whose first frame is
 the next one captured (what fell in the outage was never captured).
 """
@@ -178,6 +178,15 @@ class FakeAudio(AudioDevice):
         t0 = self.clock.now() if at is None else float(at)
         self.stream_lost.append((t0, t0 + float(duration)))
         self.stream_lost.sort()
+
+    def unplug(self) -> None:
+        """Pull the interface's cable now: the stream is lost until :meth:`replug`."""
+        self.stream_lost.append((self.clock.now(), math.inf))
+
+    def replug(self) -> None:
+        """Plug it back now: every open window closes."""
+        now = self.clock.now()
+        self.stream_lost = [(a, min(b, now)) for a, b in self.stream_lost]
 
     def _lost_at(self, t: float) -> bool:
         return any(a <= t < b for a, b in self.stream_lost)

@@ -14,8 +14,9 @@ a grab is a blocking request of the controller, so (as the PTU emulator does for
 blocking moves, see :class:`fakes.sim.world.SimClock`) it advances the clock to the frame's time
 itself; pass ``advance_clock=False`` to make it wait for another controller instead.
 
-Fault: the pair drops off the bus (:meth:`FakeStereo.drop_off_bus`, or windows in
-:attr:`FakeStereo.off_bus`, on the world's clock): grabs raise :class:`DeviceLost` as a camera
+Fault: the pair drops off the bus (:meth:`FakeStereo.drop_off_bus`, :meth:`FakeStereo.unplug`
+then :meth:`FakeStereo.replug`, or windows in :attr:`FakeStereo.off_bus`, on the world's
+clock): grabs raise :class:`DeviceLost` as a camera
 that left the IEEE 1394 bus does; once it is back, a reopen sets the mode again and the
 cameras stream from their next exposure (the frames exposed meanwhile never existed).
 """
@@ -128,6 +129,15 @@ class FakeStereo(StereoCamera):
         t0 = self.clock.now() if at is None else float(at)
         self.off_bus.append((t0, t0 + float(duration)))
         self.off_bus.sort()
+
+    def unplug(self) -> None:
+        """Pull the cable now: off the bus until :meth:`replug` (a window open at its end)."""
+        self.off_bus.append((self.clock.now(), math.inf))
+
+    def replug(self) -> None:
+        """Plug it back now: every open window closes."""
+        now = self.clock.now()
+        self.off_bus = [(a, min(b, now)) for a, b in self.off_bus]
 
     def _off_bus(self, t: float) -> bool:
         return any(a <= t < b for a, b in self.off_bus)

@@ -58,17 +58,6 @@ def _realtime_world(scenario: str | None = None):
     return World(clock=SimClock(rate=1.0))
 
 
-def _fake_window(dev, attr: str) -> tuple[Callable[[], None], Callable[[], None]]:
-    """Unplug/replug for a fake whose fault is a window on its world's clock."""
-    def unplug() -> None:
-        getattr(dev, attr).append((dev.clock.now(), math.inf))
-
-    def replug() -> None:
-        now = dev.clock.now()
-        setattr(dev, attr, [(a, min(b, now)) for a, b in getattr(dev, attr)])
-    return unplug, replug
-
-
 @pytest.fixture(params=["ptu-pty", "ptu-tcp", "imu-pty", "imu-tcp", "stereo-fake",
                         "audio-fake",
                         pytest.param("ptu-hardware", marks=pytest.mark.hardware),
@@ -94,10 +83,10 @@ def rig(request):
         from impep.config import CameraConfig
         dev = open_stereo("fake://", world=_realtime_world("lab"), max_retry=0.1,
                           config=CameraConfig(width=160, height=120, focal_px=175.0))
-        r = Rig(dev, uses[kind], *_fake_window(dev, "off_bus"))
+        r = Rig(dev, uses[kind], dev.unplug, dev.replug)
     else:
         dev = open_audio("fake://", world=_realtime_world(), max_retry=0.1)
-        r = Rig(dev, uses[kind], *_fake_window(dev, "stream_lost"))
+        r = Rig(dev, uses[kind], dev.unplug, dev.replug)
     yield r
     r.dev.close()
 
