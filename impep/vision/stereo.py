@@ -291,7 +291,9 @@ class StereoRig:
         maps = self._cache.get("maps")
         if maps is None:
             size = (self.width, self.height)
-            maps = [cv2.initUndistortRectifyMap(K, D, R, P, size, cv2.CV_16SC2)
+            # float maps: OpenCV's vectorised float remap is faster here than the fixed-point
+            # one, and interpolates at the exact position instead of 1/32 px
+            maps = [cv2.initUndistortRectifyMap(K, D, R, P, size, cv2.CV_32FC1)
                     for K, D, R, P in ((self.K1, self.D1, self.R1, self.P1),
                                        (self.K2, self.D2, self.R2, self.P2))]
             self._cache["maps"] = maps
