@@ -2,6 +2,7 @@
 
     impep-calibrate binaural --fake --out DIR [--report]
     impep-calibrate binaural --config RIG.toml --out DIR [--session N] [--resume] [--keep-raw]
+    impep-calibrate binaural --fake --out DIR --stimulus sweep --sofa HEAD.sofa
 
 Ctrl-C (or SIGTERM) finishes the measurement in flight, keeps everything measured and exits
 1 with the command that resumes; a second Ctrl-C abandons the measurement in flight.
@@ -43,6 +44,16 @@ def add_binaural(sub: argparse._SubParsersAction) -> Body:
                    help="also write the sweep as a ROS 2 bag in DIR: the PTU's pose and both "
                         "microphones' recording of each measurement (implies --keep-raw; "
                         "needs the bag extra: pip install 'impep[bag]')")
+    p.add_argument("--stimulus", choices=["noise", "sweep"], default=None,
+                   help="noise: Pinho et al.'s broadband noise; sweep: an exponential sine "
+                        "sweep (Farina 2000), which also gives each measurement's impulse "
+                        "response (default: the rig file's binaural_calibration.stimulus_type, "
+                        "noise)")
+    p.add_argument("--sofa", metavar="FILE",
+                   help="with the sweep: write the measured head-related impulse responses "
+                        "(each direction's mean over its repetitions) as a SOFA "
+                        "SimpleFreeFieldHRIR file (implies --keep-raw; needs sofar: "
+                        "pip install 'impep[sofa]')")
     p.add_argument("--seed", type=int, default=None,
                    help="seed of the stimuli (and the fake); default 0 (a resumed sweep keeps "
                         "the seed it started with)")
@@ -74,6 +85,21 @@ def _write_bag(journal: Path, path: str, samplerate: float) -> None:
           file=sys.stderr)
 
 
+def _check_sofa(path: str, stimulus_type: str) -> Path:
+    """--sofa FILE: refused before the sweep when it cannot be written."""
+    import importlib.util
+
+    from .common import check_out_file
+    if stimulus_type != "sweep":
+        raise UsageError(f"--sofa {path}: the responses need the sweep stimulus: add "
+                         f"--stimulus sweep")
+    if importlib.util.find_spec("sofar") is None:
+        raise UsageError(f"--sofa {path}: writing SOFA files needs sofar: "
+                         f"pip install 'impep[sofa]'")
+    check_out_file(path, "--sofa")
+    return Path(path)
+
+
 def _quick(rig):
     from dataclasses import replace
     import math
@@ -85,6 +111,7 @@ def _quick(rig):
 def run(args: argparse.Namespace) -> int:
     from impep.calibration.binaural import CalibrationUsageError, run_binaural
     from impep.calibration.journal import JournalError, JournalFull
+    from impep.calibration.sofa import SofaError
     from impep.config import RigConfig, load_rig
 
     from .common import check_out_dir
@@ -101,6 +128,12 @@ def run(args: argparse.Namespace) -> int:
         if not args.fake:
             raise UsageError("--plan quick applies to --fake; set the plan in the rig file")
         rig = _quick(rig)
+    if args.stimulus is not None:
+        from dataclasses import replace
+        rig = replace(rig, binaural_calibration=replace(rig.binaural_calibration,
+                                                        stimulus_type=args.stimulus))
+    sofa = _check_sofa(args.sofa, rig.binaural_calibration.stimulus_type) if args.sofa \
+        else None
     sessions = None if not args.session else [s - 1 for s in args.session]
     out = check_out_dir(args.out)
     journal = out / "journal.sqlite"
@@ -141,12 +174,14 @@ def run(args: argparse.Namespace) -> int:
         outcome = run_binaural(rig, fake=args.fake, out=out, resume=args.resume,
                                sessions=sessions, keep_raw=args.keep_raw or bool(args.bag),
                                report=args.report, seed=seed, stop=stop,
-                               ask=None if simulated else ask)
+                               ask=None if simulated else ask, sofa=sofa)
     except JournalFull as exc:      # at run time: what was journaled is kept
         raise RunFailure(str(exc)) from None
     except JournalError as exc:
         raise UsageError(str(exc)) from None
     except CalibrationUsageError as exc:
+        raise UsageError(str(exc)) from None
+    except SofaError as exc:
         raise UsageError(str(exc)) from None
     finally:
         for s, h in old.items():
@@ -155,6 +190,8 @@ def run(args: argparse.Namespace) -> int:
             _write_bag(out / "journal.sqlite", args.bag, rig.audio.samplerate)
     if outcome.table:
         print(f"wrote {outcome.table}")
+        if outcome.sofa:
+            print(f"wrote {outcome.sofa}")
         if outcome.localisation:
             print("\nlocalisation check (fake sources off the plan):\n"
                   + outcome.localisation["markdown"])

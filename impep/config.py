@@ -213,6 +213,13 @@ class BinauralCalibrationConfig:
     stimulus: float = _f(1.0, check=_positive(), key="stimulus_s")
     pause: float = _f(1.0, check=(lambda v: v >= 0, ">= 0 s"), key="pause_s")
     settle: float = _f(0.3, check=(lambda v: v >= 0, ">= 0 s"), key="settle_s")
+    stimulus_type: str = _f("noise", check=(lambda v: v in ("noise", "sweep"),
+                                            "noise or sweep"),
+                            doc="noise: broadband noise (Pinho et al.); sweep: an exponential "
+                                "sine sweep (Farina 2000), which also gives each measurement's "
+                                "impulse response (impep-calibrate binaural --sofa)")
+    room: str = _f("", doc="the room the sweep is measured in, as the SOFA file describes "
+                           "it (empty: free field; the fake: its scenario's [room])")
 
 
 @dataclass(frozen=True)

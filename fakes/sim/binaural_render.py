@@ -39,6 +39,18 @@ whole span, both ears from one transform of the signal (a 1 s calibration playba
 filter look-up instead of ~170). Emissions that ended before the span can reach the
 microphones are skipped.
 
+A scenario's ``head = "FILE.sofa"`` replaces the sphere's direct sound by the file's measured
+responses (:class:`impep.calibration.sofa.SofaHead`): per hop, the response of the file's
+nearest direction (seen from the microphones' midpoint, as the file's SourcePosition is) among
+the file's distance nearest the source's, scaled by r_file / r and shifted by the flight
+time's difference (r − r_file) / c (fractional, in the frequency domain). Nearest, not
+interpolated: two measured responses hold their direct sound at different delays, and a
+weighted sum of them is a comb filter, not the response in between (interpolating properly
+means aligning their onsets first); and a file measured on the sweep's grid is probed at its
+own directions, where nearest is exact. A head turning across the grid switches response at
+the midpoints, cross-faded over the hop like any other change of filter. The room's early
+reflections and diffuse field keep the sphere's responses.
+
 The sphere's response is kept on a grid of incidence angle (``SPHERE_STEP`` = 0.1°) and
 log-distance (``SPHERE_RSTEP`` = 1 %) and interpolated bilinearly: a turning head needs new
 filters at every hop, and the series costs ~0.2 ms each, while the angles and distances a head
@@ -154,6 +166,9 @@ class BinauralRenderer:
         self.reflection_gain = float(reflection_gain)
         self.floor_y = floor_y
         self.head = SphereHead.from_geometry(world.head.geometry, head_centre)
+        self.sofa = getattr(world.scenario, "head", None)
+        if self.sofa is not None:
+            self._sofa_setup(world)
         self.hop = int(hop)
         self.n_fir = int(n_fir)
         self._freqs = np.fft.rfftfreq(self.n_fir, 1.0 / self.fs)
@@ -238,6 +253,75 @@ class BinauralRenderer:
                                 f"{em.name}~{k}", em.static))
         return out
 
+    # -- a SOFA head
+    def _sofa_setup(self, world: World) -> None:
+        from impep.calibration.sofa import SofaError
+        from .world import ScenarioError
+
+        try:
+            self.sofa.check_samplerate(self.fs)
+        except SofaError as exc:
+            raise ScenarioError(f"{world.scenario.source_path}: scenario.head: {exc}"
+                                ) from None
+        g = world.head.geometry
+        self._sofa_centre = 0.5 * (np.asarray(g.mic_left, float)
+                                   + np.asarray(g.mic_right, float))
+        # the responses padded for the fractional shift's ringing; their spectra once
+        n = self.sofa.irs.shape[-1] + 64
+        self._sofa_len = n
+        self._sofa_freqs = np.fft.rfftfreq(n, 1.0 / self.fs)
+        self._sofa_spectra = np.fft.rfft(self.sofa.irs, n, axis=-1)          # (M, 2, F)
+        radii = np.round(self.sofa.distances, 3)
+        self._sofa_groups = [np.flatnonzero(radii == r) for r in np.unique(radii)]
+        self._sofa_radii = np.array([float(np.mean(self.sofa.distances[i]))
+                                     for i in self._sofa_groups])
+
+    def sofa_entry(self, v_e: np.ndarray) -> np.ndarray:
+        """The file's response index (K,) for sources at ``v_e`` (K, 3) m in {E} relative to
+        the microphones' midpoint: the nearest direction among the file's distance nearest in
+        log-distance."""
+        from impep.calibration.hrir import sofa_axes
+
+        v = sofa_axes(v_e)
+        r = np.linalg.norm(v, axis=1)
+        u = v / np.maximum(r, 1e-12)[:, None]
+        group = np.argmin(np.abs(np.log(np.maximum(r, 1e-6))[:, None]
+                                 - np.log(self._sofa_radii)[None, :]), axis=1)
+        out = np.empty(len(v), np.int64)
+        for g in np.unique(group):
+            idx = self._sofa_groups[g]
+            k = np.flatnonzero(group == g)
+            out[k] = idx[np.argmax(u[k] @ self.sofa.directions[idx].T, axis=1)]
+        return out
+
+    def _sofa_filters_at(self, p_e: np.ndarray) -> list[tuple[_EarFilter, _EarFilter]]:
+        v = p_e - self._sofa_centre
+        r = np.maximum(np.linalg.norm(v, axis=1), 1.05 * self.head.radius)
+        entry = self.sofa_entry(v)
+        out: list = []
+        for rk, m in zip(r, entry):
+            key = ("sofa", int(m), round(float(rk) * 1e4))
+            pair = self._filters.get(key)
+            if pair is not None:
+                self._filters.move_to_end(key)
+                out.append(pair)
+                continue
+            r_k = key[2] * 1e-4
+            r_m = float(self.sofa.distances[m])
+            shift = (r_k - r_m) / SPEED_OF_SOUND * self.fs
+            bulk = int(math.floor(shift))
+            G = self._sofa_spectra[m] * (np.exp(-2j * np.pi * self._sofa_freqs
+                                                * (shift - bulk) / self.fs) * (r_m / r_k))
+            if self._sofa_len % 2 == 0:
+                G[..., -1] = G[..., -1].real
+            firs = np.fft.irfft(G, self._sofa_len, axis=-1)
+            pair = (_EarFilter(bulk, firs[0], key + (0,)), _EarFilter(bulk, firs[1], key + (1,)))
+            self._filters[key] = pair
+            out.append(pair)
+            while len(self._filters) > 512:
+                self._filters.popitem(last=False)
+        return out
+
     # -- filters
     def ear_filters(self, p_w: np.ndarray, t: float) -> tuple[_EarFilter, _EarFilter]:
         """The two microphones' filters for a source at ``p_w`` ({W}) at time ``t``."""
@@ -253,6 +337,8 @@ class BinauralRenderer:
         Rs = np.stack([head_rotation(*head.joint_angles(t)) for t in times])   # {PT} <- {E}
         # p_e = R^T (p_w − R·eyes) = R^T p_w − eyes
         p_e = np.einsum("kji,kj->ki", Rs, p_w) - eyes
+        if self.sofa is not None:
+            return self._sofa_filters_at(p_e)
         v = p_e - self.head.centre
         r = np.maximum(np.linalg.norm(v, axis=1), 1.05 * self.head.radius)
         u = (self.head.mics - self.head.centre) / self.head.radius            # (2, 3)
@@ -362,6 +448,13 @@ class BinauralRenderer:
         r_max = max(d + self._centre_radius, 1.05 * self.head.radius)
         k_min = int(math.floor(r_min / SPEED_OF_SOUND * self.fs)) - self.PRE - 2
         k_max = int(math.ceil(r_max / SPEED_OF_SOUND * self.fs)) - self.PRE + 2
+        if self.sofa is not None:     # the file's responses: their own delays and length
+            m = 0.05                  # m: the microphones' midpoint is off the sphere's centre
+            k_min = int(math.floor((r_min - m - float(self.sofa.distances.max()))
+                                   / SPEED_OF_SOUND * self.fs)) - 2
+            k_max = (int(math.ceil((r_max + m - float(self.sofa.distances.min()))
+                                   / SPEED_OF_SOUND * self.fs)) + 2
+                     + max(0, self._sofa_len - self.n_fir))
         if self.room is not None:         # the early reflections, and the tail
             k_max += self._early_length()
             if tail:

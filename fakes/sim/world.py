@@ -260,6 +260,9 @@ class Scenario:
     #: the left and right cameras' imaging differences (``[cameras.left]``,
     #: ``[cameras.right]``; :class:`fakes.sim.camera_response.CameraResponse`, None neutral)
     cameras: tuple = (None, None)
+    #: the head's responses (``head = "FILE.sofa"``: :class:`impep.calibration.sofa.SofaHead`);
+    #: None: the rigid sphere through the microphones
+    head: Any = None
 
 
 class Scene:
@@ -286,8 +289,10 @@ class World:
     """Clock + head + scene, seeded. Every fake takes one (``world=``) and reads from it."""
 
     def __init__(self, scenario: Scenario | None = None, *, clock: Clock | None = None,
-                 geometry: HeadGeometry | None = None, seed: int | None = None) -> None:
+                 geometry: HeadGeometry | None = None, seed: int | None = None,
+                 samplerate: float | None = None) -> None:
         self.scenario = scenario or load_scenario("empty")
+        check_head(self.scenario, samplerate)
         self.clock = clock if clock is not None else SimClock()
         self.seed = self.scenario.seed if seed is None else int(seed)
         self.head = Head(self.clock, geometry, self.scenario.pan0, self.scenario.tilt0)
@@ -303,11 +308,12 @@ class World:
     @classmethod
     def from_scenario(cls, name_or_path: str, *, rate: float = math.inf,
                       seed: int | None = None, geometry: HeadGeometry | None = None,
-                      held: bool = False) -> "World":
+                      held: bool = False, samplerate: float | None = None) -> "World":
         """The world of a scenario; ``held``: its clock stands until released (the live
-        loop releases it when it starts)."""
+        loop releases it when it starts); ``samplerate``: the audio's (Hz), checked against a
+        SOFA head's."""
         return cls(load_scenario(name_or_path), clock=SimClock(rate, held=held), seed=seed,
-                   geometry=geometry)
+                   geometry=geometry, samplerate=samplerate)
 
     @classmethod
     def for_rig(cls, rig, scenario: str | None = None, *, rate: float = 1.0,
@@ -316,10 +322,23 @@ class World:
         ``devices.scenario``), the rig's head geometry; ``rate`` 1 runs in real time, so the
         fakes pace themselves on the clock as real devices do."""
         return cls.from_scenario(scenario or rig.devices.scenario, rate=rate, seed=seed,
-                                 geometry=rig.head_geometry())
+                                 geometry=rig.head_geometry(),
+                                 samplerate=rig.audio.samplerate)
 
     def __repr__(self) -> str:
         return f"World({self.scenario.name!r}, {self.clock!r})"
+
+
+def check_head(scenario: Scenario, samplerate: float | None) -> None:
+    """A SOFA head must be at the audio's sample rate (:class:`ScenarioError` naming both
+    files otherwise); None: not known yet (the renderer checks again)."""
+    if scenario.head is None or samplerate is None:
+        return
+    from impep.calibration.sofa import SofaError
+    try:
+        scenario.head.check_samplerate(samplerate)
+    except SofaError as exc:
+        raise ScenarioError(f"{scenario.source_path}: scenario.head: {exc}") from None
 
 
 # --------------------------------------------------------------------------------------------
@@ -388,7 +407,7 @@ _SHAPES = {"box", "sphere", "cylinder", "plane"}
 _SIGNALS = {"speech", "noise", "tone", "silence"}
 #: the keys each table of a scenario file may hold (a typo is an error, not a default)
 _KEYS = {
-    "scenario": {"name", "description", "duration", "seed", "pan", "tilt"},
+    "scenario": {"name", "description", "duration", "seed", "pan", "tilt", "head"},
     "object": {"name", "shape", "position", "azimuth", "elevation", "distance", "height",
                "size", "velocity", "normal", "texture", "texture_scale", "albedo", "seed"},
     "source": {"name", "signal", "position", "azimuth", "elevation", "distance", "height",
@@ -545,12 +564,30 @@ def load_scenario(name_or_path: str) -> Scenario:
             frequency=_num(where, s, "frequency", 1000.0),
             seed=_int(where, s, "seed", seed * 1000 + i)))
     room = _room(origin, doc.get("room"), objects, sources, duration)
+    sofa_head = _head(origin, _str(top, head, "head", None))
     return Scenario(name=_str(top, head, "name", Path(origin).stem),
                     description=_str(top, head, "description", ""), duration=duration,
                     seed=seed, pan0=math.radians(_num(top, head, "pan", 0.0)),
                     tilt0=math.radians(_num(top, head, "tilt", 0.0)),
                     objects=tuple(objects), sources=tuple(sources), source_path=origin,
-                    cameras=_camera_responses(origin, doc), room=room)
+                    cameras=_camera_responses(origin, doc), room=room, head=sofa_head)
+
+
+def _head(origin: str, value: str | None):
+    """``head = "FILE.sofa"``: the head's responses from a SOFA ``SimpleFreeFieldHRIR``
+    file (a relative path from the scenario file's folder), read now so that a bad file is
+    refused before anything starts."""
+    if value is None:
+        return None
+    from impep.calibration.sofa import SofaError, read_sofa_head
+
+    p = Path(value).expanduser()
+    if not p.is_absolute() and Path(origin).exists():
+        p = Path(origin).parent / p
+    try:
+        return read_sofa_head(p)
+    except SofaError as exc:
+        raise ScenarioError(f"{origin}: scenario.head: {exc}") from None
 
 
 _ROOM_KEYS = {"size", "head", "rt60", "absorption", "noise_db"}

@@ -9,7 +9,12 @@ Files written into ``--out DIR``:
                                   loads; it expands the quadrant by symmetry itself)
 ``summary.json``                  plan, counts, timings, warnings, localisation figures
 ``report/*.png``                  with ``--report``: τ, ILD and σ pictures
+``--sofa FILE``                   with the sweep stimulus: the measured responses as a SOFA
+                                  ``SimpleFreeFieldHRIR`` file (:mod:`.hrir`, :mod:`.sofa`)
 ================================  ==========================================================
+
+With the sweep stimulus the cue table is built as with noise, from the same recordings (the
+cue extractor's ITD and ILDs of each sweep as recorded), not from the responses.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ class BinauralOutcome:
     total: int
     sessions: list[dict] = field(default_factory=list)
     table: str | None = None
+    sofa: str | None = None
     stopped: str | None = None
     localisation: dict | None = None
 
@@ -75,7 +81,8 @@ class FakeRig:
     """The simulated head for the calibration: PTU and audio on one world, the loudspeaker
     placed "by hand" at each session's distance. The world is empty but for the room of the
     rig's scenario (``devices.scenario``), its walls and background: a real calibration is
-    measured in the room the head works in."""
+    measured in the room the head works in, by the scenario's head (``head = "FILE.sofa"``:
+    a measured head's responses) or the rigid sphere."""
 
     def __init__(self, rig, seed: int = 0) -> None:
         from dataclasses import replace
@@ -86,8 +93,11 @@ class FakeRig:
         scenario = load_scenario(rig.devices.scenario)
         self.scenario = scenario
         self.room = scenario.room
-        self.world = World(replace(load_scenario("empty"), room=scenario.room),
-                           geometry=rig.head_geometry(), seed=seed)
+        # the scenario's room and head (a SOFA head's responses), nothing else of it
+        self.world = World(replace(load_scenario("empty"), room=scenario.room,
+                                   head=scenario.head, source_path=scenario.source_path),
+                           geometry=rig.head_geometry(), seed=seed,
+                           samplerate=rig.audio.samplerate)
         self.ptu = open_from_rig(rig, "ptu", url="fake://", world=self.world)
         try:
             self.audio = open_from_rig(rig, "audio", url="fake://", world=self.world)
@@ -116,11 +126,14 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
                  sessions: list[int] | None = None, keep_raw: bool = False,
                  report: bool = False, seed: int = 0, stop: threading.Event | None = None,
                  stream: TextIO | None = None, ask: Callable[[str], None] | None = None,
-                 localisation_sources: int = 40) -> BinauralOutcome:
+                 localisation_sources: int = 40, sofa: Path | None = None
+                 ) -> BinauralOutcome:
     """Run (or resume) the sweep; write the table when every measurement is in.
 
     ``sessions``: distance indices to run (default all); ``ask(prompt)`` is called before a
-    live session so the operator can move the loudspeaker (not used on the fake).
+    live session so the operator can move the loudspeaker (not used on the fake). ``sofa``:
+    with a sweep plan, write the measured responses there too (the recordings are then
+    journaled: ``keep_raw``).
     """
     stream = stream if stream is not None else sys.stderr
     from impep.drivers.registry import scheme_of
@@ -132,6 +145,12 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
                 "simulated loudspeaker is heard only by the simulated head)")
         fake = True     # a rig file describing the simulated rig
     plan = SweepPlan.from_config(rig.binaural_calibration, rig.audio.samplerate)
+    if sofa is not None:
+        if plan.stimulus_type != "sweep":
+            raise CalibrationUsageError(f"--sofa {sofa}: the responses need the sweep "
+                                        f"stimulus: add --stimulus sweep (or set "
+                                        f"binaural_calibration.stimulus_type = \"sweep\")")
+        keep_raw = True
     sessions = list(range(len(plan.distances))) if sessions is None else sessions
     for s in sessions:
         if not 0 <= s < len(plan.distances):
@@ -142,6 +161,7 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
                       seed=seed)
     seed = journal.seed if journal.seed is not None else seed   # a resumed sweep keeps its own
     devices = None
+    sources: dict[int, np.ndarray] = {}
     outcome = BinauralOutcome(False, 0, plan.size)
     try:
         if fake:
@@ -178,6 +198,7 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
                     ask(f"place the loudspeaker {d:g} m in front of the pan-tilt base, facing "
                         f"it, then press Enter")
                 source = np.array([0.0, 0.0, d])
+            sources[s] = source
             progress = Progress(plan, plan.session_size(), plan.session_size() -
                                 len(session_todo), stream)
             sweep = BinauralSweep(plan, journal, ptu, audio, geometry=rig.head_geometry(),
@@ -207,6 +228,8 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
             if report:
                 from .binaural_report import write_report
                 write_report(table, out / "report")
+            if sofa is not None:
+                outcome.sofa = str(write_measured_sofa(journal, plan, rig, devices, sofa))
             if fake and localisation_sources > 0:
                 outcome.localisation = localisation_check(devices, plan, table, cues,
                                                           localisation_sources, seed)
@@ -223,6 +246,40 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
         journal.close()
     (out / "summary.json").write_text(json.dumps(asdict(outcome), indent=2, default=float))
     return outcome
+
+
+def room_description(rig, devices: "FakeRig | None") -> str:
+    """The room the sweep was measured in, for the SOFA file: the rig file's
+    ``binaural_calibration.room``, else the fake's scenario's ``[room]``, else free field."""
+    text = rig.binaural_calibration.room
+    if text:
+        return text
+    room = devices.room if devices is not None else None
+    if room is None:
+        return "free field"
+    return (f"simulated room (scenario {devices.scenario.name}): "
+            f"{' x '.join(f'{v:g}' for v in room.size)} m, RT60 {room.rt60:g} s, the "
+            f"pan-tilt axes at {', '.join(f'{v:g}' for v in room.origin)} m from its corner; "
+            f"the responses hold the reflections within their length")
+
+
+def write_measured_sofa(journal: Journal, plan: SweepPlan, rig, devices: "FakeRig | None",
+                        path: Path) -> Path:
+    """The journal's responses (:func:`.hrir.hrir_set`) as a SOFA file at ``path``: on the
+    fake, divided by its loudspeaker's level (pressure at 1 m per full-scale output), so
+    they are the head's own; on a real rig the chain's (full scale in per full scale out)."""
+    from .hrir import hrir_set
+    from .sofa import write_sofa
+
+    gain = 1.0
+    if devices is not None:
+        gain = devices.audio.renderer.amplitude(devices.audio.speaker_spl)
+    source_pt = {d: np.array([0.0, 0.0, dist]) for d, dist in enumerate(plan.distances)}
+    hrirs = hrir_set(journal, plan, rig.head_geometry(), source_pt, gain=gain)
+    return write_sofa(path, hrirs, room=room_description(rig, devices),
+                      comment=f"plan: {plan.describe()}; responses from the stimulus's start "
+                              f"(flight time included), "
+                              f"{'pressure per pressure at 1 m' if devices is not None else 'full scale per full scale'}")
 
 
 #: floors of the fitted deviations (s, dB): what the cue extraction can promise across stimuli.

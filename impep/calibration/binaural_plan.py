@@ -62,6 +62,7 @@ class SweepPlan:
     pause: float = 1.0
     settle: float = 0.3
     samplerate: int = 44100
+    stimulus_type: str = "noise"    # "noise" or "sweep" (:func:`stimulus`)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -71,7 +72,8 @@ class SweepPlan:
         n_el = cfg.elevation_count
         el = tuple((k - (n_el - 1) / 2.0) * cfg.elevation_step for k in range(n_el))
         return cls(tuple(float(d) for d in cfg.distances), az, el, int(cfg.repetitions),
-                   float(cfg.stimulus), float(cfg.pause), float(cfg.settle), int(samplerate))
+                   float(cfg.stimulus), float(cfg.pause), float(cfg.settle), int(samplerate),
+                   str(cfg.stimulus_type))
 
     def __post_init__(self) -> None:
         if not self.distances or not self.azimuths or not self.elevations:
@@ -79,6 +81,9 @@ class SweepPlan:
         if self.repetitions < 2:
             raise ValueError("a plan needs at least 2 repetitions per cell (a deviation is "
                              "fitted)")
+        if self.stimulus_type not in STIMULUS_TYPES:
+            raise ValueError(f"stimulus_type {self.stimulus_type!r}; allowed: "
+                             f"{', '.join(STIMULUS_TYPES)}")
 
     # ------------------------------------------------------------------ size and order
     @property
@@ -145,6 +150,8 @@ class SweepPlan:
     # ------------------------------------------------------------------ identity
     def as_dict(self) -> dict:
         d = asdict(self)
+        if d["stimulus_type"] == "noise":
+            del d["stimulus_type"]      # a noise sweep's identity (fingerprint) as it always was
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
     def fingerprint(self) -> str:
@@ -158,7 +165,8 @@ class SweepPlan:
         return (f"{d} distance(s) {', '.join(f'{x:g} m' for x in self.distances)} x "
                 f"{a} azimuths {deg(self.azimuths[0]):g}..{deg(self.azimuths[-1]):g} deg x "
                 f"{e} elevations {deg(self.elevations[0]):g}..{deg(self.elevations[-1]):g} deg"
-                f" x {r} repetitions = {self.size} measurements")
+                f" x {r} repetitions = {self.size} measurements"
+                + (", exponential sine sweeps" if self.stimulus_type == "sweep" else ""))
 
 
 def source_in_head(geometry: HeadGeometry, pan: float, tilt: float,
@@ -176,9 +184,55 @@ def stimulus_level(distance: float, level_at_1m: float = 0.25) -> float:
     return level_at_1m * min(1.0, float(distance))
 
 
+#: the stimuli a plan can play
+STIMULUS_TYPES = ("noise", "sweep")
+
+#: the exponential sweep's band (Hz; the top at most 0.95 of Nyquist) and the silence that
+#: ends the stimulus so the recording (as long as the stimulus) holds the sweep's last
+#: frequencies after the flight time and the response's decay
+SWEEP_F1 = 50.0
+SWEEP_F2 = 20000.0
+SWEEP_TAIL_S = 0.1
+
+
+def sweep_band(samplerate: float) -> tuple[float, float]:
+    """(f1, f2) Hz of the plan's sweep at ``samplerate``."""
+    return SWEEP_F1, min(SWEEP_F2, 0.95 * samplerate / 2)
+
+
+def exponential_sweep(n: int, samplerate: float, f1: float, f2: float, n_sweep: int,
+                      amplitude: float = 1.0) -> np.ndarray:
+    """Farina's exponential sine sweep (Farina, "Simultaneous measurement of impulse
+    response and distortion with a swept-sine technique", AES 108th Convention, 2000):
+    x(t) = A sin(2π f1 L (exp(t / L) − 1)), L = T / ln(f2 / f1), over the first ``n_sweep``
+    of ``n`` samples (float64 (n,)), the rest silent; 5 ms raised-cosine fade in and a
+    fade out over the last 1 % so the loudspeaker does not click."""
+    T = n_sweep / samplerate
+    L = T / math.log(f2 / f1)
+    t = np.arange(n_sweep) / samplerate
+    x = np.zeros(n)
+    x[:n_sweep] = amplitude * np.sin(2 * np.pi * f1 * L * (np.exp(t / L) - 1.0))
+    a = min(n_sweep // 4, int(0.005 * samplerate))
+    b = max(1, min(n_sweep // 4, n_sweep // 100))
+    if a > 0:
+        x[:a] *= 0.5 - 0.5 * np.cos(np.pi * np.arange(a) / a)
+    x[n_sweep - b:n_sweep] *= 0.5 + 0.5 * np.cos(np.pi * np.arange(b) / b)
+    return x
+
+
+def sweep_stimulus(plan: SweepPlan, level: float) -> np.ndarray:
+    """The plan's sweep stimulus, float64 (n,): the sweep at rms ``level`` (amplitude
+    level·√2, the noise's rms) followed by ``SWEEP_TAIL_S`` (at most a quarter) of silence."""
+    n = int(round(plan.stimulus * plan.samplerate))
+    tail = min(int(round(SWEEP_TAIL_S * plan.samplerate)), n // 4)
+    f1, f2 = sweep_band(plan.samplerate)
+    return exponential_sweep(n, plan.samplerate, f1, f2, n - tail, level * math.sqrt(2.0))
+
+
 def stimulus(plan: SweepPlan, m: Measurement, seed: int, level: float | None = None
              ) -> np.ndarray:
-    """The broadband noise stimulus of one measurement, float32 (n,).
+    """The stimulus of one measurement, float32 (n,): the plan's sweep
+    (:func:`sweep_stimulus`, the same at every measurement), or broadband noise.
 
     Seeded by the sweep's seed and the measurement's cell and repetition, so a resumed sweep
     plays exactly what an uninterrupted one would have. White Gaussian noise at rms ``level``
@@ -187,6 +241,8 @@ def stimulus(plan: SweepPlan, m: Measurement, seed: int, level: float | None = N
     """
     if level is None:
         level = stimulus_level(plan.distances[m.distance_index])
+    if plan.stimulus_type == "sweep":
+        return sweep_stimulus(plan, level).astype(np.float32)
     n = int(round(plan.stimulus * plan.samplerate))
     rng = np.random.default_rng([seed, m.distance_index, m.azimuth_index, m.elevation_index,
                                  m.repetition])
