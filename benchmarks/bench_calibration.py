@@ -25,6 +25,11 @@ against ``threads=2`` (the cochlea's next instant filtered while this one is tra
 another cue extraction than its own (``impep.calibration.binaural.CUE_MODE``, ``CUE_WORKERS``,
 ``CUE_THREADS``): run it once per setting to compare them on the same machine.
 
+``--stimuli``: the noise stimulus and the exponential sine sweep (Farina, AES 108th
+Convention, 2000) side by side on a reduced plan (2 distances × 9 azimuths × 2 elevations × 2
+repetitions), the sweep also estimating the responses and writing them as SOFA
+(``--sofa``): wall ms per measurement of each, and of the responses' estimation and writing.
+
 Run: ``python benchmarks/bench_calibration.py`` (the whole seed plan, ~3 min when fast) or
 ``--quick`` (a 1/10 plan: 2 repetitions per cell instead of 20, every cell and move kept).
 Prints Markdown.
@@ -70,8 +75,8 @@ class Timers:
 
 
 def run_sweep(rig: RigConfig, out: Path, cue_threads: int | None = None,
-              cue_workers: int | None = None, cue_mode: str | None = None
-              ) -> tuple[Any, Timers, float]:
+              cue_workers: int | None = None, cue_mode: str | None = None,
+              sofa: Path | None = None) -> tuple[Any, Timers, float]:
     """One instrumented sweep; returns (outcome, timers, wall s). ``cue_threads``,
     ``cue_workers``, ``cue_mode``: the sweep's cue extraction (None: its own,
     ``binaural.CUE_THREADS``, ``CUE_WORKERS``, ``CUE_MODE``). On threads the cue calls are
@@ -100,6 +105,8 @@ def run_sweep(rig: RigConfig, out: Path, cue_threads: int | None = None,
             timers.s["commit"] += time.perf_counter() - t0
             timers.n["commit"] += 1
 
+    real_sofa = binaural.write_measured_sofa
+    binaural.write_measured_sofa = timers.wrap("sofa", real_sofa)
     binaural.FakeRig, binaural._cue_function, Journal.commit = TimedRig, cue_function, commit
     binaural.CUE_WORKERS = cue_workers or real[0]
     binaural.CUE_MODE = cue_mode or real[1]
@@ -108,7 +115,7 @@ def run_sweep(rig: RigConfig, out: Path, cue_threads: int | None = None,
         t0 = time.perf_counter()
         c0 = os.times()
         outcome = binaural.run_binaural(rig, fake=True, out=out, localisation_sources=0,
-                                        stream=io.StringIO())
+                                        stream=io.StringIO(), sofa=sofa)
         wall = time.perf_counter() - t0
         if binaural.CUE_MODE == "process":
             c1 = os.times()
@@ -118,6 +125,7 @@ def run_sweep(rig: RigConfig, out: Path, cue_threads: int | None = None,
             timers.cues_elsewhere = True
     finally:
         binaural.FakeRig, binaural._cue_function, Journal.commit = real_rig, real_cues, real_commit
+        binaural.write_measured_sofa = real_sofa
         binaural.CUE_WORKERS, binaural.CUE_MODE, binaural.CUE_THREADS = real
     return outcome, timers, wall
 
@@ -225,6 +233,27 @@ def peers_table(runs: int) -> str:
         f"worker thread while k + 1 plays | {piped_ms:.2f} |"])
 
 
+def stimuli_table() -> str:
+    """Noise against the sweep (with its responses written as SOFA), same reduced plan."""
+    import math
+    rig = RigConfig()
+    plan = replace(rig.binaural_calibration, azimuth_count=9, azimuth_step=math.radians(10),
+                   elevation_count=2, repetitions=2)
+    rows = ["| stimulus | measurements | wall s | ms/meas | playrec ms/meas | responses + "
+            "SOFA ms/meas | complete |", "|:---|---:|---:|---:|---:|---:|:---:|"]
+    for kind in ("noise", "sweep"):
+        r = replace(rig, binaural_calibration=replace(plan, stimulus_type=kind))
+        with tempfile.TemporaryDirectory(prefix="bench_calibration_") as tmp:
+            sofa = Path(tmp) / "head.sofa" if kind == "sweep" else None
+            outcome, timers, wall = run_sweep(r, Path(tmp) / "out", sofa=sofa)
+        n = max(outcome.measured, 1)
+        sofa_ms = f"{1e3 * timers.s['sofa'] / n:.2f}" if kind == "sweep" else "–"
+        rows.append(f"| {kind} | {outcome.measured} | {wall:.1f} | {1e3 * wall / n:.2f} | "
+                    f"{1e3 * timers.s['playrec'] / n:.2f} | {sofa_ms} | "
+                    f"{'yes' if outcome.complete else 'NO'} |")
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true",
@@ -238,7 +267,14 @@ def main() -> None:
                          "sweep's, impep.calibration.binaural.CUE_WORKERS)")
     ap.add_argument("--cue-mode", choices=("thread", "process"), default=None,
                     help="where the cues are extracted (default: the sweep's, CUE_MODE)")
+    ap.add_argument("--stimuli", action="store_true",
+                    help="only the noise and sweep stimuli side by side on a reduced plan")
     args = ap.parse_args()
+    if args.stimuli:
+        print(f"# Binaural sweep: noise against the exponential sine sweep (load average "
+              f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)\n")
+        print(stimuli_table())
+        return
     rig = RigConfig()
     if args.quick:
         rig = replace(rig, binaural_calibration=replace(rig.binaural_calibration,

@@ -24,9 +24,11 @@ def add_binaural(sub: argparse._SubParsersAction) -> Body:
         "binaural", help="run the binaural sweep and fit the cue table",
         description="Turn the head through the plan (binaural_calibration of the rig file; "
                     "default Pinho et al.'s 2 x 45 x 6 x 20 = 10,800 measurements), play the 1 s "
-                    "noise stimulus and record both microphones at each position, journal "
-                    "every measurement, and fit DIR/binaural_table.npz (mean and deviation of "
-                    "ITD and ILDs for S=1 and S=0).")
+                    "stimulus (noise, or an exponential sine sweep) and record both "
+                    "microphones at each position, journal every measurement, and fit "
+                    "DIR/binaural_table.npz (mean and deviation of ITD and ILDs for S=1 and "
+                    "S=0); with the sweep, --sofa also writes the head-related impulse "
+                    "responses as a SOFA file.")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--fake", action="store_true", help="the simulated rig")
     src.add_argument("--config", metavar="RIG.toml", help="the rig file (devices.ptu, "
@@ -134,6 +136,11 @@ def run(args: argparse.Namespace) -> int:
                                                         stimulus_type=args.stimulus))
     sofa = _check_sofa(args.sofa, rig.binaural_calibration.stimulus_type) if args.sofa \
         else None
+    from impep.drivers.registry import scheme_of
+    simulated = args.fake or scheme_of(rig.devices.ptu) == scheme_of(rig.devices.audio) == "fake"
+    if simulated:           # its scenario (the room, a SOFA head) refused before a journal
+        from impep.fakes.sim.world import check_head, load_scenario
+        check_head(load_scenario(rig.devices.scenario), rig.audio.samplerate)
     sessions = None if not args.session else [s - 1 for s in args.session]
     out = check_out_dir(args.out)
     journal = out / "journal.sqlite"
@@ -143,8 +150,6 @@ def run(args: argparse.Namespace) -> int:
     if not args.resume and journal.exists():
         raise UsageError(f"{journal} already exists: continue it with --resume, or choose "
                          f"another --out")
-    from impep.drivers.registry import scheme_of
-    simulated = args.fake or scheme_of(rig.devices.ptu) == scheme_of(rig.devices.audio) == "fake"
     live_sessions = len(rig.binaural_calibration.distances) if sessions is None else len(sessions)
     if not simulated and live_sessions > 1 and not sys.stdin.isatty():
         raise UsageError("the plan has several distances and the loudspeaker is moved by "

@@ -275,7 +275,10 @@ def write_measured_sofa(journal: Journal, plan: SweepPlan, rig, devices: "FakeRi
     if devices is not None:
         gain = devices.audio.renderer.amplitude(devices.audio.speaker_spl)
     source_pt = {d: np.array([0.0, 0.0, dist]) for d, dist in enumerate(plan.distances)}
-    hrirs = hrir_set(journal, plan, rig.head_geometry(), source_pt, gain=gain)
+    try:
+        hrirs = hrir_set(journal, plan, rig.head_geometry(), source_pt, gain=gain)
+    except ValueError as exc:           # a journal resumed from a sweep that dropped them
+        raise CalibrationUsageError(str(exc)) from None
     return write_sofa(path, hrirs, room=room_description(rig, devices),
                       comment=f"plan: {plan.describe()}; responses from the stimulus's start "
                               f"(flight time included), "

@@ -190,7 +190,7 @@ STIMULUS_TYPES = ("noise", "sweep")
 #: the exponential sweep's band (Hz; the top at most 0.95 of Nyquist) and the silence that
 #: ends the stimulus so the recording (as long as the stimulus) holds the sweep's last
 #: frequencies after the flight time and the response's decay
-SWEEP_F1 = 50.0
+SWEEP_F1 = 20.0
 SWEEP_F2 = 20000.0
 SWEEP_TAIL_S = 0.1
 

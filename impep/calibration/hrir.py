@@ -9,7 +9,9 @@ al. do ("Fast deconvolution of multichannel systems using regularization", IEEE 
 Speech and Audio Processing, 1998): a small ε inside the swept band, a large one outside it,
 so nothing is divided by the sweep's empty spectrum. The loudspeaker's harmonic distortion
 lands at negative times (Farina, AES 108th Convention, 2000), at the end of the transform,
-which the response's window (its first ``n_taps`` samples) leaves out.
+which the response's window (its first ``n_taps`` samples) leaves out. What the band leaves
+out, the response's DC and lowest frequencies, is missing from both ears alike: a response
+of a few ms cannot hold them anyway, and the ILDs (ratios of the ears) keep them.
 
 Time zero of a response is the stimulus's first sample leaving the output (the audio device's
 latency is compensated by ``playrec``): the responses hold the flight time from the
@@ -29,7 +31,7 @@ from .binaural_plan import SweepPlan, stimulus, stimulus_level, sweep_band
 SPEED_OF_SOUND = 343.0   # m/s, at 20 °C
 
 #: regularisation of the inverse filter, relative to the sweep's peak power: inside the band
-#: (the sweep's pink spectrum spans 26 dB over 50 Hz–20 kHz, so this costs < 0.01 dB at the
+#: (the sweep's pink spectrum spans 30 dB over 20 Hz–20 kHz, so this costs < 0.01 dB at the
 #: top) and outside it
 EPS_IN = 1e-6
 EPS_OUT = 1.0
@@ -57,11 +59,11 @@ class InverseFilter:
         X = sfft.rfft(x, self.N)
         f = np.fft.rfftfreq(self.N, 1.0 / samplerate)
         f1, f2 = band
-        # inside the band 1, outside 0, third-octave raised-cosine edges
-        w = np.ones_like(f)
-        lo = np.clip(np.log2(np.maximum(f, 1e-9) / f1) * 3 + 1, 0, 1)
-        hi = np.clip(np.log2(f2 / np.maximum(f, 1e-9)) * 3 + 1, 0, 1)
-        w *= (0.5 - 0.5 * np.cos(np.pi * lo)) * (0.5 - 0.5 * np.cos(np.pi * hi))
+        # inside the band 1, outside 0, octave-wide raised-cosine edges below f1 and above
+        # f2 (a steeper edge rings longer than the response's window)
+        lo = np.clip(np.log2(np.maximum(f, 1e-9) / f1) + 1, 0, 1)
+        hi = np.clip(np.log2(f2 / np.maximum(f, 1e-9)) + 1, 0, 1)
+        w = (0.5 - 0.5 * np.cos(np.pi * lo)) * (0.5 - 0.5 * np.cos(np.pi * hi))
         p = np.abs(X) ** 2
         peak = float(p.max()) if p.size else 1.0
         eps = peak * (EPS_IN * w + EPS_OUT * (1 - w))
@@ -181,8 +183,12 @@ def hrir_set(journal, plan: SweepPlan, geometry, source_pt: dict[int, np.ndarray
     inverse: dict[int, InverseFilter] = {}
     sums: dict[tuple, np.ndarray] = {}
     angles: dict[tuple, list] = {}
+    missing = 0
     for row in journal.records():
-        if row["raw"] is None or row["tau"] is None:
+        if row["tau"] is None:
+            continue
+        if row["raw"] is None:
+            missing += 1
             continue
         d = int(row["distance"])
         cell = (d, int(row["azimuth"]), int(row["elevation"]))
@@ -195,9 +201,11 @@ def hrir_set(journal, plan: SweepPlan, geometry, source_pt: dict[int, np.ndarray
         else:
             sums[cell] = h.copy()
         angles.setdefault(cell, []).append((row["pan"], row["tilt"]))
-    if not sums:
-        raise ValueError(f"{journal.path}: no recordings journaled (a sweep keeps them for "
-                         f"its responses: run it with --sofa or --keep-raw)")
+    if missing or not sums:
+        raise ValueError(f"{journal.path}: {missing} measurement(s) journaled without their "
+                         f"recording (measured without --sofa or --keep-raw): their responses "
+                         f"cannot be computed; run the sweep again into a new --out with "
+                         f"--sofa")
     cells = sorted(sums)
     irs = np.stack([sums[c] / len(angles[c]) for c in cells]) / float(gain)
     pos, view = [], []

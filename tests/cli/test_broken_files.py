@@ -110,6 +110,29 @@ def _scenario(tmp: Path, text: str | bytes) -> Path:
     return p
 
 
+def _sofa_head(tmp: Path, convention: str | None = "SimpleFreeFieldHRIR",
+               samplerate: float = 44100.0) -> Path:
+    """A scenario whose head = "head.sofa": a small file of ``convention`` (None: a text
+    file named .sofa) at ``samplerate``."""
+    f = tmp / "head.sofa"
+    if convention is None:
+        f.write_text("azimuth, left, right\n0, 1, 1\n")
+    else:
+        import sofar
+        s = sofar.Sofa(convention)
+        s.Data_IR = np.zeros((1, 2, 16))
+        s.Data_Delay = np.zeros((1, 2))
+        s.Data_SamplingRate = samplerate
+        sofar.write_sofa(str(f), s)
+    return _scenario(tmp, '[scenario]\nhead = "head.sofa"\n')
+
+
+def _binaural_head(tmp: Path) -> Path:
+    """A rig file for the sweep whose scenario's head is a GeneralFIR file: that file."""
+    _rig_file(tmp, f'[devices]\nscenario = "{_sofa_head(tmp, "GeneralFIR")}"\n'.encode())
+    return tmp / "head.sofa"
+
+
 def _rig_file(tmp: Path, content: bytes) -> Path:
     p = tmp / "rig.toml"
     p.write_bytes(content)
@@ -168,6 +191,22 @@ CASES = [
      lambda p: (run, ["--fake", "--scenario", str(p)]), ["not a scenario"]),
     ("scenario-not-toml", lambda t: _scenario(t, "[[object]\n"),
      lambda p: (run, ["--fake", "--scenario", str(p)]), ["not valid TOML"]),
+    ("scenario-head-missing", lambda t: _scenario(t, '[scenario]\nhead = "gone.sofa"\n'),
+     lambda p: (run, ["--fake", "--scenario", str(p)]),
+     ["scenario.head", "gone.sofa", "no such file", "SimpleFreeFieldHRIR"]),
+    ("scenario-head-not-sofa", lambda t: _sofa_head(t, None),
+     lambda p: (run, ["--fake", "--scenario", str(p)]),
+     ["scenario.head", "head.sofa", "not a readable SOFA file", "SimpleFreeFieldHRIR"]),
+    ("scenario-head-other-convention", lambda t: _sofa_head(t, "GeneralFIR"),
+     lambda p: (run, ["--fake", "--scenario", str(p)]),
+     ["head.sofa", "GeneralFIR convention", "allowed", "SimpleFreeFieldHRIR"]),
+    ("scenario-head-samplerate", lambda t: _sofa_head(t, samplerate=48000.0),
+     lambda p: (run, ["--fake", "--scenario", str(p)]),
+     ["head.sofa", "48000 Hz", "44100 Hz", "audio.samplerate"]),
+    ("binaural-head-other-convention", _binaural_head,
+     lambda p: (calibrate, ["binaural", "--config", str(p.parent / "rig.toml"), "--out",
+                            str(p.parent / "o")]),
+     ["head.sofa", "GeneralFIR convention", "SimpleFreeFieldHRIR"]),
     # stereo calibration (cameras.calibration)
     ("stereo-missing", lambda t: _stereo(t, None),
      lambda p: (run, ["--fake", "--config", str(rig_with(p.parent, stereo=p))]),
@@ -228,7 +267,13 @@ CASES = [
      lambda p: (calibrate, ["binaural", "--fake", "--out", str(p)]), ["--out"]),
     ("stereo-out-is-a-file", lambda t: _rig_file(t, b""),
      lambda p: (calibrate, ["stereo", "--fake", "--out", str(p)]), ["--out"]),
+    ("sofa-is-a-dir", lambda t: t,
+     lambda p: (calibrate, ["binaural", "--fake", "--out", str(p / "o"), "--stimulus", "sweep",
+                            "--sofa", str(p)]), ["--sofa", "is a directory"]),
     # options
+    ("sofa-needs-the-sweep", lambda t: t / "head.sofa",
+     lambda p: (calibrate, ["binaural", "--fake", "--out", str(p.parent / "o"), "--sofa",
+                            str(p)]), ["--sofa", "--stimulus sweep"]),
     ("resume-seed", lambda t: t,
      lambda p: (calibrate, ["binaural", "--fake", "--out", str(p), "--resume", "--seed", "5"]),
      ["--seed", "resumed"]),
