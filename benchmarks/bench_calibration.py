@@ -234,18 +234,24 @@ def peers_table(runs: int) -> str:
 
 
 def stimuli_table() -> str:
-    """Noise against the sweep (with its responses written as SOFA), same reduced plan."""
+    """Noise against the sweep (with its responses written as SOFA), same reduced plan, run
+    alternately twice each (the first run also fills the renderer's caches); each kind's
+    faster run is shown."""
     import math
     rig = RigConfig()
     plan = replace(rig.binaural_calibration, azimuth_count=9, azimuth_step=math.radians(10),
                    elevation_count=2, repetitions=2)
     rows = ["| stimulus | measurements | wall s | ms/meas | playrec ms/meas | responses + "
             "SOFA ms/meas | complete |", "|:---|---:|---:|---:|---:|---:|:---:|"]
-    for kind in ("noise", "sweep"):
+    best: dict[str, tuple] = {}
+    for kind in ("noise", "sweep", "noise", "sweep"):
         r = replace(rig, binaural_calibration=replace(plan, stimulus_type=kind))
         with tempfile.TemporaryDirectory(prefix="bench_calibration_") as tmp:
             sofa = Path(tmp) / "head.sofa" if kind == "sweep" else None
-            outcome, timers, wall = run_sweep(r, Path(tmp) / "out", sofa=sofa)
+            run = run_sweep(r, Path(tmp) / "out", sofa=sofa)
+        if kind not in best or run[2] < best[kind][2]:
+            best[kind] = run
+    for kind, (outcome, timers, wall) in best.items():
         n = max(outcome.measured, 1)
         sofa_ms = f"{1e3 * timers.s['sofa'] / n:.2f}" if kind == "sweep" else "–"
         rows.append(f"| {kind} | {outcome.measured} | {wall:.1f} | {1e3 * wall / n:.2f} | "

@@ -161,7 +161,6 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
                       seed=seed)
     seed = journal.seed if journal.seed is not None else seed   # a resumed sweep keeps its own
     devices = None
-    sources: dict[int, np.ndarray] = {}
     outcome = BinauralOutcome(False, 0, plan.size)
     try:
         if fake:
@@ -198,7 +197,6 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
                     ask(f"place the loudspeaker {d:g} m in front of the pan-tilt base, facing "
                         f"it, then press Enter")
                 source = np.array([0.0, 0.0, d])
-            sources[s] = source
             progress = Progress(plan, plan.session_size(), plan.session_size() -
                                 len(session_todo), stream)
             sweep = BinauralSweep(plan, journal, ptu, audio, geometry=rig.head_geometry(),
@@ -279,10 +277,11 @@ def write_measured_sofa(journal: Journal, plan: SweepPlan, rig, devices: "FakeRi
         hrirs = hrir_set(journal, plan, rig.head_geometry(), source_pt, gain=gain)
     except ValueError as exc:           # a journal resumed from a sweep that dropped them
         raise CalibrationUsageError(str(exc)) from None
+    units = ("pressure per the loudspeaker's pressure at 1 m" if devices is not None
+             else "full scale in per full scale out")
     return write_sofa(path, hrirs, room=room_description(rig, devices),
                       comment=f"plan: {plan.describe()}; responses from the stimulus's start "
-                              f"(flight time included), "
-                              f"{'pressure per pressure at 1 m' if devices is not None else 'full scale per full scale'}")
+                              f"(flight time included), {units}")
 
 
 #: floors of the fitted deviations (s, dB): what the cue extraction can promise across stimuli.

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -186,3 +185,26 @@ def test_the_renderer_picks_the_nearest_direction_of_the_nearest_distance(round_
     # {E}: X left, Y up, Z forward
     v = np.array([[0.0, 0.1, 1.2], [1.0, 0.0, 0.2], [0.1, 0.0, 2.5], [2.9, 0.3, 0.0]])
     np.testing.assert_array_equal(r.sofa_entry(v), [0, 1, 2, 3])
+
+
+def test_without_sofar_one_line_names_the_extra(tmp_path, monkeypatch, capsys):
+    import importlib.util
+    import sys
+
+    from impep.calibration.sofa import SofaError, read_sofa_head
+    from impep.cli import calibrate
+    from impep.cli.common import EXIT_USAGE
+
+    f = tmp_path / "head.sofa"
+    f.write_bytes(b"CDF\x01")
+    monkeypatch.setitem(sys.modules, "sofar", None)          # import sofar fails
+    with pytest.raises(SofaError, match=r"needs sofar: pip install 'impep\[sofa\]'"):
+        read_sofa_head(f)
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "sofar" else real(name, *a))
+    rc = calibrate.main(["binaural", "--fake", "--out", str(tmp_path / "o"), "--stimulus",
+                         "sweep", "--sofa", str(tmp_path / "x.sofa")])
+    err = capsys.readouterr().err.strip()
+    assert rc == EXIT_USAGE and len(err.splitlines()) == 1
+    assert "pip install 'impep[sofa]'" in err and "x.sofa" in err
