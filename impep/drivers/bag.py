@@ -37,7 +37,7 @@ import numpy as np
 
 from impep.clock import Clock
 
-from .errors import DeviceNotFound, DeviceTimeout, NotSupported
+from .errors import DeviceNotFound, DeviceTimeout, EndOfRecording, NotSupported
 from .interfaces import AudioDevice, InertialSensor, PanTilt, StereoCamera
 from .samples import AudioBlock, ImuSample, StereoFrame
 
@@ -58,13 +58,6 @@ META_RECORD = "impep"
 
 class BagError(DeviceNotFound):
     """A bag directory that cannot be replayed; the message says what to fix."""
-
-
-class EndOfRecording(DeviceNotFound):
-    """The replayed recording has nothing more: the clock passed its end. A loop ends its
-    run on it as on reaching its duration (``end_of_input``)."""
-
-    end_of_input = True
 
 
 def ns(t: float) -> int:
@@ -95,6 +88,15 @@ class _Follower:
     waiting_for: float = -math.inf    # the time of the item it waits for; -inf: busy
     done: bool = False                # at the end of its stream, or closed
     ignored: bool = False             # never read while the clock advanced: not waited for
+
+    def delivered_until(self, waiting_since: float | None = None) -> float:
+        """Before this time every item was handed out (see Device.delivered_until): the
+        item waited for (or ``waiting_since``, where the wait's item starts earlier)."""
+        if self.done:
+            return math.inf
+        if self.waiting_for == -math.inf:
+            return -math.inf
+        return self.waiting_for if waiting_since is None else waiting_since
 
 
 class ReplayClock(Clock):
@@ -501,6 +503,9 @@ class BagStereo(StereoCamera):
     def _grab(self, timeout: float) -> StereoFrame:
         return self._stream.next(timeout)[1]
 
+    def delivered_until(self) -> float:
+        return self._stream.follower.delivered_until()
+
     def true_rig(self, **kw):
         """The stereo rig the recorded run used (stored in the bag)."""
         d = self.session.recording.meta.get("stereo_rig")
@@ -546,6 +551,9 @@ class BagImu(InertialSensor):
 
     def _read(self, timeout: float) -> ImuSample:
         return self._stream.next(timeout)[1]
+
+    def delivered_until(self) -> float:
+        return self._stream.follower.delivered_until()
 
     def _rate_hz(self) -> float:
         r = self.session.device_facts("imu").get("rate_hz")
@@ -634,6 +642,10 @@ class BagAudio(AudioDevice):
         self._t0 = t0 + n_frames / self._fs
         self.stats.samples += n_frames
         return AudioBlock(t0, data, self._fs)
+
+    def delivered_until(self) -> float:
+        # a block waits for its last frame; its first frame's time is what was handed out
+        return self._clock_follower.delivered_until(self._t0)
 
     def _playrec(self, signal: np.ndarray, timeout: float) -> np.ndarray:
         raise self.error(NotSupported, "a recording cannot play a stimulus",
