@@ -208,3 +208,17 @@ def test_without_sofar_one_line_names_the_extra(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err.strip()
     assert rc == EXIT_USAGE and len(err.splitlines()) == 1
     assert "pip install 'impep[sofa]'" in err and "x.sofa" in err
+
+
+def test_the_renderer_refuses_a_head_at_another_sample_rate():
+    from impep.calibration.sofa import SofaHead
+    from impep.fakes.sim.binaural_render import BinauralRenderer
+    from impep.fakes.sim.world import ScenarioError, World, load_scenario
+
+    head = SofaHead("dummy.sofa", 48000.0, np.array([[1.0, 0, 0]]), np.array([1.0]),
+                    np.zeros((1, 2, 32)))
+    world = World(replace(load_scenario("empty"), head=head))
+    with pytest.raises(ScenarioError, match=r"dummy.sofa: Data.SamplingRate 48000 Hz.*44100"):
+        BinauralRenderer(world, 44100.0)
+    with pytest.raises(ScenarioError, match="audio.samplerate"):
+        World(replace(load_scenario("empty"), head=head), samplerate=44100.0)
