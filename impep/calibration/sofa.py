@@ -72,10 +72,11 @@ def write_sofa(path: str | Path, hrirs: HrirSet, *, room: str = "free field",
     s.GLOBAL_Title = title
     s.GLOBAL_ListenerShortName = "IMPEP"
     s.GLOBAL_DatabaseName = "impep"
+    lo, hi = int(hrirs.repetitions.min()), int(hrirs.repetitions.max())
     s.GLOBAL_History = ("impep-calibrate binaural: exponential sine sweeps (Farina, AES 108th "
                         "Convention, 2000), each deconvolved by its regularised inverse filter; "
-                        f"each direction the mean of {int(hrirs.repetitions.min())}"
-                        f"-{int(hrirs.repetitions.max())} repetitions")
+                        f"each direction the mean of {lo if lo == hi else f'{lo}-{hi}'} "
+                        f"repetitions")
     s.GLOBAL_Comment = comment
     s.Data_IR = np.asarray(hrirs.irs, float)
     s.Data_SamplingRate = float(hrirs.samplerate)
