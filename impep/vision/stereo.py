@@ -163,7 +163,7 @@ class StereoRig:
     def load(cls, path: str | Path, **kw: Any) -> "StereoRig":
         """Read the OpenCV FileStorage YAML that ``impep-calibrate stereo`` wrote (the file,
         or the directory holding ``stereo.yaml``). Keywords override pipeline settings."""
-        import cv2
+        from .opencv_yaml import read as read_opencv_yaml
         p = Path(path)
         if p.is_dir():
             p = p / "stereo.yaml"
@@ -171,67 +171,52 @@ class StereoRig:
             raise CalibrationFileError(f"{p}: no stereo calibration there (write one with "
                                        f"impep-calibrate stereo --out DIR)")
         try:
-            head = p.read_bytes()[:4096]
+            doc = read_opencv_yaml(p)
         except OSError as exc:
             raise CalibrationFileError(f"{p}: cannot read the stereo calibration "
                                        f"({exc.strerror})") from None
-        if not head.lstrip().startswith(b"%YAML") or b"\0" in head:
-            raise CalibrationFileError(f"{p}: not a stereo calibration (an OpenCV YAML file "
-                                       f"starting with %YAML, as impep-calibrate stereo "
-                                       f"writes)")
-        try:   # OpenCV raises cv2.error, or SystemError from its binding, on a bad file
-            fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
-            opened = fs.isOpened()
-        except (cv2.error, SystemError) as exc:
-            why = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
-            raise CalibrationFileError(f"{p}: not a readable OpenCV YAML file ({why[:120]})"
+        except ValueError as exc:
+            raise CalibrationFileError(f"{p}: not a stereo calibration, as impep-calibrate "
+                                       f"stereo writes it (an OpenCV YAML file): {exc}"
                                        ) from None
-        if not opened:
-            raise CalibrationFileError(f"{p}: OpenCV cannot open it as a stereo calibration")
         shapes = {"K1": (3, 3), "K2": (3, 3), "R1": (3, 3), "R2": (3, 3), "P1": (3, 4),
                   "P2": (3, 4)}
-        try:
-            def mat(name: str) -> np.ndarray:
-                node = fs.getNode(name)
-                m = None if node.empty() or not node.isMap() else node.mat()
-                if m is None:
-                    raise CalibrationFileError(f"{p}: the calibration has no matrix {name}; "
-                                               f"write it again with impep-calibrate stereo")
-                m = np.asarray(m, float)
-                want = shapes.get(name)
-                if (want is not None and m.shape != want) or not np.all(np.isfinite(m)) \
-                        or (want is None and m.size not in (4, 5, 8, 12, 14)):
-                    raise CalibrationFileError(
-                        f"{p}: {name} is a {'x'.join(map(str, m.shape))} matrix"
-                        + (f"; expected {want[0]}x{want[1]} finite numbers" if want else
-                           "; expected 4, 5, 8, 12 or 14 distortion coefficients"))
-                return m
 
-            def num(name: str, default: float | None = None) -> float:
-                node = fs.getNode(name)
-                if node.empty():
-                    if default is None:
-                        raise CalibrationFileError(f"{p}: the calibration has no {name}")
-                    return default
-                if not node.isReal() and not node.isInt():
-                    raise CalibrationFileError(f"{p}: {name} must be a number")
-                return float(node.real())
+        def mat(name: str) -> np.ndarray:
+            m = doc.get(name)
+            if not isinstance(m, np.ndarray):
+                raise CalibrationFileError(f"{p}: the calibration has no matrix {name}; "
+                                           f"write it again with impep-calibrate stereo")
+            m = np.asarray(m, float)
+            want = shapes.get(name)
+            if (want is not None and m.shape != want) or not np.all(np.isfinite(m)) \
+                    or (want is None and m.size not in (4, 5, 8, 12, 14)):
+                raise CalibrationFileError(
+                    f"{p}: {name} is a {'x'.join(map(str, m.shape))} matrix"
+                    + (f"; expected {want[0]}x{want[1]} finite numbers" if want else
+                       "; expected 4, 5, 8, 12 or 14 distortion coefficients"))
+            return m
 
-            P1, P2 = mat("P1"), mat("P2")
-            values = dict(focal_px=P1[0, 0], baseline_m=abs(P2[0, 3] / P2[0, 0]),
-                          cx=P1[0, 2], cy=P1[1, 2], width=int(num("image_width")),
-                          height=int(num("image_height")), doff=P2[0, 2] - P1[0, 2],
-                          sigma_min=num("sigma_min_m", 0.0),
-                          sigma_min_range_m=num("sigma_min_range_m", 0.0), K1=mat("K1"),
-                          D1=mat("D1"),
-                          R1=mat("R1"), P1=P1, K2=mat("K2"), D2=mat("D2"), R2=mat("R2"),
-                          P2=P2, source=str(p))
-        except (cv2.error, SystemError) as exc:
-            why = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
-            raise CalibrationFileError(f"{p}: not a readable stereo calibration "
-                                       f"({why[:120]})") from None
-        finally:
-            fs.release()
+        def num(name: str, default: float | None = None) -> float:
+            v = doc.get(name)
+            if name not in doc:
+                if default is None:
+                    raise CalibrationFileError(f"{p}: the calibration has no {name}")
+                return default
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise CalibrationFileError(f"{p}: {name} must be a number")
+            return float(v)
+
+        P1, P2 = mat("P1"), mat("P2")
+        if P2[0, 0] == 0:
+            raise CalibrationFileError(f"{p}: P2's focal length P2[0, 0] must be > 0")
+        values = dict(focal_px=P1[0, 0], baseline_m=abs(P2[0, 3] / P2[0, 0]),
+                      cx=P1[0, 2], cy=P1[1, 2], width=int(num("image_width")),
+                      height=int(num("image_height")), doff=P2[0, 2] - P1[0, 2],
+                      sigma_min=num("sigma_min_m", 0.0),
+                      sigma_min_range_m=num("sigma_min_range_m", 0.0), K1=mat("K1"),
+                      D1=mat("D1"), R1=mat("R1"), P1=P1, K2=mat("K2"), D2=mat("D2"),
+                      R2=mat("R2"), P2=P2, source=str(p))
         if not (values["width"] > 0 and values["height"] > 0 and values["focal_px"] > 0
                 and values["baseline_m"] > 0):
             raise CalibrationFileError(f"{p}: image_width, image_height, the focal length and "
