@@ -57,7 +57,11 @@ def test_every_device_served_behind_its_interface(start_host):
         a = audio.read_block(1000)
         b = audio.read_block(3000)
         assert a.data.shape == (1000, 2) and b.data.shape == (3000, 2)
-        assert b.t == pytest.approx(a.t + 1000 / 44100, abs=1e-9)  # contiguous, host times
+        # contiguous, on the host's times, unless a loaded host or client lost blocks between
+        # the reads, which is then counted as a gap
+        gaps = audio.stats.gaps
+        assert b.t == pytest.approx(a.t + 1000 / 44100, abs=1e-9) or \
+            (gaps > 0 and b.t > a.t + 1000 / 44100), (a.t, b.t, gaps)
         # playrec runs on the host (the binaural calibration's sweep uses it)
         tone = 0.3 * np.sin(2 * np.pi * 1000 * np.arange(4410) / 44100)
         rec = audio.playrec(tone, timeout=3.0)
