@@ -54,6 +54,13 @@ resolution (not over-trusted; duplicating pixels changes nothing), a single conf
 is one full reading (not ignored), a column seen only by low-confidence pixels counts less,
 and a column straddling a depth edge supports both surfaces instead of vetoing both.
 
+**Clear lines of sight.** A depth map may carry ``beyond``: the pixels whose surface lies
+farther than the stereo matcher's range (:attr:`impep.vision.CyclopeanDepth.beyond`, ρ̂ the
+nearest it can be). When that is past ρmax (and ``far_as_free``) each is a "no detection"
+reading of its column, pooled like the others: without it a textured background beyond the
+matcher's range gives no depth, and what a moving object uncovers in front of it is never
+seen free.
+
 **Ignored pixels** (no evidence, never NaN in the output): any non-finite field, λ ≤ 0,
 σρ ≤ 0, ρ̂ ≤ ρmin (the surface is in front of the map and occludes the whole column),
 ρ̂ > ``max_range``, (θ, φ) outside the grid, and ρ̂ > ρmax when ``far_as_free`` is False
@@ -201,9 +208,17 @@ class VisionModel:
                 raise ValueError(f"VisionModel: depth.{name} has shape {a.shape}, depth.theta "
                                  f"has {shape}; all five arrays must have the image's shape")
             arrays.append(np.ascontiguousarray(a, dtype=np.float32).ravel())
+        far = getattr(depth, "beyond", None)
+        g = self.grid
+        if far is not None and self.far_as_free and np.size(far.rho) \
+                and float(np.min(far.rho)) > g.rho_max:
+            # lines of sight clear past the grid: "no detection" readings of their own,
+            # pooled in their columns with the pixels that have a depth
+            arrays = [np.concatenate([a, np.asarray(getattr(far, name), np.float32).ravel()])
+                      for a, name in zip(arrays, ("theta", "phi", "rho", "sigma_rho",
+                                                  "confidence"))]
         from impep.bvm import vision_kernels as kernels
         import numba
-        g = self.grid
         chunks = max(1, numba.get_num_threads())
         cols = g.n_theta * g.n_phi
         if self._acc is None or self._acc.shape[0] != chunks:

@@ -371,6 +371,10 @@ class Disparity:
     scale: float = 1.0
     features: Any = field(default=None, repr=False)
     sigma_px: np.ndarray | None = field(default=None, repr=False)
+    #: (h, w) float32 λ of the pixels whose unique best match lies on the far edge of the
+    #: searched range (a textured surface beyond ``max_depth``), 0 elsewhere; None when the
+    #: matcher does not tell (see :func:`compute_disparity`)
+    beyond: np.ndarray | None = field(default=None, repr=False)
 
 
 #: λ's scales: left-right residual (px at the matcher's scale) and the residual beyond
@@ -588,11 +592,20 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
     K = _kernels()
     dl = np.empty(raw_l.shape, np.float32)
     K.valid_disparity(np.ascontiguousarray(raw_l), lo, hi, dl)
+    far = _far_edge(raw_l, lo)
     if m_right is not None:
         e = lr_residual(dl, -raw_r.astype(np.float32) / 16.0, lo, hi)
         dl[e > LR_REJECT_PX] = np.nan
+        # the right map agrees: its pixel j − lo also matched on the far edge
+        r_far = _far_edge(-raw_r, lo)
+        far[:, lo:] &= r_far[:, :far.shape[1] - lo]
+        far[:, :lo] = False
     else:                 # SGBM's own check has already refused the inconsistent pixels
         e = np.where(np.isfinite(dl), np.float32(0.0), np.float32(np.inf))
+    # a unique, consistent match pinned on the far edge is a surface farther than max_depth:
+    # its line of sight is clear up to there. Only its texture vouches for it (a blank
+    # surface matches anywhere), so its λ is the texture factor alone
+    beyond = confidence(None, L, np.where(far, np.float32(lo), np.float32(np.nan)))
     # the refinement's and the residual's zero-mean images (both over 11 × 11 boxes)
     zm = (_zero_mean(L, 11), _zero_mean(R, 11))
     if rig.refine:
@@ -608,12 +621,19 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
             lam = cv2.resize(lam, size, interpolation=cv2.INTER_LINEAR)
             e = cv2.resize(np.minimum(e, 1e3), size, interpolation=cv2.INTER_NEAREST)
             lam = np.where(np.isfinite(dl), np.clip(lam, 0.0, 1.0), 0.0).astype(np.float32)
+            beyond = cv2.resize(beyond, size, interpolation=cv2.INTER_NEAREST)
         else:
             scale = float(rig.scale)
     if timings is not None:
         timings["match_ms"] = (t_match - tick) * 1e3
         timings["confidence_ms"] = (time.perf_counter() - t_match) * 1e3
-    return Disparity(dl, lam, e, scale)
+    return Disparity(dl, lam, e, scale, beyond=beyond)
+
+
+def _far_edge(raw: np.ndarray, lo: int) -> np.ndarray:
+    """(h, w) bool: SGBM's fixed-point disparities ``raw`` that lie on the far edge of the
+    searched range, [lo, lo + 1[ px (its "no match" marker is lo − 1)."""
+    return (raw >= 16 * lo) & (raw < 16 * (lo + 1))
 
 
 # --------------------------------------------------------------------------------------------
@@ -638,6 +658,10 @@ class CyclopeanDepth:
     confidence: np.ndarray
     disparity: np.ndarray
     timings: dict[str, float] = field(default_factory=dict, compare=False)
+    #: the lines of sight that are clear up to the matcher's ``max_depth`` (their surface is
+    #: farther: see :attr:`Disparity.beyond`), as a depth map of their own, 1-D over those
+    #: pixels, ρ̂ the nearest their surface can be; None when the matcher does not tell
+    beyond: "CyclopeanDepth | None" = field(default=None, repr=False, compare=False)
 
     @property
     def valid(self) -> np.ndarray:
@@ -714,9 +738,33 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
         theta, phi, rho, sigma, d = (up(a) for a in (theta, phi, rho, sigma, d))
         lam = np.fmax(up(lam), np.float32(0.0))    # NaN → 0 where there is no depth
     out = CyclopeanDepth(theta=theta, phi=phi, rho=rho, sigma_rho=sigma, confidence=lam,
-                         disparity=d, timings=timings if timings is not None else {})
+                         disparity=d, timings=timings if timings is not None else {},
+                         beyond=_beyond_depth(disp, rig, u, v, min_conf))
     out.timings["reproject_ms"] = (time.perf_counter() - tick) * 1e3
     return out
+
+
+def _beyond_depth(disp: Disparity, rig: StereoRig, u: np.ndarray, v: np.ndarray,
+                  min_conf: float) -> "CyclopeanDepth | None":
+    """The pixels of ``disp.beyond`` as a 1-D :class:`CyclopeanDepth`: their lines of sight
+    reprojected at the far edge's disparity (ρ̂ just past ``max_depth``)."""
+    if disp.beyond is None:
+        return None
+    lam_in = np.asarray(disp.beyond, np.float32)
+    sel = lam_in >= min_conf
+    if not sel.any():
+        empty = np.empty(0, np.float32)
+        return CyclopeanDepth(empty, empty, empty, empty, empty, empty)
+    lo, _ = rig.disparity_search()            # at the matcher's scale
+    edge = np.where(sel, np.float32(lo / rig.scale), np.float32(np.nan)).astype(np.float32)
+    h, w = edge.shape
+    theta, phi, rho, sigma, d, lam = (np.empty((h, w), np.float32) for _ in range(6))
+    _kernels().reproject(edge, lam_in, u[0], v[:, 0], min_conf, rig.doff, rig.cx, rig.cy,
+                         rig.focal_px, rig.baseline_m, rig.sigma_min,
+                         np.zeros((1, 1), np.float32), False, rig.sigma_range_m, theta, phi,
+                         rho, sigma, d, lam)
+    ok = np.isfinite(rho)
+    return CyclopeanDepth(theta[ok], phi[ok], rho[ok], sigma[ok], lam[ok], d[ok])
 
 
 def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig, *,

@@ -228,16 +228,25 @@ class _Depth:
     """A cyclopean depth map with its lines of sight in another frame (duck-types
     :class:`impep.vision.CyclopeanDepth` for the vision model)."""
 
-    def __init__(self, depth, theta, phi):
+    def __init__(self, depth, theta, phi, beyond=None):
         self.theta, self.phi = theta, phi
         self.rho, self.sigma_rho, self.confidence = depth.rho, depth.sigma_rho, depth.confidence
+        self.beyond = beyond
 
 
 def untilt(depth, tilt: float):
     """The depth map's lines of sight (θ, φ in the tilted head frame {E}) in the map's frame,
-    which turns with the pan only: rotation by R_x(−tilt) (see geometry.head_rotation)."""
+    which turns with the pan only: rotation by R_x(−tilt) (see geometry.head_rotation); its
+    clear lines of sight (``beyond``) too."""
     if tilt == 0.0:
         return depth
+    far = getattr(depth, "beyond", None)
+    th, ph = _untilt_angles(depth, tilt)
+    return _Depth(depth, th, ph, None if far is None else _Depth(far, *_untilt_angles(far, tilt)))
+
+
+def _untilt_angles(depth, tilt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(θ, φ) of ``depth``'s lines of sight rotated by R_x(−tilt)."""
     th = np.asarray(depth.theta, np.float32)
     ph = np.asarray(depth.phi, np.float32)
     c = np.cos(ph)
@@ -246,4 +255,4 @@ def untilt(depth, tilt: float):
     # R_x(−t) = [[1, 0, 0], [0, cos t, sin t], [0, −sin t, cos t]]
     y2 = ct * y + st * z
     z2 = -st * y + ct * z
-    return _Depth(depth, np.arctan2(x, z2), np.arcsin(np.clip(y2, -1.0, 1.0)))
+    return np.arctan2(x, z2), np.arcsin(np.clip(y2, -1.0, 1.0))
