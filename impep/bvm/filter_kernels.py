@@ -425,6 +425,10 @@ def _memory_factors(ll0, ll1, g, F, S, IN, OUT, K, Q, e, prior1, pr, mix, N, nP,
     kr = one - pr
     km = one - mix
     zero = np.float32(0.0)
+    # new occupancy where the sensors see the cell is all moving, drawn from π over the
+    # moving motions (π_v / (1 − π_rest)); none when rest is the only motion
+    mv = one if kr > zero else zero
+    kri = one / kr if kr > zero else zero
     for f in range(M):
         x = Q[f]
         pos = K[f] > 0
@@ -437,14 +441,14 @@ def _memory_factors(ll0, ll1, g, F, S, IN, OUT, K, Q, e, prior1, pr, mix, N, nP,
         ou = OUT[f]
         born = e * fr + prior1 * ou            # new occupancy here, before its motion is drawn
         a0 = ke * fr + e * (st + inn) + kp * ou
-        bm = kr * born * ob                    # of which moving
+        bm = mv * born * ob                    # of which moving: all, where seen
         dyn = ke * inn + bm
         ast = ke * st + born - bm
         inv = one / (l0 * a0 + l1 * (ast + dyn))
         F[f] = l0 * a0 * inv
         S[f] = l1 * (ast + mix * pr * dyn) * inv
         K[f] = km * ke * l1 * inv
-        Q[f] = l1 * (km * born * ob + mix * dyn) * inv
+        Q[f] = l1 * (km * kri * bm + mix * dyn) * inv
     return nbad
 
 

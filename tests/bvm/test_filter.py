@@ -65,12 +65,13 @@ def reference_step_memory(state, ll1, ll0, motions, eps, mix, prior, wrap, pi):
                     inside = 0 <= ak < n and 0 <= ai < nt and 0 <= aj < npf
                     arriving[v] = state[ak, ai, aj, 1, v] if inside else 1e-30
                 born = eps * F + prior * leaving
-                seen = ll1[k, i, j] != ll0[k, i, j]         # else new occupancy is static
+                # new occupancy is moving where the cells are seen, static where not
+                seen = ll1[k, i, j] != ll0[k, i, j] and pi[rest] < 1
                 alpha = np.zeros((2, nv))
                 alpha[0, rest] = (1 - eps) * F + eps * (S + arriving.sum()) \
                     + (1 - prior) * leaving
-                alpha[1] = (1 - eps) * arriving + (pi * born if seen else 0.0)
-                alpha[1, rest] = (1 - eps) * S + (pi[rest] if seen else 1.0) * born
+                alpha[1] = (1 - eps) * arriving + (pi / (1 - pi[rest]) * born if seen else 0.0)
+                alpha[1, rest] = (1 - eps) * S + (0.0 if seen else 1.0) * born
                 moving = alpha[1].sum() - alpha[1, rest]
                 mixed = (1 - mix) * alpha[1] + mix * pi * moving
                 mixed[rest] = alpha[1, rest] + mix * pi[rest] * moving
