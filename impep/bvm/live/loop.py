@@ -165,7 +165,7 @@ class Runtime:
         self.objects = ObjectTracker(self.grid, rig.bvm.threshold,
                                      (math.atan2(cam.width / 2, cam.focal_px),
                                       math.atan2(cam.height / 2, cam.focal_px)))
-        self.objects_every = 1.0        # s of clock time between object searches
+        self.objects_every = 0.5        # s of clock time between object searches
         self.depth_worker = None        # started with the readers (rig.runtime.depth_thread)
         self._threads: tuple[int | None, int | None] = (None, None)   # (loop, depth): run()
         self._depth_shift = 0           # θ cells the map turned since the depth job's step

@@ -31,11 +31,16 @@ MATCH_GROW = 2
 #: a cluster overlapping no track still continues one whose predicted centre is this close
 MATCH_ANGLE_DEG = 8.0
 MATCH_LOG_DISTANCE = 0.3
+#: a moving track run back in time continues an older one that was seen within this
+#: distance of its path (m), grown by this share of its speed times the time run back (the
+#: velocity's error)
+STITCH_M = 0.25
+STITCH_SPEED_ERROR = 0.3
 #: the velocity is fitted over the track's centres of the last VELOCITY_WINDOW_S seconds in
 #: view and reported when the object moved farther than MOVING_M over at least MOVING_MIN_S
-VELOCITY_WINDOW_S = 3.0
+VELOCITY_WINDOW_S = 6.0
 MOVING_M = 0.15
-MOVING_MIN_S = 1.5
+MOVING_MIN_S = 1.0
 #: an object is "heard" when the auditory evidence its cells drew exceeds this (nats, summed
 #: log-odds over the object's cells)
 HEARD_NATS = 1.0
@@ -167,11 +172,19 @@ class ObjectTrack:
             setattr(self, k, getattr(o, k))
 
     def predicted(self, t: float) -> np.ndarray:
-        """Where its centre should be at ``t`` (m, {PT})."""
-        p = _point(self.azimuth_deg, self.elevation_deg, self.distance_m)
+        """Where its centre should be at ``t`` (m, {PT}): when it moves, from where it was
+        last seen (out of view the map's cells are memory, not a measurement) at its
+        velocity."""
         if self.velocity_m_s is not None:
-            p = p + np.asarray(self.velocity_m_s) * (t - self.last_in_map_s)
-        return p
+            seen = [r for r in self.history if r[4]]
+            if seen:
+                t0, *p0 = seen[-1][:4]
+                return np.asarray(p0) + np.asarray(self.velocity_m_s) * (t - t0)
+        return _point(self.azimuth_deg, self.elevation_deg, self.distance_m)
+
+    @property
+    def moving(self) -> bool:
+        return self.velocity_m_s is not None
 
     def fit_velocity(self) -> None:
         """Least-squares velocity over the centres of the last VELOCITY_WINDOW_S seconds it was
@@ -307,8 +320,9 @@ class ObjectTracker:
                     self._join(keep, other)
             owner.append(keep)
         owner = [self._alive(o) for o in owner]
+        residue = self._follow_movers(found, owner, t)
         for idx, o in enumerate(found):
-            if owner[idx] is None:
+            if owner[idx] is None and idx not in residue:
                 owner[idx] = self._by_centre(o, t, [x for x in owner if x is not None])
         rho, th, ph = self.grid.centres()
         R = head_rotation(pan, 0.0)
@@ -322,7 +336,7 @@ class ObjectTracker:
             self._continue(tr, obj, sel, t, pan, gaze_tilt, dt)
             present.append(tr)
         for idx, o in enumerate(found):
-            if owner[idx] is None:
+            if owner[idx] is None and idx not in residue:
                 tr = ObjectTrack(self._next_id, o.azimuth_deg, o.elevation_deg, o.distance_m,
                                  o.p_max, o.cells, o.extent, round(t, 3), round(t, 3),
                                  round(t, 3))
@@ -335,7 +349,8 @@ class ObjectTracker:
             if tr not in present:
                 tr.present = False
                 tr.in_view = False
-        return present
+        self._stitch(present)
+        return [self._alive(tr) for tr in dict.fromkeys(present)]
 
     def _alive(self, tr: ObjectTrack | None) -> ObjectTrack | None:
         while tr is not None and tr not in self.tracks:
@@ -356,19 +371,89 @@ class ObjectTracker:
         other._joined = keep
         self.tracks.remove(other)
 
+    @staticmethod
+    def _gate(o: FoundObject | np.ndarray, q: np.ndarray) -> float | None:
+        """The angle (deg) between cluster ``o``'s centre (or the point ``o``) and the point
+        ``q`` (m, {PT}) when it lies within the association gate around ``q``
+        (MATCH_ANGLE_DEG, MATCH_LOG_DISTANCE), else None."""
+        p = o.position if isinstance(o, FoundObject) else np.asarray(o, float)
+        ang = math.degrees(math.acos(np.clip(p @ q / (np.linalg.norm(p) * np.linalg.norm(q)),
+                                             -1, 1)))
+        dl = abs(math.log(max(float(np.linalg.norm(p)), 1e-6)
+                          / max(float(np.linalg.norm(q)), 1e-6)))
+        return ang if ang < MATCH_ANGLE_DEG and dl < MATCH_LOG_DISTANCE else None
+
     def _by_centre(self, o: FoundObject, t: float, taken: list) -> ObjectTrack | None:
         best, best_d = None, math.inf
-        p = o.position
         for tr in self.tracks:
             if tr in taken:
                 continue
-            q = tr.predicted(t)
-            ang = math.degrees(math.acos(np.clip(p @ q / (np.linalg.norm(p) * np.linalg.norm(q)),
-                                                 -1, 1)))
-            dl = abs(math.log(o.distance_m / max(float(np.linalg.norm(q)), 1e-6)))
-            if ang < MATCH_ANGLE_DEG and dl < MATCH_LOG_DISTANCE and ang < best_d:
+            ang = self._gate(o, tr.predicted(t))
+            if ang is not None and ang < best_d:
                 best, best_d = tr, ang
         return best
+
+    def _stitch(self, tracks: list[ObjectTrack]) -> None:
+        """A moving track that began after another track was last seen continues that one
+        when its own motion, run back in time, passes through where the other was seen (the
+        gaze left a moving object and found it again farther on): the older id stays, with
+        the newer track's state. Track-to-track association by retrodiction; the newer
+        track needs a velocity of its own first."""
+        for b in tracks:
+            if not b.moving or b not in self.tracks:
+                continue
+            seen_b = [r for r in b.history if r[4]]
+            if not seen_b:
+                continue
+            tb, *pb = seen_b[0][:4]
+            vb = np.asarray(b.velocity_m_s)
+            for a in sorted(self.tracks, key=lambda tr: tr.id):
+                if a is b or a.id > b.id or a.last_seen_s >= b.first_seen_s:
+                    continue
+                speed = float(np.linalg.norm(vb))
+                if any(np.linalg.norm(np.asarray(r[1:4]) - np.asarray(pb) - vb * (r[0] - tb))
+                       <= STITCH_M + STITCH_SPEED_ERROR * speed * (tb - r[0])
+                       for r in a.history if r[4]):
+                    self._continue_as(a, b)
+                    break
+
+    def _continue_as(self, keep: ObjectTrack, newer: ObjectTrack) -> None:
+        """``newer`` was ``keep`` seen again: ``keep`` takes its state, history and cells."""
+        for k in ("azimuth_deg", "elevation_deg", "distance_m", "p_max", "cells", "extent",
+                  "last_seen_s", "last_in_map_s", "present", "in_view"):
+            setattr(keep, k, getattr(newer, k))
+        keep.first_seen_s = min(keep.first_seen_s, newer.first_seen_s)
+        keep.looks += newer.looks
+        keep.in_view_s += newer.in_view_s
+        keep.heard_nats = max(keep.heard_nats, newer.heard_nats)
+        keep.history = sorted(keep.history + newer.history)
+        keep.mask = newer.mask
+        keep.fit_velocity()
+        newer._joined = keep
+        self.tracks.remove(newer)
+
+    def _follow_movers(self, found: list[FoundObject], owner: list, t: float) -> set[int]:
+        """A moving track continues with the cluster at its predicted position, not with
+        what its old cells still hold: when none of the clusters overlapping it lies within
+        the gate of its prediction and a cluster that overlaps no track does, that one is
+        the object, and the clusters left on its old cells are residue (the map's memory of
+        where it was, cleared once seen free), given no id of their own. ``owner`` is
+        updated; returns the residue's indices."""
+        residue: set[int] = set()
+        for tr in dict.fromkeys(x for x in owner if x is not None and x.moving):
+            q = tr.predicted(t)
+            mine = [i for i, x in enumerate(owner) if x is tr]
+            if any(self._gate(found[i], q) is not None for i in mine):
+                continue
+            near = [(self._gate(found[i], q), i) for i, x in enumerate(owner) if x is None]
+            near = [h for h in near if h[0] is not None]
+            if not near:
+                continue
+            owner[min(near)[1]] = tr
+            for i in mine:
+                owner[i] = None
+                residue.add(i)
+        return residue
 
     def _continue(self, tr: ObjectTrack, o: FoundObject, sel_map: np.ndarray, t: float,
                   pan: float, gaze_tilt: float, dt: float) -> None:
