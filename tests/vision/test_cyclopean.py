@@ -168,3 +168,31 @@ def test_the_matcher_grid_depth_gives_the_map_the_same_evidence(rectified_scene,
     assert (seen_a != seen_b).sum() <= 0.02 * seen_a.sum()
     diff = np.abs((a1 - a0) - (b1 - b0))[:, seen_a & seen_b]
     assert np.median(diff) < 0.01 and np.percentile(diff, 90) < 0.5    # nats; |log-odds| ~ 6
+
+
+def test_a_textured_surface_beyond_the_searched_range_is_a_clear_line_of_sight(
+        rectified_scene):
+    # the wall (2.4 m) lies just beyond a matcher searching up to 2.25 m (its disparity a
+    # pixel and a quarter past the searched range at the matcher's scale): its pixels get no
+    # depth, but their lines of sight are clear up to there (the map's free evidence). A
+    # surface many pixels beyond matches nowhere in particular: SGBM refuses it instead
+    renderer, pair, truth = rectified_scene
+    cam = renderer.cameras[0]
+    rig = _rig(cx=cam.K[0, 2], cy=cam.K[1, 2], max_depth=2.25)
+    d = cyclopean_depth(pair.left.image, pair.right.image, rig, full_resolution=False)
+    far = d.beyond
+    assert far is not None and far.rho.size > 1000
+    assert np.all(far.rho > rig.max_depth) and np.all(far.confidence > 0)
+    # each is a line of sight towards something farther than the range: its left-image
+    # pixel from the cyclopean reprojection (x = u − cx − δ/2, θ = atan2(−x, f), φ =
+    # atan2(−y, √(x² + f²))) and that pixel's truth
+    x = -F * np.tan(far.theta)
+    u = np.clip(np.round(x + cam.K[0, 2] + 0.5 * far.disparity).astype(int), 0, W - 1)
+    v = np.clip(np.round(cam.K[1, 2] - np.tan(far.phi) * np.hypot(x, F)).astype(int), 0,
+                H - 1)
+    beyond_truth = truth["rho"][v, u] > rig.max_depth
+    assert beyond_truth.mean() > 0.9, beyond_truth.mean()
+    # the matcher's own range is unchanged: within it the depths are as before
+    near = _rig(cx=cam.K[0, 2], cy=cam.K[1, 2])
+    d_near = cyclopean_depth(pair.left.image, pair.right.image, near, full_resolution=False)
+    assert d_near.beyond is not None and d_near.beyond.rho.size < 0.01 * d_near.rho.size
