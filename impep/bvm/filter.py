@@ -18,10 +18,12 @@ L = Σ_v D_v(c), the newly occupied mass B = ε F + u L, and σ = 1 where the ce
 this step, 0 where it is unobserved:
 
 - F' = (1 − ε) F + ε (S + I) + (1 − u) L   (what left is unknown again: the prior);
-- S' = (1 − ε) S + (1 − σ(1 − π_rest)) B + m π_rest D;
-- D'_v = (1 − m) [(1 − ε) D_v(c − v) + σ π_v B] + m π_v D, D = (1 − ε) I + σ(1 − π_rest) B
-  (m = ``motion_mix``: a moving cell redraws its motion; new occupancy of an unobserved cell
-  is static);
+- S' = (1 − ε) S + (1 − σ) B + m π_rest D;
+- D'_v = (1 − m) [(1 − ε) D_v(c − v) + σ π_v B / (1 − π_rest)] + m π_v D,
+  D = (1 − ε) I + σ B
+  (m = ``motion_mix``: a moving cell redraws its motion; new occupancy of a cell the sensors
+  see is moving, as CMCDOT's free cells turn dynamic, not static; of an unobserved cell it
+  is static; so static mass grows only where occupancy persists);
 - estimation as below.
 
 So a cell with no evidence relaxes towards P(O = 1) = 1/2 no faster than e^(−t/τ) (the

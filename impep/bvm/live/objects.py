@@ -8,9 +8,13 @@ put whatever the gaze, grown by :data:`MATCH_GROW` cells to absorb the map's sub
 remainder); several clusters overlapping one track are one object seen in parts (their union
 is the object); a cluster overlapping several tracks joins them (the older id stays). A
 cluster that overlaps nothing matches a track by its centre, moved by the track's velocity
-(a moving object may leave its old cells between searches); otherwise it is a new object.
-So an object keeps its id through silences, gaze shifts and partial views as long as the map
-remembers it.
+from where it was last seen (a moving object may leave its old cells between searches);
+otherwise it is a new object. A moving track continues with the cluster at its predicted
+position, and what its old cells still hold gets no id (:meth:`ObjectTracker.
+_follow_movers`); a moving track whose motion run back in time passes where an older track
+was seen continues that one (:meth:`ObjectTracker._stitch`: the gaze left it and found it
+again). So an object keeps its id through silences, gaze shifts and partial views as long as
+the map remembers it, and a moving one while the gaze comes back to it.
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@
   is found (cells above P(O=1) > 0.75 within 5° azimuth and one distance cell of its near
   surface, checked after every step), confident cells appear only where objects are, and the
   summary lists both speakers;
-- crossing: the motion estimate of the moving box points the way it moves.
+- crossing: the motion estimate of the moving box points the way it moves, and the summary
+  reports the box once, with its speed within 30 % of the scenario's.
 
 Images are 320×240 (half the Guppy's) to keep CI short; the loop and the models are the same.
 """
@@ -27,8 +28,8 @@ focal_px = 350.0
 pytestmark = pytest.mark.slow
 
 
-def run(scenario, duration, record=None):
-    rig = parse_rig(SMALL, "acceptance.toml")
+def run(scenario, duration, record=None, rig_text=SMALL):
+    rig = parse_rig(rig_text, "acceptance.toml")
     opened = open_rig(rig, fake=True, scenario=scenario, rate=math.inf)
     rt = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio, imu=opened.imu,
                  stereo_rig=opened.stereo_rig, cue_table=opened.cue_table, out=None,
@@ -174,3 +175,19 @@ def test_crossing_object_motion_points_the_way_it_moves():
     assert probe.cells > 200, "the crossing box was not mapped"
     # the box moves to the left (θ grows): +θ motions must dominate over −θ ones
     assert probe.left > 1.5 * probe.right, (probe.left, probe.right)
+
+
+def test_crossing_object_is_reported_once_with_its_speed():
+    from impep.fakes.sim.world import load_scenario
+
+    # the rig's own 640 × 480 cameras, as impep-run: the gaze path follows the map, and at
+    # 320 × 240 it leaves the box after 1.5 s, too short a look for a velocity
+    _, _, s = run("crossing", 12.0, rig_text="")
+    mover = next(o for o in load_scenario("crossing").objects if o.name == "mover")
+    v_true = float(np.linalg.norm(mover.velocity))          # the scenario's 0.25 m/s
+    assert len(s.objects) == 1, s.objects
+    o = s.objects[0]
+    assert o["speed_m_s"] is not None, o
+    assert abs(o["speed_m_s"] - v_true) <= 0.3 * v_true, (o["speed_m_s"], v_true, o)
+    assert o["velocity_m_s"][0] > 0, o                      # to the left (+x in {PT})
+    assert [x["id"] for x in s.objects_now] in ([], [o["id"]]), s.objects_now

@@ -146,3 +146,43 @@ def test_objects_now_are_the_ones_in_the_final_map():
     assert len(tr.report()) == 2
     (now,) = tr.report(present_only=True)
     assert now["azimuth_deg"] == pytest.approx(33.5, abs=1.0)
+
+
+def test_a_moving_object_continues_at_its_prediction_and_what_it_left_gets_no_id():
+    tr = tracker()
+    k = 3
+    for t in range(5):                                  # 4°/s to the left, seen
+        tr.update(float(t), blob(empty(), -15.0 + 4.0 * t, 0.0, k, w_cells=8), 0.0)
+    assert tr.tracks[0].moving
+    # three seconds later the map still holds its cells where it was last seen (unobserved
+    # since, or not yet seen free), and it is seen again where it went
+    occ = blob(blob(empty(), 1.0, 0.0, k, w_cells=8), 13.0, 0.0, k, w_cells=8)
+    present = tr.update(7.0, occ, 0.0)
+    assert len(tr.tracks) == 1 and present == tr.tracks
+    assert tr.tracks[0].azimuth_deg == pytest.approx(16.5, abs=1.0)
+
+
+def test_a_moving_object_found_again_after_the_gaze_left_it_keeps_its_id():
+    tr = tracker()
+    k = 3
+    d = float(GRID.rho_centres()[k])
+    az = lambda t: -20.0 + 3.0 * t                    # noqa: E731  (3°/s to the left)
+    # seen for half a second only: too short for a velocity
+    for t in (0.0, 0.5):
+        tr.update(t, blob(empty(), az(t), 0.0, k, w_cells=8), 0.0)
+    assert not tr.tracks[0].moving
+    for t in (1.0, 2.0, 3.0, 4.0):                     # the gaze is elsewhere; the map forgot
+        tr.update(t, empty(), 0.0)
+    for t in np.arange(5.0, 8.01, 0.5):                # found again farther on
+        tr.update(float(t), blob(empty(), az(t), 0.0, k, w_cells=8), 0.0)
+    (o,) = tr.report()
+    assert o["id"] == 1 and o["first_seen_s"] == 0.0 and o["looks"] == 2
+    assert o["speed_m_s"] == pytest.approx(d * 3.0 * DEG, rel=0.3)
+
+
+def test_static_objects_are_not_stitched_to_each_other():
+    tr = tracker()
+    tr.update(0.0, blob(empty(), -20.0, 0.0, 3), 0.0)
+    tr.update(1.0, empty(), 0.0)
+    tr.update(2.0, blob(empty(), 10.0, 0.0, 3), 0.0)
+    assert [o["id"] for o in tr.report()] == [1, 2]
