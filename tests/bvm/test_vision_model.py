@@ -163,6 +163,25 @@ def test_beyond_the_map_is_no_detection_the_column_is_free():
     assert np.all(l1[:, i, j] - l0[:, i, j] < -1.0)
 
 
+def test_clear_lines_of_sight_past_the_map_free_their_columns():
+    # a pixel with no depth whose line of sight is clear up to past ρmax (the matcher's far
+    # edge, impep.vision.CyclopeanDepth.beyond) is a "no detection" reading of its column
+    m = VisionModel(GRID)
+    none = depth_map(np.nan, np.nan, np.nan, np.nan, 0.0)
+    i, j = column(GRID, 0.1, 0.0)
+    l1, l0 = m(SimpleNamespace(**vars(none), beyond=depth_map(0.1, 0.0, 4.6, 0.05)))
+    assert np.all(l1[:, i, j] - l0[:, i, j] < -1.0)
+    # pooled with the column's pixel that sees a surface, both count
+    surf = depth_map(0.1, 0.0, 1.5, 0.02)
+    l1s, l0s = m(surf)
+    l1b, l0b = m(SimpleNamespace(**vars(surf), beyond=depth_map(0.1, 0.0, 4.6, 0.05)))
+    k = int(GRID.rho_index(1.5))
+    assert 0 < (l1b - l0b)[k, i, j] < (l1s - l0s)[k, i, j]
+    # clear only up to within the map: that says nothing about the cells past it, ignored
+    l1n, l0n = m(SimpleNamespace(**vars(none), beyond=depth_map(0.1, 0.0, 2.0, 0.05)))
+    assert not l1n.any() and not l0n.any()
+
+
 def test_errors_name_the_problem():
     with pytest.raises(TypeError, match="sigma_rho"):
         VisionModel(GRID)(SimpleNamespace(theta=np.zeros(2), phi=np.zeros(2), rho=np.zeros(2),
