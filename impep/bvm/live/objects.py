@@ -165,7 +165,8 @@ class ObjectTrack:
     present: bool = True
     in_view: bool = False
     mask: np.ndarray | None = field(default=None, repr=False)   # neck frame, grown
-    history: list = field(default_factory=list, repr=False)     # (t, x, y, z, in view)
+    # (t, x, y, z, in view, az lo, az hi, el lo, el hi, distance lo, hi)
+    history: list = field(default_factory=list, repr=False)
 
     @property
     def heard(self) -> bool:
@@ -204,9 +205,32 @@ class ObjectTrack:
         self.velocity_m_s = self.speed_m_s = None
         t = h[:, 0] - h[:, 0].mean()
         v = (t[:, None] * (h[:, 1:] - h[:, 1:].mean(0))).sum(0) / (t * t).sum()
-        if np.linalg.norm(v) * (h[-1, 0] - h[0, 0]) > MOVING_M:
+        span = h[-1, 0] - h[0, 0]
+        if np.linalg.norm(v) * span > MOVING_M and self._extent_shifts(h[0, 0], span):
             self.velocity_m_s = [round(float(x), 3) for x in v]
             self.speed_m_s = round(float(np.linalg.norm(v)), 3)
+
+    def _extent_shifts(self, t0: float, span: float) -> bool:
+        """Whether its extent moved as a whole since ``t0`` (both bounds of azimuth,
+        elevation or distance the same way, each by more than MOVING_M / 2 over ``span``,
+        least squares): a static object the gaze keeps uncovering (a tall speaker seen at
+        several tilts) moves its centre too, but only one bound at a time, since the map
+        keeps what it saw."""
+        h = [r for r in self.history if r[4] and r[0] >= t0 and len(r) > 5]
+        if len(h) < 3:
+            return True
+        t = np.array([r[0] for r in h])
+        t -= t.mean()
+        bounds = np.array([r[5:11] for r in h])             # az, el (deg), distance (m)
+        slopes = (t[:, None] * (bounds - bounds.mean(0))).sum(0) / (t * t).sum()
+        d = float(np.mean([np.linalg.norm(r[1:4]) for r in h]))
+        scale = (math.radians(1.0) * d,) * 4 + (1.0, 1.0)    # deg → m at its distance
+        half = 0.5 * MOVING_M
+        for lo, hi in ((0, 1), (2, 3), (4, 5)):
+            a, b = slopes[lo] * scale[lo] * span, slopes[hi] * scale[hi] * span
+            if a * b > 0 and min(abs(a), abs(b)) > half:
+                return True
+        return False
 
     def as_dict(self) -> dict:
         return {"id": self.id, "azimuth_deg": self.azimuth_deg,
@@ -431,32 +455,36 @@ class ObjectTracker:
         keep.in_view_s += newer.in_view_s
         keep.heard_nats = max(keep.heard_nats, newer.heard_nats)
         keep.history = sorted(keep.history + newer.history)
-        keep.mask = newer.mask
+        keep.mask = keep.mask | newer.mask     # what the older one left is its residue
         keep.fit_velocity()
         newer._joined = keep
         self.tracks.remove(newer)
 
     def _follow_movers(self, found: list[FoundObject], owner: list, t: float) -> set[int]:
-        """A moving track continues with the cluster at its predicted position, not with
-        what its old cells still hold: when none of the clusters overlapping it lies within
-        the gate of its prediction and a cluster that overlaps no track does, that one is
-        the object, and the clusters left on its old cells are residue (the map's memory of
-        where it was, cleared once seen free), given no id of their own. ``owner`` is
-        updated; returns the residue's indices."""
+        """A moving track continues with the clusters at its predicted position, not with
+        what its old cells still hold: of the clusters overlapping it, those within the gate
+        of its prediction are the object; when there are none, a cluster that overlaps no
+        track and lies within the gate is; the others it overlaps are residue (the map's
+        memory of where it was, cleared once seen free), neither part of it nor given an id
+        of their own. With nothing at its prediction it keeps what it overlaps (out of view
+        the map holds it). ``owner`` is updated; returns the residue's indices."""
         residue: set[int] = set()
         for tr in dict.fromkeys(x for x in owner if x is not None and x.moving):
             q = tr.predicted(t)
             mine = [i for i, x in enumerate(owner) if x is tr]
-            if any(self._gate(found[i], q) is not None for i in mine):
-                continue
-            near = [(self._gate(found[i], q), i) for i, x in enumerate(owner) if x is None]
-            near = [h for h in near if h[0] is not None]
-            if not near:
-                continue
-            owner[min(near)[1]] = tr
+            at = [i for i in mine if self._gate(found[i], q) is not None]
+            if not at:
+                near = [(self._gate(found[i], q), i) for i, x in enumerate(owner)
+                        if x is None and i not in residue]
+                near = [h for h in near if h[0] is not None]
+                if not near:
+                    continue          # out of view the map holds it where it was: memory
+                at = [min(near)[1]]
+                owner[at[0]] = tr
             for i in mine:
-                owner[i] = None
-                residue.add(i)
+                if i not in at:       # not a part of it: what its old cells still hold
+                    owner[i] = None
+                    residue.add(i)
         return residue
 
     def _continue(self, tr: ObjectTrack, o: FoundObject, sel_map: np.ndarray, t: float,
@@ -466,7 +494,11 @@ class ObjectTracker:
         tr.mask = self._grow(neck)
         tr.heard_nats = max(tr.heard_nats, float(self._heard[neck].sum()))
         seen = self._in_view(o, pan, gaze_tilt)
-        tr.history.append((round(t, 3),) + tuple(float(x) for x in o.position) + (seen,))
+        e = o.extent
+        bounds = tuple(float(x) for k in ("azimuth_deg", "elevation_deg", "distance_m")
+                       for x in e.get(k, (math.nan, math.nan)))
+        tr.history.append((round(t, 3),) + tuple(float(x) for x in o.position) + (seen,)
+                          + bounds)
         tr.fit_velocity()
         tr.last_in_map_s = round(t, 3)
         if seen:

@@ -186,3 +186,13 @@ def test_static_objects_are_not_stitched_to_each_other():
     tr.update(1.0, empty(), 0.0)
     tr.update(2.0, blob(empty(), 10.0, 0.0, 3), 0.0)
     assert [o["id"] for o in tr.report()] == [1, 2]
+
+
+def test_a_static_object_uncovered_by_the_gaze_is_not_moving():
+    # a tall object seen at several tilts: the map keeps what it saw, so its cells grow
+    # upwards and its centre rises, but its lower edge stays
+    tr = tracker()
+    for t in range(6):
+        tr.update(float(t), blob(empty(), 5.0, -10.0, 3, h_cells=4 + 3 * t), 0.0)
+    (o,) = tr.report()
+    assert o["velocity_m_s"] is None, o
