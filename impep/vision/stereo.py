@@ -598,8 +598,9 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
         dl[e > LR_REJECT_PX] = np.nan
         # the right map agrees: its pixel j − lo also matched on the far edge
         r_far = _far_edge(-raw_r, lo)
-        far[:, lo:] &= r_far[:, :far.shape[1] - lo]
-        far[:, :lo] = False
+        s = max(lo, 0)
+        far[:, s:] &= r_far[:, :far.shape[1] - s]
+        far[:, :s] = False
     else:                 # SGBM's own check has already refused the inconsistent pixels
         e = np.where(np.isfinite(dl), np.float32(0.0), np.float32(np.inf))
     # a unique, consistent match pinned on the far edge is a surface farther than max_depth:
