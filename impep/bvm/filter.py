@@ -11,7 +11,7 @@ Nègre and Laugier, "Conditional Monte Carlo Dense Occupancy Tracker", IEEE ITSC
 space and static occupancy do not move; only moving occupancy is carried by its motion.
 Slot (0, rest) holds P(free) F, (1, rest) P(static) S, (1, v) the occupancy moving by v, D_v;
 the free slots of the other motions hold the floor; a cell with no history is F = 1 − u,
-S = u (the unknown holds no motion). With ε = (1 − e^(−Δt/τ))/(3 − π_rest) (τ =
+S = u (the unknown holds no motion). With ε = (1 − e^(−Δt/τ))/3 (τ =
 ``memory_s``, Δt = ``step_s``), the motion prior π (``motion_prior``), the prior occupancy u,
 the moving mass arriving I = Σ_v D_v(c − v) (none from outside the grid) and leaving
 L = Σ_v D_v(c), the newly occupied mass B = ε F + u L, and σ = 1 where the cell has evidence
@@ -27,8 +27,8 @@ this step, 0 where it is unobserved:
 - estimation as below.
 
 So a cell with no evidence relaxes towards P(O = 1) = 1/2 no faster than e^(−t/τ) (the
-flips, P − 1/2 ← (1 − 2ε)(P − 1/2) a step, and the moving births that may pass through it,
-at most ε(1 − π_rest) a step), an object that moves keeps its learnt motion while
+flips, P − 1/2 ← (1 − 2ε)(P − 1/2) a step, and the moving births of seen free space that
+may pass through it, at most ε a step), an object that moves keeps its learnt motion while
 unobserved, and a cell seen free clears at the rate of its evidence.
 
 **uniform** (today's kernel, kept as the speed reference): every slot moves with its motion,
@@ -233,11 +233,11 @@ class OccupancyFilter:
             raise ValueError("OccupancyFilter: the memory model needs the rest motion "
                              "(0, 0, 0) among the motions")
         self.rest = int(rest[0]) if len(rest) else -1
-        # memory: P(o | o') flips with ε = (1 − e^(−Δt/τ)) / (2 + 1 − π_rest): the flips
-        # (2ε) and the moving births that leave a cell (at most ε(1 − π_rest)) together
-        # move an unobserved cell towards 1/2 no faster than e^(−t/τ)
-        pr = float(self.motion_prior[self.rest]) if self.rest >= 0 else 1.0
-        self.epsilon = (-math.expm1(-self.step_s / self.memory_s) / (3.0 - pr)
+        # memory: P(o | o') flips with ε = (1 − e^(−Δt/τ)) / 3: the flips (2ε) and the
+        # moving births of seen free space that may pass through an unobserved cell (at most
+        # ε: a seen cell's new occupancy all moves) together move it towards 1/2 no faster
+        # than e^(−t/τ)
+        self.epsilon = (-math.expm1(-self.step_s / self.memory_s) / 3.0
                         if model == "memory" else float(epsilon))
         self.motion_mix = float(motion_mix)
         self.prior = float(prior)

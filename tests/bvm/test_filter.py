@@ -248,7 +248,7 @@ def test_reset_and_config():
     f = OccupancyFilter.from_config(BvmConfig(n=3))
     assert f.n_motions == 27 and f.grid.shape == (3, 360, 90)
     assert f.model == "memory" and f.memory_s == BvmConfig().memory
-    assert f.epsilon == pytest.approx((1 - math.exp(-0.1 / BvmConfig().memory)) / (3 - 0.9))
+    assert f.epsilon == pytest.approx((1 - math.exp(-0.1 / BvmConfig().memory)) / 3)
     assert f.prior == BvmConfig().prior_occupancy
     assert OccupancyFilter.from_config(BvmConfig(n=3, model="uniform")).epsilon == \
         BvmConfig().epsilon
