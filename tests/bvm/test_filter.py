@@ -65,12 +65,13 @@ def reference_step_memory(state, ll1, ll0, motions, eps, mix, prior, wrap, pi):
                     inside = 0 <= ak < n and 0 <= ai < nt and 0 <= aj < npf
                     arriving[v] = state[ak, ai, aj, 1, v] if inside else 1e-30
                 born = eps * F + prior * leaving
-                seen = ll1[k, i, j] != ll0[k, i, j]         # else new occupancy is static
+                # new occupancy is moving where the cells are seen, static where not
+                seen = ll1[k, i, j] != ll0[k, i, j] and pi[rest] < 1
                 alpha = np.zeros((2, nv))
                 alpha[0, rest] = (1 - eps) * F + eps * (S + arriving.sum()) \
                     + (1 - prior) * leaving
-                alpha[1] = (1 - eps) * arriving + (pi * born if seen else 0.0)
-                alpha[1, rest] = (1 - eps) * S + (pi[rest] if seen else 1.0) * born
+                alpha[1] = (1 - eps) * arriving + (pi / (1 - pi[rest]) * born if seen else 0.0)
+                alpha[1, rest] = (1 - eps) * S + (0.0 if seen else 1.0) * born
                 moving = alpha[1].sum() - alpha[1, rest]
                 mixed = (1 - mix) * alpha[1] + mix * pi * moving
                 mixed[rest] = alpha[1, rest] + mix * pi[rest] * moving
@@ -247,7 +248,7 @@ def test_reset_and_config():
     f = OccupancyFilter.from_config(BvmConfig(n=3))
     assert f.n_motions == 27 and f.grid.shape == (3, 360, 90)
     assert f.model == "memory" and f.memory_s == BvmConfig().memory
-    assert f.epsilon == pytest.approx((1 - math.exp(-0.1 / BvmConfig().memory)) / (3 - 0.9))
+    assert f.epsilon == pytest.approx((1 - math.exp(-0.1 / BvmConfig().memory)) / 3)
     assert f.prior == BvmConfig().prior_occupancy
     assert OccupancyFilter.from_config(BvmConfig(n=3, model="uniform")).epsilon == \
         BvmConfig().epsilon
