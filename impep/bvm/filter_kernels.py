@@ -126,6 +126,27 @@ def bof_step(src4, dst4, ll0, ll1, mot, eps, mix, prior1, wrap, floor, rot):
 
 
 @njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
+def _ratio_and_exp(ll0, ll1, g, N, nP, d, x, mant):
+    """For grid row g of the observations (N, nT, nP): the log-likelihood ratio
+    log P(Z|O=1) − log P(Z|O=0) into ``d`` and exp(−|d|) into ``x`` (both N·nP). A
+    non-finite ratio counts as no evidence (0); returns how many there were."""
+    nbad = 0
+    for k in range(N):
+        r0 = ll0[k, g]
+        r1 = ll1[k, g]
+        dk = d[k * nP:(k + 1) * nP]
+        for j in range(nP):
+            v = r1[j] - r0[j]
+            ok = abs(v) < _INF            # False for NaN and ±inf, in either term
+            nbad += 0 if ok else 1
+            dk[j] = v if ok else np.float32(0.0)
+    for f in range(N * nP):
+        x[f] = -abs(d[f])
+    exp_neg_run(x, mant)
+    return nbad
+
+
+@njit(error_model="numpy", fastmath=_FAST, inline="always", nogil=True)
 def _update_factors(ll0, ll1, g, A0, A1, S0, S1, keep, share, N, nP, mant):
     """The update's factors for grid row g, from the predicted sums A0, A1 (N·nP) over v and
     the observations: S0, S1 (the share kept) and A0, A1 (the share mixed over the motions)
@@ -134,19 +155,7 @@ def _update_factors(ll0, ll1, g, A0, A1, S0, S1, keep, share, N, nP, mant):
     S1, exp(−|d|) in S0, then the factors from both. Non-finite observations count as no
     evidence; returns how many there were."""
     M = N * nP
-    nbad = 0
-    for k in range(N):
-        r0 = ll0[k, g]
-        r1 = ll1[k, g]
-        d = S1[k * nP:(k + 1) * nP]
-        for j in range(nP):
-            x = r1[j] - r0[j]
-            ok = abs(x) < _INF            # False for NaN and ±inf, in either term
-            nbad += 0 if ok else 1
-            d[j] = x if ok else np.float32(0.0)
-    for f in range(M):
-        S0[f] = -abs(S1[f])
-    exp_neg_run(S0, mant)
+    nbad = _ratio_and_exp(ll0, ll1, g, N, nP, S1, S0, mant)
     for f in range(M):
         x = S0[f]
         pos = S1[f] > 0
@@ -406,19 +415,7 @@ def _memory_factors(ll0, ll1, g, F, S, IN, OUT, K, Q, e, prior1, pr, mix, N, nP,
     is none (nothing was seen moving there). Non-finite observations count as no evidence;
     returns how many there were."""
     M = N * nP
-    nbad = 0
-    for k in range(N):
-        r0 = ll0[k, g]
-        r1 = ll1[k, g]
-        d = K[k * nP:(k + 1) * nP]
-        for j in range(nP):
-            x = r1[j] - r0[j]
-            ok = abs(x) < _INF
-            nbad += 0 if ok else 1
-            d[j] = x if ok else np.float32(0.0)
-    for f in range(M):
-        Q[f] = -abs(K[f])
-    exp_neg_run(Q, mant)
+    nbad = _ratio_and_exp(ll0, ll1, g, N, nP, K, Q, mant)
     one = np.float32(1.0)
     ke = one - e
     kp = one - prior1
