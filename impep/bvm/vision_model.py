@@ -45,14 +45,24 @@ one of its pixels, drawn with weight λ,
     P(Z_col | O_c) = Σ_i λ_i P(z_i | O_c) / Σ_i λ_i,
 
 and the column's log-likelihood is tempered by κ = min(Σ_i λ_i / m, r) (m =
-``pixels_per_reading``, r = ``readings_per_frame``, both 1 by default):
+``pixels_per_reading``, r = ``readings_per_frame``, 1 by default):
 
     loglik_o[c] = κ · log P(Z_col | O_c = o).
 
-So a frame counts as (at most) r independent readings per column whatever the image
-resolution (not over-trusted; duplicating pixels changes nothing), a single confident pixel
-is one full reading (not ignored), a column seen only by low-confidence pixels counts less,
-and a column straddling a depth edge supports both surfaces instead of vetoing both.
+m is the number of the depth map's pixels that make one independent reading: the pixels
+one match's window spans (``depth.pixels_per_match``, the matcher's window area on the
+map's grid; 1 when the map does not say), since neighbours within it are computed from the
+same image pixels and share their errors. Tempering a likelihood by the effective number of
+independent observations is the usual correction for correlated measurements treated as
+independent (Thrun, Burgard and Fox, *Probabilistic Robotics*, MIT Press 2005, ch. 6, on
+the beams of one scan). So κ = Σλ/m is the column's count of independent windows weighted
+by their confidence: a column of n pixels of confidence λ counts nλ/m readings, λ when
+all lie within one window, instead of saturating at one full reading once Σλ ≥ 1 (a column
+full of doubtful pixels, λ a few hundredths, counted as much as a confident one). A frame
+counts as (at most) r independent readings per column whatever the image resolution (not
+over-trusted; duplicating pixels changes nothing), a column seen only by low-confidence
+pixels counts less, and a column straddling a depth edge supports both surfaces instead of
+vetoing both.
 
 **Clear lines of sight.** A depth map may carry ``beyond``: the pixels whose surface lies
 farther than the stereo matcher's range (:attr:`impep.vision.CyclopeanDepth.beyond`, ρ̂ the
@@ -116,8 +126,11 @@ class VisionModel:
         Readings beyond ρmax are "no detection" (True) or ignored (False).
     max_range : float
         Readings beyond this distance (m) are ignored (the stereo rig's useful range).
-    pixels_per_reading, readings_per_frame : float
-        m and r of the column weight κ = min(Σλ / m, r).
+    pixels_per_reading : float or None
+        m of the column weight κ = min(Σλ / m, r); None (the default): the depth map's
+        ``pixels_per_match`` (1 when it has none).
+    readings_per_frame : float
+        r of the column weight.
     sigma_min : float
         Floor of σ in log-index cells (keeps a perfect pixel finite).
 
@@ -130,7 +143,7 @@ class VisionModel:
     outlier: float = 0.01
     far_as_free: bool = True
     max_range: float = math.inf
-    pixels_per_reading: float = 1.0
+    pixels_per_reading: float | None = None
     readings_per_frame: float = 1.0
     sigma_min: float = 1e-3
     _tables: tuple = field(init=False, repr=False)
@@ -144,7 +157,8 @@ class VisionModel:
                   ("outlier", 0 < self.outlier < 1, "in ]0, 1[ (a pure Gaussian has "
                                                     "zero tails: one pixel could veto a cell)"),
                   ("max_range", self.max_range > 0, "> 0 m"),
-                  ("pixels_per_reading", self.pixels_per_reading > 0, "> 0"),
+                  ("pixels_per_reading", self.pixels_per_reading is None
+                   or self.pixels_per_reading > 0, "> 0 or None (the depth map's)"),
                   ("readings_per_frame", self.readings_per_frame > 0, "> 0"),
                   ("sigma_min", self.sigma_min > 0, "> 0 cells"))
         for name, ok, what in checks:
@@ -236,10 +250,15 @@ class VisionModel:
             float(self.max_range) if math.isfinite(self.max_range) else 1e300,
             self.sigma_min, phi_tab, psi_tab, -_TAB_REACH, 1.0 / _TAB_STEP)
         self.last_pixels_used = int(self._used.sum())
+        m = self.pixels_per_reading
+        if m is None:
+            m = float(getattr(depth, "pixels_per_match", 1.0))
+            if not (math.isfinite(m) and m > 0):
+                raise ValueError(f"VisionModel: depth.pixels_per_match = {m!r} must be > 0")
         ll0 = np.empty(g.shape, np.float32)
         ll1 = np.empty(g.shape, np.float32)
         kernels.vision_finish(self._acc, self._wsum, ll0, ll1, self.outlier / (g.n + 1),
-                              float(self.pixels_per_reading), float(self.readings_per_frame))
+                              float(m), float(self.readings_per_frame))
         return ll1, ll0
 
 

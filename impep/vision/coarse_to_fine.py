@@ -41,6 +41,9 @@ CENSUS_WINDOW = 5
 #: the smoothing of the fine map: window (px, odd) and the largest change it may make (px)
 SMOOTH_WINDOW = 5
 SMOOTH_TOLERANCE_PX = 1.0
+#: the side of the pixels a full-resolution match compares (px): the 5 × 5 census of every
+#: pixel of the CENSUS_WINDOW box
+SUPPORT_PX = CENSUS_WINDOW + 4
 
 
 @dataclass(frozen=True, eq=False)

@@ -365,6 +365,9 @@ class Disparity:
     #: searched range (a textured surface beyond ``max_depth``), 0 elsewhere; None when the
     #: matcher does not tell (see :func:`compute_disparity`)
     beyond: np.ndarray | None = field(default=None, repr=False)
+    #: side (full-resolution px) of the window a match's cost is computed over: neighbours
+    #: within it share their errors (0: not known, each pixel its own reading)
+    window_px: float = 0.0
 
 
 #: λ's scales: left-right residual (px at the matcher's scale) and the residual beyond
@@ -618,7 +621,7 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
     if timings is not None:
         timings["match_ms"] = (t_match - tick) * 1e3
         timings["confidence_ms"] = (time.perf_counter() - t_match) * 1e3
-    return Disparity(dl, lam, e, scale, beyond=beyond)
+    return Disparity(dl, lam, e, scale, beyond=beyond, window_px=rig.block_size / rig.scale)
 
 
 def _far_edge(raw: np.ndarray, lo: int) -> np.ndarray:
@@ -639,7 +642,10 @@ class CyclopeanDepth:
     theta, phi (rad) the direction in {E} (θ positive left, φ positive up); rho (m) the
     distance from the cyclopean point; sigma_rho (m) = σmin/λ; disparity (px); and
     confidence λ ∈ [0, 1], 0 (not NaN) where there is no depth, so that it can weight
-    sums directly. ``timings`` holds the time (ms) of each stage.
+    sums directly. ``timings`` holds the time (ms) of each stage. ``pixels_per_match``: how
+    many of this map's pixels one match's window spans (the matcher's window area on this
+    grid, at least 1): their errors are shared, so the BVM's vision model counts that many
+    pixels as one reading (:mod:`impep.bvm.vision_model`).
     """
 
     theta: np.ndarray
@@ -653,6 +659,7 @@ class CyclopeanDepth:
     #: farther: see :attr:`Disparity.beyond`), as a depth map of their own, 1-D over those
     #: pixels, ρ̂ the nearest their surface can be; None when the matcher does not tell
     beyond: "CyclopeanDepth | None" = field(default=None, repr=False, compare=False)
+    pixels_per_match: float = 1.0
 
     @property
     def valid(self) -> np.ndarray:
@@ -728,9 +735,12 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
             return cv2.resize(a, size, interpolation=cv2.INTER_LINEAR) * inv
         theta, phi, rho, sigma, d = (up(a) for a in (theta, phi, rho, sigma, d))
         lam = np.fmax(up(lam), np.float32(0.0))    # NaN → 0 where there is no depth
+    # the map's own pixel pitch: the matcher's grid unless interpolated to the full image
+    pitch = disp.scale if (disp.scale != 1 and not full_resolution) else 1.0
     out = CyclopeanDepth(theta=theta, phi=phi, rho=rho, sigma_rho=sigma, confidence=lam,
                          disparity=d, timings=timings if timings is not None else {},
-                         beyond=_beyond_depth(disp, rig, u, v, min_conf))
+                         beyond=_beyond_depth(disp, rig, u, v, min_conf),
+                         pixels_per_match=max(1.0, (disp.window_px * pitch) ** 2))
     out.timings["reproject_ms"] = (time.perf_counter() - tick) * 1e3
     return out
 
@@ -798,13 +808,16 @@ def _to_matcher_grid(disp: Disparity, rig: StereoRig, work: Any = None) -> Dispa
     import cv2
     size = rig.matcher_size
     h, w = disp.disparity.shape
+    beyond = None if disp.beyond is None else \
+        cv2.resize(disp.beyond, size, interpolation=cv2.INTER_NEAREST)
     if rig.scale == 0.5 and size == (w // 2, h // 2):
         shape = (size[1], size[0])
         d, lam, sig = ((np.empty(shape, np.float32) if work is None
                         else work.get(k, shape, np.float32))
                        for k in ("grid_d", "grid_lam", "grid_sigma"))
         _kernels().halve_valid(disp.disparity, disp.confidence, disp.sigma_px, d, lam, sig)
-        return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig)
+        return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig,
+                         beyond=beyond, window_px=disp.window_px)
     valid = np.isfinite(disp.disparity)
     m = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_AREA)
     dz = cv2.resize(np.where(valid, disp.disparity, np.float32(0.0)), size,
@@ -818,7 +831,8 @@ def _to_matcher_grid(disp: Disparity, rig: StereoRig, work: Any = None) -> Dispa
         d = np.where(keep, dz / m, np.float32(np.nan)).astype(np.float32)
         lam = np.where(keep, lz / m, np.float32(0.0)).astype(np.float32)
         sig = np.where(keep, sz / m, np.float32(np.nan)).astype(np.float32)
-    return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig)
+    return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig,
+                     beyond=beyond, window_px=disp.window_px)
 
 
 def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig,
@@ -855,6 +869,14 @@ def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig
         work.get("sgm_raw", shape, np.int16))[:, pad:]
     coarse = work.get("coarse", raw.shape, np.float32)
     _kernels().valid_disparity(raw, lo, lo + pad - 1, coarse)
+    # as compute_disparity: a unique match on the far edge is a surface beyond max_depth
+    # (no band there: valid_disparity refused it), its λ the texture factor alone
+    far = _far_edge(raw, lo)
+    beyond = None
+    if far.any():
+        beyond = cv2.resize(confidence(None, Ls, np.where(far, np.float32(lo),
+                                                          np.float32(np.nan))),
+                            (w, h), interpolation=cv2.INTER_NEAREST)
     t2 = time.perf_counter()
     fm, d, sig, lam = c2f.fine_match(L, R, coarse, rig.scale, rig.sigma_disparity_px,
                                      work=work)
@@ -863,4 +885,5 @@ def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig
         timings["match_ms"] = (t2 - t1) * 1e3
         # the band search, its smoothing and the predicted error (λ) in one pass
         timings["refine_ms"] = (time.perf_counter() - t2) * 1e3
-    return Disparity(d, lam, fm.spread, 1.0, features=fm, sigma_px=sig)
+    return Disparity(d, lam, fm.spread, 1.0, features=fm, sigma_px=sig, beyond=beyond,
+                     window_px=c2f.SUPPORT_PX)

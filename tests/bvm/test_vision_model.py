@@ -114,6 +114,30 @@ def test_many_pixels_in_one_column_count_as_one_reading():
     assert np.allclose(four_weak[0], one[0], atol=1e-5)
 
 
+def test_pixels_of_one_matching_window_count_as_one_reading():
+    """κ = min(Σλ / m, 1) with m the depth map's pixels_per_match: the pixels of one window
+    share their errors. A column full of doubtful pixels no longer counts as a confident
+    one (with m = 1, 300 pixels of λ 0.03 saturated at a full reading)."""
+    m = VisionModel(GRID)
+    th, ph, rho, s = 0.1, 0.05, 1.6, 0.03
+    one = m(depth_map(th, ph, rho, s))
+
+    def window(n, lam, per_match):
+        d = depth_map(np.full((1, n), th), ph, rho, s, conf=lam)
+        d.pixels_per_match = per_match
+        return d
+
+    np.testing.assert_allclose(m(window(20, 1.0, 20.0))[0], one[0], atol=1e-5)
+    doubtful = m(window(300, 0.03, 20.0))
+    np.testing.assert_allclose(doubtful[0], 0.45 * one[0], atol=1e-5)   # 9 / 20 of a reading
+    np.testing.assert_allclose(m(window(300, 0.03, 1.0))[0], one[0], atol=1e-5)
+    # the model's own m, when given, overrides the map's
+    own = VisionModel(GRID, pixels_per_reading=1.0)
+    np.testing.assert_allclose(own(window(300, 0.03, 20.0))[0], one[0], atol=1e-5)
+    with pytest.raises(ValueError, match="pixels_per_match"):
+        m(window(3, 1.0, 0.0))
+
+
 def test_two_surfaces_in_one_column_are_a_mixture():
     m = VisionModel(GRID)
     th, ph, s = -0.4, 0.3, 0.02

@@ -157,6 +157,22 @@ def test_c2f_reuses_its_arrays_but_returns_fresh_depth_maps(rectified_scene):
     np.testing.assert_array_equal(again.rho, kept)
 
 
+def test_depth_maps_say_how_many_pixels_one_match_spans(rectified_scene):
+    """pixels_per_match is the matcher's window area on the map's own grid: c2f's 9 × 9
+    full-resolution pixels (5 × 5 census over a 5 × 5 box), the coarse SGBM's 5 × 5 block
+    on the half-size grid; a quarter of that on the half-size grid, four times it
+    interpolated to the full image."""
+    from impep.vision import cyclopean_depth
+    renderer, pair, _ = rectified_scene
+    c2f = _c2f_rig(renderer)
+    coarse = c2f.with_settings(matcher="coarse")
+    a, b = pair.left.image, pair.right.image
+    assert cyclopean_depth(a, b, c2f).pixels_per_match == 81.0
+    assert cyclopean_depth(a, b, c2f, full_resolution=False).pixels_per_match == 20.25
+    assert cyclopean_depth(a, b, coarse, full_resolution=False).pixels_per_match == 25.0
+    assert cyclopean_depth(a, b, coarse).pixels_per_match == 100.0
+
+
 def test_band_kernels_match_a_direct_evaluation():
     """The plane-per-offset costs and their exact window sums against a direct numpy
     evaluation of the census band (guess spread from a half-size map)."""

@@ -231,6 +231,7 @@ class _Depth:
     def __init__(self, depth, theta, phi, beyond=None):
         self.theta, self.phi = theta, phi
         self.rho, self.sigma_rho, self.confidence = depth.rho, depth.sigma_rho, depth.confidence
+        self.pixels_per_match = getattr(depth, "pixels_per_match", 1.0)
         self.beyond = beyond
 
 
