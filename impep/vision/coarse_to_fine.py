@@ -172,8 +172,8 @@ def smooth_disparity(disparity: np.ndarray, window: int = SMOOTH_WINDOW,
 
 def fine_match(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
                sigma_ref_px: float, *, max_sigma_px: float | None = None,
-               work: Workspace | None = None
-               ) -> tuple[FineMatch, np.ndarray, np.ndarray, np.ndarray]:
+               work: Workspace | None = None, halved: bool = False
+               ) -> tuple[FineMatch | None, np.ndarray, np.ndarray, np.ndarray]:
     """The full-resolution match of the rectified pair and its predicted error.
 
     Parameters
@@ -192,6 +192,10 @@ def fine_match(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: f
         :data:`MAX_SIGMA_PX`).
     work : Workspace, optional
         Whose arrays the results then are (valid until its next use); fresh ones without.
+    halved : bool
+        Return the disparity, σ̂δ and λ as their means over the kept pixels of each 2 × 2
+        block, (H // 2, W // 2), computed in the same pass (no full-resolution maps, and
+        no ``match``: None).
 
     Returns
     -------
@@ -210,15 +214,20 @@ def fine_match(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: f
     d, cost, curv, uniq, dz_m = _band(left, right, coarse, scale, BAND_RADIUS, CENSUS_WINDOW,
                                       work)
     cv2.blur(dz_m, (SMOOTH_WINDOW, SMOOTH_WINDOW), dst=dz_m)
+    t_bits, t_spread = _sigma_tables()
+    model = (np.float32(SMOOTH_TOLERANCE_PX), cost, curv, uniq, t_bits,
+             np.float32(1.0 / _BITS_STEP), t_spread, np.float32(1.0 / _SPREAD_STEP),
+             np.float32(math.exp(SIGMA_MODEL[0])), np.float32(SIGMA_FLOOR_PX ** 2),
+             np.float32(MAX_SIGMA_PX if max_sigma_px is None else max_sigma_px),
+             np.float32(sigma_ref_px))
+    if halved:
+        d_out, sig, lam = (work.get(k, (h // 2, w // 2), np.float32)
+                           for k in ("grid_d", "grid_sigma", "grid_lam"))
+        K.smooth_sigma_halved(d, dz_m, *model, d_out, lam, sig)
+        return None, d_out, sig, lam
     smoothed, dev, d_out, sig, lam = (work.get(k, (h, w), np.float32)
                                       for k in ("smoothed", "spread", "d", "sigma", "lam"))
-    t_bits, t_spread = _sigma_tables()
-    K.smooth_sigma(d, dz_m, np.float32(SMOOTH_TOLERANCE_PX), cost, curv, uniq, t_bits,
-                   np.float32(1.0 / _BITS_STEP), t_spread, np.float32(1.0 / _SPREAD_STEP),
-                   np.float32(math.exp(SIGMA_MODEL[0])),
-                   np.float32(SIGMA_FLOOR_PX ** 2),
-                   np.float32(MAX_SIGMA_PX if max_sigma_px is None else max_sigma_px),
-                   np.float32(sigma_ref_px), smoothed, dev, d_out, sig, lam)
+    K.smooth_sigma(d, dz_m, *model, smoothed, dev, d_out, sig, lam)
     return FineMatch(smoothed, cost, curv, uniq, dev), d_out, sig, lam
 
 

@@ -786,9 +786,8 @@ def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig, *,
         # thread); the depth map returned is fresh
         from impep.vision.coarse_to_fine import Workspace
         work = rig._cache.setdefault("c2f_work", Workspace())
-        disp = coarse_to_fine_disparity(left, right, rig, timings, work=work)
-        if not full_resolution:
-            disp = _to_matcher_grid(disp, rig, work)
+        disp = coarse_to_fine_disparity(left, right, rig, timings, work=work,
+                                        grid=not full_resolution)
         out = depth_from_disparity(disp, rig, timings, full_resolution=full_resolution)
         timings["total_ms"] = (time.perf_counter() - tick) * 1e3
         return out
@@ -837,12 +836,14 @@ def _to_matcher_grid(disp: Disparity, rig: StereoRig, work: Any = None) -> Dispa
 
 def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig,
                              timings: dict[str, float] | None = None, *,
-                             work: Any = None) -> Disparity:
+                             work: Any = None, grid: bool = False) -> Disparity:
     """A raw pair (mono8 or BGR, (H, W[, 3])) → the full-resolution disparity and λ by
     :mod:`impep.vision.coarse_to_fine`: SGM on the pair averaged to ``rig.scale``, a
     census band search and smoothing at full resolution, and the predicted error's λ.
     ``work``: a :class:`impep.vision.coarse_to_fine.Workspace` whose arrays the result's
-    then are (valid until its next use); fresh arrays without one."""
+    then are (valid until its next use); fresh arrays without one. ``grid``: the map on the
+    matcher's grid instead (:func:`_to_matcher_grid`'s, from the same pass where the grid
+    is the half-size one)."""
     import cv2
     from impep.vision import coarse_to_fine as c2f
     work = c2f.Workspace(False) if work is None else work
@@ -872,18 +873,23 @@ def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig
     # as compute_disparity: a unique match on the far edge is a surface beyond max_depth
     # (no band there: valid_disparity refused it), its λ the texture factor alone
     far = _far_edge(raw, lo)
+    halved = grid and rig.scale == 0.5 and size == (w // 2, h // 2)
     beyond = None
     if far.any():
-        beyond = cv2.resize(confidence(None, Ls, np.where(far, np.float32(lo),
-                                                          np.float32(np.nan))),
-                            (w, h), interpolation=cv2.INTER_NEAREST)
+        beyond = confidence(None, Ls, np.where(far, np.float32(lo), np.float32(np.nan)))
+        if not halved:
+            beyond = cv2.resize(beyond, (w, h), interpolation=cv2.INTER_NEAREST)
     t2 = time.perf_counter()
     fm, d, sig, lam = c2f.fine_match(L, R, coarse, rig.scale, rig.sigma_disparity_px,
-                                     work=work)
+                                     work=work, halved=halved)
     if timings is not None:
         timings["rectify_ms"] = (t1 - t0) * 1e3
         timings["match_ms"] = (t2 - t1) * 1e3
         # the band search, its smoothing and the predicted error (λ) in one pass
         timings["refine_ms"] = (time.perf_counter() - t2) * 1e3
-    return Disparity(d, lam, fm.spread, 1.0, features=fm, sigma_px=sig, beyond=beyond,
+    if halved:
+        return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig,
+                         beyond=beyond, window_px=c2f.SUPPORT_PX)
+    disp = Disparity(d, lam, fm.spread, 1.0, features=fm, sigma_px=sig, beyond=beyond,
                      window_px=c2f.SUPPORT_PX)
+    return _to_matcher_grid(disp, rig, work) if grid else disp

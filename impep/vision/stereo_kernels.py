@@ -395,6 +395,22 @@ def band_select(agg, base, inv_area, out, cmin, curv, unique, dz_m):
             dz_m[i, j, 1] = np.float32(1.0) if inner else zero
 
 
+@njit(inline="always")
+def _smooth_sigma_at(d, sums, i, j, tolerance, cost, curv, uniq, t_bits, inv_bits, t_spread,
+                     inv_spread, scale, floor_sq, max_sigma):
+    """(smoothed disparity, departure, kept, σ̂δ) of pixel (i, j): see :func:`smooth_sigma`."""
+    x = d[i, j]
+    mean = sums[i, j, 0] / max(sums[i, j, 1], np.float32(1e-6))
+    e = abs(mean - x)
+    y = mean if e < tolerance else x
+    m = (scale * _lut(t_bits[0], cost[i, j], inv_bits)
+         * _lut(t_bits[1], curv[i, j], inv_bits)
+         * _lut(t_spread, e, inv_spread)
+         * _lut(t_bits[2], uniq[i, j], inv_bits))
+    s = math.sqrt(m * m + floor_sq)
+    return y, e, math.isfinite(y) & (s <= max_sigma), s
+
+
 @njit(error_model="numpy", cache=True, nogil=True, parallel=True)
 def smooth_sigma(d, sums, tolerance, cost, curv, uniq, t_bits, inv_bits, t_spread, inv_spread,
                  scale, floor_sq, max_sigma, sigma_ref, smoothed, dev, d_out, sig, lam):
@@ -412,18 +428,50 @@ def smooth_sigma(d, sums, tolerance, cost, curv, uniq, t_bits, inv_bits, t_sprea
     one = np.float32(1.0)
     for i in prange(h):
         for j in range(w):
-            x = d[i, j]
-            mean = sums[i, j, 0] / max(sums[i, j, 1], np.float32(1e-6))
-            e = abs(mean - x)
-            y = mean if e < tolerance else x
+            y, e, ok, s = _smooth_sigma_at(d, sums, i, j, tolerance, cost, curv, uniq, t_bits,
+                                           inv_bits, t_spread, inv_spread, scale, floor_sq,
+                                           max_sigma)
             dev[i, j] = e
             smoothed[i, j] = y
-            m = (scale * _lut(t_bits[0], cost[i, j], inv_bits)
-                 * _lut(t_bits[1], curv[i, j], inv_bits)
-                 * _lut(t_spread, e, inv_spread)
-                 * _lut(t_bits[2], uniq[i, j], inv_bits))
-            s = math.sqrt(m * m + floor_sq)
-            ok = math.isfinite(y) & (s <= max_sigma)
             sig[i, j] = s if ok else nan
             d_out[i, j] = y if ok else nan
             lam[i, j] = min(one, sigma_ref / s) if ok else np.float32(0.0)
+
+
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
+def smooth_sigma_halved(d, sums, tolerance, cost, curv, uniq, t_bits, inv_bits, t_spread,
+                        inv_spread, scale, floor_sq, max_sigma, sigma_ref, d_out, lam_out,
+                        sig_out):
+    """:func:`smooth_sigma` followed by :func:`halve_valid` in one pass, for a map wanted on
+    the half-size grid: d_out, lam_out, sig_out (H // 2, W // 2) are the means of the
+    smoothed disparity, λ and σ̂δ over the kept pixels of each 2 × 2 block (NaN, λ 0, with
+    fewer than two), without the full-resolution maps."""
+    h, w = d_out.shape
+    nan = np.float32(np.nan)
+    one = np.float32(1.0)
+    for i in prange(h):
+        for j in range(w):
+            n = 0
+            sd = np.float32(0.0)
+            sl = np.float32(0.0)
+            ss = np.float32(0.0)
+            for di in range(2):
+                for dj in range(2):
+                    y, e, ok, s = _smooth_sigma_at(d, sums, 2 * i + di, 2 * j + dj, tolerance,
+                                                   cost, curv, uniq, t_bits, inv_bits,
+                                                   t_spread, inv_spread, scale, floor_sq,
+                                                   max_sigma)
+                    if ok:
+                        n += 1
+                        sd += y
+                        sl += min(one, sigma_ref / s)
+                        ss += s
+            if n >= 2:
+                inv = one / np.float32(n)
+                d_out[i, j] = sd * inv
+                lam_out[i, j] = sl * inv
+                sig_out[i, j] = ss * inv
+            else:
+                d_out[i, j] = nan
+                lam_out[i, j] = np.float32(0.0)
+                sig_out[i, j] = nan

@@ -173,6 +173,23 @@ def test_depth_maps_say_how_many_pixels_one_match_spans(rectified_scene):
     assert cyclopean_depth(a, b, coarse).pixels_per_match == 100.0
 
 
+def test_c2f_on_the_matcher_grid_in_one_pass_equals_the_halved_full_map(rectified_scene):
+    """The grid map (smoothing, predicted error and 2 × 2 means in one pass) is the
+    full-resolution map halved over its valid pixels, and so is its clear lines of sight."""
+    from impep.vision import stereo as S
+    renderer, pair, _ = rectified_scene
+    rig = _c2f_rig(renderer)
+    a, b = pair.left.image, pair.right.image
+    fused = S.coarse_to_fine_disparity(a, b, rig, grid=True)
+    halved = S._to_matcher_grid(S.coarse_to_fine_disparity(a, b, rig), rig)
+    assert fused.scale == halved.scale == 0.5
+    for k in ("disparity", "confidence", "sigma_px"):
+        np.testing.assert_array_equal(getattr(fused, k), getattr(halved, k), err_msg=k)
+    assert (fused.beyond is None) == (halved.beyond is None)
+    if fused.beyond is not None:
+        np.testing.assert_array_equal(fused.beyond, halved.beyond)
+
+
 def test_band_kernels_match_a_direct_evaluation():
     """The plane-per-offset costs and their exact window sums against a direct numpy
     evaluation of the census band (guess spread from a half-size map)."""
