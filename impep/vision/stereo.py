@@ -26,8 +26,11 @@ instead, :func:`depth_from_disparity`). {E} is taken to be the
 rectified left camera's frame moved to the cyclopean point (the rectification rotation R1 of
 a well-built head is a fraction of a degree).
 
-Disparity: OpenCV's StereoSGBM (Hirschmüller, "Stereo processing by semiglobal matching and
-mutual information", IEEE TPAMI 2008) on the left image, checked left-right (as the IMPEP GPU
+Disparity, by default (``StereoRig.matcher = "c2f"``): SGBM on the pair halved, refined by a
+census band search at full resolution (:mod:`impep.vision.coarse_to_fine`, whose σρ comes
+from a predicted disparity error). With ``matcher = "coarse"``: OpenCV's StereoSGBM
+(Hirschmüller, "Stereo processing by semiglobal matching and mutual information", IEEE TPAMI
+2008) on the left image, checked left-right (as the IMPEP GPU
 matcher did, Ferreira, Lobo and Dias 2011) either by SGBM itself on its cost volume (the default)
 or by matching the right image too (``cv2.ximgproc.createRightMatcher``) and comparing the
 two maps (``StereoRig.lr_check = "maps"``); the disparities are refined against
@@ -83,10 +86,11 @@ class StereoRig:
     left-right consistency: ``"sgbm"`` (the default) uses SGBM's own check on its cost
     volume (pass or fail only), ``"maps"`` matches the right image too and compares the two
     maps (a residual in px for λ, at 1.4× the CPU time; the vision benchmark found the two
-    equally accurate, with λ ranking the errors alike); ``matcher`` ``"coarse"`` (SGBM at
-    ``scale``, refined and interpolated) or ``"c2f"`` (SGBM at ``scale``, then a census band
-    search at full resolution, :mod:`impep.vision.coarse_to_fine`; its λ and σρ come from a
-    predicted disparity error and ``min_confidence`` does not apply). ``sigma_assumed``:
+    equally accurate, with λ ranking the errors alike); ``matcher`` ``"c2f"`` (the default:
+    SGBM at ``scale``, then a census band search at full resolution,
+    :mod:`impep.vision.coarse_to_fine`; its λ and σρ come from a predicted disparity error
+    and ``min_confidence`` does not apply) or ``"coarse"`` (SGBM at ``scale``, refined and
+    interpolated). ``sigma_assumed``:
     σmin was not given but assumed (``ASSUMED_SIGMA_DISPARITY_PX``, or
     ``ASSUMED_SIGMA_DISPARITY_C2F_PX`` for c2f, at ``min_depth``).
 
@@ -110,7 +114,7 @@ class StereoRig:
     min_confidence: float = 0.05
     refine: bool = True
     lr_check: str = "sgbm"
-    matcher: str = "coarse"
+    matcher: str = "c2f"
     K1: np.ndarray | None = field(default=None, repr=False)
     D1: np.ndarray | None = field(default=None, repr=False)
     R1: np.ndarray | None = field(default=None, repr=False)
