@@ -234,8 +234,10 @@ def exercise_sensors(rig=None) -> None:
         small = StereoRig.from_rectified(r.focal_px / 8, r.baseline_m, 40.0, 30.0, 80, 60,
                                          lr_check=r.lr_check, refine=r.refine)
         flat = np.full((60, 80), 128, np.uint8)
-        VisionModel(grid, prior=rig.bvm.prior_occupancy).loglik(
-            cyclopean_depth(flat, flat, small, full_resolution=False))
+        # c2f (the default) and coarse, whose λ kernels c2f's clear lines of sight use too
+        for matcher in ("c2f", "coarse"):
+            VisionModel(grid, prior=rig.bvm.prior_occupancy).loglik(cyclopean_depth(
+                flat, flat, small.with_settings(matcher=matcher), full_resolution=False))
     finally:
         opened.close()
 
