@@ -61,7 +61,7 @@ class RenderedOnRead(StereoFrame):
             return self._pair
 
     @property
-    def rendered(self) -> bool:
+    def pixels_ready(self) -> bool:
         return self._pair is not None
 
     @property
@@ -73,7 +73,7 @@ class RenderedOnRead(StereoFrame):
         return self.pair.right.image
 
     def __repr__(self) -> str:
-        return f"RenderedOnRead(t={self.t:.4f}, index={self.index}, rendered={self.rendered})"
+        return f"RenderedOnRead(t={self.t:.4f}, index={self.index}, rendered={self.pixels_ready})"
 
 
 class FakeStereo(StereoCamera):

@@ -39,6 +39,12 @@ class StereoFrame:
     right: np.ndarray
     index: int = 0
 
+    @property
+    def pixels_ready(self) -> bool:
+        """Whether ``left`` and ``right`` are there to read (a simulated frame renders on its
+        first read: see :class:`impep.fakes.cameras.RenderedOnRead`)."""
+        return True
+
 
 @dataclass(frozen=True)
 class AudioBlock:

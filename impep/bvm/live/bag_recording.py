@@ -57,6 +57,11 @@ BAG_FILE = "impep_0.mcap"
 META_RECORD = "impep"          # the MCAP metadata record of the run's settings
 END_RECORD = "impep.end"       # … and of what the recorder counted, at the end
 FORMAT = 1
+#: how long (s on the run's clock) the frame writer leaves a frame whose pixels are not there
+#: yet (a simulated frame renders on first read) to the loop, which takes the newest frame
+#: within a step or two: rendering it here first made the depth thread wait on this
+#: low-priority thread (a priority inversion); the frames the loop skips are rendered after
+PIXELS_WAIT_S = 0.3
 
 #: tap kind -> (topic, ROS 2 type)
 TOPICS: dict[str, tuple[str, str]] = {
@@ -469,6 +474,8 @@ class BagRecorder:
                 if self._abandon.is_set():
                     self.counts.dropped[kind] += 1
                     continue
+                if kind == "stereo":
+                    self._await_pixels(item, t_arrival)
                 try:
                     self._write(kind, t_arrival, item)
                     self.counts.written[kind] += 1
@@ -480,6 +487,13 @@ class BagRecorder:
             if pending and time.monotonic() - last_flush >= self.flush_s:
                 self._flush_chunk()
                 last_flush, pending = time.monotonic(), False
+
+    def _await_pixels(self, frame, t_arrival: float) -> None:
+        """Wait (at most PIXELS_WAIT_S of the run's clock, or until closing) for the loop to
+        read a frame's pixels first: see PIXELS_WAIT_S."""
+        while (not frame.pixels_ready and not self._closed
+               and self.clock.now() - t_arrival < PIXELS_WAIT_S):
+            time.sleep(0.005)
 
     def _flush_chunk(self) -> None:
         # mcap's Writer.flush finishes the chunk being filled and writes it out

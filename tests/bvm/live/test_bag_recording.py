@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -154,6 +155,46 @@ def test_a_full_queue_drops_and_counts_never_blocks(tmp_path):
     assert time.perf_counter() - t0 < 5.0
     c = rec.close()
     assert c.written["ptu"] + c.dropped["ptu"] == 2000
+
+
+class _FrameRenderedOnRead(StereoFrame):
+    """A frame whose pixels are made on first read, remembering which thread made them."""
+
+    def __init__(self, t: float) -> None:
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "index", 0)
+        object.__setattr__(self, "by", None)
+
+    @property
+    def pixels_ready(self) -> bool:
+        return self.by is not None
+
+    def _pixels(self) -> np.ndarray:
+        if self.by is None:
+            object.__setattr__(self, "by", threading.current_thread().name)
+        return np.zeros((4, 6), np.uint8)
+
+    left = property(_pixels)
+    right = property(_pixels)
+
+
+def test_the_frame_writer_leaves_a_frame_to_the_loop_then_renders_the_skipped_ones(tmp_path):
+    # a frame the loop reads within PIXELS_WAIT_S is rendered by the loop, not by the
+    # low-priority writer (which the depth thread would then wait for); one the loop skips is
+    # rendered by the writer once that time has passed on the run's clock
+    from impep.bvm.live.bag_recording import PIXELS_WAIT_S
+    clock = ReplayClock(math.inf, 0.0)
+    rec = BagRecorder(tmp_path / "f", clock=clock)
+    taken, skipped = _FrameRenderedOnRead(0.0), _FrameRenderedOnRead(0.0)
+    rec.tap("stereo", taken)
+    rec.tap("stereo", skipped)
+    time.sleep(0.3)                     # the writer has had time to render, had it not waited
+    assert taken.by is None and skipped.by is None
+    taken.left                          # the loop reads it
+    clock.advance_to(2 * PIXELS_WAIT_S)
+    c = rec.close()
+    assert taken.by == "MainThread" and skipped.by == "bag-frames"
+    assert c.written["stereo"] == 2
 
 
 def test_the_ptu_reports_what_it_measured_and_was_sent():
