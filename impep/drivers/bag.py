@@ -88,6 +88,7 @@ class _Follower:
     waiting_for: float = -math.inf    # the time of the item it waits for; -inf: busy
     done: bool = False                # at the end of its stream, or closed
     ignored: bool = False             # never read while the clock advanced: not waited for
+    holds: bool = True                # the clock waits for it (False: it may lag behind)
 
     def delivered_until(self, waiting_since: float | None = None) -> float:
         """Before this time every item was handed out (see Device.delivered_until): the
@@ -150,7 +151,7 @@ class ReplayClock(Clock):
                 self._t = float(t)
                 self._cond.notify_all()
             while True:
-                late = [f for f in self._followers if not (f.done or f.ignored)
+                late = [f for f in self._followers if f.holds and not (f.done or f.ignored)
                         and f.waiting_for <= self._t]
                 if not late:
                     return
@@ -163,8 +164,10 @@ class ReplayClock(Clock):
                     return
                 self._cond.wait(left)
 
-    def follower(self, name: str) -> _Follower:
-        f = _Follower(name)
+    def follower(self, name: str, holds: bool = True) -> _Follower:
+        """A stream's place on the clock; ``holds=False``: :meth:`advance_to` does not wait
+        for it (a stream whose consumer need not keep up step by step)."""
+        f = _Follower(name, holds=bool(holds))
         with self._cond:
             self._followers.append(f)
         return f
@@ -372,11 +375,15 @@ class BagRecording:
 
 
 class ReplaySession:
-    """A recording and the clock its replayed devices share."""
+    """A recording and the clock its replayed devices share. The streams of the device
+    kinds in ``loose`` do not hold the clock as fast as possible (they may lag behind it):
+    for a consumer that does not read them step by step."""
 
-    def __init__(self, path: str | Path, rate: float = math.inf) -> None:
+    def __init__(self, path: str | Path, rate: float = math.inf,
+                 loose: tuple[str, ...] = ()) -> None:
         self.recording = BagRecording(path)
         self.clock = ReplayClock(rate, start=self.recording.start)
+        self.loose = frozenset(loose)
 
     def device_facts(self, kind: str) -> dict:
         return dict(self.recording.meta.get("devices", {}).get(kind, {}))
@@ -389,10 +396,11 @@ class ReplaySession:
         return m.get("scenario"), float(d) if d else self.recording.end - self.recording.start
 
 
-def replay_options(rig, rate: float) -> dict[str, dict]:
+def replay_options(rig, rate: float, loose: tuple[str, ...] = ()) -> dict[str, dict]:
     """The options that make the rig file's ``bag://`` devices share one
-    :class:`ReplaySession` (one recording, one clock at ``rate``): {kind: {"session": …}}.
-    Every device must then be ``bag://`` the same directory (BagError otherwise)."""
+    :class:`ReplaySession` (one recording, one clock at ``rate``; ``loose``: see there):
+    {kind: {"session": …}}. Every device must then be ``bag://`` the same directory
+    (BagError otherwise)."""
     if not replays(rig):
         return {}
     urls = {k: str(getattr(rig.devices, k)) for k in NEEDS}
@@ -404,7 +412,7 @@ def replay_options(rig, rate: float) -> dict[str, dict]:
                        f"(got {', '.join(f'{k} {u}' for k, u in urls.items())})",
                        device="bag", port=", ".join(sorted(map(str, dirs))),
                        hint="edit the rig file's [devices]")
-    session = ReplaySession(dirs.pop(), rate)
+    session = ReplaySession(dirs.pop(), rate, loose=loose)
     return {k: {"session": session} for k in NEEDS}
 
 
@@ -426,7 +434,7 @@ class _Stream:
                  device) -> None:
         self.session = session
         self.clock = session.clock
-        self.follower = self.clock.follower(name)
+        self.follower = self.clock.follower(name, holds=name not in session.loose)
         self._items = items
         self._next: tuple[float, Any] | None = None
         self._device = device

@@ -125,6 +125,29 @@ def test_imu_samples_keep_both_times(bag):
     assert imu.rate_hz == pytest.approx(100.0)
 
 
+def test_a_loose_stream_does_not_hold_the_clock(bag, caplog):
+    # as fast as possible the clock waits for every stream to take its items (and gives up
+    # on one not read for catch_up_s, with a warning); a loose one (the live loop's IMU: its
+    # estimate is only logged) lets it run on, and still gets every sample in order later
+    held = ReplaySession(bag, rate=math.inf)
+    imu = open_device("imu", f"bag://{bag}", session=held)
+    imu.read(0.5)                               # it now waits for its next item
+    held.clock.catch_up_s = 0.2
+    with caplog.at_level("WARNING", logger="impep.drivers.bag"):
+        held.clock.advance_to(0.5)              # nobody reads: the clock waits it out
+    assert "the imu stream was not read" in caplog.text
+    caplog.clear()
+    loose = ReplaySession(bag, rate=math.inf, loose=("imu",))
+    imu = open_device("imu", f"bag://{bag}", session=loose)
+    imu.read(0.5)
+    loose.clock.catch_up_s = 0.2
+    with caplog.at_level("WARNING", logger="impep.drivers.bag"):
+        loose.clock.advance_to(0.5)
+    assert "not read" not in caplog.text
+    s = [imu.read(0.5) for _ in range(50)]
+    assert [x.t_device for x in s] == pytest.approx([k / 100 for k in range(1, 51)], abs=1e-9)
+
+
 def test_replay_at_the_recordings_pace_takes_wall_time(bag):
     import time
     session = ReplaySession(bag, rate=4.0)

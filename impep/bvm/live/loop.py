@@ -510,8 +510,11 @@ class Runtime:
         return pace.t_start + pace.slot * self.dt
 
     def _await_readers(self, t_due: float) -> None:
-        """As fast as possible: every reader catches up with the clock before the step."""
+        """As fast as possible: every reader whose output the step reads catches up with
+        the clock before the step (the inertial estimate is only logged)."""
         for r in self.readers:
+            if r.device == "imu":
+                continue
             r.wait_for(t_due - (2.0 / self.stereo_fps() if r.device == "stereo" else 0.05),
                        wall_timeout=10.0)
 
@@ -626,6 +629,10 @@ class Runtime:
     def _finish(self, t_start: float, wall0: float, step_times: list[float],
                 start_lateness: list[float]) -> None:
         s = self.summary
+        if self.fast:    # the IMU's reader may lag the steps (see _await_readers): catch up
+            for r in self.readers:
+                if r.device == "imu":
+                    r.wait_for(self.clock.now() - 0.05, wall_timeout=10.0)
         for r in self.readers:
             r.stop()
         if self.depth_worker is not None:

@@ -117,7 +117,9 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
                 opened.stereo_rig = opened.stereo.true_rig()
         else:
             from impep.drivers.bag import replay_options
-            replay = replay_options(rig, rate)      # bag:// devices share one clock
+            # bag:// devices share one clock; the loop's steps never read the inertial
+            # estimate (it is logged), so the IMU's stream need not hold that clock
+            replay = replay_options(rig, rate, loose=("imu",))
             for kind in ("ptu", "stereo", "audio", "imu"):
                 setattr(opened, kind, open_from_rig(rig, kind, **replay.get(kind, {})))
             if opened.stereo_rig is None:
