@@ -172,6 +172,11 @@ class ReplayClock(Clock):
             self._followers.append(f)
         return f
 
+    def holds(self, name: str) -> bool:
+        """Whether the stream ``name`` holds this clock (False for a loose one)."""
+        with self._cond:
+            return all(f.holds for f in self._followers if f.name == name)
+
     def release(self, f: _Follower) -> None:
         """``f`` will read no more (its end, or closed)."""
         with self._cond:

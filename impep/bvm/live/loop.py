@@ -49,7 +49,9 @@ from typing import Callable
 
 import numpy as np
 
+from impep.drivers.bag import ReplayClock
 from impep.drivers.errors import DeviceError, DeviceLost, DeviceTimeout, EndOfRecording
+from impep.sched import DEVICE_NICE
 
 from .audition import AUDIO_STEP_LOGODDS, HeadMotion, auditory_salience, pool_cues
 from .depth_worker import untilt
@@ -153,6 +155,7 @@ class Runtime:
         self.scenario = scenario
         self.stop_event = threading.Event()
         self.readers: list[Reader] = []
+        self._loose: set[str] = set()         # readers the steps do not wait for
         self.frames = LatestFrame()
         self.cues = None
         self.head_motion = HeadMotion()     # gaze shifts, for the cue integration
@@ -183,6 +186,10 @@ class Runtime:
             vision = VisionModel(self.grid, prior=self.rig.bvm.prior_occupancy)
             self.depth_worker = DepthWorker(self.stereo_rig, vision=vision,
                                             threads=self._threads[1])
+        # a replay's stream that does not hold its clock (the IMU's: the steps never read
+        # the inertial estimate, only log it) is read beside the steps, at low priority
+        self._loose = {k for k in ("stereo", "audio", "imu")
+                       if isinstance(self.clock, ReplayClock) and not self.clock.holds(k)}
         timeout = max(0.5, 3 * self.dt)
         tap = (lambda kind: None) if self.tap is None else \
             (lambda kind: lambda item: self.tap(kind, item))
@@ -203,7 +210,8 @@ class Runtime:
                 n_particles=self.rig.inertial.n_particles, seed=self.rig.inertial.seed))
             self.inertial.tap = tap("attitude")
             self.readers.append(Reader("imu", lambda: self.imu.read(timeout), self.inertial.put,
-                                       tap("imu"), source=self.imu, **gap))
+                                       tap("imu"), source=self.imu,
+                                       nice=DEVICE_NICE if "imu" in self._loose else 0, **gap))
         for r in self.readers:
             r.start()
 
@@ -510,10 +518,10 @@ class Runtime:
         return pace.t_start + pace.slot * self.dt
 
     def _await_readers(self, t_due: float) -> None:
-        """As fast as possible: every reader whose output the step reads catches up with
-        the clock before the step (the inertial estimate is only logged)."""
+        """As fast as possible: every reader catches up with the clock before the step,
+        but for a replay's loose streams (see _start_readers)."""
         for r in self.readers:
-            if r.device == "imu":
+            if r.device in self._loose:
                 continue
             r.wait_for(t_due - (2.0 / self.stereo_fps() if r.device == "stereo" else 0.05),
                        wall_timeout=10.0)
@@ -629,10 +637,9 @@ class Runtime:
     def _finish(self, t_start: float, wall0: float, step_times: list[float],
                 start_lateness: list[float]) -> None:
         s = self.summary
-        if self.fast:    # the IMU's reader may lag the steps (see _await_readers): catch up
-            for r in self.readers:
-                if r.device == "imu":
-                    r.wait_for(self.clock.now() - 0.05, wall_timeout=10.0)
+        for r in self.readers:     # a loose stream's reader may lag the steps: catch up
+            if r.device in self._loose:
+                r.wait_for(self.clock.now() - 0.05, wall_timeout=10.0)
         for r in self.readers:
             r.stop()
         if self.depth_worker is not None:

@@ -19,6 +19,7 @@ from typing import Any, Callable
 import numpy as np
 
 from impep.drivers.errors import DeviceGone, DeviceLost, DeviceTimeout
+from impep.sched import lower_priority
 
 from .summary import Gaps
 
@@ -35,8 +36,9 @@ class Reader(threading.Thread):
 
     def __init__(self, name: str, fetch: Callable[[], Any], consume: Callable[[Any], float],
                  tap: Callable[[Any], None] | None = None, gaps: Gaps | None = None,
-                 clock=None, source=None):
+                 clock=None, source=None, nice: int = 0):
         super().__init__(name=f"reader-{name}", daemon=True)
+        self.nice = int(nice)
         self.device = name
         self.fetch = fetch
         self.consume = consume
@@ -59,7 +61,9 @@ class Reader(threading.Thread):
         return self.clock.now() if self.clock is not None else time.monotonic()
 
     def run(self) -> None:
-        # (readers keep the loop's priority: lowered, they delivered frames late)
+        # (readers keep the loop's priority, but for one the loop never waits for: lowered,
+        # they delivered frames late)
+        lower_priority(self.nice)
         while not self._halted.is_set():
             try:
                 item = self.fetch()
