@@ -7,9 +7,9 @@ stream into 50 ms buffers with the cochlea's state kept between them. Light to i
 """
 
 from .binaural import (DEFAULT_MAX_ITD, SPEED_OF_SOUND, BinauralCues, BinauralUnit, CueSettings,
-                       CueStream, binaural_cues)
+                       CueStream, binaural_cues, diffuse_coherence)
 from .cochlea import Cochlea, erb, erb_number, erb_space, gammatone_sos
 
-__all__ = ["BinauralCues", "BinauralUnit", "CueSettings", "CueStream", "binaural_cues",
+__all__ = ["BinauralCues", "BinauralUnit", "CueSettings", "CueStream", "binaural_cues", "diffuse_coherence",
            "Cochlea", "erb", "erb_number", "erb_space", "gammatone_sos", "DEFAULT_MAX_ITD",
            "SPEED_OF_SOUND"]

@@ -17,7 +17,9 @@ Definitions (per buffer; the buffer is cut into J = 5 *cue instants* of 10 ms):
 
   1. the buffer is cut into frames of ``frame`` (10 ms) and each time–frequency unit's
      cross-spectrum X_L X_R* is weighted by how much its energy (smoothed over ~a third of an
-     octave) *rose* since the frame before, w = max(0, 1 − E_{j−1}/E_j)^p: the onsets, where
+     octave) *rose* since the frame before, w = ε + (1 − ε) max(0, 1 − E_{j−1}/E_j)^p (ε =
+     ``onset_floor``, so a steady noise without onsets is timed from all its frames; speech
+     is timed from its onsets): the onsets, where
      the direct sound arrives before its reflections (the precedence effect; J. Braasch,
      "Modelling of binaural hearing", in Communication Acoustics, Springer 2005, and his
      contralateral-inhibition precedence models);
@@ -25,21 +27,29 @@ Definitions (per buffer; the buffer is cut into J = 5 *cue instants* of 10 ms):
      head is still, over the buffers before it (decaying with ``integration``; reset when
      the head moves, see :class:`CueStream`): an estimate of the direct path's
      cross-spectrum that sharpens with time;
-  3. each bin of the sum is phase-normalised and weighted by its squared coherence
-     |Σ w X_L X_R*|² / (Σ w |X_L|² · Σ w |X_R|²): a bin where one wave front dominates the
-     onsets has coherence near 1, one of diffuse reverberation or of noise near 0 — the
-     two-microphone form of the direct-path dominance test of Nadiri & Rafaely
-     ("Localization of multiple speakers under high reverberation using a spherical
-     microphone array and the direct-path dominance test", IEEE/ACM TASLP 22(10), 2014),
-     whose rank-one test of the spatial correlation matrix reduces, for two sensors, to its
-     coherence;
+  3. each bin's 2 × 2 spatial correlation is split into one wave front and a diffuse field
+     of the head's diffuse-field coherence Γ(f) (:func:`diffuse_coherence`; near 1 below
+     ~300 Hz, where a diffuse field's cross-spectrum is real and would pull τ towards 0):
+     the direct-path dominance test of Nadiri & Rafaely ("Localization of multiple speakers
+     under high reverberation using a spherical microphone array and the direct-path
+     dominance test", IEEE/ACM TASLP 22(10), 2014) — a rank-one test of the correlation
+     matrix — made on the matrix whitened by the diffuse field's, as their
+     spherical-harmonic domain whitens it. The wave front's cross-spectrum (the diffuse
+     part subtracted) is phase-normalised and weighted by its dominance, 1 for a pure wave
+     front, 0 for diffuse reverberation or independent noise;
   4. τ is the peak of that generalised cross-correlation within ±``max_itd``, refined below
      one sample by Newton steps on R(τ) = Σ_f |P(f)| cos(∠P(f) + 2π f τ).
 
   A unit in an instant whose channels fail Faller & Merimaa's coherence test counts a tenth.
 - ``ild`` ΔL(f_k) (dB) = 10 log10(E_left,k / E_right,k), the energy ratio of channel k over
-  its selected instants (over the whole buffer where none is selected): positive when the
-  left ear is louder (source on the left).
+  its selected instants: positive when the left ear is louder (source on the left). Where
+  none is selected (in a room, most channels) it is the ratio over the whole buffer,
+  corrected for the diffuse field that compresses it towards 0 dB: the same wave-front /
+  diffuse split as the ITD's, on unweighted ``ild_frame`` (20 ms) frames integrated like
+  the ITD's, gives the wave front's powers at the ears P − λ₂ through the channel's
+  response, and the ratio is scaled by theirs over the raw powers'. 20 ms: frames as short
+  as the ITD's take the early reflections for diffuse too and overcorrect; 50 ms frames hold
+  so much of the room's response that it passes for one wave front.
 - ``coherence`` IC_k: the maximum over |lag| ≤ max_itd of the normalised cross-correlation of
   channel k's left and right outputs over the buffer (Faller & Merimaa 2004, eq. 3), in
   [0, 1]: the instants' cross-correlations summed, each corrected for the overlap it loses
@@ -66,7 +76,7 @@ from functools import lru_cache
 import numpy as np
 from scipy import fft as _fft   # pocketfft with batched real transforms; light to import
 
-from .cochlea import Cochlea, erb
+from .cochlea import Cochlea, erb, gammatone_sos, sos_response
 
 SPEED_OF_SOUND = 343.0  # m/s, dry air at 20 °C
 #: the default largest ITD searched (s): 1.5 × the IMPEP microphone spacing (0.15 m, see
@@ -133,6 +143,16 @@ class CueSettings:
         cross-spectra while the head is still; 0 integrates each buffer alone.
     min_peak : a buffer too few of whose channels pass c0 (reverberation lowers every
         instant's coherence) is still active when its weighted correlation peak reaches this.
+    onset_floor : the weight of a unit whose energy did not rise, in [0, 1]: the onsets
+        count up to 1 / onset_floor times more, but a steady sound (a fan, running water)
+        without onsets is still timed from all its units.
+    ild_frame : length of the frames (s) on which the ILD's diffuse-field correction is
+        measured (see the module docstring).
+    mic_spacing, head_radius : the microphones' distance (m) and the radius (m) of the rigid
+        sphere they sit on, whose diffuse-field coherence the ITD takes out (see
+        :func:`diffuse_coherence`); head_radius 0: two microphones in the free field. The
+        defaults are the IMPEP head's: HeadGeometry's 0.15 m, on the sphere through both
+        microphones centred 2 cm below and 3 cm behind their midpoint.
     """
 
     max_itd: float = DEFAULT_MAX_ITD
@@ -145,7 +165,44 @@ class CueSettings:
     frame: float = 0.01
     onset_power: float = 4.0
     integration: float = 1.0
-    min_peak: float = 0.3
+    min_peak: float = 0.2
+    onset_floor: float = 0.01
+    ild_frame: float = 0.02
+    mic_spacing: float = 0.15
+    head_radius: float = 0.0832
+
+
+def diffuse_coherence(f: np.ndarray, mic_spacing: float, head_radius: float,
+                      c: float = SPEED_OF_SOUND) -> np.ndarray:
+    """The coherence of a diffuse sound field at two microphones, (F,) real, at frequencies
+    ``f`` (F,) Hz.
+
+    On a rigid sphere of radius a with the microphones at angle ψ = 2 asin(d / 2a) apart
+    seen from its centre: Γ = Σ_n (2n+1) P_n(cos ψ) / |h_n'(ka)|² / Σ_n (2n+1) / |h_n'(ka)|²,
+    the plane-wave pressure on the sphere (mode strength ∝ 1 / ((ka)² h_n'(ka))) averaged
+    over all directions of incidence by the addition theorem (B. Rafaely, "Fundamentals of
+    Spherical Array Processing", Springer 2015, ch. 4). ``head_radius`` 0: the free-field
+    pair's sin(kd) / (kd) (R. K. Cook et al., "Measurement of correlation coefficients in
+    reverberant sound fields", JASA 27(6), 1955). Near 1 at low frequencies (the sphere is
+    small against the wavelength), about 0 above ~1 kHz on the IMPEP head.
+    """
+    from scipy import special
+
+    f = np.maximum(np.asarray(f, float), 1.0)
+    if head_radius <= 0:
+        return np.sinc(2.0 * f * mic_spacing / c)
+    if not (0 < mic_spacing <= 2 * head_radius):
+        raise ValueError(f"microphones {mic_spacing} m apart cannot both sit on a sphere of "
+                         f"radius {head_radius} m")
+    ka = 2.0 * np.pi * f * head_radius / c
+    n = np.arange(int(math.ceil(ka.max())) + 12)[:, None]    # the series converges past n ≈ ka
+    hp = (special.spherical_jn(n, ka, derivative=True)
+          + 1j * special.spherical_yn(n, ka, derivative=True))
+    with np.errstate(over="ignore"):       # |h_n'| overflows for n ≫ ka: no weight there
+        w = (2 * n + 1) / (hp.real ** 2 + hp.imag ** 2)
+    cos_psi = 1.0 - 2.0 * (mic_spacing / (2.0 * head_radius)) ** 2
+    legendre = special.eval_legendre(n[:, 0], cos_psi)[:, None]
+    return (w * legendre).sum(axis=0) / w.sum(axis=0)
 
 
 def _next_fast_len(n: int) -> int:
@@ -173,6 +230,10 @@ class BinauralUnit:
     :class:`CueStream` cuts a stream into buffers.
     """
 
+    #: a channel's ILD is corrected for the diffuse field when the wave front holds at least
+    #: this share of its power (below, the estimate of the wave front's is mostly noise)
+    DIRECT_SHARE = 0.05
+
     def __init__(self, samplerate: float, n_channels: int = 16, f_low: float = 100.0,
                  f_high: float = 8000.0, settings: CueSettings | None = None,
                  threads: int = 1) -> None:
@@ -196,12 +257,22 @@ class BinauralUnit:
         if not (s.frame > 0 and s.integration >= 0 and s.onset_power >= 0):
             raise ValueError(f"frame must be > 0 s, integration >= 0 s and onset_power >= 0, "
                              f"got {s.frame!r}, {s.integration!r}, {s.onset_power!r}")
+        if not (0.0 <= s.onset_floor <= 1.0 and s.ild_frame > 0):
+            raise ValueError(f"onset_floor must be in [0, 1] and ild_frame > 0 s, got "
+                             f"{s.onset_floor!r}, {s.ild_frame!r}")
+        if not (s.mic_spacing > 0 and s.head_radius >= 0 and
+                (s.head_radius == 0 or s.mic_spacing <= 2 * s.head_radius)):
+            raise ValueError(f"mic_spacing {s.mic_spacing!r} m must be > 0 and at most the "
+                             f"head's diameter (head_radius {s.head_radius!r} m, 0: none)")
         self._itd = _itd_plan(self.samplerate, tuple(cf.tolist()), self.max_lag,
-                              float(s.frame))
+                              float(s.frame), float(s.mic_spacing), float(s.head_radius))
+        self._ild = _itd_plan(self.samplerate, tuple(cf.tolist()), self.max_lag,
+                              float(s.ild_frame), float(s.mic_spacing), float(s.head_radius))
         # the stream's state: the last frame's smoothed energy (the onset reference) and the
         # onset-weighted cross- and auto-spectra integrated while the head is still
         self._last_e: np.ndarray | None = None
         self._acc: np.ndarray | None = None       # (3, F): Σ w X_L X_R*, Σ w |X_L|², Σ w |X_R|²
+        self._acc_ild: np.ndarray | None = None   # (3, F'): Σ X_L X_R*, Σ |X_L|², Σ |X_R|²
 
     @property
     def centre_freqs(self) -> np.ndarray:
@@ -213,6 +284,7 @@ class BinauralUnit:
         self.cochlea.reset()
         self._last_e = None
         self._acc = None
+        self._acc_ild = None
 
     # -- per buffer length: FFT sizes, bin frequencies, bin → channel
     def _plan(self, n: int) -> "_Plan":
@@ -305,11 +377,34 @@ class BinauralUnit:
         # a bin failed the coherence test counts a tenth (in a reverberant room most fail)
         sel_bins = (selected[:, :, None] & self._itd.member[:, None, :]).any(axis=0)  # (J, F)
         acc = self._frames(x, sel_bins, sub)
+        ip = self._ild
+        K = max(1, n // ip.sub)
+        Xi = _fft.rfft(x[:K * ip.sub].reshape(K, -1, 2), ip.nfft, axis=1)   # (K, F', 2)
+        XiL, XiR = Xi[..., 0], Xi[..., 1]
+        acc_ild = np.stack([np.einsum("kf,kf->f", XiL, np.conj(XiR)),
+                            np.einsum("kf,kf->f", XiL, np.conj(XiL)),
+                            np.einsum("kf,kf->f", XiR, np.conj(XiR))])
         if integrate and self._acc is not None and s.integration > 0:
             keep = math.exp(-n / self.samplerate / s.integration)
             acc = self._acc * keep + acc
-        self._acc = acc
-        tau, peak = self._tau_of(acc)
+            acc_ild = self._acc_ild * keep + acc_ild
+        self._acc, self._acc_ild = acc, acc_ild
+        it = self._itd
+        Gd, w_dom, _, _ = self._direct(acc, it.g, it.band)
+        tau, peak = self._tau_of(Gd, w_dom)
+        # the ILD of the wave front: a channel none of whose instants passed the coherence
+        # test (in a room, most) has its energy ratio over the buffer corrected by how much
+        # the diffuse field compresses it, from the same model on the frames' unweighted
+        # spectra through the channel's response (the frames' leakage and their edges, which
+        # differ between the ears by τ, cancel between its two terms), where the wave front
+        # holds enough of the channel's power to tell
+        _, _, dl, dr = self._direct(acc_ild, ip.g, ip.band)
+        ch = ip.power                                             # (M, F')
+        d_l, d_r = ch @ dl, ch @ dr
+        p_l, p_r = ch @ acc_ild[1].real, ch @ acc_ild[2].real
+        fix = ~selected.any(axis=1) & ((d_l + d_r) > self.DIRECT_SHARE * (p_l + p_r))
+        ild = np.where(fix, ild + 10.0 * np.log10((d_l + tiny) / (d_r + tiny)
+                                                  * (p_r + tiny) / (p_l + tiny)), ild)
         active = bool(level_db > s.threshold_db and math.isfinite(tau) and
                       (heard >= max(1, min(s.min_reliable, M)) or peak >= s.min_peak))
         if not active:
@@ -367,10 +462,10 @@ class BinauralUnit:
                 sub_instant: int = 0) -> np.ndarray:
         """The buffer's onset-weighted spectra (3, F): Σ_j w_jf X_L X_R*, Σ_j w_jf |X_L|²,
         Σ_j w_jf |X_R|² over its frames j (the last partial frame left out), with
-        w_jf = max(0, 1 − E_{j−1,f} / E_{j,f})^p on the energy E smoothed across frequency;
-        the frame before the first is the previous buffer's last (none: weight 0); times
-        0.1 where ``sel_bins`` (J, F), the cue instants of ``sub_instant`` frames, did not
-        select the bin."""
+        w_jf = ε + (1 − ε) max(0, 1 − E_{j−1,f} / E_{j,f})^p on the energy
+        E smoothed across frequency, ε = ``onset_floor``; the frame before the first is the
+        previous buffer's last (none: the floor); times 0.1 where ``sel_bins`` (J, F), the
+        cue instants of ``sub_instant`` frames, did not select the bin."""
         it = self._itd
         K = max(1, len(x) // it.sub)
         fr = x[:K * it.sub] if len(x) >= it.sub else x
@@ -385,7 +480,8 @@ class BinauralUnit:
         if p > 0:
             prev = np.concatenate([E[:1] if self._last_e is None or self._last_e.shape !=
                                    E[0].shape else self._last_e[None, :], E[:-1]])
-            w = np.clip(1.0 - prev / E, 0.0, 1.0) ** p
+            fl = self.settings.onset_floor
+            w = fl + (1.0 - fl) * np.clip(1.0 - prev / E, 0.0, 1.0) ** p
         else:
             w = np.ones_like(E)
         self._last_e = E[-1].copy()
@@ -396,22 +492,58 @@ class BinauralUnit:
         return np.stack([np.einsum("kf,kf->f", w, G), np.einsum("kf,kf->f", w, PL),
                          np.einsum("kf,kf->f", w, PR)])
 
-    def _tau_of(self, acc: np.ndarray) -> tuple[float, float]:
-        """τ (s, left minus right) and the normalised peak height of the generalised
-        cross-correlation of the integrated spectra ``acc`` (3, F), each bin phase-normalised
-        and weighted by its squared coherence |Σ w G|² / (Σ w |X_L|² Σ w |X_R|²): the
-        bins where one wave front dominates the onsets count, those of diffuse
-        reverberation and of noise hardly."""
-        it = self._itd
+    def _direct(self, acc: np.ndarray, g: np.ndarray, band: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The wave front in the integrated spectra ``acc`` (3, F), bin by bin, given the
+        diffuse field's coherence ``g`` (F,) and the bins of the cochlea's band ``band``.
+
+        Per bin, the 2 × 2 spatial correlation R = [[P_L, G], [G*, P_R]] is modelled as one
+        wave front s h hᴴ plus a diffuse field of coherence Γ (:func:`diffuse_coherence`),
+        n [[1, Γ], [Γ, 1]]. The generalised eigenvalues λ₁ ≥ λ₂ of (R, [[1, Γ], [Γ, 1]])
+        are s ‖h‖²_Γ + n and n: the direct-path dominance test of Nadiri & Rafaely (2014)
+        with the diffuse field whitened first, as their spherical-harmonic domain whitens
+        it. The wave front's cross-spectrum is G − λ₂ Γ (the diffuse field's, real, would
+        pull τ towards 0 where Γ ≈ 1: below ~500 Hz on a head) and its powers at the ears
+        P_L − λ₂, P_R − λ₂; its dominance ((λ₁ − λ₂) / (λ₁ + λ₂))² is 1 for a pure wave
+        front and 0 for a diffuse field or independent noise (with Γ = 0 and P_L = P_R, the
+        squared coherence |G|² / (P_L P_R)).
+
+        Returns
+        -------
+        Gd : (F,) complex, the wave front's cross-spectrum (0 outside the band)
+        w : (F,) its dominance in [0, 1] (0 outside the band)
+        dl, dr : (F,) its powers at the left and right microphones, ≥ 0
+        """
         G = acc[0]
-        mag = np.abs(G)
-        den = acc[1].real * acc[2].real
-        ok = it.band & (den > 0) & (mag > 1e-12 * (mag.max() + 1e-300))
-        w = np.where(ok, mag * mag / np.where(den > 0, den, 1.0), 0.0)
+        PL, PR = acc[1].real, acc[2].real
+        # det(R − λ D) = a λ² − b λ + c, on the bin's powers scaled to ~1
+        tot = PL + PR
+        scale = 1.0 / np.maximum(tot, 1e-300)
+        pl, pr, gs = PL * scale, PR * scale, G * scale
+        a = 1.0 - g * g
+        b = pl + pr - 2.0 * g * gs.real
+        c = np.maximum(pl * pr - (gs.real ** 2 + gs.imag ** 2), 0.0)
+        disc = np.sqrt(np.maximum(b * b - 4.0 * a * c, 0.0))
+        lam2 = 2.0 * c / np.maximum(b + disc, 1e-300)          # the stable root as a → 0
+        ok = band & (PL > 0) & (PR > 0) & (b > 0)
+        w = np.where(ok, np.clip(1.0 - 4.0 * a * c / np.where(ok, b * b, 1.0), 0.0, 1.0), 0.0)
+        Gd = np.where(ok, (gs - lam2 * g) * tot, 0.0)
+        dl = np.where(ok, np.maximum(pl - lam2, 0.0) * tot, 0.0)
+        dr = np.where(ok, np.maximum(pr - lam2, 0.0) * tot, 0.0)
+        return Gd, w, dl, dr
+
+    def _tau_of(self, Gd: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+        """τ (s, left minus right) and the normalised peak height of the generalised
+        cross-correlation of the wave front's cross-spectrum ``Gd`` (F,), each bin
+        phase-normalised and weighted by the wave front's dominance ``w`` (F,) (see
+        :meth:`_direct`)."""
+        it = self._itd
+        mag = np.abs(Gd)
+        w = np.where(mag > 1e-12 * (mag.max() + 1e-300), w, 0.0)
         wsum = w.sum()
         if wsum <= 0:
             return math.nan, 0.0
-        P = np.where(ok, G / np.maximum(mag, 1e-300), 0.0) * w
+        P = Gd / np.maximum(mag, 1e-300) * w
         return self._peak(P, it.f, it.nfft, wsum)
 
     def _peak(self, P: np.ndarray, f: np.ndarray, nsub: int,
@@ -465,11 +597,13 @@ class _ItdPlan:
     hi: np.ndarray
     inv_w: np.ndarray
     member: np.ndarray      # (M, F) bins inside each channel's band (cf ± ERB)
+    g: np.ndarray           # (F,) the diffuse field's coherence at the microphones
+    power: np.ndarray       # (M, F) the channels' power responses |H_k(f)|²
 
 
 @lru_cache(maxsize=8)
 def _itd_plan(samplerate: float, centre_freqs: tuple[float, ...], L: int,
-              frame: float) -> _ItdPlan:
+              frame: float, mic_spacing: float, head_radius: float) -> _ItdPlan:
     sub = max(int(round(frame * samplerate)), 2 * L + 2)
     nfft = _next_fast_len(2 * sub)
     f = np.fft.rfftfreq(nfft, 1.0 / samplerate)
@@ -483,8 +617,13 @@ def _itd_plan(samplerate: float, centre_freqs: tuple[float, ...], L: int,
     idx = np.arange(len(f))
     lo = np.clip(idx - half, 0, len(f))
     hi = np.clip(idx + half + 1, 0, len(f))
-    plan = _ItdPlan(sub, nfft, f, (f >= f_lo) & (f <= f_hi), lo, hi, 1.0 / (hi - lo), member)
-    for a in (plan.f, plan.band, plan.lo, plan.hi, plan.inv_w, plan.member):
+    # |Γ| < 1: where the diffuse field is fully coherent nothing tells it from a wave front
+    g = np.clip(diffuse_coherence(f, mic_spacing, head_radius), -0.995, 0.995)
+    power = np.abs(np.stack([sos_response(gammatone_sos(c, samplerate), f, samplerate)
+                             for c in cf])) ** 2
+    plan = _ItdPlan(sub, nfft, f, (f >= f_lo) & (f <= f_hi), lo, hi, 1.0 / (hi - lo), member,
+                    g, power)
+    for a in (plan.f, plan.band, plan.lo, plan.hi, plan.inv_w, plan.member, plan.g, plan.power):
         a.flags.writeable = False
     return plan
 
