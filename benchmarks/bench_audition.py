@@ -37,7 +37,7 @@ import time
 import numpy as np
 from scipy import signal as sps
 
-from impep.audition import BinauralUnit, Cochlea, CueStream
+from impep.audition import BinauralUnit, Cochlea, CueSettings, CueStream
 from impep.fakes.audio import SPEED_OF_SOUND, BinauralRenderer, sphere_response, woodworth_delay
 from impep.fakes.sim.world import Scenario, SoundSource, World
 from impep.geometry import spherical_to_cartesian
@@ -346,6 +346,10 @@ def room_table(quick: bool, az_step: float = 10.0, n_buf: int = 12) -> None:
     rows = []
     curves = {d: sphere_itd_curve(d, unit) for d in dists}
     for setup in ("sphere head", "free-field pair"):
+        # impep is told the array, as SRP-PHAT and MUSIC are: the diffuse field it takes out
+        # is the sphere's or the free-field pair's
+        cue = (CueSettings() if setup == "sphere head" else
+               CueSettings(mic_spacing=spacing, head_radius=0.0))
         for sig in signals:
             for rt in rts:
                 for d in dists:
@@ -363,13 +367,13 @@ def room_table(quick: bool, az_step: float = 10.0, n_buf: int = 12) -> None:
                                                           unit, mics_w, ff_tau)
                             errs = {k: [] for k in names}
                             t0 = time.perf_counter()
-                            cs = CueStream(FS).push(x, 1.0)
+                            cs = CueStream(FS, settings=cue).push(x, 1.0)
                             times["impep stream"].append((time.perf_counter() - t0) / len(cs))
                             errs["impep stream"] = [c.tau - true for c in cs]
                             for k in range(n_buf):
                                 b = x[k * N:(k + 1) * N]
                                 t0 = time.perf_counter()
-                                c = BinauralUnit(FS).process(b)
+                                c = BinauralUnit(FS, settings=cue).process(b)
                                 t1 = time.perf_counter()
                                 g = gcc_phat_tau(b, unit.max_lag)
                                 t2 = time.perf_counter()
@@ -400,7 +404,8 @@ def room_table(quick: bool, az_step: float = 10.0, n_buf: int = 12) -> None:
           f"(pyroomacoustics, 100–8000 Hz, 0.5° grid, free-field steering) turned into τ "
           f"through the sphere's ITD curve (sphere head) or spacing·sin θ / c (free-field "
           f"pair). impep stream: CueStream over the buffers (head still); impep buffer: one "
-          f"fresh BinauralUnit per buffer. An inactive buffer counts as 1000 µs. Best per row "
+          f"fresh BinauralUnit per buffer; both told the array (the sphere, or the free-field "
+          f"pair's spacing), whose diffuse-field coherence they take out. An inactive buffer counts as 1000 µs. Best per row "
           f"in bold.\n")
     print(table(["setup", "sound", "RT60 s", "distance m", "SNR dB"] + names, rows))
     print("\ntime per 50 ms buffer (median ms): " + ", ".join(

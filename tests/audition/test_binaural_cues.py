@@ -237,19 +237,25 @@ def _room_stream(az, rt60, signal, seed, snr_db=20.0, dist=2.0, n_buf=20):
     return taus, truth
 
 
-@pytest.mark.parametrize("az, rt60, signal, seed, tol", [
-    (40.0, 0.6, "noise", 3, 20e-6),
-    (80.0, 0.6, "noise", 3, 20e-6),
-    (30.0, 1.0, "noise", 3, 20e-6),
-    (50.0, 0.6, "speech", 3, 40e-6),
-    (20.0, 1.0, "speech", 3, 40e-6),
+@pytest.mark.parametrize("az, rt60, signal, seed, snr, tol", [
+    (40.0, 0.6, "noise", 3, 20.0, 20e-6),
+    (80.0, 0.6, "noise", 3, 20.0, 20e-6),
+    (30.0, 1.0, "noise", 3, 20.0, 20e-6),
+    (80.0, 1.0, "noise", 3, 20.0, 20e-6),
+    (-60.0, 1.0, "noise", 5, 5.0, 40e-6),
+    (50.0, 0.6, "speech", 3, 20.0, 40e-6),
+    (20.0, 1.0, "speech", 3, 20.0, 40e-6),
+    (-70.0, 1.0, "speech", 3, 5.0, 40e-6),
 ])
-def test_the_itd_holds_in_a_reverberant_room(az, rt60, signal, seed, tol):
-    # 2 m, 20 dB SNR: beyond the lab's critical distance (0.7-1 m) the reverberation carries
-    # more energy than the direct sound. The bounds are the issue's goals for the worst
-    # azimuth's median (20 µs broadband, 40 µs speech-like); on these seeded cases the
-    # median is within them with room to spare (a few µs), so the bound is the goal itself
-    taus, truth = _room_stream(az, rt60, signal, seed)
+def test_the_itd_holds_in_a_reverberant_room(az, rt60, signal, seed, snr, tol):
+    # 2 m: beyond the lab's critical distance (0.7-1 m) the reverberation carries more
+    # energy than the direct sound. The bounds are the issue's goals for the worst
+    # azimuth's median (20 µs broadband, 40 µs speech-like and at 5 dB SNR); on these
+    # seeded cases the median is within them with room to spare (a few µs, see
+    # benchmarks/bench_audition.py), so the bound is the goal itself. RT60 1 s, 80°: the
+    # case the diffuse field's coherence pulled hundreds of µs towards 0 before it was
+    # whitened out
+    taus, truth = _room_stream(az, rt60, signal, seed, snr_db=snr)
     assert np.isfinite(taus).mean() > 0.5
     assert abs(np.nanmedian(taus) - truth) < tol
 
@@ -284,3 +290,62 @@ def test_a_moving_head_does_not_bias_the_itd():
     d_blind = np.mean([blind[k].tau - fresh[k].tau for k in during])
     assert abs(d_told) < 3e-6
     assert abs(d_blind) > 10e-6
+
+
+def test_the_diffuse_coherence_is_the_renderers_average_over_directions():
+    # two computations of one quantity: Rafaely's series for a plane wave on the rigid
+    # sphere, and the fake's mean of the sphere's response over 2,000 directions of a source
+    # 3 m away on its 1° grid of incidence. 0.1: the finite distance and the grids (the two
+    # agree within 0.03 above 500 Hz, where the coherence has fallen)
+    from impep.audition import diffuse_coherence
+    from impep.fakes.audio import BinauralRenderer
+    from impep.fakes.sim.room import Room
+    from impep.fakes.sim.world import Scenario, World
+
+    room = Room.build([7.0, 3.0, 8.0], [3.5, 1.2, 4.0], rt60=0.5)
+    r = BinauralRenderer(World(Scenario("t", "", 10.0, 1, 0.0, 0.0, (), (), room=room)), FS,
+                         noise_spl=None)
+    dif = r._room_diffuse()
+    spacing = float(np.linalg.norm(r.head.mics[0] - r.head.mics[1]))
+    f = dif.freqs[(dif.freqs >= 150.0) & (dif.freqs <= 8000.0)]
+    ours = diffuse_coherence(f, spacing, r.head.radius)
+    theirs = np.interp(f, dif.freqs, dif.coherence)
+    assert np.max(np.abs(ours - theirs)) < 0.1
+    assert np.max(np.abs(ours - theirs)[f > 500.0]) < 0.03
+    assert ours[0] > 0.85 and np.all(np.abs(ours[f > 1000.0]) < 0.15)
+    # two free-field microphones: sin(kd)/(kd)
+    np.testing.assert_allclose(diffuse_coherence(np.array([500.0]), 0.15, 0.0),
+                               np.sinc(2 * 500.0 * 0.15 / 343.0))
+    with pytest.raises(ValueError, match="cannot both sit on a sphere"):
+        diffuse_coherence(f, 0.2, 0.05)
+
+
+def test_the_ild_in_a_room_is_the_direct_sounds():
+    # a source 1 m away at 60° in the lab's room (RT60 0.5 s, about at its critical
+    # distance): the channels' energy ratios over a buffer hold the diffuse tail, whose ILD
+    # is 0 dB, and come out about 4 dB short of the free field's above 1 kHz; corrected for
+    # the diffuse field they are within 1.5 dB on average (the early reflections, which the
+    # correction cannot take out, comb the channels by ±1-2 dB each)
+    from impep.fakes.audio import BinauralRenderer
+    from impep.fakes.sim.room import Room
+    from impep.fakes.sim.world import Scenario, SoundSource, World
+    from impep.geometry import spherical_to_cartesian
+
+    probe = World(Scenario("probe", "", 10.0, 1, 0.0, 0.0, (), ()))
+    p = probe.head.pose("E", 0.0).t + spherical_to_cartesian(1.0, math.radians(60.0), 0.0)
+    src = SoundSource("s", p, signal="noise", level_db=80.0, seed=2)
+    room = Room.build([7.0, 3.0, 8.0], [3.5, 1.2, 4.0], rt60=0.5)
+    free = BinauralRenderer(World(Scenario("f", "", 10.0, 1, 0.0, 0.0, (), (src,))), FS,
+                            noise_spl=None).render(int(FS), int(FS))
+    x = BinauralRenderer(World(Scenario("r", "", 10.0, 1, 0.0, 0.0, (), (src,), room=room)),
+                         FS, noise_spl=None).render(int(FS), int(FS))
+    ref = binaural_cues(free, FS)
+    hi = ref.centre_freqs > 1000.0
+    got = binaural_cues(x, FS)
+    stream = CueStream(FS).push(x, 0.0)[-1]
+    raw = CueStream(FS)
+    raw.unit.DIRECT_SHARE = math.inf         # no correction: the plain energy ratios
+    raw = raw.push(x, 0.0)[-1]
+    assert np.mean(ref.ild[hi] - raw.ild[hi]) > 2.5
+    assert abs(np.mean(ref.ild[hi] - got.ild[hi])) < 1.5
+    assert abs(np.mean(ref.ild[hi] - stream.ild[hi])) < 1.5
