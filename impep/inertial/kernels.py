@@ -20,11 +20,12 @@ from numba import njit
  P_GAP_WALK, P_BURST_P, P_SIGMA_F2_BURST, P_BIAS_TAU, P_BIAS_GATE, P_BIAS_LIMIT,
  P_BIAS_SPREAD, P_REST_GYR, P_REST_ACC, P_REST_MIN, P_REST_TAU, P_REST_WINDOW,
  P_GRAV_TAU, P_GRAV_VAR, P_GRAV_STAGES, P_ADAPT_GAIN, P_ADAPT_TAU,
- P_BIAS_ACC_GATE) = range(25)
-N_PAR = 25
-# gravity low-pass state layout: two first-order stages (sensor frame) and a started flag
-(G_L1, G_L2, G_INIT, G_AVAR, G_AGE) = (0, 3, 6, 7, 8)
-GRAV_STATE_SIZE = 9
+ P_BIAS_ACC_GATE, P_LONG_TAU, P_LONG_VAR, P_LONG_WREF) = range(28)
+N_PAR = 28
+# gravity low-pass state layout: two first-order stages (sensor frame), a started flag, the
+# adaptive mean square, the age, the long Butterworth low-pass and its rate, the mean square rate
+(G_L1, G_L2, G_INIT, G_AVAR, G_AGE, G_B1, G_B2, G_W2) = (0, 3, 6, 7, 8, 9, 12, 15)
+GRAV_STATE_SIZE = 16
 
 # rest-detector state layout (see particle.VestibularFilter._rest)
 (R_LPG, R_LPA, R_T, R_CAND_T, R_CAND, R_INIT, R_SEEN) = (0, 3, 6, 7, 8, 11, 12)
@@ -111,6 +112,25 @@ def _rotate_back(v, o, rx, ry, rz):
 
 
 @njit(error_model="numpy", cache=True, nogil=True)
+def _butter_step(grav, o1, o2, bx, by, bz, ax, ay, az, dt, tau):
+    """A second-order Butterworth low-pass (damping 1/√2, natural frequency √2/τ rad/s) of
+    the specific force in an inertial frame: output grav[o1:o1+3], its rate grav[o2:o2+3],
+    both turned with the sensor by the debiased gyro (bx, by, bz) over dt."""
+    rx = bx * dt
+    ry = by * dt
+    rz = bz * dt
+    _rotate_back(grav, o1, rx, ry, rz)
+    _rotate_back(grav, o2, rx, ry, rz)
+    w0 = math.sqrt(2.0) / tau
+    for c in range(3):
+        u = ax if c == 0 else (ay if c == 1 else az)
+        x = grav[o1 + c]
+        v = grav[o2 + c] + (w0 * w0 * (u - x) - math.sqrt(2.0) * w0 * grav[o2 + c]) * dt
+        grav[o2 + c] = v
+        grav[o1 + c] = x + v * dt
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
 def _gravity_step(bx, by, bz, ax, ay, az, dt, par, grav):
     """The specific force low-passed in an inertial frame, kept in the sensor frame.
 
@@ -120,9 +140,10 @@ def _gravity_step(bx, by, bz, ax, ay, az, dt, par, grav):
     window much longer than a head movement, the linear acceleration averages to the change
     of velocity over the window, small for a head that stays in place, and gravity remains.
     grav (GRAV_STATE_SIZE,): the stages' vectors (m/s², sensor frame), a started flag, the
-    mean square of the specific force about the estimate (adaptive noise, set by the caller)
-    and the time since the (re)start (s). bx, by, bz: debiased gyro (rad/s); ax, ay, az:
-    accelerometer (m/s²); dt: step (s).
+    mean square of the specific force about the estimate (adaptive noise, set by the caller),
+    the time since the (re)start (s), and the long Butterworth low-pass (its output and
+    rate) with the mean square of the debiased gyro over its time constant ((rad/s)²).
+    bx, by, bz: debiased gyro (rad/s); ax, ay, az: accelerometer (m/s²); dt: step (s).
     """
     if grav[G_INIT] == 0.0 or dt > par[P_GAP]:
         # first sample, or after a gap (the turn across it is unknown): start afresh
@@ -130,10 +151,18 @@ def _gravity_step(bx, by, bz, ax, ay, az, dt, par, grav):
             grav[o] = ax
             grav[o + 1] = ay
             grav[o + 2] = az
+        for c in range(3):
+            grav[G_B1 + c] = grav[G_L1 + c]
+            grav[G_B2 + c] = 0.0
+        grav[G_W2] = 0.0
         grav[G_INIT] = 1.0
         grav[G_AGE] = 0.0
         return
     grav[G_AGE] += dt
+    if par[P_LONG_TAU] > 0.0:
+        _butter_step(grav, G_B1, G_B2, bx, by, bz, ax, ay, az, dt, par[P_LONG_TAU])
+        kw = 1.0 - math.exp(-dt / par[P_LONG_TAU])
+        grav[G_W2] += ((bx * bx + by * by + bz * bz) - grav[G_W2]) * kw
     rx = bx * dt
     ry = by * dt
     rz = bz * dt
@@ -193,6 +222,10 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
     - weight × N(L; g·(third row of Θ), σ_grav²): L, the specific force low-passed in an
       inertial frame (:func:`_gravity_step`), is gravity plus the slow part of A, which the
       prior keeps small; trusted as the low-pass fills after a (re)start.
+    - weight × N(L_long; g·(third row of Θ), σ_long² (1 + ω̄²/ω_ref²)): L_long, the same
+      through a longer Butterworth low-pass (:func:`_butter_step`), holds less of A but
+      more of the gyro's error over the turn, so its variance grows with the mean square
+      rate ω̄² over its window.
     - both tempered by dt/dt_ref (a gap's by max_dt/dt_ref) so the trust put in gravity per
       second does not depend on the sample rate.
     - the rest detector, the gravity low-pass and the bias feedback run once per sample on
@@ -237,6 +270,11 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         gy = by * kgain
         gz = bz * kgain
         use_grav = par[P_GRAV_TAU] > 0.0
+        use_long = use_grav and par[P_LONG_TAU] > 0.0
+        inv_vb = 0.0
+        bgx = 0.0
+        bgy = 0.0
+        bgz = 0.0
         quiet = True
         if use_grav:
             _gravity_step(bx, by, bz, acc[j, 0], acc[j, 1], acc[j, 2], dt, par, grav)
@@ -244,8 +282,6 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
             lx = grav[o]
             ly = grav[o + 1]
             lz = grav[o + 2]
-            # a low-pass just (re)started holds few samples: trusted as it fills
-            inv_vg = min(1.0, grav[G_AGE] / (2.0 * par[P_GRAV_TAU])) / (2.0 * par[P_GRAV_VAR])
             # the accelerometer reads about the gravity estimate: no linear acceleration now
             d2 = (acc[j, 0] - lx) ** 2 + (acc[j, 1] - ly) ** 2 + (acc[j, 2] - lz) ** 2
             quiet = d2 < par[P_BIAS_ACC_GATE] ** 2
@@ -255,6 +291,18 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
                 ka = 1.0 - math.exp(-dt / par[P_ADAPT_TAU])
                 grav[G_AVAR] += (d2 / 3.0 - grav[G_AVAR]) * ka
                 v1 = max(v1, par[P_ADAPT_GAIN] * grav[G_AVAR])
+            # a low-pass just (re)started holds few samples: trusted as it fills
+            inv_vg = min(1.0, grav[G_AGE] / (2.0 * par[P_GRAV_TAU])) / (2.0 * par[P_GRAV_VAR])
+            if use_long:
+                # the long low-pass, carried through the recent rotation by the gyro: its
+                # error grows with the turn (gyro scale and bias errors), so its trust falls
+                # with the mean square rate over its window
+                bgx = grav[G_B1]
+                bgy = grav[G_B1 + 1]
+                bgz = grav[G_B1 + 2]
+                inv_vb = (min(1.0, grav[G_AGE] / (2.0 * par[P_LONG_TAU]))
+                          / (2.0 * par[P_LONG_VAR]
+                             * (1.0 + grav[G_W2] / par[P_LONG_WREF] ** 2)))
         lmax = -1e300
         for i in range(n):
             wx = gx + s * normals[j, i, 0]
@@ -318,6 +366,11 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
                 hy = ly + fy
                 hz = lz + fz
                 ll -= (hx * hx + hy * hy + hz * hz) * inv_vg
+                if use_long:
+                    hx = bgx + fx
+                    hy = bgy + fy
+                    hz = bgz + fz
+                    ll -= (hx * hx + hy * hy + hz * hz) * inv_vb
             lw = logw[i] + temper * ll
             logw[i] = lw
             if lw > lmax:
@@ -465,7 +518,8 @@ def warm_up() -> None:
     args = (q, np.zeros((n, 3)), np.zeros(n), np.zeros((m, 3)), np.tile([0, 0, 9.8], (m, 1)),
             np.full(m, 0.01), np.zeros((m, n, 3), dtype=np.float32), np.full(m, 0.5),
             np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1, 0.1, 9.0, 10.0, 0.3, 0.1,
-                      0.03, 0.03, 0.5, 1.5, 0.5, 10.0, 3.0, 0.01, 2.0, 1.0, 2.0, 1.0]),
+                      0.03, 0.03, 0.5, 1.5, 0.5, 10.0, 3.0, 0.01, 2.0, 1.0, 2.0, 1.0, 3.0,
+                      0.005, 3.0]),
             np.zeros((m, 4)),
             np.zeros((m, 3)), np.zeros(m), np.zeros(m), np.zeros((n, 4)), np.zeros((n, 3)),
             np.zeros(n, dtype=np.int64), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),

@@ -29,7 +29,11 @@ the weights), rotates, and is weighted by two accelerometer terms, A integrated 
 - the gravity estimate: the specific force low-passed in an inertial frame (the low-pass
   state turns with the debiased gyro, as VQF does: Laidig & Seel, "VQF: Highly accurate IMU
   orientation estimation with bias estimation and magnetic disturbance rejection",
-  Information Fusion 90:187-204, 2023), N(L; Θ⁻¹(−G), σ_grav²): gravity plus A_slow.
+  Information Fusion 90:187-204, 2023), N(L; Θ⁻¹(−G), σ_grav²): gravity plus A_slow;
+- a longer gravity estimate (VQF's second-order Butterworth form and time constant), whose
+  error is mostly the gyro's, carried through the turn: its variance grows with the recent
+  mean square rotation rate (so it speaks after bursts of acceleration, when the short one
+  still holds the burst, and keeps quiet through fast turns).
 Systematic resampling when the effective sample size falls below a fraction of N.
 
 Gyro bias. The gyro is used less a bias estimate, learnt while the unit is at rest (rest
@@ -105,6 +109,18 @@ class FilterParams:
     adapt_gain, adapt_tau: the fast term's variance is at least adapt_gain × the mean square
         per axis of the specific force about the gravity estimate, low-passed over adapt_tau
         s (adapt_gain 0 switches it off).
+    long_tau, sigma_long, long_rate_ref: a second, longer gravity estimate: the specific
+        force through a second-order Butterworth low-pass (natural frequency √2/long_tau
+        rad/s, VQF's filter form) in the inertial frame, weighted by N(L_long; Θ⁻¹(−G),
+        σ²), σ² = sigma_long² (1 + ω̄²/long_rate_ref²) with ω̄² the mean square of the debiased
+        gyro over long_tau s; long_tau 0 switches it off. Why: after a burst of linear
+        acceleration the short estimate still holds the burst's average for a few seconds
+        and the filter followed it; the long one averages the burst out, but carried
+        through a fast turn it inherits the gyro's scale and bias errors, hence the trust
+        falling with the rate. long_tau 3 s is VQF's accelerometer time constant;
+        sigma_long 0.07 m/s² (tighter than sigma_grav: it holds less of A) and
+        long_rate_ref 3 rad/s (it still counts half in turns of 3 rad/s, hardly in the
+        10 rad/s of BROAD's fast rotations) were the best of a small grid on the benchmark.
 
     The defaults were chosen on the benchmark (benchmarks/bench_inertial.py): the BROAD trials
     and the emulated MTi on the fake head, one setting for all.
@@ -137,6 +153,9 @@ class FilterParams:
     adapt_gain: float = 0.5
     adapt_tau: float = 1.0
     bias_acc_gate: float = math.inf
+    long_tau: float = 3.0
+    sigma_long: float = 0.07
+    long_rate_ref: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("sigma_omega", "gyro_density", "sigma_a", "sigma_upsilon", "dt_ref",
@@ -149,6 +168,13 @@ class FilterParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number >= 0, got {v!r}")
+        for name in ("sigma_long", "long_rate_ref"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"FilterParams.{name} must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(self.long_tau) and self.long_tau >= 0):
+            raise ValueError(f"FilterParams.long_tau must be a finite number >= 0 (0: off), "
+                             f"got {self.long_tau!r}")
         for name in ("rest_gyr", "rest_acc", "rest_min", "rest_tau"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -179,7 +205,8 @@ class FilterParams:
                          self.bias_gate, self.bias_limit, BIAS_SPREAD_GATE, self.rest_gyr,
                          self.rest_acc, self.rest_min, self.rest_tau, self.rest_window,
                          self.grav_tau, self.sigma_grav ** 2, self.grav_stages,
-                         self.adapt_gain, self.adapt_tau, min(self.bias_acc_gate, 1e150)],
+                         self.adapt_gain, self.adapt_tau, min(self.bias_acc_gate, 1e150),
+                         self.long_tau, self.sigma_long ** 2, self.long_rate_ref],
                         dtype=float)
 
 

@@ -296,3 +296,36 @@ def test_filters_in_threads_give_what_they_give_alone():
         th.join(timeout=30)
     for s in (0, 1):
         np.testing.assert_array_equal(out[s], alone[s])
+
+
+def test_long_gravity_estimate_shortens_the_tilt_after_a_push():
+    # a still, level head pushed forward and stopped again (+3 m/s² then −3 m/s² for 0.5 s
+    # each: it moves and comes back to rest, no net velocity): after the push the short
+    # low-pass still holds part of it; the long one, trusted while the head does not turn,
+    # averages it out, so the tilt the filter keeps 1 to 3 s after the push is smaller (by
+    # about a third on this trace and on other filter seeds; asserted: by a fifth)
+    rng = np.random.default_rng(21)
+    rate = 100.0
+    n = 900
+    gyr = rng.normal(0.0, 0.003, (n, 3))
+    acc = np.tile([0.0, 0.0, G], (n, 1)) + rng.normal(0.0, 0.02, (n, 3))
+    acc[300:350, 0] += 3.0
+    acc[350:400, 0] -= 3.0
+    q_true = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    after = {}
+    for long_tau in (0.0, 3.0):
+        p = FilterParams(long_tau=long_tau)
+        q, _, _ = VestibularFilter(n_particles=1024, seed=0, params=p).process(gyr, acc,
+                                                                               1 / rate)
+        e = np.degrees(inclination_error(q, q_true))
+        after[long_tau] = float(np.sqrt(np.mean(e[500:700] ** 2)))
+    assert after[3.0] < 0.8 * after[0.0]
+
+
+def test_long_gravity_estimate_parameters_are_checked():
+    with pytest.raises(ValueError, match="long_tau"):
+        FilterParams(long_tau=-1.0)
+    with pytest.raises(ValueError, match="sigma_long"):
+        FilterParams(sigma_long=0.0)
+    with pytest.raises(ValueError, match="long_rate_ref"):
+        FilterParams(long_rate_ref=math.nan)
