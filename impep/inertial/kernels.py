@@ -20,8 +20,8 @@ from numba import njit
  P_GAP_WALK, P_BURST_P, P_SIGMA_F2_BURST, P_BIAS_TAU, P_BIAS_GATE, P_BIAS_LIMIT,
  P_BIAS_SPREAD, P_REST_GYR, P_REST_ACC, P_REST_MIN, P_REST_TAU, P_REST_WINDOW,
  P_GRAV_TAU, P_GRAV_VAR, P_GRAV_STAGES, P_ADAPT_GAIN, P_ADAPT_TAU,
- P_BIAS_ACC_GATE, P_LONG_TAU, P_LONG_VAR, P_LONG_WREF) = range(28)
-N_PAR = 28
+ P_BIAS_ACC_GATE, P_LONG_TAU, P_LONG_VAR, P_LONG_WREF, P_LONG_AREF) = range(29)
+N_PAR = 29
 # gravity low-pass state layout: two first-order stages (sensor frame), a started flag, the
 # adaptive mean square, the age, the long Butterworth low-pass and its rate, the mean square rate
 (G_L1, G_L2, G_INIT, G_AVAR, G_AGE, G_B1, G_B2, G_W2) = (0, 3, 6, 7, 8, 9, 12, 15)
@@ -222,10 +222,11 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
     - weight × N(L; g·(third row of Θ), σ_grav²): L, the specific force low-passed in an
       inertial frame (:func:`_gravity_step`), is gravity plus the slow part of A, which the
       prior keeps small; trusted as the low-pass fills after a (re)start.
-    - weight × N(L_long; g·(third row of Θ), σ_long² (1 + ω̄²/ω_ref²)): L_long, the same
-      through a longer Butterworth low-pass (:func:`_butter_step`), holds less of A but
-      more of the gyro's error over the turn, so its variance grows with the mean square
-      rate ω̄² over its window.
+    - weight × N(L_long; g·(third row of Θ), σ_long² (1 + ω̄²/ω_ref²)(1 + a_ref/ā²)):
+      L_long, the same through a longer Butterworth low-pass (:func:`_butter_step`), holds
+      less of A but more of the gyro's error over the turn, so its variance grows with the
+      mean square rate ω̄² over its window, and it counts only once the adaptive mean
+      square ā² of A says the short estimate holds a burst.
     - both tempered by dt/dt_ref (a gap's by max_dt/dt_ref) so the trust put in gravity per
       second does not depend on the sample rate.
     - the rest detector, the gravity low-pass and the bias feedback run once per sample on
@@ -296,13 +297,14 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
             if use_long:
                 # the long low-pass, carried through the recent rotation by the gyro: its
                 # error grows with the turn (gyro scale and bias errors), so its trust falls
-                # with the mean square rate over its window
+                # with the mean square rate over its window; needed only once A was large
                 bgx = grav[G_B1]
                 bgy = grav[G_B1 + 1]
                 bgz = grav[G_B1 + 2]
                 inv_vb = (min(1.0, grav[G_AGE] / (2.0 * par[P_LONG_TAU]))
                           / (2.0 * par[P_LONG_VAR]
-                             * (1.0 + grav[G_W2] / par[P_LONG_WREF] ** 2)))
+                             * (1.0 + grav[G_W2] / par[P_LONG_WREF] ** 2)
+                             * (1.0 + par[P_LONG_AREF] / max(grav[G_AVAR], 1e-9))))
         lmax = -1e300
         for i in range(n):
             wx = gx + s * normals[j, i, 0]
@@ -519,7 +521,7 @@ def warm_up() -> None:
             np.full(m, 0.01), np.zeros((m, n, 3), dtype=np.float32), np.full(m, 0.5),
             np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1, 0.1, 9.0, 10.0, 0.3, 0.1,
                       0.03, 0.03, 0.5, 1.5, 0.5, 10.0, 3.0, 0.01, 2.0, 1.0, 2.0, 1.0, 3.0,
-                      0.005, 3.0]),
+                      0.005, 3.0, 0.0]),
             np.zeros((m, 4)),
             np.zeros((m, 3)), np.zeros(m), np.zeros(m), np.zeros((n, 4)), np.zeros((n, 3)),
             np.zeros(n, dtype=np.int64), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),

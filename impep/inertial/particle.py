@@ -32,8 +32,9 @@ the weights), rotates, and is weighted by two accelerometer terms, A integrated 
   Information Fusion 90:187-204, 2023), N(L; Θ⁻¹(−G), σ_grav²): gravity plus A_slow;
 - a longer gravity estimate (VQF's second-order Butterworth form and time constant), whose
   error is mostly the gyro's, carried through the turn: its variance grows with the recent
-  mean square rotation rate (so it speaks after bursts of acceleration, when the short one
-  still holds the burst, and keeps quiet through fast turns).
+  mean square rotation rate and falls with the recent linear acceleration (so it speaks
+  after bursts of acceleration, when the short one still holds the burst, and keeps quiet
+  through fast turns and when the head has not been accelerating).
 Systematic resampling when the effective sample size falls below a fraction of N.
 
 Gyro bias. The gyro is used less a bias estimate, learnt while the unit is at rest (rest
@@ -121,6 +122,13 @@ class FilterParams:
         sigma_long 0.07 m/s² (tighter than sigma_grav: it holds less of A) and
         long_rate_ref 3 rad/s (it still counts half in turns of 3 rad/s, hardly in the
         10 rad/s of BROAD's fast rotations) were the best of a small grid on the benchmark.
+    long_acc_ref: the long estimate's variance is also × (1 + long_acc_ref/ā²), ā² the
+        adaptive mean square of the specific force about the short estimate (m²/s²): it
+        speaks when the head has been accelerating, the case it is for, and stays out of
+        the way when the short estimate is clean (0: always on). 1 m²/s²: an always-on long
+        estimate cost the fake head's PTU sweeps (quiet, where its gyro-carried error shows)
+        about 0.013°; at 1 the sweeps are as without it and the BROAD gain after bursts
+        stays.
 
     The defaults were chosen on the benchmark (benchmarks/bench_inertial.py): the BROAD trials
     and the emulated MTi on the fake head, one setting for all.
@@ -156,6 +164,7 @@ class FilterParams:
     long_tau: float = 3.0
     sigma_long: float = 0.07
     long_rate_ref: float = 3.0
+    long_acc_ref: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("sigma_omega", "gyro_density", "sigma_a", "sigma_upsilon", "dt_ref",
@@ -168,6 +177,9 @@ class FilterParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number >= 0, got {v!r}")
+        if not (math.isfinite(self.long_acc_ref) and self.long_acc_ref >= 0):
+            raise ValueError(f"FilterParams.long_acc_ref must be a finite number >= 0, got "
+                             f"{self.long_acc_ref!r}")
         for name in ("sigma_long", "long_rate_ref"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -206,7 +218,8 @@ class FilterParams:
                          self.rest_acc, self.rest_min, self.rest_tau, self.rest_window,
                          self.grav_tau, self.sigma_grav ** 2, self.grav_stages,
                          self.adapt_gain, self.adapt_tau, min(self.bias_acc_gate, 1e150),
-                         self.long_tau, self.sigma_long ** 2, self.long_rate_ref],
+                         self.long_tau, self.sigma_long ** 2, self.long_rate_ref,
+                         self.long_acc_ref],
                         dtype=float)
 
 
