@@ -26,8 +26,11 @@ instead, :func:`depth_from_disparity`). {E} is taken to be the
 rectified left camera's frame moved to the cyclopean point (the rectification rotation R1 of
 a well-built head is a fraction of a degree).
 
-Disparity: OpenCV's StereoSGBM (Hirschmüller, "Stereo processing by semiglobal matching and
-mutual information", IEEE TPAMI 2008) on the left image, checked left-right (as the IMPEP GPU
+Disparity, by default (``StereoRig.matcher = "c2f"``): SGBM on the pair halved, refined by a
+census band search at full resolution (:mod:`impep.vision.coarse_to_fine`, whose σρ comes
+from a predicted disparity error). With ``matcher = "coarse"``: OpenCV's StereoSGBM
+(Hirschmüller, "Stereo processing by semiglobal matching and mutual information", IEEE TPAMI
+2008) on the left image, checked left-right (as the IMPEP GPU
 matcher did, Ferreira, Lobo and Dias 2011) either by SGBM itself on its cost volume (the default)
 or by matching the right image too (``cv2.ximgproc.createRightMatcher``) and comparing the
 two maps (``StereoRig.lr_check = "maps"``); the disparities are refined against
@@ -83,10 +86,11 @@ class StereoRig:
     left-right consistency: ``"sgbm"`` (the default) uses SGBM's own check on its cost
     volume (pass or fail only), ``"maps"`` matches the right image too and compares the two
     maps (a residual in px for λ, at 1.4× the CPU time; the vision benchmark found the two
-    equally accurate, with λ ranking the errors alike); ``matcher`` ``"coarse"`` (SGBM at
-    ``scale``, refined and interpolated) or ``"c2f"`` (SGBM at ``scale``, then a census band
-    search at full resolution, :mod:`impep.vision.coarse_to_fine`; its λ and σρ come from a
-    predicted disparity error and ``min_confidence`` does not apply). ``sigma_assumed``:
+    equally accurate, with λ ranking the errors alike); ``matcher`` ``"c2f"`` (the default:
+    SGBM at ``scale``, then a census band search at full resolution,
+    :mod:`impep.vision.coarse_to_fine`; its λ and σρ come from a predicted disparity error
+    and ``min_confidence`` does not apply) or ``"coarse"`` (SGBM at ``scale``, refined and
+    interpolated). ``sigma_assumed``:
     σmin was not given but assumed (``ASSUMED_SIGMA_DISPARITY_PX``, or
     ``ASSUMED_SIGMA_DISPARITY_C2F_PX`` for c2f, at ``min_depth``).
 
@@ -110,7 +114,7 @@ class StereoRig:
     min_confidence: float = 0.05
     refine: bool = True
     lr_check: str = "sgbm"
-    matcher: str = "coarse"
+    matcher: str = "c2f"
     K1: np.ndarray | None = field(default=None, repr=False)
     D1: np.ndarray | None = field(default=None, repr=False)
     R1: np.ndarray | None = field(default=None, repr=False)
@@ -365,6 +369,9 @@ class Disparity:
     #: searched range (a textured surface beyond ``max_depth``), 0 elsewhere; None when the
     #: matcher does not tell (see :func:`compute_disparity`)
     beyond: np.ndarray | None = field(default=None, repr=False)
+    #: side (full-resolution px) of the window a match's cost is computed over: neighbours
+    #: within it share their errors (0: not known, each pixel its own reading)
+    window_px: float = 0.0
 
 
 #: λ's scales: left-right residual (px at the matcher's scale) and the residual beyond
@@ -618,7 +625,7 @@ def compute_disparity(left_r: np.ndarray, right_r: np.ndarray, rig: StereoRig,
     if timings is not None:
         timings["match_ms"] = (t_match - tick) * 1e3
         timings["confidence_ms"] = (time.perf_counter() - t_match) * 1e3
-    return Disparity(dl, lam, e, scale, beyond=beyond)
+    return Disparity(dl, lam, e, scale, beyond=beyond, window_px=rig.block_size / rig.scale)
 
 
 def _far_edge(raw: np.ndarray, lo: int) -> np.ndarray:
@@ -639,7 +646,10 @@ class CyclopeanDepth:
     theta, phi (rad) the direction in {E} (θ positive left, φ positive up); rho (m) the
     distance from the cyclopean point; sigma_rho (m) = σmin/λ; disparity (px); and
     confidence λ ∈ [0, 1], 0 (not NaN) where there is no depth, so that it can weight
-    sums directly. ``timings`` holds the time (ms) of each stage.
+    sums directly. ``timings`` holds the time (ms) of each stage. ``pixels_per_match``: how
+    many of this map's pixels one match's window spans (the matcher's window area on this
+    grid, at least 1): their errors are shared, so the BVM's vision model counts that many
+    pixels as one reading (:mod:`impep.bvm.vision_model`).
     """
 
     theta: np.ndarray
@@ -653,6 +663,7 @@ class CyclopeanDepth:
     #: farther: see :attr:`Disparity.beyond`), as a depth map of their own, 1-D over those
     #: pixels, ρ̂ the nearest their surface can be; None when the matcher does not tell
     beyond: "CyclopeanDepth | None" = field(default=None, repr=False, compare=False)
+    pixels_per_match: float = 1.0
 
     @property
     def valid(self) -> np.ndarray:
@@ -728,9 +739,12 @@ def depth_from_disparity(disp: Disparity, rig: StereoRig,
             return cv2.resize(a, size, interpolation=cv2.INTER_LINEAR) * inv
         theta, phi, rho, sigma, d = (up(a) for a in (theta, phi, rho, sigma, d))
         lam = np.fmax(up(lam), np.float32(0.0))    # NaN → 0 where there is no depth
+    # the map's own pixel pitch: the matcher's grid unless interpolated to the full image
+    pitch = disp.scale if (disp.scale != 1 and not full_resolution) else 1.0
     out = CyclopeanDepth(theta=theta, phi=phi, rho=rho, sigma_rho=sigma, confidence=lam,
                          disparity=d, timings=timings if timings is not None else {},
-                         beyond=_beyond_depth(disp, rig, u, v, min_conf))
+                         beyond=_beyond_depth(disp, rig, u, v, min_conf),
+                         pixels_per_match=max(1.0, (disp.window_px * pitch) ** 2))
     out.timings["reproject_ms"] = (time.perf_counter() - tick) * 1e3
     return out
 
@@ -776,9 +790,8 @@ def cyclopean_depth(left: np.ndarray, right: np.ndarray, rig: StereoRig, *,
         # thread); the depth map returned is fresh
         from impep.vision.coarse_to_fine import Workspace
         work = rig._cache.setdefault("c2f_work", Workspace())
-        disp = coarse_to_fine_disparity(left, right, rig, timings, work=work)
-        if not full_resolution:
-            disp = _to_matcher_grid(disp, rig, work)
+        disp = coarse_to_fine_disparity(left, right, rig, timings, work=work,
+                                        grid=not full_resolution)
         out = depth_from_disparity(disp, rig, timings, full_resolution=full_resolution)
         timings["total_ms"] = (time.perf_counter() - tick) * 1e3
         return out
@@ -798,13 +811,16 @@ def _to_matcher_grid(disp: Disparity, rig: StereoRig, work: Any = None) -> Dispa
     import cv2
     size = rig.matcher_size
     h, w = disp.disparity.shape
+    beyond = None if disp.beyond is None else \
+        cv2.resize(disp.beyond, size, interpolation=cv2.INTER_NEAREST)
     if rig.scale == 0.5 and size == (w // 2, h // 2):
         shape = (size[1], size[0])
         d, lam, sig = ((np.empty(shape, np.float32) if work is None
                         else work.get(k, shape, np.float32))
                        for k in ("grid_d", "grid_lam", "grid_sigma"))
         _kernels().halve_valid(disp.disparity, disp.confidence, disp.sigma_px, d, lam, sig)
-        return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig)
+        return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig,
+                         beyond=beyond, window_px=disp.window_px)
     valid = np.isfinite(disp.disparity)
     m = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_AREA)
     dz = cv2.resize(np.where(valid, disp.disparity, np.float32(0.0)), size,
@@ -818,17 +834,20 @@ def _to_matcher_grid(disp: Disparity, rig: StereoRig, work: Any = None) -> Dispa
         d = np.where(keep, dz / m, np.float32(np.nan)).astype(np.float32)
         lam = np.where(keep, lz / m, np.float32(0.0)).astype(np.float32)
         sig = np.where(keep, sz / m, np.float32(np.nan)).astype(np.float32)
-    return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig)
+    return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig,
+                     beyond=beyond, window_px=disp.window_px)
 
 
 def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig,
                              timings: dict[str, float] | None = None, *,
-                             work: Any = None) -> Disparity:
+                             work: Any = None, grid: bool = False) -> Disparity:
     """A raw pair (mono8 or BGR, (H, W[, 3])) → the full-resolution disparity and λ by
     :mod:`impep.vision.coarse_to_fine`: SGM on the pair averaged to ``rig.scale``, a
     census band search and smoothing at full resolution, and the predicted error's λ.
     ``work``: a :class:`impep.vision.coarse_to_fine.Workspace` whose arrays the result's
-    then are (valid until its next use); fresh arrays without one."""
+    then are (valid until its next use); fresh arrays without one. ``grid``: the map on the
+    matcher's grid instead (:func:`_to_matcher_grid`'s, from the same pass where the grid
+    is the half-size one)."""
     import cv2
     from impep.vision import coarse_to_fine as c2f
     work = c2f.Workspace(False) if work is None else work
@@ -855,12 +874,26 @@ def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig
         work.get("sgm_raw", shape, np.int16))[:, pad:]
     coarse = work.get("coarse", raw.shape, np.float32)
     _kernels().valid_disparity(raw, lo, lo + pad - 1, coarse)
+    # as compute_disparity: a unique match on the far edge is a surface beyond max_depth
+    # (no band there: valid_disparity refused it), its λ the texture factor alone
+    far = _far_edge(raw, lo)
+    halved = grid and rig.scale == 0.5 and size == (w // 2, h // 2)
+    beyond = None
+    if far.any():
+        beyond = confidence(None, Ls, np.where(far, np.float32(lo), np.float32(np.nan)))
+        if not halved:
+            beyond = cv2.resize(beyond, (w, h), interpolation=cv2.INTER_NEAREST)
     t2 = time.perf_counter()
     fm, d, sig, lam = c2f.fine_match(L, R, coarse, rig.scale, rig.sigma_disparity_px,
-                                     work=work)
+                                     work=work, halved=halved)
     if timings is not None:
         timings["rectify_ms"] = (t1 - t0) * 1e3
         timings["match_ms"] = (t2 - t1) * 1e3
         # the band search, its smoothing and the predicted error (λ) in one pass
         timings["refine_ms"] = (time.perf_counter() - t2) * 1e3
-    return Disparity(d, lam, fm.spread, 1.0, features=fm, sigma_px=sig)
+    if halved:
+        return Disparity(d, lam, np.zeros_like(d), float(rig.scale), sigma_px=sig,
+                         beyond=beyond, window_px=c2f.SUPPORT_PX)
+    disp = Disparity(d, lam, fm.spread, 1.0, features=fm, sigma_px=sig, beyond=beyond,
+                     window_px=c2f.SUPPORT_PX)
+    return _to_matcher_grid(disp, rig, work) if grid else disp

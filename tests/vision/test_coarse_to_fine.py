@@ -157,6 +157,39 @@ def test_c2f_reuses_its_arrays_but_returns_fresh_depth_maps(rectified_scene):
     np.testing.assert_array_equal(again.rho, kept)
 
 
+def test_depth_maps_say_how_many_pixels_one_match_spans(rectified_scene):
+    """pixels_per_match is the matcher's window area on the map's own grid: c2f's 9 × 9
+    full-resolution pixels (5 × 5 census over a 5 × 5 box), the coarse SGBM's 5 × 5 block
+    on the half-size grid; a quarter of that on the half-size grid, four times it
+    interpolated to the full image."""
+    from impep.vision import cyclopean_depth
+    renderer, pair, _ = rectified_scene
+    c2f = _c2f_rig(renderer)
+    coarse = c2f.with_settings(matcher="coarse")
+    a, b = pair.left.image, pair.right.image
+    assert cyclopean_depth(a, b, c2f).pixels_per_match == 81.0
+    assert cyclopean_depth(a, b, c2f, full_resolution=False).pixels_per_match == 20.25
+    assert cyclopean_depth(a, b, coarse, full_resolution=False).pixels_per_match == 25.0
+    assert cyclopean_depth(a, b, coarse).pixels_per_match == 100.0
+
+
+def test_c2f_on_the_matcher_grid_in_one_pass_equals_the_halved_full_map(rectified_scene):
+    """The grid map (smoothing, predicted error and 2 × 2 means in one pass) is the
+    full-resolution map halved over its valid pixels, and so is its clear lines of sight."""
+    from impep.vision import stereo as S
+    renderer, pair, _ = rectified_scene
+    rig = _c2f_rig(renderer)
+    a, b = pair.left.image, pair.right.image
+    fused = S.coarse_to_fine_disparity(a, b, rig, grid=True)
+    halved = S._to_matcher_grid(S.coarse_to_fine_disparity(a, b, rig), rig)
+    assert fused.scale == halved.scale == 0.5
+    for k in ("disparity", "confidence", "sigma_px"):
+        np.testing.assert_array_equal(getattr(fused, k), getattr(halved, k), err_msg=k)
+    assert (fused.beyond is None) == (halved.beyond is None)
+    if fused.beyond is not None:
+        np.testing.assert_array_equal(fused.beyond, halved.beyond)
+
+
 def test_band_kernels_match_a_direct_evaluation():
     """The plane-per-offset costs and their exact window sums against a direct numpy
     evaluation of the census band (guess spread from a half-size map)."""
