@@ -289,7 +289,10 @@ def write_measured_sofa(journal: Journal, plan: SweepPlan, rig, devices: "FakeRi
 #: ITD differs from broadband noise's by tens of µs (a diffracting head's ITD depends on
 #: frequency; impep.audition's benchmark measures up to 57 µs on speech-like sound), and its
 #: ILDs by about a dB; a σ below that would make the sensor model veto the true direction.
-MIN_STD = (25e-6, 1.0)
+#: In a room the ILD's floor is wider: a source between the plan's distances (where the check
+#: and the map interpolate) meets each channel's comb of early reflections at another phase,
+#: which the cells' repetitions at their own distance never see (benchmarks/diag_localisation.py).
+MIN_STD = (25e-6, 2.5)
 
 
 def build_table(journal: Journal, plan: SweepPlan, samplerate: float, rig,

@@ -22,10 +22,14 @@ from .binaural_table import BinauralTable
 
 def between_distances(table: BinauralTable, steps: int = 8):
     """The table's S = 1 statistics on a finer ladder of distances: ``steps`` geometric steps
-    from each calibration distance to the next, μ and σ linear in log-distance (in a room the
-    cues change with distance, the direct-to-reverberant ratio with it, so a source between
-    the calibrated distances matches neither). Returns (distances (D',), τ μ, τ σ (D', A, E),
-    ILD μ, σ (D', A, E, M), cell azimuths, elevations (D', A, E))."""
+    from each calibration distance to the next. Returns (distances (D',), τ μ, τ σ (D', A, E),
+    ILD μ, σ (D', A, E, M), cell azimuths, elevations (D', A, E)).
+
+    The cues' μ and σ are linear in log-distance: in a room the cues change with distance as
+    the direct-to-reverberant ratio does, so a source between the calibrated distances matches
+    neither. The cells' true directions are linear in 1/ρ: a cell's direction departs from
+    the plan's by the parallax of the head's offset from the pan-tilt axes, the angle that
+    offset subtends at the source, to first order offset · sin(angle) / ρ."""
     d = table.distances
     if len(d) == 1 or steps <= 1:
         return (d, table.tau_mean[1], table.tau_std[1], table.ild_mean[1], table.ild_std[1],
@@ -34,18 +38,21 @@ def between_distances(table: BinauralTable, steps: int = 8):
                           ]).ravel()
     pos = np.append(pos, len(d) - 1)
     i0 = np.minimum(np.floor(pos).astype(np.int64), len(d) - 2)
-    w = pos - i0
+    w = pos - i0                                        # in log-distance
 
-    def lerp(a):
+    def lerp(a, w):
         sh = (-1,) + (1,) * (a.ndim - 1)
         return a[i0] * (1 - w.reshape(sh)) + a[i0 + 1] * w.reshape(sh)
 
-    dist = np.exp(lerp(np.log(d)))
+    dist = np.exp(lerp(np.log(d), w))
+    # the same distances' weights in 1/ρ, for the directions
+    wi = (1.0 / d[i0] - 1.0 / dist) / (1.0 / d[i0] - 1.0 / d[i0 + 1])
     az = table.cell_azimuth
-    az_i = az[i0] + np.remainder(az[i0 + 1] - az[i0] + math.pi, 2 * math.pi) * 0.0 + (
-        np.remainder(az[i0 + 1] - az[i0] + math.pi, 2 * math.pi) - math.pi) * w[:, None, None]
-    return (dist, lerp(table.tau_mean[1]), lerp(table.tau_std[1]), lerp(table.ild_mean[1]),
-            lerp(table.ild_std[1]), az_i, lerp(table.cell_elevation))
+    step = np.remainder(az[i0 + 1] - az[i0] + math.pi, 2 * math.pi) - math.pi
+    az_i = az[i0] + step * wi[:, None, None]
+    return (dist, lerp(table.tau_mean[1], w), lerp(table.tau_std[1], w),
+            lerp(table.ild_mean[1], w), lerp(table.ild_std[1], w), az_i,
+            lerp(table.cell_elevation, wi))
 
 
 def log_posterior(table: BinauralTable, tau: float, ild: np.ndarray,
