@@ -64,19 +64,24 @@ def geometry(r: BinauralRenderer) -> tuple[float, np.ndarray]:
 def model_itd(r: BinauralRenderer, unit: BinauralUnit) -> float:
     """argmax of the model's band-limited PHAT correlation (s, left minus right)."""
     d, th = geometry(r)
-    f = np.fft.rfftfreq(4096, 1 / FS)
-    band = (f >= unit._band_lo.min()) & (f <= unit._band_hi.max())
-    f = f[band]
-    phi = np.angle(sphere_response(f, d, th[0], r.head.radius) /
-                   sphere_response(f, d, th[1], r.head.radius))
+    f_all = np.fft.rfftfreq(4096, 1 / FS)
 
-    def R(taus: np.ndarray) -> np.ndarray:   # the binaural unit's R(τ), unit weights
-        return np.cos(phi[None, :] + 2 * np.pi * f[None, :] * taus[:, None]).sum(axis=1)
+    def peak(lo: float, hi: float) -> float:
+        f = f_all[(f_all >= lo) & (f_all <= hi)]
+        phi = np.angle(sphere_response(f, d, th[0], r.head.radius) /
+                       sphere_response(f, d, th[1], r.head.radius))
 
-    taus = np.arange(-unit.settings.max_itd, unit.settings.max_itd, 1e-6)
-    t0 = taus[int(np.argmax(R(taus)))]
-    fine = np.linspace(t0 - 1e-6, t0 + 1e-6, 201)
-    return float(fine[int(np.argmax(R(fine)))])
+        def R(taus: np.ndarray) -> np.ndarray:   # the binaural unit's R(τ), unit weights
+            return np.cos(phi[None, :] + 2 * np.pi * f[None, :] * taus[:, None]).sum(axis=1)
+
+        taus = np.arange(-unit.settings.max_itd, unit.settings.max_itd, 1e-6)
+        t0 = taus[int(np.argmax(R(taus)))]
+        fine = np.linspace(t0 - 1e-6, t0 + 1e-6, 201)
+        return float(fine[int(np.argmax(R(fine)))])
+
+    # on the cochlea's band, and again on the unit's wide band where the unit measures so
+    tau = peak(*unit.itd_band(np.inf))
+    return peak(*unit.itd_band(tau))
 
 
 def plain_cc_tau(x: np.ndarray, max_lag: int) -> float:
@@ -302,6 +307,9 @@ def free_field_pair(rt60: float, az_deg: float, dist: float, signal: np.ndarray,
         rir = _RIRS[key]
         return np.stack([sps.fftconvolve(signal, h)[:len(signal)] for h in rir], axis=1)
     origin = np.asarray(ROOM_HEAD)
+    # its ray tracer draws rays and the tail's arrivals at random: seeded per geometry, so
+    # every run (and every estimator) hears the same room
+    pra.random.seed(int(rt60 * 1000) * 100_003 + (int(round(az_deg)) + 180) * 1009 + int(dist * 100))
     # pyroomacoustics' room coordinates: ours from the room's corner
     if rt60 == 0:
         room = pra.AnechoicRoom(fs=FS)
@@ -309,26 +317,57 @@ def free_field_pair(rt60: float, az_deg: float, dist: float, signal: np.ndarray,
         room.add_microphone_array((mics_w + origin).T)
     else:
         e_abs, _ = pra.inverse_sabine(rt60, ROOM_SIZE)
-        room = pra.ShoeBox(ROOM_SIZE, fs=FS, materials=pra.Material(e_abs), max_order=3,
-                           ray_tracing=True, air_absorption=False)
-        room.set_ray_tracing(n_rays=4000, receiver_radius=0.5, energy_thres=1e-7)
-        room.add_source(src_w + origin, signal=signal)
-        room.add_microphone_array((mics_w + origin).T)
+
+        def shoebox(ray_tracing: bool):
+            room = pra.ShoeBox(ROOM_SIZE, fs=FS, materials=pra.Material(e_abs), max_order=3,
+                               ray_tracing=ray_tracing, air_absorption=False)
+            if ray_tracing:
+                room.set_ray_tracing(n_rays=4000, receiver_radius=0.5, energy_thres=1e-7)
+            room.add_source(src_w + origin, signal=signal)
+            room.add_microphone_array((mics_w + origin).T)
+            return room
+        room = shoebox(True)
     room.compute_rir()
     rir = [np.asarray(room.rir[m][0], float) for m in range(2)]
     n = max(len(h) for h in rir)
-    _RIRS[key] = [np.pad(h, (0, n - len(h))) for h in rir]
+    rir = [np.pad(h, (0, n - len(h))) for h in rir]
+    if rt60 > 0:
+        rir = diffuse_tail(rir, shoebox(False), np.linalg.norm(mics_w[0] - mics_w[1]))
+    _RIRS[key] = rir
     return free_field_pair(rt60, az_deg, dist, signal, mics_w, src_w)
 
 
-def room_table(quick: bool, az_step: float = 10.0, n_buf: int = 12) -> None:
+def diffuse_tail(rir: list[np.ndarray], ism_room, spacing: float) -> list[np.ndarray]:
+    """The pair's responses with the ray-traced tail given a diffuse field's coherence
+    between the microphones, sin(kd)/(kd) (Cook et al., JASA 27(6), 1955): pyroomacoustics
+    draws each microphone's tail on its own, incoherent at every frequency, where a diffuse
+    field 15 cm apart is coherent below ~500 Hz. The image sources (``ism_room``, the same
+    room without the ray tracer) are kept; the second tail becomes Γ · the first's +
+    √(1 − Γ²) · its own, a zero-phase mix per frequency."""
+    ism_room.compute_rir()
+    n = len(rir[0])
+    ism = [np.pad(np.asarray(ism_room.rir[m][0], float), (0, n))[:n] for m in range(2)]
+    t1, t2 = rir[0] - ism[0], rir[1] - ism[1]
+    nf = sfft_next(2 * n)
+    f = np.fft.rfftfreq(nf, 1.0 / FS)
+    g = np.sinc(2.0 * f * spacing / SPEED_OF_SOUND)
+    T1, T2 = np.fft.rfft(t1, nf), np.fft.rfft(t2, nf)
+    mix = np.fft.irfft(g * T1 + np.sqrt(1.0 - g * g) * T2, nf)[:n]
+    return [rir[0], ism[1] + mix]
+
+
+def room_table(quick: bool, az_step: float = 10.0, n_buf: int = 12,
+               itd_f_high: float | None = None, rts: list[float] | None = None,
+               dists: list[float] | None = None) -> None:
     """The issue's table: worst azimuth's median ITD error per condition, every estimator on
-    the same buffers."""
-    unit = BinauralUnit(FS)
+    the same buffers. ``itd_f_high``: impep's ITD band top (Hz; None: the default, 0: the
+    cochlea's); ``rts``, ``dists``: the conditions (None: the quick or full set)."""
+    ff = {} if itd_f_high is None else {"itd_f_high": itd_f_high}
+    unit = BinauralUnit(FS, settings=CueSettings(**ff))
     azs = ([0.0, 40.0, -80.0, 80.0] if quick else
            [float(a) for a in np.arange(-80.0, 80.01, az_step)])
-    rts = [0.0, 0.6, 1.0] if quick else [0.0, 0.3, 0.6, 1.0]
-    dists = [2.0] if quick else [1.0, 2.0]
+    rts = rts or ([0.0, 0.6, 1.0] if quick else [0.0, 0.3, 0.6, 1.0])
+    dists = dists or ([2.0] if quick else [1.0, 2.0])
     snrs = [20.0, 5.0]
     signals = ["noise", "speech"]
     probe = BinauralRenderer(world_at(0.0, 1.0), FS, noise_spl=None)
@@ -348,8 +387,8 @@ def room_table(quick: bool, az_step: float = 10.0, n_buf: int = 12) -> None:
     for setup in ("sphere head", "free-field pair"):
         # impep is told the array, as SRP-PHAT and MUSIC are: the diffuse field it takes out
         # is the sphere's or the free-field pair's
-        cue = (CueSettings() if setup == "sphere head" else
-               CueSettings(mic_spacing=spacing, head_radius=0.0))
+        cue = (CueSettings(**ff) if setup == "sphere head" else
+               CueSettings(mic_spacing=spacing, head_radius=0.0, **ff))
         for sig in signals:
             for rt in rts:
                 for d in dists:
@@ -562,8 +601,16 @@ def main() -> None:
                     help="the room table's azimuth step (deg; default 10)")
     ap.add_argument("--buffers", type=int, default=12,
                     help="50 ms buffers per condition of the room table (default 12)")
+    ap.add_argument("--itd-f-high", type=float, default=None,
+                    help="impep's ITD band top (Hz; default the cue settings', 0: the "
+                         "cochlea's top, as before the band was widened)")
+    ap.add_argument("--rt60", type=float, nargs="+", default=None,
+                    help="the room table's RT60s (s; default 0 0.3 0.6 1, quick 0 0.6 1)")
+    ap.add_argument("--distances", type=float, nargs="+", default=None,
+                    help="the room table's distances (m; default 1 2, quick 2)")
     args = ap.parse_args()
-    room_table(args.quick, args.az_step, args.buffers)
+    room_table(args.quick, args.az_step, args.buffers, args.itd_f_high, args.rt60,
+               args.distances)
     if args.room_only:
         return
     accuracy(n_buf=6 if args.quick else 21)

@@ -38,7 +38,11 @@ Definitions (per buffer; the buffer is cut into J = 5 *cue instants* of 10 ms):
      part subtracted) is phase-normalised and weighted by its dominance, 1 for a pure wave
      front, 0 for diffuse reverberation or independent noise;
   4. τ is the peak of that generalised cross-correlation within ±``max_itd``, refined below
-     one sample by Newton steps on R(τ) = Σ_f |P(f)| cos(∠P(f) + 2π f τ).
+     one sample by Newton steps on R(τ) = Σ_f |P(f)| cos(∠P(f) + 2π f τ), over the band from
+     the cochlea's band, or, for a τ within ``itd_wide_below`` (200 µs) of 0, up to
+     ``itd_f_high`` (16 kHz): a narrower peak, so that the floor's and the ceiling's
+     reflections, a sample or two from the direct sound's ITD near the median plane, do not
+     merge with it.
 
   A unit in an instant whose channels fail Faller & Merimaa's coherence test counts a tenth.
 - ``ild`` ΔL(f_k) (dB) = 10 log10(E_left,k / E_right,k), the energy ratio of channel k over
@@ -153,6 +157,16 @@ class CueSettings:
         :func:`diffuse_coherence`); head_radius 0: two microphones in the free field. The
         defaults are the IMPEP head's: HeadGeometry's 0.15 m, on the sphere through both
         microphones centred 2 cm below and 3 cm behind their midpoint.
+    itd_f_high, itd_wide_below : a τ within ±``itd_wide_below`` (s) of 0 on the cochlea's
+        band is measured again on the band up to ``itd_f_high`` (Hz; at most 0.95 × Nyquist;
+        0: the cochlea's band only). The wider the band, the narrower the correlation peak:
+        near the median plane the floor's and the ceiling's reflections arrive from the
+        source's azimuth with the smaller ITD of their elevation (the cone of confusion), a
+        sample or two from the direct sound's, too close for the peak of the cochlea's 9 kHz
+        band to tell them apart. A lateral source keeps the cochlea's band: its far ear, in
+        the head's shadow, hears mostly the room at high frequencies (without a head,
+        ``head_radius`` 0, there is no shadow: every τ is measured on the wide band, up to
+        0.95 × Nyquist).
     """
 
     max_itd: float = DEFAULT_MAX_ITD
@@ -170,6 +184,8 @@ class CueSettings:
     ild_frame: float = 0.02
     mic_spacing: float = 0.15
     head_radius: float = 0.0832
+    itd_f_high: float = 16000.0
+    itd_wide_below: float = 200e-6
 
 
 def diffuse_coherence(f: np.ndarray, mic_spacing: float, head_radius: float,
@@ -260,12 +276,18 @@ class BinauralUnit:
         if not (0.0 <= s.onset_floor <= 1.0 and s.ild_frame > 0):
             raise ValueError(f"onset_floor must be in [0, 1] and ild_frame > 0 s, got "
                              f"{s.onset_floor!r}, {s.ild_frame!r}")
+        if not (s.itd_f_high >= 0 and math.isfinite(s.itd_f_high) and
+                s.itd_wide_below >= 0 and math.isfinite(s.itd_wide_below)):
+            raise ValueError(f"itd_f_high (Hz) and itd_wide_below (s) must be >= 0 (0: the "
+                             f"cochlea's band only), got {s.itd_f_high!r}, "
+                             f"{s.itd_wide_below!r}")
         if not (s.mic_spacing > 0 and s.head_radius >= 0 and
                 (s.head_radius == 0 or s.mic_spacing <= 2 * s.head_radius)):
             raise ValueError(f"mic_spacing {s.mic_spacing!r} m must be > 0 and at most the "
                              f"head's diameter (head_radius {s.head_radius!r} m, 0: none)")
         self._itd = _itd_plan(self.samplerate, tuple(cf.tolist()), self.max_lag,
-                              float(s.frame), float(s.mic_spacing), float(s.head_radius))
+                              float(s.frame), float(s.mic_spacing), float(s.head_radius),
+                              float(s.itd_f_high))
         self._ild = _itd_plan(self.samplerate, tuple(cf.tolist()), self.max_lag,
                               float(s.ild_frame), float(s.mic_spacing), float(s.head_radius))
         # the stream's state: the last frame's smoothed energy (the onset reference) and the
@@ -277,6 +299,20 @@ class BinauralUnit:
     @property
     def centre_freqs(self) -> np.ndarray:
         return self.cochlea.centre_freqs
+
+    def _wide(self, tau: float) -> bool:
+        """Whether an ITD ``tau`` (s) on the cochlea's band is measured again on the wide
+        band: near the median plane, or always for two microphones without a head (no
+        shadow)."""
+        s = self.settings
+        return bool(abs(tau) < s.itd_wide_below or s.head_radius == 0)
+
+    def itd_band(self, tau: float) -> tuple[float, float]:
+        """(lowest, highest) frequency (Hz) of the bins an ITD near ``tau`` (s, as measured
+        on the cochlea's band) is measured on."""
+        it = self._itd
+        f = it.f[it.wide if self._wide(tau) else it.band]
+        return float(f.min()), float(f.max())
 
     def reset(self) -> None:
         """Forget the stream: the cochlea's state, the onset reference and the integrated
@@ -392,6 +428,13 @@ class BinauralUnit:
         it = self._itd
         Gd, w_dom, _, _ = self._direct(acc, it.g, it.band)
         tau, peak = self._tau_of(Gd, w_dom)
+        if self._wide(tau) and it.wide.sum() > it.band.sum():
+            # near the median plane: again on the wide band, whose narrower peak parts the
+            # direct sound from the floor's and ceiling's reflections (the settings say why)
+            Gw, w_w, _, _ = self._direct(acc, it.g, it.wide)
+            tau_w, _ = self._tau_of(Gw, w_w)
+            if math.isfinite(tau_w):
+                tau = tau_w
         # the ILD of the wave front: a channel none of whose instants passed the coherence
         # test (in a room, most) has its energy ratio over the buffer corrected by how much
         # the diffuse field compresses it, from the same model on the frames' unweighted
@@ -586,31 +629,42 @@ class BinauralUnit:
 @dataclass(frozen=True)
 class _ItdPlan:
     """The ITD's frames: ``sub`` samples each, transformed at ``nfft`` (≥ 2 sub: linear
-    correlation), bin frequencies ``f`` (F,), the cochlea's band ``band`` (F,) bool, and the
-    energy smoothing across frequency (bins lo … hi − 1 around each bin, 1 / their count)."""
+    correlation), bin frequencies ``f`` (F,), the cochlea's band ``band`` (F,) bool, the wide
+    band ``wide`` (F,) bool (up to the settings' ``itd_f_high``), and the energy smoothing
+    across frequency (bins lo … hi − 1 around each bin, 1 / their count)."""
 
     sub: int
     nfft: int
     f: np.ndarray
     band: np.ndarray
+    wide: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
     inv_w: np.ndarray
-    member: np.ndarray      # (M, F) bins inside each channel's band (cf ± ERB)
+    member: np.ndarray      # (M, F) bins inside each channel's band (cf ± ERB; the top
+    #                         channel's up to the ITD's top: its coherence test stands for them)
     g: np.ndarray           # (F,) the diffuse field's coherence at the microphones
     power: np.ndarray       # (M, F) the channels' power responses |H_k(f)|²
 
 
 @lru_cache(maxsize=8)
 def _itd_plan(samplerate: float, centre_freqs: tuple[float, ...], L: int,
-              frame: float, mic_spacing: float, head_radius: float) -> _ItdPlan:
+              frame: float, mic_spacing: float, head_radius: float,
+              f_top: float = 0.0) -> _ItdPlan:
+    """The frames' plan; the wide band reaches up to ``f_top`` (Hz, at most 0.95 × Nyquist)
+    where that is above the cochlea's top."""
     sub = max(int(round(frame * samplerate)), 2 * L + 2)
     nfft = _next_fast_len(2 * sub)
     f = np.fft.rfftfreq(nfft, 1.0 / samplerate)
     cf = np.asarray(centre_freqs)
     bw = erb(cf)
-    member = (f[None, :] >= (cf - bw)[:, None]) & (f[None, :] <= (cf + bw)[:, None])
     f_lo, f_hi = float((cf - bw).min()), float((cf + bw).max())
+    # without a head nothing shadows the high frequencies: the wide band reaches the top
+    f_top = 0.95 * samplerate / 2 if head_radius <= 0 < f_top else f_top
+    f_wide = max(f_hi, min(f_top, 0.95 * samplerate / 2))
+    hi_edge = cf + bw
+    hi_edge[-1] = f_wide
+    member = (f[None, :] >= (cf - bw)[:, None]) & (f[None, :] <= hi_edge[:, None])
     # onsets are judged on the energy of a band about a third of an octave wide, at least
     # 400 Hz (a single bin's energy fluctuates too much to say whether it rose)
     half = np.maximum(np.round(np.maximum(0.12 * f, 200.0) / (f[1] - f[0])), 1).astype(np.int64)
@@ -621,9 +675,10 @@ def _itd_plan(samplerate: float, centre_freqs: tuple[float, ...], L: int,
     g = np.clip(diffuse_coherence(f, mic_spacing, head_radius), -0.995, 0.995)
     power = np.abs(np.stack([sos_response(gammatone_sos(c, samplerate), f, samplerate)
                              for c in cf])) ** 2
-    plan = _ItdPlan(sub, nfft, f, (f >= f_lo) & (f <= f_hi), lo, hi, 1.0 / (hi - lo), member,
-                    g, power)
-    for a in (plan.f, plan.band, plan.lo, plan.hi, plan.inv_w, plan.member, plan.g, plan.power):
+    plan = _ItdPlan(sub, nfft, f, (f >= f_lo) & (f <= f_hi), (f >= f_lo) & (f <= f_wide), lo,
+                    hi, 1.0 / (hi - lo), member, g, power)
+    for a in (plan.f, plan.band, plan.wide, plan.lo, plan.hi, plan.inv_w, plan.member, plan.g,
+              plan.power):
         a.flags.writeable = False
     return plan
 

@@ -260,6 +260,31 @@ def test_the_itd_holds_in_a_reverberant_room(az, rt60, signal, seed, snr, tol):
     assert abs(np.nanmedian(taus) - truth) < tol
 
 
+@pytest.mark.parametrize("az, rt60", [(10.0, 0.6), (-10.0, 1.0)])
+def test_the_itd_near_the_median_plane_holds_in_a_room(az, rt60):
+    # near the median plane the floor's and ceiling's reflections arrive with the source's
+    # azimuth and a smaller ITD, a sample or two from the direct sound's: on the cochlea's
+    # band their peaks merge and τ is pulled 15-20 µs towards 0; on the wide band (to
+    # 16 kHz) it is not. 8 µs: the goal's 20 µs would not tell the two apart
+    taus, truth = _room_stream(az, rt60, "noise", 3)
+    assert np.isfinite(taus).mean() > 0.5
+    assert abs(np.nanmedian(taus) - truth) < 8e-6
+
+
+def test_the_wide_itd_band_is_for_the_median_plane_or_a_headless_pair():
+    from impep.audition import BinauralUnit, CueSettings
+
+    head = BinauralUnit(FS)
+    assert head.itd_band(50e-6)[1] == pytest.approx(16000.0, abs=50.0)
+    assert head.itd_band(300e-6)[1] < 10000.0          # lateral: the head shadows the far ear
+    pair = BinauralUnit(FS, settings=CueSettings(head_radius=0.0))
+    assert pair.itd_band(300e-6)[1] > 0.9 * FS / 2
+    off = BinauralUnit(FS, settings=CueSettings(itd_f_high=0.0))
+    assert off.itd_band(0.0) == off.itd_band(300e-6)
+    with pytest.raises(ValueError, match="itd_f_high"):
+        BinauralUnit(FS, settings=CueSettings(itd_wide_below=-1.0))
+
+
 def test_a_moving_head_does_not_bias_the_itd():
     # the head pans 0 → 30° at 20°/s in the free field, the source 2 m ahead: told the head
     # moves, the stream integrates no buffer with those before it and follows τ as a fresh
