@@ -4,10 +4,11 @@
 cues of test sources off the plan (the check's own draw, extended to ``--per-distance``
 sources at each of 1 and 2 m) and reference cues at plan cells at 1 and 2 m (the horizontal
 plane's two elevations, every ``--ref-step``-th azimuth, ``--ref-reps`` repetitions) into an
-.npz. ``analyse`` reads it with the table and prints, per distance: the azimuth MAE of the
-estimator's variants (ITD only / ITD + ILD, distance interpolation in log ρ or 1/ρ), the error
-per true azimuth band, and the table's τ and ILD at its two distances against those measured
-at 1 and 2 m and against the two interpolations.
+.npz. ``analyse`` reads it with a table and prints, per distance: the check's azimuth MAE
+(ITD only and ITD + ILD), the error per true azimuth band, each ILD channel's departure from
+the table interpolated to 1 and 2 m against the repetitions' spread and the table's σ, and
+the table's τ, ILD and cell directions at its two distances against those measured at 1 and
+2 m and against interpolations in log ρ and in 1/ρ.
 
 Run::
 
