@@ -220,6 +220,16 @@ class BinauralCalibrationConfig:
                                 "impulse response (impep-calibrate binaural --sofa)")
     room: str = _f("", doc="the room the sweep is measured in, as the SOFA file describes "
                            "it (empty: free field; the fake: its scenario's [room])")
+    hrir_window: float = _f(math.nan, key="hrir_window_s",
+                            check=(lambda v: math.isnan(v) or v >= 0,
+                                   "a time >= 0 s after the direct sound (0: the whole "
+                                   "response; nan: decided from the room)"),
+                            doc="--sofa: keep each response up to this long after its direct "
+                                "sound's onset, fading out over the last 0.5 ms, so a sweep "
+                                "measured in a room gives the head's free-field response; 0: "
+                                "the whole response; nan (the default): up to the room's "
+                                "first reflection where the room is known (the fake's "
+                                "scenario), else the whole response")
 
 
 @dataclass(frozen=True)
@@ -308,7 +318,9 @@ def _section(cls: type, table: Any, origin: str, where: str) -> Any:
         elif isinstance(default, int):
             ok = isinstance(v, int) and not isinstance(v, bool)
         elif isinstance(default, float):
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            # nan only where it is the default: "not set", e.g. decided from the room
+            ok = (isinstance(v, (int, float)) and not isinstance(v, bool)
+                  and (math.isfinite(v) or (math.isnan(default) and math.isnan(v))))
         elif isinstance(default, str):
             ok = isinstance(v, str)
         elif isinstance(default, list):

@@ -172,6 +172,21 @@ class Room:
         return bool(np.all(q > margin) and np.all(q < self.size - margin))
 
     # ------------------------------------------------------------------ image sources
+    def first_reflection(self, p_w: np.ndarray) -> float:
+        """How much farther (m) the earliest reflection of a source at ``p_w`` ({W}, inside
+        the room) travels to the {W} origin than the direct sound: the shortest path over
+        one wall (a first-order image, Allen & Berkley 1979)."""
+        p = np.asarray(p_w, float)
+        d = float(np.linalg.norm(p))
+        q = p + self.origin
+        extra = []
+        for a in range(3):
+            for wall in (0.0, float(self.size[a])):
+                img = q.copy()
+                img[a] = 2.0 * wall - q[a]
+                extra.append(float(np.linalg.norm(img - self.origin)) - d)
+        return min(extra)
+
     def images(self, p_w: np.ndarray, max_path: float
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The image sources of a source at ``p_w`` ({W}, inside the room) whose distance

@@ -24,7 +24,7 @@ import functools
 import math
 import sys
 import threading
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, TextIO
 
@@ -246,9 +246,10 @@ def run_binaural(rig, *, fake: bool, out: Path, resume: bool = False,
     return outcome
 
 
-def room_description(rig, devices: "FakeRig | None") -> str:
+def room_description(rig, devices: "FakeRig | None", windowed: bool = False) -> str:
     """The room the sweep was measured in, for the SOFA file: the rig file's
-    ``binaural_calibration.room``, else the fake's scenario's ``[room]``, else free field."""
+    ``binaural_calibration.room``, else the fake's scenario's ``[room]``, else free field;
+    ``windowed``: the responses were cut to their direct part."""
     text = rig.binaural_calibration.room
     if text:
         return text
@@ -258,7 +259,8 @@ def room_description(rig, devices: "FakeRig | None") -> str:
     return (f"simulated room (scenario {devices.scenario.name}): "
             f"{' x '.join(f'{v:g}' for v in room.size)} m, RT60 {room.rt60:g} s, the "
             f"pan-tilt axes at {', '.join(f'{v:g}' for v in room.origin)} m from its corner; "
-            f"the responses hold the reflections within their length")
+            + ("each response cut to its direct part, before the room's first reflection"
+               if windowed else "the responses hold the reflections within their length"))
 
 
 def write_measured_sofa(journal: Journal, plan: SweepPlan, rig, devices: "FakeRig | None",
@@ -266,22 +268,54 @@ def write_measured_sofa(journal: Journal, plan: SweepPlan, rig, devices: "FakeRi
     """The journal's responses (:func:`.hrir.hrir_set`) as a SOFA file at ``path``: on the
     fake, divided by its loudspeaker's level (pressure at 1 m per full-scale output), so
     they are the head's own; on a real rig the chain's (full scale in per full scale out)."""
-    from .hrir import hrir_set
+    from .hrir import direct_part, hrir_set
     from .sofa import write_sofa
 
     gain = 1.0
     if devices is not None:
         gain = devices.audio.renderer.amplitude(devices.audio.speaker_spl)
     source_pt = {d: np.array([0.0, 0.0, dist]) for d, dist in enumerate(plan.distances)}
+    geometry = rig.head_geometry()
     try:
-        hrirs = hrir_set(journal, plan, rig.head_geometry(), source_pt, gain=gain)
+        hrirs = hrir_set(journal, plan, geometry, source_pt, gain=gain)
     except ValueError as exc:           # a journal resumed from a sweep that dropped them
         raise CalibrationUsageError(str(exc)) from None
+    keep = direct_windows(rig, devices, geometry, source_pt)
+    if keep is not None:
+        hrirs = replace(hrirs, irs=direct_part(hrirs.irs, hrirs.samplerate,
+                                               keep[hrirs.cells[:, 0]]))
     units = ("pressure per the loudspeaker's pressure at 1 m" if devices is not None
              else "full scale in per full scale out")
-    return write_sofa(path, hrirs, room=room_description(rig, devices),
+    cut = ("the whole response" if keep is None else
+           "each response's direct part: " + ", ".join(
+               f"{keep[d] * 1e3:.2f} ms after the direct sound at {dist:g} m"
+               for d, dist in enumerate(plan.distances)) + " (then faded out and zero)")
+    return write_sofa(path, hrirs, room=room_description(rig, devices, windowed=keep is not None),
                       comment=f"plan: {plan.describe()}; responses from the stimulus's start "
-                              f"(flight time included), {units}")
+                              f"(flight time included), {units}; {cut}")
+
+
+def direct_windows(rig, devices: "FakeRig | None", geometry,
+                   source_pt: dict[int, np.ndarray]) -> np.ndarray | None:
+    """How long after the direct sound (s) each distance's responses are kept (see
+    :func:`.hrir.direct_part`), or None for the whole responses: the rig file's
+    ``binaural_calibration.hrir_window_s``; without it, on the fake in a room, up to the
+    earliest reflection of the loudspeaker at that distance, less what the microphones'
+    offset from the pan-tilt axes can shorten that path by (at most twice the offset)."""
+    from .hrir import SPEED_OF_SOUND
+
+    w = float(rig.binaural_calibration.hrir_window)
+    n = len(source_pt)
+    if not math.isnan(w):
+        return None if w == 0.0 else np.full(n, w)
+    room = devices.room if devices is not None else None
+    if room is None:
+        return None
+    e_in_pt = geometry.pt_from_e(0.0, 0.0)
+    offset = max(float(np.linalg.norm(e_in_pt.apply(np.asarray(m, float))))
+                 for m in (geometry.mic_left, geometry.mic_right))
+    extra = np.array([room.first_reflection(source_pt[d]) for d in range(n)])
+    return np.maximum(extra - 2.0 * offset, 0.0) / SPEED_OF_SOUND
 
 
 #: floors of the fitted deviations (s, dB): what the cue extraction can promise across stimuli.

@@ -226,6 +226,47 @@ def _any_measurement(plan: SweepPlan, d: int):
     return next(iter(plan.measurements(d)))
 
 
+#: the fade at the end of a response's direct part (s): a half-Hann ramp, short against the
+#: direct part and long enough not to ring (its spectrum's main lobe is ~2 kHz wide)
+FADE_S = 0.0005
+#: a response's direct sound starts at its first sample this close to its peak (amplitude),
+#: taken over both ears: the near ear's, which arrives first
+ONSET_FRACTION = 0.1
+
+
+def direct_part(irs: np.ndarray, samplerate: float, keep_s: np.ndarray | float,
+                fade_s: float = FADE_S) -> np.ndarray:
+    """Responses (M, 2, N) cut to their direct part: each kept unchanged up to ``keep_s``
+    (s, per response (M,) or one for all) after its direct sound's onset less ``fade_s``,
+    faded out over ``fade_s`` (a half-Hann ramp) and zero after, the same window on both
+    ears so their ratio (the ILD) and delay (the ITD) are the head's. This is how an HRIR set
+    is measured in an ordinary room: the room's reflections arrive after the head's response
+    and the window leaves them out (Algazi, Duda, Thompson & Avendano, "The CIPIC HRTF
+    database", IEEE WASPAA 2001). What the window costs is resolution below about
+    1 / ``keep_s`` Hz, where a head's ILD is small anyway. ``keep_s`` 0 keeps the whole
+    response."""
+    h = np.array(irs, float, copy=True)
+    M, _, N = h.shape
+    keep = np.broadcast_to(np.asarray(keep_s, float), (M,))
+    nf = max(1, int(round(fade_s * samplerate)))
+    ramp = 0.5 + 0.5 * np.cos(np.pi * np.arange(1, nf + 1) / nf)        # 1 → 0
+    for m in range(M):
+        if not keep[m] > 0:
+            continue
+        a = np.abs(h[m]).max(axis=0)
+        peak = float(a.max())
+        if peak == 0.0:
+            continue
+        onset = int(np.argmax(a >= ONSET_FRACTION * peak))
+        end = min(N, onset + max(nf, int(round(keep[m] * samplerate))))
+        w = np.zeros(N)
+        w[:end] = 1.0
+        lo = end - nf
+        w[lo:end] = ramp[:end - lo]
+        h[m] *= w
+    return h
+
+
 def hrir_cues(irs: np.ndarray, samplerate: float, seconds: float = 0.5, seed: int = 0,
               level: float = 0.1):
     """ITD (M,) s and ILDs (M, channels) dB of responses (M, 2, N), from the cue extractor

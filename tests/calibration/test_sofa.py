@@ -222,3 +222,61 @@ def test_the_renderer_refuses_a_head_at_another_sample_rate():
         BinauralRenderer(world, 44100.0)
     with pytest.raises(ScenarioError, match="audio.samplerate"):
         World(replace(load_scenario("empty"), head=head), samplerate=44100.0)
+
+
+#: the room's far distance: the loudspeaker 3.2 m away, its floor reflection 0.8 m longer
+ROOM_RIG = """
+[devices]
+scenario = "{scenario}"
+[binaural_calibration]
+distances_m = [3.2]
+azimuth_step_deg = 60
+azimuth_count = 2
+elevation_count = 1
+repetitions = 2
+stimulus_s = 0.25
+pause_s = 0.05
+settle_s = 0.1
+stimulus_type = "sweep"
+{extra}
+"""
+
+
+def _room_sweep(tmp_path, scenario: str, extra: str = ""):
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    rig = parse_rig(ROOM_RIG.format(scenario=scenario, extra=extra), "room.toml")
+    with open(tmp_path / f"{scenario}.log", "w") as quiet:
+        r = run_binaural(rig, fake=True, out=tmp_path / scenario, localisation_sources=0,
+                         sofa=tmp_path / f"{scenario}.sofa", stream=quiet)
+    assert r.complete
+    s = sofar.read_sofa(str(tmp_path / f"{scenario}.sofa"), verbose=False)
+    return s, hrir_cues(s.Data_IR, float(s.Data_SamplingRate))
+
+
+def test_a_sweep_in_a_room_stores_the_heads_free_field_responses(tmp_path):
+    room, (t_room, i_room) = _room_sweep(tmp_path / "a", "lab")
+    free, (t_free, i_free) = _room_sweep(tmp_path / "b", "empty")
+    room.verify()
+    assert "direct part" in room.GLOBAL_RoomDescription and "RT60 0.5" in room.GLOBAL_RoomDescription
+    assert "1.50 ms after the direct sound at 3.2 m" in room.GLOBAL_Comment
+    # zero after the window: the floor's reflection (2.3 ms after the direct sound) is out
+    onset = np.argmax(np.abs(room.Data_IR).max(axis=1) >= 0.1 * np.abs(room.Data_IR).max(
+        axis=(1, 2))[:, None], axis=1)
+    for m, n0 in enumerate(onset):
+        assert np.all(room.Data_IR[m, :, n0 + int(0.0016 * 44100):] == 0.0)
+    # a 1.5 ms window alone moves the free-field ILDs by up to 0.35 dB (it smooths the
+    # spectrum over ~700 Hz); the rest of the bound is what the room leaves inside it
+    assert np.max(np.abs(i_room - i_free)) < 1.5
+    assert np.max(np.abs(t_room - t_free)) < 2e-6
+    # the whole response instead: the reflections move the ILDs by several dB
+    whole, (_, i_whole) = _room_sweep(tmp_path / "c", "lab", "hrir_window_s = 0")
+    assert "reflections within their length" in whole.GLOBAL_RoomDescription
+    assert np.max(np.abs(i_whole - i_free)) > 2.5
+
+
+def test_the_hrir_window_must_be_a_time_after_the_direct_sound():
+    from impep.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"binaural_calibration.hrir_window_s = -0.001 is not "
+                                          r"allowed; expected a time >= 0 s"):
+        parse_rig("[binaural_calibration]\nhrir_window_s = -0.001\n", "rig.toml")
