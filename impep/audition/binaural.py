@@ -426,12 +426,12 @@ class BinauralUnit:
             acc_ild = self._acc_ild * keep + acc_ild
         self._acc, self._acc_ild = acc, acc_ild
         it = self._itd
-        Gd, w_dom, _, _ = self._direct(acc, it.g, it.band)
-        tau, peak = self._tau_of(Gd, w_dom)
+        # the wave front on the wide band (each bin on its own), then τ on the cochlea's
+        Gw, w_w, _, _ = self._direct(acc, it.g, it.wide)
+        tau, peak = self._tau_of(np.where(it.band, Gw, 0.0), np.where(it.band, w_w, 0.0))
         if self._wide(tau) and it.wide.sum() > it.band.sum():
             # near the median plane: again on the wide band, whose narrower peak parts the
             # direct sound from the floor's and ceiling's reflections (the settings say why)
-            Gw, w_w, _, _ = self._direct(acc, it.g, it.wide)
             tau_w, _ = self._tau_of(Gw, w_w)
             if math.isfinite(tau_w):
                 tau = tau_w
