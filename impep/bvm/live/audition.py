@@ -102,3 +102,41 @@ class HeadMotion:
             if self._commanded is not None and t1 >= self._commanded:
                 return True
             return any(a <= t1 and b >= t0 for a, b in self._moves)
+
+
+class RecordedHeadMotion:
+    """:class:`HeadMotion` for a replay whose audio is read ahead of the steps: the poses and
+    gaze commands of the recorded steps, told to a :class:`HeadMotion` as the steps would tell
+    it. A step at ``t_start + k·dt`` reports the recorded pose at its time, then its command
+    (if the recording sent one within half a step of it); a block of audio ending at
+    ``t_end`` is heard knowing the steps before ``t_end``, as in a run whose clock waits for
+    every block: such a run hears the block only when the clock reaches its end, after the
+    steps before it. So the cues are the same as in the recorded run, however far ahead of
+    the steps the reader runs.
+
+    ``pose_at(t)``: the recorded pose (pan, tilt) rad at clock time t; ``commands``: clock
+    times (s) of the recorded commands."""
+
+    def __init__(self, pose_at, commands: np.ndarray, t_start: float, dt: float) -> None:
+        self._pose_at = pose_at
+        self._t_start, self._dt = float(t_start), float(dt)
+        k = np.rint((np.asarray(commands, float) - self._t_start) / self._dt).astype(np.int64)
+        self._commanded = set(k.tolist())
+        self._motion = HeadMotion()
+        self._told = 0                   # steps 1 .. _told told (the loop's first slot is 1)
+
+    def known_until(self, t_end: float) -> None:
+        """The next answers are for a block ending at ``t_end``: tell the steps before it."""
+        while True:
+            k = self._told + 1
+            t = self._t_start + k * self._dt        # the loop's slot time, computed alike
+            if not t < t_end:
+                return
+            pan, tilt = self._pose_at(t)
+            self._motion.pose(t, pan, tilt)
+            if k in self._commanded:
+                self._motion.commanded(t)
+            self._told = k
+
+    def __call__(self, t0: float, t1: float) -> bool:
+        return self._motion(t0, t1)
