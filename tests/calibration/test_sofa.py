@@ -156,7 +156,8 @@ def test_the_stored_responses_give_the_cue_tables_means(round_trip):
     cells = [(0, a, e) for a in range(3) for e in range(2)]       # the file's order
     t_mean = np.array([table.tau_mean[(1,) + c] for c in cells])
     i_mean = np.array([table.ild_mean[(1,) + c] for c in cells])
-    # the extractor's accuracy (the table's deviation floors): 25 us and 1 dB
+    # within the extractor's accuracy on one stimulus (10 us, 1 dB): tighter than the
+    # table's deviation floors (25 us, 2.5 dB)
     assert np.max(np.abs(tau - t_mean)) < 10e-6
     assert np.max(np.abs(ild - i_mean)) < 1.0
     assert np.max(np.abs(tau)) > 300e-6                            # the test means something
