@@ -41,6 +41,9 @@ CENSUS_WINDOW = 5
 #: the smoothing of the fine map: window (px, odd) and the largest change it may make (px)
 SMOOTH_WINDOW = 5
 SMOOTH_TOLERANCE_PX = 1.0
+#: a pyramid level's visibility check: a match hidden from the right camera by one this
+#: much nearer (px of the level's disparity) is refused
+OCCLUSION_TOLERANCE_PX = 1.0
 #: the side of the pixels a full-resolution match compares (px): the 5 × 5 census of every
 #: pixel of the CENSUS_WINDOW box
 SUPPORT_PX = CENSUS_WINDOW + 4
@@ -147,6 +150,48 @@ def _band(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
     dz_m = work.get("dz_m", (h, w, 2), np.float32)
     K.band_select(agg, base, np.float32(1.0 / window ** 2), out, cmin, curv, uniq, dz_m)
     return out, cmin, curv, uniq, dz_m
+
+
+def pyramid_level(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
+                  work: Workspace, radius: int = BAND_RADIUS, window: int = CENSUS_WINDOW,
+                  occlusion_px: float = OCCLUSION_TOLERANCE_PX) -> np.ndarray:
+    """A pyramid level between the coarse match and the full-resolution band: the census
+    band search on ``left``'s grid (H, W) around three guesses from the coarse map (px at
+    ``scale`` of this grid, nearest neighbour): its own value and the smallest and largest
+    of its 3 × 3 neighbourhood, the cheapest winner kept. Next to a depth edge the coarse
+    window has spread one surface over the other (a coarse pixel covers several of this
+    grid's), and the neighbours' values hold the other surface. A winner on its band's edge
+    is refused, as is a pixel hidden from the right camera by a nearer match
+    (:func:`impep.vision.stereo_kernels.refuse_occluded`, ``occlusion_px``).
+
+    left, right (H, W) uint8; coarse (h, w) float32, NaN where none. Returns the level's
+    disparity (H, W) float32 px (``work``'s array), NaN where none.
+    """
+    import cv2
+    from impep.vision import stereo_kernels as K
+    h, w = left.shape
+    codes = []
+    for name, img in (("l", left), ("r", right)):
+        padded = cv2.copyMakeBorder(img, 2, 2, 2, 2, cv2.BORDER_REPLICATE,
+                                    dst=work.get("lv_pad" + name, (h + 4, w + 4), np.uint8))
+        codes.append(work.get("lv_census" + name, (h, w), np.uint32))
+        K.census5(padded, codes[-1])
+    n = 2 * radius + 1
+    costs = work.get("lv_costs", (n, h, w), np.uint8)
+    base = work.get("lv_base", (h, w), np.int32)
+    agg = work.get("lv_agg", (n, h, w), np.uint16)
+    lo, hi = (work.get(k, coarse.shape, np.float32) for k in ("lv_lo", "lv_hi"))
+    coarse = np.ascontiguousarray(coarse, np.float32)
+    K.neighbour_range(coarse, lo, hi)
+    out = work.get("lv_out", (h, w), np.float32)
+    cost = work.get("lv_cost", (h, w), np.int32)
+    for m, guess in enumerate((coarse, lo, hi)):
+        K.band_costs(codes[0], codes[1], guess, np.float32(1.0 / scale), costs, base)
+        for k in range(n):
+            cv2.boxFilter(costs[k], cv2.CV_16U, (window, window), dst=agg[k], normalize=False)
+        K.band_hypothesis(agg, base, m == 0, out, cost)
+    K.refuse_occluded(out, np.float32(occlusion_px))
+    return out
 
 
 def smooth_disparity(disparity: np.ndarray, window: int = SMOOTH_WINDOW,

@@ -90,7 +90,10 @@ class StereoRig:
     SGBM at ``scale``, then a census band search at full resolution,
     :mod:`impep.vision.coarse_to_fine`; its λ and σρ come from a predicted disparity error
     and ``min_confidence`` does not apply) or ``"coarse"`` (SGBM at ``scale``, refined and
-    interpolated). ``sigma_assumed``:
+    interpolated). ``sgm_scale``: where c2f runs SGBM, 0.25 (the default: a pyramid, SGBM
+    on the pair halved twice, a census band on the half-size pair, then at full size,
+    :func:`impep.vision.coarse_to_fine.pyramid_level`) or 0.5 (SGBM at ``scale``, the band
+    at full size). ``sigma_assumed``:
     σmin was not given but assumed (``ASSUMED_SIGMA_DISPARITY_PX``, or
     ``ASSUMED_SIGMA_DISPARITY_C2F_PX`` for c2f, at ``min_depth``).
 
@@ -115,6 +118,7 @@ class StereoRig:
     refine: bool = True
     lr_check: str = "sgbm"
     matcher: str = "c2f"
+    sgm_scale: float = 0.25
     K1: np.ndarray | None = field(default=None, repr=False)
     D1: np.ndarray | None = field(default=None, repr=False)
     R1: np.ndarray | None = field(default=None, repr=False)
@@ -136,6 +140,8 @@ class StereoRig:
                   (0 < self.min_depth < self.max_depth,
                    f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}"),
                   (self.scale in (0.5, 1.0, 1), f"scale must be 0.5 or 1, got {self.scale}"),
+                  (self.sgm_scale in (0.25, 0.5),
+                   f"sgm_scale must be 0.25 or 0.5, got {self.sgm_scale}"),
                   (self.block_size % 2 == 1 and self.block_size >= 3,
                    f"block_size must be odd and >= 3, got {self.block_size}"),
                   (self.sigma_min >= 0, f"sigma_min must be >= 0 m, got {self.sigma_min}"),
@@ -260,11 +266,12 @@ class StereoRig:
         """Full-resolution disparity (px) of a point at depth z (m): f b / z − doff."""
         return self.focal_px * self.baseline_m / np.asarray(z, float) - self.doff
 
-    def disparity_search(self) -> tuple[int, int]:
-        """(minDisparity, numDisparities) at the matcher's scale covering [min_depth,
-        max_depth]; numDisparities a multiple of 16 as SGBM wants."""
-        d_lo = self.disparity_of_depth(self.max_depth) * self.scale
-        d_hi = self.disparity_of_depth(self.min_depth) * self.scale
+    def disparity_search(self, scale: float | None = None) -> tuple[int, int]:
+        """(minDisparity, numDisparities) at the matcher's scale (or ``scale``) covering
+        [min_depth, max_depth]; numDisparities a multiple of 16 as SGBM wants."""
+        scale = self.scale if scale is None else scale
+        d_lo = self.disparity_of_depth(self.max_depth) * scale
+        d_hi = self.disparity_of_depth(self.min_depth) * scale
         lo = int(math.floor(d_lo)) - 1
         num = int(math.ceil((d_hi - lo + 1) / 16.0)) * 16
         return lo, max(num, 16)
@@ -384,13 +391,18 @@ SMOOTH_PX = 0.75
 RESIDUAL_SCALE = 0.1
 
 
-def _matchers(rig: StereoRig):
+def _matchers(rig: StereoRig, scale: float | None = None, lr_check: str | None = None):
+    """(left SGBM, right matcher or None, minDisparity) for ``rig`` at ``scale`` (default
+    the rig's) with ``lr_check`` (default the rig's), built once per rig."""
     import cv2
-    m = rig._cache.get("matchers")
+    scale = rig.scale if scale is None else scale
+    lr_check = rig.lr_check if lr_check is None else lr_check
+    key = ("matchers", float(scale), lr_check)
+    m = rig._cache.get(key)
     if m is None:
-        lo, num = rig.disparity_search()
+        lo, num = rig.disparity_search(scale)
         bs = rig.block_size
-        internal = rig.lr_check == "sgbm"
+        internal = lr_check == "sgbm"
         left = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=num, blockSize=bs,
                                      P1=8 * bs * bs, P2=32 * bs * bs,
                                      disp12MaxDiff=1 if internal else -1,
@@ -398,7 +410,7 @@ def _matchers(rig: StereoRig):
                                      mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
         right = None if internal else cv2.ximgproc.createRightMatcher(left)
         m = (left, right, lo)
-        rig._cache["matchers"] = m
+        rig._cache[key] = m
     return m
 
 
@@ -860,16 +872,26 @@ def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig
     size = rig.matcher_size
     Ls = cv2.resize(L, size, dst=work.get("half_l", (size[1], size[0]), np.uint8),
                     interpolation=cv2.INTER_AREA)
-    Rs = c2f.match_histogram(cv2.resize(R, size, interpolation=cv2.INTER_AREA), Ls)
+    Rs = cv2.resize(R, size, dst=work.get("half_r", (size[1], size[0]), np.uint8),
+                    interpolation=cv2.INTER_AREA)
+    # a pyramid: SGBM on the pair halved again, a census band on the half-size pair
+    pyramid = rig.sgm_scale < rig.scale
+    if pyramid:
+        q = (int(round(w * rig.sgm_scale)), int(round(h * rig.sgm_scale)))
+        Lg = cv2.resize(Ls, q, dst=work.get("sgm_in_l", (q[1], q[0]), np.uint8),
+                        interpolation=cv2.INTER_AREA)
+        Rg = c2f.match_histogram(cv2.resize(Rs, q, interpolation=cv2.INTER_AREA), Lg)
+    else:
+        Lg, Rg = Ls, c2f.match_histogram(Rs, Ls)
     t1 = time.perf_counter()
-    m_left, _, lo = _matchers(rig.with_settings(lr_check="sgbm")) if rig.lr_check != "sgbm" \
-        else _matchers(rig)
+    m_left, _, lo = _matchers(rig, rig.sgm_scale, "sgbm")
     pad = m_left.getNumDisparities()
-    shape = (size[1], size[0] + pad)
+    gh, gw = Lg.shape
+    shape = (gh, gw + pad)
     raw = m_left.compute(
-        cv2.copyMakeBorder(Ls, 0, 0, pad, 0, cv2.BORDER_REPLICATE,
+        cv2.copyMakeBorder(Lg, 0, 0, pad, 0, cv2.BORDER_REPLICATE,
                            dst=work.get("sgm_l", shape, np.uint8)),
-        cv2.copyMakeBorder(Rs, 0, 0, pad, 0, cv2.BORDER_REPLICATE,
+        cv2.copyMakeBorder(Rg, 0, 0, pad, 0, cv2.BORDER_REPLICATE,
                            dst=work.get("sgm_r", shape, np.uint8)),
         work.get("sgm_raw", shape, np.int16))[:, pad:]
     coarse = work.get("coarse", raw.shape, np.float32)
@@ -878,17 +900,23 @@ def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig
     # (no band there: valid_disparity refused it), its λ the texture factor alone
     far = _far_edge(raw, lo)
     halved = grid and rig.scale == 0.5 and size == (w // 2, h // 2)
-    beyond = None
+    out_size = size if halved else (w, h)
     if far.any():
-        beyond = confidence(None, Ls, np.where(far, np.float32(lo), np.float32(np.nan)))
-        if not halved:
-            beyond = cv2.resize(beyond, (w, h), interpolation=cv2.INTER_NEAREST)
+        beyond = confidence(None, Lg, np.where(far, np.float32(lo), np.float32(np.nan)))
+        if beyond.shape != (out_size[1], out_size[0]):
+            beyond = cv2.resize(beyond, out_size, interpolation=cv2.INTER_NEAREST)
+    else:                       # the matcher tells: no line of sight is clear of the range
+        beyond = np.zeros((out_size[1], out_size[0]), np.float32)
+    t_level = time.perf_counter()
+    if pyramid:
+        coarse = c2f.pyramid_level(Ls, Rs, coarse, rig.sgm_scale / rig.scale, work)
     t2 = time.perf_counter()
     fm, d, sig, lam = c2f.fine_match(L, R, coarse, rig.scale, rig.sigma_disparity_px,
                                      work=work, halved=halved)
     if timings is not None:
         timings["rectify_ms"] = (t1 - t0) * 1e3
         timings["match_ms"] = (t2 - t1) * 1e3
+        timings["level_ms"] = (t2 - t_level) * 1e3     # the pyramid's census level, in match
         # the band search, its smoothing and the predicted error (λ) in one pass
         timings["refine_ms"] = (time.perf_counter() - t2) * 1e3
     if halved:

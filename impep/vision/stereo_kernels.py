@@ -475,3 +475,97 @@ def smooth_sigma_halved(d, sums, tolerance, cost, curv, uniq, t_bits, inv_bits, 
                 d_out[i, j] = nan
                 lam_out[i, j] = np.float32(0.0)
                 sig_out[i, j] = nan
+
+
+
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
+def neighbour_range(d, lo, hi):
+    """lo, hi (H, W) float32 = the smallest and largest finite d (px) of each pixel's 3 × 3
+    neighbourhood (NaN where it has none): the farther and the nearer surface a pixel next
+    to a depth edge may belong to."""
+    h, w = d.shape
+    nan = np.float32(np.nan)
+    for i in prange(h):
+        for j in range(w):
+            a = np.float32(np.inf)
+            b = -np.float32(np.inf)
+            for di in range(max(i - 1, 0), min(i + 2, h)):
+                for dj in range(max(j - 1, 0), min(j + 2, w)):
+                    x = d[di, dj]
+                    if math.isfinite(x):
+                        a = min(a, x)
+                        b = max(b, x)
+            ok = a <= b
+            lo[i, j] = a if ok else nan
+            hi[i, j] = b if ok else nan
+
+
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
+def band_hypothesis(agg, base, first, out, cost):
+    """One hypothesis of a pyramid level's band search: the winner of the banded window
+    sums ``agg`` (2R + 1, H, W) uint16 around ``base`` (int32 px, below −2¹⁹ for none) with
+    its V-fit sub-pixel offset (as :func:`band_select`), base + k* − R + offset (px), kept
+    in ``out`` (and its window sum in ``cost``, int32) where it is off the band's edge and,
+    unless ``first`` (which sets every pixel: NaN and 2³⁰ where refused), cheaper than what
+    ``out`` holds. Ties go to the lower offset, and to the earlier hypothesis."""
+    n, h, w = agg.shape
+    rad = (n - 1) // 2
+    nan = np.float32(np.nan)
+    none = np.int32(1 << 30)
+    for i in prange(h):
+        cb = np.empty(w, np.int32)
+        kb = np.empty(w, np.int32)
+        cm = np.empty(w, np.int32)
+        cp = np.empty(w, np.int32)
+        for j in range(w):
+            cb[j] = np.int32(agg[0, i, j])
+            kb[j] = 0
+        for k in range(1, n):
+            for j in range(w):
+                c = np.int32(agg[k, i, j])
+                better = c < cb[j]
+                cb[j] = c if better else cb[j]
+                kb[j] = k if better else kb[j]
+        for k in range(n):
+            for j in range(w):
+                c = np.int32(agg[k, i, j])
+                cm[j] = c if kb[j] == k + 1 else cm[j]
+                cp[j] = c if kb[j] == k - 1 else cp[j]
+        for j in range(w):
+            ok = (base[i, j] > np.int32(-(1 << 19))) & (kb[j] > 0) & (kb[j] < n - 1)
+            b = cb[j]
+            slope = max(cm[j], cp[j]) - b
+            off = np.float32(0.5) * np.float32(cm[j] - cp[j]) / np.float32(max(slope, 1))
+            off = off if slope > 0 else np.float32(0.0)
+            x = np.float32(base[i, j] + kb[j] - rad) + off
+            if first:
+                out[i, j] = x if ok else nan
+                cost[i, j] = b if ok else none
+            elif ok & (b < cost[i, j]):
+                out[i, j] = x
+                cost[i, j] = b
+
+
+@njit(error_model="numpy", cache=True, nogil=True, parallel=True)
+def refuse_occluded(d, tolerance):
+    """d (H, W) float32 px, in place: NaN where the right view's pixel this one matches is
+    also matched by a pixel of larger disparity by more than ``tolerance`` (px): a nearer
+    surface hides this one from the right camera (the visibility constraint, as a z-buffer
+    of the left map forward-warped to the right view)."""
+    h, w = d.shape
+    nan = np.float32(np.nan)
+    for i in prange(h):
+        top = np.full(w, -np.inf, np.float32)
+        for j in range(w):
+            x = d[i, j]
+            if math.isfinite(x):
+                jr = int(math.floor(np.float32(j) - x + np.float32(0.5)))
+                if (jr >= 0) & (jr < w):
+                    top[jr] = max(top[jr], x)
+        for j in range(w):
+            x = d[i, j]
+            if math.isfinite(x):
+                jr = int(math.floor(np.float32(j) - x + np.float32(0.5)))
+                if (jr >= 0) & (jr < w):
+                    if top[jr] > x + tolerance:
+                        d[i, j] = nan
