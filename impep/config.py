@@ -121,6 +121,9 @@ class CameraConfig:
     focal_px: float = _f(700.0, check=_positive(), doc="nominal focal length of the fake")
     pair_tolerance: float = _f(0.005, check=_positive(), doc="seconds between paired frames")
     calibration: str = _f("", doc="stereo calibration YAML written by impep-calibrate stereo")
+    matcher: str = _f("c2f", check=(lambda v: v in ("c2f", "coarse"), "c2f or coarse"),
+                      doc="the stereo matcher (docs/vision.md): c2f, coarse-to-fine to full "
+                          "resolution; coarse, SGBM at half size")
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,7 @@ def test_degrees_at_the_edge_radians_inside():
     ("[devices]\nptu = \"\"\n", ["devices.ptu", "fake://"]),
     ("[head]\nmic_left_m = [1, 2]\n", ["head.mic_left_m", "3 numbers"]),
     ("[audio]\nsamplerate = 22050\n", ["audio.samplerate", "44100"]),
+    ("[cameras]\nmatcher = \"sgbm\"\n", ["cameras.matcher", "'sgbm'", "c2f or coarse"]),
     ("[bvm\n", ["not valid TOML"]),
 ])
 def test_bad_values_name_file_key_value_and_what_is_allowed(text, words):
@@ -80,3 +81,16 @@ def test_impep_run_bad_config_prints_one_line_and_exits_2(tmp_path):
     assert len(lines) == 1, proc.stderr
     assert str(bad) in lines[0] and "bvm.n" in lines[0] and "0" in lines[0]
     assert "Traceback" not in proc.stderr
+
+
+def test_the_matcher_key_reaches_the_stereo_rig():
+    import math as m
+
+    from impep.bvm.live import open_rig
+    assert RigConfig().cameras.matcher == "c2f"
+    opened = open_rig(parse_rig("[cameras]\nmatcher = \"coarse\"\n", "lab.toml"), fake=True,
+                      scenario="lab", rate=m.inf)
+    try:
+        assert opened.stereo_rig.matcher == "coarse"
+    finally:
+        opened.close()

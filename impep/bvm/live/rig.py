@@ -133,6 +133,8 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
                                     "cameras' own rig")
             if opened.cue_table is None:
                 opened.notes.append("no binaural table (audio.calibration): audition off")
+        if opened.stereo_rig.matcher != rig.cameras.matcher:
+            opened.stereo_rig = opened.stereo_rig.with_settings(matcher=rig.cameras.matcher)
         return opened
     except BaseException:
         opened.close()
