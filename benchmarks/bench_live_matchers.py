@@ -29,6 +29,7 @@ import impep.bvm  # noqa: E402
 from impep.bvm.live import Runtime, open_rig  # noqa: E402
 from impep.bvm.vision_model import VisionModel  # noqa: E402
 from impep.config import parse_rig  # noqa: E402
+from impep.sched import passive_openmp  # noqa: E402
 
 
 def run(scenario: str, duration: float, matcher: str, rig_text: str, probe=None):
@@ -50,6 +51,7 @@ def run(scenario: str, duration: float, matcher: str, rig_text: str, probe=None)
 
 
 def main() -> None:
+    passive_openmp()          # as the programs run (impep.cli): before any parallel kernel
     print("| matcher | readings per column | Fig. 16: stray / confident cells (bound 0.5 %) "
           "| speakers found (s) | crossing: objects | mover's speed (m/s, 0.25 ± 30 %) "
           "| wall (s) |")

@@ -44,6 +44,7 @@ from impep.fakes.sim.camera_render import (StereoRenderer, calibration_poses,
 from impep.fakes.sim.world import Scenario, SceneObject, World, load_scenario
 from impep.config import CameraConfig
 from impep.geometry import spherical_to_cartesian
+from impep.sched import passive_openmp
 from impep.vision import StereoRig, cyclopean_depth
 from impep.vision.stereo import Disparity, depth_from_disparity
 
@@ -224,6 +225,9 @@ def real_table(runs: int) -> None:
                    region_f))
     matchers = ((f"impep c2f {_label('c2f')}",
                  lambda a, b, r: cyclopean_depth(a, b, r.with_settings(matcher="c2f"))),
+                ("impep c2f, SGBM at half size (sgm_scale 0.5)",
+                 lambda a, b, r: cyclopean_depth(a, b, r.with_settings(matcher="c2f",
+                                                                       sgm_scale=0.5))),
                 (f"impep coarse {_label('coarse')}",
                  lambda a, b, r: cyclopean_depth(a, b, r.with_settings(matcher="coarse"))),
                 ("SGBM full-res", sgbm_depth),
@@ -269,6 +273,7 @@ def real_table(runs: int) -> None:
 
 
 def main() -> None:
+    passive_openmp()          # as the programs run (impep.cli): before any parallel kernel
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer timing runs")
     ap.add_argument("--runs", type=int, default=None, help="timing runs (default 20)")
@@ -385,10 +390,16 @@ def speed(renderer: StereoRenderer, rig_cal: StereoRig, runs: int) -> None:
           "confidence).\n")
     pair = renderer.render(0.0)
     c2f, coarse = rig_cal.with_settings(matcher="c2f"), rig_cal.with_settings(matcher="coarse")
-    cases = [(f"impep c2f: SGBM half-res + census band full-res {_label('c2f')}",
+    half = rig_cal.with_settings(matcher="c2f", sgm_scale=0.5)
+    cases = [(f"impep c2f: SGBM quarter-size, census half- and full-res {_label('c2f')}",
               lambda: cyclopean_depth(pair.left.image, pair.right.image, c2f)),
              (f"impep c2f, grid {_label('c2f')}",
               lambda: cyclopean_depth(pair.left.image, pair.right.image, c2f,
+                                      full_resolution=False)),
+             ("impep c2f, SGBM half-size (sgm_scale 0.5)",
+              lambda: cyclopean_depth(pair.left.image, pair.right.image, half)),
+             ("impep c2f, SGBM half-size (sgm_scale 0.5), grid",
+              lambda: cyclopean_depth(pair.left.image, pair.right.image, half,
                                       full_resolution=False)),
              (f"SGBM internal LR check, half-res (coarse) {_label('coarse')}",
               lambda: cyclopean_depth(pair.left.image, pair.right.image, coarse)),
@@ -407,22 +418,27 @@ def speed(renderer: StereoRenderer, rig_cal: StereoRig, runs: int) -> None:
                                                           r)))
     samples = interleaved([fn for _, fn in cases], runs)
     print(f"load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores\n")
-    print("| pipeline | rectify (ms) | match (ms) | refine (ms) | confidence (ms) | "
-          "reproject (ms) | total, median (ms) | total, min (ms) | rate at min (Hz) | "
-          "CPU, median (ms) | total / coarse's |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("match: SGBM, and c2f's census level on the half-size pair (pyramid (ms)) when "
+          "SGBM runs at quarter size. The ratios are to coarse's row of the same kind (full "
+          "or grid) in the same run, of the median wall time and of the median CPU time "
+          "(all threads).\n")
+    print("| pipeline | rectify (ms) | match (ms) | pyramid (ms) | refine (ms) | "
+          "confidence (ms) | reproject (ms) | total, median (ms) | total, min (ms) | "
+          "rate at min (Hz) | CPU, median (ms) | total / coarse's | CPU / coarse's |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     base = {}
     for (label, _), (total, best, cpu, st) in zip(cases, samples):
         key = "grid" if "grid" in label else "full"
         if "(coarse)" in label or label.startswith("coarse, grid"):
-            base[key] = total
+            base[key] = (total, cpu)
     for (label, _), (total, best, cpu, st) in zip(cases, samples):
         def c(k):
             return f"{st[k]:.1f}" if k in st else "–"
-        ref = base["grid" if "grid" in label else "full"]
-        print(f"| {label} | {c('rectify_ms')} | {c('match_ms')} | {c('refine_ms')} | "
-              f"{c('confidence_ms')} | {c('reproject_ms')} | {total:.1f} | {best:.1f} | "
-              f"{1000 / best:.0f} | {cpu:.1f} | {total / ref:.2f} |")
+        ref, ref_cpu = base["grid" if "grid" in label else "full"]
+        print(f"| {label} | {c('rectify_ms')} | {c('match_ms')} | {c('level_ms')} | "
+              f"{c('refine_ms')} | {c('confidence_ms')} | {c('reproject_ms')} | {total:.1f} | "
+              f"{best:.1f} | {1000 / best:.0f} | {cpu:.1f} | {total / ref:.2f} | "
+              f"{cpu / ref_cpu:.2f} |")
 
 
 def interleaved(fns, runs: int) -> list[tuple[float, float, float, dict]]:

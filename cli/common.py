@@ -110,6 +110,8 @@ def run_main(prog: str, body: Body,
              parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
     """Parse ``argv``, run ``body``, and turn exceptions into the exit codes above."""
     args = parser.parse_args(argv)
+    from impep.sched import passive_openmp
+    passive_openmp()
     verbose = bool(getattr(args, "verbose", False))
     logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
