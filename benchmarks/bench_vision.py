@@ -252,7 +252,7 @@ def real_table(runs: int) -> None:
                 print(f"| {scene} | {cams} | {name} | {ok.sum() / region.sum():.1%} | "
                       f"{100 * np.median(rel):.2f} % | {(rel > 0.05).mean():.1%} | "
                       f"{_rank(d.confidence[ok], rel):.2f} | {ms:.1f} |")
-                if name.startswith("impep c2f"):
+                if name == matchers[0][0]:          # the default c2f's calibration
                     curves.append((scene, cams, d.confidence[ok], d.sigma_rho[ok],
                                    np.abs(d.rho[ok] - rho_t[ok])))
     print("\n### Calibration of σρ (impep c2f: predicted per pixel, σρ = σmin/λ at σmin's "
