@@ -138,9 +138,10 @@ def _band(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
         K.census5(padded, codes[-1])
     n = 2 * radius + 1
     costs = work.get("costs", (n, h, w), np.uint8)
-    base = work.get("base", (h, w), np.int32)
-    K.band_costs(codes[0], codes[1], np.ascontiguousarray(coarse, np.float32),
+    base = work.get("base", (1, h, w), np.int32)
+    K.band_costs(codes[0], codes[1], np.ascontiguousarray(coarse, np.float32)[None],
                  np.float32(1.0 / scale), costs, base)
+    base = base[0]
     # the window sums, exact in uint16 (at most 24 bits × the window's pixels)
     agg = work.get("agg", (n, h, w), np.uint16)
     for k in range(n):
@@ -156,13 +157,14 @@ def pyramid_level(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale
                   work: Workspace, radius: int = BAND_RADIUS, window: int = CENSUS_WINDOW,
                   occlusion_px: float = OCCLUSION_TOLERANCE_PX) -> np.ndarray:
     """A pyramid level between the coarse match and the full-resolution band: the census
-    band search on ``left``'s grid (H, W) around three guesses from the coarse map (px at
-    ``scale`` of this grid, nearest neighbour): its own value and the smallest and largest
-    of its 3 × 3 neighbourhood, the cheapest winner kept. Next to a depth edge the coarse
-    window has spread one surface over the other (a coarse pixel covers several of this
-    grid's), and the neighbours' values hold the other surface. A winner on its band's edge
-    is refused, as is a pixel hidden from the right camera by a nearer match
-    (:func:`impep.vision.stereo_kernels.refuse_occluded`, ``occlusion_px``).
+    band search on ``left``'s grid (H, W) around two guesses from the coarse map (px at
+    ``scale`` of this grid, nearest neighbour), the smallest and the largest value of the
+    coarse pixel's 3 × 3 neighbourhood, the cheaper winner kept. On a smooth surface the two
+    bands overlap around the pixel's own value; next to a depth edge the coarse window has
+    spread one surface over the other (a coarse pixel covers several of this grid's), and the
+    neighbours hold both. A winner on its band's edge is refused, as is a pixel hidden from
+    the right camera by a nearer match (:func:`impep.vision.stereo_kernels.refuse_occluded`,
+    ``occlusion_px``).
 
     left, right (H, W) uint8; coarse (h, w) float32, NaN where none. Returns the level's
     disparity (H, W) float32 px (``work``'s array), NaN where none.
@@ -177,19 +179,17 @@ def pyramid_level(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale
         codes.append(work.get("lv_census" + name, (h, w), np.uint32))
         K.census5(padded, codes[-1])
     n = 2 * radius + 1
-    costs = work.get("lv_costs", (n, h, w), np.uint8)
-    base = work.get("lv_base", (h, w), np.int32)
-    agg = work.get("lv_agg", (n, h, w), np.uint16)
-    lo, hi = (work.get(k, coarse.shape, np.float32) for k in ("lv_lo", "lv_hi"))
-    coarse = np.ascontiguousarray(coarse, np.float32)
-    K.neighbour_range(coarse, lo, hi)
+    guesses = work.get("lv_guesses", (2,) + coarse.shape, np.float32)
+    K.neighbour_range(np.ascontiguousarray(coarse, np.float32), guesses)
+    mg = guesses.shape[0]
+    costs = work.get("lv_costs", (mg * n, h, w), np.uint8)
+    base = work.get("lv_base", (mg, h, w), np.int32)
+    K.band_costs(codes[0], codes[1], guesses, np.float32(1.0 / scale), costs, base)
+    agg = work.get("lv_agg", (mg * n, h, w), np.uint16)
+    for k in range(mg * n):
+        cv2.boxFilter(costs[k], cv2.CV_16U, (window, window), dst=agg[k], normalize=False)
     out = work.get("lv_out", (h, w), np.float32)
-    cost = work.get("lv_cost", (h, w), np.int32)
-    for m, guess in enumerate((coarse, lo, hi)):
-        K.band_costs(codes[0], codes[1], guess, np.float32(1.0 / scale), costs, base)
-        for k in range(n):
-            cv2.boxFilter(costs[k], cv2.CV_16U, (window, window), dst=agg[k], normalize=False)
-        K.band_hypothesis(agg, base, m == 0, out, cost)
+    K.band_hypotheses(agg, base, out)
     K.refuse_occluded(out, np.float32(occlusion_px))
     return out
 

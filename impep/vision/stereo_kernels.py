@@ -246,29 +246,32 @@ def _ctpop32(typingctx, x):
 
 @njit(error_model="numpy", cache=True, nogil=True, parallel=True)
 def band_costs(cl, cr, coarse, inv_scale, costs, base):
-    """Census Hamming costs in a band around the coarse disparity: with D = round(δc /
-    scale) (px), δc the coarse map's value at the pixel (nearest: row i·h_c // H, column
-    j·w_c // W; NaN none), costs[k, i, j] = popcount(cl[i, j] ^ cr[i, j − D − k + R]) for
-    k = 0..2R (R = (costs.shape[0] − 1) / 2), uint8, and base[i, j] = D (int32, below
-    −2¹⁹ where δc is NaN). Where there is no guess, or the right pixel falls outside the
-    image, the cost is that of unrelated patches (12 of 24 bits), so that the window sums
-    around such pixels are not pulled either way. One plane per offset: each row's
-    offsets are found once and the costs made an offset at a time, a loop of the same
-    gather that vectorises, and each plane is one image to OpenCV's box filter."""
-    n, h, w = costs.shape
-    ch, cw = coarse.shape
+    """Census Hamming costs in a band around each of m coarse disparity guesses: with D =
+    round(δc / scale) (px), δc guess g's value at the pixel (coarse (m, h_c, w_c), nearest:
+    row i·h_c // H, column j·w_c // W; NaN none), costs[g·n + k, i, j] = popcount(cl[i, j]
+    ^ cr[i, j − D − k + R]) for k = 0..2R (n = 2R + 1 = costs.shape[0] / m), uint8, and
+    base[g, i, j] = D (int32, below −2¹⁹ where δc is NaN). Where there is no guess, or the
+    right pixel falls outside the image, the cost is that of unrelated patches (12 of 24
+    bits), so that the window sums around such pixels are not pulled either way. One plane
+    per offset: each row's offsets are found once and the costs made an offset at a time,
+    a loop of the same gather that vectorises, and each plane is one image to OpenCV's box
+    filter."""
+    m, ch, cw = coarse.shape
+    n = costs.shape[0] // m
+    h, w = cl.shape
     rad = (n - 1) // 2
     for i in prange(h):
         ci = (i * ch) // h
-        for j in range(w):
-            d = coarse[ci, (j * cw) // w] * inv_scale
-            base[i, j] = np.int32(math.floor(d + np.float32(0.5))) if math.isfinite(d) \
-                else np.int32(-(1 << 20))
-        for k in range(n):
+        for g in range(m):
             for j in range(w):
-                jr = j - base[i, j] - k + rad
-                p = np.uint8(_ctpop32(cl[i, j] ^ cr[i, min(max(jr, 0), w - 1)]))
-                costs[k, i, j] = p if (jr >= 0) & (jr < w) else np.uint8(12)
+                d = coarse[g, ci, (j * cw) // w] * inv_scale
+                base[g, i, j] = np.int32(math.floor(d + np.float32(0.5))) \
+                    if math.isfinite(d) else np.int32(-(1 << 20))
+            for k in range(n):
+                for j in range(w):
+                    jr = j - base[g, i, j] - k + rad
+                    p = np.uint8(_ctpop32(cl[i, j] ^ cr[i, min(max(jr, 0), w - 1)]))
+                    costs[g * n + k, i, j] = p if (jr >= 0) & (jr < w) else np.uint8(12)
 
 
 @njit(error_model="numpy", cache=True, nogil=True, parallel=True)
@@ -479,10 +482,10 @@ def smooth_sigma_halved(d, sums, tolerance, cost, curv, uniq, t_bits, inv_bits, 
 
 
 @njit(error_model="numpy", cache=True, nogil=True, parallel=True)
-def neighbour_range(d, lo, hi):
-    """lo, hi (H, W) float32 = the smallest and largest finite d (px) of each pixel's 3 × 3
-    neighbourhood (NaN where it has none): the farther and the nearer surface a pixel next
-    to a depth edge may belong to."""
+def neighbour_range(d, out):
+    """out (2, H, W) float32 = the smallest and the largest finite d (px) of each pixel's
+    3 × 3 neighbourhood (NaN where it has none): the farther and the nearer surface a pixel
+    next to a depth edge may belong to, both its own elsewhere."""
     h, w = d.shape
     nan = np.float32(np.nan)
     for i in prange(h):
@@ -496,54 +499,54 @@ def neighbour_range(d, lo, hi):
                         a = min(a, x)
                         b = max(b, x)
             ok = a <= b
-            lo[i, j] = a if ok else nan
-            hi[i, j] = b if ok else nan
+            out[0, i, j] = a if ok else nan
+            out[1, i, j] = b if ok else nan
 
 
 @njit(error_model="numpy", cache=True, nogil=True, parallel=True)
-def band_hypothesis(agg, base, first, out, cost):
-    """One hypothesis of a pyramid level's band search: the winner of the banded window
-    sums ``agg`` (2R + 1, H, W) uint16 around ``base`` (int32 px, below −2¹⁹ for none) with
-    its V-fit sub-pixel offset (as :func:`band_select`), base + k* − R + offset (px), kept
-    in ``out`` (and its window sum in ``cost``, int32) where it is off the band's edge and,
-    unless ``first`` (which sets every pixel: NaN and 2³⁰ where refused), cheaper than what
-    ``out`` holds. Ties go to the lower offset, and to the earlier hypothesis."""
-    n, h, w = agg.shape
+def band_hypotheses(agg, base, out):
+    """A pyramid level's band search over m guesses: for each, the winner of its banded
+    window sums agg[g·n:(g + 1)·n] ((m·n, H, W) uint16, n = 2R + 1) around base[g] (int32
+    px, below −2¹⁹ for none) with its V-fit sub-pixel offset (as :func:`band_select`),
+    base + k* − R + offset (px); out (H, W) float32 = the cheapest of those off their
+    band's edge (ties to the lower offset and the earlier guess), NaN where none is."""
+    m = base.shape[0]
+    n = agg.shape[0] // m
+    h, w = out.shape
     rad = (n - 1) // 2
-    nan = np.float32(np.nan)
-    none = np.int32(1 << 30)
     for i in prange(h):
         cb = np.empty(w, np.int32)
         kb = np.empty(w, np.int32)
         cm = np.empty(w, np.int32)
         cp = np.empty(w, np.int32)
+        best = np.empty(w, np.int32)
         for j in range(w):
-            cb[j] = np.int32(agg[0, i, j])
-            kb[j] = 0
-        for k in range(1, n):
+            best[j] = np.int32(1 << 30)
+            out[i, j] = np.float32(np.nan)
+        for g in range(m):
             for j in range(w):
-                c = np.int32(agg[k, i, j])
-                better = c < cb[j]
-                cb[j] = c if better else cb[j]
-                kb[j] = k if better else kb[j]
-        for k in range(n):
+                cb[j] = np.int32(agg[g * n, i, j])
+                kb[j] = 0
+            for k in range(1, n):
+                for j in range(w):
+                    c = np.int32(agg[g * n + k, i, j])
+                    better = c < cb[j]
+                    cb[j] = c if better else cb[j]
+                    kb[j] = k if better else kb[j]
+            for k in range(n):
+                for j in range(w):
+                    c = np.int32(agg[g * n + k, i, j])
+                    cm[j] = c if kb[j] == k + 1 else cm[j]
+                    cp[j] = c if kb[j] == k - 1 else cp[j]
             for j in range(w):
-                c = np.int32(agg[k, i, j])
-                cm[j] = c if kb[j] == k + 1 else cm[j]
-                cp[j] = c if kb[j] == k - 1 else cp[j]
-        for j in range(w):
-            ok = (base[i, j] > np.int32(-(1 << 19))) & (kb[j] > 0) & (kb[j] < n - 1)
-            b = cb[j]
-            slope = max(cm[j], cp[j]) - b
-            off = np.float32(0.5) * np.float32(cm[j] - cp[j]) / np.float32(max(slope, 1))
-            off = off if slope > 0 else np.float32(0.0)
-            x = np.float32(base[i, j] + kb[j] - rad) + off
-            if first:
-                out[i, j] = x if ok else nan
-                cost[i, j] = b if ok else none
-            elif ok & (b < cost[i, j]):
-                out[i, j] = x
-                cost[i, j] = b
+                ok = (base[g, i, j] > np.int32(-(1 << 19))) & (kb[j] > 0) & (kb[j] < n - 1)
+                b = cb[j]
+                slope = max(cm[j], cp[j]) - b
+                off = np.float32(0.5) * np.float32(cm[j] - cp[j]) / np.float32(max(slope, 1))
+                off = off if slope > 0 else np.float32(0.0)
+                take = ok & (b < best[j])
+                out[i, j] = np.float32(base[g, i, j] + kb[j] - rad) + off if take else out[i, j]
+                best[j] = b if take else best[j]
 
 
 @njit(error_model="numpy", cache=True, nogil=True, parallel=True)
