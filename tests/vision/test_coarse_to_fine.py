@@ -49,6 +49,61 @@ def test_census_cost_is_blind_to_gain_and_gamma():
     assert abs(np.nanmedian(d_dark[inner]) - np.nanmedian(d_same[inner])) < 0.05
 
 
+def test_pyramid_level_finds_a_known_shift_from_a_coarse_guess():
+    base = _texture(seed=6)
+    left = np.clip(base, 0, 255).astype(np.uint8)
+    right = np.clip(_shifted(base, 12.3), 0, 255).astype(np.uint8)
+    # the coarse grid is half this one's, its guess (in its own px) most of a pixel off here
+    coarse = np.full((left.shape[0] // 2, left.shape[1] // 2), (12.3 + 0.9) / 2, np.float32)
+    d = C.pyramid_level(left, right, coarse, 0.5, C.Workspace(False))
+    inner = np.s_[10:-10, 30:-30]
+    assert np.mean(np.isfinite(d[inner])) > 0.95
+    assert np.nanmedian(np.abs(d[inner] - 12.3)) < 0.1
+
+
+def _step_pair(d_far=8.0, d_near=20.0, x0=120, x1=200):
+    """A rectified pair of two textured planes: the far one (disparity d_far) everywhere,
+    the near one (d_near) in the left image's columns [x0, x1); and the true disparity."""
+    import cv2
+    far, near = _texture(seed=7), _texture(seed=8)
+    h, w = far.shape
+    xs = np.arange(w, dtype=np.float32)
+    xr = np.zeros((h, w), np.float32) + xs           # right pixel xr sees …
+    on_near = (xr + d_near >= x0) & (xr + d_near < x1)
+    ys = np.zeros((h, w), np.float32) + np.arange(h, dtype=np.float32)[:, None]
+    right = np.where(on_near, cv2.remap(near, xr + d_near, ys, cv2.INTER_CUBIC),
+                     cv2.remap(far, xr + d_far, ys, cv2.INTER_CUBIC))
+    left = np.where((xs >= x0) & (xs < x1), near, far)
+    truth = np.where((xs >= x0) & (xs < x1), d_near, d_far) + np.zeros((h, 1))
+    return (np.clip(left, 0, 255).astype(np.uint8), np.clip(right, 0, 255).astype(np.uint8),
+            truth.astype(np.float32))
+
+
+def test_pyramid_level_takes_the_far_surface_a_coarse_match_spread_over():
+    left, right, truth = _step_pair()
+    # the coarse map (half this grid) with the near surface spread 3 coarse px (6 of this
+    # grid's) over the far one right of it, as a coarse window straddling the edge does
+    coarse = truth[::2, ::2] / 2
+    coarse[:, 100:103] = 10.0
+    d = C.pyramid_level(left, right, coarse, 0.5, C.Workspace(False))
+    spread = np.s_[10:-10, 204:206]     # beyond the census and box windows of the edge
+    assert np.mean(np.abs(d[spread] - 8.0) < 0.5) > 0.9
+    # and the far surface hidden from the right camera beside the near one is refused
+    hidden = np.s_[10:-10, 110:118]
+    assert np.mean(np.isfinite(d[hidden])) < 0.1
+
+
+def test_refuse_occluded_leaves_no_match_the_right_camera_cannot_see():
+    from impep.vision import stereo_kernels as K
+    d = np.full((3, 60), 8.0, np.float32)
+    d[:, 30:40] = 20.0                          # a near surface: columns 18..27 are hidden
+    d[1, 5] = np.nan
+    K.refuse_occluded(d, np.float32(1.0))
+    assert np.all(np.isnan(d[:, 18:28])) and np.all(d[:, 30:40] == 20.0)
+    assert np.all(d[:, 8:18] == 8.0) and np.all(d[:, 28:30] == 8.0) and np.all(d[:, 40:] == 8.0)
+    assert np.isnan(d[1, 5])
+
+
 def test_smoothing_keeps_a_depth_edge():
     d = np.full((40, 40), 10.0, np.float32)
     d[:, 20:] = 20.0
