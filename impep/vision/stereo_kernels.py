@@ -260,11 +260,14 @@ def band_costs(cl, cr, coarse, inv_scale, costs, base):
     n = costs.shape[0] // m
     h, w = cl.shape
     rad = (n - 1) // 2
+    cols = np.empty(w, np.int64)       # the coarse columns once, not a division per pixel
+    for j in range(w):
+        cols[j] = (j * cw) // w
     for i in prange(h):
         ci = (i * ch) // h
         for g in range(m):
             for j in range(w):
-                d = coarse[g, ci, (j * cw) // w] * inv_scale
+                d = coarse[g, ci, cols[j]] * inv_scale
                 base[g, i, j] = np.int32(math.floor(d + np.float32(0.5))) \
                     if math.isfinite(d) else np.int32(-(1 << 20))
             for k in range(n):
