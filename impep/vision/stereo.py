@@ -916,7 +916,8 @@ def coarse_to_fine_disparity(left: np.ndarray, right: np.ndarray, rig: StereoRig
     if timings is not None:
         timings["rectify_ms"] = (t1 - t0) * 1e3
         timings["match_ms"] = (t2 - t1) * 1e3
-        timings["level_ms"] = (t2 - t_level) * 1e3     # the pyramid's census level, in match
+        if pyramid:                                      # its census level, within match
+            timings["level_ms"] = (t2 - t_level) * 1e3
         # the band search, its smoothing and the predicted error (λ) in one pass
         timings["refine_ms"] = (time.perf_counter() - t2) * 1e3
     if halved:
