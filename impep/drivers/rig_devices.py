@@ -35,6 +35,7 @@ from .registry import KINDS, open_device, scheme_of
 NOT_DRIVER_OPTIONS = {
     ("cameras", "calibration"): "the live loop loads the stereo calibration",
     ("cameras", "focal_px"): "the simulated cameras' lens (in the fake's config)",
+    ("cameras", "matcher"): "the live loop's stereo matcher (open_rig's stereo rig)",
     ("audio", "calibration"): "the live loop loads the binaural cue table",
 }
 
