@@ -1,13 +1,15 @@
-"""Coarse-to-fine matching: SGM at half resolution, a census band search at full resolution,
-and a confidence that predicts each pixel's disparity error.
+"""Coarse-to-fine matching: SGM at quarter (or half) resolution, census band searches at half
+and full resolution, and a confidence that predicts each pixel's disparity error.
 
 The semi-global matcher (Hirschmüller, "Stereo processing by semiglobal matching and mutual
-information", IEEE TPAMI 2008; OpenCV's StereoSGBM) runs on the pair halved by pixel
-averaging, a quarter of the pixels and half the disparities, after the right image has been
-given the left one's grey-level histogram (:func:`match_histogram`): SGBM's cost compares
-intensities, and two cameras with their own gain, exposure and gamma would otherwise leave
-it without a match on much of the image. Its map, doubled and spread to the full grid, is a
-guess within a pixel or two; at full resolution each pixel then searches a narrow band
+information", IEEE TPAMI 2008; OpenCV's StereoSGBM) runs on the pair averaged to a quarter
+(``StereoRig.sgm_scale``; a sixteenth of the pixels and a quarter of the disparities) or to
+half its size, after the right image has been given the left one's grey-level histogram
+(:func:`match_histogram`): SGBM's cost compares intensities, and two cameras with their own
+gain, exposure and gamma would otherwise leave it without a match on much of the image. From
+the quarter-size map, :func:`pyramid_level` makes the half-size one by a census band search.
+That map, doubled and spread to the full grid, is a guess within a pixel or two; at full
+resolution each pixel then searches a narrow band
 around it with a census cost (Zabih & Woodfill, "Non-parametric local transforms for
 computing visual correspondence", ECCV 1994), which only compares the order of grey levels
 and so is blind to any monotonic difference of the two cameras. The winner's sub-pixel

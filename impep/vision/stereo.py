@@ -26,8 +26,8 @@ instead, :func:`depth_from_disparity`). {E} is taken to be the
 rectified left camera's frame moved to the cyclopean point (the rectification rotation R1 of
 a well-built head is a fraction of a degree).
 
-Disparity, by default (``StereoRig.matcher = "c2f"``): SGBM on the pair halved, refined by a
-census band search at full resolution (:mod:`impep.vision.coarse_to_fine`, whose σρ comes
+Disparity, by default (``StereoRig.matcher = "c2f"``): SGBM on the pair halved twice, refined
+by census band searches at half and at full resolution (:mod:`impep.vision.coarse_to_fine`, whose σρ comes
 from a predicted disparity error). With ``matcher = "coarse"``: OpenCV's StereoSGBM
 (Hirschmüller, "Stereo processing by semiglobal matching and mutual information", IEEE TPAMI
 2008) on the left image, checked left-right (as the IMPEP GPU
