@@ -1,13 +1,15 @@
-"""Coarse-to-fine matching: SGM at half resolution, a census band search at full resolution,
-and a confidence that predicts each pixel's disparity error.
+"""Coarse-to-fine matching: SGM at quarter (or half) resolution, census band searches at half
+and full resolution, and a confidence that predicts each pixel's disparity error.
 
 The semi-global matcher (Hirschmüller, "Stereo processing by semiglobal matching and mutual
-information", IEEE TPAMI 2008; OpenCV's StereoSGBM) runs on the pair halved by pixel
-averaging, a quarter of the pixels and half the disparities, after the right image has been
-given the left one's grey-level histogram (:func:`match_histogram`): SGBM's cost compares
-intensities, and two cameras with their own gain, exposure and gamma would otherwise leave
-it without a match on much of the image. Its map, doubled and spread to the full grid, is a
-guess within a pixel or two; at full resolution each pixel then searches a narrow band
+information", IEEE TPAMI 2008; OpenCV's StereoSGBM) runs on the pair averaged to a quarter
+(``StereoRig.sgm_scale``; a sixteenth of the pixels and a quarter of the disparities) or to
+half its size, after the right image has been given the left one's grey-level histogram
+(:func:`match_histogram`): SGBM's cost compares intensities, and two cameras with their own
+gain, exposure and gamma would otherwise leave it without a match on much of the image. From
+the quarter-size map, :func:`pyramid_level` makes the half-size one by a census band search.
+That map, doubled and spread to the full grid, is a guess within a pixel or two; at full
+resolution each pixel then searches a narrow band
 around it with a census cost (Zabih & Woodfill, "Non-parametric local transforms for
 computing visual correspondence", ECCV 1994), which only compares the order of grey levels
 and so is blind to any monotonic difference of the two cameras. The winner's sub-pixel
@@ -41,6 +43,9 @@ CENSUS_WINDOW = 5
 #: the smoothing of the fine map: window (px, odd) and the largest change it may make (px)
 SMOOTH_WINDOW = 5
 SMOOTH_TOLERANCE_PX = 1.0
+#: a pyramid level's visibility check: a match hidden from the right camera by one this
+#: much nearer (px of the level's disparity) is refused
+OCCLUSION_TOLERANCE_PX = 1.0
 #: the side of the pixels a full-resolution match compares (px): the 5 × 5 census of every
 #: pixel of the CENSUS_WINDOW box
 SUPPORT_PX = CENSUS_WINDOW + 4
@@ -135,9 +140,10 @@ def _band(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
         K.census5(padded, codes[-1])
     n = 2 * radius + 1
     costs = work.get("costs", (n, h, w), np.uint8)
-    base = work.get("base", (h, w), np.int32)
-    K.band_costs(codes[0], codes[1], np.ascontiguousarray(coarse, np.float32),
+    base = work.get("base", (1, h, w), np.int32)
+    K.band_costs(codes[0], codes[1], np.ascontiguousarray(coarse, np.float32)[None],
                  np.float32(1.0 / scale), costs, base)
+    base = base[0]
     # the window sums, exact in uint16 (at most 24 bits × the window's pixels)
     agg = work.get("agg", (n, h, w), np.uint16)
     for k in range(n):
@@ -147,6 +153,47 @@ def _band(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
     dz_m = work.get("dz_m", (h, w, 2), np.float32)
     K.band_select(agg, base, np.float32(1.0 / window ** 2), out, cmin, curv, uniq, dz_m)
     return out, cmin, curv, uniq, dz_m
+
+
+def pyramid_level(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
+                  work: Workspace, radius: int = BAND_RADIUS, window: int = CENSUS_WINDOW,
+                  occlusion_px: float = OCCLUSION_TOLERANCE_PX) -> np.ndarray:
+    """A pyramid level between the coarse match and the full-resolution band: the census
+    band search on ``left``'s grid (H, W) around two guesses from the coarse map (px at
+    ``scale`` of this grid, nearest neighbour), the smallest and the largest value of the
+    coarse pixel's 3 × 3 neighbourhood, the cheaper winner kept. On a smooth surface the two
+    bands overlap around the pixel's own value; next to a depth edge the coarse window has
+    spread one surface over the other (a coarse pixel covers several of this grid's), and the
+    neighbours hold both. A winner on its band's edge is refused, as is a pixel hidden from
+    the right camera by a nearer match (:func:`impep.vision.stereo_kernels.refuse_occluded`,
+    ``occlusion_px``).
+
+    left, right (H, W) uint8; coarse (h, w) float32, NaN where none. Returns the level's
+    disparity (H, W) float32 px (``work``'s array), NaN where none.
+    """
+    import cv2
+    from impep.vision import stereo_kernels as K
+    h, w = left.shape
+    codes = []
+    for name, img in (("l", left), ("r", right)):
+        padded = cv2.copyMakeBorder(img, 2, 2, 2, 2, cv2.BORDER_REPLICATE,
+                                    dst=work.get("lv_pad" + name, (h + 4, w + 4), np.uint8))
+        codes.append(work.get("lv_census" + name, (h, w), np.uint32))
+        K.census5(padded, codes[-1])
+    n = 2 * radius + 1
+    guesses = work.get("lv_guesses", (2,) + coarse.shape, np.float32)
+    K.neighbour_range(np.ascontiguousarray(coarse, np.float32), guesses)
+    mg = guesses.shape[0]
+    costs = work.get("lv_costs", (mg * n, h, w), np.uint8)
+    base = work.get("lv_base", (mg, h, w), np.int32)
+    K.band_costs(codes[0], codes[1], guesses, np.float32(1.0 / scale), costs, base)
+    agg = work.get("lv_agg", (mg * n, h, w), np.uint16)
+    for k in range(mg * n):
+        cv2.boxFilter(costs[k], cv2.CV_16U, (window, window), dst=agg[k], normalize=False)
+    out = work.get("lv_out", (h, w), np.float32)
+    K.band_hypotheses(agg, base, out)
+    K.refuse_occluded(out, np.float32(occlusion_px))
+    return out
 
 
 def smooth_disparity(disparity: np.ndarray, window: int = SMOOTH_WINDOW,
