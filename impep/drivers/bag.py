@@ -89,8 +89,6 @@ class _Follower:
     done: bool = False                # at the end of its stream, or closed
     ignored: bool = False             # never read while the clock advanced: not waited for
     holds: bool = True                # the clock waits for it (False: it may lag behind)
-    lead: float = 0.0                 # handed items up to this far ahead of the clock (s)
-    busy_with: float = -math.inf      # the time of the item it is busy with
 
     def delivered_until(self, waiting_since: float | None = None) -> float:
         """Before this time every item was handed out (see Device.delivered_until): the
@@ -153,10 +151,8 @@ class ReplayClock(Clock):
                 self._t = float(t)
                 self._cond.notify_all()
             while True:
-                # late: waiting for, or busy with, an item the clock has reached (a
-                # leading stream busy with a later one has done everything up to it)
                 late = [f for f in self._followers if f.holds and not (f.done or f.ignored)
-                        and max(f.waiting_for, f.busy_with) <= self._t]
+                        and f.waiting_for <= self._t]
                 if not late:
                     return
                 left = deadline - time.monotonic()
@@ -168,15 +164,10 @@ class ReplayClock(Clock):
                     return
                 self._cond.wait(left)
 
-    def follower(self, name: str, holds: bool = True, lead: float = 0.0) -> _Follower:
+    def follower(self, name: str, holds: bool = True) -> _Follower:
         """A stream's place on the clock; ``holds=False``: :meth:`advance_to` does not wait
-        for it (a stream whose consumer need not keep up step by step). ``lead`` (s, as fast
-        as possible only): its items are handed out up to this far ahead of the clock, so
-        its consumer works on the next step's while the controller runs this one;
-        :meth:`advance_to` still waits until it has finished every item up to the new time."""
-        if not lead >= 0:
-            raise ValueError(f"a stream's lead must be >= 0 s, got {lead}")
-        f = _Follower(name, holds=bool(holds), lead=float(lead) if self.fast else 0.0)
+        for it (a stream whose consumer need not keep up step by step)."""
+        f = _Follower(name, holds=bool(holds))
         with self._cond:
             self._followers.append(f)
         return f
@@ -185,11 +176,6 @@ class ReplayClock(Clock):
         """Whether the stream ``name`` holds this clock (False for a loose one)."""
         with self._cond:
             return all(f.holds for f in self._followers if f.name == name)
-
-    def lead(self, name: str) -> float:
-        """How far ahead of this clock the stream ``name`` is handed its items (s)."""
-        with self._cond:
-            return max((f.lead for f in self._followers if f.name == name), default=0.0)
 
     def release(self, f: _Follower) -> None:
         """``f`` will read no more (its end, or closed)."""
@@ -208,15 +194,14 @@ class ReplayClock(Clock):
             return ok
         deadline = time.monotonic() + wall_timeout
         with self._cond:
-            f.waiting_for, f.busy_with, f.ignored = t, -math.inf, False
+            f.waiting_for, f.ignored = t, False
             self._cond.notify_all()           # the controller may be waiting for this one
-            while self._t + f.lead < t:
+            while self._t < t:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False
                 self._cond.wait(left)
             f.waiting_for = -math.inf         # busy with the item until it comes back
-            f.busy_with = t
             return True
 
     def __repr__(self) -> str:
@@ -397,16 +382,13 @@ class BagRecording:
 class ReplaySession:
     """A recording and the clock its replayed devices share. The streams of the device
     kinds in ``loose`` do not hold the clock as fast as possible (they may lag behind it):
-    for a consumer that does not read them step by step. ``lead`` {kind: s}: as fast as
-    possible, those streams are handed their items that far ahead of the clock (see
-    :meth:`ReplayClock.follower`)."""
+    for a consumer that does not read them step by step."""
 
     def __init__(self, path: str | Path, rate: float = math.inf,
-                 loose: tuple[str, ...] = (), lead: dict[str, float] | None = None) -> None:
+                 loose: tuple[str, ...] = ()) -> None:
         self.recording = BagRecording(path)
         self.clock = ReplayClock(rate, start=self.recording.start)
         self.loose = frozenset(loose)
-        self.lead = dict(lead or {})
 
     def device_facts(self, kind: str) -> dict:
         return dict(self.recording.meta.get("devices", {}).get(kind, {}))
@@ -419,11 +401,9 @@ class ReplaySession:
         return m.get("scenario"), float(d) if d else self.recording.end - self.recording.start
 
 
-def replay_options(rig, rate: float, loose: tuple[str, ...] = (),
-                   lead: dict[str, float] | None = None) -> dict[str, dict]:
+def replay_options(rig, rate: float, loose: tuple[str, ...] = ()) -> dict[str, dict]:
     """The options that make the rig file's ``bag://`` devices share one
-    :class:`ReplaySession` (one recording, one clock at ``rate``; ``loose``, ``lead``: see
-    there):
+    :class:`ReplaySession` (one recording, one clock at ``rate``; ``loose``: see there):
     {kind: {"session": …}}. Every device must then be ``bag://`` the same directory
     (BagError otherwise)."""
     if not replays(rig):
@@ -437,7 +417,7 @@ def replay_options(rig, rate: float, loose: tuple[str, ...] = (),
                        f"(got {', '.join(f'{k} {u}' for k, u in urls.items())})",
                        device="bag", port=", ".join(sorted(map(str, dirs))),
                        hint="edit the rig file's [devices]")
-    session = ReplaySession(dirs.pop(), rate, loose=loose, lead=lead)
+    session = ReplaySession(dirs.pop(), rate, loose=loose)
     return {k: {"session": session} for k in NEEDS}
 
 
@@ -624,8 +604,7 @@ class BagAudio(AudioDevice):
         self._buf = np.zeros((0, first[1].shape[1]), np.float32)
         self._t0 = first[0]                       # capture time of self._buf[0]
         self._exhausted = False
-        self._clock_follower = session.clock.follower("audio",
-                                                      lead=session.lead.get("audio", 0.0))
+        self._clock_follower = session.clock.follower("audio")
 
     def _recorded(self) -> Iterator[tuple[float, np.ndarray, float]]:
         for _, t, m in self.session.recording.messages(set(NEEDS["audio"])):
@@ -746,15 +725,6 @@ class BagPanTilt(PanTilt):
 
     def _position(self) -> tuple[float, float]:
         return self._at(self.clock.now())
-
-    def pose_at(self, t: float) -> tuple[float, float]:
-        """The recorded pose (pan, tilt) rad at clock time ``t``: what :meth:`position`
-        reports when the clock reads ``t``, asked ahead of it."""
-        return self._at(t)
-
-    def command_times(self) -> np.ndarray:
-        """Clock times (s) of the recording's gaze commands, ascending."""
-        return np.array(sorted(self._commands), np.float64) / 1e9
 
     def _move_to(self, pan: float, tilt: float) -> tuple[float, float]:
         self.commands += 1

@@ -100,44 +100,6 @@ def test_audio_reblocks_the_recorded_stream(bag):
         mic.playrec(np.zeros(10))
 
 
-def test_a_leading_audio_stream_is_read_ahead_and_the_clock_waits_only_for_its_past(bag):
-    # as fast as possible the audio may be handed a step (0.1 s) ahead of the clock; the
-    # clock's advance still waits until every block up to its new time has been worked on
-    session = ReplaySession(bag, rate=math.inf, lead={"audio": 0.1})
-    mic = open_device("audio", f"bag://{bag}", session=session)
-    clock = session.clock
-    assert clock.lead("audio") == 0.1 and clock.now() == 0.0
-    a = mic.read_block(2048, 0.5)               # ends at 46 ms: within the lead
-    b = mic.read_block(2048, 0.5)               # 93 ms
-    assert (a.t, b.t) == (0.0, pytest.approx(2048 / FS)) and clock.now() == 0.0
-    clock.catch_up_s = 0.3
-    done = threading.Event()
-
-    def advance(t):
-        clock.advance_to(t)
-        done.set()
-
-    th = threading.Thread(target=advance, args=(0.1,))
-    th.start()
-    # the reader is busy with the block ending at 93 ms, before the new time: the clock waits
-    assert not done.wait(0.1)
-    c = mic.read_block(2048, 0.5)               # 139 ms, within 0.1 + 0.1 s: handed at once
-    assert c.t == pytest.approx(2 * 2048 / FS)
-    # now busy with a block past 0.1 s: everything up to it is done, the clock goes on
-    assert done.wait(1.0)
-    th.join()
-    assert clock.now() == 0.1
-    assert mic.read_block(2048, 0.5).t == pytest.approx(3 * 2048 / FS)     # ends at 186 ms
-    with pytest.raises(DeviceTimeout):
-        mic.read_block(2048, 0.2)               # ends at 232 ms: beyond the lead
-    held = ReplaySession(bag, rate=math.inf)    # no lead: nothing ahead of the clock
-    mic = open_device("audio", f"bag://{bag}", session=held)
-    with pytest.raises(DeviceTimeout):
-        mic.read_block(2048, 0.2)
-    with pytest.raises(ValueError, match="lead must be >= 0"):
-        held.clock.follower("x", lead=-1.0)
-
-
 def test_ptu_follows_the_recording_and_counts_divergent_commands(bag):
     session = ReplaySession(bag, rate=math.inf)
     ptu = open_device("ptu", f"bag://{bag}", session=session)

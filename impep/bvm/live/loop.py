@@ -53,8 +53,7 @@ from impep.drivers.bag import ReplayClock
 from impep.drivers.errors import DeviceError, DeviceLost, DeviceTimeout, EndOfRecording
 from impep.sched import DEVICE_NICE
 
-from .audition import (AUDIO_STEP_LOGODDS, HeadMotion, RecordedHeadMotion, auditory_salience,
-                       pool_cues)
+from .audition import AUDIO_STEP_LOGODDS, HeadMotion, auditory_salience, pool_cues
 from .depth_worker import untilt
 from .objects import ObjectTrack, ObjectTracker
 from .readers import NO_FRAME, CueBuffer, InertialState, LatestFrame, PtuGone, PtuWatch, Reader
@@ -159,7 +158,6 @@ class Runtime:
         self._loose: set[str] = set()         # readers the steps do not wait for
         self.frames = LatestFrame()
         self.cues = None
-        self._audio_ahead = False              # a replay's audio read a step ahead
         self.head_motion = HeadMotion()     # gaze shifts, for the cue integration
         self.inertial = None
         self.summary = RunSummary(scenario=scenario)
@@ -200,17 +198,7 @@ class Runtime:
                                    self.frames.put, tap("stereo"), source=self.stereo, **gap))
         if self.audio is not None:
             from impep.audition import CueStream
-            motion, known = self.head_motion, None
-            # a replay's audio read a step ahead (its cues computed while the step runs)
-            # hears the recorded gaze, told as the steps would have told it
-            self._audio_ahead = (isinstance(self.clock, ReplayClock)
-                                 and self.clock.lead("audio") > 0)
-            if self._audio_ahead:
-                recorded = RecordedHeadMotion(self.ptu.pose_at, self.ptu.command_times(),
-                                              self.clock.now(), self.dt)
-                motion, known = recorded, recorded.known_until
-            self.cues = CueBuffer(CueStream(self.audio.samplerate, motion=motion),
-                                  known_until=known)
+            self.cues = CueBuffer(CueStream(self.audio.samplerate, motion=self.head_motion))
             self.cues.tap = tap("cues")
             block = int(self.rig.audio.block)
             self.readers.append(Reader("audio", lambda: self.audio.read_block(block, timeout),
@@ -252,7 +240,7 @@ class Runtime:
             return
         l1, l0 = evidence
         t0 = self._timed("vision_model", t0)
-        salience = self._auditory_evidence(t, l1, l0)                     # 3
+        salience = self._auditory_evidence(l1, l0)                        # 3
         t0 = self._timed("auditory_model", t0)
         self.filter.step(l1, l0)                                          # 4
         t0 = self._timed("filter", t0)
@@ -323,21 +311,16 @@ class Runtime:
         # cues heard meanwhile were heard at a pose the head has left: dropped
         self.summary.frames_left_out += 1
         if self.cues is not None:
-            self._take_cues(t)
+            self.cues.take()
         if self.record is not None:
             self.record.log_step(t, frame, self.filter, None, pan, 0.0)
 
-    def _take_cues(self, t: float) -> list:
-        """The cues heard by the step at ``t`` (a reader running ahead keeps later ones)."""
-        return self.cues.take(until=t if self._audio_ahead else None)
-
-    def _auditory_evidence(self, t: float, l1: np.ndarray, l0: np.ndarray
-                           ) -> np.ndarray | None:
+    def _auditory_evidence(self, l1: np.ndarray, l0: np.ndarray) -> np.ndarray | None:
         """Add the step's pooled cues to (l1, l0) in place; the voice's salience for the
         gaze, or None when nothing was heard."""
         if self.audition is None or self.cues is None:
             return None
-        active = [c for c in self._take_cues(t) if c.active]
+        active = [c for c in self.cues.take() if c.active]
         if not active:
             return None
         s1, s0 = self.audition.loglik(pool_cues(active))

@@ -211,38 +211,26 @@ class LatestFrame:
 
 
 class CueBuffer:
-    """Binaural cue vectors since the last step (each with its time). ``known_until``: told
-    each block's end before its cues are computed (see
-    :class:`~.audition.RecordedHeadMotion`)."""
+    """Binaural cue vectors since the last step (each with its time)."""
 
-    def __init__(self, stream, known_until: Callable[[float], None] | None = None) -> None:
+    def __init__(self, stream) -> None:
         self.stream = stream
-        self.items: list = []                 # (the end of the block that completed it, cue)
+        self.items: list = []
         self.tap: Callable[[list], None] | None = None    # sees each block's cue vectors
-        self.known_until = known_until
         self._lock = threading.Lock()
 
     def put(self, block) -> float:
-        t_end = float(block.t + len(block.data) / block.samplerate)
-        if self.known_until is not None:
-            self.known_until(t_end)
         cues = self.stream.push(block.data, block.t)
         if self.tap is not None and cues:
             self.tap(cues)
         with self._lock:
-            self.items.extend((t_end, c) for c in cues)
-        return t_end
+            self.items.extend(cues)
+        return float(block.t + len(block.data) / block.samplerate)
 
-    def take(self, until: float | None = None) -> list:
-        """The cues heard so far (``until``: only those of blocks ending by then, for a
-        reader that runs ahead of the steps)."""
+    def take(self) -> list:
         with self._lock:
-            if until is None:
-                out, self.items = self.items, []
-            else:
-                out = [e for e in self.items if e[0] <= until]
-                self.items = self.items[len(out):]
-        return [c for _, c in out]
+            out, self.items = self.items, []
+        return out
 
 
 class InertialState:

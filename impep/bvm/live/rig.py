@@ -118,10 +118,8 @@ def open_rig(rig, *, fake: bool, scenario: str | None = None, rate: float = 1.0,
         else:
             from impep.drivers.bag import replay_options
             # bag:// devices share one clock; the loop's steps never read the inertial
-            # estimate (it is logged), so the IMU's stream need not hold that clock; the
-            # audio is read a step ahead, its cues computed while the step runs
-            replay = replay_options(rig, rate, loose=("imu",),
-                                    lead={"audio": 1.0 / float(rig.runtime.rate_hz)})
+            # estimate (it is logged), so the IMU's stream need not hold that clock
+            replay = replay_options(rig, rate, loose=("imu",))
             for kind in ("ptu", "stereo", "audio", "imu"):
                 setattr(opened, kind, open_from_rig(rig, kind, **replay.get(kind, {})))
             if opened.stereo_rig is None:
