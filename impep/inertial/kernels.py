@@ -20,8 +20,9 @@ from numba import njit
  P_GAP_WALK, P_BURST_P, P_SIGMA_F2_BURST, P_BIAS_TAU, P_BIAS_GATE, P_BIAS_LIMIT,
  P_BIAS_SPREAD, P_REST_GYR, P_REST_ACC, P_REST_MIN, P_REST_TAU, P_REST_WINDOW,
  P_GRAV_TAU, P_GRAV_VAR, P_GRAV_STAGES, P_ADAPT_GAIN, P_ADAPT_TAU,
- P_BIAS_ACC_GATE, P_LONG_TAU, P_LONG_VAR, P_LONG_WREF, P_LONG_AREF) = range(29)
-N_PAR = 29
+ P_BIAS_ACC_GATE, P_LONG_TAU, P_LONG_VAR, P_LONG_WREF, P_LONG_AREF, P_SCALE_SD,
+ P_MB_VAR, P_MB_FORGET, P_MB_TAU, P_MB_VAR0, P_MB_VAR_REST, P_MB_AREF) = range(36)
+N_PAR = 36
 # gravity low-pass state layout: two first-order stages (sensor frame), a started flag, the
 # adaptive mean square, the age, the long Butterworth low-pass and its rate, the mean square rate
 (G_L1, G_L2, G_INIT, G_AVAR, G_AGE, G_B1, G_B2, G_W2) = (0, 3, 6, 7, 8, 9, 12, 15)
@@ -30,6 +31,114 @@ GRAV_STATE_SIZE = 16
 # rest-detector state layout (see particle.VestibularFilter._rest)
 (R_LPG, R_LPA, R_T, R_CAND_T, R_CAND, R_INIT, R_SEEN) = (0, 3, 6, 7, 8, 11, 12)
 REST_STATE_SIZE = 13
+
+# motion bias estimator state: covariance P (3×3, row-major), low-passed first two rows of Θ
+# (2×3), low-passed first two components of Θ·bias, a started flag
+(M_P, M_LR, M_LRB, M_INIT) = (0, 9, 15, 17)
+MBIAS_STATE_SIZE = 18
+
+
+@njit(error_model="numpy", cache=True, nogil=True)
+def _motion_bias_step(par, mb, bias, c0, c1, c2, dt, r0x, r0y, r0z, r1x, r1y, r1z, at_rest,
+                      learn, avar):
+    """Gyro bias learnt in motion, by a Kalman filter on the bias (after VQF's motion bias
+    estimation, Laidig & Seel, Information Fusion 90:187-204, 2023, §3.4).
+
+    The measurement is the horizontal rate (world frame) at which gravity corrects the mean
+    attitude beyond the debiased gyro, −Θ c / dt, c (c0, c1, c2) the sensor-frame correction
+    rotation vector (rad) of this step: a bias error δb drives the attitude by δb and gravity
+    pulls it back, so the correction is −Θ δb as the cloud responds, with a lag; like VQF the
+    model rows (r0, r1: the first two rows of Θ) and Θ·b are low-passed with the same time
+    constant (mb_tau) so that both sides lag alike. The vertical component is unobservable
+    and not measured. Process noise grows the variance by (0.1°/s)² over mb_forget s; the
+    measurement variance is set so that the steady state in motion is mb_var. At rest the
+    rest detector sets the bias and its variance drops to mb_var_rest.
+    """
+    if par[P_MB_VAR] <= 0.0:
+        return
+    if mb[M_INIT] == 0.0:
+        for i in range(9):
+            mb[M_P + i] = 0.0
+        for i in range(3):
+            mb[M_P + 4 * i] = par[P_MB_VAR0]
+    if mb[M_INIT] == 0.0 or dt > par[P_GAP]:
+        mb[M_LR] = r0x
+        mb[M_LR + 1] = r0y
+        mb[M_LR + 2] = r0z
+        mb[M_LR + 3] = r1x
+        mb[M_LR + 4] = r1y
+        mb[M_LR + 5] = r1z
+        mb[M_LRB] = r0x * bias[0] + r0y * bias[1] + r0z * bias[2]
+        mb[M_LRB + 1] = r1x * bias[0] + r1y * bias[1] + r1z * bias[2]
+        mb[M_INIT] = 1.0
+        return
+    if at_rest:
+        for i in range(9):
+            mb[M_P + i] = 0.0
+        for i in range(3):
+            mb[M_P + 4 * i] = par[P_MB_VAR_REST]
+    # (0.1°/s)² over mb_forget seconds, VQF's bias forgetting
+    v = (0.1 * math.pi / 180.0) ** 2 * dt / par[P_MB_FORGET]
+    for i in range(3):
+        if mb[M_P + 4 * i] < par[P_MB_VAR0]:
+            mb[M_P + 4 * i] += v
+    k = 1.0 - math.exp(-dt / par[P_MB_TAU])
+    mb[M_LR] += (r0x - mb[M_LR]) * k
+    mb[M_LR + 1] += (r0y - mb[M_LR + 1]) * k
+    mb[M_LR + 2] += (r0z - mb[M_LR + 2]) * k
+    mb[M_LR + 3] += (r1x - mb[M_LR + 3]) * k
+    mb[M_LR + 4] += (r1y - mb[M_LR + 4]) * k
+    mb[M_LR + 5] += (r1z - mb[M_LR + 5]) * k
+    mb[M_LRB] += (r0x * bias[0] + r0y * bias[1] + r0z * bias[2] - mb[M_LRB]) * k
+    mb[M_LRB + 1] += (r1x * bias[0] + r1y * bias[1] + r1z * bias[2] - mb[M_LRB + 1]) * k
+    if at_rest or not learn:
+        return
+    lim = par[P_BIAS_LIMIT]
+    h = np.empty((2, 3))
+    for j in range(3):
+        h[0, j] = mb[M_LR + j]
+        h[1, j] = mb[M_LR + 3 + j]
+    e0 = -(r0x * c0 + r0y * c1 + r0z * c2) / dt + mb[M_LRB]
+    e1 = -(r1x * c0 + r1y * c1 + r1z * c2) / dt + mb[M_LRB + 1]
+    for j in range(3):
+        e0 -= h[0, j] * bias[j]
+        e1 -= h[1, j] * bias[j]
+    e0 = min(lim, max(-lim, e0))
+    e1 = min(lim, max(-lim, e1))
+    pm = par[P_MB_VAR]
+    w = pm * pm / v + pm
+    if par[P_MB_AREF] > 0.0:
+        # linear acceleration also moves the mean: the correction is a poorer measurement
+        w *= 1.0 + avar / par[P_MB_AREF]
+    # PHᵀ (3×2), S = W + H P Hᵀ (2×2)
+    pht = np.zeros((3, 2))
+    for i in range(3):
+        for a in range(2):
+            acc = 0.0
+            for j in range(3):
+                acc += mb[M_P + 3 * i + j] * h[a, j]
+            pht[i, a] = acc
+    s00 = w
+    s01 = 0.0
+    s11 = w
+    for j in range(3):
+        s00 += h[0, j] * pht[j, 0]
+        s01 += h[0, j] * pht[j, 1]
+        s11 += h[1, j] * pht[j, 1]
+    det = s00 * s11 - s01 * s01
+    i00 = s11 / det
+    i01 = -s01 / det
+    i11 = s00 / det
+    kk = np.empty((3, 2))
+    for i in range(3):
+        kk[i, 0] = pht[i, 0] * i00 + pht[i, 1] * i01
+        kk[i, 1] = pht[i, 0] * i01 + pht[i, 1] * i11
+    for i in range(3):
+        bias[i] = min(lim, max(-lim, bias[i] + kk[i, 0] * e0 + kk[i, 1] * e1))
+    # P ← P − K (P Hᵀ)ᵀ
+    for i in range(3):
+        for j in range(3):
+            mb[M_P + 3 * i + j] -= kk[i, 0] * pht[j, 0] + kk[i, 1] * pht[j, 1]
 
 
 @njit(error_model="numpy", cache=True, nogil=True)
@@ -198,7 +307,7 @@ def _systematic(w, total, u0, idx):
 @njit(error_model="numpy", cache=True, nogil=True)
 def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
               out_q, out_om, out_spread, out_ess, scratch_q, scratch_om, idx, bias, qprev,
-              rest, grav):
+              rest, grav, mbias):
     """Advance the particles over ``gyr``/``acc`` (m, 3) with time steps ``dts`` (m,) s.
 
     normals (m, N, 3) standard normal draws, uniforms (m,) in [0, 1). Writes the weighted
@@ -229,8 +338,11 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
       square ā² of A says the short estimate holds a burst.
     - both tempered by dt/dt_ref (a gap's by max_dt/dt_ref) so the trust put in gravity per
       second does not depend on the sample rate.
-    - the rest detector, the gravity low-pass and the bias feedback run once per sample on
-      the mean, so their cost does not grow with N.
+    - the drawn Ω spreads further by scale_sd × the debiased gyro's magnitude (the gyro's
+      scale and axis errors grow with the rate), so gravity corrects more in fast turns.
+    - the rest detector, the gravity low-pass, the bias feedback and the motion bias filter
+      (:func:`_motion_bias_step`) run once per sample on the mean, so their cost does not
+      grow with N.
     """
     n = q.shape[0]
     m = gyr.shape[0]
@@ -270,6 +382,10 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         gx = bx * kgain
         gy = by * kgain
         gz = bz * kgain
+        if par[P_SCALE_SD] > 0.0:
+            # the gyro's scale (and axis) errors grow with the rate: the drawn rate spreads
+            # by scale_sd of the measured one, so in fast turns gravity corrects more
+            s = math.sqrt(s * s + par[P_SCALE_SD] ** 2 * (bx * bx + by * by + bz * bz))
         use_grav = par[P_GRAV_TAU] > 0.0
         use_long = use_grav and par[P_LONG_TAU] > 0.0
         inv_vb = 0.0
@@ -451,6 +567,26 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         out_om[j, 1] = oy
         out_om[j, 2] = oz
         out_spread[j] = math.sqrt(spread2)
+        if par[P_MB_VAR] > 0.0:
+            # the correction gravity imposed on the mean beyond the debiased gyro this step
+            pw = qprev[0]
+            px = -qprev[1]
+            py = -qprev[2]
+            pz = -qprev[3]
+            rw = pw * mw - px * mx - py * my - pz * mz
+            rx = pw * mx + px * mw + py * mz - pz * my
+            ry = pw * my - px * mz + py * mw + pz * mx
+            rz = pw * mz + px * my - py * mx + pz * mw
+            if rw < 0.0:
+                rw, rx, ry, rz = -rw, -rx, -ry, -rz
+            sh = math.sqrt(rx * rx + ry * ry + rz * rz)
+            f = 2.0 if sh < 1e-12 else 2.0 * math.atan2(sh, rw) / sh
+            _motion_bias_step(par, mbias, bias, f * rx - bx * dt, f * ry - by * dt,
+                              f * rz - bz * dt, dts[j],
+                              1.0 - 2.0 * (my * my + mz * mz), 2.0 * (mx * my - mw * mz),
+                              2.0 * (mx * mz + mw * my), 2.0 * (mx * my + mw * mz),
+                              1.0 - 2.0 * (mx * mx + mz * mz), 2.0 * (my * mz - mw * mx),
+                              at_rest, out_spread[j] < par[P_BIAS_SPREAD], grav[G_AVAR])
         # gyro-bias integral feedback (an extension of the model, like the integral
         # term of Mahony et al. 2008): the mean turns by what the (corrected) gyro says plus
         # the correction gravity imposes; a lasting correction is a bias. Learnt only on slow
@@ -521,9 +657,9 @@ def warm_up() -> None:
             np.full(m, 0.01), np.zeros((m, n, 3), dtype=np.float32), np.full(m, 0.5),
             np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1, 0.1, 9.0, 10.0, 0.3, 0.1,
                       0.03, 0.03, 0.5, 1.5, 0.5, 10.0, 3.0, 0.01, 2.0, 1.0, 2.0, 1.0, 3.0,
-                      0.005, 3.0, 0.0]),
+                      0.005, 3.0, 0.0, 0.0, 0.0, 100.0, 3.0, 1e-4, 1e-7, 0.0]),
             np.zeros((m, 4)),
             np.zeros((m, 3)), np.zeros(m), np.zeros(m), np.zeros((n, 4)), np.zeros((n, 3)),
             np.zeros(n, dtype=np.int64), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),
-            np.zeros(REST_STATE_SIZE), np.zeros(GRAV_STATE_SIZE))
+            np.zeros(REST_STATE_SIZE), np.zeros(GRAV_STATE_SIZE), np.zeros(MBIAS_STATE_SIZE))
     run_chunk(*args)

@@ -43,7 +43,11 @@ bias on all three axes, including the one about the vertical that gravity cannot
 while moving, an integral feedback from the corrections gravity imposes on the mean during
 slow turns (``FilterParams.bias_tau``, like the integral term of Mahony, Hamel, Pflimlin,
 "Nonlinear complementary filters on the special orthogonal group", IEEE Trans. Automatic
-Control 53(5), 2008). Both run inside the kernel, per step; :attr:`VestibularFilter.bias`
+Control 53(5), 2008); and in motion at any rate, a Kalman filter on the bias fed by the
+horizontal correction rate gravity imposes on the mean, with the model rows low-passed so
+both sides lag alike (VQF's motion bias estimation, Laidig & Seel 2023, §3.4), its
+measurement noise widened by recent linear acceleration. All run inside the kernel, per step;
+:attr:`VestibularFilter.bias`
 holds the estimate and :attr:`VestibularFilter.at_rest` says whether the unit is held still.
 
 Bad input. Non-finite samples and steps ≤ 0 s raise ValueError (say which sample to drop). A
@@ -130,6 +134,21 @@ class FilterParams:
         about 0.013°; at 1 the sweeps are as without it and the BROAD gain after bursts
         stays.
 
+    scale_sd: the gyro's scale and axis errors, as a rate noise proportional to the
+        measured rate: the drawn Ω spreads by an extra scale_sd × |Φ − bias| (rad/s), so in
+        fast turns the cloud widens and gravity corrects more (0: off).
+    mbias_sigma, mbias_forget, mbias_tau, mbias_sigma_init, mbias_sigma_rest, mbias_acc_ref:
+        the gyro bias learnt in motion by a Kalman filter (after VQF's motion bias
+        estimation, Laidig & Seel 2023): steady-state std in motion mbias_sigma (rad/s; 0
+        switches it off), the variance grows by (0.1°/s)² over mbias_forget s, the model
+        rows are low-passed over mbias_tau s, the variance starts at mbias_sigma_init² and
+        falls to mbias_sigma_rest² at rest; the measurement variance is × (1 + ā²/
+        mbias_acc_ref), ā² the adaptive mean square of the specific force about the gravity
+        estimate (m²/s²; 0: not widened), since linear acceleration also moves the mean.
+        0.05°/s (VQF's default is 0.1°/s) with mbias_acc_ref 1 m²/s² and scale_sd 0.007
+        were the best of a small grid on the benchmark; without the acceleration term the
+        tapping trial lost, without scale_sd the vibration trial.
+
     The defaults were chosen on the benchmark (benchmarks/bench_inertial.py): the BROAD trials
     and the emulated MTi on the fake head, one setting for all.
     """
@@ -165,15 +184,24 @@ class FilterParams:
     sigma_long: float = 0.07
     long_rate_ref: float = 3.0
     long_acc_ref: float = 1.0
+    scale_sd: float = 0.007
+    mbias_sigma: float = math.radians(0.05)
+    mbias_forget: float = 100.0
+    mbias_tau: float = 3.0
+    mbias_sigma_init: float = math.radians(0.5)
+    mbias_sigma_rest: float = math.radians(0.03)
+    mbias_acc_ref: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("sigma_omega", "gyro_density", "sigma_a", "sigma_upsilon", "dt_ref",
-                     "max_dt", "g", "sigma_grav", "adapt_tau"):
+                     "max_dt", "g", "sigma_grav", "adapt_tau", "mbias_forget", "mbias_tau",
+                     "mbias_sigma_init", "mbias_sigma_rest"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number > 0, got {v!r}")
         for name in ("gap_walk", "init_spread", "bias_tau", "bias_limit", "sigma_a_burst",
-                     "bias_gate", "grav_tau", "adapt_gain"):
+                     "bias_gate", "grav_tau", "adapt_gain", "scale_sd", "mbias_sigma",
+                     "mbias_acc_ref"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number >= 0, got {v!r}")
@@ -219,7 +247,9 @@ class FilterParams:
                          self.grav_tau, self.sigma_grav ** 2, self.grav_stages,
                          self.adapt_gain, self.adapt_tau, min(self.bias_acc_gate, 1e150),
                          self.long_tau, self.sigma_long ** 2, self.long_rate_ref,
-                         self.long_acc_ref],
+                         self.long_acc_ref, self.scale_sd, self.mbias_sigma ** 2,
+                         self.mbias_forget, self.mbias_tau, self.mbias_sigma_init ** 2,
+                         self.mbias_sigma_rest ** 2, self.mbias_acc_ref],
                         dtype=float)
 
 
@@ -330,6 +360,7 @@ class VestibularFilter:
         #: rest detector state (see kernels._rest_step)
         self._rest = np.zeros(kernels.REST_STATE_SIZE)
         self._grav = np.zeros(kernels.GRAV_STATE_SIZE)
+        self._mbias = np.zeros(kernels.MBIAS_STATE_SIZE)
         self._pool = np.zeros((0, n, 3), dtype=np.float32)
         self._pool_u = np.zeros(0)
         self._pool_pos = self.chunk
@@ -348,6 +379,7 @@ class VestibularFilter:
         self.logw[:] = 0.0
         self._rest[:] = 0.0
         self._grav[:] = 0.0
+        self._mbias[:] = 0.0
         self.initialised = True
         self._last_acc = np.asarray(acc, dtype=float)
         self.last = self._estimate(q0, np.zeros(3), self.params.init_spread, 1.0, None)
@@ -466,7 +498,7 @@ class VestibularFilter:
                 self.q, self.om, self.logw, gyr[s:e], acc[s:e], dts[s:e], self._pool[a:b],
                 self._pool_u[a:b], self._par, out_q[s:e], out_om[s:e], out_sp[s:e],
                 out_ess[s:e], self._sq, self._som, self._idx, self.bias, self._qprev,
-                self._rest, self._grav)
+                self._rest, self._grav, self._mbias)
             self._pool_pos = b
             s = e
         self.updates += m

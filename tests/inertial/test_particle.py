@@ -82,7 +82,8 @@ def test_update_per_sample_equals_process():
 
 def test_step_follows_the_rotation_update_convention():
     # noiseless gyro and no initial spread: Θ ← Θ · R(δy, δp, δr), R = rotation_ypr
-    p = FilterParams(gyro_density=1e-9, init_spread=0.0)
+    # (no rate-proportional noise either, and no bias learning over the single step)
+    p = FilterParams(gyro_density=1e-9, init_spread=0.0, scale_sd=0.0, mbias_sigma=0.0)
     f = VestibularFilter(n_particles=4, seed=0, params=p)
     f.initialise(np.array([0.0, 0.0, G]))
     dr, dp, dy = 0.002, -0.003, 0.004
@@ -111,9 +112,10 @@ def test_wrong_start_recovers_from_gravity():
     rng = np.random.default_rng(7)
     q_true, gyr, acc, _ = simulate([0, 0, 0.3], np.eye(3), 1000, 100.0, rng)
     # a confident (2°) but wrong (12°) start: gravity must drag the cloud over
-    # the bias feedback off: it would take the recovery's corrections for a gyro bias
+    # the bias learning off: it would take the recovery's corrections for a gyro bias
     f = VestibularFilter(n_particles=1024, seed=0,
-                         params=FilterParams(init_spread=math.radians(2.0), bias_tau=0.0))
+                         params=FilterParams(init_spread=math.radians(2.0), bias_tau=0.0,
+                                             mbias_sigma=0.0))
     f.initialise(acc[0], attitude=rotation_ypr(0.0, math.radians(12), 0.0))
     start = np.degrees(inclination_error(f.attitude, q_true[0]))
     q, _, _ = f.process(gyr, acc, 0.01)
@@ -236,7 +238,9 @@ def test_rest_detection_learns_the_whole_gyro_bias_and_not_while_turning():
     bias = np.array([0.01, -0.008, 0.012])               # z is vertical: gravity cannot see it
     R0 = rotation_ypr(0, 0.1, 0.2)
     _, gyr, acc, _ = simulate([0, 0, 0], R0, 400, 100.0, rng, gyro_noise=0.006, bias=bias)
-    f = VestibularFilter(n_particles=256, seed=0, params=FilterParams(bias_tau=0.0))
+    # the rest detector alone: the slow-turn feedback and the motion bias filter off
+    only_rest = FilterParams(bias_tau=0.0, mbias_sigma=0.0)
+    f = VestibularFilter(n_particles=256, seed=0, params=only_rest)
     f.process(gyr[:100], acc[:100], 0.01)
     assert not f.at_rest and np.all(f.bias == 0.0)         # 1 s still: not yet (rest_min 1.5 s)
     f.process(gyr[100:], acc[100:], 0.01)
@@ -244,13 +248,13 @@ def test_rest_detection_learns_the_whole_gyro_bias_and_not_while_turning():
     np.testing.assert_allclose(f.bias, bias, atol=0.0015)  # 2.5 s of averaging, noise 0.006
     # the same bias while turning at 0.5 rad/s: never taken for rest
     _, gyr, acc, _ = simulate([0.0, 0.5, 0.0], R0, 400, 100.0, rng, gyro_noise=0.006, bias=bias)
-    g = VestibularFilter(n_particles=256, seed=0, params=FilterParams(bias_tau=0.0))
+    g = VestibularFilter(n_particles=256, seed=0, params=only_rest)
     g.process(gyr, acc, 0.01)
     assert not g.at_rest and np.all(g.bias == 0.0)
     # a still unit that is pushed: the push ends the rest, the bias learnt stays
     acc2 = np.tile(R0.T @ [0.0, 0.0, G], (300, 1))
     acc2[200:230, 0] += 2.0
-    h = VestibularFilter(n_particles=256, seed=0, params=FilterParams(bias_tau=0.0))
+    h = VestibularFilter(n_particles=256, seed=0, params=only_rest)
     h.process(np.tile(bias, (300, 1)), acc2, 0.01)
     assert not h.at_rest
     np.testing.assert_allclose(h.bias, bias, atol=1e-9)
@@ -331,3 +335,29 @@ def test_long_gravity_estimate_parameters_are_checked():
         FilterParams(long_rate_ref=math.nan)
     with pytest.raises(ValueError, match="long_acc_ref"):
         FilterParams(long_acc_ref=-0.5)
+
+
+def test_motion_bias_estimator_learns_a_gyro_bias_in_fast_turns():
+    # turning at 0.5 rad/s about the vertical, above the slow-turn feedback's gate (bias_gate)
+    # and never at rest: only the Kalman filter on the bias can learn it
+    rng = np.random.default_rng(12)
+    bias = np.array([0.006, -0.005, 0.0])
+    q_true, gyr, acc, _ = simulate([0.0, 0.0, 0.5], rotation_ypr(0, 0.05, -0.08), 6000, 100.0,
+                                   rng, bias=bias)
+    base = dict(bias_tau=0.0, rest_window=0.0)
+    off = VestibularFilter(n_particles=512, seed=0, params=FilterParams(mbias_sigma=0.0, **base))
+    on = VestibularFilter(n_particles=512, seed=0, params=FilterParams(**base))
+    e_off = np.degrees(inclination_error(off.process(gyr, acc, 0.01)[0], q_true))
+    e_on = np.degrees(inclination_error(on.process(gyr, acc, 0.01)[0], q_true))
+    assert np.all(off.bias == 0.0)
+    # the horizontal components are seen as the sensor turns; the vertical one is not
+    np.testing.assert_allclose(on.bias[:2], bias[:2], atol=0.0015)
+    assert abs(on.bias[2]) < 0.002
+    assert e_on[-2000:].mean() < 0.3 * e_off[-2000:].mean()
+
+
+def test_motion_bias_and_scale_parameters_are_checked():
+    for kw in ({"mbias_sigma": -1.0}, {"mbias_forget": 0.0}, {"mbias_tau": math.nan},
+               {"mbias_acc_ref": -0.1}, {"scale_sd": -0.01}, {"mbias_sigma_rest": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            FilterParams(**kw)
