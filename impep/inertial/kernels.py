@@ -38,6 +38,25 @@ REST_STATE_SIZE = 13
 MBIAS_STATE_SIZE = 18
 
 
+@njit(error_model="numpy", cache=True, nogil=True, inline="always")
+def _mean_turn(qprev, mw, mx, my, mz):
+    """The rotation vector (rad, sensor frame) from the step's previous mean attitude
+    ``qprev`` (4,) to its new one (w, x, y, z): what the mean turned by this step."""
+    pw = qprev[0]
+    px = -qprev[1]
+    py = -qprev[2]
+    pz = -qprev[3]
+    rw = pw * mw - px * mx - py * my - pz * mz
+    rx = pw * mx + px * mw + py * mz - pz * my
+    ry = pw * my - px * mz + py * mw + pz * mx
+    rz = pw * mz + px * my - py * mx + pz * mw
+    if rw < 0.0:
+        rw, rx, ry, rz = -rw, -rx, -ry, -rz
+    sh = math.sqrt(rx * rx + ry * ry + rz * rz)
+    f = 2.0 if sh < 1e-12 else 2.0 * math.atan2(sh, rw) / sh
+    return f * rx, f * ry, f * rz
+
+
 @njit(error_model="numpy", cache=True, nogil=True)
 def _motion_bias_step(par, mb, bias, c0, c1, c2, dt, r0x, r0y, r0z, r1x, r1y, r1z, at_rest,
                       learn, avar):
@@ -569,20 +588,9 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         out_spread[j] = math.sqrt(spread2)
         if par[P_MB_VAR] > 0.0:
             # the correction gravity imposed on the mean beyond the debiased gyro this step
-            pw = qprev[0]
-            px = -qprev[1]
-            py = -qprev[2]
-            pz = -qprev[3]
-            rw = pw * mw - px * mx - py * my - pz * mz
-            rx = pw * mx + px * mw + py * mz - pz * my
-            ry = pw * my - px * mz + py * mw + pz * mx
-            rz = pw * mz + px * my - py * mx + pz * mw
-            if rw < 0.0:
-                rw, rx, ry, rz = -rw, -rx, -ry, -rz
-            sh = math.sqrt(rx * rx + ry * ry + rz * rz)
-            f = 2.0 if sh < 1e-12 else 2.0 * math.atan2(sh, rw) / sh
-            _motion_bias_step(par, mbias, bias, f * rx - bx * dt, f * ry - by * dt,
-                              f * rz - bz * dt, dts[j],
+            tx, ty, tz = _mean_turn(qprev, mw, mx, my, mz)
+            _motion_bias_step(par, mbias, bias, tx - bx * dt, ty - by * dt,
+                              tz - bz * dt, dts[j],
                               1.0 - 2.0 * (my * my + mz * mz), 2.0 * (mx * my - mw * mz),
                               2.0 * (mx * mz + mw * my), 2.0 * (mx * my + mw * mz),
                               1.0 - 2.0 * (mx * mx + mz * mz), 2.0 * (my * mz - mw * mx),
@@ -596,21 +604,10 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
         if (tau > 0.0 and not at_rest and quiet and dts[j] <= par[P_GAP]
                 and out_spread[j] < par[P_BIAS_SPREAD]
                 and math.sqrt(bx * bx + by * by + bz * bz) < par[P_BIAS_GATE]):
-            pw = qprev[0]
-            px = -qprev[1]
-            py = -qprev[2]
-            pz = -qprev[3]
-            rw = pw * mw - px * mx - py * my - pz * mz
-            rx = pw * mx + px * mw + py * mz - pz * my
-            ry = pw * my - px * mz + py * mw + pz * mx
-            rz = pw * mz + px * my - py * mx + pz * mw
-            if rw < 0.0:
-                rw, rx, ry, rz = -rw, -rx, -ry, -rz
-            sh = math.sqrt(rx * rx + ry * ry + rz * rz)
-            f = 2.0 if sh < 1e-12 else 2.0 * math.atan2(sh, rw) / sh
-            cx = f * rx - bx * dt
-            cy = f * ry - by * dt
-            cz = f * rz - bz * dt
+            tx, ty, tz = _mean_turn(qprev, mw, mx, my, mz)
+            cx = tx - bx * dt
+            cy = ty - by * dt
+            cz = tz - bz * dt
             d = cx * uz_x + cy * uz_y + cz * uz_z
             cx -= d * uz_x
             cy -= d * uz_y

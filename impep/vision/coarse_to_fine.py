@@ -132,12 +132,7 @@ def _band(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
     import cv2
     from impep.vision import stereo_kernels as K
     h, w = left.shape
-    codes = []
-    for name, img in (("l", left), ("r", right)):
-        padded = cv2.copyMakeBorder(img, 2, 2, 2, 2, cv2.BORDER_REPLICATE,
-                                    dst=work.get("pad" + name, (h + 4, w + 4), np.uint8))
-        codes.append(work.get("census" + name, (h, w), np.uint32))
-        K.census5(padded, codes[-1])
+    codes = census_pair(left, right, work)
     n = 2 * radius + 1
     costs = work.get("costs", (n, h, w), np.uint8)
     base = work.get("base", (1, h, w), np.int32)
@@ -153,6 +148,23 @@ def _band(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
     dz_m = work.get("dz_m", (h, w, 2), np.float32)
     K.band_select(agg, base, np.float32(1.0 / window ** 2), out, cmin, curv, uniq, dz_m)
     return out, cmin, curv, uniq, dz_m
+
+
+def census_pair(left: np.ndarray, right: np.ndarray, work: Workspace, prefix: str = ""
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The 5 × 5 census codes (H, W) uint32 of a pair (H, W) uint8, edges replicated, in
+    ``work``'s arrays named with ``prefix`` (one set per pyramid level)."""
+    import cv2
+    from impep.vision import stereo_kernels as K
+    h, w = left.shape
+    codes = []
+    for name, img in (("l", left), ("r", right)):
+        padded = cv2.copyMakeBorder(img, 2, 2, 2, 2, cv2.BORDER_REPLICATE,
+                                    dst=work.get(prefix + "pad" + name, (h + 4, w + 4),
+                                                 np.uint8))
+        codes.append(work.get(prefix + "census" + name, (h, w), np.uint32))
+        K.census5(padded, codes[-1])
+    return codes[0], codes[1]
 
 
 def pyramid_level(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale: float,
@@ -174,12 +186,7 @@ def pyramid_level(left: np.ndarray, right: np.ndarray, coarse: np.ndarray, scale
     import cv2
     from impep.vision import stereo_kernels as K
     h, w = left.shape
-    codes = []
-    for name, img in (("l", left), ("r", right)):
-        padded = cv2.copyMakeBorder(img, 2, 2, 2, 2, cv2.BORDER_REPLICATE,
-                                    dst=work.get("lv_pad" + name, (h + 4, w + 4), np.uint8))
-        codes.append(work.get("lv_census" + name, (h, w), np.uint32))
-        K.census5(padded, codes[-1])
+    codes = census_pair(left, right, work, prefix="lv_")
     n = 2 * radius + 1
     guesses = work.get("lv_guesses", (2,) + coarse.shape, np.float32)
     K.neighbour_range(np.ascontiguousarray(coarse, np.float32), guesses)
