@@ -40,9 +40,9 @@ def lower_priority(nice: int) -> bool:
 def passive_openmp() -> None:
     """Make idle OpenMP worker threads sleep rather than spin (``OMP_WAIT_POLICY=PASSIVE``,
     unless the environment sets a policy): numba's parallel kernels run on GNU OpenMP, whose
-    workers otherwise spin for a while after every parallel region, and with the loop's
-    and the depth thread's teams on two shared cores the spinning took the cores the other
-    team's work needed (``benchmarks/bench_vision.py`` and the live loop measure it). Takes
+    workers otherwise spin for a while after every parallel region, and with two teams on
+    two shared cores the spinning takes the cores the other team's work needs
+    (``benchmarks/bench_vision.py`` compares the matchers' CPU time under load). Takes
     effect only before the first parallel kernel runs (OpenMP reads it when it starts):
     the programs call it first thing."""
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
