@@ -154,7 +154,8 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
                              threads=depth_threads)
         counts = ParallelThreads(loop_threads, opencv=False) if loop_threads else None
         times = {k: [] for k in ("stereo_wait", "auditory_model", "filter", "exploration",
-                                 "depth_thread")}
+                                 "depth_thread", "depth_thread.stereo",
+                                 "depth_thread.vision_model")}
         last = frames[0][1]
         t_start = None
         z = np.zeros(grid.shape, np.float32)        # the auditory kernels loaded untimed
@@ -175,6 +176,8 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
                     l0 = np.zeros(grid.shape, np.float32)
                 else:
                     times["depth_thread"].append(job.compute_ms)
+                    times["depth_thread.stereo"].append(job.stereo_ms)
+                    times["depth_thread.vision_model"].append(job.model_ms)
                     l1, l0 = (shift_like_map(a, si, 0, grid.wraps_theta) for a in job.loglik)
                 add_audition(l1, l0, audition, cues)
                 t2 = time.perf_counter()
@@ -385,8 +388,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="two_speakers")
     ap.add_argument("--repeats", type=int, default=3, help="interleaved pipelined runs")
     ap.add_argument("--pipelined-only", action="store_true",
-                    help="only the pipelined runs of the default rig (--repeats of them; the "
-                         "host's speed drifts, so many runs give the distribution)")
+                    help="only the pipelined runs of the default rig and of the other matcher (--repeats of "
+                         "each; the host's speed drifts, so many runs give the distribution)")
     ap.add_argument("--bag", type=float, default=0.0, metavar="S",
                     help="paired runs of S s with and without --bag, and their replay (0: "
                          "skip; the issue's goal is stated for 30)")
@@ -428,6 +431,10 @@ def main(argv=None) -> int:
         base, runtime=replace(base.runtime, split_cores="never"))
     if args.pipelined_only:
         pvariants = {"640x480, 27 motions": base}
+    # the other matcher beside the default (docs/vision.md), as the depth thread runs it
+    other = "coarse" if base.cameras.matcher == "c2f" else "c2f"
+    pvariants[f"640x480, 27 motions, matcher {other}"] = replace(
+        base, cameras=replace(base.cameras, matcher=other))
     # interleaved repeats: the host's slow phases then fall on every variant alike
     runs = {name: [] for name in pvariants}
     for _ in range(args.repeats):
@@ -442,12 +449,14 @@ def main(argv=None) -> int:
           "the map with frame k − 1 (rig runtime.depth_thread); throughput in frames/s. The "
           "two threads split the cores between their parallel kernels and OpenCV (rig "
           "runtime.split_cores" + ("" if args.pipelined_only else
-                                   "; the last column: both on all cores") + "). Of "
+                                   "; the column \"cores not split\": both on all cores")
+          + f"); the column \"matcher {other}\" runs the other matcher. Of "
           f"{args.repeats} interleaved runs per column, the one with the median throughput "
           f"(every run, Hz: {every}).\n")
     print("| stage | " + " | ".join(f"{m}: mean ms | p95 ms" for m in prow) + " |")
     print("|---|" + "---|---|" * len(prow))
-    for stage in ("depth_thread", "stereo_wait", "auditory_model", "filter", "exploration"):
+    for stage in ("depth_thread", "depth_thread.stereo", "depth_thread.vision_model",
+                  "stereo_wait", "auditory_model", "filter", "exploration"):
         cells = []
         for m in prow:
             cells += list(_stats(prow[m][stage]))
@@ -461,6 +470,22 @@ def main(argv=None) -> int:
         for i, t in enumerate(r):
             print(f"| {m} | {i + 1} | {t['rate_hz']:.1f} | {t['cpu_ms_per_frame']:.1f} | "
                   f"{t['ref_ms']:.1f} |")
+    mine, theirs = runs[next(iter(runs))], runs[f"640x480, 27 motions, matcher {other}"]
+    print(f"\nThe depth thread's time per frame, the default matcher "
+          f"({base.cameras.matcher}) against {other}, run by run (the runs of a repeat were "
+          f"taken back to back):\n")
+    print(f"| repeat | {base.cameras.matcher}: depth thread / its stereo, mean ms | "
+          f"{other}: the same | ratio of the depth threads | ratio of their stereo |\n"
+          "|---|---|---|---|---|")
+    ratios = []
+    for i, (a, b) in enumerate(zip(mine, theirs)):
+        da, db = np.mean(a["depth_thread"]), np.mean(b["depth_thread"])
+        sa, sb = np.mean(a["depth_thread.stereo"]), np.mean(b["depth_thread.stereo"])
+        ratios.append((da / db, sa / sb))
+        print(f"| {i + 1} | {da:.1f} / {sa:.1f} | {db:.1f} / {sb:.1f} | {da / db:.2f} | "
+              f"{sa / sb:.2f} |")
+    r = np.median(np.array(ratios), axis=0)
+    print(f"| median | | | **{r[0]:.2f}** | **{r[1]:.2f}** |")
     print("\n| variant | runs | median Hz | quartiles Hz | min – max Hz | runs ≥ 30 Hz |\n"
           "|---|---|---|---|---|---|")
     for m, r in runs.items():

@@ -44,7 +44,11 @@ from impep.sched import HELPER_NICE, lower_priority
 class DepthJob:
     """A frame handed to the worker with the head's pose when it was taken (rad), and what
     the worker made of it: ``depth`` (in the head frame), ``loglik`` (occupied, free) in the
-    map's frame of the step the frame was handed over at (None without a vision model)."""
+    map's frame of the step the frame was handed over at (None without a vision model).
+
+    ``compute_ms`` is the whole job; ``read_ms`` getting the frame's pixels (a simulated
+    camera renders them then; a real one has them in memory), ``stereo_ms`` the depth map
+    and ``model_ms`` the vision model's log-likelihoods, its parts."""
 
     frame: Any
     pan: float
@@ -52,6 +56,9 @@ class DepthJob:
     depth: Any = None
     loglik: tuple[np.ndarray, np.ndarray] | None = None
     compute_ms: float = 0.0
+    read_ms: float = 0.0
+    stereo_ms: float = 0.0
+    model_ms: float = 0.0
     error: BaseException | None = None
 
 
@@ -162,15 +169,24 @@ class DepthWorker:
                 return
             job = self._job
             t0 = time.perf_counter()
+            t1 = t2 = None
             try:
-                job.depth = cyclopean_depth(job.frame.left, job.frame.right, self.rig,
+                left, right = job.frame.left, job.frame.right
+                t1 = time.perf_counter()
+                job.depth = cyclopean_depth(left, right, self.rig,
                                             full_resolution=self.full_resolution)
+                t2 = time.perf_counter()
                 if self.vision is not None:
                     l1, l0 = self.vision.loglik(untilt(job.depth, job.tilt))
                     job.loglik = (np.array(l1, np.float32), np.array(l0, np.float32))
             except BaseException as exc:        # handed to the loop at the next swap
                 job.error = exc
-            job.compute_ms = (time.perf_counter() - t0) * 1e3
+            t3 = time.perf_counter()
+            t1 = t3 if t1 is None else t1      # a part that failed ran until the failure
+            t2 = t3 if t2 is None else t2
+            job.read_ms, job.stereo_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3
+            job.model_ms = (t3 - t2) * 1e3
+            job.compute_ms = (t3 - t0) * 1e3
             self._done.set()
 
     def swap(self, frame, pan: float, tilt: float, timeout: float = 10.0) -> DepthJob | None:

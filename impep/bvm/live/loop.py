@@ -301,6 +301,10 @@ class Runtime:
             z = np.zeros(self.grid.shape, np.float32)
             return (z, z.copy()), t0
         self._stage["depth_thread"].append(job.compute_ms)
+        # its parts: on a real rig the read is a copy; on the simulated one, the rendering
+        for part, ms in (("read", job.read_ms), ("stereo", job.stereo_ms),
+                         ("vision_model", job.model_ms)):
+            self._stage[f"depth_thread.{part}"].append(ms)
         l1, l0 = (shift_like_map(a, shift, 0, self.grid.wraps_theta) for a in job.loglik)
         return (l1, l0), t0
 

@@ -57,6 +57,11 @@ def test_outputs_and_summary(tmp_path):
     # stereo and the vision model run on the depth thread (rig.runtime.depth_thread)
     assert set(d["stage_ms"]) >= {"depth_thread", "stereo_wait", "vision_model", "filter",
                                   "exploration"}
+    # the depth thread's parts add up to its whole: reading (rendering, here) the frame,
+    # the depth map and the vision model
+    parts = [d["stage_ms"][f"depth_thread.{p}"]["mean"] for p in ("read", "stereo", "vision_model")]
+    assert min(parts) > 0.0
+    assert sum(parts) == pytest.approx(d["stage_ms"]["depth_thread"]["mean"], rel=0.02, abs=0.05)
     assert (tmp_path / "map_final.npz").exists() and (tmp_path / "map_final.png").exists()
     assert any(p.name.startswith("map_0") for p in tmp_path.glob("*.png"))
     from impep.bvm.snapshot import load_snapshot
@@ -262,8 +267,9 @@ def test_late_vision_evidence_is_turned_by_every_pan_since_its_frame(monkeypatch
         assert not rt.fast
         rng = np.random.default_rng(3)
         shape = rt.grid.shape
-        jobs = [SimpleNamespace(loglik=(rng.normal(size=shape).astype(np.float32),
-                                        np.zeros(shape, np.float32)), compute_ms=1.0)
+        from impep.bvm.live.depth_worker import DepthJob
+        jobs = [DepthJob(None, 0.0, 0.0, loglik=(rng.normal(size=shape).astype(np.float32),
+                                                 np.zeros(shape, np.float32)), compute_ms=1.0)
                 for _ in range(2)]
         script = iter([(None, True), (None, False), (None, False), (jobs[0], True),
                        (jobs[1], True)])
