@@ -105,8 +105,8 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
             depth = cyclopean_depth(frame.left, frame.right, srig, full_resolution=False)
             t2 = time.perf_counter()
             l1, l0 = vision.loglik(depth)
-            l1 = np.array(l1, np.float32)
-            l0 = np.array(l0, np.float32)
+            l1 = np.asarray(l1, np.float32)
+            l0 = np.asarray(l0, np.float32)
             t3 = time.perf_counter()
             add_audition(l1, l0, audition, cues)
             t4 = time.perf_counter()
@@ -148,11 +148,11 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
         explorer.attach(filt)               # as the live loop does
         chooser = GazeChooser(grid, limits)
         # as fast as it can: throughput-bound, so "auto" splits the cores
-        loop_threads, depth_threads = thread_counts(rig.runtime.split_cores, True)
+        plan = thread_counts(rig.runtime.split_cores, True)
         worker = DepthWorker(opened.stereo_rig.with_settings(),
                              vision=VisionModel(grid, prior=rig.bvm.prior_occupancy),
-                             threads=depth_threads)
-        counts = ParallelThreads(loop_threads, opencv=False) if loop_threads else None
+                             threads=plan.depth, opencv_threads=plan.opencv)
+        counts = ParallelThreads(plan.loop) if plan.loop else None
         times = {k: [] for k in ("stereo_wait", "auditory_model", "filter", "exploration",
                                  "depth_thread", "depth_thread.stereo",
                                  "depth_thread.vision_model")}

@@ -190,7 +190,8 @@ def vision_accumulate(theta, phi, rho, sigma, conf, acc, wsum, used,
 def vision_finish(acc, wsum, out0, out1, e0, pixels_per_reading, readings_per_frame):
     """Columns → log-likelihoods: ll_o = κ log(Σ w L_o / Σ w), κ = min(Σ w / m, r);
     0 where no pixel fell. acc holds difference arrays of w·(L − e0); out0, out1: (N, nT, nP)
-    float32."""
+    float32. Leaves acc and wsum zero for the next frame: only the columns a pixel fell in
+    (Σ w > 0) were written, and only those are cleared, not the whole arrays."""
     nch = acc.shape[0]
     N, nT, nP = out0.shape
     for i in prange(nT):
@@ -214,3 +215,8 @@ def vision_finish(acc, wsum, out0, out1, e0, pixels_per_reading, readings_per_fr
                     s1 += acc[ch, col, 1, k]
                 out0[k, i, j] = kappa * math.log((base + s0) / W)
                 out1[k, i, j] = kappa * math.log((base + s1) / W)
+            for ch in range(nch):
+                wsum[ch, col] = 0.0
+                for k in range(acc.shape[3]):
+                    acc[ch, col, 0, k] = 0.0
+                    acc[ch, col, 1, k] = 0.0

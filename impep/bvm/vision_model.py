@@ -148,6 +148,7 @@ class VisionModel:
     sigma_min: float = 1e-3
     _tables: tuple = field(init=False, repr=False)
     _acc: np.ndarray | None = field(init=False, repr=False, default=None)
+    _acc_dirty: bool = field(init=False, repr=False, default=False)
     last_pixels_used: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
@@ -239,9 +240,10 @@ class VisionModel:
             self._acc = np.zeros((chunks, cols, 2, g.n + 1), np.float64)
             self._wsum = np.zeros((chunks, cols), np.float64)
             self._used = np.zeros(chunks, np.int64)
-        else:
+        elif self._acc_dirty:     # a frame that failed between the two kernels
             self._acc.fill(0.0)
             self._wsum.fill(0.0)
+        self._acc_dirty = True
         phi_tab, psi_tab = self._tables
         kernels.vision_accumulate(
             *arrays, self._acc, self._wsum, self._used,
@@ -255,10 +257,12 @@ class VisionModel:
             m = float(getattr(depth, "pixels_per_match", 1.0))
             if not (math.isfinite(m) and m > 0):
                 raise ValueError(f"VisionModel: depth.pixels_per_match = {m!r} must be > 0")
+        # fresh arrays, the caller's to keep and change (the live loop adds audition in place)
         ll0 = np.empty(g.shape, np.float32)
         ll1 = np.empty(g.shape, np.float32)
         kernels.vision_finish(self._acc, self._wsum, ll0, ll1, self.outlier / (g.n + 1),
                               float(m), float(self.readings_per_frame))
+        self._acc_dirty = False          # vision_finish cleared what the frame wrote
         return ll1, ll0
 
 

@@ -255,3 +255,26 @@ def test_a_frame_of_a_wall_maps_through_the_filter():
     unseen = np.abs(g.theta_centres()) > 60 * DEG
     far = occ[:, unseen]                    # unobserved: only the transition ε acted on them
     assert np.ptp(far) < 1e-6 and far.max() < 0.2
+
+
+def test_a_model_used_frame_after_frame_gives_each_frame_what_a_fresh_one_does():
+    """The model clears only the columns a frame wrote: a frame after another (and after
+    one that failed half way) must see none of it."""
+    rng = np.random.default_rng(5)
+
+    def frame(n):
+        return depth_map(rng.uniform(-20, 20, n) * DEG, rng.uniform(-10, 10, n) * DEG,
+                         rng.uniform(1.0, 3.0, n), rng.uniform(0.01, 0.3, n),
+                         rng.uniform(0.2, 1.0, n))
+
+    frames = [frame(3000), frame(50), frame(0), frame(800)]
+    reused = VisionModel(GRID)
+    for k, d in enumerate(frames):
+        if k == 2:   # a frame that fails between accumulating and finishing
+            bad = frame(400)
+            bad.pixels_per_match = -1.0
+            with pytest.raises(ValueError, match="pixels_per_match"):
+                reused(bad)
+        got, want = reused(d), VisionModel(GRID)(d)
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)

@@ -54,7 +54,7 @@ from impep.drivers.errors import DeviceError, DeviceLost, DeviceTimeout, EndOfRe
 from impep.sched import DEVICE_NICE
 
 from .audition import AUDIO_STEP_LOGODDS, HeadMotion, auditory_salience, pool_cues
-from .depth_worker import untilt
+from .depth_worker import ThreadPlan, untilt
 from .objects import ObjectTrack, ObjectTracker
 from .readers import NO_FRAME, CueBuffer, InertialState, LatestFrame, PtuGone, PtuWatch, Reader
 from .slots import next_slot
@@ -170,7 +170,7 @@ class Runtime:
                                       math.atan2(cam.height / 2, cam.focal_px)))
         self.objects_every = 0.5        # s of clock time between object searches
         self.depth_worker = None        # started with the readers (rig.runtime.depth_thread)
-        self._threads: tuple[int | None, int | None] = (None, None)   # (loop, depth): run()
+        self._threads = ThreadPlan()             # set by run()
         self._depth_shift = 0           # θ cells the map turned since the depth job's step
         self._slot_due: float | None = None   # real time: the clock time of this step's slot
         self._t0 = self.clock.now()     # the run's start (its outputs' time base): run()
@@ -185,7 +185,8 @@ class Runtime:
             from .depth_worker import DepthWorker
             vision = VisionModel(self.grid, prior=self.rig.bvm.prior_occupancy)
             self.depth_worker = DepthWorker(self.stereo_rig, vision=vision,
-                                            threads=self._threads[1])
+                                            threads=self._threads.depth,
+                                            opencv_threads=self._threads.opencv)
         # a replay's stream that does not hold its clock (the IMU's: the steps never read
         # the inertial estimate, only log it) is read beside the steps, at low priority
         self._loose = {k for k in ("stereo", "audio", "imu")
@@ -281,7 +282,7 @@ class Runtime:
                                            full_resolution=False), tilt)
             t0 = self._timed("stereo", t0)
             l1, l0 = self.vision.loglik(depth)
-            return (np.array(l1, np.float32), np.array(l0, np.float32)), t0
+            return (np.asarray(l1, np.float32), np.asarray(l0, np.float32)), t0
         # this frame goes to the depth thread; the previous frame's evidence comes back in
         # the map's frame of the step that handed it over: moved by the cells turned since
         self._depth_shift += si
@@ -434,10 +435,9 @@ class Runtime:
         self.warm_up()
         from .depth_worker import ParallelThreads, thread_counts
         self._threads = thread_counts(self.rig.runtime.split_cores, throughput_bound=self.fast) \
-            if self.rig.runtime.depth_thread else (None, None)
+            if self.rig.runtime.depth_thread else ThreadPlan()
         # this thread's kernels (the depth worker sets its own)
-        counts = None if self._threads[0] is None else \
-            ParallelThreads(self._threads[0], opencv=False)
+        counts = None if self._threads.loop is None else ParallelThreads(self._threads.loop)
         try:
             return self._run(duration)
         finally:
