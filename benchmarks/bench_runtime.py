@@ -2,6 +2,7 @@
 
     python benchmarks/bench_runtime.py [--steps 60] [--live 15] [--scenario two_speakers]
     python benchmarks/bench_runtime.py --pipelined-only --repeats 15 --live 0
+    python benchmarks/bench_runtime.py --matchers 20 --repeats 6 [--replay BAGDIR]
 
 1. Pipeline alone (devices excluded): frames and cue vectors are rendered first; then each step
    runs egomotion, cyclopean depth, the vision and auditory sensor models, the filter step and
@@ -13,6 +14,9 @@
 3. ``--bag S``: the ROS 2 bag recording's cost, paired runs of S s with and without
    ``--bag`` (interleaved, ``--bag-repeats`` pairs) in real time and as fast as possible, what
    the bag holds of the streams, and the fast bag replayed as fast as possible (``bag://``).
+4. ``--matchers S``: the depth thread in real time with c2f and with coarse, interleaved
+   runs of S s, on the simulated rig or (``--replay DIR``) replaying a recorded bag, whose
+   frames arrive in memory as a real camera's do; the depth thread's parts from the summary.
 Prints Markdown tables.
 """
 
@@ -292,6 +296,54 @@ def bag_replay(bag: str) -> dict:
     return {"summary": s}
 
 
+def matcher_run(matcher: str, seconds: float, scenario: str, bag: str | None) -> dict:
+    """One real-time run of the live loop with ``matcher``: on the simulated rig (its
+    frames rendered in the depth thread) or replaying ``bag`` (frames already in memory, as
+    a real camera gives them). Returns the summary's stage times."""
+    from dataclasses import replace
+
+    from impep.bvm.live import Runtime, open_rig
+    from impep.config import RigConfig, load_rig
+
+    rig = load_rig(f"{bag}/replay.toml") if bag else RigConfig()
+    rig = replace(rig, cameras=replace(rig.cameras, matcher=matcher))
+    opened = open_rig(rig, fake=not bag, scenario=None if bag else scenario, rate=1.0)
+    try:
+        rt = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
+                     imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
+                     out=None, scenario=None if bag else scenario)
+        s = rt.run(seconds)
+    finally:
+        opened.close()
+    return {"stage_ms": s.stage_ms, "left_out": s.frames_left_out, "late": s.late_slots,
+            "steps": s.steps}
+
+
+def matcher_pairs(seconds: float, repeats: int, scenario: str, bag: str | None) -> None:
+    """The live loop's depth thread with c2f and with coarse, runs interleaved."""
+    runs: dict[str, list] = {"c2f": [], "coarse": []}
+    for i in range(repeats):
+        for m in (("c2f", "coarse") if i % 2 == 0 else ("coarse", "c2f")):
+            runs[m].append(matcher_run(m, seconds, scenario, bag))
+    where = f"replaying {bag} (frames in memory)" if bag else \
+        f"the simulated rig, {scenario} (its frames rendered in the depth thread: read)"
+    print(f"\n## The depth thread in real time, c2f against coarse: {where}\n")
+    print(f"{repeats} runs of {seconds:g} s each, the two matchers alternating; medians over "
+          f"the runs of each run's mean (ms).\n")
+    parts = ("depth_thread", "depth_thread.read", "depth_thread.stereo",
+             "depth_thread.vision_model", "filter")
+    print("| matcher | " + " | ".join(parts) + " | frames left out | late slots |")
+    print("|---|" + "---|" * (len(parts) + 2))
+    for m, r in runs.items():
+        cells = [f"{np.median([x['stage_ms'][p]['mean'] for x in r]):.1f}" for p in parts]
+        print(f"| {m} | " + " | ".join(cells) + f" | {sum(x['left_out'] for x in r)} | "
+              f"{sum(x['late'] for x in r)} |")
+    ratio = [a["stage_ms"]["depth_thread"]["mean"] / b["stage_ms"]["depth_thread"]["mean"]
+             for a, b in zip(runs["c2f"], runs["coarse"])]
+    print(f"\nc2f / coarse, the depth thread, run by run: "
+          f"{', '.join(f'{x:.2f}' for x in ratio)}; median **{np.median(ratio):.2f}**.")
+
+
 def bag_pairs(scenario: str, seconds: float, repeats: int) -> None:
     """Print the recording's cost (paired runs) and the replay's speed."""
     import shutil
@@ -395,7 +447,18 @@ def main(argv=None) -> int:
                          "skip; the issue's goal is stated for 30)")
     ap.add_argument("--bag-repeats", type=int, default=2, metavar="N")
     ap.add_argument("--bag-only", action="store_true", help="only the --bag pairs")
+    ap.add_argument("--matchers", type=float, default=0.0, metavar="S",
+                    help="only the depth thread in real time with c2f and with coarse: "
+                         "--repeats interleaved runs of S s each, on the simulated rig or, "
+                         "with --replay DIR, replaying that bag")
+    ap.add_argument("--replay", default=None, metavar="DIR",
+                    help="with --matchers: a bag recorded by impep-run --bag")
     args = ap.parse_args(argv)
+    if args.matchers > 0:
+        print(f"# depth thread benchmark (load average {os.getloadavg()[0]:.2f}, "
+              f"{os.cpu_count()} cores)")
+        matcher_pairs(args.matchers, args.repeats, args.scenario, args.replay)
+        return 0
     if args.bag_only:
         bag_pairs(args.scenario, args.bag or 30.0, args.bag_repeats)
         return 0
