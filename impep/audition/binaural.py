@@ -186,6 +186,9 @@ class CueSettings:
     head_radius: float = 0.0832
     itd_f_high: float = 16000.0
     itd_wide_below: float = 200e-6
+    lead_ratio: float = 0.8
+    lead_z: float = 0.5
+    lead_slope: float = 20.0
 
 
 def diffuse_coherence(f: np.ndarray, mic_spacing: float, head_radius: float,
@@ -293,6 +296,7 @@ class BinauralUnit:
         # the stream's state: the last frame's smoothed energy (the onset reference) and the
         # onset-weighted cross- and auto-spectra integrated while the head is still
         self._last_e: np.ndarray | None = None
+        self._last_p: np.ndarray | None = None    # the last frame's power per bin, both ears
         self._acc: np.ndarray | None = None       # (3, F): Σ w X_L X_R*, Σ w |X_L|², Σ w |X_R|²
         self._acc_ild: np.ndarray | None = None   # (3, F'): Σ X_L X_R*, Σ |X_L|², Σ |X_R|²
 
@@ -319,6 +323,7 @@ class BinauralUnit:
         cross-spectra."""
         self.cochlea.reset()
         self._last_e = None
+        self._last_p = None
         self._acc = None
         self._acc_ild = None
 
@@ -428,11 +433,13 @@ class BinauralUnit:
         it = self._itd
         # the wave front on the wide band (each bin on its own), then τ on the cochlea's
         Gw, w_w, _, _ = self._direct(acc, it.g, it.wide)
-        tau, peak = self._tau_of(np.where(it.band, Gw, 0.0), np.where(it.band, w_w, 0.0))
+        lead = acc[3:5]
+        tau, peak = self._tau_of(np.where(it.band, Gw, 0.0), np.where(it.band, w_w, 0.0),
+                                 lead)
         if self._wide(tau) and it.wide.sum() > it.band.sum():
             # near the median plane: again on the wide band, whose narrower peak parts the
             # direct sound from the floor's and ceiling's reflections (the settings say why)
-            tau_w, _ = self._tau_of(Gw, w_w)
+            tau_w, _ = self._tau_of(Gw, w_w, lead)
             if math.isfinite(tau_w):
                 tau = tau_w
         # the ILD of the wave front: a channel none of whose instants passed the coherence
@@ -519,12 +526,13 @@ class BinauralUnit:
         c = np.cumsum(PL + PR, axis=1)
         c = np.concatenate([np.zeros((K, 1)), c], axis=1)
         E = (c[:, it.hi] - c[:, it.lo]) * it.inv_w + 1e-300          # (K, F)
+        prev = np.concatenate([E[:1] if self._last_e is None or self._last_e.shape !=
+                               E[0].shape else self._last_e[None, :], E[:-1]])
+        rise = np.clip(1.0 - prev / E, 0.0, 1.0)
         p = self.settings.onset_power
         if p > 0:
-            prev = np.concatenate([E[:1] if self._last_e is None or self._last_e.shape !=
-                                   E[0].shape else self._last_e[None, :], E[:-1]])
             fl = self.settings.onset_floor
-            w = fl + (1.0 - fl) * np.clip(1.0 - prev / E, 0.0, 1.0) ** p
+            w = fl + (1.0 - fl) * rise ** p
         else:
             w = np.ones_like(E)
         self._last_e = E[-1].copy()
@@ -532,8 +540,17 @@ class BinauralUnit:
             j = np.minimum(np.arange(K) * it.sub // sub_instant, len(sel_bins) - 1)
             w = w * (0.1 + 0.9 * sel_bins[j])
         G = XL * np.conj(XR)
+        # the precedence test's votes (see _lead): each unit's normalised cross-spectrum,
+        # signed by whether its energy rose or fell since the frame before
+        Pu = PL + PR + 1e-300
+        pu = np.concatenate([Pu[:1] if self._last_p is None or self._last_p.shape !=
+                             Pu[0].shape else self._last_p[None, :], Pu[:-1]])
+        self._last_p = Pu[-1].copy()
+        vote = 2.0 * (Pu - pu) / ((Pu + pu) * Pu)
+        vG = vote * G
         return np.stack([np.einsum("kf,kf->f", w, G), np.einsum("kf,kf->f", w, PL),
-                         np.einsum("kf,kf->f", w, PR)])
+                         np.einsum("kf,kf->f", w, PR), vG.sum(axis=0),
+                         (vG.real ** 2 + vG.imag ** 2).sum(axis=0)])
 
     def _direct(self, acc: np.ndarray, g: np.ndarray, band: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -575,7 +592,8 @@ class BinauralUnit:
         dr = np.where(ok, np.maximum(pr - lam2, 0.0) * tot, 0.0)
         return Gd, w, dl, dr
 
-    def _tau_of(self, Gd: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+    def _tau_of(self, Gd: np.ndarray, w: np.ndarray, lead: np.ndarray | None = None
+                ) -> tuple[float, float]:
         """τ (s, left minus right) and the normalised peak height of the generalised
         cross-correlation of the wave front's cross-spectrum ``Gd`` (F,), each bin
         phase-normalised and weighted by the wave front's dominance ``w`` (F,) (see
@@ -587,16 +605,22 @@ class BinauralUnit:
         if wsum <= 0:
             return math.nan, 0.0
         P = Gd / np.maximum(mag, 1e-300) * w
-        return self._peak(P, it.f, it.nfft, wsum)
+        if lead is not None:
+            lead = np.stack([lead[0] * w, lead[1].real * w * w])
+        return self._peak(P, it.f, it.nfft, wsum, lead)
 
-    def _peak(self, P: np.ndarray, f: np.ndarray, nsub: int,
-              wsum: float) -> tuple[float, float]:
+    def _peak(self, P: np.ndarray, f: np.ndarray, nsub: int, wsum: float,
+              lead: np.ndarray | None = None) -> tuple[float, float]:
         """The peak of R(τ) = Σ_f |P(f)| cos(∠P(f) + 2π f τ) within ±max_itd: τ (s) and
-        its height over ``wsum``."""
+        its height over ``wsum``; with ``lead`` (2, F), the rising and the falling units'
+        phase-normalised cross-spectra, the earliest of its comparable peaks (see
+        :meth:`_lead`)."""
         r = _fft.irfft(P, nsub)
         L = self.max_lag
         window = np.concatenate([r[nsub - L:], r[:L + 1]])      # lags −L … L
         i = int(np.argmax(window))
+        if lead is not None and self.settings.lead_ratio < 1.0:
+            i = self._lead(window, i, lead, f)
         lag0 = float(i - L)
         # parabolic start, then Newton on the continuous R(τ) = Σ |P| cos(∠P + 2π f τ)
         if 0 < i < 2 * L:
@@ -624,6 +648,40 @@ class BinauralUnit:
         if abs(tau) > self.settings.max_itd + 1.0 / self.samplerate:
             return math.nan, peak
         return float(tau), peak
+
+    def _lead(self, window: np.ndarray, i: int, lead: np.ndarray, f: np.ndarray) -> int:
+        """The index, in the correlation ``window`` (lags −L … L, highest at ``i``), of the
+        peak that leads: the precedence test of its comparable peaks.
+
+        A reflection repeats the direct sound some milliseconds later. Where a unit's energy
+        rose since the frame before, the direct sound (the source's newer signal) holds more
+        of it than the reflections (its older signal); where it fell, the reflections hold
+        more (the onset dominance behind the precedence effect: J. Braasch, "Modelling of
+        binaural hearing", Communication Acoustics, Springer 2005; Faller & Merimaa, JASA
+        116(5), 2004). ``lead`` (2, F) holds Σ v X_L X_R* / P over the units, v = 2 (P −
+        P_prev) / (P + P_prev) the unit's signed rise and P its power at both ears, and the
+        sum of its squared terms: the peak at lag τ scores S(τ) = Re Σ_f A(f) e^{2πifτ}, with
+        a standard error from the squared terms (units independent under no lead). A
+        stationary source and a reflection as strong as its direct sound give two peaks of
+        the same height; the lead tells them apart. A local maximum of relative height h ≥
+        ``lead_ratio`` replaces the highest when its score exceeds the highest's by
+        ``lead_z`` + ``lead_slope`` · (1 − h) standard errors: only near-ties are decided
+        by the lead, a clearly higher peak keeps its place.
+        """
+        s = self.settings
+        k = np.arange(1, len(window) - 1)
+        peaks = k[(window[k] > window[k - 1]) & (window[k] >= window[k + 1]) &
+                  (window[k] >= s.lead_ratio * window[i]) & (k != i)]
+        sigma = math.sqrt(0.5 * float(lead[1].real.sum()))
+        if len(peaks) == 0 or sigma <= 0:
+            return i
+        cand = np.concatenate([[i], peaks])
+        lags = (cand - self.max_lag) / self.samplerate
+        score = (np.exp(2j * np.pi * lags[:, None] * f[None, :]) @ lead[0]).real   # (C,)
+        z = (score[1:] - score[0]) / sigma
+        margin = z - (s.lead_z + s.lead_slope * (1.0 - window[peaks] / window[i]))
+        best = int(np.argmax(margin))
+        return int(peaks[best]) if margin[best] > 0 else i
 
 
 @dataclass(frozen=True)
