@@ -42,7 +42,15 @@ Definitions (per buffer; the buffer is cut into J = 5 *cue instants* of 10 ms):
      the cochlea's band, or, for a τ within ``itd_wide_below`` (200 µs) of 0, up to
      ``itd_f_high`` (16 kHz): a narrower peak, so that the floor's and the ceiling's
      reflections, a sample or two from the direct sound's ITD near the median plane, do not
-     merge with it.
+     merge with it;
+  5. where two peaks of that correlation are about as high (a stationary source and a
+     reflection as strong as its direct sound, say from the wall behind the source), the
+     one that *leads* is taken: each unit's normalised cross-spectrum is signed by whether
+     its energy rose or fell since the frame before, and the direct sound, which carries
+     the source's newer signal, holds more of the rising units than its reflections do
+     (the onset dominance of the precedence effect, after Braasch 2005 above); a lower
+     peak replaces the highest only when its lead is significant against its deficit in
+     height (see ``lead_ratio``).
 
   A unit in an instant whose channels fail Faller & Merimaa's coherence test counts a tenth.
 - ``ild`` ΔL(f_k) (dB) = 10 log10(E_left,k / E_right,k), the energy ratio of channel k over
@@ -167,6 +175,14 @@ class CueSettings:
         the head's shadow, hears mostly the room at high frequencies (without a head,
         ``head_radius`` 0, there is no shadow: every τ is measured on the wide band, up to
         0.95 × Nyquist).
+    lead_ratio, lead_z, lead_slope : the precedence test between the correlation's peaks
+        (see :meth:`BinauralUnit._lead`): its local maxima of at least ``lead_ratio`` of the
+        highest (on the integer lags) are compared at their interpolated lags, and one of
+        relative height h there replaces the highest when it leads it by ``lead_z`` +
+        ``lead_slope`` · (1 − h) standard errors: a peak 5 % lower needs 1.5, one 20 % lower
+        4.5 (the lead of a direct sound over a reflection as strong as it, from the wall
+        behind a source 2 m away in the lab at RT60 1 s, was 1–3 over 0.1–0.6 s of noise).
+        ``lead_ratio`` 1: always the highest peak.
     """
 
     max_itd: float = DEFAULT_MAX_ITD
@@ -186,7 +202,7 @@ class CueSettings:
     head_radius: float = 0.0832
     itd_f_high: float = 16000.0
     itd_wide_below: float = 200e-6
-    lead_ratio: float = 0.8
+    lead_ratio: float = 0.6
     lead_z: float = 0.5
     lead_slope: float = 20.0
 
@@ -284,6 +300,10 @@ class BinauralUnit:
             raise ValueError(f"itd_f_high (Hz) and itd_wide_below (s) must be >= 0 (0: the "
                              f"cochlea's band only), got {s.itd_f_high!r}, "
                              f"{s.itd_wide_below!r}")
+        if not (0.0 < s.lead_ratio <= 1.0 and s.lead_z >= 0 and s.lead_slope >= 0):
+            raise ValueError(f"lead_ratio must be in (0, 1] (1: no precedence test), lead_z and "
+                             f"lead_slope >= 0, got {s.lead_ratio!r}, {s.lead_z!r}, "
+                             f"{s.lead_slope!r}")
         if not (s.mic_spacing > 0 and s.head_radius >= 0 and
                 (s.head_radius == 0 or s.mic_spacing <= 2 * s.head_radius)):
             raise ValueError(f"mic_spacing {s.mic_spacing!r} m must be > 0 and at most the "
@@ -297,7 +317,8 @@ class BinauralUnit:
         # onset-weighted cross- and auto-spectra integrated while the head is still
         self._last_e: np.ndarray | None = None
         self._last_p: np.ndarray | None = None    # the last frame's power per bin, both ears
-        self._acc: np.ndarray | None = None       # (3, F): Σ w X_L X_R*, Σ w |X_L|², Σ w |X_R|²
+        # (5, F): Σ w X_L X_R*, Σ w |X_L|², Σ w |X_R|², and the precedence test's two sums
+        self._acc: np.ndarray | None = None
         self._acc_ild: np.ndarray | None = None   # (3, F'): Σ X_L X_R*, Σ |X_L|², Σ |X_R|²
 
     @property
@@ -510,8 +531,10 @@ class BinauralUnit:
 
     def _frames(self, x: np.ndarray, sel_bins: np.ndarray | None = None,
                 sub_instant: int = 0) -> np.ndarray:
-        """The buffer's onset-weighted spectra (3, F): Σ_j w_jf X_L X_R*, Σ_j w_jf |X_L|²,
-        Σ_j w_jf |X_R|² over its frames j (the last partial frame left out), with
+        """The buffer's onset-weighted spectra (5, F): Σ_j w_jf X_L X_R*, Σ_j w_jf |X_L|²,
+        Σ_j w_jf |X_R|² over its frames j (the last partial frame left out), then the
+        precedence test's Σ_j v_jf X_L X_R* / P_jf and Σ_j |v_jf X_L X_R* / P_jf|² (see
+        :meth:`_lead`), with
         w_jf = ε + (1 − ε) max(0, 1 − E_{j−1,f} / E_{j,f})^p on the energy
         E smoothed across frequency, ε = ``onset_floor``; the frame before the first is the
         previous buffer's last (none: the floor); times 0.1 where ``sel_bins`` (J, F), the
@@ -612,15 +635,14 @@ class BinauralUnit:
     def _peak(self, P: np.ndarray, f: np.ndarray, nsub: int, wsum: float,
               lead: np.ndarray | None = None) -> tuple[float, float]:
         """The peak of R(τ) = Σ_f |P(f)| cos(∠P(f) + 2π f τ) within ±max_itd: τ (s) and
-        its height over ``wsum``; with ``lead`` (2, F), the rising and the falling units'
-        phase-normalised cross-spectra, the earliest of its comparable peaks (see
-        :meth:`_lead`)."""
+        its height over ``wsum``; with ``lead`` (2, F), the precedence test's sums, the
+        peak that leads among the comparable ones (see :meth:`_lead`)."""
         r = _fft.irfft(P, nsub)
         L = self.max_lag
         window = np.concatenate([r[nsub - L:], r[:L + 1]])      # lags −L … L
         i = int(np.argmax(window))
         if lead is not None and self.settings.lead_ratio < 1.0:
-            i = self._lead(window, i, lead, f)
+            i = self._lead(window, i, P, lead, f)
         lag0 = float(i - L)
         # parabolic start, then Newton on the continuous R(τ) = Σ |P| cos(∠P + 2π f τ)
         if 0 < i < 2 * L:
@@ -649,39 +671,50 @@ class BinauralUnit:
             return math.nan, peak
         return float(tau), peak
 
-    def _lead(self, window: np.ndarray, i: int, lead: np.ndarray, f: np.ndarray) -> int:
-        """The index, in the correlation ``window`` (lags −L … L, highest at ``i``), of the
-        peak that leads: the precedence test of its comparable peaks.
+    def _lead(self, window: np.ndarray, i: int, P: np.ndarray, lead: np.ndarray,
+              f: np.ndarray) -> int:
+        """The index, in the correlation ``window`` (lags −L … L, highest at ``i``) of the
+        spectrum ``P`` (F,) at frequencies ``f`` (F,), of the peak that leads: the
+        precedence test of its comparable peaks.
 
         A reflection repeats the direct sound some milliseconds later. Where a unit's energy
         rose since the frame before, the direct sound (the source's newer signal) holds more
         of it than the reflections (its older signal); where it fell, the reflections hold
         more (the onset dominance behind the precedence effect: J. Braasch, "Modelling of
         binaural hearing", Communication Acoustics, Springer 2005; Faller & Merimaa, JASA
-        116(5), 2004). ``lead`` (2, F) holds Σ v X_L X_R* / P over the units, v = 2 (P −
+        116(5), 2004). ``lead`` (2, F) holds A = Σ v X_L X_R* / P over the units, v = 2 (P −
         P_prev) / (P + P_prev) the unit's signed rise and P its power at both ears, and the
-        sum of its squared terms: the peak at lag τ scores S(τ) = Re Σ_f A(f) e^{2πifτ}, with
-        a standard error from the squared terms (units independent under no lead). A
-        stationary source and a reflection as strong as its direct sound give two peaks of
-        the same height; the lead tells them apart. A local maximum of relative height h ≥
-        ``lead_ratio`` replaces the highest when its score exceeds the highest's by
-        ``lead_z`` + ``lead_slope`` · (1 − h) standard errors: only near-ties are decided
-        by the lead, a clearly higher peak keeps its place.
+        sum of its terms' squared magnitudes: a peak at lag τ scores S(τ) = Re Σ_f A(f)
+        e^{2πifτ}, with a standard error from the squared terms (the units independent, no
+        lead). A stationary source and a reflection as strong as its direct sound give two
+        peaks of about the same height, which the lead tells apart.
+
+        The local maxima of at least ``lead_ratio`` of the highest are compared at their
+        interpolated lags (on the integer lags a peak between two samples looks lower than
+        it is): of heights R(τ) relative to the highest's, h, one replaces the highest when
+        its score exceeds the highest's by ``lead_z`` + ``lead_slope`` · (1 − h) standard
+        errors; only near-ties are decided by the lead, a clearly higher peak keeps its
+        place.
         """
         s = self.settings
         k = np.arange(1, len(window) - 1)
-        peaks = k[(window[k] > window[k - 1]) & (window[k] >= window[k + 1]) &
-                  (window[k] >= s.lead_ratio * window[i]) & (k != i)]
+        cand = k[(window[k] > window[k - 1]) & (window[k] >= window[k + 1]) &
+                 (window[k] >= s.lead_ratio * window[i])]
         sigma = math.sqrt(0.5 * float(lead[1].real.sum()))
-        if len(peaks) == 0 or sigma <= 0:
+        if len(cand) < 2 or sigma <= 0:
             return i
-        cand = np.concatenate([[i], peaks])
-        lags = (cand - self.max_lag) / self.samplerate
-        score = (np.exp(2j * np.pi * lags[:, None] * f[None, :]) @ lead[0]).real   # (C,)
-        z = (score[1:] - score[0]) / sigma
-        margin = z - (s.lead_z + s.lead_slope * (1.0 - window[peaks] / window[i]))
-        best = int(np.argmax(margin))
-        return int(peaks[best]) if margin[best] > 0 else i
+        a, b, c = window[cand - 1], window[cand], window[cand + 1]
+        den = a - 2.0 * b + c
+        off = np.where(den < 0, 0.5 * (a - c) / np.where(den < 0, den, -1.0), 0.0)
+        lags = (cand - self.max_lag + off) / self.samplerate
+        ph = np.exp(2j * np.pi * lags[:, None] * f[None, :])              # (C, F)
+        height = (ph @ P).real
+        score = (ph @ lead[0]).real
+        top = int(np.argmax(height))
+        margin = ((score - score[top]) / sigma
+                  - (s.lead_z + s.lead_slope * (1.0 - height / height[top])))
+        margin[top] = 0.0
+        return int(cand[int(np.argmax(margin))])
 
 
 @dataclass(frozen=True)

@@ -175,6 +175,52 @@ def test_an_echo_from_elsewhere_does_not_pull_tau_far():
     assert c.tau == pytest.approx(3e-4, abs=10e-6)
 
 
+def _with_reflection(itd_direct, itd_refl, gain, lag, seed, n):
+    """Stationary noise from the right, and a copy of it ``lag`` s later with its own ITD
+    and ``gain`` (in amplitude): a direct sound and one reflection, at 20 dB SNR."""
+    rng = np.random.default_rng(seed)
+    s = rng.standard_normal(n + 4000)
+
+    def ear(d_direct, d_refl):
+        return delay(s, 1e-3 + d_direct) + gain * delay(s, 1e-3 + lag + d_refl)
+
+    x = 0.05 * np.stack([ear(max(itd_direct, 0), max(itd_refl, 0)),
+                         ear(max(-itd_direct, 0), max(-itd_refl, 0))], axis=1)[3000:3000 + n]
+    return x + 0.005 * rng.standard_normal(x.shape)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_reflection_as_strong_as_the_direct_sound_is_told_apart_by_its_lag(seed):
+    # two microphones 15 cm apart, the direct sound at 76 µs and, 12 ms later, a reflection
+    # 5 % stronger at 25 µs (about the lab's wall behind a source 2 m away at -10°): two
+    # correlation peaks whose heights tie, the reflection's a little higher. The precedence
+    # test takes the one that leads; without it (lead_ratio 1) the stream settles on the
+    # reflection. 10 µs: the peaks are 51 µs apart
+    from impep.audition import CueSettings
+
+    x = _with_reflection(76e-6, 25e-6, 1.05, 12e-3, seed, 12 * N)
+    pair_mics = {"mic_spacing": 0.15, "head_radius": 0.0}
+
+    def settled(**opts):
+        cues = CueStream(FS, settings=CueSettings(**pair_mics, **opts)).push(x, 0.0)
+        return np.median([c.tau for c in cues[4:]])
+
+    assert settled() == pytest.approx(76e-6, abs=10e-6)
+    assert settled(lead_ratio=1.0) == pytest.approx(25e-6, abs=10e-6)
+
+
+def test_a_clearly_stronger_later_peak_keeps_its_place():
+    # the same pair, the reflection 6 dB stronger than the direct sound: the lead does not
+    # outvote a peak that much higher (the test decides near-ties only)
+    from impep.audition import CueSettings
+
+    x = _with_reflection(76e-6, 25e-6, 2.0, 12e-3, 0, 12 * N)
+    cues = CueStream(FS, settings=CueSettings(mic_spacing=0.15, head_radius=0.0)).push(x, 0.0)
+    assert np.median([c.tau for c in cues[4:]]) == pytest.approx(25e-6, abs=10e-6)
+    with pytest.raises(ValueError, match="lead_ratio"):
+        CueStream(FS, settings=CueSettings(lead_ratio=0.0))
+
+
 def test_a_one_second_calibration_recording_gives_its_cues_the_same_every_call():
     """The binaural sweep's case: a 1 s block in one call, five 200 ms instants,
     through the in-place instant layout; a reused unit after reset gives the same bits."""
