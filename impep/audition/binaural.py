@@ -701,7 +701,7 @@ class BinauralUnit:
         cand = k[(window[k] > window[k - 1]) & (window[k] >= window[k + 1]) &
                  (window[k] >= s.lead_ratio * window[i])]
         sigma = math.sqrt(0.5 * float(lead[1].real.sum()))
-        if len(cand) < 2 or sigma <= 0:
+        if len(cand) < 2 or sigma <= 0 or i not in cand:   # a highest at ±L: the range test
             return i
         a, b, c = window[cand - 1], window[cand], window[cand + 1]
         den = a - 2.0 * b + c
