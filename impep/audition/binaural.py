@@ -569,8 +569,7 @@ class BinauralUnit:
         pu = np.concatenate([Pu[:1] if self._last_p is None or self._last_p.shape !=
                              Pu[0].shape else self._last_p[None, :], Pu[:-1]])
         self._last_p = Pu[-1].copy()
-        vote = 2.0 * (Pu - pu) / ((Pu + pu) * Pu)
-        vG = vote * G
+        vG = (2.0 * (Pu - pu) / (Pu + pu)) * (G / Pu)      # in two steps: 1e-300² is 0
         return np.stack([np.einsum("kf,kf->f", w, G), np.einsum("kf,kf->f", w, PL),
                          np.einsum("kf,kf->f", w, PR), vG.sum(axis=0),
                          (vG.real ** 2 + vG.imag ** 2).sum(axis=0)])

@@ -221,6 +221,22 @@ def test_a_clearly_stronger_later_peak_keeps_its_place():
         CueStream(FS, settings=CueSettings(lead_ratio=0.0))
 
 
+def test_silence_before_a_sound_leaves_the_precedence_test_finite():
+    # digital silence, then noise at 200 µs: the units' powers are 0 then rise; the signed
+    # rise of a silent unit over a silent one is 0, not 0/0 (which once chose a peak at
+    # random)
+    import warnings
+
+    x = pair(2e-4, n=int(FS))
+    x[:20000] = 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        c = binaural_cues(x, FS)
+        cues = CueStream(FS).push(x, 0.0)
+    assert c.tau == pytest.approx(2e-4, abs=3e-6)
+    assert cues[-1].tau == pytest.approx(2e-4, abs=3e-6)
+
+
 def test_a_one_second_calibration_recording_gives_its_cues_the_same_every_call():
     """The binaural sweep's case: a 1 s block in one call, five 200 ms instants,
     through the in-place instant layout; a reused unit after reset gives the same bits."""
