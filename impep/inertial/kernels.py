@@ -21,12 +21,14 @@ from numba import njit
  P_BIAS_SPREAD, P_REST_GYR, P_REST_ACC, P_REST_MIN, P_REST_TAU, P_REST_WINDOW,
  P_GRAV_TAU, P_GRAV_VAR, P_GRAV_STAGES, P_ADAPT_GAIN, P_ADAPT_TAU,
  P_BIAS_ACC_GATE, P_LONG_TAU, P_LONG_VAR, P_LONG_WREF, P_LONG_AREF, P_SCALE_SD,
- P_MB_VAR, P_MB_FORGET, P_MB_TAU, P_MB_VAR0, P_MB_VAR_REST, P_MB_AREF) = range(36)
-N_PAR = 36
+ P_MB_VAR, P_MB_FORGET, P_MB_TAU, P_MB_VAR0, P_MB_VAR_REST, P_MB_AREF,
+ P_DISP) = range(37)
+N_PAR = 37
 # gravity low-pass state layout: two first-order stages (sensor frame), a started flag, the
-# adaptive mean square, the age, the long Butterworth low-pass and its rate, the mean square rate
-(G_L1, G_L2, G_INIT, G_AVAR, G_AGE, G_B1, G_B2, G_W2) = (0, 3, 6, 7, 8, 9, 12, 15)
-GRAV_STATE_SIZE = 16
+# adaptive mean square, the age, the long Butterworth low-pass and its rate, the mean square rate,
+# the mean square disagreement of the short and long estimates
+(G_L1, G_L2, G_INIT, G_AVAR, G_AGE, G_B1, G_B2, G_W2, G_DISP) = (0, 3, 6, 7, 8, 9, 12, 15, 16)
+GRAV_STATE_SIZE = 17
 
 # rest-detector state layout (see particle.VestibularFilter._rest)
 (R_LPG, R_LPA, R_T, R_CAND_T, R_CAND, R_INIT, R_SEEN) = (0, 3, 6, 7, 8, 11, 12)
@@ -283,6 +285,7 @@ def _gravity_step(bx, by, bz, ax, ay, az, dt, par, grav):
             grav[G_B1 + c] = grav[G_L1 + c]
             grav[G_B2 + c] = 0.0
         grav[G_W2] = 0.0
+        grav[G_DISP] = 0.0
         grav[G_INIT] = 1.0
         grav[G_AGE] = 0.0
         return
@@ -349,7 +352,9 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
       recent mean square of the specific force about the gravity estimate L (adaptive noise).
     - weight × N(L; g·(third row of Θ), σ_grav²): L, the specific force low-passed in an
       inertial frame (:func:`_gravity_step`), is gravity plus the slow part of A, which the
-      prior keeps small; trusted as the low-pass fills after a (re)start.
+      prior keeps small; trusted as the low-pass fills after a (re)start; its variance
+      grows by disp × the mean square disagreement with L_long (a displacement of the head
+      leaves a second-order low-pass of A holding ω0² × it, the short one more).
     - weight × N(L_long; g·(third row of Θ), σ_long² (1 + ω̄²/ω_ref²)(1 + a_ref/ā²)):
       L_long, the same through a longer Butterworth low-pass (:func:`_butter_step`), holds
       less of A but more of the gyro's error over the turn, so its variance grows with the
@@ -429,6 +434,17 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
                 v1 = max(v1, par[P_ADAPT_GAIN] * grav[G_AVAR])
             # a low-pass just (re)started holds few samples: trusted as it fills
             inv_vg = min(1.0, grav[G_AGE] / (2.0 * par[P_GRAV_TAU])) / (2.0 * par[P_GRAV_VAR])
+            if use_long and par[P_DISP] > 0.0:
+                # a head that moves and comes back: each second-order low-pass of A holds
+                # its ω0² × the head's displacement from its recent mean position, the
+                # short one more than the long; their disagreement measures it
+                ddx = lx - grav[G_B1]
+                ddy = ly - grav[G_B1 + 1]
+                ddz = lz - grav[G_B1 + 2]
+                kd = 1.0 - math.exp(-dt / par[P_ADAPT_TAU])
+                grav[G_DISP] += ((ddx * ddx + ddy * ddy + ddz * ddz) / 3.0 - grav[G_DISP]) * kd
+                inv_vg = (min(1.0, grav[G_AGE] / (2.0 * par[P_GRAV_TAU]))
+                          / (2.0 * (par[P_GRAV_VAR] + par[P_DISP] * grav[G_DISP])))
             if use_long:
                 # the long low-pass, carried through the recent rotation by the gyro: its
                 # error grows with the turn (gyro scale and bias errors), so its trust falls
@@ -654,7 +670,7 @@ def warm_up() -> None:
             np.full(m, 0.01), np.zeros((m, n, 3), dtype=np.float32), np.full(m, 0.5),
             np.array([10.0, 0.01, 1.0, 0.01, 9.8, 0.5, 0.1, 0.1, 0.1, 9.0, 10.0, 0.3, 0.1,
                       0.03, 0.03, 0.5, 1.5, 0.5, 10.0, 3.0, 0.01, 2.0, 1.0, 2.0, 1.0, 3.0,
-                      0.005, 3.0, 0.0, 0.0, 0.0, 100.0, 3.0, 1e-4, 1e-7, 0.0]),
+                      0.005, 3.0, 0.0, 0.0, 0.0, 100.0, 3.0, 1e-4, 1e-7, 0.0, 0.0]),
             np.zeros((m, 4)),
             np.zeros((m, 3)), np.zeros(m), np.zeros(m), np.zeros((n, 4)), np.zeros((n, 3)),
             np.zeros(n, dtype=np.int64), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),

@@ -34,7 +34,11 @@ the weights), rotates, and is weighted by two accelerometer terms, A integrated 
   error is mostly the gyro's, carried through the turn: its variance grows with the recent
   mean square rotation rate and falls with the recent linear acceleration (so it speaks
   after bursts of acceleration, when the short one still holds the burst, and keeps quiet
-  through fast turns and when the head has not been accelerating).
+  through fast turns and when the head has not been accelerating);
+- the short estimate's own variance grows with its recent disagreement with the long one:
+  a head that moves and comes back leaves each low-pass holding its squared natural
+  frequency times the displacement, the short one about three times what the long one does
+  (FilterParams.disp_gain).
 Systematic resampling when the effective sample size falls below a fraction of N.
 
 Gyro bias. The gyro is used less a bias estimate, learnt while the unit is at rest (rest
@@ -149,6 +153,18 @@ class FilterParams:
         were the best of a small grid on the benchmark; without the acceleration term the
         tapping trial lost, without scale_sd the vibration trial.
 
+    disp_gain: the short gravity estimate's variance grows by disp_gain × c × D, D the mean
+        square per axis (over adapt_tau s) of its disagreement with the long estimate, c =
+        (ω_s²/(ω_s² − ω_l²))² from the two low-passes (:meth:`displacement_coef`; 0: off).
+        Why: a head that moves and comes back has no net velocity, but a second-order
+        low-pass of its acceleration (impulse response h, h(0) = 0, h'(0) = ω0²) is, by
+        integrating by parts twice, ω0² times its displacement from a recent weighted mean
+        position; the short low-pass (ω_s² = 1/grav_tau²) holds ω_s²/ω_l² (about 3) times
+        what the long one (ω_l² = 2/long_tau²) holds, so their disagreement is (ω_s² − ω_l²)
+        × the displacement, and the short estimate's error ω_s² × it. Vibration and turns
+        hardly move the two apart, so unlike the adaptive mean square ā² this does not
+        distrust the short estimate under a vibrating phone. 1 is the model's value, not fit.
+
     The defaults were chosen on the benchmark (benchmarks/bench_inertial.py): the BROAD trials
     and the emulated MTi on the fake head, one setting for all.
     """
@@ -191,6 +207,7 @@ class FilterParams:
     mbias_sigma_init: float = math.radians(0.5)
     mbias_sigma_rest: float = math.radians(0.03)
     mbias_acc_ref: float = 1.0
+    disp_gain: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("sigma_omega", "gyro_density", "sigma_a", "sigma_upsilon", "dt_ref",
@@ -201,7 +218,7 @@ class FilterParams:
                 raise ValueError(f"FilterParams.{name} must be a finite number > 0, got {v!r}")
         for name in ("gap_walk", "init_spread", "bias_tau", "bias_limit", "sigma_a_burst",
                      "bias_gate", "grav_tau", "adapt_gain", "scale_sd", "mbias_sigma",
-                     "mbias_acc_ref"):
+                     "mbias_acc_ref", "disp_gain"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FilterParams.{name} must be a finite number >= 0, got {v!r}")
@@ -236,6 +253,16 @@ class FilterParams:
             raise ValueError(f"FilterParams.resample_below must be in [0, 1], got "
                              f"{self.resample_below!r}")
 
+    def displacement_coef(self) -> float:
+        """(ω_s² / (ω_s² − ω_l²))²: the short gravity estimate's error variance per unit mean
+        square disagreement with the long one, for a displacement (see disp_gain); 0 when
+        the model does not apply (one stage, or no long estimate)."""
+        if self.grav_tau <= 0 or self.long_tau <= 0 or self.grav_stages != 2:
+            return 0.0
+        ws = 1.0 / self.grav_tau ** 2
+        wl = 2.0 / self.long_tau ** 2
+        return (ws / (ws - wl)) ** 2 if ws > wl else 0.0
+
     def vector(self, n: int) -> np.ndarray:
         """The kernel's parameter vector (see :mod:`.kernels`)."""
         return np.array([self.sigma_omega, self.gyro_density,
@@ -249,7 +276,8 @@ class FilterParams:
                          self.long_tau, self.sigma_long ** 2, self.long_rate_ref,
                          self.long_acc_ref, self.scale_sd, self.mbias_sigma ** 2,
                          self.mbias_forget, self.mbias_tau, self.mbias_sigma_init ** 2,
-                         self.mbias_sigma_rest ** 2, self.mbias_acc_ref],
+                         self.mbias_sigma_rest ** 2, self.mbias_acc_ref,
+                         self.disp_gain * self.displacement_coef()],
                         dtype=float)
 
 

@@ -361,3 +361,52 @@ def test_motion_bias_and_scale_parameters_are_checked():
                {"mbias_acc_ref": -0.1}, {"scale_sd": -0.01}, {"mbias_sigma_rest": 0.0}):
         with pytest.raises(ValueError, match=next(iter(kw))):
             FilterParams(**kw)
+
+
+def _moves_and_returns(n_cycles: int, rate: float, rng, d: float = 0.5, T: float = 0.6,
+                       hold: float = 0.3):
+    """A level, still-oriented head moved d m along x and back (minimum-jerk strokes of T s,
+    holds of ``hold`` s), n_cycles times: gyro and accelerometer readings (true tilt 0)."""
+    def stroke(t):
+        s = t / T
+        return d * (60 * s - 180 * s ** 2 + 120 * s ** 3) / T ** 2   # acceleration (m/s²)
+    t = np.arange(int(T * rate)) / rate
+    one = np.concatenate([stroke(t), np.zeros(int(hold * rate)), -stroke(t),
+                          np.zeros(int(hold * rate))])
+    a = np.concatenate([np.zeros(int(2 * rate)), np.tile(one, n_cycles),
+                        np.zeros(int(3 * rate))])
+    n = len(a)
+    gyr = rng.normal(0.0, 0.003, (n, 3))
+    acc = np.tile([0.0, 0.0, G], (n, 1)) + rng.normal(0.0, 0.02, (n, 3))
+    acc[:, 0] += a
+    return gyr, acc, np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), int(2 * rate)
+
+
+def test_short_gravity_estimate_is_distrusted_while_the_head_is_displaced():
+    # moved 0.5 m and back, again and again: the short low-pass holds ω_s² × the displacement,
+    # about three times what the long one holds; weighting it by their disagreement keeps the
+    # tilt smaller over the movement and the second after it (by 4-9 % on this trace with
+    # filter seeds 0-2, 9 % with seed 0; asserted: by more than 4 %)
+    rate = 100.0
+    gyr, acc, q_true, start = _moves_and_returns(6, rate, np.random.default_rng(33))
+    rms = {}
+    for gain in (0.0, 1.0):
+        f = VestibularFilter(n_particles=1024, seed=0, params=FilterParams(disp_gain=gain))
+        e = np.degrees(inclination_error(f.process(gyr, acc, 1 / rate)[0], q_true))
+        rms[gain] = float(np.sqrt(np.mean(e[start:-200] ** 2)))
+    assert rms[1.0] < 0.96 * rms[0.0]
+
+
+def test_displacement_term_stays_out_of_the_way_at_rest_and_its_parameter_is_checked():
+    rng = np.random.default_rng(4)
+    q_true, gyr, acc, _ = simulate([0, 0, 0], rotation_ypr(0, 0.1, -0.2), 600, 100.0, rng)
+    out = [VestibularFilter(n_particles=512, seed=1, params=FilterParams(disp_gain=g))
+           .process(gyr, acc, 0.01)[0] for g in (0.0, 1.0)]
+    e = [np.degrees(inclination_error(q, q_true))[-200:].max() for q in out]
+    assert abs(e[1] - e[0]) < 0.05
+    assert FilterParams().displacement_coef() == pytest.approx(
+        (1 / 1.2 ** 2 / (1 / 1.2 ** 2 - 2 / 3.0 ** 2)) ** 2)
+    assert FilterParams(grav_stages=1).displacement_coef() == 0.0
+    for bad in (-1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="disp_gain"):
+            FilterParams(disp_gain=bad)
