@@ -308,7 +308,7 @@ def main(argv=None) -> int:
     marks = []
     for _, _, sc, _ in cols:
         pf, v = float(np.mean(sc.err["pf"])), float(np.mean(sc.err["vqf"]))
-        marks.append(f"{'yes' if pf <= v else 'NO'} ({pf - v:+.3f})")
+        marks.append(f"{'yes' if pf <= v else 'NO'} ({pf - v:+.4f})")
     print("| PF mean ≤ VQF online? (difference) | " + " | ".join(marks) + " | | |")
     n_beat = sum(m.startswith("yes") for m in marks[:-1])
     print(f"\nGoals: PF mean ≤ VQF online 6D on every BROAD trial ({n_beat}/{len(cols) - 1} "
