@@ -2,6 +2,7 @@
 
     python benchmarks/bench_runtime.py [--steps 60] [--live 15] [--scenario two_speakers]
     python benchmarks/bench_runtime.py --pipelined-only --repeats 15 --live 0
+    python benchmarks/bench_runtime.py --matchers 20 --repeats 6 [--replay BAGDIR]
 
 1. Pipeline alone (devices excluded): frames and cue vectors are rendered first; then each step
    runs egomotion, cyclopean depth, the vision and auditory sensor models, the filter step and
@@ -13,6 +14,9 @@
 3. ``--bag S``: the ROS 2 bag recording's cost, paired runs of S s with and without
    ``--bag`` (interleaved, ``--bag-repeats`` pairs) in real time and as fast as possible, what
    the bag holds of the streams, and the fast bag replayed as fast as possible (``bag://``).
+4. ``--matchers S``: the depth thread in real time with c2f and with coarse, interleaved
+   runs of S s, on the simulated rig or (``--replay DIR``) replaying a recorded bag, whose
+   frames arrive in memory as a real camera's do; the depth thread's parts from the summary.
 Prints Markdown tables.
 """
 
@@ -105,8 +109,8 @@ def pipeline(scenario: str, steps: int, rig) -> dict:
             depth = cyclopean_depth(frame.left, frame.right, srig, full_resolution=False)
             t2 = time.perf_counter()
             l1, l0 = vision.loglik(depth)
-            l1 = np.array(l1, np.float32)
-            l0 = np.array(l0, np.float32)
+            l1 = np.asarray(l1, np.float32)
+            l0 = np.asarray(l0, np.float32)
             t3 = time.perf_counter()
             add_audition(l1, l0, audition, cues)
             t4 = time.perf_counter()
@@ -148,13 +152,14 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
         explorer.attach(filt)               # as the live loop does
         chooser = GazeChooser(grid, limits)
         # as fast as it can: throughput-bound, so "auto" splits the cores
-        loop_threads, depth_threads = thread_counts(rig.runtime.split_cores, True)
+        plan = thread_counts(rig.runtime.split_cores, True)
         worker = DepthWorker(opened.stereo_rig.with_settings(),
                              vision=VisionModel(grid, prior=rig.bvm.prior_occupancy),
-                             threads=depth_threads)
-        counts = ParallelThreads(loop_threads, opencv=False) if loop_threads else None
+                             threads=plan.depth, opencv_threads=plan.opencv)
+        counts = ParallelThreads(plan.loop) if plan.loop else None
         times = {k: [] for k in ("stereo_wait", "auditory_model", "filter", "exploration",
-                                 "depth_thread")}
+                                 "depth_thread", "depth_thread.stereo",
+                                 "depth_thread.vision_model")}
         last = frames[0][1]
         t_start = None
         z = np.zeros(grid.shape, np.float32)        # the auditory kernels loaded untimed
@@ -175,6 +180,8 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
                     l0 = np.zeros(grid.shape, np.float32)
                 else:
                     times["depth_thread"].append(job.compute_ms)
+                    times["depth_thread.stereo"].append(job.stereo_ms)
+                    times["depth_thread.vision_model"].append(job.model_ms)
                     l1, l0 = (shift_like_map(a, si, 0, grid.wraps_theta) for a in job.loglik)
                 add_audition(l1, l0, audition, cues)
                 t2 = time.perf_counter()
@@ -289,6 +296,54 @@ def bag_replay(bag: str) -> dict:
     return {"summary": s}
 
 
+def matcher_run(matcher: str, seconds: float, scenario: str, bag: str | None) -> dict:
+    """One real-time run of the live loop with ``matcher``: on the simulated rig (its
+    frames rendered in the depth thread) or replaying ``bag`` (frames already in memory, as
+    a real camera gives them). Returns the summary's stage times."""
+    from dataclasses import replace
+
+    from impep.bvm.live import Runtime, open_rig
+    from impep.config import RigConfig, load_rig
+
+    rig = load_rig(f"{bag}/replay.toml") if bag else RigConfig()
+    rig = replace(rig, cameras=replace(rig.cameras, matcher=matcher))
+    opened = open_rig(rig, fake=not bag, scenario=None if bag else scenario, rate=1.0)
+    try:
+        rt = Runtime(rig, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
+                     imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=opened.cue_table,
+                     out=None, scenario=None if bag else scenario)
+        s = rt.run(seconds)
+    finally:
+        opened.close()
+    return {"stage_ms": s.stage_ms, "left_out": s.frames_left_out, "late": s.late_slots,
+            "steps": s.steps}
+
+
+def matcher_pairs(seconds: float, repeats: int, scenario: str, bag: str | None) -> None:
+    """The live loop's depth thread with c2f and with coarse, runs interleaved."""
+    runs: dict[str, list] = {"c2f": [], "coarse": []}
+    for i in range(repeats):
+        for m in (("c2f", "coarse") if i % 2 == 0 else ("coarse", "c2f")):
+            runs[m].append(matcher_run(m, seconds, scenario, bag))
+    where = f"replaying {bag} (frames in memory)" if bag else \
+        f"the simulated rig, {scenario} (its frames rendered in the depth thread: read)"
+    print(f"\n## The depth thread in real time, c2f against coarse: {where}\n")
+    print(f"{repeats} runs of {seconds:g} s each, the two matchers alternating; medians over "
+          f"the runs of each run's mean (ms).\n")
+    parts = ("depth_thread", "depth_thread.read", "depth_thread.stereo",
+             "depth_thread.vision_model", "filter")
+    print("| matcher | " + " | ".join(parts) + " | frames left out | late slots |")
+    print("|---|" + "---|" * (len(parts) + 2))
+    for m, r in runs.items():
+        cells = [f"{np.median([x['stage_ms'][p]['mean'] for x in r]):.1f}" for p in parts]
+        print(f"| {m} | " + " | ".join(cells) + f" | {sum(x['left_out'] for x in r)} | "
+              f"{sum(x['late'] for x in r)} |")
+    ratio = [a["stage_ms"]["depth_thread"]["mean"] / b["stage_ms"]["depth_thread"]["mean"]
+             for a, b in zip(runs["c2f"], runs["coarse"])]
+    print(f"\nc2f / coarse, the depth thread, run by run: "
+          f"{', '.join(f'{x:.2f}' for x in ratio)}; median **{np.median(ratio):.2f}**.")
+
+
 def bag_pairs(scenario: str, seconds: float, repeats: int) -> None:
     """Print the recording's cost (paired runs) and the replay's speed."""
     import shutil
@@ -385,14 +440,25 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="two_speakers")
     ap.add_argument("--repeats", type=int, default=3, help="interleaved pipelined runs")
     ap.add_argument("--pipelined-only", action="store_true",
-                    help="only the pipelined runs of the default rig (--repeats of them; the "
-                         "host's speed drifts, so many runs give the distribution)")
+                    help="only the pipelined runs of the default rig and of the other matcher (--repeats of "
+                         "each; the host's speed drifts, so many runs give the distribution)")
     ap.add_argument("--bag", type=float, default=0.0, metavar="S",
                     help="paired runs of S s with and without --bag, and their replay (0: "
                          "skip; the issue's goal is stated for 30)")
     ap.add_argument("--bag-repeats", type=int, default=2, metavar="N")
     ap.add_argument("--bag-only", action="store_true", help="only the --bag pairs")
+    ap.add_argument("--matchers", type=float, default=0.0, metavar="S",
+                    help="only the depth thread in real time with c2f and with coarse: "
+                         "--repeats interleaved runs of S s each, on the simulated rig or, "
+                         "with --replay DIR, replaying that bag")
+    ap.add_argument("--replay", default=None, metavar="DIR",
+                    help="with --matchers: a bag recorded by impep-run --bag")
     args = ap.parse_args(argv)
+    if args.matchers > 0:
+        print(f"# depth thread benchmark (load average {os.getloadavg()[0]:.2f}, "
+              f"{os.cpu_count()} cores)")
+        matcher_pairs(args.matchers, args.repeats, args.scenario, args.replay)
+        return 0
     if args.bag_only:
         bag_pairs(args.scenario, args.bag or 30.0, args.bag_repeats)
         return 0
@@ -428,6 +494,10 @@ def main(argv=None) -> int:
         base, runtime=replace(base.runtime, split_cores="never"))
     if args.pipelined_only:
         pvariants = {"640x480, 27 motions": base}
+    # the other matcher beside the default (docs/vision.md), as the depth thread runs it
+    other = "coarse" if base.cameras.matcher == "c2f" else "c2f"
+    pvariants[f"640x480, 27 motions, matcher {other}"] = replace(
+        base, cameras=replace(base.cameras, matcher=other))
     # interleaved repeats: the host's slow phases then fall on every variant alike
     runs = {name: [] for name in pvariants}
     for _ in range(args.repeats):
@@ -442,12 +512,14 @@ def main(argv=None) -> int:
           "the map with frame k − 1 (rig runtime.depth_thread); throughput in frames/s. The "
           "two threads split the cores between their parallel kernels and OpenCV (rig "
           "runtime.split_cores" + ("" if args.pipelined_only else
-                                   "; the last column: both on all cores") + "). Of "
+                                   "; the column \"cores not split\": both on all cores")
+          + f"); the column \"matcher {other}\" runs the other matcher. Of "
           f"{args.repeats} interleaved runs per column, the one with the median throughput "
           f"(every run, Hz: {every}).\n")
     print("| stage | " + " | ".join(f"{m}: mean ms | p95 ms" for m in prow) + " |")
     print("|---|" + "---|---|" * len(prow))
-    for stage in ("depth_thread", "stereo_wait", "auditory_model", "filter", "exploration"):
+    for stage in ("depth_thread", "depth_thread.stereo", "depth_thread.vision_model",
+                  "stereo_wait", "auditory_model", "filter", "exploration"):
         cells = []
         for m in prow:
             cells += list(_stats(prow[m][stage]))
@@ -461,6 +533,22 @@ def main(argv=None) -> int:
         for i, t in enumerate(r):
             print(f"| {m} | {i + 1} | {t['rate_hz']:.1f} | {t['cpu_ms_per_frame']:.1f} | "
                   f"{t['ref_ms']:.1f} |")
+    mine, theirs = runs[next(iter(runs))], runs[f"640x480, 27 motions, matcher {other}"]
+    print(f"\nThe depth thread's time per frame, the default matcher "
+          f"({base.cameras.matcher}) against {other}, run by run (the runs of a repeat were "
+          f"taken back to back):\n")
+    print(f"| repeat | {base.cameras.matcher}: depth thread / its stereo, mean ms | "
+          f"{other}: the same | ratio of the depth threads | ratio of their stereo |\n"
+          "|---|---|---|---|---|")
+    ratios = []
+    for i, (a, b) in enumerate(zip(mine, theirs)):
+        da, db = np.mean(a["depth_thread"]), np.mean(b["depth_thread"])
+        sa, sb = np.mean(a["depth_thread.stereo"]), np.mean(b["depth_thread.stereo"])
+        ratios.append((da / db, sa / sb))
+        print(f"| {i + 1} | {da:.1f} / {sa:.1f} | {db:.1f} / {sb:.1f} | {da / db:.2f} | "
+              f"{sa / sb:.2f} |")
+    r = np.median(np.array(ratios), axis=0)
+    print(f"| median | | | **{r[0]:.2f}** | **{r[1]:.2f}** |")
     print("\n| variant | runs | median Hz | quartiles Hz | min – max Hz | runs ≥ 30 Hz |\n"
           "|---|---|---|---|---|---|")
     for m, r in runs.items():

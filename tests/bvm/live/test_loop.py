@@ -57,6 +57,11 @@ def test_outputs_and_summary(tmp_path):
     # stereo and the vision model run on the depth thread (rig.runtime.depth_thread)
     assert set(d["stage_ms"]) >= {"depth_thread", "stereo_wait", "vision_model", "filter",
                                   "exploration"}
+    # the depth thread's parts add up to its whole: reading (rendering, here) the frame,
+    # the depth map and the vision model
+    parts = [d["stage_ms"][f"depth_thread.{p}"]["mean"] for p in ("read", "stereo", "vision_model")]
+    assert min(parts) > 0.0
+    assert sum(parts) == pytest.approx(d["stage_ms"]["depth_thread"]["mean"], rel=0.02, abs=0.05)
     assert (tmp_path / "map_final.npz").exists() and (tmp_path / "map_final.png").exists()
     assert any(p.name.startswith("map_0") for p in tmp_path.glob("*.png"))
     from impep.bvm.snapshot import load_snapshot
@@ -213,6 +218,43 @@ def test_as_fast_as_it_can_the_loop_and_depth_threads_split_the_cores(monkeypatc
     assert numba.get_num_threads() == before       # the caller's count back after the run
 
 
+def test_in_real_time_the_depth_threads_kernels_keep_to_their_share(monkeypatch):
+    """``split_cores = "auto"`` in real time: the loop's kernels and OpenCV on every core,
+    the depth thread's numba kernels on their share of them."""
+    import cv2
+    import numba
+
+    from impep import vision
+    from impep.bvm.live.depth_worker import split_cores
+    real, in_worker, in_loop = vision.cyclopean_depth, [], []
+
+    def depth(*a, **k):
+        in_worker.append((numba.get_num_threads(), cv2.getNumThreads()))
+        return real(*a, **k)
+
+    monkeypatch.setattr(vision, "cyclopean_depth", depth)
+    step = Runtime.step
+
+    def spy(self, *a, **k):
+        in_loop.append(numba.get_num_threads())
+        return step(self, *a, **k)
+
+    monkeypatch.setattr(Runtime, "step", spy)
+    before, cv_before = numba.get_num_threads(), cv2.getNumThreads()
+    r = rig()
+    opened = open_rig(r, fake=True, scenario="lab", rate=1.0)
+    try:
+        rt = Runtime(r, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
+                     imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=None,
+                     scenario="lab")
+        rt.run(0.5)
+    finally:
+        opened.close()
+    assert in_loop and set(in_loop) == {before}
+    assert in_worker and set(in_worker) == {(split_cores()[1], cv_before)}
+    assert numba.get_num_threads() == before and cv2.getNumThreads() == cv_before
+
+
 def test_in_real_time_a_slow_depth_thread_does_not_hold_the_step_grid(monkeypatch):
     """Stereo much slower than the step period (400 ms a frame at 10 Hz): the steps keep
     their slots and go on without the frames the busy depth thread cannot take, whose
@@ -262,8 +304,9 @@ def test_late_vision_evidence_is_turned_by_every_pan_since_its_frame(monkeypatch
         assert not rt.fast
         rng = np.random.default_rng(3)
         shape = rt.grid.shape
-        jobs = [SimpleNamespace(loglik=(rng.normal(size=shape).astype(np.float32),
-                                        np.zeros(shape, np.float32)), compute_ms=1.0)
+        from impep.bvm.live.depth_worker import DepthJob
+        jobs = [DepthJob(None, 0.0, 0.0, loglik=(rng.normal(size=shape).astype(np.float32),
+                                                 np.zeros(shape, np.float32)), compute_ms=1.0)
                 for _ in range(2)]
         script = iter([(None, True), (None, False), (None, False), (jobs[0], True),
                        (jobs[1], True)])
