@@ -152,11 +152,11 @@ def pipelined(scenario: str, steps: int, rig) -> dict:
         explorer.attach(filt)               # as the live loop does
         chooser = GazeChooser(grid, limits)
         # as fast as it can: throughput-bound, so "auto" splits the cores
-        plan = thread_counts(rig.runtime.split_cores, True)
+        loop_threads, depth_threads = thread_counts(rig.runtime.split_cores, True)
         worker = DepthWorker(opened.stereo_rig.with_settings(),
                              vision=VisionModel(grid, prior=rig.bvm.prior_occupancy),
-                             threads=plan.depth, opencv_threads=plan.opencv)
-        counts = ParallelThreads(plan.loop) if plan.loop else None
+                             threads=depth_threads)
+        counts = ParallelThreads(loop_threads, opencv=False) if loop_threads else None
         times = {k: [] for k in ("stereo_wait", "auditory_model", "filter", "exploration",
                                  "depth_thread", "depth_thread.stereo",
                                  "depth_thread.vision_model")}

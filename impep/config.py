@@ -247,9 +247,8 @@ class RuntimeConfig:
                               "run their parallel kernels and OpenCV on half of the cores "
                               "(one each on two) instead of both on all of them, contending; "
                               "auto: when the loop runs as fast as it can (--speed max), "
-                              "where throughput counts; in real time, where the loop's step "
-                              "is shorter on all the cores, only the depth thread's numba "
-                              "kernels keep to their half; never: all on all")
+                              "where throughput counts, not in real time, where the loop's "
+                              "step is shorter on all the cores")
     late_start: float = _f(0.5, check=(lambda v: 0 <= v < 1, "[0, 1[ of a step period"),
                            doc="in real time, how late a step may start, as a fraction of "
                                "the step period, and still take its slot; a step later "

@@ -17,15 +17,11 @@ The worker's thread runs at a lower scheduling priority (:mod:`impep.sched`; the
 starts inherit it): when both want the cores the map update goes first, and the worker has
 about a step period to finish.
 
-With ``threads`` the worker runs its numba kernels on that many threads (and OpenCV on
-``opencv_threads``), and the loop its own kernels on the rest of the cores
-(:func:`thread_counts`; ``rig.runtime.split_cores``). Left to themselves both would use every
-core: on two cores the filter's two numba threads, the matcher's two OpenCV threads and the
-worker's two numba threads then contend for two cores, and every switch costs cache
-(``benchmarks/bench_runtime.py`` measures both). In real time the worker's numba kernels keep
-to their share of the cores even when the loop's do not: the loop's step is short and wants
-every core, while the worker computes through most of the period, and a parallel region of
-its kernels only waits for the core the loop's kernels hold.
+With ``threads`` the worker runs its numba kernels and OpenCV on that many threads, and the
+loop its own kernels on the rest of the cores (:func:`split_cores`; ``rig.runtime.split_cores``).
+Left to themselves both would use every core: on two cores the filter's two numba threads,
+the matcher's two OpenCV threads and the worker's two numba threads then contend for two
+cores, and every switch costs cache (``benchmarks/bench_runtime.py`` measures both).
 
 The result depends only on the frame and the pose, never on the threads' timing: a run on a
 simulated clock stays reproducible.
@@ -91,50 +87,30 @@ def split_cores(total: int | None = None) -> tuple[int, int]:
     return loop, max(1, int(total) - loop)
 
 
-@dataclass(frozen=True)
-class ThreadPlan:
-    """How many threads each side's parallel work runs on (None: all the cores): the loop
-    thread's numba kernels, the depth thread's, and OpenCV's (one count for the process,
-    set by the depth thread, whose matcher is OpenCV's only user)."""
-
-    loop: int | None = None
-    depth: int | None = None
-    opencv: int | None = None
-
-
-def thread_counts(setting: str, throughput_bound: bool) -> ThreadPlan:
-    """The :class:`ThreadPlan` of ``rig.runtime.split_cores``: when the cores are split
-    (:func:`splits_cores`), :func:`split_cores` for both threads and OpenCV the depth
-    thread's; with ``"auto"`` in real time, the loop and OpenCV on all the cores and the
-    depth thread's numba kernels on their share; with ``"never"``, everything on all."""
-    if splits_cores(setting, throughput_bound):
-        loop, depth = split_cores()
-        return ThreadPlan(loop, depth, depth)
-    if setting == "auto":
-        return ThreadPlan(depth=split_cores()[1])
-    return ThreadPlan()
+def thread_counts(setting: str, throughput_bound: bool) -> tuple[int | None, int | None]:
+    """(loop thread, depth thread) thread counts for ``rig.runtime.split_cores`` (see
+    :func:`splits_cores`): :func:`split_cores` when the cores are split, else (None, None),
+    each thread on all of them."""
+    return split_cores() if splits_cores(setting, throughput_bound) else (None, None)
 
 
 class ParallelThreads:
     """Sets the calling thread's numba thread count (numba keeps one per thread) and, with
-    ``opencv``, OpenCV's (one for the process) for a while; :meth:`restore` puts them back.
-    A count of None leaves that one as it is."""
+    ``opencv``, OpenCV's (one for the process) for a while; :meth:`restore` puts them back."""
 
-    def __init__(self, n: int | None, opencv: int | None = None) -> None:
+    def __init__(self, n: int, opencv: bool) -> None:
         import numba
-        self._numba = None
-        if n is not None:
-            self._numba = numba.get_num_threads()
-            numba.set_num_threads(min(int(n), numba.config.NUMBA_NUM_THREADS))
+        self._numba = numba.get_num_threads()
+        numba.set_num_threads(min(int(n), numba.config.NUMBA_NUM_THREADS))
         self._cv = None
-        if opencv is not None:
+        if opencv:
             import cv2
             self._cv = cv2.getNumThreads()
-            cv2.setNumThreads(int(opencv))
+            cv2.setNumThreads(int(n))
 
     def restore(self, numba_too: bool = True) -> None:
         """Put the counts back; ``numba_too`` only from the thread that set them."""
-        if numba_too and self._numba is not None:
+        if numba_too:
             import numba
             numba.set_num_threads(self._numba)
         if self._cv is not None:
@@ -155,23 +131,17 @@ class DepthWorker:
     nice : added to the thread's nice value (0: same priority as the loop).
     first_timeout : s the first frame's depth may take (it can include compiling kernels);
         later frames get the ``timeout`` of :meth:`swap` or :meth:`offer`.
-    threads : the number of threads this worker's numba kernels run on (None: all).
-    opencv_threads : the number OpenCV runs on meanwhile (None: as it was); default
-        ``threads``. OpenCV's count is the process's, put back by :meth:`close`.
+    threads : the number of threads this worker's numba kernels and OpenCV run on (None:
+        all); OpenCV's count is the process's, put back by :meth:`close`.
     """
 
     def __init__(self, rig, *, vision=None, full_resolution: bool = False,
                  nice: int = HELPER_NICE, first_timeout: float = FIRST_JOB_TIMEOUT_S,
-                 threads: int | None = None, opencv_threads: int | None | str = "threads"
-                 ) -> None:
-        if opencv_threads == "threads":
-            opencv_threads = threads
-        for name, n in (("threads", threads), ("opencv_threads", opencv_threads)):
-            if n is not None and int(n) < 1:
-                raise ValueError(f"DepthWorker: {name} must be at least 1, got {n}")
+                 threads: int | None = None) -> None:
+        if threads is not None and int(threads) < 1:
+            raise ValueError(f"DepthWorker: threads must be at least 1, got {threads}")
         self.rig = rig
         self.threads = None if threads is None else int(threads)
-        self.opencv_threads = None if opencv_threads is None else int(opencv_threads)
         self._counts: ParallelThreads | None = None
         self.vision = vision
         self.full_resolution = bool(full_resolution)
@@ -190,8 +160,8 @@ class DepthWorker:
         from impep.vision import cyclopean_depth
 
         lower_priority(self.nice)
-        if self.threads is not None or self.opencv_threads is not None:
-            self._counts = ParallelThreads(self.threads, self.opencv_threads)
+        if self.threads is not None:
+            self._counts = ParallelThreads(self.threads, opencv=True)
         while True:
             self._work.wait()
             self._work.clear()

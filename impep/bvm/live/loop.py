@@ -54,7 +54,7 @@ from impep.drivers.errors import DeviceError, DeviceLost, DeviceTimeout, EndOfRe
 from impep.sched import DEVICE_NICE
 
 from .audition import AUDIO_STEP_LOGODDS, HeadMotion, auditory_salience, pool_cues
-from .depth_worker import ThreadPlan, untilt
+from .depth_worker import untilt
 from .objects import ObjectTrack, ObjectTracker
 from .readers import NO_FRAME, CueBuffer, InertialState, LatestFrame, PtuGone, PtuWatch, Reader
 from .slots import next_slot
@@ -170,7 +170,7 @@ class Runtime:
                                       math.atan2(cam.height / 2, cam.focal_px)))
         self.objects_every = 0.5        # s of clock time between object searches
         self.depth_worker = None        # started with the readers (rig.runtime.depth_thread)
-        self._threads = ThreadPlan()             # set by run()
+        self._threads: tuple[int | None, int | None] = (None, None)   # (loop, depth): run()
         self._depth_shift = 0           # θ cells the map turned since the depth job's step
         self._slot_due: float | None = None   # real time: the clock time of this step's slot
         self._t0 = self.clock.now()     # the run's start (its outputs' time base): run()
@@ -185,8 +185,7 @@ class Runtime:
             from .depth_worker import DepthWorker
             vision = VisionModel(self.grid, prior=self.rig.bvm.prior_occupancy)
             self.depth_worker = DepthWorker(self.stereo_rig, vision=vision,
-                                            threads=self._threads.depth,
-                                            opencv_threads=self._threads.opencv)
+                                            threads=self._threads[1])
         # a replay's stream that does not hold its clock (the IMU's: the steps never read
         # the inertial estimate, only log it) is read beside the steps, at low priority
         self._loose = {k for k in ("stereo", "audio", "imu")
@@ -435,9 +434,10 @@ class Runtime:
         self.warm_up()
         from .depth_worker import ParallelThreads, thread_counts
         self._threads = thread_counts(self.rig.runtime.split_cores, throughput_bound=self.fast) \
-            if self.rig.runtime.depth_thread else ThreadPlan()
+            if self.rig.runtime.depth_thread else (None, None)
         # this thread's kernels (the depth worker sets its own)
-        counts = None if self._threads.loop is None else ParallelThreads(self._threads.loop)
+        counts = None if self._threads[0] is None else \
+            ParallelThreads(self._threads[0], opencv=False)
         try:
             return self._run(duration)
         finally:

@@ -172,14 +172,10 @@ def test_the_worker_runs_below_the_loops_priority(monkeypatch):
 
 
 def test_split_cores_shares_the_cores_between_the_two_threads():
-    from impep.bvm.live.depth_worker import (ThreadPlan, split_cores, splits_cores,
-                                             thread_counts)
-    loop, depth = split_cores()
-    assert thread_counts("auto", throughput_bound=True) == ThreadPlan(loop, depth, depth)
-    assert thread_counts("always", False) == ThreadPlan(loop, depth, depth)
-    # in real time the loop and OpenCV keep every core, the depth thread's kernels their share
-    assert thread_counts("auto", throughput_bound=False) == ThreadPlan(None, depth, None)
-    assert thread_counts("never", True) == ThreadPlan()
+    from impep.bvm.live.depth_worker import split_cores, splits_cores, thread_counts
+    assert thread_counts("auto", throughput_bound=True) == split_cores()
+    assert thread_counts("auto", throughput_bound=False) == (None, None)
+    assert thread_counts("never", True) == (None, None)
     assert splits_cores("auto", throughput_bound=True)
     assert not splits_cores("auto", throughput_bound=False)
     assert splits_cores("always", False) and not splits_cores("never", True)
@@ -213,16 +209,5 @@ def test_the_worker_runs_its_kernels_on_its_threads_and_gives_opencvs_back(monke
     # the second frame may or may not have been computed before close: every job on 1 thread
     assert seen and all(s == (1, 1) for s in seen)
     assert cv2.getNumThreads() == cv_before               # OpenCV's is the process's: back
-    # numba's count alone: OpenCV's left as it is
-    seen = []
-    w = DepthWorker(_Rig(), nice=0, threads=1, opencv_threads=None)
-    try:
-        w.swap(frame(1), 0.0, 0.0)
-        w.swap(frame(2), 0.0, 0.0)
-    finally:
-        w.close()
-    assert seen and all(s == (1, cv_before) for s in seen)
     with pytest.raises(ValueError, match="threads must be at least 1"):
         DepthWorker(_Rig(), threads=0)
-    with pytest.raises(ValueError, match="opencv_threads must be at least 1"):
-        DepthWorker(_Rig(), threads=1, opencv_threads=0)

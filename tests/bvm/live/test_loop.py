@@ -218,43 +218,6 @@ def test_as_fast_as_it_can_the_loop_and_depth_threads_split_the_cores(monkeypatc
     assert numba.get_num_threads() == before       # the caller's count back after the run
 
 
-def test_in_real_time_the_depth_threads_kernels_keep_to_their_share(monkeypatch):
-    """``split_cores = "auto"`` in real time: the loop's kernels and OpenCV on every core,
-    the depth thread's numba kernels on their share of them."""
-    import cv2
-    import numba
-
-    from impep import vision
-    from impep.bvm.live.depth_worker import split_cores
-    real, in_worker, in_loop = vision.cyclopean_depth, [], []
-
-    def depth(*a, **k):
-        in_worker.append((numba.get_num_threads(), cv2.getNumThreads()))
-        return real(*a, **k)
-
-    monkeypatch.setattr(vision, "cyclopean_depth", depth)
-    step = Runtime.step
-
-    def spy(self, *a, **k):
-        in_loop.append(numba.get_num_threads())
-        return step(self, *a, **k)
-
-    monkeypatch.setattr(Runtime, "step", spy)
-    before, cv_before = numba.get_num_threads(), cv2.getNumThreads()
-    r = rig()
-    opened = open_rig(r, fake=True, scenario="lab", rate=1.0)
-    try:
-        rt = Runtime(r, ptu=opened.ptu, stereo=opened.stereo, audio=opened.audio,
-                     imu=opened.imu, stereo_rig=opened.stereo_rig, cue_table=None,
-                     scenario="lab")
-        rt.run(0.5)
-    finally:
-        opened.close()
-    assert in_loop and set(in_loop) == {before}
-    assert in_worker and set(in_worker) == {(split_cores()[1], cv_before)}
-    assert numba.get_num_threads() == before and cv2.getNumThreads() == cv_before
-
-
 def test_in_real_time_a_slow_depth_thread_does_not_hold_the_step_grid(monkeypatch):
     """Stereo much slower than the step period (400 ms a frame at 10 Hz): the steps keep
     their slots and go on without the frames the busy depth thread cannot take, whose
