@@ -549,12 +549,10 @@ class BinauralUnit:
         c = np.cumsum(PL + PR, axis=1)
         c = np.concatenate([np.zeros((K, 1)), c], axis=1)
         E = (c[:, it.hi] - c[:, it.lo]) * it.inv_w + 1e-300          # (K, F)
-        prev = np.concatenate([E[:1] if self._last_e is None or self._last_e.shape !=
-                               E[0].shape else self._last_e[None, :], E[:-1]])
-        rise = np.clip(1.0 - prev / E, 0.0, 1.0)
         p = self.settings.onset_power
         if p > 0:
             fl = self.settings.onset_floor
+            rise = np.clip(1.0 - _previous_frames(E, self._last_e) / E, 0.0, 1.0)
             w = fl + (1.0 - fl) * rise ** p
         else:
             w = np.ones_like(E)
@@ -566,8 +564,7 @@ class BinauralUnit:
         # the precedence test's votes (see _lead): each unit's normalised cross-spectrum,
         # signed by whether its energy rose or fell since the frame before
         Pu = PL + PR + 1e-300
-        pu = np.concatenate([Pu[:1] if self._last_p is None or self._last_p.shape !=
-                             Pu[0].shape else self._last_p[None, :], Pu[:-1]])
+        pu = _previous_frames(Pu, self._last_p)
         self._last_p = Pu[-1].copy()
         vG = (2.0 * (Pu - pu) / (Pu + pu)) * (G / Pu)      # in two steps: 1e-300² is 0
         return np.stack([np.einsum("kf,kf->f", w, G), np.einsum("kf,kf->f", w, PL),
@@ -714,6 +711,13 @@ class BinauralUnit:
                   - (s.lead_z + s.lead_slope * (1.0 - height / height[top])))
         margin[top] = 0.0
         return int(cand[int(np.argmax(margin))])
+
+
+def _previous_frames(x: np.ndarray, last: np.ndarray | None) -> np.ndarray:
+    """Each frame's predecessor (K, F) for the frames ``x`` (K, F): the previous buffer's
+    ``last`` frame first (the first frame itself when there is none of its shape)."""
+    first = x[:1] if last is None or last.shape != x[0].shape else last[None, :]
+    return np.concatenate([first, x[:-1]])
 
 
 @dataclass(frozen=True)
