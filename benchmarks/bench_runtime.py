@@ -299,7 +299,8 @@ def bag_replay(bag: str) -> dict:
 def matcher_run(matcher: str, seconds: float, scenario: str, bag: str | None) -> dict:
     """One real-time run of the live loop with ``matcher``: on the simulated rig (its
     frames rendered in the depth thread) or replaying ``bag`` (frames already in memory, as
-    a real camera gives them). Returns the summary's stage times."""
+    a real camera gives them). Returns the summary's stage times, frames left out and late
+    slots."""
     from dataclasses import replace
 
     from impep.bvm.live import Runtime, open_rig
@@ -315,8 +316,7 @@ def matcher_run(matcher: str, seconds: float, scenario: str, bag: str | None) ->
         s = rt.run(seconds)
     finally:
         opened.close()
-    return {"stage_ms": s.stage_ms, "left_out": s.frames_left_out, "late": s.late_slots,
-            "steps": s.steps}
+    return {"stage_ms": s.stage_ms, "left_out": s.frames_left_out, "late": s.late_slots}
 
 
 def matcher_pairs(seconds: float, repeats: int, scenario: str, bag: str | None) -> None:
@@ -440,8 +440,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="two_speakers")
     ap.add_argument("--repeats", type=int, default=3, help="interleaved pipelined runs")
     ap.add_argument("--pipelined-only", action="store_true",
-                    help="only the pipelined runs of the default rig and of the other matcher (--repeats of "
-                         "each; the host's speed drifts, so many runs give the distribution)")
+                    help="only the pipelined runs of the default rig and of the other "
+                         "matcher (--repeats of each; the host's speed drifts, so many runs "
+                         "give the distribution)")
     ap.add_argument("--bag", type=float, default=0.0, metavar="S",
                     help="paired runs of S s with and without --bag, and their replay (0: "
                          "skip; the issue's goal is stated for 30)")
