@@ -432,8 +432,7 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
                 ka = 1.0 - math.exp(-dt / par[P_ADAPT_TAU])
                 grav[G_AVAR] += (d2 / 3.0 - grav[G_AVAR]) * ka
                 v1 = max(v1, par[P_ADAPT_GAIN] * grav[G_AVAR])
-            # a low-pass just (re)started holds few samples: trusted as it fills
-            inv_vg = min(1.0, grav[G_AGE] / (2.0 * par[P_GRAV_TAU])) / (2.0 * par[P_GRAV_VAR])
+            var_g = par[P_GRAV_VAR]
             if use_long and par[P_DISP] > 0.0:
                 # a head that moves and comes back: each second-order low-pass of A holds
                 # its ω0² × the head's displacement from its recent mean position, the
@@ -443,8 +442,9 @@ def run_chunk(q, om, logw, gyr, acc, dts, normals, uniforms, par,
                 ddz = lz - grav[G_B1 + 2]
                 kd = 1.0 - math.exp(-dt / par[P_ADAPT_TAU])
                 grav[G_DISP] += ((ddx * ddx + ddy * ddy + ddz * ddz) / 3.0 - grav[G_DISP]) * kd
-                inv_vg = (min(1.0, grav[G_AGE] / (2.0 * par[P_GRAV_TAU]))
-                          / (2.0 * (par[P_GRAV_VAR] + par[P_DISP] * grav[G_DISP])))
+                var_g = par[P_GRAV_VAR] + par[P_DISP] * grav[G_DISP]
+            # a low-pass just (re)started holds few samples: trusted as it fills
+            inv_vg = min(1.0, grav[G_AGE] / (2.0 * par[P_GRAV_TAU])) / (2.0 * var_g)
             if use_long:
                 # the long low-pass, carried through the recent rotation by the gyro: its
                 # error grows with the turn (gyro scale and bias errors), so its trust falls
